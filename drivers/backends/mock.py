@@ -1,0 +1,205 @@
+"""A simulated Nextage: integrates commanded trajectories in (scaled) real time, with lag, gripper timing and faults."""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+
+import numpy as np
+
+from drivers.backends.base import Backend, BackendState
+from drivers.base import JointTrajectory
+from drivers.errors import DriverError
+from drivers.limits import RobotLimits
+from drivers.messages import FaultMsg
+from drivers.motion import StopProfile, plan_stop, sample
+
+log = logging.getLogger(__name__)
+DIE_EXIT_CODE = 17                    # exit status of a bridge killed by the die_at_fraction fault
+
+
+class MockBackend(Backend):
+    """Simulated robot; sim time runs time_factor x wall time; tracking lag is first order with lag_tau_s (sim s)."""
+
+    def __init__(self, limits: RobotLimits, initial_q: np.ndarray | None = None, time_factor: float = 1.0,
+                 lag_tau_s: float = 0.0, gripper_time_s: float = 0.5, step_s: float = 0.002,
+                 faults: FaultMsg | None = None) -> None:
+        super().__init__(limits)
+        if time_factor <= 0 or lag_tau_s < 0 or gripper_time_s < 0 or step_s <= 0:
+            raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s} and gripper_time_s "
+                              f"{gripper_time_s} >= 0, step_s {step_s} > 0")
+        j = len(limits.names)
+        q0 = np.clip(np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64),
+                     limits.lower, limits.upper)
+        if q0.shape != (j,):
+            raise DriverError(f"mock: initial_q has shape {q0.shape}; expected ({j},) for joints {list(limits.names)}")
+        self.time_factor, self.lag_tau_s, self.gripper_time_s, self.step_s = time_factor, lag_tau_s, gripper_time_s, step_s
+        self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
+        self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
+        self._traj: JointTrajectory | None = None
+        self._t = 0.0
+        self._stop: StopProfile | None = None
+        self._stop_t = 0.0
+        self._stop_end: tuple[str, str] = ("stopped", "")
+        self._grippers = {"left": "open", "right": "open"}
+        self._gripper_until: dict[str, float] = {}
+        self._faults = FaultMsg()
+        if faults is not None:
+            self.set_faults(faults)
+        self._thread: threading.Thread | None = None
+        self._running = threading.Event()
+
+    # ---- lifecycle -------------------------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._thread is not None:
+            return
+        self._running.set()
+        self._thread = threading.Thread(target=self._loop, name="mock-robot", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+
+    # ---- fault switches (test-only) --------------------------------------------------------------------------
+    def set_faults(self, msg: FaultMsg) -> dict:
+        """Apply fault switches; returns the active set."""
+        with self._lock:
+            cur = FaultMsg() if msg.clear else self._faults
+            upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
+            if "joint_fault" in upd and upd["joint_fault"]["joint"] not in self.names:
+                raise DriverError(f"joint_fault joint {upd['joint_fault']['joint']!r} is unknown; valid: {list(self.names)}")
+            self._faults = cur.model_copy(update={k: getattr(msg, k) for k in upd})
+            return self.active_faults()
+
+    def active_faults(self) -> dict:
+        """The fault switches in force, without unset ones."""
+        with self._lock:
+            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items() if v not in (None, False)}
+
+    @property
+    def feedback_ok(self) -> bool:
+        return not self._faults.drop_state
+
+    def consume_rejection(self) -> str | None:
+        with self._lock:
+            if self._faults.reject_next:
+                self._faults = self._faults.model_copy(update={"reject_next": None})
+                return "fault injection: the mock robot refuses this command (reject_next)"
+        return None
+
+    @property
+    def command_delay_s(self) -> float:
+        return float(self._faults.delay_s or 0.0)
+
+    # ---- commands ---------------------------------------------------------------------------------------------
+    def state(self) -> BackendState:
+        with self._lock:
+            return BackendState(self._q.copy(), self._v.copy(), self._ref[2].copy(), dict(self._grippers), time.time_ns())
+
+    def start(self, traj: JointTrajectory) -> None:
+        with self._lock:
+            if self._traj is not None or self._stop is not None:
+                raise DriverError("mock: a trajectory is already running; stop it first")
+            if traj.joint_names != self.names:
+                raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
+            self._traj, self._t = traj, 0.0
+
+    def progress_s(self) -> float:
+        with self._lock:
+            return self._t
+
+    def stop(self, reason: str) -> float:
+        with self._lock:
+            return self._begin_stop("stopped", reason)
+
+    def _begin_stop(self, kind: str, reason: str) -> float:
+        if self._stop is not None:
+            return max(self._stop.duration_s - self._stop_t, 0.0)
+        if self._traj is None:
+            return 0.0
+        q, v, a = self._ref
+        lim = self.limits
+        self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
+        self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
+        return self._stop.duration_s
+
+    def gripper(self, arm: str, command: str, timeout_s: float) -> str:
+        if arm not in self._grippers or command not in ("open", "close"):
+            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
+        target = "open" if command == "open" else "closed"
+        with self._lock:
+            if self._grippers[arm] == target:
+                return target
+            self._grippers[arm] = "opening" if command == "open" else "closing"
+            self._gripper_until[arm] = self._t_sim_now() + self.gripper_time_s
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._grippers[arm] == target:
+                    return target
+            time.sleep(0.002)
+        raise DriverError(f"gripper {arm} did not reach {target} within {timeout_s} s")
+
+    # ---- simulation loop -------------------------------------------------------------------------------------
+    def _t_sim_now(self) -> float:
+        return time.monotonic() * self.time_factor
+
+    def _loop(self) -> None:
+        last = time.monotonic()
+        while self._running.is_set():
+            time.sleep(self.step_s)
+            now = time.monotonic()
+            self._step((now - last) * self.time_factor)
+            last = now
+
+    def _step(self, dt: float) -> None:
+        with self._lock:
+            if self._traj is not None:
+                self._advance_trajectory(dt)
+            elif self._stop is not None:
+                self._stop_t += dt
+                self._ref = list(self._stop.at(self._stop_t))
+                if self._stop_t >= self._stop.duration_s:
+                    kind, msg = self._stop_end
+                    self._stop = None
+                    self._notify_end(kind, msg)
+            else:
+                self._ref[1][:], self._ref[2][:] = 0.0, 0.0
+            q_prev = self._q.copy()
+            if self.lag_tau_s > 0:
+                self._q += (self._ref[0] - self._q) * (1.0 - math.exp(-dt / self.lag_tau_s))
+            else:
+                self._q = self._ref[0].copy()
+            self._v = (self._q - q_prev) / dt if dt > 0 else self._v
+            if self.lag_tau_s == 0:
+                self._v = self._ref[1].copy()
+            t_sim = self._t_sim_now()
+            for arm, until in list(self._gripper_until.items()):
+                if t_sim >= until:
+                    self._grippers[arm] = "open" if self._grippers[arm] == "opening" else "closed"
+                    del self._gripper_until[arm]
+
+    def _advance_trajectory(self, dt: float) -> None:
+        traj = self._traj
+        self._t += dt
+        frac = self._t / max(traj.duration_s, 1e-9)
+        if self._faults.die_at_fraction is not None and frac >= self._faults.die_at_fraction:
+            log.error("fault injection: the mock robot dies at %.0f %% of the trajectory", 100 * frac)
+            os._exit(DIE_EXIT_CODE)       # a crash, not a shutdown: no cleanup, sockets just close
+        jf = self._faults.joint_fault
+        if jf is not None and frac >= jf.at_fraction:
+            self._faults = self._faults.model_copy(update={"joint_fault": None})
+            self._ref = list(sample(traj, self._t))
+            self._begin_stop("fault", f"joint {jf.joint}: simulated servo fault at t={self._t:.3f} s; safe stop")
+            return
+        self._ref = list(sample(traj, self._t))
+        if self._t >= traj.duration_s:
+            self._traj = None
+            self._ref[1][:], self._ref[2][:] = 0.0, 0.0
+            self._notify_end("done", f"reached the last sample after {traj.duration_s:.3f} s")

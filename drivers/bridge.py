@@ -1,0 +1,367 @@
+"""The robot-side bridge process: serves the zenoh robot protocol for one backend (mock or Nextage)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from drivers import messages as m
+from drivers.backends.base import Backend
+from drivers.errors import DriverError
+from drivers.keys import RobotKeys
+from drivers.limits import RobotLimits
+from drivers.motion import expand
+from drivers.validation import Tolerances, validate_trajectory
+from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+
+log = logging.getLogger(__name__)
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+@dataclass
+class BridgeConfig:
+    """Where the bridge listens and how often it publishes; zenoh_config_file replaces the loopback default."""
+
+    cell_id: str
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    zenoh_config_file: str | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+    state_rate_hz: float = 200.0
+    progress_rate_hz: float = 10.0
+    enable_fault_key: bool = False          # test-only robot/fault queryable
+    tolerances: Tolerances = field(default_factory=Tolerances)
+
+
+@dataclass
+class _Active:
+    id: str
+    client_token: str | None
+    duration_s: float
+    accepted_at: float
+
+
+class Bridge:
+    """Validates and executes trajectories on a backend, publishes state/events, stops safely when told or orphaned."""
+
+    def __init__(self, config: BridgeConfig, limits: RobotLimits, backend: Backend) -> None:
+        if backend.names != limits.names:
+            raise DriverError(f"backend joints {backend.names} differ from limits joints {limits.names}")
+        self.config, self.limits, self.backend = config, limits, backend
+        self.keys = RobotKeys(config.cell_id)
+        self._lock = threading.RLock()
+        self._active: _Active | None = None
+        self._alive_clients: set[str] = set()
+        self._running = threading.Event()
+        self._session: zenoh.Session | None = None
+        self._entities: list = []
+        self._thread: threading.Thread | None = None
+
+    # ---- lifecycle -------------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the backend and the zenoh session, declare the protocol, start publishing."""
+        cfg = self.config
+        if cfg.zenoh_config_file:
+            conf, loopback = load_config(cfg.zenoh_config_file), False
+        else:
+            conf, loopback = loopback_config(cfg.listen, cfg.connect, cfg.lease_ms), True
+        self.backend.open()
+        self._session = s = open_session(conf, require_loopback=loopback)
+        k = self.keys
+        self._state_pub = s.declare_publisher(k.state)
+        self._event_pub = s.declare_publisher(k.events)
+        self._entities = [
+            self._state_pub, self._event_pub,
+            s.declare_queryable(k.trajectory, self._on_trajectory),
+            s.declare_queryable(k.gripper, self._on_gripper),
+            s.declare_queryable(k.stop, self._on_stop),
+            s.liveliness().declare_subscriber(k.clients, self._on_client_liveliness, history=True),
+        ]
+        if cfg.enable_fault_key:
+            self._entities.append(s.declare_queryable(k.fault, self._on_fault))
+        self._running.set()
+        self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
+        self._thread.start()
+        # the token last: once clients see it, every queryable is already there
+        self._entities.append(s.liveliness().declare_token(k.alive))
+        log.info("bridge for cell %s up on %s", cfg.cell_id, cfg.listen or cfg.zenoh_config_file)
+
+    def close(self) -> None:
+        """Stop any motion, undeclare everything, close the session and the backend."""
+        self._running.clear()
+        try:
+            self.backend.stop("bridge shutting down")
+        except DriverError as exc:
+            log.warning("stop at shutdown failed: %s", exc)
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self._entities = []
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        self.backend.close()
+
+    def __enter__(self) -> "Bridge":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- publishing loop -------------------------------------------------------------------------------------
+    def _event(self, kind: str, traj_id: str | None, t_s: float = 0.0, duration_s: float = 0.0, message: str = "") -> None:
+        ev = m.EventMsg(kind=kind, id=traj_id, t_s=t_s, duration_s=duration_s, message=message, stamp_ns=time.time_ns())
+        self._event_pub.put(m.encode(ev), encoding=JSON)
+
+    def _loop(self) -> None:
+        period = 1.0 / self.config.state_rate_hz
+        progress_every = max(1, round(self.config.state_rate_hz / self.config.progress_rate_hz))
+        next_t, tick = time.perf_counter(), 0
+        while self._running.is_set():
+            next_t += period
+            tick += 1
+            try:
+                self._publish_once(tick % progress_every == 0)
+            except Exception:  # the loop must survive a bad tick; the error is logged, not swallowed silently
+                log.exception("bridge publish tick failed")
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.perf_counter()        # fell behind: don't burst to catch up
+
+    def _publish_once(self, with_progress: bool) -> None:
+        with self._lock:
+            active = self._active
+            end = self.backend.take_end()
+            if end is not None:
+                self._active = None
+        st = self.backend.state()
+        if self.backend.feedback_ok:
+            msg = m.JointStateMsg(stamp_ns=st.stamp_ns, names=list(self.limits.names), positions=st.q.tolist(),
+                                  velocities=st.v.tolist(), grippers=st.grippers,
+                                  executing=None if end is not None or active is None else active.id)
+            self._state_pub.put(m.encode(msg), encoding=JSON)
+        if active is None:
+            return
+        if end is not None:
+            self._event(end.kind, active.id, self.backend.progress_s(), active.duration_s, end.message)
+        elif with_progress:
+            self._event("progress", active.id, self.backend.progress_s(), active.duration_s)
+
+    # ---- queries ---------------------------------------------------------------------------------------------
+    def _reply(self, query: zenoh.Query, msg: BaseModel) -> None:
+        query.reply(query.key_expr, m.encode(msg), encoding=JSON)
+
+    def _on_trajectory(self, query: zenoh.Query) -> None:
+        try:
+            reply = self._handle_trajectory(query.payload.to_bytes() if query.payload is not None else b"")
+        except Exception as exc:  # never leave a query without an answer
+            log.exception("trajectory handler failed")
+            reply = m.TrajectoryReply(status="rejected", message=f"bridge error: {exc}")
+        self._reply(query, reply)
+
+    def _reject(self, traj_id: str | None, violations: list[m.Violation], message: str) -> m.TrajectoryReply:
+        log.info("rejected trajectory %s: %s", traj_id, message)
+        return m.TrajectoryReply(id=traj_id, status="rejected", violations=violations, message=message)
+
+    def _handle_trajectory(self, payload: bytes) -> m.TrajectoryReply:
+        try:
+            msg = m.TrajectoryMsg.model_validate_json(payload or b"{}")
+        except ValidationError as exc:
+            v = m.schema_violations(exc)
+            return self._reject(None, v, f"malformed trajectory message: {len(v)} problems")
+        refusal = self.backend.consume_rejection()
+        if refusal:
+            return self._reject(msg.id, [m.Violation(kind="robot_refused", message=refusal)], refusal)
+        with self._lock:
+            if self._active is not None:
+                text = f"busy: trajectory {self._active.id} is running; stop it or wait for its end event"
+                return self._reject(msg.id, [m.Violation(kind="busy", message=text)], text)
+            st = self.backend.state()
+            violations = validate_trajectory(msg, self.limits, st.q, st.v, self.config.tolerances)
+            if msg.client_token is not None and not self._client_alive(msg.client_token):
+                violations.append(m.Violation(kind="client_not_alive", message=(
+                    f"client_token {msg.client_token!r} is not a live liveliness token; declare it under "
+                    f"{self.keys.clients[:-1]}<id> before sending, or omit client_token")))
+            if violations:
+                return self._reject(msg.id, violations, f"{len(violations)} violations")
+            if self.backend.command_delay_s > 0:
+                time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller
+            traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
+            self.backend.start(traj)
+            self._active = _Active(msg.id, msg.client_token, traj.duration_s, time.monotonic())
+        self._event("accepted", msg.id, 0.0, traj.duration_s)
+        return m.TrajectoryReply(id=msg.id, status="accepted", duration_s=traj.duration_s)
+
+    def _client_alive(self, token: str) -> bool:
+        if token in self._alive_clients:
+            return True
+        # the token may be younger than our subscriber's last update: ask once, briefly
+        replies = self._session.liveliness().get(token, timeout=0.2)
+        return any(r.ok is not None and str(r.ok.key_expr) == token for r in replies)
+
+    def _on_client_liveliness(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._alive_clients.add(key)
+            return
+        self._alive_clients.discard(key)
+        with self._lock:
+            active = self._active
+        if active is not None and active.client_token == key:
+            log.warning("commanding client %s disappeared during %s: safe stop", key, active.id)
+            self.backend.stop(f"commanding client {key} disappeared")
+
+    def _on_stop(self, query: zenoh.Query) -> None:
+        try:
+            msg = m.decode(m.StopMsg, query.payload.to_bytes() if query.payload is not None else b'{"version": 1}')
+            with self._lock:
+                active = self._active
+                duration = self.backend.stop(msg.reason or "stop requested") if active else 0.0
+            reply = m.StopReply(ok=True, stopped_id=active.id if active else None, stop_duration_s=duration,
+                                message="stopping" if active else "idle: nothing to stop")
+        except DriverError as exc:
+            reply = m.StopReply(ok=False, message=str(exc))
+        self._reply(query, reply)
+
+    def _on_gripper(self, query: zenoh.Query) -> None:
+        # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+
+        def work() -> None:
+            try:
+                msg = m.decode(m.GripperMsg, payload)
+                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0)
+                reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
+            except DriverError as exc:
+                reply = m.GripperReply(ok=False, message=str(exc))
+            self._reply(query, reply)
+            query.drop()
+
+        threading.Thread(target=work, name="bridge-gripper", daemon=True).start()
+
+    def _on_fault(self, query: zenoh.Query) -> None:
+        try:
+            msg = m.decode(m.FaultMsg, query.payload.to_bytes() if query.payload is not None else b"")
+            if not hasattr(self.backend, "set_faults"):
+                raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock only)")
+            reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
+        except DriverError as exc:
+            reply = m.FaultReply(ok=False, message=str(exc))
+        self._reply(query, reply)
+
+
+# ---- process entry -----------------------------------------------------------------------------------------------
+def parse_fault(text: str) -> m.FaultMsg:
+    """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F."""
+    key, _, val = text.partition("=")
+    try:
+        if key == "drop_state":
+            return m.FaultMsg(drop_state=True)
+        if key == "reject_next":
+            return m.FaultMsg(reject_next=True)
+        if key == "delay":
+            return m.FaultMsg(delay_s=float(val))
+        if key == "die_at":
+            return m.FaultMsg(die_at_fraction=float(val))
+        if key == "joint":
+            name, _, frac = val.partition("@")
+            return m.FaultMsg(joint_fault=m.JointFaultSpec(joint=name, at_fraction=float(frac)))
+    except (ValueError, ValidationError) as exc:
+        raise DriverError(f"--fault {text!r}: {exc}") from exc
+    raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F")
+
+
+def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
+                 gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
+                 faults: list[m.FaultMsg] = ()) -> Backend:
+    """A 'mock' or 'nextage' backend for these limits."""
+    if kind == "mock":
+        from drivers.backends.mock import MockBackend
+        backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
+                              gripper_time_s=gripper_time_s)
+        for f in faults:
+            backend.set_faults(f)
+        return backend
+    if kind == "nextage":
+        if faults:
+            raise DriverError("--fault switches exist only for --backend mock")
+        from drivers.backends.nextage import NextageBackend
+        return NextageBackend(limits)
+    raise DriverError(f"backend {kind!r} is unknown; valid: mock, nextage")
+
+
+def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None) -> None:
+    """Serve until stop_event is set (or SIGINT/SIGTERM when run as the main thread)."""
+    stop_event = stop_event or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop_event.set())
+    with Bridge(config, limits, backend):
+        while not stop_event.wait(0.2):
+            pass
+
+
+def _load_limits(path: str, acceleration: float | None) -> RobotLimits:
+    p = Path(path)
+    if p.suffix.lower() == ".urdf":
+        return RobotLimits.from_urdf(p, **({} if acceleration is None else {"acceleration": acceleration}))
+    return RobotLimits.from_file(p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m drivers.bridge --cell-id ID --listen tcp/127.0.0.1:PORT --limits FILE --backend mock|nextage"""
+    ap = argparse.ArgumentParser(prog="python -m drivers.bridge", description=main.__doc__)
+    ap.add_argument("--cell-id", required=True)
+    ap.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    ap.add_argument("--connect", action="append", default=[], help="endpoint to connect to (repeatable)")
+    ap.add_argument("--zenoh-config", help="deployment zenoh config file (JSON5); replaces the loopback default")
+    ap.add_argument("--limits", required=True, help="limits JSON/YAML, or a URDF")
+    ap.add_argument("--acceleration", type=float, help="acceleration limit (rad/s^2) when --limits is a URDF")
+    ap.add_argument("--backend", choices=["mock", "nextage"], default="mock")
+    ap.add_argument("--time-factor", type=float, default=1.0, help="mock: sim seconds per wall second")
+    ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
+    ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
+    ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
+    ap.add_argument("--fault", action="append", default=[], help="mock, test-only: " + parse_fault.__doc__)
+    ap.add_argument("--enable-fault-key", action="store_true", help="mock, test-only: serve the robot/fault key")
+    ap.add_argument("--state-rate", type=float, default=200.0, help="joint state publish rate (Hz)")
+    ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
+    ap.add_argument("--log-level", default="INFO")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        if not a.listen and not a.connect and not a.zenoh_config:
+            raise DriverError("give --listen tcp/127.0.0.1:PORT (or --connect, or --zenoh-config FILE)")
+        limits = _load_limits(a.limits, a.acceleration)
+        initial = None if a.initial is None else np.array([float(x) for x in a.initial.split(",")])
+        backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
+                               [parse_fault(f) for f in a.fault])
+        cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
+                           lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
+                           enable_fault_key=a.enable_fault_key or bool(a.fault))
+        run(cfg, limits, backend)
+    except DriverError as exc:
+        print(f"bridge: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,203 @@
+"""Wire messages of the robot protocol (JSON, schema version 1), defined once as pydantic models."""
+
+from __future__ import annotations
+
+from typing import Literal, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from drivers.base import JointState, JointTrajectory
+from drivers.errors import DriverError
+
+SCHEMA_VERSION = 1
+ENCODING = "application/json"
+
+
+class _Msg(BaseModel):
+    """Common base: unknown fields are errors, every message carries the schema version."""
+
+    model_config = ConfigDict(extra="forbid")
+    version: int = SCHEMA_VERSION
+
+    @field_validator("version")
+    @classmethod
+    def _known_version(cls, v: int) -> int:
+        if v != SCHEMA_VERSION:
+            raise ValueError(f"unsupported schema version {v}; this side speaks version {SCHEMA_VERSION}")
+        return v
+
+
+class Violation(BaseModel):
+    """One reason a trajectory was refused: what (kind), where (joint, sample index, time), value vs limit."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: str
+    message: str
+    joint: str | None = None
+    index: int | None = None
+    time_s: float | None = None
+    value: float | None = None
+    limit: float | None = None
+    count: int = 1                       # how many samples of this joint broke this rule (index/value = the worst)
+
+
+class TrajectoryMsg(_Msg):
+    """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s), accelerations (rad/s^2)."""
+
+    id: str = Field(min_length=1, max_length=64)
+    joint_names: list[str] = Field(min_length=1)
+    times: list[float] = Field(min_length=2)
+    positions: list[list[float]]
+    velocities: list[list[float]]
+    accelerations: list[list[float]]
+    client_token: str | None = None      # liveliness key of the commander; the bridge stops if it disappears
+
+    @model_validator(mode="after")
+    def _shapes(self) -> "TrajectoryMsg":
+        n, j = len(self.times), len(self.joint_names)
+        for name in ("positions", "velocities", "accelerations"):
+            rows = getattr(self, name)
+            if len(rows) != n:
+                raise ValueError(f"{name} has {len(rows)} rows; expected one per time ({n})")
+            bad = [i for i, r in enumerate(rows) if len(r) != j]
+            if bad:
+                raise ValueError(f"{name} rows {bad[:10]} do not have {j} values (one per joint name)")
+        return self
+
+
+class TrajectoryReply(_Msg):
+    """Reply to a trajectory query: accepted (with the id and duration) or rejected with every violation."""
+
+    id: str | None = None
+    status: Literal["accepted", "rejected"]
+    duration_s: float = 0.0
+    violations: list[Violation] = Field(default_factory=list)
+    message: str = ""
+
+
+class GripperMsg(_Msg):
+    """Open or close one gripper."""
+
+    arm: Literal["left", "right"]
+    command: Literal["open", "close"]
+
+
+class GripperReply(_Msg):
+    """Sent when the gripper motion has finished (or failed)."""
+
+    ok: bool
+    arm: str | None = None
+    state: Literal["open", "closed", "unknown"] = "unknown"
+    message: str = ""
+
+
+class StopMsg(_Msg):
+    """Safe stop of the running trajectory (no-op when idle)."""
+
+    reason: str = ""
+
+
+class StopReply(_Msg):
+    """Sent once the stop profile has been computed and started; stop_duration_s is ruckig's predicted stop time."""
+
+    ok: bool
+    stopped_id: str | None = None
+    stop_duration_s: float = 0.0
+    message: str = ""
+
+
+class EventMsg(_Msg):
+    """Execution event for trajectory `id`: accepted, progress (t_s of duration_s), done, stopped or fault."""
+
+    kind: Literal["accepted", "progress", "done", "stopped", "fault"]
+    id: str | None = None
+    t_s: float = 0.0
+    duration_s: float = 0.0
+    message: str = ""
+    stamp_ns: int = 0
+
+
+class JointStateMsg(_Msg):
+    """Joint state: positions (rad), velocities (rad/s), gripper states, stamp (ns, UNIX time), running trajectory id."""
+
+    stamp_ns: int
+    names: list[str]
+    positions: list[float]
+    velocities: list[float]
+    grippers: dict[str, Literal["open", "closed", "opening", "closing"]] = Field(default_factory=dict)
+    executing: str | None = None
+
+
+class JointFaultSpec(BaseModel):
+    """A simulated servo fault of one joint at a fraction of the next trajectory's duration."""
+
+    model_config = ConfigDict(extra="forbid")
+    joint: str
+    at_fraction: float = Field(ge=0.0, le=1.0)
+
+
+class FaultMsg(_Msg):
+    """Test-only fault switches of the mock backend; unset fields keep their current value."""
+
+    drop_state: bool | None = None
+    reject_next: bool | None = None
+    delay_s: float | None = Field(default=None, ge=0.0, le=10.0)
+    die_at_fraction: float | None = Field(default=None, ge=0.0, le=1.0)
+    joint_fault: JointFaultSpec | None = None
+    clear: bool = False                 # reset every switch before applying the others
+
+
+class FaultReply(_Msg):
+    """The fault switches in force after the request."""
+
+    ok: bool
+    active: dict = Field(default_factory=dict)
+    message: str = ""
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def encode(msg: BaseModel) -> bytes:
+    """JSON bytes of a message."""
+    return msg.model_dump_json().encode()
+
+
+def schema_violations(exc: ValidationError) -> list[Violation]:
+    """One 'schema' violation per pydantic error, naming the field path."""
+    return [Violation(kind="schema", message=f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}")
+            for e in exc.errors()]
+
+
+def decode(model: type[M], payload: bytes | None) -> M:
+    """Parse and validate a payload; DriverError listing every schema problem otherwise."""
+    if not payload:
+        raise DriverError(f"empty payload; expected a JSON {model.__name__} (see docs/protocol.md)")
+    try:
+        return model.model_validate_json(payload)
+    except ValidationError as exc:
+        problems = "; ".join(v.message for v in schema_violations(exc))
+        raise DriverError(f"invalid {model.__name__}: {problems}") from exc
+
+
+def trajectory_to_msg(traj: JointTrajectory, traj_id: str, client_token: str | None = None) -> TrajectoryMsg:
+    """Wire form of a JointTrajectory; times are shifted to start at 0."""
+    for name in ("times_s", "positions", "velocities", "accelerations"):
+        if not np.all(np.isfinite(getattr(traj, name))):
+            raise DriverError(f"trajectory {name} contains NaN or inf; every value must be finite")
+    return TrajectoryMsg(id=traj_id, joint_names=list(traj.joint_names), times=(traj.times_s - traj.times_s[0]).tolist(),
+                         positions=traj.positions.tolist(), velocities=traj.velocities.tolist(),
+                         accelerations=traj.accelerations.tolist(), client_token=client_token)
+
+
+def msg_to_trajectory(msg: TrajectoryMsg) -> JointTrajectory:
+    """JointTrajectory from its wire form (no limit checks; see drivers.validation)."""
+    return JointTrajectory(tuple(msg.joint_names), np.array(msg.times), np.array(msg.positions),
+                           np.array(msg.velocities), np.array(msg.accelerations))
+
+
+def state_from_msg(msg: JointStateMsg) -> JointState:
+    """JointState from its wire form."""
+    return JointState(tuple(msg.names), np.array(msg.positions), np.array(msg.velocities), dict(msg.grippers),
+                      msg.stamp_ns, msg.executing)

@@ -1,0 +1,94 @@
+"""The one place zenoh session configs are made: peer mode, loopback TCP, no scouting, short lease."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import zenoh
+
+from drivers.errors import DriverError
+
+DEFAULT_LEASE_MS = 1000          # ~1 s: a frozen peer is declared dead after about this long
+LOOPBACK_PREFIX = "tcp/127.0.0.1:"
+
+
+def endpoint(port: int, host: str = "127.0.0.1") -> str:
+    """A zenoh TCP endpoint string for host:port."""
+    if not 0 <= int(port) <= 65535:
+        raise DriverError(f"port {port} is out of range; valid ports are 0..65535")
+    return f"tcp/{host}:{int(port)}"
+
+
+def _check_endpoints(kind: str, endpoints: list[str], allow_non_loopback: bool) -> None:
+    for e in endpoints:
+        if not isinstance(e, str) or not e.startswith("tcp/"):
+            raise DriverError(f"{kind} endpoint {e!r} is not a TCP endpoint; expected e.g. 'tcp/127.0.0.1:7447'")
+        if not allow_non_loopback and not e.startswith(LOOPBACK_PREFIX):
+            raise DriverError(f"{kind} endpoint {e!r} is not on loopback; the default config only allows "
+                              f"'{LOOPBACK_PREFIX}PORT' (pass a deployment config file to use other interfaces)")
+
+
+def loopback_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
+                    lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+    """A peer-mode config with explicit loopback endpoints, multicast scouting and gossip off, and a short lease."""
+    listen, connect = list(listen), list(connect)
+    _check_endpoints("listen", listen, allow_non_loopback=False)
+    _check_endpoints("connect", connect, allow_non_loopback=False)
+    if lease_ms <= 0:
+        raise DriverError(f"lease_ms={lease_ms} must be a positive number of milliseconds (default {DEFAULT_LEASE_MS})")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    # listen must be set even when empty: zenoh's default listens on tcp/[::]:0, i.e. every interface
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    return conf
+
+
+def load_config(path: str | Path) -> zenoh.Config:
+    """A deployment's own zenoh config file (JSON5: TLS, user/password, ACL), loaded as written."""
+    p = Path(path)
+    if not p.is_file():
+        raise DriverError(f"zenoh config file {p} does not exist; pass an existing JSON5 zenoh config file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except Exception as exc:  # zenoh raises its own ZError type
+        raise DriverError(f"zenoh config file {p} could not be parsed: {exc}") from exc
+
+
+def _endpoints_of(conf: zenoh.Config, key: str) -> list[str]:
+    eps = json.loads(conf.get_json(key))
+    if isinstance(eps, dict):          # zenoh allows per-mode lists {"peer": [...], "router": [...]}
+        eps = eps.get("peer", [])
+    return list(eps or [])
+
+
+def check_loopback_only(conf: zenoh.Config) -> None:
+    """Raise DriverError unless conf is peer mode with scouting/gossip off and loopback-only endpoints."""
+    problems = []
+    if json.loads(conf.get_json("mode")) != "peer":
+        problems.append(f"mode is {conf.get_json('mode')}, expected \"peer\"")
+    for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
+        if json.loads(conf.get_json(key)) is not False:
+            problems.append(f"{key} is {conf.get_json(key)}, expected false")
+    for key in ("listen/endpoints", "connect/endpoints"):
+        bad = [e for e in _endpoints_of(conf, key) if not e.startswith(LOOPBACK_PREFIX)]
+        if bad:
+            problems.append(f"{key} has non-loopback endpoints {bad}")
+    if json.loads(conf.get_json("listen/endpoints")) is None:
+        problems.append("listen/endpoints is unset (zenoh would listen on every interface)")
+    if problems:
+        raise DriverError("zenoh config is not loopback-only: " + "; ".join(problems))
+
+
+def open_session(conf: zenoh.Config, require_loopback: bool = True) -> zenoh.Session:
+    """Open a zenoh session; by default refuse configs that could leave the loopback interface."""
+    if require_loopback:
+        check_loopback_only(conf)
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        raise DriverError(f"could not open zenoh session: {exc} (is the listen port already in use?)") from exc

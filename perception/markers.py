@@ -1,0 +1,151 @@
+"""ArUco marker detection: OpenCV's ArucoDetector plus an unbiased edge-line corner refinement (pixels).
+
+OpenCV's SUBPIX/CONTOUR corners sit 0.2-0.7 px inside the true square and CORNER_REFINE_APRILTAG returns corners
+shifted by about +0.5 px in x and y on this version (technotes §8; measured against the synthetic renderer,
+tests/perception/test_markers.py). The edge refinement here finds each of the four outer border edges as the
+50 % crossing between the black border and the white quiet zone along many profiles, fits a line per edge and
+intersects adjacent lines: a blurred step crosses its mid level exactly at the true edge, so it is unbiased.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception.errors import PerceptionError
+
+DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
+REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+               "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+               "edge": cv2.aruco.CORNER_REFINE_NONE}
+_APRILTAG_SHIFT_PX = 0.5
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected marker: its id and its four corners (4, 2) in pixels, OpenCV order TL, TR, BR, BL."""
+
+    marker_id: int
+    corners_px: np.ndarray
+
+    @property
+    def side_px(self) -> float:
+        """Mean side length of the detected square in pixels."""
+        return float(np.mean(np.linalg.norm(self.corners_px - np.roll(self.corners_px, -1, axis=0), axis=1)))
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge)."""
+
+    dictionary: str = "DICT_4X4_50"
+    corner_refinement: str = "edge"
+
+
+class MarkerDetector:
+    """Detects markers of one dictionary in gray or BGR images; `detect` returns a list of Detection."""
+
+    def __init__(self, config: DetectorConfig = DetectorConfig()) -> None:
+        if config.dictionary not in DICTIONARIES:
+            raise PerceptionError(f"unknown marker dictionary {config.dictionary!r}; valid: "
+                                  f"{', '.join(sorted(DICTIONARIES))}")
+        if config.corner_refinement not in REFINEMENTS:
+            raise PerceptionError(f"unknown corner refinement {config.corner_refinement!r}; valid: "
+                                  f"{', '.join(REFINEMENTS)}")
+        self.config = config
+        self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = REFINEMENTS[config.corner_refinement]
+        self._detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """All markers in `image` (uint8 HxW or HxWx3 BGR), corners refined as configured."""
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim not in (2, 3):
+            raise PerceptionError(f"image must be uint8 HxW or HxWx3, got {image.dtype} with shape {image.shape}")
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+            return []
+        out = [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
+        if self.config.corner_refinement == "apriltag":
+            out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
+        elif self.config.corner_refinement == "edge":
+            g = gray.astype(np.float32)
+            out = [Detection(d.marker_id, refine_corners_edges(g, d.corners_px)) for d in out]
+        return out
+
+
+def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray, bit_px: float) -> np.ndarray:
+    """Sub-pixel points (N, 2) on the border edge a->b: the mid-level crossing of profiles along the normal."""
+    length = float(np.linalg.norm(b - a))
+    n_samples = int(np.clip(length, 6, 80))
+    t = np.linspace(0.12, 0.88, n_samples)  # stay away from the corners, where two edges blur together
+    r = float(np.clip(0.75 * bit_px, 1.0, 4.0))  # within the border bit inside and the quiet zone outside
+    s = np.arange(-r, r + 1e-9, 0.25)
+    base = a[None, :] + t[:, None] * (b - a)[None, :]
+    pts = base[:, None, :] - s[None, :, None] * inward[None, None, :]  # s > 0: outside the marker
+    prof = cv2.remap(gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    k = max(1, len(s) // 5)
+    dark, bright = prof[:, :k].mean(axis=1), prof[:, -k:].mean(axis=1)
+    good = bright - dark > 20.0  # a real border/quiet-zone step; otherwise the profile says nothing
+    mid = 0.5 * (dark + bright)
+    above = prof >= mid[:, None]
+    first = np.argmax(above, axis=1)  # first sample at or above the mid level, walking outward
+    rows = np.arange(len(prof))
+    good &= (first > 0) & above[rows, first]
+    i = np.clip(first, 1, len(s) - 1)
+    p0, p1 = prof[rows, i - 1], prof[rows, i]
+    frac = np.where(p1 > p0, (mid - p0) / np.maximum(p1 - p0, 1e-6), 0.5)
+    s_edge = s[i - 1] + frac * (s[1] - s[0])
+    edge = base - s_edge[:, None] * inward[None, :]
+    return edge[good]
+
+
+def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Total-least-squares line (point, unit direction) through points, with one pass of outlier rejection."""
+    for _ in range(2):
+        if len(points) < 4:
+            return None
+        c = points.mean(axis=0)
+        _, _, vt = np.linalg.svd(points - c)
+        d = vt[0]
+        res = np.abs((points - c) @ np.array([-d[1], d[0]]))
+        keep = res <= max(3.0 * np.median(res) * 1.4826, 0.05)
+        if keep.all():
+            break
+        points = points[keep]
+    return c, d
+
+
+def refine_corners_edges(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
+    """Corners (4, 2) refined as intersections of lines fitted to the four outer border edges (pixels)."""
+    corners_px = np.asarray(corners_px, np.float64)
+    centre = corners_px.mean(axis=0)
+    side = float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
+    bit_px = side / 6.0  # 4x4 data bits plus the one-bit border: 6 bits across; larger grids only shrink r
+    lines = []
+    for k in range(4):
+        a, b = corners_px[k], corners_px[(k + 1) % 4]
+        d = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+        inward = np.array([-d[1], d[0]])
+        if inward @ (centre - 0.5 * (a + b)) < 0:
+            inward = -inward
+        line = _fit_line(_edge_points(gray, a, b, inward, bit_px))
+        if line is None:
+            return corners_px  # too few edge samples (tiny or clipped marker): keep the detector's corners
+        lines.append(line)
+    out = np.empty((4, 2))
+    for k in range(4):
+        (c1, d1), (c2, d2) = lines[(k - 1) % 4], lines[k]  # corner k joins edge k-1 (into it) and edge k
+        A = np.column_stack([d1, -d2])
+        if abs(np.linalg.det(A)) < 1e-6:
+            return corners_px
+        u = np.linalg.solve(A, c2 - c1)
+        out[k] = c1 + u[0] * d1
+    if np.max(np.linalg.norm(out - corners_px, axis=1)) > max(2.0, 0.2 * side):
+        return corners_px  # refinement ran off (occluded edge); the raw corners are safer
+    return out

@@ -1,0 +1,347 @@
+"""Part poses from ArUco markers: joint PnP over a part's markers, IPPE ambiguity checks, fusion, table snap.
+
+Frames: C camera (z forward), P part, M marker (x right, y up, z out of the marker, OpenCV corner order), W robot,
+T table (z up, origin on the table top). Lengths in metres, reprojection errors in pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from calibration.camera import CameraModel
+from perception.errors import PerceptionError
+from perception.markers import Detection
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One marker on a part: its id, black-square side size_m and pose X_PM in the part frame."""
+
+    id: int
+    size_m: float
+    X_PM: np.ndarray
+
+    def corners_P(self) -> np.ndarray:
+        """The four marker corners (4, 3) in the part frame, OpenCV order TL, TR, BR, BL."""
+        h = self.size_m / 2.0
+        c_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        return c_M @ self.X_PM[:3, :3].T + self.X_PM[:3, 3]
+
+
+@dataclass(frozen=True)
+class PartMarkers:
+    """A part's marker layout."""
+
+    part: str
+    markers: tuple[MarkerSpec, ...]
+
+    def by_id(self) -> dict[int, MarkerSpec]:
+        """Marker specs keyed by id."""
+        return {m.id: m for m in self.markers}
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Acceptance thresholds: marker size, reprojection and IPPE ambiguity (pixels)."""
+
+    min_side_px: float = 12.0
+    max_reproj_px: float = 1.5
+    outlier_px: float = 1.0
+    ambiguity_ratio: float = 3.0
+    ambiguity_floor_px: float = 0.5
+
+
+@dataclass
+class PartPose:
+    """A part's pose X_CP (camera frame) or the reason it was not found; spread is 1-sigma (m, rad)."""
+
+    part: str
+    found: bool
+    reason: str = ""
+    X_CP: np.ndarray | None = None
+    marker_ids: list[int] = field(default_factory=list)
+    reproj_px: dict[int, float] = field(default_factory=dict)
+    rejected: dict[int, str] = field(default_factory=dict)
+    ambiguous: bool = False
+    sigma_t_m: float = float("nan")
+    sigma_r_rad: float = float("nan")
+    alternative_X_CP: np.ndarray | None = None  # the second (flipped) solution when one exists
+    obj_P: np.ndarray = field(default_factory=lambda: np.empty((0, 3)), repr=False)  # corners used, part frame
+    img_px: np.ndarray = field(default_factory=lambda: np.empty((0, 2)), repr=False)  # their detections
+
+
+def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
+    X[:3, 3] = np.asarray(tvec, np.float64).reshape(3)
+    return X
+
+
+def _rvec_tvec(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return cv2.Rodrigues(X[:3, :3])[0].reshape(3), X[:3, 3].copy()
+
+
+def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle (rad) of the rotation between two rotation matrices."""
+    c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+class PartPoseEstimator:
+    """Estimates part poses in the camera frame from marker detections, given each part's layout."""
+
+    def __init__(self, layouts: list[PartMarkers], camera: CameraModel,
+                 config: EstimatorConfig = EstimatorConfig()) -> None:
+        ids = [m.id for lay in layouts for m in lay.markers]
+        if len(ids) != len(set(ids)):
+            raise PerceptionError(f"marker ids must be unique across parts; got {sorted(ids)}")
+        self.layouts = {lay.part: lay for lay in layouts}
+        self.camera = camera
+        self.config = config
+        self._owner = {m.id: lay.part for lay in layouts for m in lay.markers}
+
+    def unknown_ids(self, detections: list[Detection]) -> list[int]:
+        """Detected ids that belong to no part's layout."""
+        return sorted({d.marker_id for d in detections if d.marker_id not in self._owner})
+
+    def estimate(self, detections: list[Detection]) -> dict[str, PartPose]:
+        """Pose (or the reason for none) of every part in the layouts, from one frame's detections."""
+        out = {}
+        for part, lay in self.layouts.items():
+            mine = [d for d in detections if self._owner.get(d.marker_id) == part]
+            out[part] = self._estimate_part(lay, mine, detections)
+        return out
+
+    def _reproj(self, X_CP: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
+        """Per-point reprojection distance (pixels) of obj (N, 3, frame P) under X_CP."""
+        r, t = _rvec_tvec(X_CP)
+        p, _ = cv2.projectPoints(obj, r, t, self.camera.K, self.camera.dist)
+        return np.linalg.norm(p.reshape(-1, 2) - img, axis=1)
+
+    def _refine(self, X0: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
+        r, t = _rvec_tvec(X0)
+        r, t = cv2.solvePnPRefineLM(obj, img, self.camera.K, self.camera.dist, r.reshape(3, 1), t.reshape(3, 1))
+        return _pose(r, t)
+
+    def _estimate_part(self, lay: PartMarkers, mine: list[Detection], all_dets: list[Detection]) -> PartPose:
+        cfg = self.config
+        specs = lay.by_id()
+        expected = sorted(specs)
+        if not mine:
+            seen = sorted({d.marker_id for d in all_dets})
+            return PartPose(lay.part, False, f"no marker of part {lay.part!r} visible (its ids {expected}; "
+                                             f"ids seen: {seen or 'none'})")
+        rejected: dict[int, str] = {}
+        usable = []
+        for d in mine:
+            if d.side_px < cfg.min_side_px:
+                rejected[d.marker_id] = f"{d.side_px:.1f} px across, need >= {cfg.min_side_px:.0f} px"
+            else:
+                usable.append(d)
+        if not usable:
+            return PartPose(lay.part, False, f"markers of part {lay.part!r} too small for a reliable pose: "
+                            + "; ".join(f"id {i} {r}" for i, r in rejected.items()), rejected=rejected)
+        # candidates: both IPPE solutions of every marker, mapped to the part frame
+        cands = []
+        for d in usable:
+            s = specs[d.marker_id]
+            h = s.size_m / 2.0
+            obj_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj_M, d.corners_px, self.camera.K, self.camera.dist,
+                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            for k in range(n):
+                cands.append(_pose(rvecs[k], tvecs[k]) @ np.linalg.inv(s.X_PM))
+        obj = np.concatenate([specs[d.marker_id].corners_P() for d in usable])
+        img = np.concatenate([d.corners_px for d in usable])
+        for _ in range(len(usable)):
+            sols = self._solutions(cands, obj, img)
+            X, err = sols[0]
+            per = {d.marker_id: float(np.sqrt(np.mean(err[4 * i:4 * i + 4] ** 2))) for i, d in enumerate(usable)}
+            worst = max(per, key=per.get)
+            if len(usable) > 1 and per[worst] > max(cfg.outlier_px, 3.0 * np.median(list(per.values()))):
+                rejected[worst] = f"disagrees with the other markers ({per[worst]:.2f} px reprojection error)"
+                keep = [i for i, d in enumerate(usable) if d.marker_id != worst]
+                usable = [usable[i] for i in keep]
+                obj = np.concatenate([obj[4 * i:4 * i + 4] for i in keep])
+                img = np.concatenate([img[4 * i:4 * i + 4] for i in keep])
+                continue
+            break
+        rms = float(np.sqrt(np.mean(err ** 2)))
+        ids = [d.marker_id for d in usable]
+        if rms > cfg.max_reproj_px:
+            return PartPose(lay.part, False, f"pose of part {lay.part!r} does not fit its markers {ids}: "
+                            f"{rms:.2f} px rms reprojection, limit {cfg.max_reproj_px} px", rejected=rejected)
+        pose = PartPose(lay.part, True, "", X, ids, per, rejected, obj_P=obj, img_px=img)
+        if len(sols) > 1:
+            pose.alternative_X_CP = sols[1][0]
+            rms2 = float(np.sqrt(np.mean(sols[1][1] ** 2)))
+            if rms2 < max(cfg.ambiguity_ratio * rms, cfg.ambiguity_floor_px):
+                tilt = np.degrees(rotation_angle(X[:3, :3], sols[1][0][:3, :3]))
+                pose.found, pose.ambiguous = False, True
+                pose.reason = (f"pose of part {lay.part!r} is ambiguous (IPPE two-fold): the flipped solution, "
+                               f"{tilt:.0f} deg away, fits markers {ids} almost as well ({rms2:.2f} vs {rms:.2f} px); "
+                               f"need more or larger markers in view")
+        pose.sigma_t_m, pose.sigma_r_rad = self._spread(X, obj, max(rms, 0.1))
+        return pose
+
+    def _solutions(self, cands: list[np.ndarray], obj: np.ndarray, img: np.ndarray):
+        """Distinct LM-refined solutions [(X_CP, per-point error)], best first (distinct: > 5 deg apart)."""
+        scored = sorted(cands, key=lambda X: float(np.mean(self._reproj(X, obj, img) ** 2)))
+        sols: list[tuple[np.ndarray, np.ndarray]] = []
+        for X0 in scored:
+            if X0[2, 3] <= 0 or any(rotation_angle(X0[:3, :3], S[:3, :3]) < np.radians(5.0) for S, _ in sols):
+                continue
+            X = self._refine(X0, obj, img)
+            if any(rotation_angle(X[:3, :3], S[:3, :3]) < np.radians(5.0) for S, _ in sols):
+                continue
+            sols.append((X, self._reproj(X, obj, img)))
+            if len(sols) == 2:
+                break
+        sols.sort(key=lambda s: float(np.mean(s[1] ** 2)))
+        return sols
+
+    def _spread(self, X: np.ndarray, obj: np.ndarray, sigma_px: float) -> tuple[float, float]:
+        """1-sigma translation (m) and rotation (rad) spread from the reprojection Jacobian."""
+        r, t = _rvec_tvec(X)
+        _, J = cv2.projectPoints(obj, r, t, self.camera.K, self.camera.dist)
+        JtJ = J[:, :6].T @ J[:, :6]
+        try:
+            cov = sigma_px ** 2 * np.linalg.inv(JtJ)
+        except np.linalg.LinAlgError:
+            return float("inf"), float("inf")
+        return float(np.sqrt(np.trace(cov[3:, 3:]))), float(np.sqrt(np.trace(cov[:3, :3])))
+
+
+@dataclass
+class FusedPose:
+    """A robust SE(3) mean of several pose estimates; spreads are the inliers' RMS deviations (m, rad)."""
+
+    X: np.ndarray
+    n_used: int
+    n_total: int
+    spread_t_m: float
+    spread_r_rad: float
+    inliers: np.ndarray
+
+
+def fuse_poses(X: np.ndarray, max_dev_t_m: float = 0.005, max_dev_r_rad: float = np.radians(3.0)) -> FusedPose:
+    """Robust mean of poses (N, 4, 4): median start, reject > 3 MAD (and beyond the limits), mean of the rest."""
+    X = np.asarray(X, np.float64).reshape(-1, 4, 4)
+    if len(X) == 0:
+        raise PerceptionError("cannot fuse zero poses; need at least one estimate")
+    rots = Rotation.from_matrix(X[:, :3, :3])
+    t = X[:, :3, 3]
+    t_c, R_c = np.median(t, axis=0), rots.mean()
+    inl = np.ones(len(X), bool)
+    for _ in range(3):
+        dt = np.linalg.norm(t - t_c, axis=1)
+        dr = (R_c.inv() * rots).magnitude()
+        lim_t = min(max(3.0 * 1.4826 * np.median(dt), 2e-4), max_dev_t_m)
+        lim_r = min(max(3.0 * 1.4826 * np.median(dr), np.radians(0.05)), max_dev_r_rad)
+        inl = (dt <= lim_t) & (dr <= lim_r)
+        if not inl.any():
+            inl = dt <= np.median(dt)
+        t_c, R_c = t[inl].mean(axis=0), rots[inl].mean()
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R_c.as_matrix(), t_c
+    dt = np.linalg.norm(t[inl] - t_c, axis=1)
+    dr = (R_c.inv() * rots[inl]).magnitude()
+    return FusedPose(out, int(inl.sum()), len(X), float(np.sqrt(np.mean(dt ** 2))),
+                     float(np.sqrt(np.mean(dr ** 2))), inl)
+
+
+@dataclass
+class TablePose:
+    """A part snapped onto the table: X_WP from placement X_TP[placement] with vision's x, y (m) and yaw (rad)."""
+
+    part: str
+    found: bool
+    reason: str = ""
+    X_WP: np.ndarray | None = None
+    placement: int = -1
+    x_m: float = float("nan")
+    y_m: float = float("nan")
+    yaw_rad: float = float("nan")
+    tilt_residual_rad: float = float("nan")
+    height_residual_m: float = float("nan")
+    reproj_px: float = float("nan")
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _nearest_placement(X_TP: np.ndarray, placements: np.ndarray) -> tuple[int, float, float]:
+    """(index, yaw, residual tilt) of the placement R_z(yaw) @ X_k nearest in rotation to X_TP."""
+    best = (-1, 0.0, np.inf)
+    for k, X_k in enumerate(placements):
+        M = X_TP[:3, :3] @ X_k[:3, :3].T  # = R_z(yaw) when the part rests exactly in placement k
+        yaw = float(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))
+        tilt = rotation_angle(_rz(yaw) @ X_k[:3, :3], X_TP[:3, :3])
+        if tilt < best[2]:
+            best = (k, yaw, tilt)
+    return best
+
+
+def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: np.ndarray,
+                  placements_X_TP: np.ndarray, max_tilt_rad: float = np.radians(12.0),
+                  max_height_m: float = 0.012) -> TablePose:
+    """Snap a part lying on the table (frame T, z up) to its nearest stable placement; fit x, y, yaw to the pixels.
+
+    The placements (K, 4, 4) put the part on z = 0 of T. Both IPPE solutions are tried, so a single-marker pose
+    that was ambiguous in 3-D is resolved when only one of its solutions rests on the table.
+    """
+    placements = np.asarray(placements_X_TP, np.float64).reshape(-1, 4, 4)
+    if len(placements) == 0:
+        raise PerceptionError(f"part {pose.part!r}: need at least one stable placement X_TP to snap to the table")
+    if pose.X_CP is None:
+        return TablePose(pose.part, False, pose.reason)
+    X_TC = np.linalg.inv(X_WT) @ X_WC
+    hyps = [pose.X_CP] + ([pose.alternative_X_CP] if pose.alternative_X_CP is not None else [])
+    fits = []
+    for X_CP in hyps:
+        X_TP = X_TC @ X_CP
+        k, yaw, tilt = _nearest_placement(X_TP, placements)
+        height = float(X_TP[2, 3] - placements[k][2, 3])
+        if tilt <= max_tilt_rad and abs(height) <= max_height_m:
+            fits.append((X_TP, k, yaw, tilt, height))
+    if not fits:
+        X_TP = X_TC @ pose.X_CP
+        k, _, tilt = _nearest_placement(X_TP, placements)
+        return TablePose(pose.part, False,
+                         f"part {pose.part!r} is not lying on the table: {np.degrees(tilt):.1f} deg from its nearest "
+                         f"stable placement ({k}) and {1000 * (X_TP[2, 3] - placements[k][2, 3]):.1f} mm off its "
+                         f"height; limits {np.degrees(max_tilt_rad):.0f} deg, {1000 * max_height_m:.0f} mm")
+    X_CT = np.linalg.inv(X_TC)
+
+    def X_TP_of(q: np.ndarray, k: int) -> np.ndarray:
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = _rz(q[2]), (q[0], q[1], 0.0)
+        return X @ placements[k]
+
+    def residual(q: np.ndarray, k: int) -> np.ndarray:
+        X_CP = X_CT @ X_TP_of(q, k)
+        r, t = _rvec_tvec(X_CP)
+        p, _ = cv2.projectPoints(pose.obj_P, r, t, camera.K, camera.dist)
+        return (p.reshape(-1, 2) - pose.img_px).ravel()
+
+    results = []
+    for X_TP, k, yaw, tilt, height in fits:
+        o = _rz(yaw) @ placements[k][:3, 3]
+        q0 = np.array([X_TP[0, 3] - o[0], X_TP[1, 3] - o[1], yaw])
+        sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="lm")
+        rms = float(np.sqrt(np.mean(sol.fun ** 2)))
+        results.append((rms, sol.x, k, tilt, height))
+    results.sort(key=lambda r: r[0])
+    rms, q, k, tilt, height = results[0]
+    if len(results) > 1 and results[1][2] != k and results[1][0] < 2.0 * rms:
+        return TablePose(pose.part, False, f"part {pose.part!r} is ambiguous on the table: placements {k} and "
+                         f"{results[1][2]} fit its markers equally ({rms:.2f} vs {results[1][0]:.2f} px)")
+    X_WP = X_WT @ X_TP_of(q, k)
+    return TablePose(pose.part, True, "", X_WP, k, float(q[0]), float(q[1]), float(q[2]), tilt, height, rms)

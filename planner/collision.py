@@ -1,0 +1,346 @@
+"""Collision world: robot (URDF boxes + gripper), table, obstacles and parts on pinocchio/coal.
+
+`CollisionWorld` builds the geometry model once (immutable). Each caller takes a `CollisionWorkspace`
+(`world.workspace()`), which owns its pinocchio Data, a copy of the geometry model and its GeometryData, and
+holds the per-query state: where each part is, which part an arm holds, the jaw openings and the clearance.
+
+Every part has three geometry "slots" — on the table/world, in the right hand, in the left hand — registered with
+all their pairs up front; placing, attaching and detaching only move slots and toggle pairs, so GeometryData
+never needs rebuilding (technotes pitfall 9). Parts are exact BVH meshes: they are small, and their concavity
+(a pocket) matters. Contacts that are part of the task (a part resting on the table or on the other part) are
+allowed up to `contact_tolerance_m` of penetration (each part has an eroded copy for those pairs); everything
+the robot touches counts, inflated by the clearance margin.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from planner.errors import PlannerError
+from planner.robot import Arm, RobotModel
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """The table: top plane z = height_m in W, rectangular extent in x and y, slab thickness."""
+
+    height_m: float
+    x_range_m: tuple[float, float] = (0.15, 0.85)
+    y_range_m: tuple[float, float] = (-0.6, 0.6)
+    thickness_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class BoxObstacle:
+    """A static box obstacle: size (m) and pose X_WO of its centre."""
+
+    name: str
+    size_m: tuple[float, float, float]
+    X_WO: np.ndarray
+
+
+class Group(enum.Enum):
+    """Who a geometry object belongs to; decides which pairs exist and their margins."""
+
+    TORSO = "torso"
+    ARM = "arm"
+    GRIPPER = "gripper"
+    TABLE = "table"
+    OBSTACLE = "obstacle"
+    PART = "part"
+
+
+@dataclass
+class _Geom:
+    gid: int
+    name: str
+    group: Group
+    arm: Arm | None = None      # for ARM / GRIPPER, and for a part's hand slot
+    part: str | None = None     # for PART slots
+    chain_index: int = -1       # position of an arm link along its arm (0 = J0)
+    contact: bool = False       # a part's eroded copy, used against the table and the other part
+
+
+@dataclass
+class CollisionReport:
+    """Result of a detailed check: the colliding pairs by geometry name."""
+
+    pairs: list[tuple[str, str]] = field(default_factory=list)
+
+    @property
+    def colliding(self) -> bool:
+        return bool(self.pairs)
+
+    def __str__(self) -> str:
+        return "collision-free" if not self.pairs else "collides: " + ", ".join(f"{a}↔{b}" for a, b in self.pairs)
+
+
+def mesh_to_bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
+    """A coal BVH (OBBRSS) of a triangle mesh."""
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(len(mesh.faces), len(mesh.vertices))
+    bvh.addVertices(np.asarray(mesh.vertices, dtype=np.float64))
+    bvh.addTriangles(np.asarray(mesh.faces, dtype=np.int64))
+    bvh.endModel()
+    return bvh
+
+
+def eroded(mesh: trimesh.Trimesh, depth_m: float) -> trimesh.Trimesh:
+    """The mesh with every face moved inward by `depth_m` (vertex offsets solved per vertex by least squares).
+
+    Used for contacts that belong to the task (a part on the table, a peg in its pocket): coal does not take a
+    negative security margin for BVH meshes, so the tolerance is built into the geometry instead.
+    """
+    if depth_m <= 0:
+        return mesh
+    normals = mesh.face_normals
+    vertices = np.array(mesh.vertices, dtype=np.float64)
+    for v, faces in enumerate(mesh.vertex_faces):
+        N = normals[faces[faces >= 0]]
+        if len(N):
+            vertices[v] -= depth_m * (np.linalg.pinv(N) @ np.ones(len(N)))
+    return trimesh.Trimesh(vertices, mesh.faces, process=False)
+
+
+class CollisionWorld:
+    """Immutable geometry of the cell; make one `workspace()` per caller."""
+
+    def __init__(self, robot: RobotModel, table: TableSpec, parts: dict[str, trimesh.Trimesh],
+                 obstacles: tuple[BoxObstacle, ...] = (), contact_tolerance_m: float = 1e-3,
+                 q_rest: np.ndarray | None = None):
+        self.robot = robot
+        self.table = table
+        self.part_names = list(parts)
+        self.contact_tolerance_m = contact_tolerance_m
+        model = robot.model
+        gm = pin.buildGeomFromUrdf(model, str(robot.urdf_path), pin.GeometryType.COLLISION)
+        self.geoms: list[_Geom] = []
+        arm_joint_rank = {}
+        for arm, spec in robot.arms.items():
+            for rank, jname in enumerate(spec.joint_names):
+                arm_joint_rank[model.getJointId(jname)] = (arm, rank)
+        for gid, obj in enumerate(gm.geometryObjects):
+            if obj.parentJoint in arm_joint_rank:
+                arm, rank = arm_joint_rank[obj.parentJoint]
+                self.geoms.append(_Geom(gid, obj.name, Group.ARM, arm=arm, chain_index=rank))
+            else:
+                self.geoms.append(_Geom(gid, obj.name, Group.TORSO))
+        # gripper boxes on each arm's tip joint; fingers are moved per opening by the workspace
+        self.gripper_gid: dict[tuple[Arm, str], int] = {}
+        for arm in robot.arms:
+            tcp = model.frames[robot.tcp_frame[arm]]
+            for name, X_GB, size in robot.gripper.boxes(robot.gripper.max_opening_m):
+                gname = f"{arm.value}_{name}"
+                gid = gm.addGeometryObject(pin.GeometryObject(
+                    gname, tcp.parentJoint, robot.tcp_frame[arm], tcp.placement * pin.SE3(X_GB), coal.Box(*size)))
+                self.geoms.append(_Geom(gid, gname, Group.GRIPPER, arm=arm, chain_index=6))
+                self.gripper_gid[(arm, name)] = gid
+        # table slab: top face at height_m
+        (x0, x1), (y0, y1) = table.x_range_m, table.y_range_m
+        X_WT = np.eye(4)
+        X_WT[:3, 3] = [(x0 + x1) / 2, (y0 + y1) / 2, table.height_m - table.thickness_m / 2]
+        gid = gm.addGeometryObject(pin.GeometryObject(
+            "table", 0, 0, pin.SE3(X_WT), coal.Box(x1 - x0, y1 - y0, table.thickness_m)))
+        self.geoms.append(_Geom(gid, "table", Group.TABLE))
+        for ob in obstacles:
+            gid = gm.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, pin.SE3(np.asarray(ob.X_WO)), coal.Box(*ob.size_m)))
+            self.geoms.append(_Geom(gid, ob.name, Group.OBSTACLE))
+        # part slots: world + one per hand, parked far away until used
+        self.part_gid: dict[tuple[str, Arm | None], list[int]] = {}
+        self.part_meshes = dict(parts)
+        for pname, mesh in parts.items():
+            exact, inner = mesh_to_bvh(mesh), mesh_to_bvh(eroded(mesh, contact_tolerance_m))
+            for arm in (None, *robot.arms):
+                tcp = model.frames[robot.tcp_frame[arm]] if arm is not None else None
+                for contact, bvh in ((False, exact), (True, inner)):
+                    gname = f"{pname}@{'world' if arm is None else arm.value}{'~contact' if contact else ''}"
+                    gid = gm.addGeometryObject(pin.GeometryObject(
+                        gname, 0 if arm is None else tcp.parentJoint, 0 if arm is None else robot.tcp_frame[arm],
+                        pin.SE3.Identity(), bvh))
+                    self.geoms.append(_Geom(gid, gname, Group.PART, arm=arm, part=pname, contact=contact))
+                    self.part_gid.setdefault((pname, arm), []).append(gid)
+        self.pair_kind: list[str] = []   # "robot" (margin applies) or "contact" (tolerance applies)
+        for a in self.geoms:
+            for b in self.geoms:
+                if a.gid < b.gid:
+                    kind = self._pair_kind(a, b)
+                    if kind is not None:
+                        gm.addCollisionPair(pin.CollisionPair(a.gid, b.gid))
+                        self.pair_kind.append(kind)
+        self.gmodel = gm
+        self._pair_geoms = [(cp.first, cp.second) for cp in gm.collisionPairs]
+        self._drop_pairs_colliding_at_rest(np.zeros(robot.nq) if q_rest is None else np.asarray(q_rest, float))
+
+    @staticmethod
+    def _pair_kind(a: _Geom, b: _Geom) -> str | None:
+        """Which pairs exist: None for pairs never checked, else 'robot' or 'contact'."""
+        ga, gb = {a.group, b.group}, (a, b)
+        robotish = {Group.TORSO, Group.ARM, Group.GRIPPER}
+        if a.group in robotish and b.group in robotish:
+            if a.group == Group.TORSO and b.group == Group.TORSO:
+                return None
+            if Group.TORSO in ga:
+                link = a if a.group != Group.TORSO else b
+                return "robot" if link.chain_index >= 2 else None
+            if a.arm != b.arm:
+                return "robot" if min(a.chain_index, b.chain_index) >= 2 else None
+            return "robot" if abs(a.chain_index - b.chain_index) >= 3 else None
+        if Group.PART in ga:
+            part = a if a.group == Group.PART else b
+            other = b if part is a else a
+            if other.group in (Group.PART, Group.TABLE):
+                # task contacts: only the eroded copies meet the table and each other
+                if not part.contact or (other.group == Group.PART and not other.contact):
+                    return None
+                if other.group == Group.PART and (
+                        other.part == part.part or (part.arm is not None and other.arm == part.arm)):
+                    return None
+                return "contact"
+            if part.contact:
+                return None
+            if other.group == Group.GRIPPER and other.arm == part.arm:
+                return None  # the hand holding the part touches it by design
+            if other.group == Group.ARM and part.arm is not None and other.arm == part.arm and other.chain_index >= 5:
+                return None  # the held part rides on the wrist it is attached to
+            return "robot"
+        if Group.TABLE in ga or Group.OBSTACLE in ga:
+            other = b if a.group in (Group.TABLE, Group.OBSTACLE) else a
+            if other.group in (Group.ARM, Group.GRIPPER):
+                return "robot" if other.chain_index >= 1 else None
+            return None
+        return None
+
+    def _drop_pairs_colliding_at_rest(self, q_rest: np.ndarray) -> None:
+        """Robot self pairs that overlap at the rest pose are overlaps of the box model, not collisions."""
+        ws = self.workspace()
+        report = ws.check(q_rest)
+        robotish = {Group.TORSO, Group.ARM, Group.GRIPPER}
+        group = {g.name: g.group for g in self.geoms}
+        drop = {(a, b) for a, b in report.pairs if group[a] in robotish and group[b] in robotish}
+        if drop:
+            log.debug("self pairs overlapping at the rest pose, dropped: %s", sorted(drop))
+        names = {g.gid: g.name for g in self.geoms}
+        keep = [i for i, (a, b) in enumerate(self._pair_geoms) if (names[a], names[b]) not in drop]
+        if len(keep) != len(self._pair_geoms):
+            gm = self.gmodel
+            pairs = [gm.collisionPairs[i] for i in keep]
+            gm.removeAllCollisionPairs()
+            for cp in pairs:
+                gm.addCollisionPair(pin.CollisionPair(cp.first, cp.second))
+            self.pair_kind = [self.pair_kind[i] for i in keep]
+            self._pair_geoms = [self._pair_geoms[i] for i in keep]
+        self.dropped_pairs = sorted(drop)
+
+    def workspace(self, clearance_m: float = 0.0) -> "CollisionWorkspace":
+        """A fresh per-caller workspace with every part hidden, jaws open, the given clearance."""
+        return CollisionWorkspace(self, clearance_m)
+
+
+FAR_AWAY = pin.SE3(np.eye(3), np.array([0.0, 0.0, -100.0]))
+
+
+class CollisionWorkspace:
+    """Mutable per-caller collision state: part poses, attachments, jaw openings, clearance."""
+
+    def __init__(self, world: CollisionWorld, clearance_m: float = 0.0):
+        self.world = world
+        self.robot = world.robot
+        self.data = world.robot.new_data()
+        self.gmodel = world.gmodel.copy()
+        self.gdata = pin.GeometryData(self.gmodel)
+        self.names = [g.name for g in world.geoms]
+        self._slot_pairs: dict[int, list[int]] = {}
+        for i, (a, b) in enumerate(world._pair_geoms):
+            self._slot_pairs.setdefault(a, []).append(i)
+            self._slot_pairs.setdefault(b, []).append(i)
+        self.part_state: dict[str, tuple[Arm | None, np.ndarray] | None] = {p: None for p in world.part_names}
+        for gids in world.part_gid.values():
+            for gid in gids:
+                self._set_slot(gid, None)
+        self.set_clearance(clearance_m)
+        # the broad phase culls the many far-apart pairs: ~5x faster than checking every pair
+        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
+            self.robot.model, self.gmodel, self.gdata)
+
+    # -- state ---------------------------------------------------------------------------------------------
+    def set_clearance(self, clearance_m: float) -> None:
+        """Inflate every robot pair by `clearance_m`; task contacts keep the contact tolerance."""
+        if not np.isfinite(clearance_m) or clearance_m < 0:
+            raise PlannerError(f"clearance {clearance_m!r} m must be finite and >= 0")
+        self.clearance_m = clearance_m
+        for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
+            req.security_margin = clearance_m if kind == "robot" else 0.0
+
+    def _set_slot(self, gid: int, placement: np.ndarray | None) -> None:
+        obj = self.gmodel.geometryObjects[gid]
+        active = placement is not None
+        obj.placement = pin.SE3(placement) if active else FAR_AWAY
+        for i in self._slot_pairs.get(gid, ()):
+            self.gdata.activeCollisionPairs[i] = active
+
+    def _part_slots(self, part: str) -> list[tuple[Arm | None, int]]:
+        if part not in self.part_state:
+            raise PlannerError(f"unknown part {part!r}; parts in this world: {self.world.part_names}")
+        return [(arm, gid) for (p, arm), gids in self.world.part_gid.items() if p == part for gid in gids]
+
+    def place_part(self, part: str, X_WP: np.ndarray) -> None:
+        """Put a part at pose X_WP in the world (on the table, on the other part, anywhere not held)."""
+        X_WP = _checked_pose(X_WP, f"pose of part {part!r}")
+        for arm, gid in self._part_slots(part):
+            self._set_slot(gid, X_WP if arm is None else None)
+        self.part_state[part] = (None, X_WP)
+
+    def attach_part(self, part: str, arm: Arm, X_GP: np.ndarray) -> None:
+        """Let `arm` hold a part at X_GP (the part in the TCP frame); it then moves with the hand."""
+        X_GP = _checked_pose(X_GP, f"grasp of part {part!r}")
+        tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
+        for slot_arm, gid in self._part_slots(part):
+            self._set_slot(gid, (tcp.placement * pin.SE3(X_GP)).homogeneous if slot_arm == arm else None)
+        self.part_state[part] = (arm, X_GP)
+
+    def remove_part(self, part: str) -> None:
+        """Take a part out of the scene entirely."""
+        for _, gid in self._part_slots(part):
+            self._set_slot(gid, None)
+        self.part_state[part] = None
+
+    def set_opening(self, arm: Arm, opening_m: float) -> None:
+        """Move the fingers of `arm` to a jaw opening (m)."""
+        tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
+        for name, X_GB, _ in self.robot.gripper.boxes(opening_m):
+            gid = self.world.gripper_gid[(arm, name)]
+            self.gmodel.geometryObjects[gid].placement = tcp.placement * pin.SE3(X_GB)
+
+    # -- queries -------------------------------------------------------------------------------------------
+    def in_collision(self, q: np.ndarray) -> bool:
+        """Whether configuration q (full, rad) collides with anything checked; stops at the first hit."""
+        return bool(pin.computeCollisions(self.robot.model, self.data, self._broadphase,
+                                          np.asarray(q, dtype=np.float64), True))
+
+    def check(self, q: np.ndarray) -> CollisionReport:
+        """All colliding pairs at configuration q, by geometry name."""
+        pin.computeCollisions(self.robot.model, self.data, self.gmodel, self.gdata, np.asarray(q, dtype=np.float64), False)
+        pairs = []
+        for (a, b), res, active in zip(self.world._pair_geoms, self.gdata.collisionResults, self.gdata.activeCollisionPairs):
+            if active and res.isCollision():
+                pairs.append((self.names[a], self.names[b]))
+        return CollisionReport(pairs)
+
+
+def _checked_pose(X: np.ndarray, what: str) -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+        raise PlannerError(f"{what} must be a finite 4x4 pose; got {X.tolist() if X.size <= 16 else X.shape}")
+    R = X[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or not np.isclose(np.linalg.det(R), 1.0, atol=1e-6):
+        raise PlannerError(f"{what} has a rotation block that is not a rotation matrix")
+    return X

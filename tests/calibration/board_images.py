@@ -1,0 +1,94 @@
+"""Synthetic ChArUco views for calibration tests, benchmarks and the demo files (renders with perception.synthetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from calibration.board import BoardSpec
+from calibration.camera import CameraModel
+from perception.synthetic import Scene, SyntheticCamera, TexturedQuad
+
+PX_PER_SQUARE = 100
+MARGIN_SQUARES = 0.5
+
+
+def pose(R: np.ndarray, t) -> np.ndarray:
+    """4x4 pose from a rotation matrix and a translation (metres)."""
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = R, np.asarray(t, float)
+    return X
+
+
+def board_quad(board: BoardSpec, X_WM: np.ndarray) -> TexturedQuad:
+    """The board texture as a world quad for a board frame M at X_WM."""
+    tex = board.texture(PX_PER_SQUARE, MARGIN_SQUARES)
+    margin_m = round(MARGIN_SQUARES * PX_PER_SQUARE) / PX_PER_SQUARE * board.square_m
+    c_M = board.outline_M(margin_m)
+    return TexturedQuad(texture=tex, corners_W=c_M @ X_WM[:3, :3].T + X_WM[:3, 3], name="board")
+
+
+def render_board(synth: SyntheticCamera, board: BoardSpec, X_WM: np.ndarray, stamp_ns: int = 0,
+                 table: bool = False) -> np.ndarray:
+    """Image of the board at X_WM seen by `synth` (no table by default, so only the board is in view)."""
+    scene = Scene(items=[board_quad(board, X_WM)], table=None) if not table else Scene(items=[board_quad(board, X_WM)])
+    return synth.render(scene, stamp_ns).image
+
+
+def intrinsic_view_poses(camera: CameraModel, board: BoardSpec, n: int, seed: int = 0,
+                         dist_m: tuple[float, float] = (0.35, 0.75), max_tilt_deg: float = 45.0) -> list[np.ndarray]:
+    """Board poses X_CM facing the camera, tilted up to max_tilt_deg, with centres spread over the whole image."""
+    rng = np.random.default_rng(seed)
+    w, h = board.size_m
+    c_M = np.array([w / 2, h / 2, 0.0])
+    K_inv = np.linalg.inv(camera.K)
+    poses = []
+    for i in range(n):
+        d = rng.uniform(*dist_m)
+        # aim the board centre at a pixel on a jittered grid so the corners reach every part of the image
+        gx, gy = (i % 4 + rng.uniform(0.1, 0.9)) / 4, ((i // 4) % 3 + rng.uniform(0.1, 0.9)) / 3
+        ray = K_inv @ np.array([(0.15 + 0.7 * gx) * camera.width, (0.15 + 0.7 * gy) * camera.height, 1.0])
+        p_C = ray / ray[2] * d
+        axis = rng.normal(size=3)
+        axis[2] = 0.0
+        tilt = np.deg2rad(rng.uniform(15.0, max_tilt_deg))
+        R = (Rotation.from_rotvec(tilt * axis / np.linalg.norm(axis)) * Rotation.from_euler("z", rng.uniform(-30, 30), degrees=True)).as_matrix()
+        poses.append(pose(R, p_C - R @ c_M))
+    return poses
+
+
+def intrinsic_frames(camera: CameraModel, board: BoardSpec, n: int, seed: int = 0, blur_px: float = 0.7,
+                     noise_dn: float = 3.0, render_board_spec: BoardSpec | None = None) -> list[tuple[np.ndarray, int]]:
+    """(image, stamp_ns) frames of a board in `n` poses; `render_board_spec` prints a different board than `board`."""
+    synth = SyntheticCamera(camera, np.eye(4), blur_px=blur_px, noise_dn=noise_dn, seed=seed)
+    printed = render_board_spec or board
+    return [(render_board(synth, printed, X_CM, stamp_ns=i * 100_000_000), i * 100_000_000)
+            for i, X_CM in enumerate(intrinsic_view_poses(camera, board, n, seed))]
+
+
+def look_at(eye_W, target_W, up_W=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera pose X_WC at eye_W looking at target_W (z forward, y down in the image)."""
+    eye, target = np.asarray(eye_W, float), np.asarray(target_W, float)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up_W, float))
+    x /= np.linalg.norm(x)
+    return pose(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+def hand_poses(n: int, X_WC: np.ndarray, X_GM: np.ndarray, board: BoardSpec, seed: int = 0,
+               max_tilt_deg: float = 35.0) -> list[np.ndarray]:
+    """Hand poses X_WG in front of the robot (x 0.3-0.5, y -0.2-0.2, z -0.1-0.15) with the board facing the camera."""
+    rng = np.random.default_rng(seed)
+    c_M = np.array([board.size_m[0] / 2, board.size_m[1] / 2, 0.0])
+    out = []
+    while len(out) < n:
+        p = np.array([rng.uniform(0.3, 0.5), rng.uniform(-0.2, 0.2), rng.uniform(-0.1, 0.15)])
+        # board facing the camera: its z (into the board) along the camera's view ray, then a random tilt
+        R_facing = look_at(X_WC[:3, 3], p)[:3, :3]
+        axis = rng.normal(size=3)
+        tilt = np.deg2rad(rng.uniform(10.0, max_tilt_deg))
+        R_WM = R_facing @ Rotation.from_rotvec(tilt * axis / np.linalg.norm(axis)).as_matrix()
+        X_WM = pose(R_WM, p - R_WM @ c_M)
+        out.append(X_WM @ np.linalg.inv(X_GM))
+    return out
