@@ -97,8 +97,8 @@ def _count_markers(gray: np.ndarray, dictionary_name: str) -> int:
     return 0 if ids is None else len(ids)
 
 
-def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> str:
-    """Explain why `board` yields no ChArUco corners in `images`: wrong dictionary, legacy flag, size, or unseen."""
+def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> tuple[bool, str]:
+    """Why `board` yields few ChArUco corners in `images`: (True, fix) for a wrong dictionary, legacy flag or size."""
     grays = [to_gray(im) for im in images[:3]]
     own = BoardDetector(board)
     dets = [own.detect(g) for g in grays]
@@ -108,14 +108,14 @@ def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> str:
         n_flip = max(BoardDetector(flipped).detect(g).n_corners for g in grays)
         if n_flip > max(d.n_corners for d in dets):
             if flipped.legacy:
-                return (f"the images show the legacy ChArUco pattern (OpenCV < 4.6 / calib.io boards with an even "
+                return True, (f"the images show the legacy ChArUco pattern (OpenCV < 4.6 / calib.io boards with an even "
                         f"row count) but the spec is not legacy; use --board {flipped.to_string()}")
-            return f"the images show the current (non-legacy) ChArUco pattern but the spec says legacy; use --board {flipped.to_string()}"
+            return True, f"the images show the current (non-legacy) ChArUco pattern but the spec says legacy; use --board {flipped.to_string()}"
         max_id = max((int(d.marker_ids.max()) for d in dets if d.marker_ids.size), default=-1)
         if max_id >= board.n_markers:
-            return (f"markers with ids up to {max_id} are visible but a {board.squares_x}x{board.squares_y} board has ids "
+            return True, (f"markers with ids up to {max_id} are visible but a {board.squares_x}x{board.squares_y} board has ids "
                     f"0..{board.n_markers - 1}; the squares count in the spec is wrong")
-        return (f"{n_own} {board.dictionary} markers are visible but they do not form ChArUco corners of a "
+        return False, (f"{n_own} {board.dictionary} markers are visible but they do not form ChArUco corners of a "
                 f"{board.squares_x}x{board.squares_y} board; check the squares count and the square/marker ratio")
     counts = {name: max(_count_markers(g, name) for g in grays) for name in DICTIONARIES if name != board.dictionary}
     best = max(counts.values(), default=0)
@@ -127,5 +127,5 @@ def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> str:
             hint = f"use --board {replace(board, dictionary=name).to_string()}"
         except CalibrationError as exc:
             hint = str(exc)
-        return f"the images show markers of dictionary {name} ({best} in one image), not {board.dictionary}; {hint}"
-    return f"no ArUco markers of any dictionary were found: the board {board.to_string()} is not visible in the images"
+        return True, f"the images show markers of dictionary {name} ({best} in one image), not {board.dictionary}; {hint}"
+    return False, f"no ArUco markers of any dictionary were found: the board {board.to_string()} is not visible in the images"

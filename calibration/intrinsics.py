@@ -136,10 +136,14 @@ def _coverage(dets: list[BoardDetection], width: int, height: int) -> float:
     return float(hit.mean())
 
 
+_REASON_KINDS = (("corners <", "too few corners"), ("span", "board too small"), ("blurred", "blurred"),
+                 ("duplicate", "duplicate view"), ("reprojection", "outlier view"))
+
+
 def _reason_summary(reports: list[ViewReport]) -> str:
-    """Count of rejection reasons with the numbers stripped, for error messages."""
-    kinds = Counter(r.split(":")[0] if r.startswith("blurred") else r.split(" ", 1)[-1] for v in reports for r in v.reasons)
-    return "; ".join(f"{n}x {k}" for k, n in kinds.most_common(5)) or "none"
+    """Counts of rejection kinds, for error messages."""
+    kinds = Counter(next((k for key, k in _REASON_KINDS if key in r), r) for v in reports for r in v.reasons)
+    return ", ".join(f"{n}x {k}" for k, n in kinds.most_common()) or "none"
 
 
 def calibrate_intrinsics(
@@ -191,10 +195,12 @@ def calibrate_intrinsics(
     if size is None:
         raise CalibrationError("the frame source gave no images; expected (image, stamp) pairs")
     if all(r.n_corners == 0 for r in reports):
-        raise CalibrationError(
-            f"no ChArUco corners in any of {len(reports)} frames: {diagnose_board_mismatch(first_images, board)}"
-        )
+        _, why = diagnose_board_mismatch(first_images, board)
+        raise CalibrationError(f"no ChArUco corners in any of {len(reports)} frames: {why}")
     if len(accepted) < min_views:
+        mismatch, why = diagnose_board_mismatch(first_images, board)
+        if mismatch:  # few corners because the spec is wrong, not because the views are bad
+            raise CalibrationError(f"only {len(accepted)} usable views of {len(reports)} frames: {why}")
         raise CalibrationError(
             f"only {len(accepted)} usable views of {len(reports)} frames; need at least {min_views}. "
             f"Rejections: {_reason_summary(reports)}. Show the board tilted, at several distances and across the image"

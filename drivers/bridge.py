@@ -230,7 +230,8 @@ class Bridge:
 
     def _on_stop(self, query: zenoh.Query) -> None:
         try:
-            msg = m.decode(m.StopMsg, query.payload.to_bytes() if query.payload is not None else b'{"version": 1}')
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            msg = m.decode(m.StopMsg, raw or b'{"version": 1}')          # an empty stop still means stop
             with self._lock:
                 active = self._active
                 duration = self.backend.stop(msg.reason or "stop requested") if active else 0.0

@@ -125,7 +125,7 @@ class JointStateMsg(_Msg):
     names: list[str]
     positions: list[float]
     velocities: list[float]
-    grippers: dict[str, Literal["open", "closed", "opening", "closing"]] = Field(default_factory=dict)
+    grippers: dict[str, Literal["open", "closed", "opening", "closing", "unknown"]] = Field(default_factory=dict)
     executing: str | None = None
 
 

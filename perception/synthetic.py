@@ -17,6 +17,7 @@ import trimesh
 
 from calibration.camera import CameraModel
 from perception.errors import PerceptionError
+from perception.parts import PartMarkers
 
 _NEAR_M = 0.01
 # Decals and world quads lie exactly on a face or the table; they win the depth test within this relative margin
@@ -95,6 +96,14 @@ def marker_decal(dictionary: int | cv2.aruco.Dictionary, marker_id: int, size_m:
     corners_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
     corners_P = corners_M @ X_PM[:3, :3].T + X_PM[:3, 3]
     return TexturedQuad(texture=tex, corners_W=corners_P, name=name or f"marker{marker_id}")
+
+
+def body_with_markers(name: str, mesh: trimesh.Trimesh, X_WP: np.ndarray, layout: PartMarkers,
+                      dictionary: int, quiet_frac: float = 1 / 6,
+                      color: tuple[float, float, float] = (170.0, 175.0, 180.0)) -> MeshBody:
+    """A MeshBody carrying the markers of `layout` as decals."""
+    decals = [marker_decal(dictionary, m.id, m.size_m, m.X_PM, quiet_frac=quiet_frac) for m in layout.markers]
+    return MeshBody(name, mesh, np.asarray(X_WP, float), color, decals)
 
 
 def _clip_near(poly_C: np.ndarray) -> np.ndarray:

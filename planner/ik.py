@@ -30,6 +30,8 @@ class IKOptions:
     max_step_rad: float = 0.4
     free_torso: bool = False
     seed: int = 0
+    # a two-finger hand is symmetric under a half turn about its approach axis: accept the turned pose too
+    symmetric_hand: bool = True
 
 
 @dataclass
@@ -40,9 +42,17 @@ class IKResult:
     success: np.ndarray        # (N,) bool
     position_error: np.ndarray  # (N,)
     rotation_error: np.ndarray  # (N,)
+    flipped: np.ndarray | None = None  # (N,) bool: solved for the target turned by pi about z_G
+
+    def __post_init__(self) -> None:
+        if self.flipped is None:
+            self.flipped = np.zeros(len(self.success), dtype=bool)
 
     def __len__(self) -> int:
         return len(self.success)
+
+
+HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
 def _check_targets(X_WG: np.ndarray) -> np.ndarray:
@@ -183,9 +193,28 @@ class BatchIK:
         return self._libraries[key]
 
     def solve(self, X_WG: np.ndarray, q_seed: np.ndarray | None = None, q_base: np.ndarray | None = None) -> IKResult:
-        """Solve N TCP targets X_WG (N,4,4). `q_seed` (nq,) or (N,nq) seeds; `q_base` fixes the other joints."""
-        opt = self.options
+        """Solve N TCP targets X_WG (N,4,4). `q_seed` (nq,) or (N,nq) seeds; `q_base` fixes the other joints.
+
+        With `symmetric_hand`, a target that fails is tried again turned by pi about its approach axis z_G
+        (`flipped` says which); the hand then holds the same two contacts with the fingers swapped.
+        """
         X = _check_targets(X_WG)
+        result = self._solve(X, q_seed, q_base)
+        if self.options.symmetric_hand and not np.all(result.success):
+            failed = np.flatnonzero(~result.success)
+            seeds = None if q_seed is None or np.ndim(q_seed) == 1 else np.asarray(q_seed)[failed]
+            seeds = q_seed if seeds is None and q_seed is not None else seeds
+            retry = self._solve(X[failed] @ HALF_TURN_Z, seeds, q_base)
+            won = failed[retry.success]
+            result.q[won] = retry.q[retry.success]
+            result.success[won] = True
+            result.position_error[won] = retry.position_error[retry.success]
+            result.rotation_error[won] = retry.rotation_error[retry.success]
+            result.flipped[won] = True
+        return result
+
+    def _solve(self, X: np.ndarray, q_seed: np.ndarray | None, q_base: np.ndarray | None) -> IKResult:
+        opt = self.options
         n = X.shape[0]
         robot, chain = self.robot, self.chain
         base = np.zeros(robot.nq) if q_base is None else np.asarray(q_base, dtype=float)
@@ -257,12 +286,26 @@ class BatchIK:
         qc[todo] = q_sub
 
 
+SINGLE_IK_OPTIONS = IKOptions(max_iterations=60, restarts=20)
+
+
 def solve_ik(robot: RobotModel, arm: Arm, X_WG: np.ndarray, q_seed: np.ndarray | None = None,
-             options: IKOptions = IKOptions(), data: pin.Data | None = None) -> IKResult:
+             options: IKOptions = SINGLE_IK_OPTIONS, data: pin.Data | None = None) -> IKResult:
     """Single-target IK with pinocchio (LM on the SE(3) log error); returns a 1-element `IKResult`."""
     X = _check_targets(X_WG)
     if X.shape[0] != 1:
         raise PlannerError(f"solve_ik takes one target; got {X.shape[0]} (use BatchIK for many)")
+    result = _solve_single(robot, arm, X, q_seed, options, data)
+    if options.symmetric_hand and not result.success[0] and np.all(np.isfinite(X)):
+        turned = _solve_single(robot, arm, X @ HALF_TURN_Z, q_seed, options, data)
+        if turned.success[0]:
+            turned.flipped[0] = True
+            return turned
+    return result
+
+
+def _solve_single(robot: RobotModel, arm: Arm, X: np.ndarray, q_seed: np.ndarray | None, options: IKOptions,
+                  data: pin.Data | None) -> IKResult:
     model = robot.model
     data = data or robot.new_data()
     q0 = np.zeros(robot.nq) if q_seed is None else np.asarray(q_seed, dtype=float).copy()

@@ -273,13 +273,12 @@ def min_time_velocity_only(segment: Segment, limits: JointLimits, samples: int =
     return float(np.trapezoid(rate, grid))
 
 
-def _ruckig_sample(traj: Trajectory, name: str, kind: SegmentKind, lim: JointLimits,
-                   rate_hz: float) -> TimedTrajectory:
+def _ruckig_sample(traj: Trajectory, name: str, lim: JointLimits, rate_hz: float) -> TimedTrajectory:
     """Sample a ruckig trajectory at the control rate."""
-    ts = _sample_times(traj.duration, rate_hz) if traj.duration > 0 else np.array([0.0, 1.0 / rate_hz])
+    ts = _sample_times(traj.duration, rate_hz) if traj.duration > 0 else np.zeros(1)  # already there: 1 sample
     rows = [traj.at_time(min(t, traj.duration)) for t in ts]
     q, qd, qdd = (np.array([r[i] for r in rows], dtype=float) for i in range(3))
-    return TimedTrajectory(name, kind, lim.names, ts, q, qd, qdd)
+    return TimedTrajectory(name, SegmentKind.JOINT, lim.names, ts, q, qd, qdd)
 
 
 def _calculate(inp: InputParameter, dof: int, what: str) -> Trajectory:
@@ -319,7 +318,7 @@ def join(state_from: JointState, q_to: np.ndarray, limits: JointLimits, *, name:
         if ext.min < lim.lower[j] - 1e-9 or ext.max > lim.upper[j] + 1e-9:
             raise TimingError(f"{name}: joint {lim.names[j]} would overshoot to [{ext.min:.4f}, {ext.max:.4f}] "
                               f"rad, outside its limits [{lim.lower[j]:.4f}, {lim.upper[j]:.4f}]")
-    return _ruckig_sample(traj, name, SegmentKind.JOINT, lim, control_rate_hz)
+    return _ruckig_sample(traj, name, lim, control_rate_hz)
 
 
 def _stop_input(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits: JointLimits) -> InputParameter:
@@ -343,10 +342,14 @@ def stop_duration(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits: JointL
 
 def safe_stop(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, limits: JointLimits, *,
               control_rate_hz: float = 200.0) -> TimedTrajectory:
-    """Shortest jerk-limited stop to rest from (q, qd, qdd) (limits.names order); position limits are not
-    enforced (a stop is never refused), so run the validator on it if the state was near a limit."""
+    """Shortest jerk-limited stop to rest from (q, qd, qdd) (limits.names order).
+
+    A stop is never refused: position limits are not enforced (validate it if the state was near a limit), and
+    from a state whose acceleration still pushes the speed outward the speed first grows by qdd²/(2·jerk),
+    which may exceed the velocity limit when that state was itself at the limit.
+    """
     traj = _calculate(_stop_input(q, qd, qdd, limits), limits.dof, "safe stop")
-    return _ruckig_sample(traj, "safe_stop", SegmentKind.JOINT, limits, control_rate_hz)
+    return _ruckig_sample(traj, "safe_stop", limits, control_rate_hz)
 
 
 def time_segments(items: Sequence[Segment | GripperAction], limits: JointLimits,

@@ -164,8 +164,8 @@ class TimedTrajectory:
                     f"trajectory {self.name!r}: {key} has shape {arr.shape}, expected ({t.shape[0]}, {dof})"
                 )
             object.__setattr__(self, key, arr)
-        if t.shape[0] < 2:
-            raise TimingError(f"trajectory {self.name!r}: needs at least 2 samples, got {t.shape[0]}")
+        if t.shape[0] < 1:
+            raise TimingError(f"trajectory {self.name!r}: needs at least 1 sample (1 = already at rest)")
 
     @property
     def duration(self) -> float:
@@ -225,6 +225,7 @@ class GripperEvent:
     duration_s: float
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "arm", str(self.arm.value if isinstance(self.arm, Enum) else self.arm))
         object.__setattr__(self, "command", GripperCommand(self.command))
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0.0):
             raise TimingError(f"gripper event on {self.arm}: duration_s = {self.duration_s}, must be finite >= 0")

@@ -67,13 +67,14 @@ class ValidationReport:
 
 def _worst_per_joint(check: str, traj: TimedTrajectory, value: np.ndarray, limit: np.ndarray,
                      t: np.ndarray, detail: str = "") -> list[Violation]:
-    """Violations where value (K, dof) exceeds limit (dof,) (with slack), worst sample per joint."""
+    """Violations where value (K, dof) exceeds limit ((dof,) or (K, dof)) with slack, worst sample per joint."""
+    limit = np.broadcast_to(limit, value.shape)
     excess = value - (limit * (1.0 + REL_TOL) + ABS_TOL)
     out = []
     for j in np.flatnonzero((excess > 0).any(axis=0)):
         k = int(np.argmax(excess[:, j]))
         out.append(Violation(check, traj.name, traj.joint_names[j], float(t[k]), float(value[k, j]),
-                             float(limit[j]), detail))
+                             float(limit[k, j]), detail))
     return out
 
 
@@ -105,9 +106,9 @@ def validate_trajectory(traj: TimedTrajectory, limits: JointLimits, *, check_jer
     v += _worst_per_joint("mean velocity between samples", traj, np.abs(rate_q), lim.velocity, tk)
     v += _worst_per_joint("mean acceleration between samples", traj, np.abs(rate_qd), lim.acceleration, tk)
     # a position step that the sampled velocities cannot explain within the acceleration limit is a jump
-    mismatch = np.abs(rate_q - 0.5 * (qd[1:] + qd[:-1])) - np.outer(dt, lim.acceleration) / 4.0
-    v += _worst_per_joint("position step inconsistent with velocity", traj, mismatch, np.zeros(lim.dof), tk,
-                          "excess over a_max*dt/4, rad/s")
+    mismatch = np.abs(rate_q - 0.5 * (qd[1:] + qd[:-1]))
+    v += _worst_per_joint("position step inconsistent with velocity", traj, mismatch,
+                          np.outer(dt, lim.acceleration) / 4.0, tk, "|Δq/Δt − mean qd| vs a_max·Δt/4, rad/s")
     if check_jerk and lim.jerk is not None:
         rate_qdd = np.diff(qdd, axis=0) / dt[:, None]
         v += _worst_per_joint("mean jerk between samples", traj, np.abs(rate_qdd), lim.jerk, tk)

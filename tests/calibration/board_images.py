@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+import yaml
 from scipy.spatial.transform import Rotation
 
-from calibration.board import BoardSpec
+from calibration.board import BoardSpec, parse_board
 from calibration.camera import CameraModel
+from perception.sources import camera_from_dict
 from perception.synthetic import Scene, SyntheticCamera, TexturedQuad
+
+DEMO_PERCEPTION = Path(__file__).resolve().parents[2] / "cell" / "assets" / "demo_perception.yaml"
+# 5x5 dictionary: the demo parts carry DICT_4X4_50 markers, so a board left in view cannot be mistaken for a part.
+TABLE_BOARD = parse_board("charuco:9x7:0.04:0.03:DICT_5X5_100")
+HAND_BOARD = parse_board("charuco:5x4:0.03:0.022:DICT_5X5_100")
 
 PX_PER_SQUARE = 100
 MARGIN_SQUARES = 0.5
@@ -92,3 +101,24 @@ def hand_poses(n: int, X_WC: np.ndarray, X_GM: np.ndarray, board: BoardSpec, see
         X_WM = pose(R_WM, p - R_WM @ c_M)
         out.append(X_WM @ np.linalg.inv(X_GM))
     return out
+
+
+
+def demo_camera() -> tuple[CameraModel, np.ndarray]:
+    """The demo camera model and its true X_WC, from cell/assets/demo_perception.yaml (the perception helper's file)."""
+    return camera_from_dict(yaml.safe_load(DEMO_PERCEPTION.read_text())["camera"])
+
+
+def table_board_pose(board: BoardSpec = TABLE_BOARD, centre_xy=(0.45, 0.0), table_z_m: float = -0.15) -> np.ndarray:
+    """X_WM of a board lying face up on the table, centred at centre_xy, its x along W's -y (reads from the robot)."""
+    R_WM = np.column_stack([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # z_M into the table
+    w, h = board.size_m
+    c_M = np.array([w / 2, h / 2, 0.0])
+    return pose(R_WM, np.array([centre_xy[0], centre_xy[1], table_z_m + 1e-4]) - R_WM @ c_M)
+
+
+def hand_board_mount() -> np.ndarray:
+    """X_GM of the hand board: 5 cm ahead of the TCP along z_G, board centre on the axis, board facing -z_G."""
+    w, h = HAND_BOARD.size_m
+    R_GM = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    return pose(R_GM, np.array([0.0, 0.0, 0.05]) - R_GM @ np.array([w / 2, h / 2, 0.0]))

@@ -1,0 +1,133 @@
+"""Map a validated cell file onto the libraries' plain inputs: robot model, parts, collision world, poses."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from cell.config import CellConfig, load_cell
+from cell.errors import CellError
+from planner.collision import CollisionWorld, TableSpec
+from planner.errors import PlannerError
+from planner.gripper import GripperSpec
+from planner.parts import PartModel
+from planner.robot import Arm, ArmSpec, RobotModel
+
+log = logging.getLogger(__name__)
+
+
+def gripper_spec(cfg: CellConfig) -> GripperSpec:
+    """The planner's gripper from the cell file's gripper section."""
+    g = cfg.gripper
+    return GripperSpec(
+        max_opening_m=g.max_opening_m, finger_length_m=g.finger_length_m, finger_width_m=g.finger_width_m,
+        finger_thickness_m=g.finger_thickness_m, pad_length_m=g.pad_length_m, palm_depth_m=g.palm_depth_m,
+        palm_width_m=g.palm_width_m, palm_height_m=g.palm_height_m, mount_offset_m=g.mount_offset_m,
+        open_margin_m=g.open_margin_m,
+    )
+
+
+def load_part_model(name: str, mesh_path: Path, scale: float, density: float | None, mass: float | None,
+                    com: tuple | None) -> PartModel:
+    """Load, check and (only where trimesh can do it safely) repair a part mesh; lengths converted to m."""
+    try:
+        mesh = trimesh.load(mesh_path, force="mesh")
+    except Exception as exc:
+        raise CellError(f"parts.{name}.mesh = {mesh_path}: cannot be read as a mesh ({exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise CellError(f"parts.{name}.mesh = {mesh_path}: contains no triangles")
+    mesh = mesh.copy()
+    mesh.apply_scale(scale)
+    if not mesh.is_volume:
+        repaired = mesh.copy()
+        repaired.merge_vertices()
+        trimesh.repair.fix_normals(repaired)
+        trimesh.repair.fill_holes(repaired)
+        if repaired.is_volume:
+            log.warning("parts.%s.mesh = %s was not watertight; repaired by merging vertices, fixing normals and "
+                        "filling holes (volume %.1f cm^3)", name, mesh_path, repaired.volume * 1e6)
+            mesh = repaired
+        else:
+            raise CellError(f"parts.{name}.mesh = {mesh_path}: not a closed, consistently oriented volume "
+                            f"(watertight={mesh.is_watertight}) and trimesh cannot repair it; export a watertight mesh")
+    if mesh.volume < 1e-9:
+        raise CellError(f"parts.{name}.mesh = {mesh_path}: degenerate (volume {mesh.volume:.3g} m^3)")
+    try:
+        return PartModel.from_mesh(name, mesh, com=None if com is None else np.asarray(com), mass_kg=mass,
+                                   density_kg_m3=density if density is not None else 1000.0)
+    except PlannerError as exc:
+        raise CellError(f"parts.{name}: {exc}") from exc
+
+
+@dataclass
+class Cell:
+    """A loaded cell: the validated file plus the library objects built from it (lazily, once)."""
+
+    config: CellConfig
+    path: Path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Cell":
+        return cls(load_cell(path), Path(path).resolve())
+
+    @property
+    def part_names(self) -> list[str]:
+        return self.config.part_names
+
+    @cached_property
+    def gripper(self) -> GripperSpec:
+        return gripper_spec(self.config)
+
+    @cached_property
+    def robot(self) -> RobotModel:
+        r = self.config.robot
+        arms = {Arm(name): ArmSpec(tuple(a.joints), a.tip_link, r.torso_joint) for name, a in r.arms.items()}
+        try:
+            return RobotModel(r.urdf, self.gripper, arms)
+        except PlannerError as exc:
+            raise CellError(f"robot: {exc}") from exc
+
+    @cached_property
+    def q_rest(self) -> np.ndarray:
+        """The robot's rest (start) configuration from `robot.rest_pose_deg`."""
+        try:
+            return self.robot.q_from_named({k: np.deg2rad(v) for k, v in self.config.robot.rest_pose_deg.items()})
+        except PlannerError as exc:
+            raise CellError(f"robot.rest_pose_deg: {exc}") from exc
+
+    @cached_property
+    def parts(self) -> dict[str, PartModel]:
+        return {name: load_part_model(name, p.mesh, p.scale, p.density_kg_m3, p.mass_kg, p.com_m)
+                for name, p in self.config.parts.items()}
+
+    @cached_property
+    def table(self) -> TableSpec:
+        t = self.config.table
+        return TableSpec(t.height_m, tuple(t.x_range_m), tuple(t.y_range_m), t.thickness_m)
+
+    @cached_property
+    def world(self) -> CollisionWorld:
+        return CollisionWorld(self.robot, self.table, {n: p.mesh for n, p in self.parts.items()}, q_rest=self.q_rest)
+
+    def initial_poses(self) -> dict[str, np.ndarray]:
+        """X_WP of each part from the cell file (perception overrides these at run time)."""
+        missing = [n for n, p in self.config.parts.items() if p.initial_pose is None]
+        if missing:
+            raise CellError(f"parts {missing} have no initial_pose in {self.path}; give one or perceive the scene")
+        return {n: p.initial_pose.matrix() for n, p in self.config.parts.items()}
+
+    def relative_pose(self) -> np.ndarray:
+        """X_AB, the second part in the first part's frame when assembled: from CAD or the teach file."""
+        a = self.config.assembly
+        if a.teach_file is not None and Path(a.teach_file).is_file():
+            from cell.teachfile import read_teach_file
+            return read_teach_file(a.teach_file)
+        if a.relative_pose is not None:
+            return a.relative_pose.matrix()
+        raise CellError(f"{self.path}: no assembly.relative_pose and no teach file "
+                        f"({a.teach_file}); run `cell teach` first or give the pose from CAD")

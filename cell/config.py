@@ -1,0 +1,255 @@
+"""The cell file: one YAML document describing robot, gripper, table, parts, perception and driver.
+
+Loaded into typed pydantic models (unknown keys are errors), with every path resolved relative to the cell file.
+The libraries never see this file: `cell.build` maps it onto their plain inputs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from scipy.spatial.transform import Rotation
+
+from cell.errors import CellError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseSpec(_Strict):
+    """A pose as translation (m) and roll-pitch-yaw (deg, extrinsic x-y-z)."""
+
+    xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("xyz_m", "rpy_deg")
+    @classmethod
+    def _finite(cls, v):
+        if not all(np.isfinite(v)):
+            raise ValueError(f"must be finite numbers, got {list(v)}")
+        return v
+
+    def matrix(self) -> np.ndarray:
+        """The 4x4 pose."""
+        X = np.eye(4)
+        X[:3, :3] = Rotation.from_euler("xyz", self.rpy_deg, degrees=True).as_matrix()
+        X[:3, 3] = self.xyz_m
+        return X
+
+    @classmethod
+    def from_matrix(cls, X: np.ndarray) -> "PoseSpec":
+        return cls(xyz_m=tuple(float(v) for v in X[:3, 3]),
+                   rpy_deg=tuple(float(v) for v in Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)))
+
+
+class ArmConfig(_Strict):
+    joints: tuple[str, str, str, str, str, str]
+    tip_link: str
+
+
+class RobotConfig(_Strict):
+    urdf: Path
+    arms: dict[Literal["right", "left"], ArmConfig]
+    torso_joint: str = "CHEST_JOINT0"
+    free_torso: bool = False
+    rest_pose_deg: dict[str, float] = Field(default_factory=dict)
+    planning_velocity_rad_s: float = Field(1.0, gt=0)
+    planning_acceleration_rad_s2: float = Field(1.5, gt=0)
+    planning_jerk_rad_s3: float = Field(15.0, gt=0)
+
+
+class GripperConfig(_Strict):
+    max_opening_m: float = Field(0.085, gt=0)
+    finger_length_m: float = Field(0.040, gt=0)
+    finger_width_m: float = Field(0.015, gt=0)
+    finger_thickness_m: float = Field(0.008, gt=0)
+    pad_length_m: float = Field(0.015, gt=0)
+    palm_depth_m: float = Field(0.097, gt=0)
+    palm_width_m: float = Field(0.110, gt=0)
+    palm_height_m: float = Field(0.088, gt=0)
+    mount_offset_m: float = Field(0.065, ge=0)
+    open_margin_m: float = Field(0.010, ge=0)
+    open_time_s: float = Field(0.5, ge=0)
+    close_time_s: float = Field(0.5, ge=0)
+
+
+class TableConfig(_Strict):
+    height_m: float
+    x_range_m: tuple[float, float] = (0.15, 0.85)
+    y_range_m: tuple[float, float] = (-0.6, 0.6)
+    thickness_m: float = Field(0.05, gt=0)
+
+
+class MarkerConfig(_Strict):
+    id: int = Field(ge=0)
+    size_m: float = Field(gt=0)
+    pose: PoseSpec
+
+
+class PartConfig(_Strict):
+    mesh: Path
+    units: Literal["m", "mm"]
+    density_kg_m3: float | None = Field(None, gt=0)
+    mass_kg: float | None = Field(None, gt=0)
+    com_m: tuple[float, float, float] | None = None
+    initial_pose: PoseSpec | None = None
+    markers: tuple[MarkerConfig, ...] = ()
+
+    @model_validator(mode="after")
+    def _mass(self):
+        if self.density_kg_m3 is not None and self.mass_kg is not None:
+            raise ValueError("give density_kg_m3 or mass_kg, not both")
+        return self
+
+    @property
+    def scale(self) -> float:
+        return 0.001 if self.units == "mm" else 1.0
+
+
+class AssemblyConfig(_Strict):
+    position_xy_m: tuple[float, float]
+    yaw_deg: float = 0.0
+    retract_distance_m: float = Field(0.05, gt=0)
+    relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
+    teach_file: Path | None = None
+
+
+class RegraspConfig(_Strict):
+    positions_xy_m: tuple[tuple[float, float], ...]
+    yaw_count: int = Field(8, ge=1)
+
+
+class GraspConfig(_Strict):
+    friction_coefficient: float = Field(0.3, gt=0)
+    hand_rotations: int = Field(8, ge=1)
+    seed: int = 0
+
+
+class PlanningConfig(_Strict):
+    seed: int = 0
+    time_limit_s: float = Field(30.0, gt=0)
+    motion_time_limit_s: float = Field(2.0, gt=0)
+    clearance_m: float = Field(0.01, ge=0)
+    stability_ratio: float = Field(0.1, ge=0)
+    approach_distance_m: float = Field(0.06, gt=0)
+    lift_distance_m: float = Field(0.08, gt=0)
+    grasp: GraspConfig = GraspConfig()
+    cache_dir: Path | None = None
+
+
+class TimingConfig(_Strict):
+    control_rate_hz: float = Field(200.0, gt=0)
+    insertion_speed_m_s: float = Field(0.05, gt=0)
+    cartesian_speed_m_s: float = Field(0.10, gt=0)
+
+
+class CameraSourceConfig(_Strict):
+    type: Literal["mcap", "synthetic", "camera", "folder"]
+    path: Path | None = None
+    topic: str | None = None
+    device: str | int | None = None
+
+
+class PerceptionConfig(_Strict):
+    dictionary: str = "DICT_4X4_50"
+    corner_refinement: Literal["none", "subpix", "contour", "apriltag"] = "apriltag"
+    camera_file: Path
+    extrinsics_file: Path | None = None
+    X_WC: PoseSpec | None = None
+    source: CameraSourceConfig | None = None
+    teach_source: CameraSourceConfig | None = None
+
+
+class ZenohConfig(_Strict):
+    config_file: Path | None = None     # a deployment's own zenoh config (TLS, auth, ACL), loaded as is
+    bridge_endpoint: str = "tcp/127.0.0.1:7447"
+    service_endpoint: str = "tcp/127.0.0.1:7448"
+    lease_ms: int = Field(1000, gt=0)
+
+
+class DriverConfig(_Strict):
+    backend: Literal["mock", "nextage"] = "mock"
+    time_factor: float = Field(1.0, gt=0)
+    start_tolerance_rad: float = Field(0.01, gt=0)
+    zenoh: ZenohConfig = ZenohConfig()
+
+
+class CellConfig(_Strict):
+    """A whole cell file."""
+
+    cell_id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
+    robot: RobotConfig
+    gripper: GripperConfig = GripperConfig()
+    table: TableConfig
+    parts: dict[str, PartConfig]
+    assembly: AssemblyConfig
+    regrasp: RegraspConfig
+    planning: PlanningConfig = PlanningConfig()
+    timing: TimingConfig = TimingConfig()
+    perception: PerceptionConfig | None = None
+    driver: DriverConfig = DriverConfig()
+
+    @field_validator("parts")
+    @classmethod
+    def _two_parts(cls, v):
+        if len(v) != 2:
+            raise ValueError(f"a cell assembles exactly two parts; got {len(v)}: {list(v)}")
+        return v
+
+    @property
+    def part_names(self) -> list[str]:
+        return list(self.parts)
+
+    @property
+    def directory(self) -> Path:
+        return Path(self.robot.urdf).parent
+
+
+def _resolve(raw: dict, base: Path) -> dict:
+    """Make every path-valued key absolute relative to the cell file's folder."""
+    path_keys = {"urdf", "mesh", "teach_file", "cache_dir", "camera_file", "extrinsics_file", "path", "config_file"}
+    out = {}
+    for key, value in raw.items():
+        if isinstance(value, dict):
+            out[key] = _resolve(value, base)
+        elif key in path_keys and isinstance(value, str):
+            out[key] = str((base / value).resolve()) if not Path(value).is_absolute() else value
+        else:
+            out[key] = value
+    return out
+
+
+def load_cell(path: str | Path) -> CellConfig:
+    """Read and validate a cell file; errors name the file, the key and the value."""
+    path = Path(path)
+    if not path.is_file():
+        raise CellError(f"cell file {path} does not exist")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise CellError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict):
+        raise CellError(f"{path}: the cell file must be a mapping of keys (cell_id, robot, table, parts, ...)")
+    try:
+        cfg = CellConfig.model_validate(_resolve(raw, path.parent.resolve()))
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            key = ".".join(str(p) for p in err["loc"])
+            msg = err["msg"]
+            if err["type"] == "extra_forbidden":
+                msg = "unknown key"
+            lines.append(f"{key}: {msg} (got {err.get('input')!r})" if err["type"] != "missing" else f"{key}: missing")
+        raise CellError(f"{path}: invalid cell file:\n  " + "\n  ".join(lines)) from None
+    missing = [(f"parts.{n}.mesh", p.mesh) for n, p in cfg.parts.items() if not Path(p.mesh).is_file()]
+    missing += [("robot.urdf", cfg.robot.urdf)] if not Path(cfg.robot.urdf).is_file() else []
+    if cfg.perception is not None and not Path(cfg.perception.camera_file).is_file():
+        missing.append(("perception.camera_file", cfg.perception.camera_file))
+    if missing:
+        raise CellError(f"{path}: missing files: " + ", ".join(f"{k} = {v}" for k, v in missing))
+    return cfg

@@ -1,0 +1,121 @@
+"""Teach the assembled relative pose X_AB from frames showing both parts assembled, with optional contact refinement.
+
+Per frame X_AB = inv(X_CA) @ X_CB (camera frame C cancels, so no extrinsic calibration is needed); frames are fused
+with the robust SE(3) mean of perception.parts. Lengths in metres, angles in radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from perception.errors import PerceptionError
+from perception.parts import PartPose, fuse_poses
+
+
+@dataclass
+class TeachResult:
+    """The taught X_AB, the frames used out of those seen, the spreads (m, rad) and per-frame rejections."""
+
+    X_AB: np.ndarray
+    n_used: int
+    n_frames: int
+    spread_t_m: float
+    spread_r_rad: float
+    rejected: list[str] = field(default_factory=list)
+    contact_shift_m: float = 0.0
+
+
+def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_b: str, min_frames: int = 5,
+                        max_spread_t_m: float = 0.002, max_spread_r_rad: float = np.radians(1.0)) -> TeachResult:
+    """X_AB from per-frame part poses (PartPose by part name); refuses with the reason if too few agree."""
+    X_AB, rejected = [], []
+    for i, poses in enumerate(per_frame):
+        a, b = poses.get(part_a), poses.get(part_b)
+        missing = [p for p, est in ((part_a, a), (part_b, b)) if est is None or not est.found]
+        if missing:
+            why = "; ".join(f"{p}: {poses[p].reason if p in poses else 'not in layouts'}" for p in missing)
+            rejected.append(f"frame {i}: {why}")
+            continue
+        X_AB.append(np.linalg.inv(a.X_CP) @ b.X_CP)
+    if len(X_AB) < min_frames:
+        raise PerceptionError(f"cannot teach X_{part_a}{part_b}: only {len(X_AB)} of {len(per_frame)} frames show "
+                              f"both parts (need {min_frames}); " + ("; ".join(rejected[:3]) or "no frames"))
+    fused = fuse_poses(np.array(X_AB))
+    if fused.n_used < min_frames:
+        raise PerceptionError(f"cannot teach X_{part_a}{part_b}: only {fused.n_used} of {len(X_AB)} frames agree "
+                              f"(need {min_frames}); the parts may have moved relative to each other")
+    if fused.spread_t_m > max_spread_t_m or fused.spread_r_rad > max_spread_r_rad:
+        raise PerceptionError(f"cannot teach X_{part_a}{part_b}: the consistent frames still spread "
+                              f"{1000 * fused.spread_t_m:.2f} mm / {np.degrees(fused.spread_r_rad):.2f} deg, limits "
+                              f"{1000 * max_spread_t_m:.1f} mm / {np.degrees(max_spread_r_rad):.1f} deg")
+    rejected += [f"frame (pose {i}) disagrees with the others" for i in np.flatnonzero(~fused.inliers)]
+    return TeachResult(fused.X, fused.n_used, len(per_frame), fused.spread_t_m, fused.spread_r_rad, rejected)
+
+
+def _collide(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray, objs) -> bool:
+    import fcl
+
+    oa, ob = objs
+    ob.setTransform(fcl.Transform(X_AB[:3, :3], X_AB[:3, 3]))
+    return fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+
+def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray,
+                      direction_A=(0.0, 0.0, 1.0), max_shift_m: float = 0.005,
+                      tol_m: float = 1e-5) -> tuple[np.ndarray, float]:
+    """Shift B along direction_A (unit, frame A: B's insertion axis, away from A) to just touch A without overlap.
+
+    Returns (X_AB refined, signed shift in metres). Raises when no contact lies within max_shift_m either way.
+    """
+    import fcl
+
+    def bvh(mesh: trimesh.Trimesh):
+        m = fcl.BVHModel()
+        m.beginModel(len(mesh.vertices), len(mesh.faces))
+        m.addSubModel(mesh.vertices, mesh.faces)
+        m.endModel()
+        return m
+
+    objs = (fcl.CollisionObject(bvh(mesh_a), fcl.Transform()), fcl.CollisionObject(bvh(mesh_b), fcl.Transform()))
+    d = np.asarray(direction_A, float)
+    d = d / np.linalg.norm(d)
+
+    def shifted(s: float) -> np.ndarray:
+        X = X_AB.copy()
+        X[:3, 3] += s * d
+        return X
+
+    def hits(s: float) -> bool:
+        return _collide(mesh_a, mesh_b, shifted(s), objs)
+
+    # bracket [lo, hi] with lo colliding and hi free; the contact is at hi once the bracket is tight
+    if hits(0.0):
+        lo, hi = 0.0, None
+        for s in (5e-4, 1e-3, 2e-3, max_shift_m):
+            if not hits(s):
+                hi = s
+                break
+            lo = s
+        if hi is None:
+            raise PerceptionError(f"X_AB penetrates by more than {1000 * max_shift_m:.1f} mm along {d.tolist()}; "
+                                  f"re-teach or give X_AB from CAD")
+    else:
+        hi, lo = 0.0, None
+        for s in (-5e-4, -1e-3, -2e-3, -max_shift_m):
+            if hits(s):
+                lo = s
+                break
+            hi = s
+        if lo is None:
+            raise PerceptionError(f"the parts do not touch within {1000 * max_shift_m:.1f} mm along {d.tolist()} "
+                                  f"at the taught X_AB; re-teach or give X_AB from CAD")
+    while abs(hi - lo) > tol_m:
+        mid = 0.5 * (lo + hi)
+        if hits(mid):
+            lo = mid
+        else:
+            hi = mid
+    return shifted(hi), float(hi)

@@ -1,0 +1,124 @@
+"""Straight-line TCP motions (approach, lift, descent, insertion, retract) tracked by IK at small steps.
+
+The TCP moves on a straight line in W from its pose at the start configuration to a goal (a pose, or a
+displacement of the start pose), its orientation slerped from start to goal (constant for a displacement). Each
+step of ≤ `step_m` is solved by IK seeded from the previous step with no random restarts, so the arm stays on
+its branch; a joint change above `max_joint_step_rad` is rejected as a branch flip. Every step is checked without a
+clearance margin (an approach ends with open fingers around the part), and the joint path is re-checked densely.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from planner.collision import CollisionWorkspace
+from planner.errors import PlannerError
+from planner.ik import IKOptions, solve_ik
+from planner.motion import MotionResult, MotionStatus, check_path, checked_full_q
+from planner.robot import Arm, RobotModel
+
+
+@dataclass(frozen=True)
+class LinearOptions:
+    """Step size and tolerances of a straight-line TCP motion (m, rad)."""
+
+    step_m: float = 0.005
+    max_joint_step_rad: float = 0.1      # larger per-step joint change = IK switched branch
+    position_tol_m: float = 1e-4         # IK residual accepted at every step
+    rotation_tol_rad: float = 1e-3
+    dense_step_rad: float = 0.01
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.step_m) and 0 < self.step_m <= 0.05):
+            raise PlannerError(f"LinearOptions.step_m = {self.step_m!r}: must be in (0, 0.05] m")
+        for name in ("max_joint_step_rad", "position_tol_m", "rotation_tol_rad", "dense_step_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise PlannerError(f"LinearOptions.{name} = {value!r}: must be finite and > 0")
+
+
+def approach_axis(X_WG: np.ndarray) -> np.ndarray:
+    """The gripper's approach direction z_G in W (unit vector)."""
+    return np.asarray(X_WG, dtype=np.float64)[:3, 2].copy()
+
+
+def line_poses(X_WG_start: np.ndarray, X_WG_goal: np.ndarray, step_m: float) -> np.ndarray:
+    """TCP poses (N+1, 4, 4) from start to goal, ≤ step_m apart, orientation slerped."""
+    d = np.linalg.norm(X_WG_goal[:3, 3] - X_WG_start[:3, 3])
+    n = max(1, int(np.ceil(d / step_m - 1e-9)))
+    s = np.linspace(0.0, 1.0, n + 1)
+    rots = Rotation.from_matrix(np.stack([X_WG_start[:3, :3], X_WG_goal[:3, :3]]))
+    X = np.zeros((n + 1, 4, 4))
+    X[:, :3, :3] = Slerp([0.0, 1.0], rots)(s).as_matrix()
+    X[:, :3, 3] = X_WG_start[:3, 3] + s[:, None] * (X_WG_goal[:3, 3] - X_WG_start[:3, 3])
+    X[:, 3, 3] = 1.0
+    return X
+
+
+def plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray,
+                       target: np.ndarray, options: LinearOptions = LinearOptions()) -> MotionResult:
+    """IK-tracked straight TCP line of `arm` from q_start (full, rad) to `target`.
+
+    `target` is either a goal TCP pose X_WG (4x4) or a displacement (3,) of the TCP in W, metres.
+    The result's path holds one configuration per step; the workspace's clearance is restored on return.
+    """
+    t0 = time.perf_counter()
+    arm = Arm.parse(arm)
+    q0 = checked_full_q(robot, q_start, "q_start")
+    X_start = robot.fk_tcp(arm, q0)
+    target = np.asarray(target, dtype=np.float64)
+    if target.shape == (3,) and np.all(np.isfinite(target)):
+        X_goal = X_start.copy()
+        X_goal[:3, 3] += target
+    elif target.shape == (4, 4) and np.all(np.isfinite(target)):
+        X_goal = target
+    else:
+        raise PlannerError(f"linear-motion target must be a finite pose (4, 4) or displacement (3,); got {target.shape}")
+    caller_clearance = workspace.clearance_m
+    calls = [0]
+
+    def result(status: MotionStatus, path=None, reason: str = "", pairs=()) -> MotionResult:
+        workspace.set_clearance(caller_clearance)
+        return MotionResult(status, arm, np.empty((0, robot.nq)) if path is None else np.asarray(path),
+                            reason=reason, method="linear", planning_time_s=time.perf_counter() - t0,
+                            validity_calls=calls[0], pairs=tuple(pairs))
+
+    workspace.set_clearance(0.0)
+    calls[0] += 1
+    report = workspace.check(q0)
+    if report.colliding or not robot.within_limits(q0):
+        why = str(report) if report.colliding else "start outside the joint limits"
+        return result(MotionStatus.INVALID_START, reason=f"start configuration: {why}", pairs=report.pairs)
+    ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5), rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
+                       max_iterations=30, restarts=0)
+    data = robot.new_data()
+    idx = robot.arm_indices[arm]
+    path = [q0]
+    poses = line_poses(X_start, X_goal, options.step_m)
+    for k in range(1, len(poses)):
+        ik = solve_ik(robot, arm, poses[k], path[-1], ik_opt, data)
+        q = ik.q[0]
+        if ik.position_error[0] > options.position_tol_m or ik.rotation_error[0] > options.rotation_tol_rad:
+            return result(MotionStatus.IK_FAILED, reason=(
+                f"step {k}/{len(poses) - 1}: TCP pose {np.round(poses[k][:3, 3], 4).tolist()} unreachable from the "
+                f"previous step (IK residual {ik.position_error[0] * 1000:.3f} mm, {ik.rotation_error[0]:.4f} rad)"))
+        jump = np.abs(q[idx] - path[-1][idx])
+        if jump.max() > options.max_joint_step_rad:
+            j = int(np.argmax(jump))
+            return result(MotionStatus.JOINT_JUMP, reason=(
+                f"step {k}/{len(poses) - 1}: joint {robot.arms[arm].joint_names[j]} changes {jump[j]:.3f} rad "
+                f"> {options.max_joint_step_rad} rad (IK branch flip or singularity)"))
+        calls[0] += 1
+        if workspace.in_collision(q):
+            report = workspace.check(q)
+            return result(MotionStatus.COLLISION, reason=f"step {k}/{len(poses) - 1}: {report}", pairs=report.pairs)
+        path.append(q)
+    path = np.stack(path)
+    violation = check_path(workspace, path, options.dense_step_rad, _calls=calls)
+    if violation is not None:
+        return result(MotionStatus.COLLISION, reason=f"between steps: {violation}", pairs=violation.pairs)
+    return result(MotionStatus.EXACT, path)

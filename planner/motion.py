@@ -1,0 +1,328 @@
+"""Joint-space motions of one arm: straight segment first, else OMPL RRTConnect, then a dense re-check.
+
+`plan_joint_motion` moves the 6 joints of one arm between two full configurations (the other arm and the torso
+stay where they are; the workspace carries part poses, attachments and jaw openings). The planning checker
+inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
+space extent); the simplified path is then re-checked without the margin at ≤ `dense_step_rad` per joint
+(technotes §3, pitfall 1). `check_path` is that dense check, reusable by an independent plan checker.
+
+Determinism: OMPL draws every planner/simplifier RNG seed from one process-wide generator seeded once by
+`configure_ompl(seed)` (a second seed cannot be applied; per-instance seeds of the planner's sampler are not
+exposed by the 2.0.1 bindings, and Python subclasses of the state space are not called back). So a given seed and
+the same sequence of queries in a fresh process give the same paths; a query's path may depend on how many OMPL
+queries ran before it in that process. Straight-segment answers never touch OMPL and are fully deterministic.
+No OMPL object outlives a call (technotes §3.3); `solve()` holds the GIL, so call this from a worker process
+when an event loop shares the process (pitfall 4).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.collision import CollisionWorkspace
+from planner.errors import PlannerError
+from planner.robot import Arm, RobotModel
+
+log = logging.getLogger(__name__)
+
+_OMPL_SEED: int | None = None   # the one process-wide OMPL seed, set by configure_ompl
+
+
+class MotionStatus(enum.Enum):
+    """Outcome of a motion query; only EXACT carries a usable path."""
+
+    EXACT = "exact"
+    INVALID_START = "invalid_start"
+    INVALID_GOAL = "invalid_goal"
+    TIMEOUT = "timeout"
+    APPROXIMATE = "approximate"          # OMPL got only near the goal: a failure here
+    INVALID_PATH = "invalid_path"        # every planned path failed the dense re-check
+    IK_FAILED = "ik_failed"              # linear motion: a step of the line has no IK solution
+    JOINT_JUMP = "joint_jump"            # linear motion: IK jumped branches between two steps
+    COLLISION = "collision"              # linear motion: a step of the line collides
+
+
+@dataclass(frozen=True)
+class MotionOptions:
+    """Limits and resolutions of a motion query (times s, distances m, angles rad)."""
+
+    time_limit_s: float = 1.0
+    clearance_m: float = 0.015           # planning margin on robot pairs; halved down to 0 if an endpoint violates it
+    resolution: float = 0.003            # OMPL longestValidSegmentFraction of the joint-space extent
+    dense_step_rad: float = 0.01         # re-check step: max joint change between checked configurations
+    simplify_time_s: float = 0.2
+    range_rad: float = 0.0               # RRTConnect extension length; 0 = OMPL default (0.2 × extent)
+    replans: int = 2                     # new RRTConnect attempts when a path fails the dense re-check
+    try_straight: bool = True
+    seed: int = 0                        # OMPL process seed (applied by the first query in a process)
+
+    def __post_init__(self) -> None:
+        for name in ("time_limit_s", "resolution", "dense_step_rad", "simplify_time_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise PlannerError(f"MotionOptions.{name} = {value!r}: must be finite and > 0")
+        if not (np.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise PlannerError(f"MotionOptions.clearance_m = {self.clearance_m!r}: must be finite and >= 0")
+        if self.resolution > 0.05:
+            raise PlannerError(f"MotionOptions.resolution = {self.resolution}: must be <= 0.05 (technotes §3: "
+                               "0.002–0.005 keeps planned segments from clipping obstacles)")
+        if self.replans < 0 or self.range_rad < 0:
+            raise PlannerError(f"MotionOptions.replans = {self.replans}, range_rad = {self.range_rad}: must be >= 0")
+
+
+@dataclass
+class MotionResult:
+    """A motion of one arm: status, full-configuration path (M, nq) (empty unless EXACT) and statistics."""
+
+    status: MotionStatus
+    arm: Arm
+    path: np.ndarray                     # (M, nq) full configurations, rad
+    reason: str = ""
+    method: str = ""                     # "straight", "rrtconnect" or "linear"
+    planning_time_s: float = 0.0
+    validity_calls: int = 0
+    clearance_m: float = 0.0             # the planning margin actually used
+    pairs: tuple[tuple[str, str], ...] = ()   # colliding geometry pairs behind an invalid start/goal/step
+    ompl_seed: int | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Whether the motion succeeded (status EXACT)."""
+        return self.status is MotionStatus.EXACT
+
+    def arm_path(self, robot: RobotModel) -> np.ndarray:
+        """The arm's joints along the path, (M, 6) rad."""
+        return robot.arm_q(self.arm, self.path)
+
+
+@dataclass(frozen=True)
+class PathViolation:
+    """Where a path first fails: segment i (path[i] → path[i+1]), fraction along it, the configuration, why."""
+
+    segment: int
+    fraction: float
+    q: np.ndarray
+    pairs: tuple[tuple[str, str], ...] = ()
+    reason: str = ""
+
+    def __str__(self) -> str:
+        return f"segment {self.segment} at {self.fraction:.3f}: {self.reason}"
+
+
+def configure_ompl(seed: int = 0) -> int:
+    """Silence OMPL and seed its process-wide RNG once; returns the seed in effect (idempotent)."""
+    global _OMPL_SEED
+    if _OMPL_SEED is None:
+        from ompl import util as ou
+        ou.setLogLevel(ou.LogLevel.LOG_NONE)
+        ou.RNG.setSeed(int(seed))
+        _OMPL_SEED = int(seed)
+    elif int(seed) != _OMPL_SEED:
+        log.warning("OMPL already seeded with %d in this process; seed %d is ignored", _OMPL_SEED, seed)
+    return _OMPL_SEED
+
+
+def interpolate_path(path: np.ndarray, max_step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Densified path with ≤ max_step_rad per joint between rows, plus each row's segment index and fraction."""
+    path = np.asarray(path, dtype=np.float64)
+    rows, seg, frac = [path[:1]], [np.array([0])], [np.array([0.0])]
+    for i in range(len(path) - 1):
+        n = max(1, int(np.ceil(np.max(np.abs(path[i + 1] - path[i])) / max_step_rad)))
+        s = np.arange(1, n + 1) / n
+        rows.append(path[i] + s[:, None] * (path[i + 1] - path[i]))
+        seg.append(np.full(n, i))
+        frac.append(s)
+    return np.concatenate(rows), np.concatenate(seg), np.concatenate(frac)
+
+
+def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: float = 0.01,
+               check_limits: bool = True, _calls: list[int] | None = None) -> PathViolation | None:
+    """First joint-limit or collision violation of a full-configuration path (M, nq) checked densely, or None.
+
+    Uses the workspace as it is (its clearance, parts, attachments); interpolation is linear in joint space.
+    """
+    robot = workspace.robot
+    path = np.asarray(path, dtype=np.float64)
+    if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
+        raise PlannerError(f"path must be (M, {robot.nq}) full configurations with M >= 1; got {path.shape}")
+    if not np.all(np.isfinite(path)):
+        raise PlannerError("path contains NaN/inf")
+    if not (np.isfinite(max_step_rad) and max_step_rad > 0):
+        raise PlannerError(f"max_step_rad = {max_step_rad!r}: must be finite and > 0")
+    if check_limits:  # waypoints suffice: linear interpolation stays inside a box
+        bad = np.flatnonzero(np.any((path < robot.lower - 1e-9) | (path > robot.upper + 1e-9), axis=1))
+        if bad.size:
+            i = int(bad[0])
+            j = int(np.flatnonzero((path[i] < robot.lower - 1e-9) | (path[i] > robot.upper + 1e-9))[0])
+            return PathViolation(max(i - 1, 0), 1.0 if i else 0.0, path[i].copy(), (),
+                                 f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
+                                 f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]")
+    dense, seg, frac = interpolate_path(path, max_step_rad)
+    for k in range(len(dense)):
+        if _calls is not None:
+            _calls[0] += 1
+        if workspace.in_collision(dense[k]):
+            report = workspace.check(dense[k])
+            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report))
+    return None
+
+
+def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:
+    workspace.set_clearance(clearance_m)
+    return tuple(workspace.check(q).pairs)
+
+
+def _limit_reason(robot: RobotModel, q: np.ndarray) -> str:
+    out = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
+    return "; ".join(f"joint {robot.joint_names[j]} = {q[j]:.6f} rad outside [{robot.lower[j]:.6f}, "
+                     f"{robot.upper[j]:.6f}]" for j in out)
+
+
+def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
+    """A finite (nq,) configuration or a PlannerError naming the expected shape."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
+        raise PlannerError(f"{what} must be a finite ({robot.nq},) configuration in order {robot.joint_names}; "
+                           f"got shape {q.shape}")
+    return q
+
+
+def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
+                      options: MotionOptions = MotionOptions()) -> MotionResult:
+    """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
+
+    The joints outside the arm must be equal in both; the workspace's clearance is restored on return.
+    """
+    t0 = time.perf_counter()
+    robot = workspace.robot
+    arm = Arm.parse(arm)
+    qs, qg = checked_full_q(robot, q_start, "q_start"), checked_full_q(robot, q_goal, "q_goal")
+    idx = robot.arm_indices[arm]
+    others = np.setdiff1d(np.arange(robot.nq), idx)
+    moved = others[np.abs(qs[others] - qg[others]) > 1e-9]
+    if moved.size:
+        raise PlannerError(f"plan_joint_motion moves only the {arm.value} arm; joints "
+                           f"{[robot.joint_names[j] for j in moved]} differ between start and goal")
+    caller_clearance = workspace.clearance_m
+    calls = [0]
+
+    def result(status: MotionStatus, path=None, **kw) -> MotionResult:
+        workspace.set_clearance(caller_clearance)
+        return MotionResult(status, arm, np.empty((0, robot.nq)) if path is None else path,
+                            planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
+
+    for q, status, what in ((qs, MotionStatus.INVALID_START, "start"), (qg, MotionStatus.INVALID_GOAL, "goal")):
+        if not robot.within_limits(q):
+            return result(status, reason=f"{what} outside joint limits: {_limit_reason(robot, q)}")
+        pairs = _pairs_at(workspace, q, 0.0)
+        calls[0] += 1
+        if pairs:
+            return result(status, pairs=pairs,
+                          reason=f"{what} configuration collides: " + ", ".join(f"{a}↔{b}" for a, b in pairs))
+    # largest margin both endpoints satisfy: the init pose, for one, sits 2 cm above the table
+    clearance = options.clearance_m
+    while clearance > 0:
+        workspace.set_clearance(clearance)
+        calls[0] += 2
+        if not workspace.in_collision(qs) and not workspace.in_collision(qg):
+            break
+        clearance = clearance / 2 if clearance > 0.002 else 0.0
+    workspace.set_clearance(clearance)
+
+    if options.try_straight:
+        straight = np.stack([qs, qg])
+        dense, _, _ = interpolate_path(straight, options.dense_step_rad)
+        free = True
+        for q in dense[1:-1]:
+            calls[0] += 1
+            if workspace.in_collision(q):
+                free = False
+                break
+        if free:  # free with the margin at the dense step implies free without it
+            return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
+
+    seed = configure_ompl(options.seed)
+    status, path, reason = _plan_rrtconnect(workspace, robot, arm, qs, qg, clearance, options, t0, calls)
+    return result(status, path, method="rrtconnect", clearance_m=clearance, reason=reason, ompl_seed=seed)
+
+
+def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm, qs: np.ndarray, qg: np.ndarray,
+                     clearance: float, options: MotionOptions, t0: float,
+                     calls: list[int]) -> tuple[MotionStatus, np.ndarray | None, str]:
+    """RRTConnect + simplification + dense re-check, re-planning on a failed re-check; OMPL objects stay local."""
+    from ompl import base as ob, geometric as og
+
+    idx = robot.arm_indices[arm]
+    lo, hi = robot.lower[idx], robot.upper[idx]
+    space = ob.RealVectorStateSpace(6)
+    bounds = ob.RealVectorBounds(6)
+    for i in range(6):
+        bounds.setLow(i, float(lo[i]))
+        bounds.setHigh(i, float(hi[i]))
+    space.setBounds(bounds)
+    space.setLongestValidSegmentFraction(options.resolution)
+    q_buf = qs.copy()
+
+    def valid(state) -> bool:
+        calls[0] += 1
+        q_buf[idx] = state[0:6]
+        return not workspace.in_collision(q_buf)
+
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(valid)
+    start, goal = space.allocState(), space.allocState()   # our own handles: never pdef.getStartState (§3.4)
+    start[0:6] = qs[idx].tolist()
+    goal[0:6] = qg[idx].tolist()
+    ss.setStartAndGoalStates(start, goal)
+    planner = og.RRTConnect(ss.getSpaceInformation())
+    if options.range_rad > 0:
+        planner.setRange(options.range_rad)
+    ss.setPlanner(planner)
+    ss.setup()
+
+    def to_full(states) -> np.ndarray:
+        Q = np.array([s[0:6] for s in states], dtype=np.float64)
+        full = np.broadcast_to(qs, (len(Q), robot.nq)).copy()
+        full[:, idx] = Q
+        full[0], full[-1] = qs, qg  # exact endpoints (OMPL copies them as doubles already; guard rounding)
+        return full
+
+    last_violation = ""
+    try:
+        for attempt in range(options.replans + 1):
+            remaining = options.time_limit_s - (time.perf_counter() - t0)
+            if remaining <= 0:
+                break
+            if attempt:
+                ss.clear()
+            workspace.set_clearance(clearance)
+            status = ss.solve(remaining)
+            if not ss.haveExactSolutionPath():
+                elapsed = time.perf_counter() - t0
+                if ss.haveSolutionPath() and elapsed < 0.95 * options.time_limit_s:
+                    return MotionStatus.APPROXIMATE, None, f"RRTConnect reached only near the goal ({status.asString()})"
+                return (MotionStatus.TIMEOUT, None,
+                        f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
+                        f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
+            raw = to_full(ss.getSolutionPath().getStates())
+            remaining = options.time_limit_s - (time.perf_counter() - t0)
+            if remaining > 0:
+                ss.simplifySolution(min(options.simplify_time_s, remaining))
+            simplified = to_full(ss.getSolutionPath().getStates())
+            workspace.set_clearance(0.0)
+            for candidate in (simplified, raw):   # shortcutting pulls paths tight: fall back to the raw path
+                violation = check_path(workspace, candidate, options.dense_step_rad, _calls=calls)
+                if violation is None:
+                    return MotionStatus.EXACT, candidate, ""
+                last_violation = str(violation)
+            log.debug("attempt %d: planned path fails the dense re-check: %s", attempt, last_violation)
+        if last_violation:
+            return MotionStatus.INVALID_PATH, None, f"every planned path failed the dense re-check: {last_violation}"
+        return MotionStatus.TIMEOUT, None, f"time limit {options.time_limit_s:.3f} s used up"
+    finally:
+        del ss, planner, start, goal, space   # no OMPL object outlives the call (technotes §3.3)

@@ -1,0 +1,44 @@
+"""Shared fixtures: the demo robot, its collision world and the Nextage init pose, built from repo assets."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.collision import CollisionWorld, TableSpec
+from planner.gripper import GripperSpec
+from planner.parts import load_part
+from planner.robot import RobotModel
+
+REPO = Path(__file__).resolve().parents[1]
+ASSETS = REPO / "cell" / "assets"
+URDF = ASSETS / "nextage_open.urdf"
+TABLE_HEIGHT_M = -0.15
+
+# goInitial pose of the Nextage (deg), shared/nextage/NOTES.md §6
+INIT_POSE_DEG = {
+    **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
+    **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
+}
+
+
+@pytest.fixture(scope="session")
+def robot() -> RobotModel:
+    return RobotModel(URDF, GripperSpec())
+
+
+@pytest.fixture(scope="session")
+def q_init(robot) -> np.ndarray:
+    return robot.q_from_named({k: np.deg2rad(v) for k, v in INIT_POSE_DEG.items()})
+
+
+@pytest.fixture(scope="session")
+def demo_parts():
+    return {name: load_part(ASSETS / "parts" / f"{name}.stl", scale=0.001) for name in ("block", "peg")}
+
+
+@pytest.fixture(scope="session")
+def world(robot, demo_parts, q_init) -> CollisionWorld:
+    return CollisionWorld(robot, TableSpec(TABLE_HEIGHT_M), {n: p.mesh for n, p in demo_parts.items()}, q_rest=q_init)

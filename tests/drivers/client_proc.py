@@ -1,0 +1,20 @@
+"""Child process for tests: connect a ZenohRobotDriver, send the trajectory in argv[3] (JSON file), then sleep."""
+
+import json
+import sys
+import time
+
+import numpy as np
+
+from drivers.base import JointTrajectory
+from drivers.client import ZenohRobotDriver
+
+cell_id, endpoint, path = sys.argv[1:4]
+d = json.loads(open(path).read())
+traj = JointTrajectory(tuple(d["joint_names"]), np.array(d["times"]), np.array(d["positions"]),
+                       np.array(d["velocities"]), np.array(d["accelerations"]))
+drv = ZenohRobotDriver(cell_id, connect=[endpoint])
+drv.connect(timeout_s=5.0)
+handle = drv.execute_async(traj)
+print("accepted", handle.trajectory_id, flush=True)
+time.sleep(30)             # the test kills us long before this
