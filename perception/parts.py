@@ -52,6 +52,7 @@ class EstimatorConfig:
     min_side_px: float = 12.0
     max_reproj_px: float = 1.5
     outlier_px: float = 1.0
+    consensus_px: float = 5.0
     ambiguity_ratio: float = 3.0
     ambiguity_floor_px: float = 0.5
 
@@ -181,21 +182,32 @@ class PartPoseEstimator:
                                                      flags=cv2.SOLVEPNP_IPPE_SQUARE)
             for k in range(n):
                 cands.append(_pose(rvecs[k], tvecs[k]) @ np.linalg.inv(s.X_PM))
-        obj = np.concatenate([specs[d.marker_id].corners_P() for d in usable])
-        img = np.concatenate([d.corners_px for d in usable])
-        for _ in range(len(usable)):
-            sols = self._solutions(cands, obj, img)
-            X, err = sols[0]
-            per = {d.marker_id: float(np.sqrt(np.mean(err[4 * i:4 * i + 4] ** 2))) for i, d in enumerate(usable)}
-            worst = max(per, key=per.get)
-            if len(usable) > 1 and per[worst] > max(cfg.outlier_px, 3.0 * np.median(list(per.values()))):
-                rejected[worst] = f"disagrees with the other markers ({per[worst]:.2f} px reprojection error)"
-                keep = [i for i, d in enumerate(usable) if d.marker_id != worst]
-                usable = [usable[i] for i in keep]
-                obj = np.concatenate([obj[4 * i:4 * i + 4] for i in keep])
-                img = np.concatenate([img[4 * i:4 * i + 4] for i in keep])
-                continue
-            break
+        obj_all = np.concatenate([specs[d.marker_id].corners_P() for d in usable])
+        img_all = np.concatenate([d.corners_px for d in usable])
+
+        def marker_rms(X: np.ndarray) -> np.ndarray:
+            return np.sqrt(np.mean(self._reproj(X, obj_all, img_all).reshape(-1, 4) ** 2, axis=1))
+
+        # consensus: the candidate most markers agree with (loose, single-marker poses are noisy), then a joint
+        # fit on those markers and a tight re-check of every marker against the joint pose
+        scores = [marker_rms(X) for X in cands]
+        best = max(range(len(cands)), key=lambda i: (int(np.sum(scores[i] < cfg.consensus_px)), -np.mean(scores[i])))
+        inl = scores[best] < cfg.consensus_px
+        for _ in range(2):
+            pts = np.repeat(inl, 4)
+            sols = self._solutions(cands, obj_all[pts], img_all[pts])
+            per_all = marker_rms(sols[0][0])
+            new_inl = per_all <= max(cfg.outlier_px, 3.0 * float(np.median(per_all[inl])))
+            if not new_inl.any() or (new_inl == inl).all():
+                break
+            inl = new_inl
+        for i in np.flatnonzero(~inl):
+            rejected[usable[i].marker_id] = f"disagrees with the other markers ({per_all[i]:.2f} px reprojection error)"
+        usable = [d for d, k in zip(usable, inl) if k]
+        pts = np.repeat(inl, 4)
+        obj, img = obj_all[pts], img_all[pts]
+        X, err = sols[0]
+        per = {d.marker_id: float(per_all[i]) for i, d in zip(np.flatnonzero(inl), usable)}
         rms = float(np.sqrt(np.mean(err ** 2)))
         ids = [d.marker_id for d in usable]
         if rms > cfg.max_reproj_px:

@@ -195,26 +195,12 @@ class BatchIK:
     def solve(self, X_WG: np.ndarray, q_seed: np.ndarray | None = None, q_base: np.ndarray | None = None) -> IKResult:
         """Solve N TCP targets X_WG (N,4,4). `q_seed` (nq,) or (N,nq) seeds; `q_base` fixes the other joints.
 
-        With `symmetric_hand`, a target that fails is tried again turned by pi about its approach axis z_G
-        (`flipped` says which); the hand then holds the same two contacts with the fingers swapped.
+        With `symmetric_hand`, each target also counts as reached when turned by pi about its approach axis z_G
+        (`flipped` says which): the hand then holds the same two contacts with the fingers swapped. Every
+        iteration steers each row towards whichever of the two orientations is nearer.
         """
-        X = _check_targets(X_WG)
-        result = self._solve(X, q_seed, q_base)
-        if self.options.symmetric_hand and not np.all(result.success):
-            failed = np.flatnonzero(~result.success)
-            seeds = None if q_seed is None or np.ndim(q_seed) == 1 else np.asarray(q_seed)[failed]
-            seeds = q_seed if seeds is None and q_seed is not None else seeds
-            retry = self._solve(X[failed] @ HALF_TURN_Z, seeds, q_base)
-            won = failed[retry.success]
-            result.q[won] = retry.q[retry.success]
-            result.success[won] = True
-            result.position_error[won] = retry.position_error[retry.success]
-            result.rotation_error[won] = retry.rotation_error[retry.success]
-            result.flipped[won] = True
-        return result
-
-    def _solve(self, X: np.ndarray, q_seed: np.ndarray | None, q_base: np.ndarray | None) -> IKResult:
         opt = self.options
+        X = _check_targets(X_WG)
         n = X.shape[0]
         robot, chain = self.robot, self.chain
         base = np.zeros(robot.nq) if q_base is None else np.asarray(q_base, dtype=float)
@@ -225,8 +211,7 @@ class BatchIK:
         qc = q_full[:, chain.q_indices]
         lib, tree = self._library(qc[0])
         k = min(self.SEEDS_FROM_LIBRARY, self.LIBRARY_SIZE)
-        _, nearest = tree.query(self._features(Xt), k=k)
-        nearest = nearest.reshape(n, k)
+        nearest = self._nearest_seeds(tree, Xt, k)
         if q_seed is not None:
             seed = np.broadcast_to(np.asarray(q_seed, dtype=float), (n, robot.nq))
             qc[:, act] = seed[:, chain.q_indices[act]]
@@ -234,6 +219,7 @@ class BatchIK:
         done = ~finite
         pos_err = np.full(n, np.inf)
         rot_err = np.full(n, np.inf)
+        flipped = np.zeros(n, dtype=bool)
         for attempt in range(opt.restarts + 1):
             todo = np.flatnonzero(~done)
             if todo.size == 0:
@@ -244,30 +230,53 @@ class BatchIK:
             elif lib_rank >= k:
                 qc[np.ix_(todo, act)] = rng.uniform(chain.lower, chain.upper, (todo.size, act.size))
             qc[np.ix_(todo, act)] = np.clip(qc[np.ix_(todo, act)], chain.lower, chain.upper)
-            self._iterate(qc, todo, Xt, pos_err, rot_err)
+            # library seeds are close: a few iterations; random restarts get more room
+            iterations = opt.max_iterations if lib_rank < k else 3 * opt.max_iterations
+            self._iterate(qc, todo, Xt, pos_err, rot_err, flipped, iterations)
             done[todo] = (pos_err[todo] < opt.position_tol_m) & (rot_err[todo] < opt.rotation_tol_rad)
         q_full[:, chain.q_indices] = qc
         success = done & finite
         pos_err[~finite] = np.inf
         rot_err[~finite] = np.inf
-        return IKResult(q=q_full, success=success, position_error=pos_err, rotation_error=rot_err)
+        return IKResult(q=q_full, success=success, position_error=pos_err, rotation_error=rot_err,
+                        flipped=flipped & success)
+
+    def _nearest_seeds(self, tree: cKDTree, Xt: np.ndarray, k: int) -> np.ndarray:
+        """Library indices (N, k) of the configurations whose TCP is nearest each target (either hand turn)."""
+        n = Xt.shape[0]
+        dist, idx = tree.query(self._features(Xt), k=k)
+        dist, idx = dist.reshape(n, k), idx.reshape(n, k)
+        if self.options.symmetric_hand:
+            d2, i2 = tree.query(self._features(Xt @ HALF_TURN_Z), k=k)
+            dist, idx = np.hstack([dist, d2.reshape(n, k)]), np.hstack([idx, i2.reshape(n, k)])
+            idx = np.take_along_axis(idx, np.argsort(dist, axis=1), axis=1)[:, :k]
+        return idx
 
     def _iterate(self, qc: np.ndarray, todo: np.ndarray, Xt: np.ndarray, pos_err: np.ndarray,
-                 rot_err: np.ndarray) -> None:
+                 rot_err: np.ndarray, flipped: np.ndarray, iterations: int) -> None:
         """Damped least-squares iterations on the rows `todo` of `qc`, in place."""
         opt, chain = self.options, self.chain
         act = np.flatnonzero(chain.active)
         q_sub = qc[todo]
         target = Xt[todo]
+        target_turned = target @ HALF_TURN_Z if opt.symmetric_hand else None
         alive = np.ones(todo.size, dtype=bool)
-        for _ in range(opt.max_iterations):
+        for _ in range(iterations):
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
             T, J = chain.fk(q_sub[idx])
+            Rt = np.transpose(T[:, :3, :3], (0, 2, 1))
             e_p = target[idx, :3, 3] - T[:, :3, 3]
-            e_r = _rotation_log(target[idx, :3, :3] @ np.transpose(T[:, :3, :3], (0, 2, 1)))
-            pe, re = np.linalg.norm(e_p, axis=1), np.linalg.norm(e_r, axis=1)
+            e_r = _rotation_log(target[idx, :3, :3] @ Rt)
+            re = np.linalg.norm(e_r, axis=1)
+            if target_turned is not None:
+                e_r2 = _rotation_log(target_turned[idx, :3, :3] @ Rt)
+                re2 = np.linalg.norm(e_r2, axis=1)
+                turned = re2 < re
+                e_r[turned], re[turned] = e_r2[turned], re2[turned]
+                flipped[todo[idx]] = turned
+            pe = np.linalg.norm(e_p, axis=1)
             pos_err[todo[idx]], rot_err[todo[idx]] = pe, re
             ok = (pe < opt.position_tol_m) & (re < opt.rotation_tol_rad)
             alive[idx[ok]] = False

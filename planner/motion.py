@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.collision import CollisionWorkspace
+from planner.collision import CollisionWorkspace, Group
 from planner.errors import PlannerError
 from planner.robot import Arm, RobotModel
 
@@ -172,6 +172,22 @@ def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: fl
     return None
 
 
+def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
+    """Inflate by clearance_m only the robot pairs involving the moving arm (its links, gripper, held part).
+
+    Pairs between bodies that do not move cannot change along the motion; a margin on them would only reject
+    endpoints (the Nextage init pose has the idle arm within 2 cm of the waist).
+    """
+    workspace.set_clearance(clearance_m)
+    if clearance_m == 0.0:
+        return
+    moving = {g.gid for g in workspace.world.geoms
+              if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
+    for cp, req in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests):
+        if cp.first not in moving and cp.second not in moving:
+            req.security_margin = 0.0
+
+
 def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:
     workspace.set_clearance(clearance_m)
     return tuple(workspace.check(q).pairs)
@@ -227,12 +243,12 @@ def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarr
     # largest margin both endpoints satisfy: the init pose, for one, sits 2 cm above the table
     clearance = options.clearance_m
     while clearance > 0:
-        workspace.set_clearance(clearance)
+        set_motion_clearance(workspace, arm, clearance)
         calls[0] += 2
         if not workspace.in_collision(qs) and not workspace.in_collision(qg):
             break
         clearance = clearance / 2 if clearance > 0.002 else 0.0
-    workspace.set_clearance(clearance)
+    set_motion_clearance(workspace, arm, clearance)
 
     if options.try_straight:
         straight = np.stack([qs, qg])
@@ -300,7 +316,7 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
                 break
             if attempt:
                 ss.clear()
-            workspace.set_clearance(clearance)
+            set_motion_clearance(workspace, arm, clearance)
             status = ss.solve(remaining)
             if not ss.haveExactSolutionPath():
                 elapsed = time.perf_counter() - t0

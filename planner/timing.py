@@ -79,6 +79,9 @@ class TimingOptions:
         for key in ("control_rate_hz", "verify_rate_hz"):
             if not (math.isfinite(getattr(self, key)) and getattr(self, key) > 0):
                 raise TimingError(f"options.{key} = {getattr(self, key)}: must be > 0 Hz")
+        if self.max_refinements < 0 or not self.max_duration_s > 0:
+            raise TimingError(f"options: max_refinements = {self.max_refinements} must be >= 0 and "
+                              f"max_duration_s = {self.max_duration_s} > 0")
         if not 0.0 < self.limit_margin <= 1.0:
             raise TimingError(f"options.limit_margin = {self.limit_margin}: must be in (0, 1]")
 
@@ -360,8 +363,10 @@ def time_segments(items: Sequence[Segment | GripperAction], limits: JointLimits,
     `options.bridge_gaps` a ruckig join is inserted instead of raising.
     """
     last: dict[str, tuple[float, float, float]] = {}  # joint -> (q, qd, qdd) where the plan left it
+    left_by: dict[str, str] = {}                       # joint -> the motion that left it there
     if start is not None:
         last.update({n: (start.q[i], start.qd[i], start.qdd[i]) for i, n in enumerate(start.names)})
+        left_by.update({n: "start" for n in start.names})
     clock, motions, events = 0.0, [], []
     previous = "start"
     for item in items:
@@ -383,8 +388,8 @@ def time_segments(items: Sequence[Segment | GripperAction], limits: JointLimits,
             j = int(np.argmax(gap + moving))
             if not options.bridge_gaps:
                 raise TimingError(
-                    f"segment {item.name!r} starts {gap[j]:.2e} rad away from where {previous!r} left joint "
-                    f"{traj.joint_names[known[j]]} (tolerance {options.join_tol_rad:.0e} rad, or that joint is "
+                    f"segment {item.name!r} starts {gap[j]:.2e} rad away from where "
+                    f"{left_by[traj.joint_names[known[j]]]!r} left joint {traj.joint_names[known[j]]} (tolerance {options.join_tol_rad:.0e} rad, or that joint is "
                     f"moving); fix the path or set TimingOptions(bridge_gaps=True)"
                 )
             names = tuple(traj.joint_names[j] for j in known)
@@ -396,5 +401,6 @@ def time_segments(items: Sequence[Segment | GripperAction], limits: JointLimits,
         clock += traj.duration
         # toppra ends at rest with its last deceleration sampled; a joint at rest then holds, so qdd = 0
         last.update({n: (traj.q[-1, j], 0.0, 0.0) for j, n in enumerate(traj.joint_names)})
+        left_by.update({n: item.name for n in traj.joint_names})
         previous = item.name
     return TimedPlan(options.control_rate_hz, tuple(motions), tuple(events))

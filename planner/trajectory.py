@@ -299,8 +299,11 @@ class TimedPlan:
             raise TimingError(f"bad timed plan JSON ({exc!r})") from exc
 
     def to_json(self) -> str:
-        """The plan as a JSON string."""
-        return json.dumps(self.to_dict())
+        """The plan as a JSON string (strict JSON: a non-finite number is an error, not `NaN`)."""
+        try:
+            return json.dumps(self.to_dict(), allow_nan=False)
+        except ValueError as exc:
+            raise TimingError(f"timed plan holds non-finite numbers ({exc}); run validate_plan on it") from exc
 
     @classmethod
     def from_json(cls, text: str) -> TimedPlan:

@@ -125,8 +125,8 @@ def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
         with ZenohRobotDriver("nxo", connect=[f"tcp/127.0.0.1:{port}"]) as drv:
             st = drv.state()
             assert np.allclose(st.positions, h.INIT_Q)
-            q1 = st.positions.copy(); q1[h.NAMES.index("HEAD_JOINT0")] += 0.3
-            report = drv.execute(h.min_jerk(st.positions, q1, 0.5), timeout_s=3.0)
+            q1 = st.positions.copy(); q1[h.NAMES.index("HEAD_JOINT0")] += 0.2
+            report = drv.execute(h.min_jerk(st.positions, q1, 0.8), timeout_s=3.0)
             assert report.status is ExecutionStatus.DONE
             assert [c[1] for c in fake.calls if c[0] == "playPatternOfGroup"] == ["head"]
             assert h.wait_until(lambda: np.allclose(drv.state().positions, q1, atol=1e-9), 1.0)

@@ -1,0 +1,304 @@
+"""Accessible grasps (paper eqs. 11–14): a part's free grasps at a pose in the cell, filtered cheapest test first.
+
+For a part pose X_WP the free grasps become X_WG = X_WP @ X_PG (eq. 12/14). A grasp is accessible for an arm when
+  1. the gripper boxes (jaws opened to the approach width) stay above the table plane (analytic, all grasps at once),
+  2. the gripper boxes miss the other parts' exact meshes (coal, with a bounding-sphere cull),
+  3. the arm reaches it (batched IK, other joints at the rest pose),
+  4. the whole robot, holding the part, is collision-free there (`CollisionWorkspace.in_collision`),
+  5. optionally, the pre-grasp pose backed off along −z_G by the approach distance passes 1–4 too, with the
+     part left in place and the jaws open (the authors' code checked the grasp plus offset poses).
+Both arms are tried; one row of the result is one (grasp, arm) pair with its IK solution.
+
+`insertion_grasps` is phase 2 for the second part: the (grasp, arm) pairs accessible at both the retracted and
+the assembled pose whose straight insertion line between them is IK-trackable (each step seeded from the last,
+joint jumps bounded) and collision-free while holding the part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+
+from planner.collision import CollisionWorld, mesh_to_bvh
+from planner.errors import PlannerError
+from planner.grasps import GraspSet
+from planner.ik import BatchIK, IKOptions
+from planner.robot import Arm, RobotModel
+
+
+@dataclass(frozen=True)
+class AccessSettings:
+    """Knobs of the accessibility tests (lengths in m, angles in rad)."""
+
+    arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
+    approach_distance_m: float = 0.06     # pre-grasp / depart offset along −z_G
+    clearance_m: float = 0.0              # extra margin of the gripper-vs-table test and of the arm checks
+    ik_restarts: int = 2                  # seeds beyond the first; the nearest-pose seed library does most work
+    insertion_steps: int = 5              # IK poses from the retracted to the assembled pose, both ends included
+    max_joint_step_rad: float = 0.3       # largest joint change between insertion steps (catches branch flips)
+
+    def __post_init__(self) -> None:
+        if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
+            raise PlannerError(f"access arms {self.arms!r} must be a non-empty tuple of Arm values {list(Arm)}")
+        for name in ("approach_distance_m", "clearance_m", "max_joint_step_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise PlannerError(f"access setting {name} = {value!r} must be finite and >= 0")
+        if self.ik_restarts < 0 or self.insertion_steps < 2:
+            raise PlannerError(f"ik_restarts = {self.ik_restarts} must be >= 0 and insertion_steps = "
+                               f"{self.insertion_steps} >= 2 (the two ends)")
+
+
+@dataclass
+class AccessibleGrasps:
+    """Accessible (grasp, arm) pairs of one part at one pose X_WP; `removed` counts what each test dropped."""
+
+    part: str
+    X_WP: np.ndarray
+    n_input: int                       # free grasps offered
+    grasp_ids: np.ndarray              # (M,) int64 grasp ids (a grasp reachable by both arms appears twice)
+    arms: list[Arm]                    # (M,)
+    q: np.ndarray                      # (M, nq) full configuration at the grasp
+    q_approach: np.ndarray | None      # (M, nq) at the pre-grasp pose, when it was checked
+    removed: dict[str, int] = field(default_factory=dict)  # test name -> grasps (or grasp-arm pairs) removed
+
+    def __len__(self) -> int:
+        return len(self.grasp_ids)
+
+    def ids(self, arm: Arm | None = None) -> np.ndarray:
+        """Sorted unique grasp ids accessible (for one arm, or for any)."""
+        mask = np.ones(len(self), bool) if arm is None else np.array([a == arm for a in self.arms], bool)
+        return np.unique(self.grasp_ids[mask])
+
+    def summary(self) -> dict:
+        """JSON-ready counts: input, removed per test, accessible per arm and in total."""
+        return {"input": self.n_input, "removed": dict(self.removed),
+                "accessible": {**{a.value: int(len(self.ids(a))) for a in Arm}, "any": int(len(self.ids()))}}
+
+
+@dataclass
+class InsertionGrasps:
+    """(grasp, arm) pairs that hold the second part from the retracted down to the assembled pose."""
+
+    part: str
+    grasp_ids: np.ndarray        # (M,)
+    arms: list[Arm]              # (M,)
+    q_path: np.ndarray           # (M, steps, nq): retracted first, assembled last
+    n_input: int                 # pairs accessible at the assembled pose
+    removed: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.grasp_ids)
+
+    def summary(self) -> dict:
+        """JSON-ready counts."""
+        return {"input": self.n_input, "removed": dict(self.removed), "usable": {
+            **{a.value: int(sum(x == a for x in self.arms)) for a in Arm}, "any": int(len(np.unique(self.grasp_ids)))}}
+
+
+def _box_corners(size: np.ndarray) -> np.ndarray:
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return 0.5 * signs * size
+
+
+class GraspAccessibility:
+    """Accessibility tests for one robot and collision world; reuse one instance across calls (IK seed libraries)."""
+
+    def __init__(self, robot: RobotModel, world: CollisionWorld, q_rest: np.ndarray,
+                 settings: AccessSettings = AccessSettings()):
+        q_rest = np.asarray(q_rest, dtype=float)
+        if q_rest.shape != (robot.nq,) or not np.all(np.isfinite(q_rest)):
+            raise PlannerError(f"q_rest must be {robot.nq} finite joint angles (rad); got {q_rest!r}")
+        self.robot, self.world, self.q_rest, self.settings = robot, world, q_rest, settings
+        self._ik: dict[Arm, BatchIK] = {}
+        self._bvh: dict[str, tuple[coal.BVHModelOBBRSS, np.ndarray, float]] = {}
+        self._ws = None
+
+    # -- lazily built pieces (no heavy work in the constructor) ---------------------------------------------
+    def ik(self, arm: Arm) -> BatchIK:
+        """The batched IK solver of an arm (its seed library is built on first use)."""
+        if arm not in self._ik:
+            self._ik[arm] = BatchIK(self.robot, arm, IKOptions(restarts=self.settings.ik_restarts))
+        return self._ik[arm]
+
+    @property
+    def workspace(self):
+        if self._ws is None:
+            self._ws = self.world.workspace(self.settings.clearance_m)
+        return self._ws
+
+    def _part_bvh(self, part: str):
+        if part not in self._bvh:
+            if part not in self.world.part_meshes:
+                raise PlannerError(f"unknown part {part!r}; parts in the collision world: {self.world.part_names}")
+            mesh = self.world.part_meshes[part]
+            centre = np.asarray(mesh.bounding_sphere.primitive.center, float)
+            self._bvh[part] = (mesh_to_bvh(mesh), centre, float(mesh.bounding_sphere.primitive.radius))
+        return self._bvh[part]
+
+    def _scene(self, others: dict[str, np.ndarray]) -> None:
+        ws = self.workspace
+        for name in self.world.part_names:
+            if name in others:
+                ws.place_part(name, others[name])
+            else:
+                ws.remove_part(name)
+
+    # -- gripper-only tests ---------------------------------------------------------------------------------
+    def _gripper_boxes(self, X_WG: np.ndarray, openings: np.ndarray):
+        """World poses (N,3,4,4) and sizes (3,3) of palm + two fingers at per-grasp jaw openings."""
+        boxes = self.robot.gripper.boxes(0.0)
+        X_GB = np.broadcast_to(np.stack([b[1] for b in boxes]), (len(X_WG), 3, 4, 4)).copy()
+        half = openings / 2.0 + self.robot.gripper.finger_thickness_m / 2.0
+        X_GB[:, 1, 1, 3], X_GB[:, 2, 1, 3] = -half, half
+        return X_WG[:, None] @ X_GB, np.stack([b[2] for b in boxes])
+
+    def _above_table(self, X_WB: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+        """Mask (N,): every box corner above the table plane plus clearance (a box's lowest point is a corner)."""
+        corners = np.stack([_box_corners(s) for s in sizes])                     # (3, 8, 3)
+        z = np.einsum("nbj,bkj->nbk", X_WB[:, :, 2, :3], corners) + X_WB[:, :, 2, 3][..., None]
+        return z.reshape(len(X_WB), -1).min(axis=1) >= self.world.table.height_m + self.settings.clearance_m
+
+    def _miss_parts(self, X_WB: np.ndarray, sizes: np.ndarray, others: dict[str, np.ndarray]) -> np.ndarray:
+        """Mask (N,): no gripper box touches any other part's exact mesh (coal), after a bounding-sphere cull."""
+        free = np.ones(len(X_WB), bool)
+        shapes = [coal.Box(*s) for s in sizes]  # held in a local: coal functors keep raw pointers
+        radii = 0.5 * np.linalg.norm(sizes, axis=1)
+        req, res = coal.CollisionRequest(), coal.CollisionResult()
+        for name, X_WO in others.items():
+            bvh, centre, radius = self._part_bvh(name)
+            c_W = X_WO[:3, :3] @ centre + X_WO[:3, 3]
+            near = np.linalg.norm(X_WB[:, :, :3, 3] - c_W, axis=2) < radii + radius   # (N, 3)
+            T_O = coal.Transform3s(X_WO[:3, :3], X_WO[:3, 3])
+            fns = [coal.ComputeCollision(s, bvh) for s in shapes]
+            for i in np.flatnonzero(free & near.any(axis=1)):
+                for b in np.flatnonzero(near[i]):
+                    res.clear()
+                    if fns[b](coal.Transform3s(X_WB[i, b, :3, :3], X_WB[i, b, :3, 3]), T_O, req, res):
+                        free[i] = False
+                        break
+        return free
+
+    # -- the full filter ------------------------------------------------------------------------------------
+    def accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
+                   approach: bool = True) -> AccessibleGrasps:
+        """(grasp, arm) pairs usable on `part` at X_WP with `others` (name -> X_WO) in the scene."""
+        X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
+        others = {k: _finite_pose(v, f"pose of part {k!r}") for k, v in others.items()}
+        s, gripper, nq = self.settings, self.robot.gripper, self.robot.nq
+        n = len(grasps)
+        X_WG = X_WP @ grasps.X_PG
+        widths = np.asarray(grasps.widths, float)
+        opening = np.minimum(widths + gripper.open_margin_m, gripper.max_opening_m)
+        back = np.eye(4)
+        back[2, 3] = -s.approach_distance_m
+        X_WG_app = X_WG @ back
+        poses = [X_WG, X_WG_app] if approach else [X_WG]
+        removed: dict[str, int] = {}
+        keep = np.ones(n, bool)
+        for X in poses:
+            boxes_W, sizes = self._gripper_boxes(X, opening)
+            keep &= self._above_table(boxes_W, sizes)
+        removed["gripper_table"] = int(n - keep.sum())
+        before = int(keep.sum())
+        for X in poses:
+            boxes_W, sizes = self._gripper_boxes(X[keep], opening[keep])
+            keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
+        removed["gripper_parts"] = int(before - keep.sum())
+        idx = np.flatnonzero(keep)
+        ws = self.workspace
+        rows_id, rows_arm, rows_q, rows_qa = [], [], [], []
+        X_GP = np.linalg.inv(X_WG[idx]) @ X_WP
+        for arm in s.arms:
+            ik = self.ik(arm)
+            res = ik.solve(X_WG[idx], q_base=self.q_rest) if len(idx) else None
+            ok = res.success.copy() if res is not None else np.zeros(0, bool)
+            removed[f"{arm.value}_ik"] = int(len(idx) - ok.sum())
+            self._scene(others)
+            for j in np.flatnonzero(ok):
+                ws.attach_part(part, arm, X_GP[j])
+                ws.set_opening(arm, min(widths[idx[j]], gripper.max_opening_m))
+                ok[j] = not ws.in_collision(res.q[j])
+            removed[f"{arm.value}_arm_collision"] = int(res.success.sum() - ok.sum()) if res is not None else 0
+            q_app = None
+            if approach and ok.any():
+                sel = np.flatnonzero(ok)
+                ra = ik.solve(X_WG_app[idx[sel]], q_seed=res.q[sel], q_base=self.q_rest)
+                self._scene({**others, part: X_WP})
+                q_app = np.zeros((len(idx), nq))
+                q_app[sel] = ra.q
+                for k, j in enumerate(sel):
+                    ws.set_opening(arm, opening[idx[j]])
+                    ok[j] = bool(ra.success[k]) and not ws.in_collision(ra.q[k])
+                removed[f"{arm.value}_approach"] = int(len(sel) - ok.sum())
+            elif approach:
+                removed[f"{arm.value}_approach"] = 0
+            sel = np.flatnonzero(ok)
+            rows_id.append(grasps.ids[idx[sel]])
+            rows_arm += [arm] * len(sel)
+            rows_q.append(res.q[sel] if res is not None else np.zeros((0, nq)))
+            if approach:
+                rows_qa.append(q_app[sel] if q_app is not None else np.zeros((0, nq)))
+        self._scene({})
+        return AccessibleGrasps(
+            part=part, X_WP=X_WP, n_input=n, grasp_ids=np.concatenate(rows_id).astype(np.int64),
+            arms=rows_arm, q=np.concatenate(rows_q).reshape(-1, nq),
+            q_approach=np.concatenate(rows_qa).reshape(-1, nq) if approach else None, removed=removed)
+
+    def insertion_grasps(self, part: str, grasps: GraspSet, assembled: AccessibleGrasps,
+                         retracted: AccessibleGrasps, others: dict[str, np.ndarray]) -> InsertionGrasps:
+        """Pairs accessible at both poses whose insertion line (retracted → assembled) is IK-trackable and free."""
+        s, nq = self.settings, self.robot.nq
+        at_asm = {(int(g), a) for g, a in zip(assembled.grasp_ids, assembled.arms)}
+        both = [i for i, key in enumerate(zip(retracted.grasp_ids.tolist(), retracted.arms)) if key in at_asm]
+        removed = {"not_at_retracted": int(len(assembled) - len(both))}
+        row_of = {int(g): i for i, g in enumerate(grasps.ids)}
+        fractions = np.linspace(0.0, 1.0, s.insertion_steps)
+        d = assembled.X_WP[:3, 3] - retracted.X_WP[:3, 3]
+        ids_out, arms_out, paths_out = [], [], []
+        lost_ik = lost_collision = 0
+        ws = self.workspace
+        for arm in s.arms:
+            rows = [i for i in both if retracted.arms[i] == arm]
+            if not rows:
+                continue
+            gids = retracted.grasp_ids[rows]
+            X_PG = grasps.X_PG[[row_of[int(g)] for g in gids]]
+            path = np.zeros((len(rows), s.insertion_steps, nq))
+            path[:, 0] = retracted.q[rows]
+            ok = np.ones(len(rows), bool)
+            for k in range(1, s.insertion_steps):
+                X_WP = retracted.X_WP.copy()
+                X_WP[:3, 3] += fractions[k] * d
+                res = self.ik(arm).solve(X_WP @ X_PG, q_seed=path[:, k - 1], q_base=self.q_rest)
+                step = np.abs(self.robot.arm_q(arm, res.q) - self.robot.arm_q(arm, path[:, k - 1])).max(axis=1)
+                tracked = res.success & (step <= s.max_joint_step_rad)
+                lost_ik += int((ok & ~tracked).sum())
+                ok &= tracked
+                path[:, k] = res.q
+            self._scene(others)
+            widths = grasps.widths[[row_of[int(g)] for g in gids]]
+            for j in np.flatnonzero(ok):
+                ws.attach_part(part, arm, np.linalg.inv(X_PG[j]))
+                ws.set_opening(arm, min(widths[j], self.robot.gripper.max_opening_m))
+                if any(ws.in_collision(q) for q in path[j, 1:]):
+                    ok[j] = False
+                    lost_collision += 1
+            ids_out.append(gids[ok])
+            arms_out += [arm] * int(ok.sum())
+            paths_out.append(path[ok])
+        self._scene({})
+        removed["insertion_ik"], removed["insertion_collision"] = lost_ik, lost_collision
+        return InsertionGrasps(
+            part=part, grasp_ids=np.concatenate(ids_out).astype(np.int64) if ids_out else np.zeros(0, np.int64),
+            arms=arms_out, q_path=np.concatenate(paths_out) if paths_out else np.zeros((0, s.insertion_steps, nq)),
+            n_input=len(assembled), removed=removed)
+
+
+def _finite_pose(X: np.ndarray, what: str) -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+        raise PlannerError(f"{what} must be a finite 4x4 pose (m); got {X.tolist() if X.size <= 16 else X.shape}")
+    return X
