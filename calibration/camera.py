@@ -168,14 +168,15 @@ def camera_from_yaml_dict(data: dict, where: str = "camera_info", frame_id: str 
     K = _matrix(data["camera_matrix"], 3, 3, where, "camera_matrix")
     _check_principal_point(K, width, height, where)
     dnode = data["distortion_coefficients"]
-    dist = _ros_dist_in(str(data.get("distortion_model", "plumb_bob")), dnode.get("data") if isinstance(dnode, dict) else dnode, where)
+    model = str(data.get("distortion_model", "plumb_bob"))
+    dist = _ros_dist_in(model, dnode.get("data") if isinstance(dnode, dict) else dnode, where)
     extra = {}
     if "rectification_matrix" in data:
         extra["R"] = _matrix(data["rectification_matrix"], 3, 3, where, "rectification_matrix")
     if "projection_matrix" in data:
         extra["P"] = _matrix(data["projection_matrix"], 3, 4, where, "projection_matrix")
     name = frame_id or str(data.get("camera_name") or "camera")
-    return CameraModel(K=K, dist=dist, width=width, height=height, frame_id=name, extra=extra)
+    return CameraModel(K=K, dist=dist, width=width, height=height, frame_id=name, distortion_model=model, extra=extra)
 
 
 def save_camera_yaml(path: str | os.PathLike, cam: CameraModel, camera_name: str | None = None) -> Path:
@@ -233,7 +234,8 @@ def camera_from_info_msg(msg: Any) -> CameraModel:
         raise CalibrationError(f"{where}: k must hold 9 values; got {k.size}")
     K = k.reshape(3, 3)
     _check_principal_point(K, width, height, where)
-    dist = _ros_dist_in(str(_get(msg, "distortion_model", "plumb_bob") or "plumb_bob"), list(_get(msg, "d", [])), where)
+    model = str(_get(msg, "distortion_model", "") or "plumb_bob")
+    dist = _ros_dist_in(model, list(_get(msg, "d", []) or []), where)
     extra = {}
     r, p = list(_get(msg, "r", []) or []), list(_get(msg, "p", []) or [])
     if len(r) == 9 and any(r):
@@ -242,4 +244,5 @@ def camera_from_info_msg(msg: Any) -> CameraModel:
         extra["P"] = np.asarray(p, dtype=np.float64).reshape(3, 4)
     header = _get(msg, "header")
     frame_id = str(_get(header, "frame_id", "") or "camera") if header is not None else "camera"
-    return CameraModel(K=K, dist=dist, width=width, height=height, frame_id=frame_id, extra=extra)
+    return CameraModel(K=K, dist=dist, width=width, height=height, frame_id=frame_id, distortion_model=model,
+                       extra=extra)

@@ -96,6 +96,24 @@ def select_diverse_poses(X_WG: np.ndarray, n: int, min_separation_deg: float = 8
     return chosen
 
 
+def handeye_targets(X_WG_nominal: np.ndarray, n: int, max_tilt_deg: float = 25.0, max_shift_m: float = 0.04,
+                    pivot_G: np.ndarray | None = None, seed: int = 0) -> list[np.ndarray]:
+    """n diverse hand poses around a nominal one: tilts up to max_tilt_deg about pivot_G (e.g. the board centre,
+    metres in the hand frame G, so the board stays in view), shifts up to max_shift_m in W."""
+    rng = np.random.default_rng(seed)
+    X0 = np.asarray(X_WG_nominal, dtype=np.float64)
+    c_G = np.zeros(3) if pivot_G is None else np.asarray(pivot_G, dtype=np.float64).reshape(3)
+    cands = [X0]
+    for _ in range(8 * n):
+        axis = rng.normal(size=3)
+        dR = Rotation.from_rotvec(np.deg2rad(rng.uniform(0.3, 1.0) * max_tilt_deg) * axis / np.linalg.norm(axis))
+        X_pivot = _pose(np.eye(3), c_G)
+        X = X0 @ X_pivot @ _pose(dR.as_matrix(), np.zeros(3)) @ invert(X_pivot)
+        X[:3, 3] += rng.uniform(-max_shift_m, max_shift_m, 3)
+        cands.append(X)
+    return [cands[i] for i in select_diverse_poses(np.array(cands), n)]
+
+
 def solve_hand_eye(X_WG: np.ndarray, X_CM: np.ndarray, method: str = "park") -> tuple[np.ndarray, np.ndarray]:
     """Closed-form eye-to-hand solution: X_WC (camera in W) and X_GM (board on the hand), from paired poses."""
     X_WG = np.asarray(X_WG, dtype=np.float64).reshape(-1, 4, 4)

@@ -112,7 +112,10 @@ class Bridge:
                 pass
         self._entities = []
         if self._session is not None:
-            self._session.close()
+            try:
+                self._session.close()
+            except Exception as exc:  # a frozen peer can make zenoh's close time out
+                log.warning("zenoh session close: %s", exc)
             self._session = None
         self.backend.close()
 

@@ -106,7 +106,10 @@ class ZenohRobotDriver(RobotDriver):
                 pass
         self._entities = []
         if self._session is not None:
-            self._session.close()
+            try:
+                self._session.close()
+            except Exception as exc:  # zenoh times out closing links to a frozen peer; the session is gone anyway
+                log.warning("zenoh session close: %s", exc)
             self._session = None
         self._bridge_alive.clear()
 

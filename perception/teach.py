@@ -55,7 +55,8 @@ def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_
     return TeachResult(fused.X, fused.n_used, len(per_frame), fused.spread_t_m, fused.spread_r_rad, rejected)
 
 
-def _collide(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray, objs) -> bool:
+def _collide(X_AB: np.ndarray, objs) -> bool:
+    """Whether B at X_AB overlaps A (fcl objects (A, B), A at the identity)."""
     import fcl
 
     oa, ob = objs
@@ -89,7 +90,7 @@ def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np
         return X
 
     def hits(s: float) -> bool:
-        return _collide(mesh_a, mesh_b, shifted(s), objs)
+        return _collide(shifted(s), objs)
 
     # bracket [lo, hi] with lo colliding and hi free; the contact is at hi once the bracket is tight
     if hits(0.0):

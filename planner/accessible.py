@@ -24,7 +24,7 @@ import numpy as np
 from planner.collision import CollisionWorld, mesh_to_bvh
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
-from planner.ik import BatchIK, IKOptions
+from planner.ik import HALF_TURN_Z, BatchIK, IKOptions
 from planner.robot import Arm, RobotModel
 
 
@@ -35,7 +35,7 @@ class AccessSettings:
     arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
     approach_distance_m: float = 0.06     # pre-grasp / depart offset along −z_G
     clearance_m: float = 0.0              # extra margin of the gripper-vs-table test and of the arm checks
-    ik_restarts: int = 2                  # seeds beyond the first; the nearest-pose seed library does most work
+    ik_restarts: int = 1                  # seeds beyond the first; the nearest-pose seed library does most work
     insertion_steps: int = 5              # IK poses from the retracted to the assembled pose, both ends included
     max_joint_step_rad: float = 0.3       # largest joint change between insertion steps (catches branch flips)
 
@@ -62,6 +62,7 @@ class AccessibleGrasps:
     arms: list[Arm]                    # (M,)
     q: np.ndarray                      # (M, nq) full configuration at the grasp
     q_approach: np.ndarray | None      # (M, nq) at the pre-grasp pose, when it was checked
+    flipped: np.ndarray | None = None  # (M,) bool: the hand reached X_WG turned by pi about z_G (same contacts)
     removed: dict[str, int] = field(default_factory=dict)  # test name -> grasps (or grasp-arm pairs) removed
 
     def __len__(self) -> int:
@@ -86,7 +87,8 @@ class InsertionGrasps:
     grasp_ids: np.ndarray        # (M,)
     arms: list[Arm]              # (M,)
     q_path: np.ndarray           # (M, steps, nq): retracted first, assembled last
-    n_input: int                 # pairs accessible at the assembled pose
+    flipped: np.ndarray          # (M,) bool, as in `AccessibleGrasps`
+    n_input: int                 # (grasp, arm) pairs accessible at the assembled pose
     removed: dict[str, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -95,7 +97,8 @@ class InsertionGrasps:
     def summary(self) -> dict:
         """JSON-ready counts."""
         return {"input": self.n_input, "removed": dict(self.removed), "usable": {
-            **{a.value: int(sum(x == a for x in self.arms)) for a in Arm}, "any": int(len(np.unique(self.grasp_ids)))}}
+            **{a.value: int(sum(x == a for x in self.arms)) for a in Arm}, "any": int(len(np.unique(self.grasp_ids))),
+            "pairs": len(self)}}
 
 
 def _box_corners(size: np.ndarray) -> np.ndarray:
@@ -131,8 +134,6 @@ class GraspAccessibility:
 
     def _part_bvh(self, part: str):
         if part not in self._bvh:
-            if part not in self.world.part_meshes:
-                raise PlannerError(f"unknown part {part!r}; parts in the collision world: {self.world.part_names}")
             mesh = self.world.part_meshes[part]
             centre = np.asarray(mesh.bounding_sphere.primitive.center, float)
             self._bvh[part] = (mesh_to_bvh(mesh), centre, float(mesh.bounding_sphere.primitive.radius))
@@ -183,8 +184,15 @@ class GraspAccessibility:
 
     # -- the full filter ------------------------------------------------------------------------------------
     def accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
-                   approach: bool = True) -> AccessibleGrasps:
-        """(grasp, arm) pairs usable on `part` at X_WP with `others` (name -> X_WO) in the scene."""
+                   approach: bool = True, within: AccessibleGrasps | None = None) -> AccessibleGrasps:
+        """(grasp, arm) pairs usable on `part` at X_WP with `others` (name -> X_WO) in the scene.
+
+        `within` restricts the IK to the pairs accessible in another set (seeded by their solutions), e.g. the
+        retracted pose tested only for the pairs that work at the assembled pose.
+        """
+        unknown = [p for p in (part, *others) if p not in self.world.part_names]
+        if unknown:
+            raise PlannerError(f"unknown part(s) {unknown}; parts in the collision world: {self.world.part_names}")
         X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
         others = {k: _finite_pose(v, f"pose of part {k!r}") for k, v in others.items()}
         s, gripper, nq = self.settings, self.robot.gripper, self.robot.nq
@@ -209,43 +217,60 @@ class GraspAccessibility:
         removed["gripper_parts"] = int(before - keep.sum())
         idx = np.flatnonzero(keep)
         ws = self.workspace
-        rows_id, rows_arm, rows_q, rows_qa = [], [], [], []
-        X_GP = np.linalg.inv(X_WG[idx]) @ X_WP
+        rows: list[tuple] = []
         for arm in s.arms:
-            ik = self.ik(arm)
-            res = ik.solve(X_WG[idx], q_base=self.q_rest) if len(idx) else None
-            ok = res.success.copy() if res is not None else np.zeros(0, bool)
-            removed[f"{arm.value}_ik"] = int(len(idx) - ok.sum())
-            self._scene(others)
-            for j in np.flatnonzero(ok):
-                ws.attach_part(part, arm, X_GP[j])
-                ws.set_opening(arm, min(widths[idx[j]], gripper.max_opening_m))
-                ok[j] = not ws.in_collision(res.q[j])
-            removed[f"{arm.value}_arm_collision"] = int(res.success.sum() - ok.sum()) if res is not None else 0
-            q_app = None
-            if approach and ok.any():
-                sel = np.flatnonzero(ok)
-                ra = ik.solve(X_WG_app[idx[sel]], q_seed=res.q[sel], q_base=self.q_rest)
-                self._scene({**others, part: X_WP})
-                q_app = np.zeros((len(idx), nq))
-                q_app[sel] = ra.q
-                for k, j in enumerate(sel):
-                    ws.set_opening(arm, opening[idx[j]])
-                    ok[j] = bool(ra.success[k]) and not ws.in_collision(ra.q[k])
-                removed[f"{arm.value}_approach"] = int(len(sel) - ok.sum())
-            elif approach:
-                removed[f"{arm.value}_approach"] = 0
-            sel = np.flatnonzero(ok)
-            rows_id.append(grasps.ids[idx[sel]])
-            rows_arm += [arm] * len(sel)
-            rows_q.append(res.q[sel] if res is not None else np.zeros((0, nq)))
-            if approach:
-                rows_qa.append(q_app[sel] if q_app is not None else np.zeros((0, nq)))
+            arm_idx, seed = idx, None
+            if within is not None:  # only the pairs accessible there, seeded by their solutions
+                mine = [i for i, a in enumerate(within.arms) if a == arm]
+                row_of = {int(g): i for i, g in enumerate(grasps.ids)}
+                pairs = [(row_of[int(within.grasp_ids[i])], i) for i in mine if keep[row_of[int(within.grasp_ids[i])]]]
+                arm_idx = np.array([r for r, _ in pairs], dtype=np.int64)
+                seed = within.q[[i for _, i in pairs]] if pairs else None
+            rows.append(self._arm_filter(arm, part, X_WP, X_WG, X_WG_app if approach else None, arm_idx, seed,
+                                         widths, opening, others, removed))
         self._scene({})
         return AccessibleGrasps(
-            part=part, X_WP=X_WP, n_input=n, grasp_ids=np.concatenate(rows_id).astype(np.int64),
-            arms=rows_arm, q=np.concatenate(rows_q).reshape(-1, nq),
-            q_approach=np.concatenate(rows_qa).reshape(-1, nq) if approach else None, removed=removed)
+            part=part, X_WP=X_WP, n_input=n, grasp_ids=grasps.ids[np.concatenate([r[0] for r in rows])].astype(np.int64),
+            arms=[a for arm, r in zip(s.arms, rows) for a in [arm] * len(r[0])],
+            q=np.concatenate([r[1] for r in rows]).reshape(-1, nq),
+            q_approach=np.concatenate([r[2] for r in rows]).reshape(-1, nq) if approach else None,
+            flipped=np.concatenate([r[3] for r in rows]).astype(bool), removed=removed)
+
+    def _arm_filter(self, arm: Arm, part: str, X_WP, X_WG, X_WG_app, idx: np.ndarray, seed, widths, opening,
+                    others, removed: dict[str, int]):
+        """IK, arm collision (holding the part) and the approach pose for one arm on grasp rows `idx`."""
+        nq, gripper, ws = self.robot.nq, self.robot.gripper, self.workspace
+        empty = (np.zeros(0, np.int64), np.zeros((0, nq)), np.zeros((0, nq)), np.zeros(0, bool))
+        tag = arm.value
+        removed[f"{tag}_ik"] = removed[f"{tag}_arm_collision"] = 0
+        if X_WG_app is not None:
+            removed[f"{tag}_approach"] = 0
+        if len(idx) == 0:
+            return empty
+        ik = self.ik(arm)
+        res = ik.solve(X_WG[idx], q_seed=seed, q_base=self.q_rest)
+        ok = res.success.copy()
+        removed[f"{tag}_ik"] = int(len(idx) - ok.sum())
+        self._scene(others)
+        X_GP = np.linalg.inv(X_WG[idx]) @ X_WP
+        for j in np.flatnonzero(ok):
+            # a half-turned hand holds the part turned too (the IK accepts either: symmetric fingers)
+            ws.attach_part(part, arm, HALF_TURN_Z @ X_GP[j] if res.flipped[j] else X_GP[j])
+            ws.set_opening(arm, min(widths[idx[j]], gripper.max_opening_m))
+            ok[j] = not ws.in_collision(res.q[j])
+        removed[f"{tag}_arm_collision"] = int(res.success.sum() - ok.sum())
+        q_app = np.zeros((len(idx), nq))
+        if X_WG_app is not None and ok.any():
+            sel = np.flatnonzero(ok)
+            ra = ik.solve(X_WG_app[idx[sel]], q_seed=res.q[sel], q_base=self.q_rest)
+            self._scene({**others, part: X_WP})   # released: the part stays, the open hand backs off
+            q_app[sel] = ra.q
+            for k, j in enumerate(sel):
+                ws.set_opening(arm, opening[idx[j]])
+                ok[j] = bool(ra.success[k]) and not ws.in_collision(ra.q[k])
+            removed[f"{tag}_approach"] = int(len(sel) - ok.sum())
+        sel = np.flatnonzero(ok)
+        return idx[sel], res.q[sel], q_app[sel], res.flipped[sel]
 
     def insertion_grasps(self, part: str, grasps: GraspSet, assembled: AccessibleGrasps,
                          retracted: AccessibleGrasps, others: dict[str, np.ndarray]) -> InsertionGrasps:
@@ -257,7 +282,7 @@ class GraspAccessibility:
         row_of = {int(g): i for i, g in enumerate(grasps.ids)}
         fractions = np.linspace(0.0, 1.0, s.insertion_steps)
         d = assembled.X_WP[:3, 3] - retracted.X_WP[:3, 3]
-        ids_out, arms_out, paths_out = [], [], []
+        ids_out, arms_out, paths_out, flips_out = [], [], [], []
         lost_ik = lost_collision = 0
         ws = self.workspace
         for arm in s.arms:
@@ -269,19 +294,21 @@ class GraspAccessibility:
             path = np.zeros((len(rows), s.insertion_steps, nq))
             path[:, 0] = retracted.q[rows]
             ok = np.ones(len(rows), bool)
+            flip = retracted.flipped[rows]
             for k in range(1, s.insertion_steps):
                 X_WP = retracted.X_WP.copy()
                 X_WP[:3, 3] += fractions[k] * d
                 res = self.ik(arm).solve(X_WP @ X_PG, q_seed=path[:, k - 1], q_base=self.q_rest)
                 step = np.abs(self.robot.arm_q(arm, res.q) - self.robot.arm_q(arm, path[:, k - 1])).max(axis=1)
-                tracked = res.success & (step <= s.max_joint_step_rad)
+                tracked = res.success & (step <= s.max_joint_step_rad) & (res.flipped == flip)
                 lost_ik += int((ok & ~tracked).sum())
                 ok &= tracked
                 path[:, k] = res.q
             self._scene(others)
             widths = grasps.widths[[row_of[int(g)] for g in gids]]
             for j in np.flatnonzero(ok):
-                ws.attach_part(part, arm, np.linalg.inv(X_PG[j]))
+                X_GP = np.linalg.inv(X_PG[j])
+                ws.attach_part(part, arm, HALF_TURN_Z @ X_GP if flip[j] else X_GP)
                 ws.set_opening(arm, min(widths[j], self.robot.gripper.max_opening_m))
                 if any(ws.in_collision(q) for q in path[j, 1:]):
                     ok[j] = False
@@ -289,11 +316,13 @@ class GraspAccessibility:
             ids_out.append(gids[ok])
             arms_out += [arm] * int(ok.sum())
             paths_out.append(path[ok])
+            flips_out.append(flip[ok])
         self._scene({})
         removed["insertion_ik"], removed["insertion_collision"] = lost_ik, lost_collision
         return InsertionGrasps(
             part=part, grasp_ids=np.concatenate(ids_out).astype(np.int64) if ids_out else np.zeros(0, np.int64),
             arms=arms_out, q_path=np.concatenate(paths_out) if paths_out else np.zeros((0, s.insertion_steps, nq)),
+            flipped=np.concatenate(flips_out).astype(bool) if flips_out else np.zeros(0, bool),
             n_input=len(assembled), removed=removed)
 
 

@@ -31,6 +31,7 @@ from planner.robot import Arm, RobotModel
 log = logging.getLogger(__name__)
 
 _OMPL_SEED: int | None = None   # the one process-wide OMPL seed, set by configure_ompl
+_IGNORED_SEEDS: set[int] = set()   # later seeds already warned about
 
 
 class MotionStatus(enum.Enum):
@@ -122,7 +123,8 @@ def configure_ompl(seed: int = 0) -> int:
         ou.setLogLevel(ou.LogLevel.LOG_NONE)
         ou.RNG.setSeed(int(seed))
         _OMPL_SEED = int(seed)
-    elif int(seed) != _OMPL_SEED:
+    elif int(seed) != _OMPL_SEED and int(seed) not in _IGNORED_SEEDS:
+        _IGNORED_SEEDS.add(int(seed))
         log.warning("OMPL already seeded with %d in this process; seed %d is ignored", _OMPL_SEED, seed)
     return _OMPL_SEED
 

@@ -34,12 +34,12 @@ parts:
     mesh: parts/block.stl
     units: mm
     density_kg_m3: 1200
-    initial_pose: {xyz_m: [0.40, -0.25, -0.15], rpy_deg: [0, 0, 20]}
-  peg:                     # B: 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg, lying upside down
+    initial_pose: {xyz_m: [0.40, -0.25, -0.15], rpy_deg: [0, 0, 20.0535]}
+  peg:                     # B: 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg, lying on its side
     mesh: parts/peg.stl
     units: mm
     density_kg_m3: 1200
-    initial_pose: {xyz_m: [0.40, 0.25, -0.105], rpy_deg: [180, 0, -15]}
+    initial_pose: {xyz_m: [0.42, 0.22, -0.12], rpy_deg: [14.3239, -90, 0]}   # needs a regrasp
 
 assembly:
   position_xy_m: [0.45, 0.0]
@@ -48,7 +48,7 @@ assembly:
   teach_file: teach.yaml
 
 regrasp:
-  positions_xy_m: [[0.40, 0.0]]
+  positions_xy_m: [[0.40, -0.16], [0.40, 0.16]]   # one spot on each arm's side, clear of the assembly position
   yaw_count: 8
 
 planning:

@@ -10,7 +10,7 @@ from calibration.camera import CameraModel
 from calibration.check import check_reprojection
 from calibration.errors import CalibrationError
 from calibration.extrinsics import extrinsics_from_table, pose_error
-from calibration.handeye import check_motion, run_hand_eye, select_diverse_poses, solve_hand_eye
+from calibration.handeye import check_motion, handeye_targets, run_hand_eye, select_diverse_poses, solve_hand_eye
 from tests.calibration.board_images import (
     HAND_BOARD,
     TABLE_BOARD,
@@ -134,3 +134,17 @@ def test_reprojection_check_passes_the_truth_and_flags_perturbed_calibrations(ta
         assert not bad.ok and bad.rms_px > 5 * good.rms_px
         with pytest.raises(CalibrationError, match="calibration check failed: .* recalibrate"):
             bad.raise_if_bad()
+
+
+def test_target_generator_gives_diverse_poses_that_keep_the_board_in_view(synth):
+    X0 = hand_poses(1, X_WC_TRUE, X_GM_TRUE, HAND_BOARD, seed=3, max_tilt_deg=10.0)[0]
+    pivot_G = X_GM_TRUE[:3, :3] @ [HAND_BOARD.size_m[0] / 2, HAND_BOARD.size_m[1] / 2, 0] + X_GM_TRUE[:3, 3]
+    targets = handeye_targets(X0, 10, max_tilt_deg=25.0, pivot_G=pivot_G, seed=1)
+    assert len(targets) == 10
+    check_motion(np.array(targets))
+    for X in targets:
+        assert pose_error(X, X0)[1] <= 25.0 + 1e-6
+        assert np.linalg.norm((X @ X_GM_TRUE)[:3, 3] - (X0 @ X_GM_TRUE)[:3, 3]) < 0.2
+    arm = MockArm(synth, seed=2)
+    res = run_hand_eye(arm.move_to, arm.capture, targets, CAMERA, HAND_BOARD)
+    assert len(res.skipped) <= 1 and pose_error(res.X_WC, X_WC_TRUE)[0] < 2.0

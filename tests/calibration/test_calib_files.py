@@ -154,3 +154,37 @@ def test_board_spec_parses_legacy_and_lowercase_dictionary():
     spec = parse_board("charuco:8x6:0.03:0.022:dict_4x4_100:legacy")
     assert spec == BoardSpec(8, 6, 0.03, 0.022, "DICT_4X4_100", legacy=True)
     assert spec.cv_board().getLegacyPattern() and "DICT_4X4_100" in DICTIONARIES
+
+
+_HEADER_DEF = """================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec"""
+CAMERA_INFO_DEF = (
+    "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\n"
+    "float64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n"
+    + _HEADER_DEF
+    + "\n================================================================================\nMSG: sensor_msgs/RegionOfInterest\n"
+    "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify"
+)
+
+
+def test_camera_info_survives_a_ros2_mcap_file(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap_ros2.writer import Writer
+
+    cam = _camera([-0.12, 0.08, 1e-3, -5e-4, 0.01])
+    with open(tmp_path / "info.mcap", "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/CameraInfo", CAMERA_INFO_DEF)
+        w.write_message("/cam0/camera_info", schema, camera_to_info_msg(cam, 5_000_000_007), log_time=5_000_000_007)
+        w.finish()
+    with open(tmp_path / "info.mcap", "rb") as f:
+        decoded = [m for _, _, _, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert len(decoded) == 1 and decoded[0].header.stamp.nanosec == 7
+    assert camera_from_info_msg(decoded[0]).is_close(cam)

@@ -42,9 +42,12 @@ def test_executed_trajectory_is_followed_by_the_published_states(start_bridge, h
         moving = [(t, s) for t, s in seen if s["executing"] == report.trajectory_id]
         assert len(moving) >= 100 * 0.9 * traj.duration_s                # >= 100 Hz while moving
         # each published position lies on the commanded profile at (roughly) the time it was published
-        for t, s in moving[5:-5]:
-            tau = np.interp(s["positions"][j], traj.positions[:, j], traj.times_s)
-            assert abs(tau - (t - t0)) < 0.08
+        taus = np.array([np.interp(s["positions"][j], traj.positions[:, j], traj.times_s) for _, s in moving[5:-5]])
+        arrival = np.array([t - t0 for t, _ in moving[5:-5]])
+        lateness = arrival - taus                         # transport + scheduling delay, about constant
+        assert 0 <= np.median(lateness) < 0.1
+        assert np.percentile(np.abs(lateness - np.median(lateness)), 95) < 0.03   # real time, not faster/slower
+        for tau, (_, s) in zip(taus, moving[5:-5]):
             k = int(round(tau * 200))
             assert s["velocities"][j] == pytest.approx(traj.velocities[k, j], abs=0.05)
         others = [i for i in range(15) if i != j]
@@ -184,6 +187,13 @@ def test_fault_switches_reject_drop_feedback_and_joint_fault(shared_bridge, h):
         with pytest.raises(TrajectoryRejected, match="reject_next"):
             drv.execute_async(_plan(drv, h, "RARM_JOINT0", 0.1, 0.5))
         assert drv.execute(_plan(drv, h, "RARM_JOINT0", 0.1, 0.5)).ok           # only the next one was refused
+
+        fault(delay_s=0.25)
+        t0 = time.monotonic()
+        slow = drv.execute_async(_plan(drv, h, "RARM_JOINT0", -0.1, 0.5))
+        assert time.monotonic() - t0 >= 0.25
+        assert slow.wait(3.0).ok
+        fault(delay_s=0.0)
 
         fault(joint_fault={"joint": "RARM_JOINT3", "at_fraction": 0.4})
         report = drv.execute(_plan(drv, h, "RARM_JOINT3", 0.3, 1.0), timeout_s=4)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+import trimesh
 
 from calibration.camera import CameraModel
 from perception.errors import PerceptionError
@@ -33,8 +34,7 @@ def test_empty_table_reports_no_marker_for_every_part(demo):
 
 def test_unknown_ids_are_listed_and_do_not_make_a_pose(demo):
     X = make_test_data.BLOCK_UPRIGHT @ pose_from_xyz_rpy([0, 0, 0.05], [0, 0, 0])
-    quad = marker_decal(DICT, 33, 0.04, X)
-    quad.corners_W = quad.corners_W  # world quad on the table, id 33 belongs to no part
+    quad = marker_decal(DICT, 33, 0.04, X)  # a world quad on the table; id 33 belongs to no part
     frame = render(demo, [quad])
     dets = demo.detector.detect(frame.image)
     assert demo.estimator.unknown_ids(dets) == [33]
@@ -44,7 +44,7 @@ def test_unknown_ids_are_listed_and_do_not_make_a_pose(demo):
 
 def test_part_with_only_some_markers_visible_still_gets_an_accurate_pose(demo):
     # a box in front of the block hides its side marker; the top markers remain
-    wall = MeshBody("wall", __import__("trimesh").creation.box((0.01, 0.12, 0.07)),
+    wall = MeshBody("wall", trimesh.creation.box((0.01, 0.12, 0.07)),
                     make_test_data.BLOCK_UPRIGHT @ pose_from_xyz_rpy([-0.06, 0, 0.035], [0, 0, 0]))
     block = body_with_markers("block", demo.meshes["block"], make_test_data.BLOCK_UPRIGHT, demo.layouts["block"],
                               DICT, demo.quiet)

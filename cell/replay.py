@@ -1,0 +1,85 @@
+"""`cell replay LOG`: the story of a run from its MCAP run log (stages with times, plan, execution, the end)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from cell.runlog import (
+    GRIPPER_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
+    read_runlog,
+)
+
+FINISH_STAGES = ("done", "abort")
+
+
+def replay_story(path: str | Path) -> list[dict]:
+    """The run as a list of story lines: `{t_s, stage, level, message, data}` relative to the first message,
+    then one closing line `{stage: "end", ...}` saying whether it finished, where it stopped and why."""
+    log = read_runlog(path)
+    t0 = log.start_ns or 0
+    story = [{"t_s": (e.stamp_ns - t0) * 1e-9, "stage": e.stage, "level": e.level.name.lower(),
+              "message": e.message, "data": e.data} for e in log.events]
+    story.append(_ending(log, t0))
+    return story
+
+
+def _ending(log: RunLogContents, t0: int) -> dict:
+    """Where the run stopped and why: the finish event, the first error, or the last event before a crash."""
+    planned = _planned_steps(log.last_plan)
+    executed = _executed(log)
+    summary = {"planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
+               "stages": log.stages}
+    errors = [e for e in log.events if e.level >= LogLevel.ERROR]
+    finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
+    if finish is not None and finish.stage == "done" and not errors:
+        outcome, reason, at = "finished", finish.message, finish
+    elif errors:
+        outcome, reason, at = "stopped", errors[0].message, errors[0]
+    elif finish is not None:
+        outcome, reason, at = "stopped", finish.message, finish
+    else:
+        at = log.events[-1] if log.events else None
+        outcome = "cut off"
+        reason = ("the log ends without a finish event (the writing process died)" +
+                  (f"; reading stopped at: {log.truncation}" if log.truncation else ""))
+    end_t = ((at.stamp_ns if at else (log.end_ns or t0)) - t0) * 1e-9
+    return {"t_s": end_t, "stage": "end", "level": "error" if outcome != "finished" else "info",
+            "message": f"{outcome} in stage {at.stage if at else '(none)'}: {reason}", "data": summary}
+
+
+def _planned_steps(plan) -> int | None:
+    """Number of steps in the plan document, if it lists them (`steps` or `motions`)."""
+    if not isinstance(plan, dict):
+        return None
+    for key in ("steps", "motions"):
+        if isinstance(plan.get(key), list):
+            return len(plan[key])
+    return None
+
+
+def _executed(log: RunLogContents) -> dict:
+    replies = [obj for _, obj in log.documents.get(TRAJECTORY_REPLY_TOPIC, [])]
+    kinds = [r.get("kind") or r.get("status") for r in replies if isinstance(r, dict)]
+    return {"trajectories_sent": len(log.documents.get(TRAJECTORY_TOPIC, [])),
+            "trajectory_replies": {k: kinds.count(k) for k in dict.fromkeys(kinds)},
+            "gripper_events": len(log.documents.get(GRIPPER_TOPIC, [])),
+            "joint_states": log.topics.get(JOINT_STATES_TOPIC, 0)}
+
+
+def format_story(story: list[dict]) -> str:
+    """Human-readable story: one line per event (`+12.345 s  stage  message`), then the ending and counts."""
+    lines = []
+    for line in story[:-1]:
+        mark = {"warning": "!", "error": "X", "fatal": "X"}.get(line["level"], " ")
+        lines.append(f"{mark} +{line['t_s']:8.3f} s  {line['stage']:<10} {line['message']}")
+    end = story[-1]
+    d = end["data"]
+    lines.append("")
+    lines.append(f"{'OK' if end['level'] == 'info' else 'X'} +{end['t_s']:8.3f} s  {end['message']}")
+    planned = "?" if d["planned_steps"] is None else d["planned_steps"]
+    replies = ", ".join(f"{k} {v}" for k, v in d["trajectory_replies"].items()) or "none"
+    lines.append(f"  planned steps {planned}; trajectories sent {d['trajectories_sent']} (replies: {replies}); "
+                 f"gripper events {d['gripper_events']}; joint states {d['joint_states']}")
+    if not d["complete_file"]:
+        lines.append("  the file has no footer: it was read up to its last complete chunk")
+    return "\n".join(lines)

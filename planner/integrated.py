@@ -1,0 +1,440 @@
+"""The integrated search of Fig. 7: candidates → regrasp graphs → motions, rolling back on failure.
+
+`plan_assembly(problem, options) -> PlanResult`. For each accepted assembly candidate (base A's placements first,
+then base B's), the base is moved from its initial pose to its goal through its regrasp graph, then the second
+part from its initial pose to the retracted pose and down the insertion line. Each graph is searched with
+Dijkstra; the motions along the best path are planned lazily, and an edge or node whose motion fails is removed
+before searching again. A graph that disconnects moves on to the other arm, then to the next candidate, then to
+the other base. Intermediate placements are added to a graph only when the start and goal layers do not connect
+directly, and first with just the grasps usable at the start or the goal (the ones a single regrasp can use).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
+from planner.assembly import AssemblySettings, Candidate, plan_assembly_level
+from planner.cartesian import LinearOptions, plan_linear_motion
+from planner.collision import CollisionWorld
+from planner.errors import PlannerError
+from planner.grasps import GraspSet
+from planner.ik import IKOptions, solve_ik
+from planner.motion import MotionOptions, configure_ompl, plan_joint_motion
+from planner.parts import PartModel
+from planner.placements import intermediate_placements, stable_placements
+from planner.plan import MotionSegment, PartPlan, PlanResult, PlanStatus, SegmentKind, TraceEntry
+from planner.regrasp import SINK, SOURCE, Layer, RegraspGraph
+from planner.robot import Arm, RobotModel
+
+log = logging.getLogger(__name__)
+
+HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
+FINE_IK = IKOptions(position_tol_m=1e-8, rotation_tol_rad=1e-8, max_iterations=30, restarts=0, symmetric_hand=False)
+
+
+@dataclass
+class AssemblyProblem:
+    """Plain inputs: robot, collision world, the two parts in order (A, B) with their free grasps, X_AB, poses."""
+
+    robot: RobotModel
+    world: CollisionWorld
+    parts: dict[str, PartModel]
+    grasps: dict[str, GraspSet]
+    X_AB: np.ndarray
+    initial_poses: dict[str, np.ndarray]
+    q_start: np.ndarray
+    table_height_m: float
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Knobs of the integrated planner (m, rad, s)."""
+
+    seed: int = 0
+    time_limit_s: float = 30.0
+    assembly_xy_m: tuple[float, float] = (0.45, 0.0)
+    retract_distance_m: float = 0.05
+    stability_ratio: float = 0.1
+    approach_distance_m: float = 0.06
+    lift_distance_m: float = 0.08
+    regrasp_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
+    yaw_count: int = 8
+    arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
+    max_repairs_per_graph: int = 40
+    motion: MotionOptions = field(default_factory=MotionOptions)
+    linear: LinearOptions = field(default_factory=LinearOptions)
+
+
+class _Timeout(Exception):
+    pass
+
+
+class _MotionFailed(Exception):
+    """A motion along the current graph path failed; `remove` says which edge or node to drop."""
+
+    def __init__(self, remove: tuple, reason: str):
+        super().__init__(reason)
+        self.remove, self.reason = remove, reason
+
+
+def subset(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
+    """The grasps with the given ids, in their original order."""
+    keep = np.isin(grasps.ids, ids)
+    return GraspSet(grasps.ids[keep], grasps.X_PG[keep], grasps.p0[keep], grasps.p1[keep], grasps.widths[keep],
+                    grasps.scores[keep])
+
+
+def hold_ids(robot: RobotModel, arm: Arm, X_WP: np.ndarray, grasps: GraspSet, gids: np.ndarray, q: np.ndarray):
+    """Node ids 2·grasp + turned: which way round the hand holds the grasp (its fingers swap when turned)."""
+    X_PG = grasps.X_PG[np.searchsorted(grasps.ids, gids)] if np.all(np.diff(grasps.ids) > 0) else \
+        np.array([grasps.X_PG[np.flatnonzero(grasps.ids == g)[0]] for g in gids])
+    turned = np.zeros(len(gids), dtype=bool)
+    for i, (X, qi) in enumerate(zip(X_PG, q)):
+        y_nominal = (X_WP @ X)[:3, 1]
+        turned[i] = robot.fk_tcp(arm, qi)[:3, 1] @ y_nominal < 0
+    return gids.astype(np.int64) * 2 + turned
+
+
+class _Planner:
+    def __init__(self, problem: AssemblyProblem, options: PlannerOptions):
+        self.p, self.o = problem, options
+        self.robot = problem.robot
+        self.t0 = time.perf_counter()
+        self.deadline = self.t0 + options.time_limit_s
+        self.trace: list[TraceEntry] = []
+        self.stats = {"motion_queries": 0, "motion_time_s": 0.0, "motion_times_s": [], "graph_searches": 0}
+        self.access = GraspAccessibility(self.robot, problem.world, problem.q_start,
+                                         AccessSettings(approach_distance_m=options.approach_distance_m))
+        self.ws = problem.world.workspace()
+        self.timings = {}
+
+    # -- helpers ----------------------------------------------------------------------------------------------
+    def _check_time(self) -> None:
+        if time.perf_counter() > self.deadline:
+            raise _Timeout()
+
+    def _note(self, base, cand, part, arm, outcome, reason=""):
+        self.trace.append(TraceEntry(base, cand, part, None if arm is None else arm.value, outcome, reason))
+        log.info("%s / cand %s / %s / %s: %s %s", base, cand, part, arm, outcome, reason)
+
+    def _motion_options(self) -> MotionOptions:
+        remaining = max(0.05, self.deadline - time.perf_counter())
+        m = self.o.motion
+        return MotionOptions(time_limit_s=min(m.time_limit_s, remaining), clearance_m=m.clearance_m,
+                             resolution=m.resolution, dense_step_rad=m.dense_step_rad,
+                             simplify_time_s=m.simplify_time_s, range_rad=m.range_rad, replans=m.replans,
+                             try_straight=m.try_straight, seed=self.o.seed)
+
+    def _timed(self, result):
+        self.stats["motion_queries"] += 1
+        self.stats["motion_time_s"] += result.planning_time_s
+        self.stats["motion_times_s"].append(result.planning_time_s)
+        return result
+
+    def _scene(self, others: dict[str, np.ndarray], part: str, X_WP: np.ndarray | None = None,
+               held: tuple[Arm, np.ndarray] | None = None, opening: float | None = None, arm: Arm | None = None):
+        for name, X in others.items():
+            self.ws.place_part(name, X)
+        if held is not None:
+            self.ws.attach_part(part, held[0], held[1])
+        elif X_WP is not None:
+            self.ws.place_part(part, X_WP)
+        if arm is not None:
+            self.ws.set_opening(arm, self.robot.gripper.max_opening_m if opening is None else opening)
+
+    def _joint(self, arm, q_from, q_to, fail_remove, what):
+        res = self._timed(plan_joint_motion(self.ws, arm, q_from, q_to, self._motion_options()))
+        if not res.ok:
+            raise _MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
+        return res.path
+
+    def _linear(self, arm, q_from, displacement, fail_remove, what):
+        res = self._timed(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
+                                             self.o.linear))
+        if not res.ok:
+            raise _MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
+        return res.path
+
+    def _refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
+        """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
+        r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+        return r.q[0] if r.success[0] else q
+
+    # -- top level --------------------------------------------------------------------------------------------
+    def run(self) -> PlanResult:
+        p = self.p
+        result = PlanResult(PlanStatus.INFEASIBLE, joint_names=self.robot.joint_names, X_AB=p.X_AB,
+                            q_start=p.q_start, seed=self.o.seed,
+                            initial_poses={k: np.asarray(v) for k, v in p.initial_poses.items()})
+        try:
+            self._validate()
+        except PlannerError as exc:
+            result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
+            return result
+        configure_ompl(self.o.seed)
+        t = time.perf_counter()
+        level = plan_assembly_level(
+            p.parts, p.X_AB, self.robot, p.world, p.grasps,
+            AssemblySettings(assembly_xy_m=self.o.assembly_xy_m, retract_distance_m=self.o.retract_distance_m,
+                             stability_ratio=self.o.stability_ratio, q_rest=p.q_start,
+                             access=self.access.settings),
+            access=self.access)
+        self.timings["assembly_level"] = time.perf_counter() - t
+        result.stats["candidates"] = level.report
+        for c in level.candidates:
+            if not c.accepted:
+                self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
+        t = time.perf_counter()
+        try:
+            for c in level.accepted:
+                solved = self._try_candidate(c, result)
+                if solved:
+                    result.status = PlanStatus.SOLVED
+                    result.reason = (f"base {c.base} in placement {c.placement_id} (candidate {c.index}); "
+                                     + ", ".join(f"{k}: {v.arm.value} arm, {v.regrasps} regrasp(s)"
+                                                 for k, v in result.parts.items()))
+                    break
+            else:
+                accepted = len(level.accepted)
+                failures = [t.reason for t in self.trace if t.outcome in ("rejected", "failed")]
+                result.reason = (f"no plan: {len(level.candidates)} candidates, {accepted} passed the assembly level"
+                                 + (f"; last failure: {failures[-1]}" if failures else ""))
+        except _Timeout:
+            result.status = PlanStatus.TIMEOUT
+            last = next((t.reason for t in reversed(self.trace) if t.reason), "")
+            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; last failure: {last}" if last else "")
+        self.timings["search_and_motion"] = time.perf_counter() - t
+        self.timings["total"] = time.perf_counter() - self.t0
+        result.trace, result.timings_s = self.trace, self.timings
+        times = np.array(self.stats.pop("motion_times_s")) if self.stats["motion_times_s"] else np.zeros(1)
+        result.stats.update(self.stats, motion_median_s=float(np.median(times)),
+                            motion_p95_s=float(np.percentile(times, 95)))
+        return result
+
+    def _validate(self) -> None:
+        p = self.p
+        if list(p.parts) != list(p.grasps) or len(p.parts) != 2:
+            raise PlannerError(f"need two parts with grasps in assembly order; parts {list(p.parts)}, "
+                               f"grasps {list(p.grasps)}")
+        for name in p.parts:
+            X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
+            if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+                raise PlannerError(f"initial pose of part {name!r} must be a finite 4x4 pose; got {X.tolist()}")
+        X_AB = np.asarray(p.X_AB, float)
+        if X_AB.shape != (4, 4) or not np.all(np.isfinite(X_AB)):
+            raise PlannerError(f"X_AB must be a finite 4x4 pose; got {X_AB.tolist()}")
+        if not self.robot.within_limits(p.q_start):
+            raise PlannerError("q_start is outside the joint limits")
+
+    def _try_candidate(self, c: Candidate, result: PlanResult) -> bool:
+        p = self.p
+        self._check_time()
+        q = p.q_start.copy()
+        base_plan = self._plan_part(c, c.base, p.initial_poses[c.base], self._goal_layers(c, base=True),
+                                    {c.other: p.initial_poses[c.other]}, q, insertion=False)
+        if base_plan is None:
+            return False
+        base_segments, base_part_plan, X_WA_final = base_plan
+        second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
+                                 {c.base: X_WA_final}, q, insertion=True)
+        if second is None:
+            return False
+        other_segments, other_part_plan, X_WB_final = second
+        result.base, result.base_placement_id, result.candidate_index = c.base, c.placement_id, c.index
+        result.parts = {c.base: base_part_plan, c.other: other_part_plan}
+        result.segments = base_segments + other_segments
+        result.final_poses = {c.base: X_WA_final, c.other: X_WB_final}
+        self._note(c.base, c.index, None, None, "solved", result.parts[c.base].arm.value)
+        return True
+
+    def _goal_layers(self, c: Candidate, base: bool) -> dict[Arm, Layer]:
+        """Goal layer per arm: the base's placement at the assembly position, or the second part's insertion."""
+        layers = {}
+        if base:
+            acc = c.base_goal
+            for arm in self.o.arms:
+                rows = [i for i, a in enumerate(acc.arms) if a == arm]
+                if rows:
+                    gids = acc.grasp_ids[rows]
+                    q = acc.q[rows]
+                    holds = hold_ids(self.robot, arm, c.X_WA, self.p.grasps[c.base], gids, q)
+                    layers[arm] = Layer("goal", c.X_WA, holds, q, None)
+        else:
+            ins = c.insertion
+            for arm in self.o.arms:
+                rows = [i for i, a in enumerate(ins.arms) if a == arm]
+                if rows:
+                    gids = ins.grasp_ids[rows]
+                    q_path = ins.q_path[rows]
+                    holds = hold_ids(self.robot, arm, c.X_WB, self.p.grasps[c.other], gids, q_path[:, -1])
+                    layers[arm] = Layer("goal", c.X_WB, holds, q_path[:, -1], None,
+                                        extra={"q_retracted": q_path[:, 0], "X_WP_retracted": c.X_WB_retracted})
+        return layers
+
+    # -- one part through its regrasp graph ---------------------------------------------------------------------
+    def _layer(self, key: str, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm, **kw) -> Layer:
+        rows = [i for i, a in enumerate(acc.arms) if a == arm]
+        gids = acc.grasp_ids[rows]
+        q = acc.q[rows]
+        holds = hold_ids(self.robot, arm, X_WP, self.p.grasps[part], gids, q) if rows else np.zeros(0, np.int64)
+        return Layer(key, X_WP, holds, q, acc.q_approach[rows] if acc.q_approach is not None else None, **kw)
+
+    def _arm_order(self, part: str, X_WP: np.ndarray) -> list[Arm]:
+        # the arm on the part's side of the robot first (y < 0 is the right side)
+        right_first = X_WP[1, 3] <= 0
+        order = [Arm.RIGHT, Arm.LEFT] if right_first else [Arm.LEFT, Arm.RIGHT]
+        return [a for a in order if a in self.o.arms]
+
+    def _plan_part(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
+                   others: dict[str, np.ndarray], q: np.ndarray, insertion: bool):
+        grasps = self.p.grasps[part]
+        start_acc = self.access.accessible(part, X_start, grasps, others)
+        for arm in self._arm_order(part, X_start):
+            self._check_time()
+            start = self._layer("start", part, X_start, start_acc, arm)
+            goal = goals.get(arm)
+            if not len(start.grasp_ids) or goal is None or not len(goal.grasp_ids):
+                self._note(c.base, c.index, part, arm, "failed",
+                           "no accessible grasp at the " + ("start" if not len(start.grasp_ids) else "goal"))
+                continue
+            graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
+            tiers = [lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=True),
+                     lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=False)]
+            cache: dict = {}
+            repairs = 0
+            while repairs <= self.o.max_repairs_per_graph:
+                self._check_time()
+                self.stats["graph_searches"] += 1
+                path = graph.shortest_path()
+                if path is None:
+                    if not tiers:
+                        self._note(c.base, c.index, part, arm, "failed", "regrasp graph disconnected")
+                        break
+                    graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, tiers.pop(0)(), q)
+                    continue
+                try:
+                    segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion, cache)
+                except _MotionFailed as fail:
+                    repairs += 1
+                    self._note(c.base, c.index, part, arm, "repair", fail.reason)
+                    if len(fail.remove) == 2 and isinstance(fail.remove[0], tuple):
+                        graph.remove_edge(*fail.remove)
+                    else:
+                        graph.remove_node(fail.remove)
+                    continue
+                self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s)")
+                return segments, plan, X_final
+            else:
+                self._note(c.base, c.index, part, arm, "failed", f"gave up after {repairs} motion repairs")
+        return None
+
+    def _intermediate_layers(self, part, arm, others, start: Layer, goal: Layer, restrict: bool) -> list[Layer]:
+        t = time.perf_counter()
+        grasps = self.p.grasps[part]
+        if restrict:
+            useful = np.union1d(start.grasp_ids // 2, goal.grasp_ids // 2)
+            grasps = subset(grasps, useful)
+        placements = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+        positions = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
+        # each arm regrasps on its own side of the robot (y < 0 is the right arm's side) when it has a spot there
+        own_side = positions[(positions[:, 1] <= 0.05) if arm == Arm.RIGHT else (positions[:, 1] >= -0.05)]
+        poses = intermediate_placements(placements, own_side if len(own_side) else positions, self.o.yaw_count,
+                                        self.p.table_height_m)
+        layers = []
+        for ip in poses:
+            self._check_time()
+            acc = self.access.accessible(part, ip.X_WP, grasps, others)
+            layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
+                                yaw_rad=ip.yaw_rad)
+            if len(layer.grasp_ids):
+                layers.append(layer)
+        self.timings[f"intermediate_layers_{part}_{arm.value}"] = time.perf_counter() - t
+        return layers
+
+    def _realize(self, part, arm, graph: RegraspGraph, path, others, q0, insertion, cache):
+        """Plan every motion along a graph path; raises _MotionFailed naming what to remove."""
+        robot = self.robot
+        segments: list[MotionSegment] = []
+        q = q0.copy()
+        X_part = graph.layers["start"].X_WP
+        held = None          # (X_GP, hold id) while the hand holds the part
+        holds_used, placements = [], []
+        prev = SOURCE
+        width_of = lambda hold: float(self.p.grasps[part].widths[np.flatnonzero(self.p.grasps[part].ids == hold // 2)[0]])  # noqa: E731
+        for node in path:
+            layer_key, hold = node
+            if hold < 0:          # the released hub of an intermediate placement
+                prev = node
+                continue
+            layer = graph.layers[layer_key]
+            if held is None:      # pick this node: transit, approach, close, lift
+                row = layer.row(hold)
+                X_WG = X_part @ self._X_PG(part, hold)
+                q_grasp = self._refine(arm, layer.q[row], X_WG)
+                self._scene(others, part, X_WP=X_part, arm=arm)
+                z = robot.fk_tcp(arm, q_grasp)[:3, 2]
+                back = self._linear(arm, q_grasp, -self.o.approach_distance_m * z, node, "approach")
+                q_pre = back[-1]
+                segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self._joint(arm, q, q_pre, (prev, node),
+                                              "transit to pre-grasp"), part, False,
+                                              label=f"to pre-grasp of {part} at {layer_key}"))
+                X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
+                segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                              gripper_after="close", label=f"grasp {part} ({hold // 2}) at {layer_key}"))
+                self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
+                lift = self._linear(arm, q_grasp, [0, 0, self.o.lift_distance_m], node, "lift")
+                segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
+                                              label=f"lift {part}"))
+                q, held = lift[-1], (X_GP, hold)
+                holds_used.append(hold)
+                placements.append(layer_key)
+                prev = node
+                continue
+            # transfer to this node: carry, descend or insert, open, retract
+            X_GP, _ = held
+            row = layer.row(hold)
+            X_WG_place = layer.X_WP @ np.linalg.inv(X_GP)
+            self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
+            if insertion and layer_key == "goal":
+                q_ret = self._refine(arm, layer.extra["q_retracted"][row], layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
+                down = self._linear(arm, q_ret, -self.o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
+                carry = self._joint(arm, q, q_ret, (prev, node), "carry to the retracted pose")
+                place_kind, descend = SegmentKind.INSERT, down
+            else:
+                q_place = self._refine(arm, layer.q[row], X_WG_place)
+                up = self._linear(arm, q_place, [0, 0, self.o.lift_distance_m], node, "descend")
+                carry = self._joint(arm, q, up[-1], (prev, node), "carry")
+                place_kind, descend = SegmentKind.DESCEND, up[::-1]
+            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                          label=f"carry {part} to {layer_key}"))
+            segments.append(MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
+                                          gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
+            q_release = descend[-1]
+            X_part = robot.fk_tcp(arm, q_release) @ X_GP
+            self._scene(others, part, X_WP=X_part, arm=arm)
+            z = robot.fk_tcp(arm, q_release)[:3, 2]
+            retract = self._linear(arm, q_release, -self.o.approach_distance_m * z, node, "retract")
+            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None,
+                                          label=f"retract from {part}"))
+            q, held = retract[-1], None
+            placements.append(layer_key)
+            prev = node
+        home = self._joint(arm, q, q0, (prev, SINK), "return to rest")
+        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, label="back to rest"))
+        grasp_seq = [h // 2 for h in holds_used]
+        return segments, PartPlan(part, arm, grasp_seq, placements), X_part
+
+    def _X_PG(self, part: str, hold: int) -> np.ndarray:
+        g = self.p.grasps[part]
+        X = g.X_PG[np.flatnonzero(g.ids == hold // 2)[0]]
+        return X @ HALF_TURN_Z if hold % 2 else X
+
+
+def plan_assembly(problem: AssemblyProblem, options: PlannerOptions = PlannerOptions()) -> PlanResult:
+    """Plan which part is the base, where it goes and every motion to assemble the pair (Fig. 7)."""
+    return _Planner(problem, options).run()
