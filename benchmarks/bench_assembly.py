@@ -68,7 +68,7 @@ def main() -> None:
     for label, ts in times.items():
         print(f"{label:<13} {np.median(ts):>9.3f} {np.min(ts):>7.3f}  {summary['total']} / {summary['accepted']} / "
               + ", ".join(f"{k}={v}" for k, v in summary["by_reason"].items()))
-    print(f"grasps: " + ", ".join(f"{n} {len(g)}" for n, g in grasps.items()) + f"; median of {args.repeats}")
+    print("grasps: " + ", ".join(f"{n} {len(g)}" for n, g in grasps.items()) + f"; median of {args.repeats}")
     if args.table:
         print(format_table(result.report))
 

@@ -203,8 +203,8 @@ class RunLog:
                             "velocities; positions must match names and velocities be empty or match too")
         now = self._clock()
         self._write(JOINT_STATES_TOPIC, JOINT_STATE_SCHEMA, {
-            "timestamp": _stamp(int(stamp_ns)), "name": list(names), "position": positions,
-            "velocity": velocities}, now, int(stamp_ns))
+            "timestamp": _stamp(int(stamp_ns)), "name": list(names), "position": positions.tolist(),
+            "velocity": velocities.tolist()}, now, int(stamp_ns))
 
     def image(self, topic: str, image: bytes | np.ndarray, stamp_ns: int, frame_id: str, fmt: str = "jpeg") -> None:
         """A camera image as foxglove.CompressedImage; an ndarray (BGR or grey) is JPEG-encoded first."""

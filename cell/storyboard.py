@@ -169,20 +169,22 @@ def storyboard_layout(n_panels: int) -> tuple[int, int]:
 def _new_figure(rows: int, cols: int, panel_px: tuple[int, int]) -> Figure:
     fig = Figure(figsize=(cols * panel_px[0] / DPI, rows * panel_px[1] / DPI), dpi=DPI, facecolor="white")
     FigureCanvasAgg(fig)
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.94, wspace=0.0, hspace=0.08)
+    # panels tile the image exactly (titles drawn inside), so panel k is the k-th cell of a rows x cols grid
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1.0, wspace=0.0, hspace=0.0)
     return fig
 
 
 def _draw_panel(ax, faces: _Faces, bounds: np.ndarray, title: str, subtitle: str = "") -> None:
     coll = Poly3DCollection(faces.polys, facecolors=faces.face, edgecolors=faces.edge, linewidths=faces.width)
     ax.add_collection3d(coll)
+    coll.set_clip_path(ax.patch)  # with zoom the scene may spill past its panel; keep it out of the neighbours
     ax.set_xlim(*bounds[:, 0])
     ax.set_ylim(*bounds[:, 1])
     ax.set_zlim(*bounds[:, 2])
     ax.set_box_aspect(tuple(bounds[1] - bounds[0]), zoom=1.45)
     ax.view_init(elev=VIEW_ELEV_DEG, azim=VIEW_AZIM_DEG)
     ax.set_axis_off()
-    ax.set_title(title, fontsize=10, pad=0)
+    ax.text2D(0.5, 0.97, title, transform=ax.transAxes, ha="center", va="top", fontsize=10)
     if subtitle:
         ax.text2D(0.5, 0.02, subtitle, transform=ax.transAxes, ha="center", fontsize=8, color="#444444")
 

@@ -9,9 +9,9 @@ robot:
     left: {joints: [LARM_JOINT0, LARM_JOINT1, LARM_JOINT2, LARM_JOINT3, LARM_JOINT4, LARM_JOINT5], tip_link: LARM_JOINT5_Link}
   torso_joint: CHEST_JOINT0
   free_torso: false
-  # goInitial pose of the Nextage: forearms level, hands pointing down
-  rest_pose_deg: {RARM_JOINT0: -0.6, RARM_JOINT1: 0, RARM_JOINT2: -100, RARM_JOINT3: 15.2, RARM_JOINT4: 9.4, RARM_JOINT5: 3.2,
-                  LARM_JOINT0: 0.6, LARM_JOINT1: 0, LARM_JOINT2: -100, LARM_JOINT3: -15.2, LARM_JOINT4: 9.4, LARM_JOINT5: -3.2}
+  # home: the Nextage goInitial pose with the hands raised 10 cm (12 cm above the table), pointing down
+  rest_pose_deg: {RARM_JOINT0: 6.6, RARM_JOINT1: 1.1, RARM_JOINT2: -125.4, RARM_JOINT3: 18.2, RARM_JOINT4: 34.6, RARM_JOINT5: 3.8,
+                  LARM_JOINT0: -6.6, LARM_JOINT1: 1.1, LARM_JOINT2: -125.4, LARM_JOINT3: -18.2, LARM_JOINT4: 34.6, LARM_JOINT5: -3.8}
   # conservative planning caps (MoveIt's values); the URDF carries the hrpsys hard maxima
   planning_velocity_rad_s: 1.0
   planning_acceleration_rad_s2: 1.5

@@ -1,0 +1,111 @@
+"""Time a plan: its geometric segments become toppra/ruckig trajectories of the moving arm, with gripper events.
+
+Free motions (transit, carry) are time-optimal under the joint caps; linear ones (approach, lift, descend,
+insert, retract) also under a TCP speed cap (the insertion has its own, slower one). Every segment starts and
+ends at rest; the gripper acts between them. `plan_checker` re-checks the timed samples for collisions with the
+scene each segment was planned in (the spline may leave the checked polyline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from planner.collision import CollisionWorld
+from planner.plan import MotionSegment, PlanResult, SegmentKind
+from planner.robot import RobotModel
+from planner.timing import GripperAction, Segment, TimingOptions, time_segments
+from planner.trajectory import GripperCommand, JointLimits, JointState, SegmentKind as TimingKind, TimedPlan
+
+
+@dataclass(frozen=True)
+class TimingCaps:
+    """Planning caps: joint velocity/acceleration/jerk (scalars for every joint), TCP speeds, gripper times."""
+
+    velocity_rad_s: float = 1.0
+    acceleration_rad_s2: float = 1.5
+    jerk_rad_s3: float | None = 15.0
+    cartesian_speed_m_s: float = 0.10
+    insertion_speed_m_s: float = 0.05
+    open_time_s: float = 0.5
+    close_time_s: float = 0.5
+    control_rate_hz: float = 200.0
+
+
+def robot_limits(robot: RobotModel, caps: TimingCaps) -> JointLimits:
+    """Per-joint limits for timing: the URDF's position limits, the caps clipped to the URDF's hard maxima."""
+    n = robot.nq
+    velocity = np.minimum(np.full(n, caps.velocity_rad_s), robot.velocity_limit)
+    jerk = None if caps.jerk_rad_s3 is None else np.full(n, caps.jerk_rad_s3)
+    return JointLimits(tuple(robot.joint_names), robot.lower.copy(), robot.upper.copy(), velocity,
+                       np.full(n, caps.acceleration_rad_s2), jerk)
+
+
+def segment_name(i: int, seg: MotionSegment) -> str:
+    """The timed motion's name: index, kind and arm, unique within a plan."""
+    return f"{i:02d}-{seg.kind.value}-{seg.arm.value}"
+
+
+def timing_items(plan: PlanResult, robot: RobotModel, caps: TimingCaps) -> list[Segment | GripperAction]:
+    """The plan's segments as timing segments (moving arm's joints only) and gripper actions, in order."""
+    items: list[Segment | GripperAction] = []
+    for i, seg in enumerate(plan.segments):
+        idx = robot.arm_indices[seg.arm]
+        names = tuple(robot.joint_names[j] for j in idx)
+        path = np.asarray(seg.path)[:, idx]
+        if seg.kind.linear:
+            tcp = np.array([robot.fk_tcp(seg.arm, q)[:3, 3] for q in seg.path])
+            speed = caps.insertion_speed_m_s if seg.kind is SegmentKind.INSERT else caps.cartesian_speed_m_s
+            items.append(Segment(segment_name(i, seg), names, path, TimingKind.CARTESIAN, tcp, speed))
+        else:
+            items.append(Segment(segment_name(i, seg), names, path, TimingKind.JOINT))
+        if seg.gripper_after == "close":
+            items.append(GripperAction(seg.arm.value, GripperCommand.CLOSE, caps.close_time_s))
+        elif seg.gripper_after == "open":
+            items.append(GripperAction(seg.arm.value, GripperCommand.OPEN, caps.open_time_s))
+    return items
+
+
+def time_plan(plan: PlanResult, robot: RobotModel, caps: TimingCaps = TimingCaps()) -> TimedPlan:
+    """Timed trajectories of every segment of a solved plan, starting from the plan's start configuration."""
+    limits = robot_limits(robot, caps)
+    start = JointState(tuple(robot.joint_names), np.asarray(plan.q_start))
+    return time_segments(timing_items(plan, robot, caps), limits, TimingOptions(control_rate_hz=caps.control_rate_hz),
+                         start=start)
+
+
+def plan_checker(plan: PlanResult, robot: RobotModel, world: CollisionWorld) -> dict[str, Callable]:
+    """Per timed-motion collision checks: each sets up the scene its segment was planned in, then checks q.
+
+    The callables take the moving arm's joints (the timed trajectory's columns) and return the colliding pair
+    names as a string, or None.
+    """
+    ws = world.workspace()
+    checks: dict[str, Callable] = {}
+    poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
+    q_full = np.asarray(plan.q_start, dtype=float).copy()
+    for i, seg in enumerate(plan.segments):
+        scene = {k: v.copy() for k, v in poses.items() if not (seg.held and k == seg.part)}
+        held = (seg.part, seg.arm, np.asarray(seg.X_GP)) if seg.held else None
+        base_q = np.asarray(seg.path[0], dtype=float).copy()
+        idx = robot.arm_indices[seg.arm]
+        opening = seg.opening_m
+
+        def check(q_arm, scene=scene, held=held, base_q=base_q, idx=idx, arm=seg.arm, opening=opening):
+            for name, X in scene.items():
+                ws.place_part(name, X)
+            if held is not None:
+                ws.attach_part(held[0], held[1], held[2])
+            ws.set_opening(arm, opening)
+            q = base_q.copy()
+            q[idx] = q_arm
+            report = ws.check(q) if ws.in_collision(q) else None
+            return None if report is None else str(report)
+
+        checks[segment_name(i, seg)] = check
+        if seg.held and seg.gripper_after == "open":
+            poses[seg.part] = robot.fk_tcp(seg.arm, seg.path[-1]) @ np.asarray(seg.X_GP)
+        q_full = np.asarray(seg.path[-1], dtype=float)
+    return checks

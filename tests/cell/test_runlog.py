@@ -1,0 +1,206 @@
+"""Run logs: every message kind reads back in order, with Foxglove schemas; a SIGKILLed writer leaves a readable file."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
+
+from cell.errors import CellError
+from cell.progress import Progress
+from cell.replay import format_story, replay_story
+from cell.runlog import (
+    DETECTIONS_TOPIC, EVENTS_TOPIC, GRIPPER_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, POSES_TOPIC, TEACH_TOPIC,
+    TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLog, read_runlog,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+STAGES = ["start", "teach", "perceive", "plan", "time", "execute", "done"]
+JOINTS = [f"RARM_JOINT{i}" for i in range(6)]
+
+
+def _write_full_run(path: Path, recording: Path) -> np.ndarray:
+    """A run with every message kind; returns the image written."""
+    frame = np.zeros((48, 64, 3), np.uint8)
+    cv2.rectangle(frame, (10, 10), (40, 30), (0, 200, 255), -1)
+    with RunLog(path, metadata={"cell": "demo"}) as log:
+        log.event("start", "run started", cell="demo")
+        log.event("teach", "teach file loaded")
+        log.json(TEACH_TOPIC, {"X_AB": np.eye(4), "parts": ("block", "peg")})
+        log.event("perceive", "perceiving")
+        log.reference("/camera/recording", recording)
+        log.image("/camera/image/compressed", frame, stamp_ns=1_000, frame_id="cam0")
+        log.json(DETECTIONS_TOPIC, {"markers": [{"id": 3, "corners_px": np.ones((4, 2))}]})
+        log.json(POSES_TOPIC, {"block": np.eye(4), "peg": np.eye(4)})
+        log.event("plan", "planning", candidates=3)
+        log.json(PLAN_TOPIC, {"steps": [{"kind": "move"}, {"kind": "grasp"}, {"kind": "move"}], "raw": b"\x00\x01"})
+        log.event("time", "timed 3 motions", duration_s=4.5)
+        log.event("execute", "executing")
+        for i in range(3):
+            log.json(TRAJECTORY_TOPIC, {"id": i, "points": np.zeros((5, 6))})
+            for k in range(4):
+                log.joint_state(2_000 + 10 * k, JOINTS, np.full(6, 0.1 * i), np.zeros(6))
+            log.json(TRAJECTORY_REPLY_TOPIC, {"id": i, "kind": "done"})
+        log.json(GRIPPER_TOPIC, {"arm": "right", "action": "close", "opening_m": 0.04})
+        log.event("execute", "collision margin small", level=LogLevel.WARNING, margin_m=0.004)
+        log.event("done", "assembled")
+    return frame
+
+
+def test_full_run_reads_back_with_every_stage_kind_and_schema(tmp_path):
+    recording = tmp_path / "scene.mcap"
+    recording.write_bytes(b"not really a recording, but a file to point at")
+    path = tmp_path / "run.mcap"
+    frame = _write_full_run(path, recording)
+
+    log = read_runlog(path)
+    assert log.complete and log.truncation is None
+    assert log.stages == STAGES
+    assert [e.level for e in log.events].count(LogLevel.WARNING) == 1
+    assert log.events[-1].message == "assembled"
+    assert log.events[0].data == {"cell": "demo"}
+    assert log.metadata == {"run": {"cell": "demo"}}
+    assert log.topics[JOINT_STATES_TOPIC] == 12 and log.topics[TRAJECTORY_TOPIC] == 3
+    assert log.schemas[EVENTS_TOPIC] == "foxglove.Log"
+    assert log.schemas["/camera/image/compressed"] == "foxglove.CompressedImage"
+    assert log.schemas[PLAN_TOPIC] == "assembly_cell.Plan"
+    assert log.last_plan["steps"][1] == {"kind": "grasp"}
+    assert base64.b64decode(log.last_plan["raw"]) == b"\x00\x01"
+    assert log.last(TEACH_TOPIC)["X_AB"] == np.eye(4).tolist()
+    assert log.last("/camera/recording")["size_bytes"] == recording.stat().st_size
+    assert log.last_joint_state["position"] == pytest.approx([0.2] * 6)
+    events_in_time = [e.stamp_ns for e in log.events]
+    assert events_in_time == sorted(events_in_time)
+
+    # the stock mcap reader (seeking, with CRCs) sees the same file: summary, JSON schemas and a decodable JPEG
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+        images = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/camera/image/compressed"])]
+    assert images[0]["format"] == "jpeg" and images[0]["timestamp"] == {"sec": 0, "nsec": 1_000}
+    decoded = cv2.imdecode(np.frombuffer(base64.b64decode(images[0]["data"]), np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.shape == frame.shape and np.abs(decoded.astype(int) - frame).mean() < 4
+
+
+def test_replay_tells_where_the_run_finished(tmp_path):
+    recording = tmp_path / "scene.mcap"
+    recording.write_bytes(b"x")
+    _write_full_run(tmp_path / "run.mcap", recording)
+    story = replay_story(tmp_path / "run.mcap")
+    assert [line["stage"] for line in story][:-1] == [
+        "start", "teach", "perceive", "plan", "time", "execute", "execute", "done"]
+    end = story[-1]
+    assert end["message"].startswith("finished in stage done")
+    assert end["data"]["planned_steps"] == 3 and end["data"]["trajectory_replies"] == {"done": 3}
+    text = format_story(story)
+    assert "finished in stage done: assembled" in text and "! +" in text  # the warning is marked
+
+
+def test_exception_inside_the_log_is_recorded_as_abort(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(RuntimeError):
+        with RunLog(path) as log:
+            log.event("execute", "executing")
+            raise RuntimeError("bridge lost")
+    end = replay_story(path)[-1]
+    assert end["message"] == "stopped in stage abort: RuntimeError: bridge lost"
+
+
+_KILLED_WRITER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from cell.runlog import RunLog, TRAJECTORY_TOPIC
+    with RunLog(sys.argv[1]) as log:
+        log.event("start", "run started")
+        log.event("plan", "planned")
+        log.json(TRAJECTORY_TOPIC, {"id": 0})
+        log.event("execute", "executing")
+        print("ready", flush=True)
+        for k in range(100000):   # bounded; the test kills the process long before the end
+            log.joint_state(k, ["j0"], [0.001 * k])
+            time.sleep(0.0005)
+""")
+
+
+def test_sigkilled_writer_leaves_a_file_readable_up_to_the_kill(tmp_path):
+    path = tmp_path / "run.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], cwd=REPO, stdout=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout.readline().strip() == b"ready"
+        time.sleep(0.8)  # several flush intervals of joint states
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+    # the stock seeking reader needs the footer the crash never wrote ...
+    with open(path, "rb") as f, pytest.raises(McapError):
+        list(make_reader(f).iter_messages())
+    # ... the non-seeking reader in file order reads every completed chunk, then stops at the cut one
+    topics = []
+    with open(path, "rb") as f:
+        try:
+            for _, channel, _ in NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False):
+                topics.append(channel.topic)
+        except (McapError, ValueError, struct.error):  # the record the kill cut short
+            pass
+    assert topics[:4] == [EVENTS_TOPIC, EVENTS_TOPIC, TRAJECTORY_TOPIC, EVENTS_TOPIC]
+    assert topics.count(JOINT_STATES_TOPIC) > 100
+
+    log = read_runlog(path)
+    assert not log.complete
+    assert log.stages == ["start", "plan", "execute"]
+    assert log.topics[JOINT_STATES_TOPIC] == topics.count(JOINT_STATES_TOPIC)
+    end = replay_story(path)[-1]
+    assert end["message"].startswith("cut off in stage execute: the log ends without a finish event")
+
+
+def test_bad_input_is_refused_with_the_reason(tmp_path):
+    log = RunLog(tmp_path / "never.mcap")
+    assert not (tmp_path / "never.mcap").exists()  # no I/O before open()
+    with pytest.raises(CellError, match="not open"):
+        log.event("start", "too early")
+    with RunLog(tmp_path / "run.mcap") as log:
+        with pytest.raises(CellError, match="not finite JSON"):
+            log.json(PLAN_TOPIC, {"cost": float("nan")})
+        with pytest.raises(CellError, match="pass schema_name"):
+            log.json("/unknown/topic", {})
+        with pytest.raises(CellError, match="velocities"):
+            log.joint_state(0, JOINTS, np.zeros(5))
+        with pytest.raises(CellError, match="does not exist"):
+            log.reference("/camera/recording", tmp_path / "missing.mcap")
+    with pytest.raises(CellError, match="does not exist"):
+        read_runlog(tmp_path / "missing.mcap")
+
+
+def test_progress_draws_only_on_a_terminal():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    with Progress("planning", stream=tty) as p:
+        p.update(0.5, "grasps", force=True)
+    with Progress("planning", stream=pipe) as p:
+        p.update(0.5, force=True)
+    assert "planning  50%" in tty.getvalue() and "planning 100%" in tty.getvalue()
+    assert pipe.getvalue() == ""

@@ -1,0 +1,108 @@
+"""Storyboard and candidates PNGs: right size and panel count, not blank, robot/part/highlight colours where expected."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from matplotlib.colors import to_rgb
+
+from cell.errors import CellError
+from cell.storyboard import (
+    HELD_EDGE_COLOUR, PANEL_PX, PART_COLOURS, VERDICT_COLOURS, KeyFrame, render_candidates, render_storyboard,
+    storyboard_layout,
+)
+from planner.collision import TableSpec
+from planner.robot import Arm
+from tests.conftest import TABLE_HEIGHT_M
+
+
+def _at(x: float, y: float, z: float) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, 3] = [x, y, z]
+    return X
+
+
+def _hue_mask(bgr: np.ndarray, colour: str, tol_deg: float = 8.0) -> np.ndarray:
+    """Pixels with the hue of `colour` and a clear saturation (shading changes brightness, not hue)."""
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV).astype(float)
+    target = cv2.cvtColor(np.uint8([[np.array(to_rgb(colour))[::-1] * 255]]), cv2.COLOR_BGR2HSV)[0, 0].astype(float)
+    dh = np.abs(hsv[..., 0] - target[0])
+    dh = np.minimum(dh, 180 - dh) * 2.0  # OpenCV hue is degrees / 2
+    return (dh < tol_deg) & (hsv[..., 1] > 0.5 * target[1]) & (hsv[..., 2] > 40)
+
+
+def _panels(img: np.ndarray, rows: int, cols: int) -> list[np.ndarray]:
+    h, w = img.shape[0] // rows, img.shape[1] // cols
+    return [img[r * h:(r + 1) * h, c * w:(c + 1) * w] for r in range(rows) for c in range(cols)]
+
+
+@pytest.fixture(scope="module")
+def key_frames(robot, q_init):
+    h = TABLE_HEIGHT_M
+    X_WG = robot.fk_tcp(Arm.LEFT, q_init)
+    X_GP = _at(0.0, 0.0, 0.035)  # the peg's cap (40 mm across y_G) between the pads, part z against z_G
+    X_GP[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    return [
+        KeyFrame("initial", q_init, {"block": _at(0.40, -0.25, h), "peg": _at(0.40, 0.25, h)}),
+        KeyFrame("grasp peg (left)", q_init, {"block": _at(0.40, -0.25, h), "peg": X_WG @ X_GP},
+                 held={"peg": Arm.LEFT}, gripper_opening_m={Arm.LEFT: 0.040}),
+        KeyFrame("insertion", q_init, {"block": _at(0.45, 0.0, h), "peg": _at(0.45, 0.0, h + 0.025)}),
+    ]
+
+
+def test_storyboard_has_one_non_blank_panel_per_key_frame(tmp_path, robot, demo_parts, key_frames):
+    parts = {name: p.mesh for name, p in demo_parts.items()}
+    path = render_storyboard(key_frames, robot, parts, TableSpec(TABLE_HEIGHT_M), tmp_path / "story.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    rows, cols = storyboard_layout(3)
+    assert (rows, cols) == (1, 3)
+    assert img.shape == (rows * PANEL_PX[1], cols * PANEL_PX[0], 3)
+
+    block_colour, peg_colour = PART_COLOURS[0], PART_COLOURS[1]  # parts are coloured in the order given
+    for k, panel in enumerate(_panels(img, rows, cols)):
+        assert panel.std() > 20, f"panel {k} is blank"
+        grey = cv2.cvtColor(panel, cv2.COLOR_BGR2HSV)
+        robot_px = np.count_nonzero((grey[..., 1] < 40) & (grey[..., 2] > 80) & (grey[..., 2] < 235))
+        assert robot_px > 0.05 * panel.shape[0] * panel.shape[1], f"panel {k}: robot boxes missing"
+        assert np.count_nonzero(_hue_mask(panel, block_colour)) > 150, f"panel {k}: block missing"
+        assert np.count_nonzero(_hue_mask(panel, peg_colour)) > 40, f"panel {k}: peg missing"
+    highlighted = [np.count_nonzero(_hue_mask(p, HELD_EDGE_COLOUR, 5.0)) for p in _panels(img, rows, cols)]
+    assert highlighted[1] > 10 and highlighted[0] == 0 and highlighted[2] == 0  # only the held peg is outlined
+
+
+def test_storyboard_layout_wraps_after_four_panels(tmp_path, robot, demo_parts, key_frames):
+    frames = (key_frames * 2)[:5]
+    path = render_storyboard(frames, robot, {n: p.mesh for n, p in demo_parts.items()}, TableSpec(TABLE_HEIGHT_M),
+                             tmp_path / "story5.png", panel_px=(300, 260))
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert storyboard_layout(5) == (2, 4) and img.shape[:2] == (2 * 260, 4 * 300)
+    panels = _panels(img, 2, 4)
+    assert all(p.std() > 20 for p in panels[:5]) and panels[7].std() < 1  # three empty slots stay white
+
+
+def test_candidates_sheet_colours_each_column_by_verdict(tmp_path, demo_parts):
+    block, peg = demo_parts["block"].mesh, demo_parts["peg"].mesh
+    verdicts = ["accepted", "table_collision", "no_grasp"]
+    columns = [(v, {"block": (block, np.eye(4), VERDICT_COLOURS[v]), "peg": (peg, _at(0, 0, 0.025), "#4a4a4a")})
+               for v in verdicts]
+    img = cv2.imread(str(render_candidates(columns, tmp_path / "cand.png")), cv2.IMREAD_COLOR)
+    panels = _panels(img, 1, 3)
+    assert np.count_nonzero(_hue_mask(panels[0], VERDICT_COLOURS["accepted"])) > 2000
+    assert np.count_nonzero(_hue_mask(panels[1], VERDICT_COLOURS["table_collision"])) > 2000
+    assert np.count_nonzero(_hue_mask(panels[0], VERDICT_COLOURS["table_collision"])) == 0
+
+
+def test_bad_key_frames_are_refused_with_the_reason(tmp_path, robot, demo_parts, q_init):
+    parts = {name: p.mesh for name, p in demo_parts.items()}
+    table = TableSpec(TABLE_HEIGHT_M)
+    with pytest.raises(CellError, match="at least one key frame"):
+        render_storyboard([], robot, parts, table, tmp_path / "x.png")
+    with pytest.raises(CellError, match="expected 15"):
+        render_storyboard([KeyFrame("short q", q_init[:6], {})], robot, parts, table, tmp_path / "x.png")
+    with pytest.raises(CellError, match="no mesh for part 'gear'"):
+        render_storyboard([KeyFrame("t", q_init, {"gear": np.eye(4)})], robot, parts, table, tmp_path / "x.png")
+    with pytest.raises(CellError, match="not a colour"):
+        render_candidates([("c", {"block": (parts["block"], np.eye(4), "greenish")})], tmp_path / "x.png")
+    assert not (tmp_path / "x.png").exists()
