@@ -47,6 +47,77 @@ def cmd_demo(args) -> int:
     return run_demo(out_dir=Path(args.out) if args.out else None, as_json=args.json)
 
 
+def cmd_candidates(args) -> int:
+    from cell.build import Cell
+    from cell.planning import build_problem, planner_options
+    from planner.accessible import AccessSettings, GraspAccessibility
+    from planner.assembly import AssemblySettings, plan_assembly_level
+    from planner.assembly_report import format_table
+
+    cell = Cell.load(args.cell)
+    problem = build_problem(cell)
+    opts = planner_options(cell)
+    access = GraspAccessibility(cell.robot, cell.world, cell.q_rest,
+                                AccessSettings(approach_distance_m=opts.approach_distance_m))
+    level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
+                                AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
+                                                 retract_distance_m=opts.retract_distance_m,
+                                                 stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
+                                                 access=access.settings), access=access)
+    if args.png:
+        from cell.pictures import candidates_picture
+        candidates_picture(cell, level, args.png)
+    if args.json:
+        _print_json(level.report)
+    else:
+        print(format_table(level.report))
+        if args.png:
+            print(f"picture: {args.png}")
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from cell.build import Cell
+    from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
+
+    cell = Cell.load(args.cell)
+    poses = None
+    if args.scene:
+        from cell.vision import open_source, perceive
+        found = perceive(cell, open_source(cell, args.scene))
+        missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
+        if missing:
+            raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
+        poses = {n: p.X_WP for n, p in found.items()}
+    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+    report = None
+    if plan.solved:
+        _, report = time_and_check(cell, plan, check=args.check)
+    if args.out:
+        plan.save(args.out)
+    if args.png and plan.solved:
+        from cell.pictures import plan_storyboard
+        plan_storyboard(cell, plan, args.png)
+    summary = plan_summary(plan)
+    if report is not None:
+        summary["check"] = "passed" if report.ok else [str(v) for v in report.violations]
+    if args.json:
+        _print_json({"summary": summary, "plan": plan.to_dict()})
+    else:
+        print(format_plan_summary(summary))
+        if report is not None:
+            print("  check: " + ("every timed sample inside the limits and collision-free" if report.ok else
+                                 "FAILED\n    " + "\n    ".join(str(v) for v in report.violations[:10])))
+        if args.out:
+            print(f"  plan written to {args.out}")
+        if args.png and plan.solved:
+            print(f"  storyboard: {args.png}")
+    if not plan.solved:
+        print(f"error: {plan.status.value}: {plan.reason}", file=sys.stderr)
+        return 1
+    return 0 if report is None or report.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cell", description="Two-part assembly cell for a Kawada Nextage Open.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log diagnostics to stderr")
@@ -61,6 +132,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cell", help="path to the cell YAML")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("candidates", help="assembly level: candidates and why each was rejected")
+    p.add_argument("cell")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--png", help="draw the candidates into this PNG file")
+    p.set_defaults(func=cmd_candidates)
+
+    p = sub.add_parser("plan", help="integrated plan from the cell's initial poses (or a recorded scene)")
+    p.add_argument("cell")
+    p.add_argument("--scene", help="perceive the initial poses from this source (MCAP file) instead")
+    p.add_argument("--out", help="write the plan JSON here")
+    p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
+    p.add_argument("--png", help="write a storyboard PNG of the plan")
+    p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_plan)
     return parser
 
 

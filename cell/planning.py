@@ -42,3 +42,64 @@ def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_
               time_limit_s: float | None = None) -> PlanResult:
     """Integrated plan for the cell's parts from the given (or the cell file's) initial poses."""
     return plan_assembly(build_problem(cell, initial_poses, X_AB), planner_options(cell, time_limit_s))
+
+
+def timing_caps(cell: Cell):
+    """The timing caps from the cell file (robot planning caps, TCP speeds, gripper times, control rate)."""
+    from planner.plan_timing import TimingCaps
+
+    c = cell.config
+    return TimingCaps(velocity_rad_s=c.robot.planning_velocity_rad_s,
+                      acceleration_rad_s2=c.robot.planning_acceleration_rad_s2,
+                      jerk_rad_s3=c.robot.planning_jerk_rad_s3, cartesian_speed_m_s=c.timing.cartesian_speed_m_s,
+                      insertion_speed_m_s=c.timing.insertion_speed_m_s, open_time_s=c.gripper.open_time_s,
+                      close_time_s=c.gripper.close_time_s, control_rate_hz=c.timing.control_rate_hz)
+
+
+def time_and_check(cell: Cell, plan: PlanResult, check: bool = False):
+    """Time a solved plan in place (plan.timed) and, with `check`, validate it densely; returns the report."""
+    from planner.plan_timing import plan_checker, robot_limits, time_plan
+    from planner.trajectory import JointState
+    from planner.validate import validate_plan
+
+    caps = timing_caps(cell)
+    timed = time_plan(plan, cell.robot, caps)
+    plan.timed = timed.to_dict()
+    plan.stats["cycle_time_s"] = timed.cycle_time_s
+    if not check:
+        return timed, None
+    report = validate_plan(timed, robot_limits(cell.robot, caps),
+                           start=JointState(tuple(cell.robot.joint_names), np.asarray(plan.q_start)),
+                           check_jerk=False, in_collision=plan_checker(plan, cell.robot, cell.world))
+    return timed, report
+
+
+def plan_summary(plan: PlanResult) -> dict:
+    """What a person wants to know about a plan, as a small dict."""
+    rejected = [t for t in plan.trace if t.outcome == "rejected"]
+    failed = [t for t in plan.trace if t.outcome in ("failed", "repair")]
+    return {
+        "status": plan.status.value, "reason": plan.reason, "base": plan.base,
+        "base_placement": plan.base_placement_id, "candidate": plan.candidate_index,
+        "parts": {k: {"arm": p.arm.value, "regrasps": p.regrasps, "grasps": p.grasp_ids,
+                      "placements": [s for i, s in enumerate(p.placements) if i == 0 or s != p.placements[i - 1]]}
+                  for k, p in plan.parts.items()},
+        "segments": len(plan.segments),
+        "candidates_rejected": len(rejected), "motion_failures": len(failed),
+        "planning_time_s": round(plan.timings_s.get("total", 0.0), 3),
+        "cycle_time_s": None if plan.stats.get("cycle_time_s") is None else round(plan.stats["cycle_time_s"], 2),
+    }
+
+
+def format_plan_summary(s: dict) -> str:
+    lines = [f"plan {s['status']}: {s['reason']}"]
+    if s["status"] == "solved":
+        lines.append(f"  base {s['base']} in placement {s['base_placement']} (candidate {s['candidate']})")
+        for name, p in s["parts"].items():
+            lines.append(f"  {name:<6} {p['arm']} arm, {p['regrasps']} regrasp(s), via {' -> '.join(p['placements'])}")
+        lines.append(f"  {s['segments']} motion segments; {s['candidates_rejected']} candidates rejected, "
+                     f"{s['motion_failures']} motion failures repaired")
+        if s["cycle_time_s"] is not None:
+            lines.append(f"  robot cycle time {s['cycle_time_s']} s")
+    lines.append(f"  planning time {s['planning_time_s']} s")
+    return "\n".join(lines)

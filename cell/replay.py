@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from cell.runlog import (
@@ -27,7 +28,7 @@ def _ending(log: RunLogContents, t0: int) -> dict:
     """Where the run stopped and why: the finish event, the first error, or the last event before a crash."""
     planned = _planned_steps(log.last_plan)
     executed = _executed(log)
-    summary = {"planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
+    summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
                "stages": log.stages}
     errors = [e for e in log.events if e.level >= LogLevel.ERROR]
     finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
@@ -68,11 +69,13 @@ def _executed(log: RunLogContents) -> dict:
 
 def format_story(story: list[dict]) -> str:
     """Human-readable story: one line per event (`+12.345 s  stage  message`), then the ending and counts."""
-    lines = []
+    end = story[-1]
+    start = end["data"]["start_ns"]
+    when = "empty log" if start is None else time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(start * 1e-9))
+    lines = [f"run log {end['data']['path']} ({when})"]
     for line in story[:-1]:
         mark = {"warning": "!", "error": "X", "fatal": "X"}.get(line["level"], " ")
         lines.append(f"{mark} +{line['t_s']:8.3f} s  {line['stage']:<10} {line['message']}")
-    end = story[-1]
     d = end["data"]
     lines.append("")
     lines.append(f"{'OK' if end['level'] == 'info' else 'X'} +{end['t_s']:8.3f} s  {end['message']}")

@@ -6,6 +6,7 @@ import logging
 import threading
 import time
 import uuid
+from dataclasses import replace
 
 import zenoh
 
@@ -43,6 +44,13 @@ class _Handle(ExecutionHandle):
 
     def wait(self, timeout_s: float) -> ExecutionReport:
         if self._done.wait(timeout_s):
+            if self._report.status is not ExecutionStatus.LOST:
+                # states and events arrive on different subscribers: let the end tick's state land too (bounded)
+                deadline = time.monotonic() + 0.2
+                while self._driver.last_state is not None and self._driver.last_state.executing == self.trajectory_id \
+                        and time.monotonic() < deadline:
+                    time.sleep(0.001)
+                self._report = replace(self._report, final_state=self._driver.last_state)
             return self._report
         return ExecutionReport(self.trajectory_id, ExecutionStatus.TIMEOUT,
                                f"no end event within {timeout_s} s; the trajectory may still be running",
