@@ -85,10 +85,14 @@ class TableConfig(_Strict):
     thickness_m: float = Field(0.05, gt=0)
 
 
-class MarkerConfig(_Strict):
+class MarkerConfig(PoseSpec):
+    """One ArUco marker on a part: id, black-square side size_m, and its pose X_PM (xyz_m, rpy_deg) in the part frame.
+
+    Marker frame M: x right, y up, z out of the marker face (OpenCV corner order TL, TR, BR, BL).
+    """
+
     id: int = Field(ge=0)
     size_m: float = Field(gt=0)
-    pose: PoseSpec
 
 
 class PartConfig(_Strict):
@@ -149,20 +153,66 @@ class TimingConfig(_Strict):
 
 
 class CameraSourceConfig(_Strict):
+    """A default frame source: an MCAP file, a folder of images, a live camera (device index or URL) or synthetic."""
+
     type: Literal["mcap", "synthetic", "camera", "folder"]
     path: Path | None = None
     topic: str | None = None
     device: str | int | None = None
 
 
+class SyntheticCameraConfig(_Strict):
+    """The demo's simulated camera: its true model and pose X_WC, used by the `synthetic` source and scripts/."""
+
+    frame_id: str = "camera"
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+    dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    X_WC: PoseSpec
+    blur_px: float = Field(0.7, ge=0)
+    noise_dn: float = Field(3.0, ge=0)
+
+
+class TableBoardConfig(_Strict):
+    """The ChArUco board lying on the table for `calibrate extrinsics --method table`.
+
+    `pose` is X_WM of calibration's board frame M: origin at the outer top-left chessboard corner, x right,
+    y down, z into the board (so a board lying face up has z_M = -z_W).
+    """
+
+    board: str
+    pose: PoseSpec
+
+
+class HandBoardConfig(_Strict):
+    """The ChArUco board on a hand for `calibrate extrinsics --method handeye`: mount X_GM, start pose X_WG."""
+
+    board: str
+    arm: Literal["right", "left"] = "right"
+    mount: PoseSpec | None = None          # X_GM, only to aim the tilts about the board centre
+    nominal_hand_pose: PoseSpec            # X_WG around which the targets tilt and shift
+    n_poses: int = Field(14, ge=4)
+    max_tilt_deg: float = Field(25.0, gt=0)
+    max_shift_m: float = Field(0.04, ge=0)
+
+
 class PerceptionConfig(_Strict):
+    """Markers, camera files and calibration boards; the part marker layouts live under parts.<name>.markers."""
+
     dictionary: str = "DICT_4X4_50"
-    corner_refinement: Literal["none", "subpix", "contour", "apriltag"] = "apriltag"
-    camera_file: Path
-    extrinsics_file: Path | None = None
-    X_WC: PoseSpec | None = None
-    source: CameraSourceConfig | None = None
-    teach_source: CameraSourceConfig | None = None
+    corner_refinement: Literal["none", "subpix", "contour", "apriltag", "edge"] = "edge"
+    quiet_zone_frac: float = Field(1.0 / 6.0, gt=0)   # white margin around a marker, fraction of size_m
+    camera_file: Path                       # ROS camera_info YAML (calibration)
+    extrinsics_file: Path | None = None     # calibration's X_WC file; wins over the inline X_WC when present
+    X_WC: PoseSpec | None = None            # fallback camera pose in W when the extrinsics file is absent
+    image_topic: str = "/camera/image_raw/compressed"
+    info_topic: str = "/camera/camera_info"
+    max_frames: int = Field(20, ge=1)
+    source: CameraSourceConfig | None = None    # used when a command gets no --source
+    table_board: TableBoardConfig | None = None
+    hand_board: HandBoardConfig | None = None
+    synthetic: SyntheticCameraConfig | None = None
 
 
 class ZenohConfig(_Strict):

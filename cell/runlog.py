@@ -33,6 +33,8 @@ import cv2
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
+from mcap.records import Metadata
+from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
@@ -347,9 +349,6 @@ def _collect(out: RunLogContents, schema: str, topic: str, log_ns: int, data: by
 
 
 def _read_metadata(f) -> dict[str, dict[str, str]]:
-    from mcap.records import Metadata
-    from mcap.stream_reader import StreamReader
-
     found: dict[str, dict[str, str]] = {}
     try:
         for record in StreamReader(f, validate_crcs=False, emit_chunks=True).records:

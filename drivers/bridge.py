@@ -48,7 +48,6 @@ class _Active:
     id: str
     client_token: str | None
     duration_s: float
-    accepted_at: float
 
 
 class Bridge:
@@ -208,7 +207,7 @@ class Bridge:
                 time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller
             traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
             self.backend.start(traj)
-            self._active = _Active(msg.id, msg.client_token, traj.duration_s, time.monotonic())
+            self._active = _Active(msg.id, msg.client_token, traj.duration_s)
         self._event("accepted", msg.id, 0.0, traj.duration_s)
         return m.TrajectoryReply(id=msg.id, status="accepted", duration_s=traj.duration_s)
 

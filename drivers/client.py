@@ -77,7 +77,6 @@ class ZenohRobotDriver(RobotDriver):
         self._state: JointState | None = None
         self._state_rx = 0.0
         self._bridge_alive = threading.Event()
-        self._lost_at: float | None = None
         self.on_connection_lost = None         # optional callable(message) run on zenoh's thread
 
     # ---- lifecycle -------------------------------------------------------------------------------------------
@@ -152,11 +151,9 @@ class ZenohRobotDriver(RobotDriver):
 
     def _on_bridge_liveliness(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            self._lost_at = None
             self._bridge_alive.set()
             return
         self._bridge_alive.clear()
-        self._lost_at = time.monotonic()
         msg = f"robot bridge of cell {self.keys.cell_id!r} lost (its liveliness token disappeared)"
         log.error(msg)
         with self._lock:

@@ -43,7 +43,6 @@ class StopProfile:
 
     trajectory: Trajectory
     duration_s: float
-    start_position: np.ndarray
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """State t_s seconds after the stop began (held at rest after duration_s)."""
@@ -81,4 +80,4 @@ def plan_stop(q: np.ndarray, v: np.ndarray, a: np.ndarray, max_velocity: np.ndar
         raise DriverError(f"ruckig could not plan a safe stop from v={list(v)}: {exc}") from exc
     if res not in (Result.Working, Result.Finished):
         raise DriverError(f"ruckig safe stop failed with {res} from v={list(v)}, a={list(a)}")
-    return StopProfile(traj, float(traj.duration), np.asarray(q, dtype=np.float64).copy())
+    return StopProfile(traj, float(traj.duration))

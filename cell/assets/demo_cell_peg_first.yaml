@@ -1,5 +1,7 @@
-# The demo cell with the parts listed peg first (A = peg, X_AB inverted): every candidate with the peg as
-# the base fails, so the planner has to fall back to the block as the base (issue 4). Keep in sync with demo_cell.yaml.
+# Variant of demo_cell.yaml (keep the two in sync; same keys): the parts are listed peg first, so the planner tries
+# the peg as the base (A) first, with X_AB inverted (the block in the peg's frame). The peg stands upright and the
+# cell has no regrasp area: the peg as a base would have to be turned over onto its cap, which needs intermediate
+# placements, so every peg-base candidate fails and the planner falls back to the block as the base (issue 4).
 # The bundled demo cell: a Nextage Open, a table in front of it, and two parts in the spirit of the paper's Fig. 2.
 # Frames: W = WAIST (x forward, y left, z up); lengths in m, angles in deg unless a key says otherwise.
 cell_id: demo_peg_first
@@ -11,9 +13,9 @@ robot:
     left: {joints: [LARM_JOINT0, LARM_JOINT1, LARM_JOINT2, LARM_JOINT3, LARM_JOINT4, LARM_JOINT5], tip_link: LARM_JOINT5_Link}
   torso_joint: CHEST_JOINT0
   free_torso: false
-  # goInitial pose of the Nextage: forearms level, hands pointing down
-  rest_pose_deg: {RARM_JOINT0: -0.6, RARM_JOINT1: 0, RARM_JOINT2: -100, RARM_JOINT3: 15.2, RARM_JOINT4: 9.4, RARM_JOINT5: 3.2,
-                  LARM_JOINT0: 0.6, LARM_JOINT1: 0, LARM_JOINT2: -100, LARM_JOINT3: -15.2, LARM_JOINT4: 9.4, LARM_JOINT5: -3.2}
+  # home: the Nextage goInitial pose with the hands raised 10 cm (12 cm above the table), pointing down
+  rest_pose_deg: {RARM_JOINT0: 6.6, RARM_JOINT1: 1.1, RARM_JOINT2: -125.4, RARM_JOINT3: 18.2, RARM_JOINT4: 34.6, RARM_JOINT5: 3.8,
+                  LARM_JOINT0: -6.6, LARM_JOINT1: 1.1, LARM_JOINT2: -125.4, LARM_JOINT3: -18.2, LARM_JOINT4: 34.6, LARM_JOINT5: -3.8}
   # conservative planning caps (MoveIt's values); the URDF carries the hrpsys hard maxima
   planning_velocity_rad_s: 1.0
   planning_acceleration_rad_s2: 1.5
@@ -32,11 +34,11 @@ table:
   y_range_m: [-0.6, 0.6]
 
 parts:
-  peg:                     # A here (B in demo_cell.yaml): 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg, lying on its side
+  peg:                     # A here (B in demo_cell.yaml): 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg
     mesh: parts/peg.stl
     units: mm
     density_kg_m3: 1200
-    initial_pose: {xyz_m: [0.42, 0.22, -0.12], rpy_deg: [14.3239, -90, 0]}   # needs a regrasp
+    initial_pose: {xyz_m: [0.40, 0.25, -0.15], rpy_deg: [0, 0, 10]}   # upright on its peg, as it is inserted
   block:                   # B here (A in demo_cell.yaml): 90 x 70 x 50 mm block with a 28 x 28 mm pocket, 30 mm deep
     mesh: parts/block.stl
     units: mm
@@ -50,7 +52,7 @@ assembly:
   teach_file: teach_peg_first.yaml   # not the demo's teach.yaml: that one is the block-first X_AB
 
 regrasp:
-  positions_xy_m: [[0.40, -0.16], [0.40, 0.16]]   # one spot on each arm's side, clear of the assembly position
+  positions_xy_m: []   # no regrasp area in this variant (the demo has one spot per arm)
   yaw_count: 8
 
 planning:
