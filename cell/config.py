@@ -224,7 +224,8 @@ class ZenohConfig(_Strict):
 
 class DriverConfig(_Strict):
     backend: Literal["mock", "nextage"] = "mock"
-    time_factor: float = Field(1.0, gt=0)
+    time_factor: float = Field(1.0, gt=0)               # mock: simulated seconds per wall second
+    hard_acceleration_rad_s2: float = Field(3.0, gt=0)  # the bridge's acceleration limit (none is published)
     start_tolerance_rad: float = Field(0.01, gt=0)
     zenoh: ZenohConfig = ZenohConfig()
 

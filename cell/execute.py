@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 
+from cell.runlog import GRIPPER_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC
 from drivers.base import ExecutionStatus, JointTrajectory, RobotDriver
 from drivers.errors import DriverError
 from planner.trajectory import TimedPlan, TimedTrajectory
@@ -87,8 +88,9 @@ class PlanExecutor:
 
     def __init__(self, driver: RobotDriver, start_tolerance_rad: float = 0.01,
                  on_event: Callable[[str, str, dict], None] | None = None, step_timeout_margin_s: float = 5.0,
-                 time_factor: float = 1.0):
+                 time_factor: float = 1.0, runlog=None):
         self.driver = driver
+        self.runlog = runlog
         self.tol = start_tolerance_rad
         self.on_event = on_event or (lambda stage, message, data: None)
         self.margin = step_timeout_margin_s
@@ -125,9 +127,12 @@ class PlanExecutor:
                         status = RunStatus.REFUSED if i == 0 else RunStatus.FAULT
                         return self._abort(report, i, status, f"before {traj.name}: {why}")
                     self.on_event("execute", f"step {i + 1}/{len(steps)}: {traj.name}", {"step": i, "name": traj.name})
+                    self._log(TRAJECTORY_TOPIC, {"step": i, **traj.to_dict()})
                     self._handle = self.driver.execute_async(to_driver_trajectory(traj))
                     result = self._handle.wait(traj.t[-1] / self.time_factor + self.margin)
                     self._handle = None
+                    self._log(TRAJECTORY_REPLY_TOPIC, {"step": i, "name": traj.name, "status": result.status.value,
+                                                       "message": result.message, "elapsed_s": result.elapsed_s})
                     report.steps.append(StepRecord(i, kind, traj.name, result.status.value, result.message,
                                                    time.monotonic() - t0))
                     if result.status is not ExecutionStatus.DONE:
@@ -143,16 +148,24 @@ class PlanExecutor:
                                   {"step": i, "arm": event.arm, "command": event.command.value})
                     result = self.driver.gripper(event.arm, event.command.value,
                                                  timeout_s=event.duration_s / self.time_factor + self.margin)
+                    self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": event.command.value,
+                                              "state": str(result), "joint_state": report.states_at_gripper[-1]})
                     report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", "done", str(result),
                                                    time.monotonic() - t0))
             except DriverError as exc:
                 self._handle = None
+                self._log(TRAJECTORY_REPLY_TOPIC if kind == "trajectory" else GRIPPER_TOPIC,
+                          {"step": i, "status": "error", "message": str(exc)})
                 status = RunStatus.STOPPED if self._stop.is_set() else RunStatus.FAULT
                 return self._abort(report, i, status, f"step {i + 1} ({kind}): {exc}")
         report.message = f"executed {len(steps)} steps"
         return report
 
+    def _log(self, topic: str, obj: dict) -> None:
+        if self.runlog is not None:
+            self.runlog.json(topic, obj)
+
     def _abort(self, report: RunReport, step: int, status: RunStatus, message: str) -> RunReport:
         report.status, report.failed_step, report.message = status, step, message
-        self.on_event("abort", message, {"step": step, "status": status.value})
+        self.on_event("execute", f"stopped at step {step + 1}: {message}", {"step": step, "status": status.value})
         return report

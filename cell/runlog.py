@@ -24,6 +24,7 @@ import enum
 import hashlib
 import json
 import struct
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,6 +145,7 @@ class RunLog:
         self._schemas: dict[str, int] = {}
         self._sequence = 0
         self._last_flush_ns = 0
+        self._lock = threading.Lock()   # the workflow and its joint-state recorder write from two threads
 
     # -- lifecycle --------------------------------------------------------------------------------------------
     def open(self) -> RunLog:
@@ -238,6 +240,10 @@ class RunLog:
 
     # -- internals --------------------------------------------------------------------------------------------
     def _write(self, topic: str, schema_name: str, msg: dict, log_ns: int, publish_ns: int, flush: bool = False):
+        with self._lock:
+            self._write_locked(topic, schema_name, msg, log_ns, publish_ns, flush)
+
+    def _write_locked(self, topic: str, schema_name: str, msg: dict, log_ns: int, publish_ns: int, flush: bool):
         if self._writer is None:
             raise CellError(f"run log {self.path} is not open; use `with RunLog(path) as log:` or call open()")
         channel = self._channel(topic, schema_name)

@@ -104,8 +104,11 @@ def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.n
     out += _worst("velocity_inconsistent", names, np.abs(fd_v - (v[:-1] + v[1:]) / 2) > tol.fd_velocity_frac * vmax,
                   fd_v - (v[:-1] + v[1:]) / 2, tol.fd_velocity_frac * vmax, t[1:], "dq/dt - mean(v)")
     fd_a = np.diff(v, axis=0) / dt[:, None]
-    out += _worst("acceleration_inconsistent", names, np.abs(fd_a - (a[:-1] + a[1:]) / 2) > tol.fd_acceleration_frac * amax,
-                  fd_a - (a[:-1] + a[1:]) / 2, tol.fd_acceleration_frac * amax, t[1:], "dv/dt - mean(a)")
+    # a time-optimal profile switches its acceleration inside a sample interval: dv/dt then lies anywhere
+    # between the two samples' accelerations, so half their difference is allowed on top of the slack
+    a_tol = tol.fd_acceleration_frac * amax + np.abs(np.diff(a, axis=0)) / 2
+    out += _worst("acceleration_inconsistent", names, np.abs(fd_a - (a[:-1] + a[1:]) / 2) > a_tol,
+                  fd_a - (a[:-1] + a[1:]) / 2, a_tol, t[1:], "dv/dt - mean(a)")
     if not any(x.kind == "acceleration" for x in out):
         out += _worst("acceleration_finite_difference", names, np.abs(fd_a) > amax * (1 + tol.fd_acceleration_frac),
                       fd_a, amax * (1 + tol.fd_acceleration_frac), t[1:], "dv/dt")

@@ -11,6 +11,7 @@ directly, and first with just the grasps usable at the start or the goal (the on
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from dataclasses import dataclass, field
@@ -70,6 +71,41 @@ class PlannerOptions:
     linear: LinearOptions = field(default_factory=LinearOptions)
 
 
+class PlannerSession:
+    """Explicit caches reused across `plan_assembly` calls on the same robot, world, parts and grasps.
+
+    Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
+    poses), the stable placements and every accessible-grasp set by (part, pose, grasps, other parts' poses). Keys
+    are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
+    between threads.
+    """
+
+    def __init__(self) -> None:
+        self.accessibility: dict[tuple, GraspAccessibility] = {}
+        self.levels: dict[tuple, object] = {}
+        self.accessible: dict[tuple, AccessibleGrasps] = {}
+        self.placements: dict[tuple, list] = {}
+        self.hits = {"assembly_level": 0, "accessible": 0}
+        self.misses = {"assembly_level": 0, "accessible": 0}
+
+    def clear(self) -> None:
+        """Drop every cached entry (e.g. after the cell changed)."""
+        self.__init__()
+
+
+def digest(*arrays) -> str:
+    """Short content hash of arrays / strings, for cache keys."""
+    h = hashlib.sha1()
+    for a in arrays:
+        h.update(a.encode() if isinstance(a, str) else np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        h.update(b"|")
+    return h.hexdigest()
+
+
+def grasps_digest(g: GraspSet) -> str:
+    return digest(g.ids.astype(np.float64), g.X_PG, g.widths)
+
+
 class _Timeout(Exception):
     pass
 
@@ -101,17 +137,62 @@ def hold_ids(robot: RobotModel, arm: Arm, X_WP: np.ndarray, grasps: GraspSet, gi
 
 
 class _Planner:
-    def __init__(self, problem: AssemblyProblem, options: PlannerOptions):
+    def __init__(self, problem: AssemblyProblem, options: PlannerOptions, session: PlannerSession | None = None):
         self.p, self.o = problem, options
         self.robot = problem.robot
+        self.session = session if session is not None else PlannerSession()
         self.t0 = time.perf_counter()
         self.deadline = self.t0 + options.time_limit_s
         self.trace: list[TraceEntry] = []
-        self.stats = {"motion_queries": 0, "motion_time_s": 0.0, "motion_times_s": [], "graph_searches": 0}
-        self.access = GraspAccessibility(self.robot, problem.world, problem.q_start,
-                                         AccessSettings(approach_distance_m=options.approach_distance_m))
+        self.stats = {"motion_queries": 0, "motion_time_s": 0.0, "motion_times_s": [], "graph_searches": 0,
+                      "accessible_cache_hits": 0, "accessible_cache_misses": 0}
         self.ws = problem.world.workspace()
-        self.timings = {}
+        self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
+        self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
+
+    def _access(self) -> GraspAccessibility:
+        """The session's accessibility tester for this robot, world and start configuration."""
+        settings = AccessSettings(approach_distance_m=self.o.approach_distance_m)
+        key = (id(self.robot), id(self.p.world), digest(self.p.q_start), settings)
+        if key not in self.session.accessibility:
+            self.session.accessibility[key] = GraspAccessibility(self.robot, self.p.world, self.p.q_start, settings)
+        return self.session.accessibility[key]
+
+    def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
+                    grasps_key: str) -> AccessibleGrasps:
+        """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others)."""
+        key = (id(self.p.world), part, digest(X_WP), grasps_key, self.o.approach_distance_m,
+               tuple(sorted((k, digest(v)) for k, v in others.items())))
+        hit = self.session.accessible.get(key)
+        if hit is None:
+            self.stats["accessible_cache_misses"] += 1
+            hit = self.session.accessible[key] = self.access.accessible(part, X_WP, grasps, others)
+        else:
+            self.stats["accessible_cache_hits"] += 1
+        return hit
+
+    def _stable_placements(self, part: str) -> list:
+        key = (part, self.p.parts[part].content_hash, self.o.stability_ratio)
+        if key not in self.session.placements:
+            self.session.placements[key] = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+        return self.session.placements[key]
+
+    def _assembly_level(self):
+        """The assembly level (phases 1 and 2), from the session when the same inputs were planned before."""
+        p, o = self.p, self.o
+        settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
+                                    stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
+        key = (id(p.robot), id(p.world), tuple((n, m.content_hash, self._grasp_keys[n]) for n, m in p.parts.items()),
+               digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
+               self.access.settings)
+        level = self.session.levels.get(key)
+        if level is None:
+            self.session.misses["assembly_level"] += 1
+            level = plan_assembly_level(p.parts, p.X_AB, self.robot, p.world, p.grasps, settings, access=self.access)
+            self.session.levels[key] = level
+        else:
+            self.session.hits["assembly_level"] += 1
+        return level
 
     # -- helpers ----------------------------------------------------------------------------------------------
     def _check_time(self) -> None:
@@ -177,13 +258,13 @@ class _Planner:
             result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
             return result
         configure_ompl(self.o.seed)
+        self.access = self._access()
         t = time.perf_counter()
-        level = plan_assembly_level(
-            p.parts, p.X_AB, self.robot, p.world, p.grasps,
-            AssemblySettings(assembly_xy_m=self.o.assembly_xy_m, retract_distance_m=self.o.retract_distance_m,
-                             stability_ratio=self.o.stability_ratio, q_rest=p.q_start,
-                             access=self.access.settings),
-            access=self.access)
+        try:
+            level = self._assembly_level()
+        except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate
+            result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
+            return result
         self.timings["assembly_level"] = time.perf_counter() - t
         result.stats["candidates"] = level.report
         for c in level.candidates:
@@ -209,6 +290,7 @@ class _Planner:
             last = next((t.reason for t in reversed(self.trace) if t.reason), "")
             result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; last failure: {last}" if last else "")
         self.timings["search_and_motion"] = time.perf_counter() - t
+        self.timings["motion"] = self.stats["motion_time_s"]
         self.timings["total"] = time.perf_counter() - self.t0
         result.trace, result.timings_s = self.trace, self.timings
         times = np.array(self.stats.pop("motion_times_s")) if self.stats["motion_times_s"] else np.zeros(1)
@@ -221,6 +303,10 @@ class _Planner:
         if list(p.parts) != list(p.grasps) or len(p.parts) != 2:
             raise PlannerError(f"need two parts with grasps in assembly order; parts {list(p.parts)}, "
                                f"grasps {list(p.grasps)}")
+        empty = [name for name, g in p.grasps.items() if g is None or len(g) == 0]
+        if empty:
+            raise PlannerError(f"part(s) {empty} have no free grasps; plan grasps for every part first "
+                               f"(planner.grasps.plan_grasps)")
         for name in p.parts:
             X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
             if X.shape != (4, 4) or not np.all(np.isfinite(X)):
@@ -228,7 +314,10 @@ class _Planner:
         X_AB = np.asarray(p.X_AB, float)
         if X_AB.shape != (4, 4) or not np.all(np.isfinite(X_AB)):
             raise PlannerError(f"X_AB must be a finite 4x4 pose; got {X_AB.tolist()}")
-        if not self.robot.within_limits(p.q_start):
+        q = np.asarray(p.q_start, float)
+        if q.shape != (self.robot.nq,) or not np.all(np.isfinite(q)):
+            raise PlannerError(f"q_start must be {self.robot.nq} finite joint angles (rad); got {q.tolist()}")
+        if not self.robot.within_limits(q):
             raise PlannerError("q_start is outside the joint limits")
 
     def _try_candidate(self, c: Candidate, result: PlanResult) -> bool:
@@ -293,7 +382,9 @@ class _Planner:
     def _plan_part(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
                    others: dict[str, np.ndarray], q: np.ndarray, insertion: bool):
         grasps = self.p.grasps[part]
-        start_acc = self.access.accessible(part, X_start, grasps, others)
+        t = time.perf_counter()
+        start_acc = self._accessible(part, X_start, grasps, others, self._grasp_keys[part])
+        self.timings["start_layers"] += time.perf_counter() - t
         for arm in self._arm_order(part, X_start):
             self._check_time()
             start = self._layer("start", part, X_start, start_acc, arm)
@@ -305,7 +396,6 @@ class _Planner:
             graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
             tiers = [lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=True),
                      lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=False)]
-            cache: dict = {}
             repairs = 0
             while repairs <= self.o.max_repairs_per_graph:
                 self._check_time()
@@ -313,12 +403,12 @@ class _Planner:
                 path = graph.shortest_path()
                 if path is None:
                     if not tiers:
-                        self._note(c.base, c.index, part, arm, "failed", "regrasp graph disconnected")
+                        self._note(c.base, c.index, part, arm, "failed", self._disconnected(graph, start, goal, repairs))
                         break
                     graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, tiers.pop(0)(), q)
                     continue
                 try:
-                    segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion, cache)
+                    segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion)
                 except _MotionFailed as fail:
                     repairs += 1
                     self._note(c.base, c.index, part, arm, "repair", fail.reason)
@@ -333,13 +423,23 @@ class _Planner:
                 self._note(c.base, c.index, part, arm, "failed", f"gave up after {repairs} motion repairs")
         return None
 
+    @staticmethod
+    def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:
+        """Why no path is left: the layer sizes, shared grasps and the motion failures already removed."""
+        shared = len(np.intersect1d(start.grasp_ids // 2, goal.grasp_ids // 2))
+        middle = sum(layer.intermediate for layer in graph.layers.values())
+        return (f"regrasp graph disconnected: {len(np.unique(start.grasp_ids // 2))} grasps at the start, "
+                f"{len(np.unique(goal.grasp_ids // 2))} at the goal, {shared} usable at both, "
+                f"{middle} intermediate placements with accessible grasps, {repairs} motion failures removed")
+
     def _intermediate_layers(self, part, arm, others, start: Layer, goal: Layer, restrict: bool) -> list[Layer]:
         t = time.perf_counter()
-        grasps = self.p.grasps[part]
+        grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
         if restrict:
             useful = np.union1d(start.grasp_ids // 2, goal.grasp_ids // 2)
             grasps = subset(grasps, useful)
-        placements = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            grasps_key = grasps_digest(grasps)
+        placements = self._stable_placements(part)
         positions = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
         # each arm regrasps on its own side of the robot (y < 0 is the right arm's side) when it has a spot there
         own_side = positions[(positions[:, 1] <= 0.05) if arm == Arm.RIGHT else (positions[:, 1] >= -0.05)]
@@ -348,15 +448,15 @@ class _Planner:
         layers = []
         for ip in poses:
             self._check_time()
-            acc = self.access.accessible(part, ip.X_WP, grasps, others)
+            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key)
             layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
                                 yaw_rad=ip.yaw_rad)
             if len(layer.grasp_ids):
                 layers.append(layer)
-        self.timings[f"intermediate_layers_{part}_{arm.value}"] = time.perf_counter() - t
+        self.timings["intermediate_layers"] += time.perf_counter() - t
         return layers
 
-    def _realize(self, part, arm, graph: RegraspGraph, path, others, q0, insertion, cache):
+    def _realize(self, part, arm, graph: RegraspGraph, path, others, q0, insertion):
         """Plan every motion along a graph path; raises _MotionFailed naming what to remove."""
         robot = self.robot
         segments: list[MotionSegment] = []
@@ -364,8 +464,11 @@ class _Planner:
         X_part = graph.layers["start"].X_WP
         held = None          # (X_GP, hold id) while the hand holds the part
         holds_used, placements = [], []
-        prev = SOURCE
+        prev, last_open = SOURCE, robot.gripper.max_opening_m
+        gripper = robot.gripper
         width_of = lambda hold: float(self.p.grasps[part].widths[np.flatnonzero(self.p.grasps[part].ids == hold // 2)[0]])  # noqa: E731
+        # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
+        open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
         for node in path:
             layer_key, hold = node
             if hold < 0:          # the released hub of an intermediate placement
@@ -376,16 +479,17 @@ class _Planner:
                 row = layer.row(hold)
                 X_WG = X_part @ self._X_PG(part, hold)
                 q_grasp = self._refine(arm, layer.q[row], X_WG)
-                self._scene(others, part, X_WP=X_part, arm=arm)
+                self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
                 z = robot.fk_tcp(arm, q_grasp)[:3, 2]
                 back = self._linear(arm, q_grasp, -self.o.approach_distance_m * z, node, "approach")
                 q_pre = back[-1]
                 segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self._joint(arm, q, q_pre, (prev, node),
-                                              "transit to pre-grasp"), part, False,
+                                              "transit to pre-grasp"), part, False, opening_m=open_of(hold),
                                               label=f"to pre-grasp of {part} at {layer_key}"))
                 X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
                 segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                              gripper_after="close", label=f"grasp {part} ({hold // 2}) at {layer_key}"))
+                                              open_of(hold), gripper_after="close",
+                                              label=f"grasp {part} ({hold // 2}) at {layer_key}"))
                 self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
                 lift = self._linear(arm, q_grasp, [0, 0, self.o.lift_distance_m], node, "lift")
                 segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
@@ -416,16 +520,18 @@ class _Planner:
                                           gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
             q_release = descend[-1]
             X_part = robot.fk_tcp(arm, q_release) @ X_GP
-            self._scene(others, part, X_WP=X_part, arm=arm)
+            self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
             z = robot.fk_tcp(arm, q_release)[:3, 2]
             retract = self._linear(arm, q_release, -self.o.approach_distance_m * z, node, "retract")
-            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None,
+            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
                                           label=f"retract from {part}"))
-            q, held = retract[-1], None
+            q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
             prev = node
+        self._scene(others, part, X_WP=X_part, opening=last_open, arm=arm)
         home = self._joint(arm, q, q0, (prev, SINK), "return to rest")
-        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, label="back to rest"))
+        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
+                                      label="back to rest"))
         grasp_seq = [h // 2 for h in holds_used]
         return segments, PartPlan(part, arm, grasp_seq, placements), X_part
 
@@ -435,6 +541,10 @@ class _Planner:
         return X @ HALF_TURN_Z if hold % 2 else X
 
 
-def plan_assembly(problem: AssemblyProblem, options: PlannerOptions = PlannerOptions()) -> PlanResult:
-    """Plan which part is the base, where it goes and every motion to assemble the pair (Fig. 7)."""
-    return _Planner(problem, options).run()
+def plan_assembly(problem: AssemblyProblem, options: PlannerOptions = PlannerOptions(),
+                  session: PlannerSession | None = None) -> PlanResult:
+    """Plan which part is the base, where it goes and every motion to assemble the pair (Fig. 7).
+
+    Pass the same `session` to successive calls to reuse the assembly level and accessible grasps.
+    """
+    return _Planner(problem, options, session).run()

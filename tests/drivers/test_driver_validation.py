@@ -47,7 +47,7 @@ def test_velocity_and_acceleration_limits_are_reported_per_joint(h, limits):
 
 def test_limit_break_between_samples_is_caught_by_the_dense_check(limits):
     # two samples 0.1 s apart, both inside the range, but the velocities make the cubic overshoot the upper limit 0
-    names, i = ["RARM_JOINT2"], limits.names.index("RARM_JOINT2")
+    names = ["RARM_JOINT2"]
     msg = m.TrajectoryMsg(id="x", joint_names=names, times=[0.0, 0.1, 0.2], positions=[[-0.02], [-0.001], [-0.02]],
                           velocities=[[0.0], [2.0], [0.0]], accelerations=[[0.0], [0.0], [0.0]])
     v = validate_trajectory(msg, limits, None)

@@ -1,0 +1,92 @@
+"""The cell's link to its robot: start the bridge process, connect the zenoh driver, name the joints.
+
+All zenoh traffic goes through `drivers.zenoh_config` (loopback, multicast scouting and gossip off) unless the
+cell file names a deployment's own zenoh config file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cell.build import Cell
+from cell.errors import CellError
+from drivers.client import ZenohRobotDriver
+
+CONTROLLER_ORDER = ("CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1", *(f"RARM_JOINT{i}" for i in range(6)),
+                    *(f"LARM_JOINT{i}" for i in range(6)))
+
+
+def rest_in_controller_order(cell: Cell) -> np.ndarray:
+    """The cell's rest pose as the controller orders the joints (what the bridge's --initial takes)."""
+    return np.array([cell.q_rest[cell.robot.q_index(n)] for n in CONTROLLER_ORDER])
+
+
+def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,
+                faults: tuple[str, ...] = (), enable_fault_key: bool = False) -> list[str]:
+    """Arguments of `python -m drivers.bridge` for this cell."""
+    d = cell.config.driver
+    z = d.zenoh
+    argv = ["--cell-id", cell.config.cell_id, "--limits", str(cell.config.robot.urdf),
+            "--acceleration", str(d.hard_acceleration_rad_s2), "--backend", backend or d.backend,
+            "--time-factor", str(time_factor or d.time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
+            "--lease-ms", str(z.lease_ms),
+            "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
+    argv += ["--zenoh-config", str(z.config_file)] if z.config_file else ["--listen", z.bridge_endpoint]
+    for f in faults:
+        argv += ["--fault", f]
+    if enable_fault_key:
+        argv.append("--enable-fault-key")
+    return argv
+
+
+@contextlib.contextmanager
+def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None = None, log_path: Path | None = None,
+                   faults: tuple[str, ...] = (), enable_fault_key: bool = False):
+    """Run the robot bridge as a separate process for the duration of the block; it is always ended after."""
+    cmd = [sys.executable, "-m", "drivers.bridge", *bridge_argv(cell, backend, time_factor, faults, enable_fault_key)]
+    out = open(log_path, "w") if log_path else subprocess.DEVNULL
+    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        if log_path:
+            out.close()
+
+
+def make_driver(cell: Cell) -> ZenohRobotDriver:
+    """The zenoh robot driver for this cell (not yet connected)."""
+    z = cell.config.driver.zenoh
+    return ZenohRobotDriver(cell.config.cell_id, connect=[] if z.config_file else [z.bridge_endpoint],
+                            zenoh_config_file=str(z.config_file) if z.config_file else None, lease_ms=z.lease_ms)
+
+
+def connect_driver(cell: Cell, timeout_s: float = 10.0, proc: subprocess.Popen | None = None) -> ZenohRobotDriver:
+    """Connect to the cell's bridge, retrying until it is up (or its process died)."""
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise CellError(f"the robot bridge process exited with code {proc.returncode} before it was reachable")
+        driver = make_driver(cell)
+        try:
+            driver.connect(timeout_s=min(2.0, max(0.1, deadline - time.monotonic())))
+            return driver
+        except Exception as exc:  # noqa: BLE001 - DriverError or a zenoh error while the bridge starts
+            last = exc
+            time.sleep(0.1)
+    raise CellError(f"cannot reach the robot bridge of cell {cell.config.cell_id!r} at "
+                    f"{cell.config.driver.zenoh.bridge_endpoint}: {last}")

@@ -1,0 +1,197 @@
+"""The teach-then-run workflow: perceive → plan → time → check → execute, every stage logged to the run log.
+
+`run_cell` is what `cell run`, `cell demo` and the remote-control service call. It never moves the robot on a
+trajectory the validator has not passed, refuses a saved plan whose start no longer matches the robot or the
+scene, and on any fault stops and reports the stage, the step and the reason.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cell.build import Cell
+from cell.errors import CellError
+from cell.execute import PlanExecutor, RunReport, RunStatus
+from cell.planning import plan_cell, plan_summary, time_and_check
+from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
+from planner.plan import PlanResult
+from planner.trajectory import TimedPlan
+
+EventSink = Callable[[str, str, dict], None]
+
+
+@dataclass
+class RunOutcome:
+    """How a run ended, with the stage it reached and what it produced."""
+
+    status: str                   # done | stopped | fault | refused | failed | planned (dry run)
+    stage: str
+    message: str
+    plan: PlanResult | None = None
+    report: RunReport | None = None
+    summary: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("done", "planned")
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "stage": self.stage, "message": self.message, "summary": self.summary,
+                "timings_s": self.timings_s, "report": None if self.report is None else self.report.to_dict()}
+
+
+def pose_difference(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) between two poses."""
+    dR = X_a[:3, :3].T @ X_b[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
+    return float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3])), float(angle)
+
+
+def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None, q_robot: dict[str, float] | None,
+                           tol_m: float = 0.005, tol_deg: float = 2.0, tol_rad: float = 0.01) -> None:
+    """Refuse a saved plan when the perceived scene or the robot's state no longer matches its start."""
+    if poses is not None:
+        for name, X in poses.items():
+            if name not in plan.initial_poses:
+                raise CellError(f"the plan knows no part {name!r}; it plans {list(plan.initial_poses)}")
+            dt, dr = pose_difference(plan.initial_poses[name], X)
+            if dt > tol_m or dr > tol_deg:
+                raise CellError(f"part {name} is {dt * 1000:.1f} mm / {dr:.1f} deg away from where the plan "
+                                f"expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")
+    if q_robot is not None:
+        for i, name in enumerate(plan.joint_names):
+            if name in q_robot and abs(q_robot[name] - plan.q_start[i]) > tol_rad:
+                raise CellError(f"robot joint {name} is at {q_robot[name]:.4f} rad, the plan starts at "
+                                f"{plan.q_start[i]:.4f} rad (tolerance {tol_rad} rad): move home or plan again")
+
+
+class _StateRecorder:
+    """Logs the driver's joint states to the run log at a fixed rate while a run executes."""
+
+    def __init__(self, driver, runlog: RunLog | None, rate_hz: float = 50.0):
+        self.driver, self.runlog, self.period = driver, runlog, 1.0 / rate_hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self):
+        if self.runlog is not None:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+
+    def _loop(self):
+        last = None
+        while not self._stop.wait(self.period):
+            state = getattr(self.driver, "last_state", None)
+            if state is None or state.stamp_ns == last:
+                continue
+            last = state.stamp_ns
+            self.runlog.joint_state(state.stamp_ns, list(state.names), state.positions, state.velocities)
+
+
+def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=None, plan_file: str | Path | None = None,
+             X_AB: np.ndarray | None = None, dry_run: bool = False, on_event: EventSink | None = None,
+             executor_box: list | None = None, time_factor: float = 1.0, time_limit_s: float | None = None) -> RunOutcome:
+    """Perceive (if `scene` is a frame source), plan (or load `plan_file`), time, check, then execute on `driver`.
+
+    `executor_box`, if given, receives the PlanExecutor so another thread can stop the run.
+    """
+    timings: dict[str, float] = {}
+
+    def emit(event_stage: str, message: str, **data):
+        if runlog is not None:
+            runlog.event(event_stage, message, **data)
+        if on_event is not None:
+            on_event(event_stage, message, data)
+
+    def fail(stage: str, status: str, message: str, **kw) -> RunOutcome:
+        emit("abort", f"{stage}: {message}", failed_stage=stage, status=status)
+        return RunOutcome(status, stage, message, timings_s=timings, **kw)
+
+    # -- perceive ------------------------------------------------------------------------------------------------
+    poses = None
+    if scene is not None:
+        from cell.vision import perceive
+
+        t = time.perf_counter()
+        emit("perceive", "finding the parts")
+        found = perceive(cell, scene)
+        timings["perceive"] = time.perf_counter() - t
+        if runlog is not None:
+            runlog.json(POSES_TOPIC, {n: {"found": p.X_WP is not None, "reason": p.reason,
+                                                   "X_WP": None if p.X_WP is None else np.asarray(p.X_WP).tolist()}
+                                               for n, p in found.items()})
+        missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
+        if missing:
+            return fail("perceive", "failed", "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
+        poses = {n: np.asarray(p.X_WP) for n, p in found.items()}
+        emit("perceive", "found " + ", ".join(f"{n} at ({X[0, 3]:.3f}, {X[1, 3]:.3f})" for n, X in poses.items()))
+    # -- plan ----------------------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    if plan_file is not None:
+        plan = PlanResult.load(plan_file)
+        emit("plan", f"loaded plan {plan_file}")
+        q_robot = None
+        if driver is not None and not dry_run:
+            state = driver.state()
+            q_robot = dict(zip(state.names, state.positions.tolist()))
+        try:
+            check_plan_still_valid(plan, poses, q_robot)
+        except CellError as exc:
+            return fail("plan", "refused", str(exc), plan=plan)
+    else:
+        emit("plan", "planning")
+        plan = plan_cell(cell, initial_poses=poses, X_AB=X_AB, time_limit_s=time_limit_s)
+    timings["plan"] = time.perf_counter() - t
+    if not plan.solved:
+        if runlog is not None:
+            runlog.json(PLAN_TOPIC, plan.to_dict())
+        return fail("plan", "failed", f"{plan.status.value}: {plan.reason}", plan=plan, summary=plan_summary(plan))
+    # -- time and check ------------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    timed, check = time_and_check(cell, plan, check=True)
+    timings["time_and_check"] = time.perf_counter() - t
+    summary = plan_summary(plan)
+    if runlog is not None:
+        runlog.json(PLAN_TOPIC, plan.to_dict())
+    emit("plan", f"planned: {plan.reason}; robot cycle time {timed.cycle_time_s:.1f} s", summary=summary)
+    if not check.ok:
+        return fail("check", "refused", "the timed plan failed validation: " +
+                    "; ".join(str(v) for v in check.violations[:5]), plan=plan, summary=summary)
+    if dry_run or driver is None:
+        emit("done", "dry run: planned and checked, nothing executed")
+        return RunOutcome("planned", "check", "planned and checked (dry run)", plan, summary=summary, timings_s=timings)
+    # -- execute -------------------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    executor = PlanExecutor(driver, cell.config.driver.start_tolerance_rad, on_event=lambda s, m, d: emit(s, m, **d),
+                            time_factor=time_factor, runlog=runlog)
+    if executor_box is not None:
+        executor_box.append(executor)
+    emit("execute", f"executing {len(timed.motions)} trajectories and {len(timed.gripper_events)} gripper actions")
+    with _StateRecorder(driver, runlog):
+        report = executor.run(timed)
+    timings["execute"] = time.perf_counter() - t
+    if runlog is not None:
+        runlog.json("/cell/execution", report.to_dict(), schema_name="assembly_cell.ExecutionReport")
+    if not report.ok:
+        return fail("execute", report.status.value, report.message, plan=plan, report=report, summary=summary)
+    emit("done", f"assembled: {report.message}")
+    return RunOutcome("done", "execute", report.message, plan, report, summary, timings)
+
+
+def timed_plan_of(plan: PlanResult) -> TimedPlan:
+    """The timed plan stored in a plan (after `time_and_check`)."""
+    if plan.timed is None:
+        raise CellError("the plan has no timed trajectories; time it first")
+    return TimedPlan.from_dict(plan.timed)
