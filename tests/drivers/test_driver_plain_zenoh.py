@@ -56,6 +56,7 @@ def test_plain_zenoh_client_moves_grips_and_stops_the_robot(shared_bridge):
         assert _wait(lambda: any(e["kind"] == "done" and e["id"] == "plain-1" for e in events), 3.0)
         kinds = [e["kind"] for e in events if e["id"] == "plain-1"]
         assert kinds[0] == "accepted" and "progress" in kinds and kinds[-1] == "done"
+        assert _wait(lambda: states[-1]["executing"] is None, 0.5)          # the end tick's state may trail the event
         assert abs(states[-1]["positions"][i] - (q0 + dq)) < 1e-9
 
         again = _ask(s, f"{root}/trajectory", traj)          # now it starts 0.25 rad away from the robot

@@ -169,7 +169,9 @@ class PlanChecker:
             if seg.held != bool(mine) or (mine and seg.part not in mine):
                 self._err(f"{tag}: plan says held={seg.held} for {seg.part}, replay holds {mine}")
             if mine:
-                part = mine[0]
+                if abs(seg.opening_m - opening[seg.arm]) > self.width_tol:
+                    self._err(f"{tag}: plan holds {mine[0]} at {seg.opening_m * 1e3:.1f} mm, the part is "
+                              f"{opening[seg.arm] * 1e3:.1f} mm wide between the pads")
                 ws.set_opening(seg.arm, opening[seg.arm])
             else:
                 if not (0.0 < seg.opening_m <= robot.gripper.max_opening_m + 1e-12):

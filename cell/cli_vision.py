@@ -1,0 +1,200 @@
+"""`cell perceive`, `cell teach` and `cell calibrate intrinsics|extrinsics`: the vision subcommands of the CLI.
+
+`register(subparsers)` adds them to the `cell` parser. Human summary by default, `--json` for machines; a part
+not found makes `perceive` exit 1 (the other parts are still reported).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from cell.errors import CellError
+
+
+def _out(args, obj: dict, text: str) -> None:
+    from cell.cli import _print_json
+
+    _print_json(obj) if args.json else print(text)
+
+
+def _pose_dict(X: np.ndarray) -> dict:
+    return {"xyz_m": X[:3, 3].tolist(), "rpy_deg": Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True).tolist(),
+            "matrix": X.tolist()}
+
+
+def _pose_text(X: np.ndarray) -> str:
+    rpy = Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)
+    return (f"xyz ({X[0, 3]:.4f}, {X[1, 3]:.4f}, {X[2, 3]:.4f}) m  "
+            f"rpy ({rpy[0]:.2f}, {rpy[1]:.2f}, {rpy[2]:.2f}) deg")
+
+
+def _board_pose(text: str | None) -> np.ndarray | None:
+    """X_WM from "x,y,z,roll,pitch,yaw" (m, deg)."""
+    if text is None:
+        return None
+    try:
+        v = [float(s) for s in text.split(",")]
+        if len(v) != 6 or not np.all(np.isfinite(v)):
+            raise ValueError
+    except ValueError:
+        raise CellError(f"--board-pose {text!r}: give x,y,z,roll,pitch,yaw of the board frame in W (m, deg)") from None
+    from cell.config import PoseSpec
+
+    return PoseSpec(xyz_m=tuple(v[:3]), rpy_deg=tuple(v[3:])).matrix()
+
+
+def cmd_perceive(args) -> int:
+    from cell.build import Cell
+    from cell.vision import open_source, perceive
+
+    cell = Cell.load(args.cell)
+    pc = cell.config.perception
+    max_frames = args.max_frames or (pc.max_frames if pc is not None else 20)
+    parts = perceive(cell, open_source(cell, args.source, topic=args.topic, max_frames=max_frames), max_frames)
+    obj = {"cell": str(cell.path), "source": args.source, "parts": {
+        n: {"found": p.found, "reason": p.reason, "frames_found": p.n_found, "frames": p.n_frames,
+            **({"X_WP": _pose_dict(p.X_WP), "placement": p.placement, "marker_ids": p.marker_ids,
+                "spread_mm": 1000 * p.spread_t_m, "spread_deg": float(np.degrees(p.spread_r_rad))} if p.found else {})}
+        for n, p in parts.items()}}
+    lines = []
+    for n, p in parts.items():
+        if p.found:
+            lines.append(f"{n}: {_pose_text(p.X_WP)}  placement {p.placement}, markers {p.marker_ids}, "
+                         f"{p.n_found}/{p.n_frames} frames, spread {1000 * p.spread_t_m:.2f} mm / "
+                         f"{np.degrees(p.spread_r_rad):.2f} deg")
+        else:
+            lines.append(f"{n}: NOT FOUND - {p.reason}")
+    _out(args, obj, "\n".join(lines))
+    return 0 if all(p.found for p in parts.values()) else 1
+
+
+def cmd_teach(args) -> int:
+    from cell.build import Cell
+    from cell.vision import open_source, teach
+
+    cell = Cell.load(args.cell)
+    src = open_source(cell, args.source, topic=args.topic, scene="teach", max_frames=args.max_frames)
+    res = teach(cell, src, max_frames=args.max_frames or 60, refine_contact=not args.no_contact,
+                source_name=str(args.source))
+    a, b = res.parts
+    obj = {"teach_file": str(res.path), "backup": str(res.backup) if res.backup else None, "parts": list(res.parts),
+           "X_AB": _pose_dict(res.X_AB), **res.info}
+    text = (f"taught X_{a}{b}: {_pose_text(res.X_AB)}\n"
+            f"  {res.n_used} of {res.n_frames} frames, spread {1000 * res.spread_t_m:.2f} mm / "
+            f"{np.degrees(res.spread_r_rad):.2f} deg, contact shift {1000 * res.contact_shift_m:+.2f} mm\n"
+            f"  wrote {res.path}" + (f" (previous kept as {res.backup.name})" if res.backup else ""))
+    _out(args, obj, text)
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        return w, h
+    except ValueError:
+        raise CellError(f"--size {text!r}: give WIDTHxHEIGHT in pixels, e.g. 1280x720") from None
+
+
+def cmd_intrinsics(args) -> int:
+    from calibration.camera import CameraModel
+    from cell.build import Cell
+    from cell.calibrate import board_spec, intrinsics
+    from cell.vision import open_source
+
+    cell = Cell.load(args.cell) if args.cell else None
+    board = board_spec(args.board)
+    text = str(args.source)
+    camera = None
+    if text.isdigit() or "://" in text:  # a live camera needs its resolution to open
+        camera = CameraModel.ideal(*_size(args.size), frame_id=args.frame_id)
+    elif text.lower().endswith(".mcap"):
+        camera = CameraModel.ideal(1, 1)  # pixels only: intrinsics never reads the source's camera model
+    src = open_source(cell, args.source, topic=args.topic, camera=camera, max_frames=args.max_frames, scene="table")
+    res, path = intrinsics(src, board, args.out, frame_id=args.frame_id, max_frames=args.max_frames or 400)
+    K = res.camera.K
+    obj = {"camera_file": str(path), "rms_px": res.rms_px, "views_used": len(res.used), "views_rejected": len(res.rejected),
+           "K": K.tolist(), "dist": res.camera.dist.tolist(), "width": res.camera.width, "height": res.camera.height,
+           "rejected": {str(v.stamp): v.reasons for v in res.rejected}}
+    text = (f"intrinsics from {len(res.used)} views ({len(res.rejected)} rejected): RMS {res.rms_px:.3f} px\n"
+            f"  fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, dist "
+            f"{np.round(res.camera.dist, 5).tolist()}\n  wrote {path}")
+    _out(args, obj, text)
+    return 0
+
+
+def _robot_callables(cell, robot: str | None):
+    """move_to/capture for hand-eye from a connected robot: not wired to the driver layer yet (see the note)."""
+    from cell.calibrate import HANDEYE_NEEDS_ROBOT
+
+    raise CellError(f"--method handeye: {HANDEYE_NEEDS_ROBOT}; the zenoh robot connection (--robot {robot or 'zenoh'}) "
+                    f"is not wired to hand-eye yet")
+
+
+def cmd_extrinsics(args) -> int:
+    from cell.build import Cell
+    from cell.calibrate import extrinsics_handeye, extrinsics_table, table_board, write_extrinsics
+    from cell.vision import open_source
+
+    cell = Cell.load(args.cell)
+    if args.method == "table":
+        board, X_WM = table_board(cell, args.board, _board_pose(args.board_pose))
+        src = open_source(cell, args.source, topic=args.topic, max_frames=args.max_frames)
+        res, camera = extrinsics_table(cell, src, board, X_WM, max_frames=args.max_frames or 20)
+    else:
+        move_to, capture = _robot_callables(cell, args.robot)
+        res, camera = extrinsics_handeye(cell, move_to, capture, method=args.handeye_method, board=args.board)
+    path, backup = write_extrinsics(cell, res, camera)
+    s = res.summary()
+    obj = {"extrinsics_file": str(path), "backup": str(backup) if backup else None, "method": res.method,
+           "X_WC": _pose_dict(res.X_WC), "residuals": s, "skipped": [list(map(str, k)) for k in res.skipped]}
+    text = (f"X_WC ({res.method}): {_pose_text(res.X_WC)}\n  RMS {res.rms_px:.3f} px over {len(res.residuals)} views"
+            f"\n  wrote {path}" + (f" (previous kept as {backup.name})" if backup else ""))
+    _out(args, obj, text)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add perceive, teach and calibrate to the `cell` CLI's subparsers."""
+    src_help = "an MCAP file, a folder of images, a camera index or URL, or `synthetic` (default: perception.source)"
+
+    def common(p: argparse.ArgumentParser, frames_default: int | None) -> None:
+        p.add_argument("--source", help=src_help)
+        p.add_argument("--topic", help="image topic of an MCAP source (default: perception.image_topic)")
+        p.add_argument("--max-frames", type=int, default=frames_default, help="frames to use at most")
+        p.add_argument("--json", action="store_true")
+
+    p = subparsers.add_parser("perceive", help="part poses on the table from the camera")
+    p.add_argument("cell", help="path to the cell YAML")
+    common(p, None)
+    p.set_defaults(func=cmd_perceive)
+
+    p = subparsers.add_parser("teach", help="teach the assembled relative pose X_AB and write the teach file")
+    p.add_argument("cell", help="path to the cell YAML")
+    common(p, None)
+    p.add_argument("--no-contact", action="store_true", help="keep X_AB as seen (no shift to mesh contact)")
+    p.set_defaults(func=cmd_teach)
+
+    cal = subparsers.add_parser("calibrate", help="camera calibration: intrinsics or extrinsics")
+    calsub = cal.add_subparsers(dest="calibration", required=True)
+    p = calsub.add_parser("intrinsics", help="K and distortion from ChArUco views -> ROS camera_info YAML")
+    common(p, None)
+    p.add_argument("--board", required=True, help="charuco:COLSxROWS:SQUARE_M:MARKER_M:DICT[:legacy]")
+    p.add_argument("--out", default="camera.yaml", help="camera file to write (default camera.yaml)")
+    p.add_argument("--frame-id", default="camera", help="camera frame id written to the file")
+    p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a live camera")
+    p.add_argument("--cell", help="a cell file (only for `--source synthetic`)")
+    p.set_defaults(func=cmd_intrinsics)
+
+    p = calsub.add_parser("extrinsics", help="camera pose X_WC -> the cell's extrinsics file")
+    p.add_argument("cell", help="path to the cell YAML")
+    p.add_argument("--method", choices=["table", "handeye"], required=True)
+    common(p, None)
+    p.add_argument("--board", help="board spec (default: perception.table_board / hand_board)")
+    p.add_argument("--board-pose", help="table board X_WM as x,y,z,roll,pitch,yaw (m, deg; default: the cell file)")
+    p.add_argument("--robot", choices=["zenoh"], help="hand-eye: the robot connection")
+    p.add_argument("--handeye-method", default="park", help="hand-eye seed method (tsai, park, horaud, ..., shah, li)")
+    p.set_defaults(func=cmd_extrinsics)
