@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_calibration.py [--seeds 3]
 Images come from perception.synthetic (blur 0.7 px, noise 3 DN). Cameras: a VGA camera with k1 = -0.12, k2 = 0.08
-and an off-centre principal point, and the demo camera of cell/assets/demo_perception.yaml (1280x720, f = 1000 px).
+and an off-centre principal point, and the demo camera of cell/assets/demo_cell.yaml perception.synthetic (1280x720, f = 1000 px).
 Extrinsics use the demo camera; the calibrated intrinsics (not the truth) feed the table and hand-eye steps.
 """
 

@@ -118,6 +118,64 @@ def cmd_plan(args) -> int:
     return 0 if report is None or report.ok else 1
 
 
+def cmd_run(args) -> int:
+    from cell.build import Cell
+    from cell.robot_link import connect_driver
+    from cell.runlog import RunLog
+    from cell.workflow import run_cell
+
+    cell = Cell.load(args.cell)
+    scene = None
+    if args.source or (cell.config.perception is not None and cell.config.perception.source is not None):
+        from cell.vision import open_source
+        scene = open_source(cell, args.source)
+    log_path = Path(args.log) if args.log else Path("runs") / f"{cell.config.cell_id}-{_stamp()}.mcap"
+    say = None if args.json else (lambda stage, message, data: print(f"{stage:<8} {message}", file=sys.stderr))
+    with RunLog(log_path, {"cell": str(cell.path)}) as log:
+        driver = None if args.dry_run else connect_driver(cell)
+        try:
+            outcome = run_cell(cell, driver, runlog=log, scene=scene, plan_file=args.plan, dry_run=args.dry_run,
+                               on_event=say, time_factor=cell.config.driver.time_factor)
+        finally:
+            if driver is not None:
+                driver.disconnect()
+    if args.save_plan and outcome.plan is not None:
+        outcome.plan.save(args.save_plan)
+    result = {**outcome.to_dict(), "run_log": str(log_path)}
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"run {outcome.status} at stage {outcome.stage}: {outcome.message}")
+        print(f"  run log: {log_path}")
+    if not outcome.ok:
+        print(f"error: {outcome.stage}: {outcome.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_bridge(args) -> int:
+    from cell.build import Cell
+    from cell.robot_link import bridge_argv
+    from drivers.bridge import main as bridge_main
+
+    cell = Cell.load(args.cell)
+    return bridge_main(bridge_argv(cell, args.backend, args.time_factor))
+
+
+def cmd_replay(args) -> int:
+    from cell.replay import format_story, replay_story
+
+    story = replay_story(args.log)
+    _print_json(story) if args.json else print(format_story(story))
+    return 0
+
+
+def _stamp() -> str:
+    from datetime import datetime
+
+    return datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cell", description="Two-part assembly cell for a Kawada Nextage Open.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log diagnostics to stderr")
@@ -148,6 +206,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("run", help="perceive, plan, time and execute on the cell's robot bridge")
+    p.add_argument("cell")
+    p.add_argument("--source", help="camera source for the parts' initial poses (default: the cell file's)")
+    p.add_argument("--plan", help="execute this saved plan (refused if the robot or the scene moved)")
+    p.add_argument("--dry-run", action="store_true", help="everything but execution")
+    p.add_argument("--save-plan", help="write the plan JSON here")
+    p.add_argument("--log", help="run log MCAP path (default: runs/<cell>-<time>.mcap)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("bridge", help="the robot-side bridge process (mock or the real Nextage)")
+    p.add_argument("cell")
+    p.add_argument("--backend", choices=["mock", "nextage"], default=None)
+    p.add_argument("--time-factor", type=float, default=None, help="mock: simulated seconds per wall second")
+    p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("replay", help="print the story of a run log")
+    p.add_argument("log")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_replay)
+
+    for module in ("cell.cli_vision", "cell.remote"):
+        try:
+            mod = __import__(module, fromlist=["register"])
+        except ModuleNotFoundError as exc:  # a command group not installed in this checkout
+            if exc.name != module:
+                raise
+            continue
+        mod.register(sub)
+        if hasattr(mod, "register_serve"):
+            mod.register_serve(sub)
     return parser
 
 

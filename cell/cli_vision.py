@@ -7,6 +7,7 @@ not found makes `perceive` exit 1 (the other parts are still reported).
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +22,18 @@ def _out(args, obj: dict, text: str) -> None:
     _print_json(obj) if args.json else print(text)
 
 
+def _rpy_deg(X: np.ndarray) -> np.ndarray:
+    with warnings.catch_warnings():  # a part on its side is at pitch -90 deg: gimbal lock is expected, not news
+        warnings.simplefilter("ignore", UserWarning)
+        return Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)
+
+
 def _pose_dict(X: np.ndarray) -> dict:
-    return {"xyz_m": X[:3, 3].tolist(), "rpy_deg": Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True).tolist(),
-            "matrix": X.tolist()}
+    return {"xyz_m": X[:3, 3].tolist(), "rpy_deg": _rpy_deg(X).tolist(), "matrix": X.tolist()}
 
 
 def _pose_text(X: np.ndarray) -> str:
-    rpy = Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)
+    rpy = _rpy_deg(X)
     return (f"xyz ({X[0, 3]:.4f}, {X[1, 3]:.4f}, {X[2, 3]:.4f}) m  "
             f"rpy ({rpy[0]:.2f}, {rpy[1]:.2f}, {rpy[2]:.2f}) deg")
 

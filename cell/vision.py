@@ -117,15 +117,25 @@ class Vision:
 # -- synthetic scenes of the cell (the demo's mock camera) ----------------------------------------------------
 
 
-def synthetic_camera(cell: Cell, seed: int = 0) -> SyntheticCamera:
-    """The cell's simulated camera (perception.synthetic: true model and X_WC)."""
+def synthetic_truth(cell: Cell) -> tuple[CameraModel, np.ndarray]:
+    """The cell's simulated camera (perception.synthetic): its true model and true X_WC."""
     sc = perception_config(cell).synthetic
     if sc is None:
         raise CellError(f"{cell.path}: `synthetic` needs perception.synthetic (the simulated camera's width, height, "
                         f"K, dist, X_WC)")
-    cam = CameraModel(K=np.array(sc.K, float), dist=np.array(sc.dist, float), width=sc.width, height=sc.height,
-                      frame_id=sc.frame_id)
-    return SyntheticCamera(cam, sc.X_WC.matrix(), blur_px=sc.blur_px, noise_dn=sc.noise_dn, seed=seed, supersample=2)
+    try:
+        cam = CameraModel(K=np.array(sc.K, float), dist=np.array(sc.dist, float), width=sc.width, height=sc.height,
+                          frame_id=sc.frame_id)
+    except CalibrationError as exc:
+        raise CellError(f"perception.synthetic: {exc}") from exc
+    return cam, sc.X_WC.matrix()
+
+
+def synthetic_camera(cell: Cell, seed: int = 0) -> SyntheticCamera:
+    """The cell's mock camera rendering at its true pose, with the blur and noise of perception.synthetic."""
+    sc = perception_config(cell).synthetic
+    cam, X_WC = synthetic_truth(cell)
+    return SyntheticCamera(cam, X_WC, blur_px=sc.blur_px, noise_dn=sc.noise_dn, seed=seed, supersample=2)
 
 
 def synthetic_scene(cell: Cell, poses_X_WP: dict[str, np.ndarray]) -> Scene:

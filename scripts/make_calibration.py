@@ -1,7 +1,7 @@
 """Make the demo cell's calibration files by calibrating the demo camera on synthetic ChArUco images.
 
 Writes cell/assets/calibration/camera.yaml (ROS camera_info) and extrinsics.yaml (X_WC, board-on-table method).
-The demo camera (model and true pose) comes from cell/assets/demo_perception.yaml.
+The demo camera (true model and pose) is the demo cell's perception.synthetic (cell/assets/demo_cell.yaml).
 Run: .venv/bin/python scripts/make_calibration.py
 """
 
@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     cam_path = save_camera_yaml(args.out / "camera.yaml", cam)
     ext_path = save_extrinsics(args.out / "extrinsics.yaml",
                                Extrinsics(ext.X_WC, camera_frame=cam.frame_id, method="table", residuals=ext.summary()))
-    print(f"wrote {cam_path.relative_to(REPO)} and {ext_path.relative_to(REPO)}")
+    print(f"wrote {cam_path} and {ext_path}")
     return 0
 
 

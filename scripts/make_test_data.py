@@ -5,7 +5,8 @@ Recordings (ROS 2 CompressedImage + CameraInfo, ground truth as tf2_msgs/TFMessa
   scene_upright.mcap   block upright near (0.40, -0.25), peg upright near (0.40, +0.25)
   scene_regrasp.mcap   block upright, peg lying on its side (cap top facing the camera): needs a regrasp
   scene_no_peg.mcap    block only: the peg is "not found"
-The camera and marker layout come from cell/assets/demo_perception.yaml. Run: .venv/bin/python scripts/make_test_data.py
+The simulated camera (perception.synthetic) and the marker layouts (parts.<name>.markers) come from the
+demo cell file cell/assets/demo_cell.yaml. Run: .venv/bin/python scripts/make_test_data.py
 """
 
 from __future__ import annotations
@@ -15,20 +16,20 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cell.build import Cell  # noqa: E402
+from cell.vision import marker_layouts, synthetic_teach_pose, synthetic_truth  # noqa: E402
 from perception.markers import DICTIONARIES  # noqa: E402
-from perception.parts import layouts_from_dict, pose_from_xyz_rpy  # noqa: E402
+from perception.parts import pose_from_xyz_rpy  # noqa: E402
 from perception.recording import McapRecorder  # noqa: E402
-from perception.sources import camera_from_dict  # noqa: E402
 from perception.synthetic import Scene, SyntheticCamera, Table, body_with_markers  # noqa: E402
 
 OUT = ROOT / "tests" / "data"
-CONFIG = ROOT / "cell" / "assets" / "demo_perception.yaml"
-TABLE_Z = -0.15
+CELL = ROOT / "cell" / "assets" / "demo_cell.yaml"
+TABLE_Z = -0.15  # the demo cell's table.height_m
 X_AB_TRUE = pose_from_xyz_rpy([0.0, 0.0, 0.025], [0.0, 0.0, 0.0])
 
 # initial poses on the table (x, y in W; yaw about the table normal), all in metres / radians
@@ -42,25 +43,21 @@ SCENE_FRAMES = 4
 TEACH_FRAMES = 24
 
 
-def load_demo(config_path: Path = CONFIG):
-    """(camera, X_WC, layouts by part, dictionary id, quiet fraction, meshes in metres) of the demo setup."""
-    cfg = yaml.safe_load(config_path.read_text())
-    camera, X_WC = camera_from_dict(cfg["camera"])
-    layouts = {lay.part: lay for lay in layouts_from_dict(cfg["parts"])}
+def load_demo(cell_path: Path = CELL):
+    """(camera, X_WC, layouts by part, dictionary id, quiet fraction, meshes in metres) of the demo cell's setup."""
+    cell = Cell.load(cell_path)
+    pc = cell.config.perception
+    camera, X_WC = synthetic_truth(cell)
+    layouts = {lay.part: lay for lay in marker_layouts(cell)}
     meshes = {}
-    for name in ("block", "peg"):
-        m = trimesh.load(ROOT / "cell" / "assets" / "parts" / f"{name}.stl")
-        m.apply_scale(0.001)  # the STL files are in millimetres
+    for name, part in cell.config.parts.items():
+        m = trimesh.load(part.mesh)
+        m.apply_scale(part.scale)  # the demo STL files are in millimetres
         meshes[name] = m
-    return camera, X_WC, layouts, DICTIONARIES[cfg["dictionary"]], float(cfg["quiet_zone_frac"]), meshes
+    return camera, X_WC, layouts, DICTIONARIES[pc.dictionary], float(pc.quiet_zone_frac), meshes
 
 
-def teach_pose(i: int, n: int) -> np.ndarray:
-    """X_WA of the assembled pair in teach frame i: held 0.15 m above the table, pitched 20-30 deg towards the camera, turned -35..35 deg."""
-    s = i / max(n - 1, 1)
-    xyz = [0.30 + 0.05 * np.sin(2 * np.pi * s), -0.10 + 0.20 * s, 0.0 + 0.03 * np.cos(2 * np.pi * s)]
-    rpy = [0.15 * np.sin(2 * np.pi * s + 0.5), 0.35 + 0.15 * np.cos(2 * np.pi * s), -0.6 + 1.2 * s]
-    return pose_from_xyz_rpy(xyz, rpy)
+teach_pose = synthetic_teach_pose  # X_WA of the assembled pair in teach frame i of n (shared with `--source synthetic`)
 
 
 def record(path: Path, sim: SyntheticCamera, scenes: list[tuple[Scene, dict]]) -> int:

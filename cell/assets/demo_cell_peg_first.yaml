@@ -1,7 +1,8 @@
-# Variant of demo_cell.yaml (keep the two in sync; same keys): the parts are listed peg first, so the planner tries
-# the peg as the base (A) first, with X_AB inverted (the block in the peg's frame). The peg stands upright and the
-# cell has no regrasp area: the peg as a base would have to be turned over onto its cap, which needs intermediate
-# placements, so every peg-base candidate fails and the planner falls back to the block as the base (issue 4).
+# Variant of demo_cell.yaml (keep the two in sync: same keys and values except those marked here; the test
+# tests/planner/test_integrated.py checks it). The parts are listed peg first, so the planner tries the peg as the
+# base (A) first, with X_AB inverted (the block in the peg's frame). The peg stands upright and the cell has no
+# regrasp area: as a base the peg would have to be turned over onto its cap, which needs intermediate placements,
+# so every peg-base candidate fails and the planner falls back to the block as the base (issue 4).
 # The bundled demo cell: a Nextage Open, a table in front of it, and two parts in the spirit of the paper's Fig. 2.
 # Frames: W = WAIST (x forward, y left, z up); lengths in m, angles in deg unless a key says otherwise.
 cell_id: demo_peg_first
@@ -39,17 +40,32 @@ parts:
     units: mm
     density_kg_m3: 1200
     initial_pose: {xyz_m: [0.40, 0.25, -0.15], rpy_deg: [0, 0, 10]}   # upright on its peg, as it is inserted
+    markers:                 # one on the cap top, one per cap side
+      - {id: 10, size_m: 0.028, xyz_m: [0.0, 0.0, 0.045], rpy_deg: [0, 0, 0]}
+      - {id: 11, size_m: 0.015, xyz_m: [0.03, 0.0, 0.035], rpy_deg: [90, 0, 90]}
+      - {id: 12, size_m: 0.015, xyz_m: [-0.03, 0.0, 0.035], rpy_deg: [90, 0, -90]}
+      - {id: 13, size_m: 0.015, xyz_m: [0.0, 0.02, 0.035], rpy_deg: [90, 0, 180]}
+      - {id: 14, size_m: 0.015, xyz_m: [0.0, -0.02, 0.035], rpy_deg: [90, 0, 0]}
   block:                   # B here (A in demo_cell.yaml): 90 x 70 x 50 mm block with a 28 x 28 mm pocket, 30 mm deep
     mesh: parts/block.stl
     units: mm
     density_kg_m3: 1200
     initial_pose: {xyz_m: [0.40, -0.25, -0.15], rpy_deg: [0, 0, 20.0535]}
+    # ArUco markers (perception.dictionary): X_PM as {xyz_m, rpy_deg} in the part frame (bottom-face centre),
+    # marker frame x right, y up, z out of the face; size_m is the black square's side
+    markers:                 # two on the top beside the pocket, one per side face
+      - {id: 0, size_m: 0.022, xyz_m: [0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 1, size_m: 0.022, xyz_m: [-0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 2, size_m: 0.036, xyz_m: [0.045, 0.0, 0.025], rpy_deg: [90, 0, 90]}
+      - {id: 3, size_m: 0.036, xyz_m: [-0.045, 0.0, 0.025], rpy_deg: [90, 0, -90]}
+      - {id: 4, size_m: 0.036, xyz_m: [0.0, 0.035, 0.025], rpy_deg: [90, 0, 180]}
+      - {id: 5, size_m: 0.036, xyz_m: [0.0, -0.035, 0.025], rpy_deg: [90, 0, 0]}
 
 assembly:
   position_xy_m: [0.45, 0.0]
   retract_distance_m: 0.05
-  relative_pose: {xyz_m: [0.0, 0.0, -0.025], rpy_deg: [0, 0, 0]}  # X_AB of the demo inverted: block in the peg's frame
-  teach_file: teach_peg_first.yaml   # not the demo's teach.yaml: that one is the block-first X_AB
+  relative_pose: {xyz_m: [0.0, 0.0, -0.025], rpy_deg: [0, 0, 0]}  # the demo's X_AB inverted: block in the peg's frame
+  teach_file: teach_peg_first.yaml   # not the demo's teach.yaml: that one holds the block-first X_AB
 
 regrasp:
   positions_xy_m: []   # no regrasp area in this variant (the demo has one spot per arm)
@@ -65,6 +81,38 @@ planning:
 timing:
   control_rate_hz: 200
   insertion_speed_m_s: 0.05
+
+# Vision: ArUco markers on the parts (parts.<name>.markers), the camera model and pose from calibration's files.
+perception:
+  dictionary: DICT_4X4_50
+  corner_refinement: edge          # unbiased edge-line fit (docs/perception.md); none | subpix | contour | apriltag
+  quiet_zone_frac: 0.1667          # white margin around each marker, fraction of size_m (one bit)
+  camera_file: calibration/camera.yaml          # ROS camera_info YAML: `cell calibrate intrinsics` writes it
+  extrinsics_file: calibration/extrinsics.yaml  # X_WC: `cell calibrate extrinsics` writes it
+  X_WC: {xyz_m: [0.05, 0.0, 0.45], rpy_deg: [-146.30993, 0, -90]}   # used only if the extrinsics file is absent
+  image_topic: /camera/image_raw/compressed
+  info_topic: /camera/camera_info
+  max_frames: 20
+  # board lying face up on the table, centred at (0.45, 0); pose = X_WM of the board frame (outer top-left
+  # chessboard corner, x right, y down, z into the board), its x along -y_W
+  table_board:
+    board: charuco:9x7:0.04:0.03:DICT_5X5_100
+    pose: {xyz_m: [0.59, 0.18, -0.1499], rpy_deg: [180, 0, -90]}
+  hand_board:
+    board: charuco:5x4:0.03:0.022:DICT_5X5_100
+    arm: right
+    nominal_hand_pose: {xyz_m: [0.40, -0.05, 0.05], rpy_deg: [0, 160, 0]}
+  # the demo's simulated head camera (truth for `--source synthetic` and scripts/make_test_data.py,
+  # scripts/make_calibration.py): 0.72 m from the table centre, looking forward-down 34 deg from vertical
+  synthetic:
+    frame_id: demo_camera
+    width: 1280
+    height: 720
+    K: [[1000.0, 0.0, 639.5], [0.0, 1000.0, 359.5], [0.0, 0.0, 1.0]]
+    dist: [0.0, 0.0, 0.0, 0.0, 0.0]
+    X_WC: {xyz_m: [0.05, 0.0, 0.45], rpy_deg: [-146.30993, 0, -90]}
+    blur_px: 0.7
+    noise_dn: 3.0
 
 driver:
   backend: mock

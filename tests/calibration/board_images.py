@@ -5,15 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from calibration.board import BoardSpec, parse_board
 from calibration.camera import CameraModel
-from perception.sources import camera_from_dict
 from perception.synthetic import Scene, SyntheticCamera, TexturedQuad
 
-DEMO_PERCEPTION = Path(__file__).resolve().parents[2] / "cell" / "assets" / "demo_perception.yaml"
+DEMO_CELL = Path(__file__).resolve().parents[2] / "cell" / "assets" / "demo_cell.yaml"
 # 5x5 dictionary: the demo parts carry DICT_4X4_50 markers, so a board left in view cannot be mistaken for a part.
 TABLE_BOARD = parse_board("charuco:9x7:0.04:0.03:DICT_5X5_100")
 HAND_BOARD = parse_board("charuco:5x4:0.03:0.022:DICT_5X5_100")
@@ -105,8 +103,11 @@ def hand_poses(n: int, X_WC: np.ndarray, X_GM: np.ndarray, board: BoardSpec, see
 
 
 def demo_camera() -> tuple[CameraModel, np.ndarray]:
-    """The demo camera model and its true X_WC, from cell/assets/demo_perception.yaml (the perception helper's file)."""
-    return camera_from_dict(yaml.safe_load(DEMO_PERCEPTION.read_text())["camera"])
+    """The demo camera model and its true X_WC: perception.synthetic of the demo cell file."""
+    from cell.build import Cell
+    from cell.vision import synthetic_truth
+
+    return synthetic_truth(Cell.load(DEMO_CELL))
 
 
 def table_board_pose(board: BoardSpec = TABLE_BOARD, centre_xy=(0.45, 0.0), table_z_m: float = -0.15) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The demo cell's shipped calibration files load and match the demo camera of demo_perception.yaml."""
+"""The demo cell's shipped calibration files load and match the demo cell's simulated camera."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import numpy as np
 from calibration.camera import load_camera_yaml
 from calibration.extrinsics import pose_error
 from calibration.files import load_extrinsics
-from tests.calibration.board_images import DEMO_PERCEPTION, demo_camera
+from tests.calibration.board_images import DEMO_CELL, demo_camera
 
-CALIB = DEMO_PERCEPTION.parent / "calibration"
+CALIB = DEMO_CELL.parent / "calibration"
 
 
 def test_shipped_camera_file_matches_the_demo_camera():

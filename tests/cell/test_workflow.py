@@ -1,0 +1,131 @@
+"""End to end: recorded MCAP → perception → planner → timing → mock bridge over zenoh, and its faults.
+
+The mock bridge runs as a separate process on a free loopback port; the parts' final poses are computed from
+the joint states the mock reported at each gripper event (a part moves with the hand between close and open).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cell.build import Cell
+from cell.demo import RECORDINGS, write_demo_cell
+from cell.robot_link import bridge_process, connect_driver
+from cell.runlog import RunLog, read_runlog
+from cell.vision import open_source, teach
+from cell.workflow import pose_difference, run_cell
+
+TIME_FACTOR = 10.0
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    cell = Cell.load(write_demo_cell(out))
+    taught = teach(cell, open_source(cell, RECORDINGS / "teach.mcap"))
+    return cell, taught, out
+
+
+@pytest.fixture(scope="module")
+def demo_run(demo):
+    cell, taught, out = demo
+    log_path = out / "run.mcap"
+    with RunLog(log_path) as log, bridge_process(cell, "mock", time_factor=TIME_FACTOR) as proc:
+        with connect_driver(cell, proc=proc) as driver:
+            outcome = run_cell(cell, driver, runlog=log, scene=open_source(cell, RECORDINGS / "scene_regrasp.mcap"),
+                               X_AB=taught.X_AB, time_factor=TIME_FACTOR)
+    return outcome, log_path
+
+
+def replay_part_poses(cell: Cell, outcome) -> dict[str, np.ndarray]:
+    """Part poses after the run, from the reported joint states at the gripper events only."""
+    robot = cell.robot
+    poses = {k: np.asarray(v) for k, v in outcome.plan.initial_poses.items()}
+    held: dict[str, tuple[str, np.ndarray]] = {}
+    for event in outcome.report.states_at_gripper:
+        q = robot.q_from_named(dict(zip(event["names"], event["positions"])), base=cell.q_rest)
+        from planner.robot import Arm
+        arm = Arm(event["arm"])
+        X_WG = robot.fk_tcp(arm, q)
+        if event["command"] == "close":
+            # the part closest to the fingers is the one grasped
+            part = min(poses, key=lambda n: np.linalg.norm(poses[n][:3, 3] - X_WG[:3, 3]))
+            held[arm.value] = (part, np.linalg.inv(X_WG) @ poses[part])
+        else:
+            part, X_GP = held.pop(arm.value)
+            poses[part] = X_WG @ X_GP
+    return poses
+
+
+def test_demo_run_assembles_the_parts(demo, demo_run):
+    cell, taught, _ = demo
+    outcome, _ = demo_run
+    assert outcome.status == "done", outcome.message
+    assert outcome.plan.base == "block"
+    assert any(p.regrasps >= 1 for p in outcome.plan.parts.values())
+    final = replay_part_poses(cell, outcome)
+    X_WA_goal = outcome.plan.final_poses["block"]
+    expected = {"block": X_WA_goal, "peg": X_WA_goal @ taught.X_AB}
+    for name, X in expected.items():
+        dt, dr = pose_difference(final[name], X)
+        assert dt < 1e-3 and dr < 0.5, (name, dt, dr)
+    # the block really stands at the assembly position on the table
+    assert np.allclose(X_WA_goal[:2, 3], cell.config.assembly.position_xy_m, atol=1e-6)
+    assert abs(X_WA_goal[2, 3] - cell.config.table.height_m) < 1e-6
+
+
+def test_run_log_reads_back_with_every_stage(demo_run):
+    _, log_path = demo_run
+    log = read_runlog(log_path)
+    for stage in ("perceive", "plan", "execute", "gripper", "done"):
+        assert stage in log.stages, (stage, log.stages)
+    assert log.complete
+    assert log.last_plan["status"] == "solved"
+    assert log.topics["/robot/trajectory"] == log.topics["/robot/trajectory_reply"] >= 10
+    assert log.topics["/robot/gripper"] == 6
+    assert log.topics["/robot/joint_states"] > 50
+    assert log.last("/perception/poses")["peg"]["found"]
+
+
+def test_missing_part_gives_part_not_found_and_no_motion(demo):
+    cell, taught, out = demo
+    with bridge_process(cell, "mock", time_factor=TIME_FACTOR) as proc:
+        with connect_driver(cell, proc=proc) as driver:
+            before = driver.state().positions.copy()
+            outcome = run_cell(cell, driver, scene=open_source(cell, RECORDINGS / "scene_no_peg.mcap"),
+                               X_AB=taught.X_AB, time_factor=TIME_FACTOR)
+            time.sleep(0.1)
+            after = driver.state().positions
+    assert outcome.status == "failed" and outcome.stage == "perceive"
+    assert "peg" in outcome.message and "not found" in outcome.message
+    assert np.array_equal(before, after)
+
+
+def test_killing_the_bridge_mid_run_is_reported_and_the_log_is_complete_up_to_it(demo):
+    cell, taught, out = demo
+    log_path = out / "killed.mcap"
+    with RunLog(log_path) as log, bridge_process(cell, "mock", time_factor=2.0) as proc:
+        with connect_driver(cell, proc=proc) as driver:
+            def kill_when_executing():
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline:
+                    state = driver.last_state
+                    if state is not None and state.executing:
+                        time.sleep(0.3)
+                        proc.kill()
+                        return
+                    time.sleep(0.01)
+            killer = threading.Thread(target=kill_when_executing, daemon=True)
+            killer.start()
+            outcome = run_cell(cell, driver, runlog=log, X_AB=taught.X_AB, time_factor=2.0)
+            killer.join(timeout=5)
+    assert outcome.status in ("fault", "stopped"), outcome.message
+    assert outcome.stage == "execute"
+    assert outcome.report.failed_step is not None
+    story = read_runlog(log_path)
+    assert "abort" in story.stages and "plan" in story.stages
