@@ -67,6 +67,7 @@ class PlannerOptions:
     yaw_count: int = 8
     arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
     max_repairs_per_graph: int = 40
+    layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
     motion: MotionOptions = field(default_factory=MotionOptions)
     linear: LinearOptions = field(default_factory=LinearOptions)
 
@@ -293,7 +294,7 @@ class _Planner:
         self.timings["motion"] = self.stats["motion_time_s"]
         self.timings["total"] = time.perf_counter() - self.t0
         result.trace, result.timings_s = self.trace, self.timings
-        times = np.array(self.stats.pop("motion_times_s")) if self.stats["motion_times_s"] else np.zeros(1)
+        times = np.array(self.stats["motion_times_s"]) if self.stats["motion_times_s"] else np.zeros(1)
         result.stats.update(self.stats, motion_median_s=float(np.median(times)),
                             motion_p95_s=float(np.percentile(times, 95)))
         return result
@@ -394,28 +395,38 @@ class _Planner:
                            "no accessible grasp at the " + ("start" if not len(start.grasp_ids) else "goal"))
                 continue
             graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
-            tiers = [lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=True),
-                     lambda: self._intermediate_layers(part, arm, others, start, goal, restrict=False)]
+            # intermediate placements are added lazily, a chunk of poses at a time, first with only the grasps
+            # a single regrasp can use (start or goal grasps), then all at once with every grasp
+            poses = self._intermediate_poses(part, arm)
+            chunk = max(1, self.o.layer_chunk)
+            tiers = [(True, poses[i:i + chunk]) for i in range(0, len(poses), chunk)] + [(False, poses)]
+            layers: dict[str, Layer] = {}
+            removed: list = []          # motion failures, re-applied whenever the graph is rebuilt
             repairs = 0
             while repairs <= self.o.max_repairs_per_graph:
                 self._check_time()
                 self.stats["graph_searches"] += 1
                 path = graph.shortest_path()
                 if path is None:
-                    if not tiers:
+                    if not tiers or not poses:
                         self._note(c.base, c.index, part, arm, "failed", self._disconnected(graph, start, goal, repairs))
                         break
-                    graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, tiers.pop(0)(), q)
+                    restrict, batch = tiers.pop(0)
+                    if not restrict:
+                        layers = {}
+                    for layer in self._intermediate_layers(part, arm, others, start, goal, restrict, batch):
+                        layers[layer.key] = layer
+                    graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, list(layers.values()), q)
+                    for item in removed:
+                        self._remove(graph, item)
                     continue
                 try:
                     segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion)
                 except _MotionFailed as fail:
                     repairs += 1
                     self._note(c.base, c.index, part, arm, "repair", fail.reason)
-                    if len(fail.remove) == 2 and isinstance(fail.remove[0], tuple):
-                        graph.remove_edge(*fail.remove)
-                    else:
-                        graph.remove_node(fail.remove)
+                    removed.append(fail.remove)
+                    self._remove(graph, fail.remove)
                     continue
                 self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s)")
                 return segments, plan, X_final
@@ -432,19 +443,31 @@ class _Planner:
                 f"{len(np.unique(goal.grasp_ids // 2))} at the goal, {shared} usable at both, "
                 f"{middle} intermediate placements with accessible grasps, {repairs} motion failures removed")
 
-    def _intermediate_layers(self, part, arm, others, start: Layer, goal: Layer, restrict: bool) -> list[Layer]:
+    @staticmethod
+    def _remove(graph: RegraspGraph, item: tuple) -> None:
+        if len(item) == 2 and isinstance(item[0], tuple):
+            graph.remove_edge(*item)
+        else:
+            graph.remove_node(item)
+
+    def _intermediate_poses(self, part: str, arm: Arm) -> list:
+        """Stable placements x yaws at the arm's regrasp spots, most stable placement first."""
+        positions = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
+        if not len(positions):
+            return []
+        # each arm regrasps on its own side of the robot (y < 0 is the right arm's side) when it has a spot there
+        own_side = positions[(positions[:, 1] <= 0.05) if arm == Arm.RIGHT else (positions[:, 1] >= -0.05)]
+        return intermediate_placements(self._stable_placements(part), own_side if len(own_side) else positions,
+                                       self.o.yaw_count, self.p.table_height_m)
+
+    def _intermediate_layers(self, part, arm, others, start: Layer, goal: Layer, restrict: bool,
+                             poses: list) -> list[Layer]:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
         if restrict:
             useful = np.union1d(start.grasp_ids // 2, goal.grasp_ids // 2)
             grasps = subset(grasps, useful)
             grasps_key = grasps_digest(grasps)
-        placements = self._stable_placements(part)
-        positions = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
-        # each arm regrasps on its own side of the robot (y < 0 is the right arm's side) when it has a spot there
-        own_side = positions[(positions[:, 1] <= 0.05) if arm == Arm.RIGHT else (positions[:, 1] >= -0.05)]
-        poses = intermediate_placements(placements, own_side if len(own_side) else positions, self.o.yaw_count,
-                                        self.p.table_height_m)
         layers = []
         for ip in poses:
             self._check_time()

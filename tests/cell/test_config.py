@@ -33,6 +33,7 @@ def write_variant(tmp_path, edit) -> Path:
     for name in ("nextage_open.urdf",):
         shutil.copy(assets / name, tmp_path / name)
     shutil.copytree(assets / "parts", tmp_path / "parts")
+    shutil.copytree(assets / "calibration", tmp_path / "calibration")
     doc = yaml.safe_load(DEMO.read_text())
     edit(doc)
     path = tmp_path / "cell.yaml"
