@@ -6,7 +6,10 @@ part from its initial pose to the retracted pose and down the insertion line. Ea
 Dijkstra; the motions along the best path are planned lazily, and an edge or node whose motion fails is removed
 before searching again. A graph that disconnects moves on to the other arm, then to the next candidate, then to
 the other base. Intermediate placements are added to a graph only when the start and goal layers do not connect
-directly, and first with just the grasps usable at the start or the goal (the ones a single regrasp can use).
+directly, a chunk of poses at a time (most stable placement first) and first with just the grasps usable at the
+start or the goal (the ones a single regrasp can use); motion failures already found stay removed when the graph
+is rebuilt with more layers. A `PlannerSession` passed in keeps the assembly level and the accessible-grasp sets
+between calls (nothing is cached at module scope).
 """
 
 from __future__ import annotations
@@ -81,7 +84,8 @@ class PlannerSession:
     between threads.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = max_entries     # accessible-grasp sets kept; the oldest go first
         self.accessibility: dict[tuple, GraspAccessibility] = {}
         self.levels: dict[tuple, object] = {}
         self.accessible: dict[tuple, AccessibleGrasps] = {}
@@ -91,7 +95,14 @@ class PlannerSession:
 
     def clear(self) -> None:
         """Drop every cached entry (e.g. after the cell changed)."""
-        self.__init__()
+        self.__init__(self.max_entries)
+
+    def remember(self, key: tuple, value: AccessibleGrasps) -> AccessibleGrasps:
+        """Store an accessible-grasp set, evicting the oldest beyond `max_entries`."""
+        self.accessible[key] = value
+        while len(self.accessible) > self.max_entries:
+            self.accessible.pop(next(iter(self.accessible)))
+        return value
 
 
 def digest(*arrays) -> str:
@@ -167,7 +178,7 @@ class _Planner:
         hit = self.session.accessible.get(key)
         if hit is None:
             self.stats["accessible_cache_misses"] += 1
-            hit = self.session.accessible[key] = self.access.accessible(part, X_WP, grasps, others)
+            hit = self.session.remember(key, self.access.accessible(part, X_WP, grasps, others))
         else:
             self.stats["accessible_cache_hits"] += 1
         return hit

@@ -1,0 +1,327 @@
+"""The cell's remote-control service: teach, plan, run, stop and status over zenoh (docs/protocol.md §4).
+
+One job at a time. The work runs in a worker process (`cell.service_worker`) so OMPL and perception, which hold
+the GIL, never stall this process's zenoh callbacks: every queryable here answers in milliseconds. A spare worker
+is started ahead of time (imports and the cell's models take ~3 s), so a command starts at once.
+
+Stop always wins: it is accepted in any state, asks the worker's executor to stop (nothing else starts), and sends
+the bridge's safe stop (ruckig) directly as well. A teach or plan that is stopped — nothing moves then — is ended
+by terminating its worker after a short grace period.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import threading
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import zenoh
+
+from cell import control as c
+from cell.build import Cell
+from cell.errors import CellError
+from drivers import messages as robot_msgs
+from drivers.keys import RobotKeys
+from drivers.zenoh_config import load_config, loopback_config, open_session
+
+log = logging.getLogger(__name__)
+JSON = zenoh.Encoding.APPLICATION_JSON
+EXECUTING_STAGES = ("execute", "gripper")      # the robot may be moving: never terminate the worker here
+
+
+@dataclass
+class _Worker:
+    """A worker process and its end of the pipe."""
+
+    process: mp.process.BaseProcess
+    conn: object
+    stop_event: object
+
+
+@dataclass
+class _Job:
+    """The job in progress."""
+
+    job_id: str
+    command: str
+    request: dict
+    run_log: Path
+    worker: _Worker
+    since_ns: int = field(default_factory=c.now_ns)
+    stage: str = ""
+    stopping: bool = False
+    stop_reason: str = ""
+
+    def running(self) -> c.RunningJob:
+        return c.RunningJob(command=self.command, job_id=self.job_id, since_ns=self.since_ns, stage=self.stage,
+                            stopping=self.stopping)
+
+
+class CellService:
+    """Serves cell/<id>/control/* for `cell`; listens on `listen` (default: the cell's service_endpoint)."""
+
+    def __init__(self, cell: Cell, *, listen: str | None = None, bridge: str | None = None,
+                 log_dir: str | Path | None = None, time_factor: float | None = None, stop_grace_s: float = 0.5,
+                 hard_stop_timeout_s: float = 10.0) -> None:
+        z = cell.config.driver.zenoh
+        self.cell = cell
+        self.keys = c.ControlKeys(cell.config.cell_id)
+        self.robot_keys = RobotKeys(cell.config.cell_id)
+        self.listen = listen or z.service_endpoint
+        self.bridge = bridge or z.bridge_endpoint
+        self.log_dir = Path(log_dir or cell.path.parent / "runs").resolve()
+        self.time_factor = time_factor or cell.config.driver.time_factor
+        self.stop_grace_s, self.hard_stop_timeout_s = stop_grace_s, hard_stop_timeout_s
+        self._ctx = mp.get_context("spawn")
+        self._lock = threading.RLock()
+        self._session: zenoh.Session | None = None
+        self._entities: list = []
+        self._pub = None
+        self._seq = 0
+        self._job: _Job | None = None
+        self._spare: _Worker | None = None
+        self._last_result: c.JobResult | None = None
+        self._bridge_alive = threading.Event()
+        self._closing = False
+        self.idle = threading.Event()             # set whenever no job runs (tests and `serve` wait on it)
+        self.idle.set()
+
+    # -- lifecycle ------------------------------------------------------------------------------------------------
+    def connect(self) -> "CellService":
+        """Open the zenoh session, declare the keys (the liveliness token last) and start a spare worker."""
+        if self._session is not None:
+            return self
+        z = self.cell.config.driver.zenoh
+        if z.config_file:
+            self._session = open_session(load_config(z.config_file), require_loopback=False)
+        else:
+            self._session = open_session(loopback_config([self.listen], [self.bridge], z.lease_ms))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        s, k = self._session, self.keys
+        self._pub = s.declare_publisher(k.events)
+        self._entities = [
+            self._pub,
+            s.liveliness().declare_subscriber(self.robot_keys.alive, self._on_bridge_liveliness, history=True),
+            s.declare_queryable(k.command("status"), self._on_status),
+            s.declare_queryable(k.command("stop"), self._on_stop),
+            *(s.declare_queryable(k.command(name), lambda q, n=name: self._on_command(q, n)) for name in c.COMMANDS),
+        ]
+        with self._lock:
+            self._spare = self._spawn()
+        self._entities.append(s.liveliness().declare_token(k.alive))
+        return self
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Withdraw the token, stop a running job (safe stop), end every worker, close the session."""
+        if self._session is None:
+            return
+        self._closing = True
+        self._entities[-1].undeclare()            # the token first: clients see the service going
+        self._entities.pop()
+        with self._lock:
+            job, spare, self._spare = self._job, self._spare, None
+        if job is not None:
+            self._stop(job, "the control service is shutting down")
+            job.worker.process.join(timeout_s)
+            self.idle.wait(2.0)                   # let the reader publish the result
+            _end_process(job.worker)
+        if spare is not None:
+            _end_process(spare)
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001 - the session may be closing already
+                pass
+        self._entities = []
+        self._session.close()
+        self._session = None
+
+    def __enter__(self) -> "CellService":
+        return self.connect()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def bridge_alive(self) -> bool:
+        return self._bridge_alive.is_set()
+
+    # -- queryables (zenoh threads: answer at once, never block on the work) ------------------------------------
+    def _on_status(self, q: zenoh.Query) -> None:
+        with self._lock:
+            job, last = self._job, self._last_result
+            reply = c.StatusReply(cell_id=self.keys.cell_id, state="idle" if job is None else "busy",
+                                  running=None if job is None else job.running(), last_result=last,
+                                  bridge_alive=self.bridge_alive, log_dir=str(self.log_dir), stamp_ns=c.now_ns())
+        q.reply(q.key_expr, c.encode(reply), encoding=JSON)
+
+    def _on_command(self, q: zenoh.Query, command: str) -> None:
+        q.reply(q.key_expr, c.encode(self.submit(command, _payload(q))), encoding=JSON)
+
+    def _on_stop(self, q: zenoh.Query) -> None:
+        note = ""
+        try:
+            reason = c.decode(c.StopRequest, _payload(q)).reason
+        except CellError as exc:                  # a malformed stop still stops
+            reason, note = "stop (malformed request)", f"; request ignored: {exc}"
+        with self._lock:
+            job = self._job
+        sent = self._stop(job, reason or "stop requested over zenoh")
+        what = f"stopping {job.command} job {job.job_id}" if job is not None else "idle: no job running"
+        reply = c.StopReply(ok=True, stopped=None if job is None else job.running(), robot_stop_sent=sent,
+                            message=what + ("" if sent else "; robot bridge did not answer the stop") + note)
+        q.reply(q.key_expr, c.encode(reply), encoding=JSON)
+
+    def _on_bridge_liveliness(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._bridge_alive.set()
+        else:
+            self._bridge_alive.clear()
+
+    # -- jobs -----------------------------------------------------------------------------------------------------
+    def submit(self, command: str, payload: bytes | None) -> c.CommandReply:
+        """Start a teach/plan/run job unless one is running (busy) or the request is invalid (rejected)."""
+        try:
+            request = c.decode(c.REQUESTS[command], payload)
+            _check_paths(request)
+        except CellError as exc:
+            return c.CommandReply(status="rejected", command=command, message=str(exc))
+        with self._lock:
+            if self._closing:
+                return c.CommandReply(status="rejected", command=command, message="the service is shutting down")
+            if self._job is not None:
+                j = self._job
+                return c.CommandReply(status="busy", command=command, running=j.running(),
+                                      message=f"busy: {j.command} job {j.job_id} is running (stage "
+                                              f"{j.stage or 'starting'}{', stopping' if j.stopping else ''}); "
+                                              f"try again when it has ended, or stop it")
+            job_id = uuid.uuid4().hex[:12]
+            run_log = self.log_dir / f"{datetime.now():%Y%m%d-%H%M%S}-{command}-{job_id}.mcap"
+            worker, self._spare = self._spare or self._spawn(), None
+            job = _Job(job_id, command, request.model_dump(exclude={"version"}), run_log, worker)
+            self._job = job
+            self.idle.clear()
+            worker.conn.send({"job_id": job_id, "command": command, "request": job.request,
+                              "run_log": str(run_log), "time_factor": self.time_factor})
+            self._publish(job, "started", command, f"{command} job {job_id} started", data={"request": job.request})
+        threading.Thread(target=self._read_worker, args=(job,), name=f"job-{job_id}", daemon=True).start()
+        return c.CommandReply(status="accepted", command=command, job_id=job_id, run_log=str(run_log),
+                              message=f"{command} job {job_id} started; follow {self.keys.events}")
+
+    def _spawn(self) -> _Worker:
+        from cell.service_worker import worker_main
+
+        parent, child = self._ctx.Pipe(duplex=True)
+        stop_event = self._ctx.Event()
+        proc = self._ctx.Process(target=worker_main, args=(str(self.cell.path), child, stop_event),
+                                 name="cell-service-worker", daemon=True)
+        proc.start()
+        child.close()
+        return _Worker(proc, parent, stop_event)
+
+    def _read_worker(self, job: _Job) -> None:
+        """Relay the worker's events until its result (or its death), then finish the job."""
+        result = None
+        while result is None:
+            try:
+                msg = job.worker.conn.recv()
+            except (EOFError, OSError):
+                break
+            if msg[0] == "event":
+                _, kind, stage, message, data = msg
+                if kind in ("stage", "progress") and stage:
+                    job.stage = stage
+                self._publish(job, kind, stage, message, step=data.pop("step", None) if kind == "progress" else None,
+                              steps=data.pop("steps", None), data=data)
+            elif msg[0] == "result":
+                result = msg[1]
+        job.worker.process.join(5.0)
+        if result is None:
+            code = job.worker.process.exitcode
+            result = ({"status": "stopped", "stage": job.stage or job.command,
+                       "message": f"stopped during {job.stage or job.command}: {job.stop_reason}"} if job.stopping else
+                      {"status": "error", "stage": job.stage or job.command,
+                       "message": f"the worker process ended (exit code {code}) before reporting a result"})
+        self._finish(job, result)
+
+    def _finish(self, job: _Job, result: dict) -> None:
+        _end_process(job.worker)
+        res = c.JobResult(job_id=job.job_id, command=job.command, run_log=str(job.run_log), started_ns=job.since_ns,
+                          finished_ns=c.now_ns(), **{k: v for k, v in result.items() if k in c.JobResult.model_fields})
+        with self._lock:
+            self._last_result = res
+            self._publish(job, "result", res.stage, f"{job.command} {res.status}: {res.message}", result=res)
+            self._job = None
+            if self._spare is None and not self._closing:
+                self._spare = self._spawn()
+        self.idle.set()
+
+    def _publish(self, job: _Job, kind: str, stage: str, message: str, **fields) -> None:
+        with self._lock:
+            self._seq += 1
+            ev = c.ControlEvent(seq=self._seq, job_id=job.job_id, command=job.command, kind=kind, stage=stage or "",
+                                message=message, stamp_ns=c.now_ns(), **fields)
+            if self._pub is not None:
+                self._pub.put(c.encode(ev), encoding=JSON)
+
+    # -- stop -----------------------------------------------------------------------------------------------------
+    def _stop(self, job: _Job | None, reason: str) -> bool:
+        """Stop `job` (if any) and send the robot's safe stop; True if the bridge acknowledged it."""
+        if job is not None:
+            job.stopping, job.stop_reason = True, reason
+            job.worker.stop_event.set()           # the worker's executor stops and starts nothing more
+            threading.Thread(target=self._end_unless_moving, args=(job,), daemon=True).start()
+        return self._robot_stop(reason)
+
+    def _robot_stop(self, reason: str) -> bool:
+        """The bridge's safe stop (ruckig), sent directly so it also works when the worker is stuck."""
+        if self._session is None:
+            return False
+        try:
+            replies = list(self._session.get(self.robot_keys.stop, payload=robot_msgs.encode(
+                robot_msgs.StopMsg(reason=reason)), encoding=JSON, timeout=2.0))
+        except Exception as exc:  # noqa: BLE001 - a zenoh error must not keep the stop reply from going out
+            log.warning("robot stop: %s", exc)
+            return False
+        return any(r.ok is not None for r in replies)
+
+    def _end_unless_moving(self, job: _Job) -> None:
+        """After the grace period end a worker that is not executing; a moving one gets the hard timeout."""
+        p = job.worker.process
+        p.join(self.stop_grace_s)
+        if p.is_alive() and job.stage in EXECUTING_STAGES:
+            p.join(self.hard_stop_timeout_s)
+        if p.is_alive():
+            log.warning("ending worker of %s job %s (stage %s) after stop", job.command, job.job_id, job.stage)
+            p.terminate()
+            self._robot_stop(f"{job.stop_reason} (worker ended)")  # in case it had just started a motion
+
+
+def _payload(q: zenoh.Query) -> bytes | None:
+    return q.payload.to_bytes() if q.payload is not None else None
+
+
+def _check_paths(request: c._Msg) -> None:
+    """Refuse at once a request naming a recording or plan file that does not exist on this machine."""
+    for name in ("scene", "source", "plan"):
+        value = getattr(request, name, None)
+        if value and (name == "plan" or value.lower().endswith(".mcap")) and not Path(value).is_file():
+            raise CellError(f"{name} file {value} does not exist on the service's machine; give a path there")
+
+
+def _end_process(w: _Worker) -> None:
+    """Terminate a worker process if still running and release its pipe."""
+    if w.process.is_alive():
+        w.process.terminate()
+        w.process.join(5.0)
+        if w.process.is_alive():
+            w.process.kill()
+            w.process.join(5.0)
+    try:
+        w.conn.close()
+    except OSError:
+        pass
