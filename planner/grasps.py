@@ -17,6 +17,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from planner.collision import mesh_to_bvh
 from planner.errors import PlannerError
 from planner.gripper import GripperSpec
 from planner.parts import PartModel
@@ -225,19 +226,9 @@ def _hand_poses(p0: np.ndarray, p1: np.ndarray, n_rotations: int) -> np.ndarray:
     return X.reshape(-1, 4, 4)
 
 
-def mesh_bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
-    """Exact coal BVH of a (possibly concave) mesh."""
-    bvh = coal.BVHModelOBBRSS()
-    bvh.beginModel(len(mesh.faces), len(mesh.vertices))
-    bvh.addVertices(np.asarray(mesh.vertices, np.float64))
-    bvh.addTriangles(np.asarray(mesh.faces, np.int64))
-    bvh.endModel()
-    return bvh
-
-
 def _collision_free(mesh: trimesh.Trimesh, gripper: GripperSpec, X_PG: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """Mask of poses whose palm and fingers, opened to min(width + open_margin, max), miss the part mesh."""
-    bvh, identity = mesh_bvh(mesh), coal.Transform3s()
+    bvh, identity = mesh_to_bvh(mesh), coal.Transform3s()
     openings = np.minimum(widths + gripper.open_margin_m, gripper.max_opening_m)
     (_, X_G_palm, palm_size), (_, X_G_finger, finger_size), _ = gripper.boxes(0.0)
     # the functors keep raw pointers: hold the shapes in locals for the whole loop (a temporary segfaults)

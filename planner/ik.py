@@ -220,20 +220,42 @@ class BatchIK:
         pos_err = np.full(n, np.inf)
         rot_err = np.full(n, np.inf)
         flipped = np.zeros(n, dtype=bool)
-        for attempt in range(opt.restarts + 1):
-            todo = np.flatnonzero(~done)
-            if todo.size == 0:
-                break
-            lib_rank = attempt if q_seed is None else attempt - 1  # a given seed goes first
-            if 0 <= lib_rank < k:
-                qc[np.ix_(todo, act)] = lib[nearest[todo, lib_rank]][:, act]
-            elif lib_rank >= k:
-                qc[np.ix_(todo, act)] = rng.uniform(chain.lower, chain.upper, (todo.size, act.size))
-            qc[np.ix_(todo, act)] = np.clip(qc[np.ix_(todo, act)], chain.lower, chain.upper)
-            # library seeds are close: a few iterations; random restarts get more room
-            iterations = opt.max_iterations if lib_rank < k else 3 * opt.max_iterations
-            self._iterate(qc, todo, Xt, pos_err, rot_err, flipped, iterations)
-            done[todo] = (pos_err[todo] < opt.position_tol_m) & (rot_err[todo] < opt.rotation_tol_rad)
+        tol_p, tol_r = opt.position_tol_m, opt.rotation_tol_rad
+
+        def attempt(targets: np.ndarray, q_init: np.ndarray, iterations: int) -> None:
+            """Iterate one copy per (target, seed) row, then keep each target's best row."""
+            rows = np.broadcast_to(qc[0], (len(targets), qc.shape[1])).copy()
+            rows[:, act] = np.clip(q_init, chain.lower, chain.upper)
+            pe, re, fl = np.full(len(targets), np.inf), np.full(len(targets), np.inf), np.zeros(len(targets), bool)
+            self._iterate(rows, np.arange(len(targets)), Xt[targets], pe, re, fl, iterations)
+            ok = (pe < tol_p) & (re < tol_r)
+            score = np.where(ok, -1.0, pe + 0.1 * re)
+            order = np.lexsort((score, targets))
+            first = np.r_[True, targets[order][1:] != targets[order][:-1]]
+            best = order[first]
+            tgt = targets[best]
+            better = ok[best] | (score[best] < pos_err[tgt] + 0.1 * rot_err[tgt])
+            best, tgt = best[better], tgt[better]
+            qc[tgt] = rows[best]
+            pos_err[tgt], rot_err[tgt], flipped[tgt] = pe[best], re[best], fl[best]
+            done[tgt] |= ok[best]
+
+        # 1. every target from its own seed (given, else the nearest library pose)
+        todo = np.flatnonzero(~done)
+        if todo.size:
+            first_seed = qc[todo][:, act] if q_seed is not None else lib[nearest[todo, 0]][:, act]
+            attempt(todo, first_seed, opt.max_iterations)
+        # 2. the failures from all their other near library poses at once
+        ranks = np.arange(0 if q_seed is not None else 1, k)
+        todo = np.flatnonzero(~done)
+        if todo.size and ranks.size and opt.restarts > 0:
+            attempt(np.repeat(todo, ranks.size), lib[nearest[todo][:, ranks].reshape(-1)][:, act], opt.max_iterations)
+        # 3. what is left from random configurations, with more iterations (they start far away)
+        n_random = max(0, opt.restarts - ranks.size)
+        todo = np.flatnonzero(~done)
+        if todo.size and n_random:
+            seeds = rng.uniform(chain.lower, chain.upper, (todo.size * n_random, act.size))
+            attempt(np.repeat(todo, n_random), seeds, 3 * opt.max_iterations)
         q_full[:, chain.q_indices] = qc
         success = done & finite
         pos_err[~finite] = np.inf
@@ -244,10 +266,11 @@ class BatchIK:
     def _nearest_seeds(self, tree: cKDTree, Xt: np.ndarray, k: int) -> np.ndarray:
         """Library indices (N, k) of the configurations whose TCP is nearest each target (either hand turn)."""
         n = Xt.shape[0]
-        dist, idx = tree.query(self._features(Xt), k=k)
+        # approximate neighbours are good enough for seeds and several times cheaper
+        dist, idx = tree.query(self._features(Xt), k=k, eps=1.0)
         dist, idx = dist.reshape(n, k), idx.reshape(n, k)
         if self.options.symmetric_hand:
-            d2, i2 = tree.query(self._features(Xt @ HALF_TURN_Z), k=k)
+            d2, i2 = tree.query(self._features(Xt @ HALF_TURN_Z), k=k, eps=1.0)
             dist, idx = np.hstack([dist, d2.reshape(n, k)]), np.hstack([idx, i2.reshape(n, k)])
             idx = np.take_along_axis(idx, np.argsort(dist, axis=1), axis=1)[:, :k]
         return idx

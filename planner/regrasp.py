@@ -1,7 +1,8 @@
 """The regrasp graph of one part and one arm (paper Figs. 5–6), searched with Dijkstra.
 
 Layers: the part's start pose (top), its goal pose (bottom) and intermediate placements on the table (middle),
-each with the grasps accessible there. A node is (layer, grasp id). Edges:
+each with the grasps accessible there. A node is (layer, hold id), hold id = 2·grasp id + 1 if the hand holds the
+grasp turned by pi about its approach axis (the fingers swapped), else 2·grasp id. Edges:
   transfer — same grasp id, different layers: the hand carries the part; weight = joint-space distance between
              the two grasp configurations + `transfer_cost`;
   transit  — within an intermediate layer, through the layer's "released" hub: put the part down, move, grasp it
@@ -45,7 +46,7 @@ class Layer:
 
 
 class RegraspGraph:
-    """Nodes (layer key, grasp id); see the module docstring for the edges and weights."""
+    """Nodes (layer key, hold id); see the module docstring for the edges and weights."""
 
     def __init__(self, part: str, arm: Arm, robot_arm_indices: np.ndarray, start: Layer, goal: Layer,
                  intermediates: list[Layer] = (), q_current: np.ndarray | None = None,
