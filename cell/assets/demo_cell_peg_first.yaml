@@ -98,10 +98,6 @@ perception:
   table_board:
     board: charuco:9x7:0.04:0.03:DICT_5X5_100
     pose: {xyz_m: [0.59, 0.18, -0.1499], rpy_deg: [180, 0, -90]}
-  hand_board:
-    board: charuco:5x4:0.03:0.022:DICT_5X5_100
-    arm: right
-    nominal_hand_pose: {xyz_m: [0.40, -0.05, 0.05], rpy_deg: [0, 160, 0]}
   # the demo's simulated head camera (truth for `--source synthetic` and scripts/make_test_data.py,
   # scripts/make_calibration.py): 0.72 m from the table centre, looking forward-down 34 deg from vertical
   synthetic:
