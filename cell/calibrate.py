@@ -25,7 +25,7 @@ from cell.errors import CellError
 from cell.vision import cell_camera, perception_config
 from perception.sources import FrameSource
 
-HANDEYE_NEEDS_ROBOT = "hand-eye needs a connected robot: start `cell bridge`"
+HANDEYE_NEEDS_ROBOT = "hand-eye needs a connected robot: start `cell bridge CELL` and pass --robot zenoh"
 
 
 def board_spec(spec: str, what: str = "--board") -> BoardSpec:
@@ -77,24 +77,36 @@ def extrinsics_table(cell: Cell, source: FrameSource, board: BoardSpec, X_WM: np
     return res, camera
 
 
-def extrinsics_handeye(cell: Cell, move_to: Callable[[np.ndarray], np.ndarray], capture: Callable[[], np.ndarray],
-                       method: str = "park", board: str | None = None) -> tuple[ExtrinsicsResult, CameraModel]:
-    """X_WC with the board on the hand (eye-to-hand): `move_to(X_WG)` returns the reached pose, `capture()` an image.
-
-    The targets tilt and shift around perception.hand_board.nominal_hand_pose about the board centre.
-    """
+def hand_board(cell: Cell, board: str | None = None):
+    """(board spec, perception.hand_board, pivot_G): the board on the hand and its centre in G (m) to tilt about."""
     hb = perception_config(cell).hand_board
     if hb is None:
-        raise CellError(f"{cell.path}: hand-eye needs perception.hand_board {{board, nominal_hand_pose, mount}}")
+        raise CellError(f"{cell.path}: hand-eye needs perception.hand_board {{board, arm, mount, nominal_hand_pose}}")
     spec = board_spec(board or hb.board, "--board" if board else "perception.hand_board.board")
     pivot = None
     if hb.mount is not None:  # tilt about the board centre so it stays in view
         w, h = spec.size_m
         X_GM = hb.mount.matrix()
         pivot = X_GM[:3, :3] @ np.array([w / 2, h / 2, 0.0]) + X_GM[:3, 3]
-    targets = handeye_targets(hb.nominal_hand_pose.matrix(), hb.n_poses, hb.max_tilt_deg, hb.max_shift_m, pivot)
+    return spec, hb, pivot
+
+
+def hand_targets(cell: Cell, board: str | None = None) -> list[np.ndarray]:
+    """Hand-eye targets X_WG: tilts and shifts around perception.hand_board.nominal_hand_pose about the board centre."""
+    _, hb, pivot = hand_board(cell, board)
+    return handeye_targets(hb.nominal_hand_pose.matrix(), hb.n_poses, hb.max_tilt_deg, hb.max_shift_m, pivot)
+
+
+def extrinsics_handeye(cell: Cell, move_to: Callable[[np.ndarray], np.ndarray], capture: Callable[[], np.ndarray],
+                       method: str = "park", board: str | None = None) -> tuple[ExtrinsicsResult, CameraModel]:
+    """X_WC with the board on the hand (eye-to-hand): `move_to(X_WG)` returns the reached pose, `capture()` an image.
+
+    The targets tilt and shift around perception.hand_board.nominal_hand_pose about the board centre; with a robot
+    behind a driver use `cell.handeye_robot.handeye_on_robot`, which also drops unreachable targets first.
+    """
+    spec, _, _ = hand_board(cell, board)
     camera = cell_camera(cell)
-    return run_hand_eye(move_to, capture, targets, camera, spec, method), camera
+    return run_hand_eye(move_to, capture, hand_targets(cell, board), camera, spec, method), camera
 
 
 def write_extrinsics(cell: Cell, res: ExtrinsicsResult, camera: CameraModel) -> tuple[Path, Path | None]:

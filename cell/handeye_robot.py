@@ -182,7 +182,7 @@ def handeye_on_robot(cell: Cell, driver: RobotDriver, capture: Callable[[], np.n
     from cell.vision import cell_camera
 
     spec, hb, _ = hand_board(cell, board)
-    targets = hand_targets(cell, spec) if targets is None else [np.asarray(X, float) for X in targets]
+    targets = hand_targets(cell, board) if targets is None else [np.asarray(X, float) for X in targets]
     q0 = robot_q(cell, driver)
     keep, dropped = reachable_targets(cell, hb.arm, targets, q0)
     try:

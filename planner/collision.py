@@ -338,9 +338,13 @@ class CollisionWorkspace:
 
 def _checked_pose(X: np.ndarray, what: str) -> np.ndarray:
     X = np.asarray(X, dtype=np.float64)
-    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+    if X.shape != (4, 4) or not np.isfinite(X).all():
         raise PlannerError(f"{what} must be a finite 4x4 pose; got {X.tolist() if X.size <= 16 else X.shape}")
+    # cheap orthonormality + handedness test: this runs for every grasp the planner tries
     R = X[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or not np.isclose(np.linalg.det(R), 1.0, atol=1e-6):
+    E = R @ R.T
+    E.flat[::4] -= 1.0
+    if abs(E).max() > 1e-6 or (R[1, 0] * R[2, 1] - R[2, 0] * R[1, 1]) * R[0, 2] + \
+            (R[2, 0] * R[0, 1] - R[0, 0] * R[2, 1]) * R[1, 2] + (R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]) * R[2, 2] < 0:
         raise PlannerError(f"{what} has a rotation block that is not a rotation matrix")
     return X
