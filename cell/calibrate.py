@@ -25,7 +25,7 @@ from cell.errors import CellError
 from cell.vision import cell_camera, perception_config
 from perception.sources import FrameSource
 
-HANDEYE_NEEDS_ROBOT = "hand-eye needs a connected robot: start `cell bridge CELL` and pass --robot zenoh"
+HANDEYE_NEEDS_ROBOT = "hand-eye needs a connected robot: start `cell bridge`"
 
 
 def board_spec(spec: str, what: str = "--board") -> BoardSpec:
