@@ -131,17 +131,66 @@ def cmd_intrinsics(args) -> int:
     return 0
 
 
-def _robot_callables(cell, robot: str | None):
-    """move_to/capture for hand-eye from a connected robot: not wired to the driver layer yet (see the note)."""
-    from cell.calibrate import HANDEYE_NEEDS_ROBOT
+LIVE_STALE_FRAMES = 3     # frames dropped before each live capture: the camera buffer holds ones from the move
 
-    raise CellError(f"--method handeye: {HANDEYE_NEEDS_ROBOT}; the zenoh robot connection (--robot {robot or 'zenoh'}) "
-                    f"is not wired to hand-eye yet")
+
+def _live_capture(cell, spec, stack):
+    """capture() from a live camera: the newest frame after the robot settled."""
+    from cell.vision import open_source
+
+    frames = stack.enter_context(open_source(cell, spec, max_frames=100_000)).frames()
+
+    def capture():
+        for _ in range(LIVE_STALE_FRAMES):
+            next(frames, None)
+        frame = next(frames, None)
+        if frame is None:
+            raise CellError(f"camera {spec}: no more frames")
+        return frame.image
+
+    return capture
+
+
+def _handeye_source(cell, args, hb) -> str:
+    """The hand-eye image source: `synthetic` or a live camera (index/URL); recordings cannot follow the robot."""
+    source, pc = args.source, cell.config.perception
+    if source is None and pc.source is not None:   # the cell file's default source
+        source = {"synthetic": "synthetic", "camera": pc.source.device}.get(pc.source.type, pc.source.path)
+    text = "" if source is None else str(source)
+    if text != "synthetic" and not (text.isdigit() or "://" in text):
+        raise CellError(f"--method handeye --source {source}: needs an image taken at each robot pose; give "
+                        f"`synthetic` (rendered at the robot's reported pose) or a live camera (index or URL)")
+    if text == "synthetic" and hb.mount is None:
+        raise CellError(f"{cell.path}: `--source synthetic` renders the board at perception.hand_board.mount; give it")
+    return text
+
+
+def _handeye(cell, args):
+    """Hand-eye through the robot bridge (--robot zenoh), the images from `_handeye_source`."""
+    import contextlib
+
+    from cell.calibrate import HANDEYE_NEEDS_ROBOT, hand_board
+    from cell.handeye_robot import handeye_on_robot, synthetic_board_capture
+    from cell.robot_link import connect_driver
+
+    if args.robot is None:
+        raise CellError(f"--method handeye: {HANDEYE_NEEDS_ROBOT} ({cell.path}) and pass --robot zenoh")
+    spec, hb, _ = hand_board(cell, args.board)
+    try:  # first: without a robot nothing else matters
+        driver = connect_driver(cell, timeout_s=args.connect_timeout)
+    except CellError as exc:
+        raise CellError(f"--method handeye: {HANDEYE_NEEDS_ROBOT} ({cell.path}): {exc}") from exc
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(driver)     # disconnects on every exit path, also when the source is refused
+        source = _handeye_source(cell, args, hb)
+        capture = (synthetic_board_capture(cell, driver, hb.arm, spec, hb.mount.matrix()) if source == "synthetic"
+                   else _live_capture(cell, source, stack))
+        return handeye_on_robot(cell, driver, capture, method=args.handeye_method, board=args.board)
 
 
 def cmd_extrinsics(args) -> int:
     from cell.build import Cell
-    from cell.calibrate import extrinsics_handeye, extrinsics_table, table_board, write_extrinsics
+    from cell.calibrate import extrinsics_table, table_board, write_extrinsics
     from cell.vision import open_source
 
     cell = Cell.load(args.cell)
@@ -150,15 +199,24 @@ def cmd_extrinsics(args) -> int:
         src = open_source(cell, args.source, topic=args.topic, max_frames=args.max_frames)
         res, camera = extrinsics_table(cell, src, board, X_WM, max_frames=args.max_frames or 20)
     else:
-        move_to, capture = _robot_callables(cell, args.robot)
-        res, camera = extrinsics_handeye(cell, move_to, capture, method=args.handeye_method, board=args.board)
+        res, camera = _handeye(cell, args)
     path, backup = write_extrinsics(cell, res, camera)
     s = res.summary()
     obj = {"extrinsics_file": str(path), "backup": str(backup) if backup else None, "method": res.method,
-           "X_WC": _pose_dict(res.X_WC), "residuals": s, "skipped": [list(map(str, k)) for k in res.skipped]}
-    text = (f"X_WC ({res.method}): {_pose_text(res.X_WC)}\n  RMS {res.rms_px:.3f} px over {len(res.residuals)} views"
-            f"\n  wrote {path}" + (f" (previous kept as {backup.name})" if backup else ""))
-    _out(args, obj, text)
+           "X_WC": _pose_dict(res.X_WC), "residuals": s, "skipped": [list(map(str, k)) for k in res.skipped],
+           "per_view": [{"view": str(r.stamp), "corners": r.n_corners, "translation_mm": r.translation_mm,
+                         "rotation_deg": r.rotation_deg, "reprojection_px": r.reproj_rms_px} for r in res.residuals]}
+    if res.X_GM is not None:
+        obj["X_GM"] = _pose_dict(res.X_GM)
+    lines = [f"X_WC ({res.method}): {_pose_text(res.X_WC)}",
+             f"  RMS {res.rms_px:.3f} px over {len(res.residuals)} views"]
+    if res.X_GM is not None:
+        lines.append(f"  board on the hand X_GM: {_pose_text(res.X_GM)}")
+        lines += [f"  pose {r.stamp}: {r.n_corners} corners, {r.translation_mm:.2f} mm / {r.rotation_deg:.3f} deg, "
+                  f"{r.reproj_rms_px:.3f} px" for r in res.residuals]
+        lines += [f"  pose {i}: skipped - {why}" for i, why in res.skipped]
+    lines.append(f"  wrote {path}" + (f" (previous kept as {backup.name})" if backup else ""))
+    _out(args, obj, "\n".join(lines))
     return 0
 
 
@@ -200,6 +258,7 @@ def register(subparsers) -> None:
     common(p, None)
     p.add_argument("--board", help="board spec (default: perception.table_board / hand_board)")
     p.add_argument("--board-pose", help="table board X_WM as x,y,z,roll,pitch,yaw (m, deg; default: the cell file)")
-    p.add_argument("--robot", choices=["zenoh"], help="hand-eye: the robot connection")
+    p.add_argument("--robot", choices=["zenoh"], help="hand-eye: the robot connection (the bridge of `cell bridge CELL`)")
+    p.add_argument("--connect-timeout", type=float, default=5.0, help="hand-eye: seconds to wait for the bridge")
     p.add_argument("--handeye-method", default="park", help="hand-eye seed method (tsai, park, horaud, ..., shah, li)")
     p.set_defaults(func=cmd_extrinsics)

@@ -203,7 +203,7 @@ class PerceptionConfig(_Strict):
     dictionary: str = "DICT_4X4_50"
     corner_refinement: Literal["none", "subpix", "contour", "apriltag", "edge"] = "edge"
     quiet_zone_frac: float = Field(1.0 / 6.0, gt=0)   # white margin around a marker, fraction of size_m
-    camera_file: Path                       # ROS camera_info YAML (calibration)
+    camera_file: Path                       # ROS camera_info YAML (calibration); may not exist before it
     extrinsics_file: Path | None = None     # calibration's X_WC file; wins over the inline X_WC when present
     X_WC: PoseSpec | None = None            # fallback camera pose in W when the extrinsics file is absent
     image_topic: str = "/camera/image_raw/compressed"
@@ -299,8 +299,6 @@ def load_cell(path: str | Path) -> CellConfig:
         raise CellError(f"{path}: invalid cell file:\n  " + "\n  ".join(lines)) from None
     missing = [(f"parts.{n}.mesh", p.mesh) for n, p in cfg.parts.items() if not Path(p.mesh).is_file()]
     missing += [("robot.urdf", cfg.robot.urdf)] if not Path(cfg.robot.urdf).is_file() else []
-    if cfg.perception is not None and not Path(cfg.perception.camera_file).is_file():
-        missing.append(("perception.camera_file", cfg.perception.camera_file))
     if missing:
         raise CellError(f"{path}: missing files: " + ", ".join(f"{k} = {v}" for k, v in missing))
     return cfg

@@ -113,7 +113,6 @@ class PlanExecutor:
     def run(self, timed: TimedPlan) -> RunReport:
         steps = plan_steps(timed)
         report = RunReport(RunStatus.DONE, "")
-        names_all = None
         for i, (kind, obj) in enumerate(steps):
             if self._stop.is_set():
                 return self._abort(report, i, RunStatus.STOPPED, "stopped before step start")
@@ -121,7 +120,6 @@ class PlanExecutor:
             try:
                 if kind == "trajectory":
                     traj: TimedTrajectory = obj
-                    names_all = traj.joint_names
                     why = state_mismatch(self.driver, traj.joint_names, traj.q[0], self.tol)
                     if why is not None:
                         status = RunStatus.REFUSED if i == 0 else RunStatus.FAULT

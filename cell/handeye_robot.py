@@ -8,6 +8,7 @@ reached pose is FK of the joint state the robot reports afterwards.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ from planner.motion import MotionOptions, plan_joint_motion
 from planner.robot import Arm
 from planner.timing import Segment, time_segment
 from planner.trajectory import TimedTrajectory
+
+log = logging.getLogger(__name__)
 
 SETTLE_TIMEOUT_S = 1.0       # wait this long at most for a fresh, still joint state after a motion
 STILL_RAD_S = 1e-3           # joint speeds below this count as settled
@@ -195,18 +198,31 @@ def handeye_on_robot(cell: Cell, driver: RobotDriver, capture: Callable[[], np.n
     try:
         res = run_hand_eye(move_to, capture, [targets[i] for i in keep], camera, spec, method)
     except CalibrationError as exc:
+        _home_after_failure(cell, driver, hb.arm, q0, return_home)
         raise CellError(f"hand-eye: {exc}") from exc
-    finally:
-        if return_home:
-            _move_joints_home(cell, driver, hb.arm, q0)
+    except BaseException:
+        _home_after_failure(cell, driver, hb.arm, q0, return_home)
+        raise
+    if return_home:
+        move_joints_home(cell, driver, hb.arm, q0)
     for r in res.residuals:          # back to indices of the full target list
         r.index = r.stamp = keep[r.stamp]
     res.skipped = sorted([(keep[i], why) for i, why in res.skipped] + dropped)
     return res, camera
 
 
-def _move_joints_home(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray) -> None:
-    """Bring the arm back to q_home along a checked joint path (best effort: a failure here is reported, not hidden)."""
+def _home_after_failure(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray, enabled: bool) -> None:
+    """Try to bring the arm back after a failed run; a failure here is logged so the first error stays the one raised."""
+    if not enabled:
+        return
+    try:
+        move_joints_home(cell, driver, arm, q_home)
+    except (CellError, DriverError, PlannerError) as exc:
+        log.warning("hand-eye: could not bring the %s arm back to its start: %s", arm.value, exc)
+
+
+def move_joints_home(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray) -> None:
+    """Bring the arm back to q_home (its joints only) along a collision-checked joint path, through the driver."""
     from cell.execute import to_driver_trajectory
     from cell.planning import timing_caps
     from planner.plan_timing import robot_limits
@@ -221,7 +237,11 @@ def _move_joints_home(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndar
     if not motion.ok:
         raise CellError(f"cannot bring the {arm.value} arm back to its start: {motion.reason}")
     names = tuple(cell.robot.joint_names[j] for j in idx)
-    traj = time_segment(Segment("handeye-home", names, motion.path[:, idx]), robot_limits(cell.robot, timing_caps(cell)))
-    report = driver.execute(to_driver_trajectory(traj))
+    try:
+        traj = time_segment(Segment("handeye-home", names, motion.path[:, idx]),
+                            robot_limits(cell.robot, timing_caps(cell)))
+        report = driver.execute(to_driver_trajectory(traj))
+    except (PlannerError, DriverError) as exc:
+        raise CellError(f"return to the start pose: {exc}") from exc
     if not report.ok:
         raise CellError(f"return to the start pose ended {report.status.value}: {report.message}")

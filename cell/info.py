@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from cell.build import Cell
 from planner.cache import cached_grasps, GraspCache
 from planner.grasps import GraspSettings

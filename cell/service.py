@@ -12,11 +12,15 @@ by terminating its worker after a short grace period.
 from __future__ import annotations
 
 import logging
-import multiprocessing as mp
+import os
+import socket
+import subprocess
+import sys
 import threading
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime
+from multiprocessing.connection import Connection
 from pathlib import Path
 
 import zenoh
@@ -35,11 +39,18 @@ EXECUTING_STAGES = ("execute", "gripper")      # the robot may be moving: never 
 
 @dataclass
 class _Worker:
-    """A worker process and its end of the pipe."""
+    """A worker process (`python -m cell.service_worker`) and the service's end of its socket."""
 
-    process: mp.process.BaseProcess
-    conn: object
-    stop_event: object
+    process: subprocess.Popen
+    conn: Connection
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def send(self, msg) -> None:
+        with self.lock:
+            try:
+                self.conn.send(msg)
+            except OSError:                       # it died; its reader reports that
+                pass
 
 
 @dataclass
@@ -76,7 +87,6 @@ class CellService:
         self.log_dir = Path(log_dir or cell.path.parent / "runs").resolve()
         self.time_factor = time_factor or cell.config.driver.time_factor
         self.stop_grace_s, self.hard_stop_timeout_s = stop_grace_s, hard_stop_timeout_s
-        self._ctx = mp.get_context("spawn")
         self._lock = threading.RLock()
         self._session: zenoh.Session | None = None
         self._entities: list = []
@@ -126,7 +136,7 @@ class CellService:
             job, spare, self._spare = self._job, self._spare, None
         if job is not None:
             self._stop(job, "the control service is shutting down")
-            job.worker.process.join(timeout_s)
+            _wait(job.worker.process, timeout_s)
             self.idle.wait(2.0)                   # let the reader publish the result
             _end_process(job.worker)
         if spare is not None:
@@ -205,7 +215,7 @@ class CellService:
             job = _Job(job_id, command, request.model_dump(exclude={"version"}), run_log, worker)
             self._job = job
             self.idle.clear()
-            worker.conn.send({"job_id": job_id, "command": command, "request": job.request,
+            worker.send({"job_id": job_id, "command": command, "request": job.request,
                               "run_log": str(run_log), "time_factor": self.time_factor})
             self._publish(job, "started", command, f"{command} job {job_id} started", data={"request": job.request})
         threading.Thread(target=self._read_worker, args=(job,), name=f"job-{job_id}", daemon=True).start()
@@ -213,15 +223,14 @@ class CellService:
                               message=f"{command} job {job_id} started; follow {self.keys.events}")
 
     def _spawn(self) -> _Worker:
-        from cell.service_worker import worker_main
-
-        parent, child = self._ctx.Pipe(duplex=True)
-        stop_event = self._ctx.Event()
-        proc = self._ctx.Process(target=worker_main, args=(str(self.cell.path), child, stop_event),
-                                 name="cell-service-worker", daemon=True)
-        proc.start()
-        child.close()
-        return _Worker(proc, parent, stop_event)
+        parent, child = socket.socketpair()
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", "cell.service_worker", str(self.cell.path),
+                                     str(child.fileno())], pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        finally:
+            child.close()                         # the worker holds its end; EOF here means it is gone
+        return _Worker(proc, Connection(parent.detach()))
 
     def _read_worker(self, job: _Job) -> None:
         """Relay the worker's events until its result (or its death), then finish the job."""
@@ -239,9 +248,9 @@ class CellService:
                               steps=data.pop("steps", None), data=data)
             elif msg[0] == "result":
                 result = msg[1]
-        job.worker.process.join(5.0)
+        _wait(job.worker.process, 5.0)
         if result is None:
-            code = job.worker.process.exitcode
+            code = job.worker.process.returncode
             result = ({"status": "stopped", "stage": job.stage or job.command,
                        "message": f"stopped during {job.stage or job.command}: {job.stop_reason}"} if job.stopping else
                       {"status": "error", "stage": job.stage or job.command,
@@ -273,7 +282,7 @@ class CellService:
         """Stop `job` (if any) and send the robot's safe stop; True if the bridge acknowledged it."""
         if job is not None:
             job.stopping, job.stop_reason = True, reason
-            job.worker.stop_event.set()           # the worker's executor stops and starts nothing more
+            job.worker.send(("stop", reason))   # the worker's executor stops and starts nothing more
             threading.Thread(target=self._end_unless_moving, args=(job,), daemon=True).start()
         return self._robot_stop(reason)
 
@@ -292,10 +301,9 @@ class CellService:
     def _end_unless_moving(self, job: _Job) -> None:
         """After the grace period end a worker that is not executing; a moving one gets the hard timeout."""
         p = job.worker.process
-        p.join(self.stop_grace_s)
-        if p.is_alive() and job.stage in EXECUTING_STAGES:
-            p.join(self.hard_stop_timeout_s)
-        if p.is_alive():
+        if not _wait(p, self.stop_grace_s) and job.stage in EXECUTING_STAGES:
+            _wait(p, self.hard_stop_timeout_s)
+        if p.poll() is None:
             log.warning("ending worker of %s job %s (stage %s) after stop", job.command, job.job_id, job.stage)
             p.terminate()
             self._robot_stop(f"{job.stop_reason} (worker ended)")  # in case it had just started a motion
@@ -313,14 +321,22 @@ def _check_paths(request: c._Msg) -> None:
             raise CellError(f"{name} file {value} does not exist on the service's machine; give a path there")
 
 
+def _wait(p: subprocess.Popen, timeout_s: float) -> bool:
+    """Wait up to timeout_s for p to exit; True if it has."""
+    try:
+        p.wait(timeout_s)
+        return True
+    except subprocess.TimeoutExpired:
+        return False
+
+
 def _end_process(w: _Worker) -> None:
-    """Terminate a worker process if still running and release its pipe."""
-    if w.process.is_alive():
+    """Terminate a worker process if still running and release its socket."""
+    if w.process.poll() is None:
         w.process.terminate()
-        w.process.join(5.0)
-        if w.process.is_alive():
+        if not _wait(w.process, 5.0):
             w.process.kill()
-            w.process.join(5.0)
+            _wait(w.process, 5.0)
     try:
         w.conn.close()
     except OSError:

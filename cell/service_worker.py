@@ -1,15 +1,19 @@
-"""The control service's worker process: loads the cell once, waits for one job, runs it, reports over a pipe.
+"""The control service's worker process: loads the cell once, waits for one job, runs it, reports over a socket.
 
-It runs in its own process (multiprocessing, spawn context) because perception and OMPL planning hold the GIL
-for seconds, which would stall the service's zenoh callbacks (technotes §3.4). One job per process: a stopped
-teach or plan is ended by terminating the process (nothing moves then), and the next job starts clean.
-Messages to the service, all tuples: ("ready",), ("event", kind, stage, message, data), ("result", dict).
+`python -m cell.service_worker CELL FD` — FD is this process's end of a socketpair made by the service, used as
+a `multiprocessing.connection.Connection` (pickled tuples). It is a separate process because perception and OMPL
+planning hold the GIL for seconds, which would stall the service's zenoh callbacks (technotes §3.4); it is a plain
+subprocess rather than a multiprocessing child so that no caller needs a `__main__` guard. One job per process: a
+stopped teach or plan is ended by terminating the process (nothing moves then), and the next job starts clean.
+To the service: ("ready",), ("event", kind, stage, message, data), ("result", dict).
+From the service: the job dict, then ("stop", reason) at any time; end of file (the service died) also stops.
 """
 
 from __future__ import annotations
 
 import logging
 import re
+import sys
 import threading
 import time
 import traceback
@@ -60,11 +64,13 @@ def _plain(data: dict) -> dict:
     return to_jsonable(data or {})
 
 
-def _stop_watcher(stop_event, executor_box: list, done: threading.Event) -> None:
-    """When the service asks to stop, stop every executor of this job (also one created after the request)."""
-    while not done.is_set():
-        if stop_event.wait(0.05):
-            break
+def _stop_watcher(conn, executor_box: list, done: threading.Event) -> None:
+    """When the service asks to stop (or dies), stop every executor of this job (also one made after the request)."""
+    try:
+        while conn.recv()[0] != "stop":
+            pass
+    except (EOFError, OSError):
+        pass
     stopped: set[int] = set()
     while not done.is_set():
         for ex in list(executor_box):
@@ -124,7 +130,7 @@ def _plan_or_run(cell, job: dict, log, reporter: _Reporter, executor_box: list) 
     return out
 
 
-def worker_main(cell_path: str, conn, stop_event) -> None:
+def worker_main(cell_path: str, conn) -> None:
     """Entry point of the worker process (see the module docstring for the messages)."""
     from cell.build import Cell
     from cell.runlog import RunLog
@@ -143,7 +149,7 @@ def worker_main(cell_path: str, conn, stop_event) -> None:
         return
     executor_box: list = []
     done = threading.Event()
-    threading.Thread(target=_stop_watcher, args=(stop_event, executor_box, done), daemon=True).start()
+    threading.Thread(target=_stop_watcher, args=(conn, executor_box, done), daemon=True).start()
     try:
         with RunLog(job["run_log"], {"cell": str(cell.path), "job_id": job["job_id"], "command": job["command"],
                                      "request": str(job["request"])}) as log:
@@ -169,3 +175,9 @@ def _failure(job: dict, exc: Exception) -> dict:
         "cell", "planner", "perception", "drivers", "calibration"}
     return {"status": "failed" if typed else "error", "stage": job["command"],
             "message": f"{type(exc).__name__}: {exc}"}
+
+
+if __name__ == "__main__":
+    from multiprocessing.connection import Connection
+
+    worker_main(sys.argv[1], Connection(int(sys.argv[2])))

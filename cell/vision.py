@@ -59,8 +59,12 @@ def table_frame(cell: Cell) -> np.ndarray:
 
 def cell_camera(cell: Cell) -> CameraModel:
     """The calibrated camera model from perception.camera_file (ROS camera_info YAML)."""
+    path = Path(perception_config(cell).camera_file)
+    if not path.is_file():  # checked here, not at load: a new cell is loadable before its first calibration
+        raise CellError(f"perception.camera_file {path} does not exist yet: run `cell calibrate intrinsics "
+                        f"--source SRC --board SPEC --out {path}` first")
     try:
-        return load_camera_yaml(perception_config(cell).camera_file)
+        return load_camera_yaml(path)
     except CalibrationError as exc:
         raise CellError(f"perception.camera_file: {exc}") from exc
 
@@ -172,8 +176,6 @@ def open_source(cell: Cell | None, spec, *, topic: str | None = None, scene: str
     from cell.config import CameraSourceConfig
 
     pc = cell.config.perception if cell is not None else None
-    if camera is None and cell is not None and pc is not None:
-        camera = cell_camera(cell)
     if spec is None:
         if pc is None or pc.source is None:
             raise CellError(f"no --source given and no perception.source in the cell file; give {SOURCE_FORMS}")
@@ -188,6 +190,8 @@ def open_source(cell: Cell | None, spec, *, topic: str | None = None, scene: str
         if cell is None:
             raise CellError("`synthetic` needs a cell file (its perception.synthetic camera and parts)")
         return _synthetic_source(cell, scene, max_frames)
+    if camera is None and cell is not None and pc is not None:  # after `synthetic`: it needs no camera file
+        camera = cell_camera(cell)
     if isinstance(spec, int) or text.isdigit() or "://" in text:
         if camera is None:
             raise CellError(f"camera {text}: no camera model; give the cell file (perception.camera_file)")

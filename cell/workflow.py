@@ -17,7 +17,7 @@ import numpy as np
 
 from cell.build import Cell
 from cell.errors import CellError
-from cell.execute import PlanExecutor, RunReport, RunStatus
+from cell.execute import PlanExecutor, RunReport
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
 from planner.plan import PlanResult

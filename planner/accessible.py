@@ -216,7 +216,6 @@ class GraspAccessibility:
             keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
         removed["gripper_parts"] = int(before - keep.sum())
         idx = np.flatnonzero(keep)
-        ws = self.workspace
         rows: list[tuple] = []
         for arm in s.arms:
             arm_idx, seed = idx, None

@@ -183,7 +183,7 @@ class CollisionWorld:
     @staticmethod
     def _pair_kind(a: _Geom, b: _Geom) -> str | None:
         """Which pairs exist: None for pairs never checked, else 'robot' or 'contact'."""
-        ga, gb = {a.group, b.group}, (a, b)
+        ga = {a.group, b.group}
         robotish = {Group.TORSO, Group.ARM, Group.GRIPPER}
         if a.group in robotish and b.group in robotish:
             if a.group == Group.TORSO and b.group == Group.TORSO:

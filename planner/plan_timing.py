@@ -85,7 +85,6 @@ def plan_checker(plan: PlanResult, robot: RobotModel, world: CollisionWorld) -> 
     ws = world.workspace()
     checks: dict[str, Callable] = {}
     poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
-    q_full = np.asarray(plan.q_start, dtype=float).copy()
     for i, seg in enumerate(plan.segments):
         scene = {k: v.copy() for k, v in poses.items() if not (seg.held and k == seg.part)}
         held = (seg.part, seg.arm, np.asarray(seg.X_GP)) if seg.held else None
@@ -107,5 +106,4 @@ def plan_checker(plan: PlanResult, robot: RobotModel, world: CollisionWorld) -> 
         checks[segment_name(i, seg)] = check
         if seg.held and seg.gripper_after == "open":
             poses[seg.part] = robot.fk_tcp(seg.arm, seg.path[-1]) @ np.asarray(seg.X_GP)
-        q_full = np.asarray(seg.path[-1], dtype=float)
     return checks

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from planner.timing import Segment, join, time_segment, time_segments
-from planner.trajectory import GripperCommand, GripperEvent, JointLimits, JointState, PlannedTrajectory, TimedPlan
+from planner.trajectory import (
+    GripperCommand, GripperEvent, JointLimits, JointState, PlannedTrajectory, TimedPlan, TimedTrajectory,
+)
 from planner.validate import TrajectoryInvalidError, validate_plan, validate_trajectory
 
 NAMES = ("LARM_JOINT0", "LARM_JOINT1", "LARM_JOINT2")
@@ -16,12 +18,12 @@ LIMITS = JointLimits(NAMES, [-1.5, -2.4, -2.7], [1.5, 1.0, 0.0], [1.0, 1.0, 1.0]
 Q0 = np.array([0.0, -0.5, -1.0])
 
 
-def ruckig_move(name: str = "move") -> "TimedTrajectory":  # noqa: F821
+def ruckig_move(name: str = "move") -> TimedTrajectory:
     """A real jerk-limited trajectory from ruckig, from rest at Q0."""
     return dataclasses.replace(join(JointState(NAMES, Q0), Q0 + [0.4, 0.3, -0.5], LIMITS), name=name)
 
 
-def toppra_move(name: str = "free", W: np.ndarray | None = None) -> "TimedTrajectory":  # noqa: F821
+def toppra_move(name: str = "free", W: np.ndarray | None = None) -> TimedTrajectory:
     """A real toppra trajectory through three waypoints."""
     W = np.array([Q0, Q0 + [0.3, 0.2, -0.2], Q0 + [0.5, -0.1, -0.4]]) if W is None else W
     return time_segment(Segment(name, NAMES, W), LIMITS)
