@@ -158,8 +158,8 @@ def _handeye_source(cell, args, hb) -> str:
         source = {"synthetic": "synthetic", "camera": pc.source.device}.get(pc.source.type, pc.source.path)
     text = "" if source is None else str(source)
     if text != "synthetic" and not (text.isdigit() or "://" in text):
-        raise CellError(f"--method handeye --source {source}: needs an image taken at each robot pose; give "
-                        f"`synthetic` (rendered at the robot's reported pose) or a live camera (index or URL)")
+        raise CellError(f"--method handeye --source {source or '(none given)'}: needs an image taken at each robot "
+                        f"pose; give `synthetic` (rendered at the robot's reported pose) or a live camera (index or URL)")
     if text == "synthetic" and hb.mount is None:
         raise CellError(f"{cell.path}: `--source synthetic` renders the board at perception.hand_board.mount; give it")
     return text

@@ -113,8 +113,7 @@ def wait_settled(cell: Cell, driver: RobotDriver, after_ns: int, timeout_s: floa
         time.sleep(0.005)
 
 
-def robot_move_to(cell: Cell, driver: RobotDriver, arm: Arm | str,
-                  on_move: Callable[[HandMove], None] | None = None) -> Callable[[np.ndarray], np.ndarray]:
+def robot_move_to(cell: Cell, driver: RobotDriver, arm: Arm | str) -> Callable[[np.ndarray], np.ndarray]:
     """`move_to(X_WG_target) -> X_WG_reached`: plan, execute through `driver`, FK of the reported state after."""
     arm = Arm.parse(arm)
     ws = cell.world.workspace()
@@ -130,8 +129,6 @@ def robot_move_to(cell: Cell, driver: RobotDriver, arm: Arm | str,
                 raise CellError(f"hand-eye move: {exc}") from exc
             if not report.ok:
                 raise CellError(f"hand-eye move ended {report.status.value}: {report.message}")
-        if on_move is not None:
-            on_move(move)
         return cell.robot.fk_tcp(arm, wait_settled(cell, driver, time.time_ns()))
 
     return move_to

@@ -261,6 +261,8 @@ class CellService:
         _end_process(job.worker)
         res = c.JobResult(job_id=job.job_id, command=job.command, run_log=str(job.run_log), started_ns=job.since_ns,
                           finished_ns=c.now_ns(), **{k: v for k, v in result.items() if k in c.JobResult.model_fields})
+        if job.stopping and res.status == "stopped" and job.stop_reason not in res.message:
+            res.message += f" (stop: {job.stop_reason})"
         with self._lock:
             self._last_result = res
             self._publish(job, "result", res.stage, f"{job.command} {res.status}: {res.message}", result=res)
@@ -282,9 +284,11 @@ class CellService:
         """Stop `job` (if any) and send the robot's safe stop; True if the bridge acknowledged it."""
         if job is not None:
             job.stopping, job.stop_reason = True, reason
-            job.worker.send(("stop", reason))   # the worker's executor stops and starts nothing more
+        sent = self._robot_stop(reason)           # first: the shortest way to the robot, and it names the reason
+        if job is not None:
+            job.worker.send(("stop", reason))     # the worker's executor stops and starts nothing more
             threading.Thread(target=self._end_unless_moving, args=(job,), daemon=True).start()
-        return self._robot_stop(reason)
+        return sent
 
     def _robot_stop(self, reason: str) -> bool:
         """The bridge's safe stop (ruckig), sent directly so it also works when the worker is stuck."""
@@ -292,7 +296,7 @@ class CellService:
             return False
         try:
             replies = list(self._session.get(self.robot_keys.stop, payload=robot_msgs.encode(
-                robot_msgs.StopMsg(reason=reason)), encoding=JSON, timeout=2.0))
+                robot_msgs.StopMsg(reason=reason)), encoding=JSON, timeout=0.5))
         except Exception as exc:  # noqa: BLE001 - a zenoh error must not keep the stop reply from going out
             log.warning("robot stop: %s", exc)
             return False

@@ -98,6 +98,20 @@ perception:
   table_board:
     board: charuco:9x7:0.04:0.03:DICT_5X5_100
     pose: {xyz_m: [0.59, 0.18, -0.1499], rpy_deg: [180, 0, -90]}
+  # board for `calibrate extrinsics --method handeye`: a 5x4 ChArUco plate held in the right gripper (its plane
+  # normal to the closing axis y_G, the pattern starting 15 mm beyond the TCP along z_G, board z_M = y_G), so
+  # the fingers never cover the pattern. The nominal hand pose puts the board centre at (0.40, -0.15, 0.02),
+  # facing the head camera; its 14 targets (tilts <= 20 deg about the board centre, shifts <= 3 cm) are checked
+  # in tests/cell/test_handeye_robot.py: reachable without the IK half turn, collision-free, board in view and
+  # >= 4 cm above the table.
+  hand_board:
+    board: charuco:5x4:0.03:0.022:DICT_5X5_100
+    arm: right
+    mount: {xyz_m: [-0.06, 0.0, 0.015], rpy_deg: [-90, -90, 0]}
+    nominal_hand_pose: {xyz_m: [0.3822, -0.2166, 0.0779], rpy_deg: [-139.8, -32.7, 17.5]}
+    n_poses: 14
+    max_tilt_deg: 20
+    max_shift_m: 0.03
   # the demo's simulated head camera (truth for `--source synthetic` and scripts/make_test_data.py,
   # scripts/make_calibration.py): 0.72 m from the table centre, looking forward-down 34 deg from vertical
   synthetic:

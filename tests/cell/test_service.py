@@ -164,7 +164,7 @@ def test_stop_during_planning_ends_the_job_and_the_service_takes_the_next(served
     assert service.idle.wait(10.0)
     plan = pc.ask("plan", {"version": 1, "scene": SCENE})
     assert plan["status"] == "accepted"
-    pc.wait_event(plan["job_id"], lambda e: e["stage"] == "plan", 15.0)
+    pc.wait_event(plan["job_id"], lambda e: e["kind"] == "stage" and e["message"] == "planning", 15.0)   # OMPL runs
     t = time.perf_counter()
     rtts = []
     for _ in range(20):                                               # status stays fast while OMPL plans

@@ -15,6 +15,7 @@ from calibration.camera import load_camera_yaml
 from calibration.files import load_extrinsics
 from cell import cli
 from cell.build import Cell
+from cell.demo import free_port
 from cell.cli_vision import register
 from cell.teachfile import read_teach_file
 from tests.calibration.board_images import TABLE_BOARD, demo_camera, intrinsic_frames, render_board
@@ -50,7 +51,12 @@ def run(monkeypatch, capsys):
 def cell_copy(tmp_path) -> Path:
     """The demo cell and its assets in a temporary folder (teach and calibrate write beside the cell file)."""
     shutil.copytree(DEMO.parent, tmp_path / "cell", ignore=shutil.ignore_patterns("teach.yaml*", "*.bak"))
-    return tmp_path / "cell" / "demo_cell.yaml"
+    path = tmp_path / "cell" / "demo_cell.yaml"
+    # a free port of its own: the default one may reach a bridge someone else is running on this machine
+    doc = yaml.safe_load(path.read_text())
+    doc.setdefault("driver", {}).setdefault("zenoh", {})["bridge_endpoint"] = f"tcp/127.0.0.1:{free_port()}"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
 
 
 def pose_error(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
