@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import yaml
 import zenoh
 
 from cell import control as c
@@ -110,15 +111,26 @@ class RemoteCell:
 def _client(args) -> RemoteCell:
     cell_id, endpoint, config_file = args.cell_id, args.connect, None
     if args.cell:
-        from cell.config import load_cell
-
-        cfg = load_cell(args.cell)
-        cell_id = cell_id or cfg.cell_id
-        endpoint = endpoint or cfg.driver.zenoh.service_endpoint
-        config_file = str(cfg.driver.zenoh.config_file) if cfg.driver.zenoh.config_file else None
+        cell_id, cfg_endpoint, config_file = _cell_identity(Path(args.cell))
+        cell_id, endpoint = args.cell_id or cell_id, endpoint or cfg_endpoint
     if not cell_id:
         raise CellError("give the cell: --cell CELL.yaml, or --cell-id ID (and --connect tcp/HOST:PORT)")
     return RemoteCell(cell_id, endpoint or DEFAULT_SERVICE, config_file, timeout_s=args.timeout)
+
+
+def _cell_identity(path: Path) -> tuple[str, str, str | None]:
+    """Cell id, service endpoint and zenoh config file from a cell file, read without its assets (the robot's
+    URDF and meshes need not exist on the client's machine)."""
+    try:
+        raw = yaml.safe_load(path.read_text())
+        z = (raw.get("driver") or {}).get("zenoh") or {}
+        cell_id = raw["cell_id"]
+    except (OSError, yaml.YAMLError, AttributeError, KeyError, TypeError) as exc:
+        raise CellError(f"cannot read cell_id from cell file {path}: {exc}; give --cell-id instead") from exc
+    config_file = z.get("config_file")
+    if config_file and not Path(config_file).is_absolute():
+        config_file = str((path.parent / config_file).resolve())
+    return str(cell_id), z.get("service_endpoint", DEFAULT_SERVICE), config_file
 
 
 def _show_event(ev: dict) -> None:

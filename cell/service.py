@@ -97,7 +97,7 @@ class CellService:
         self._last_result: c.JobResult | None = None
         self._bridge_alive = threading.Event()
         self._closing = False
-        self.idle = threading.Event()             # set whenever no job runs (tests and `serve` wait on it)
+        self.idle = threading.Event()             # set whenever no job runs (tests wait on it)
         self.idle.set()
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
@@ -106,6 +106,7 @@ class CellService:
         if self._session is not None:
             return self
         z = self.cell.config.driver.zenoh
+        self._closing = False
         if z.config_file:
             self._session = open_session(load_config(z.config_file), require_loopback=False)
         else:

@@ -33,15 +33,13 @@ class _Reporter:
         with self.lock:
             try:
                 self.conn.send(msg)
-            except (BrokenPipeError, OSError):     # the service is gone; the job still ends normally
+            except OSError:                 # the service is gone (the stop watcher then stops the job)
                 pass
 
     def workflow_event(self, stage: str, message: str, data: dict) -> None:
         """A run_cell event: steps of the executor become progress events, the rest stage events."""
         m = _STEP.match(message)
         kind = "progress" if m and stage in ("execute", "gripper") else "stage"
-        if stage == "abort":
-            kind = "stage"
         extra = {"step": int(m.group(1)), "steps": int(m.group(2))} if kind == "progress" else {}
         self.send("event", kind, stage, message, {**_plain(data), **extra})
 

@@ -124,7 +124,8 @@ def test_plain_client_teaches_plans_runs_is_refused_while_busy_and_stops(served)
     assert kinds[0] == "started" and kinds[-1] == "result"
     progress = [e for e in pc.job_events(run["job_id"]) if e["kind"] == "progress"]
     n_steps = progress[0]["steps"]
-    assert [e["step"] for e in progress] == list(range(1, n_steps + 1)) == [s["index"] + 1 for s in done["report"]["steps"]]
+    steps_done = [s["index"] + 1 for s in done["report"]["steps"]]
+    assert [e["step"] for e in progress] == list(range(1, n_steps + 1)) == steps_done
     assert done["run_log"] == run["run_log"]
     assert {"start", "perceive", "plan", "execute", "done"} <= set(read_runlog(done["run_log"]).stages)
     time.sleep(0.1)
