@@ -101,6 +101,13 @@ def cmd_plan(args) -> int:
     summary = plan_summary(plan)
     if report is not None:
         summary["check"] = "passed" if report.ok else [str(v) for v in report.violations]
+    # a failure's one-line reason comes first on stderr, before the summary on stdout
+    if not plan.solved:
+        print(f"error: {plan.status.value}: {plan.reason}", file=sys.stderr)
+    elif report is not None and not report.ok:
+        first = str(report.violations[0]) if report.violations else "no reason given"
+        print(f"error: the timed plan failed the check ({len(report.violations)} violations): {first}",
+              file=sys.stderr)
     if args.json:
         _print_json({"summary": summary, "plan": plan.to_dict()})
     else:
@@ -112,10 +119,7 @@ def cmd_plan(args) -> int:
             print(f"  plan written to {args.out}")
         if args.png and plan.solved:
             print(f"  storyboard: {args.png}")
-    if not plan.solved:
-        print(f"error: {plan.status.value}: {plan.reason}", file=sys.stderr)
-        return 1
-    return 0 if report is None or report.ok else 1
+    return 0 if plan.solved and (report is None or report.ok) else 1
 
 
 def cmd_run(args) -> int:
@@ -129,13 +133,15 @@ def cmd_run(args) -> int:
     if args.source or (cell.config.perception is not None and cell.config.perception.source is not None):
         from cell.vision import open_source
         scene = open_source(cell, args.source)
-    log_path = Path(args.log) if args.log else Path("runs") / f"{cell.config.cell_id}-{_stamp()}.mcap"
+    # beside the cell file, like `cell serve`: a run's log does not depend on where the command was typed
+    log_path = Path(args.log) if args.log else cell.path.parent / "runs" / f"{cell.config.cell_id}-{_stamp()}.mcap"
     say = None if args.json else (lambda stage, message, data: print(f"{stage:<8} {message}", file=sys.stderr))
     with RunLog(log_path, {"cell": str(cell.path)}) as log:
         driver = None if args.dry_run else connect_driver(cell)
         try:
+            # the bridge runs elsewhere (`cell bridge`, maybe with its own --time-factor): unknown unless given
             outcome = run_cell(cell, driver, runlog=log, scene=scene, plan_file=args.plan, dry_run=args.dry_run,
-                               on_event=say, time_factor=cell.config.driver.time_factor)
+                               on_event=say, time_factor=args.time_factor)
         finally:
             if driver is not None:
                 driver.disconnect()
@@ -199,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="integrated plan from the cell's initial poses (or a recorded scene)")
     p.add_argument("cell")
-    p.add_argument("--scene", help="perceive the initial poses from this source (MCAP file) instead")
+    p.add_argument("--scene", help="perceive the initial poses from this source instead: an MCAP file, a folder "
+                                   "of images, a camera index or URL, or `synthetic`")
     p.add_argument("--out", help="write the plan JSON here")
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
     p.add_argument("--png", help="write a storyboard PNG of the plan")
@@ -210,10 +217,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="perceive, plan, time and execute on the cell's robot bridge")
     p.add_argument("cell")
     p.add_argument("--source", help="camera source for the parts' initial poses (default: the cell file's)")
-    p.add_argument("--plan", help="execute this saved plan (refused if the robot or the scene moved)")
+    p.add_argument("--plan", help="execute this saved plan (refused if the robot or the parts moved; without a "
+                                  "source the parts are compared with the cell file's initial poses)")
     p.add_argument("--dry-run", action="store_true", help="everything but execution")
     p.add_argument("--save-plan", help="write the plan JSON here")
-    p.add_argument("--log", help="run log MCAP path (default: runs/<cell>-<time>.mcap)")
+    p.add_argument("--log", help="run log MCAP path (default: runs/<cell>-<time>.mcap beside the cell file)")
+    p.add_argument("--time-factor", type=float, default=None,
+                   help="the bridge's time factor, if known (default: unknown; step timeouts are then generous)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_run)
 
@@ -247,18 +257,22 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except CellError as exc:
+    except _library_errors() as exc:   # ours and the libraries' typed errors (subclasses too), in one line
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # the libraries' own typed errors, reported in one line
-        name = type(exc).__name__
-        if name.endswith("Error") and type(exc).__module__.split(".")[0] in {"planner", "perception", "drivers", "calibration"}:
-            print(f"error: {exc}", file=sys.stderr)
-            return 2
-        raise
+
+
+def _library_errors() -> tuple[type[Exception], ...]:
+    """The exception bases whose messages are written for the user (every other exception is a bug: traceback)."""
+    from calibration.errors import CalibrationError
+    from drivers.errors import DriverError
+    from perception.errors import PerceptionError
+    from planner.errors import PlannerError
+
+    return (CellError, PlannerError, PerceptionError, DriverError, CalibrationError)
 
 
 if __name__ == "__main__":

@@ -117,7 +117,6 @@ class PartConfig(_Strict):
 
 class AssemblyConfig(_Strict):
     position_xy_m: tuple[float, float]
-    yaw_deg: float = 0.0
     retract_distance_m: float = Field(0.05, gt=0)
     relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
     teach_file: Path | None = None
@@ -255,10 +254,6 @@ class CellConfig(_Strict):
     @property
     def part_names(self) -> list[str]:
         return list(self.parts)
-
-    @property
-    def directory(self) -> Path:
-        return Path(self.robot.urdf).parent
 
 
 def _resolve(raw: dict, base: Path) -> dict:

@@ -2,8 +2,10 @@
 
 The planner's timed trajectories are converted here, at the edge, into the driver's `JointTrajectory`. Every
 step (a trajectory or a gripper action) starts only if the robot reports being where the plan expects it, within
-the cell's start tolerance; any fault — a rejection, a lost bridge, a stop, a state mismatch — aborts the run and
-the report says which step and why. Nothing moves on a trajectory the planner's validator has not passed.
+the cell's start tolerance (before a gripper action: at rest where the previous trajectory ended); any fault — a
+rejection, a lost bridge, a stop, a state mismatch, a step that outlives its timeout (the robot is then stopped) —
+aborts the run and the report says which step and why. Nothing moves on a trajectory the planner's validator has
+not passed.
 """
 
 from __future__ import annotations
@@ -83,39 +85,109 @@ def state_mismatch(driver: RobotDriver, names: tuple[str, ...], q_expected: np.n
             f"(tolerance {tol_rad} rad)")
 
 
+REST_RAD_S = 0.02              # joint speeds below this count as at rest before a gripper action
+STOP_WAIT_S = 5.0              # after a stop sent on a step timeout, wait this long at most for the end event
+UNKNOWN_FACTOR_SLACK = 10.0    # unknown bridge time factor: wait up to this many durations while it still runs
+
+
+def at_rest_mismatch(driver: RobotDriver, names: tuple[str, ...], q_expected: np.ndarray, tol_rad: float) -> str | None:
+    """Why the robot is not at rest at q_expected (joint, value or speed), or None when it is."""
+    why = state_mismatch(driver, names, q_expected, tol_rad)
+    if why is not None:
+        return why
+    state = driver.state()
+    index = {n: i for i, n in enumerate(state.names)}
+    speeds = np.abs(state.velocities[[index[n] for n in names]])
+    if np.all(speeds <= REST_RAD_S):
+        return None
+    j = int(np.argmax(speeds))
+    return f"robot joint {names[j]} still moves at {speeds[j]:.4f} rad/s (at rest below {REST_RAD_S} rad/s)"
+
+
 class PlanExecutor:
-    """Runs a timed plan on a connected driver; `stop()` (from any thread) aborts it with a safe stop."""
+    """Runs a timed plan on a connected driver; `stop()` (from any thread) aborts it with a safe stop.
+
+    `time_factor` is the bridge's simulated seconds per wall second when known (the caller started the bridge);
+    None means unknown: a step may then take up to UNKNOWN_FACTOR_SLACK times its duration while the bridge
+    reports it still executing, and only a step the bridge no longer runs times out at duration + margin.
+    """
 
     def __init__(self, driver: RobotDriver, start_tolerance_rad: float = 0.01,
                  on_event: Callable[[str, str, dict], None] | None = None, step_timeout_margin_s: float = 5.0,
-                 time_factor: float = 1.0, runlog=None):
+                 time_factor: float | None = None, runlog=None):
         self.driver = driver
         self.runlog = runlog
         self.tol = start_tolerance_rad
         self.on_event = on_event or (lambda stage, message, data: None)
         self.margin = step_timeout_margin_s
         self.time_factor = time_factor
+        self._lock = threading.Lock()      # guards _stop and _handle together: a stop is never lost between them
         self._stop = threading.Event()
         self._handle = None
 
     def stop(self) -> None:
         """Abort the run: the current trajectory stops safely (ruckig on the robot side), nothing else starts."""
-        self._stop.set()
-        handle = self._handle
+        with self._lock:
+            self._stop.set()
+            handle = self._handle
         try:
             if handle is not None:
                 handle.stop()
             else:
+                # between steps or while a trajectory is being sent: run() stops that one once it is accepted
                 self.driver.stop()
         except DriverError as exc:
             log.warning("stop request failed: %s", exc)
 
+    def _start(self, traj: TimedTrajectory):
+        """Send one trajectory; a stop that arrived while it was being sent stops it at once."""
+        handle = self.driver.execute_async(to_driver_trajectory(traj))
+        with self._lock:
+            self._handle = handle
+            stopped = self._stop.is_set()
+        if stopped:
+            try:
+                handle.stop()
+            except DriverError as exc:
+                log.warning("stop of the just-accepted %s failed: %s", traj.name, exc)
+        return handle
+
+    def _wait_end(self, handle, duration_s: float):
+        """The step's end report; TIMEOUT only when the bridge neither ended it nor still runs it in time."""
+        if self.time_factor is not None:
+            return handle.wait(duration_s / self.time_factor + self.margin)
+        deadline = time.monotonic() + UNKNOWN_FACTOR_SLACK * duration_s + self.margin
+        result = handle.wait(duration_s + self.margin)
+        while result.status is ExecutionStatus.TIMEOUT and time.monotonic() < deadline and self._running(handle):
+            result = handle.wait(min(1.0, max(0.0, deadline - time.monotonic())))
+        return result
+
+    def _running(self, handle) -> bool:
+        """True while the bridge's fresh joint state says it executes this trajectory."""
+        try:
+            return self.driver.state().executing == handle.trajectory_id
+        except DriverError:
+            return False
+
+    def _stop_after_timeout(self, handle, name: str, message: str) -> str:
+        """Safe stop of a step that outlived its timeout; the abort message says how it ended."""
+        try:
+            self.driver.stop()
+        except DriverError as exc:
+            return f"{name}: {message}; the stop request failed: {exc}"
+        end = handle.wait(STOP_WAIT_S)
+        if end.status is ExecutionStatus.TIMEOUT:
+            return f"{name}: {message}; stop sent, no end event within {STOP_WAIT_S} s after it"
+        return f"{name}: {message}; stop sent, the trajectory ended {end.status.value}"
+
     def run(self, timed: TimedPlan) -> RunReport:
         steps = plan_steps(timed)
         report = RunReport(RunStatus.DONE, "")
+        last: TimedTrajectory | None = None       # the trajectory executed before the current step
         for i, (kind, obj) in enumerate(steps):
-            if self._stop.is_set():
-                return self._abort(report, i, RunStatus.STOPPED, "stopped before step start")
+            with self._lock:
+                if self._stop.is_set():
+                    return self._abort(report, i, RunStatus.STOPPED, "stopped before step start")
             t0 = time.monotonic()
             try:
                 if kind == "trajectory":
@@ -126,32 +198,44 @@ class PlanExecutor:
                         return self._abort(report, i, status, f"before {traj.name}: {why}")
                     self.on_event("execute", f"step {i + 1}/{len(steps)}: {traj.name}", {"step": i, "name": traj.name})
                     self._log(TRAJECTORY_TOPIC, {"step": i, **traj.to_dict()})
-                    self._handle = self.driver.execute_async(to_driver_trajectory(traj))
-                    result = self._handle.wait(traj.t[-1] / self.time_factor + self.margin)
-                    self._handle = None
+                    handle = self._start(traj)
+                    result = self._wait_end(handle, float(traj.t[-1]))
+                    message = result.message
+                    if result.status is ExecutionStatus.TIMEOUT:
+                        message = self._stop_after_timeout(handle, traj.name, result.message)
+                    with self._lock:
+                        self._handle = None
                     self._log(TRAJECTORY_REPLY_TOPIC, {"step": i, "name": traj.name, "status": result.status.value,
-                                                       "message": result.message, "elapsed_s": result.elapsed_s})
-                    report.steps.append(StepRecord(i, kind, traj.name, result.status.value, result.message,
+                                                       "message": message, "elapsed_s": result.elapsed_s})
+                    report.steps.append(StepRecord(i, kind, traj.name, result.status.value, message,
                                                    time.monotonic() - t0))
                     if result.status is not ExecutionStatus.DONE:
                         status = RunStatus.STOPPED if result.status is ExecutionStatus.STOPPED else RunStatus.FAULT
-                        return self._abort(report, i, status, f"{traj.name}: {result.status.value} {result.message}")
+                        return self._abort(report, i, status, f"{traj.name}: {result.status.value} {message}")
+                    last = traj
                 else:
                     event = obj
+                    if last is not None:
+                        why = at_rest_mismatch(self.driver, last.joint_names, last.q[-1], self.tol)
+                        if why is not None:
+                            return self._abort(report, i, RunStatus.FAULT,
+                                               f"before {event.arm} {event.command.value}: {why}")
                     state = self.driver.state()
                     report.states_at_gripper.append({"step": i, "arm": event.arm, "command": event.command.value,
                                                      "names": list(state.names),
                                                      "positions": state.positions.tolist()})
                     self.on_event("gripper", f"step {i + 1}/{len(steps)}: {event.arm} {event.command.value}",
                                   {"step": i, "arm": event.arm, "command": event.command.value})
+                    factor = self.time_factor or 1.0 / UNKNOWN_FACTOR_SLACK
                     result = self.driver.gripper(event.arm, event.command.value,
-                                                 timeout_s=event.duration_s / self.time_factor + self.margin)
+                                                 timeout_s=event.duration_s / factor + self.margin)
                     self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": event.command.value,
                                               "state": str(result), "joint_state": report.states_at_gripper[-1]})
                     report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", "done", str(result),
                                                    time.monotonic() - t0))
             except DriverError as exc:
-                self._handle = None
+                with self._lock:
+                    self._handle = None
                 self._log(TRAJECTORY_REPLY_TOPIC if kind == "trajectory" else GRIPPER_TOPIC,
                           {"step": i, "status": "error", "message": str(exc)})
                 status = RunStatus.STOPPED if self._stop.is_set() else RunStatus.FAULT

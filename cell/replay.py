@@ -49,13 +49,12 @@ def _ending(log: RunLogContents, t0: int) -> dict:
 
 
 def _planned_steps(plan) -> int | None:
-    """Number of steps in the plan document, if it lists them (`steps` or `motions`)."""
-    if not isinstance(plan, dict):
+    """Executor steps of the plan document: its timed trajectories plus gripper events (None if it is not timed)."""
+    timed = plan.get("timed") if isinstance(plan, dict) else None
+    if not isinstance(timed, dict) or not isinstance(timed.get("motions"), list):
         return None
-    for key in ("steps", "motions"):
-        if isinstance(plan.get(key), list):
-            return len(plan[key])
-    return None
+    events = timed.get("gripper_events")
+    return len(timed["motions"]) + (len(events) if isinstance(events, list) else 0)
 
 
 def _executed(log: RunLogContents) -> dict:

@@ -146,6 +146,7 @@ class RunLog:
         self._sequence = 0
         self._last_flush_ns = 0
         self._lock = threading.Lock()   # the workflow and its joint-state recorder write from two threads
+        self._closed = False
 
     # -- lifecycle --------------------------------------------------------------------------------------------
     def open(self) -> RunLog:
@@ -153,6 +154,7 @@ class RunLog:
         if self._writer is not None:
             raise CellError(f"run log {self.path} is already open")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._closed = False
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE_BYTES, compression=CompressionType.NONE)
         self._writer.start(profile=PROFILE, library=LIBRARY)
@@ -162,14 +164,21 @@ class RunLog:
         return self
 
     def close(self) -> None:
-        """Write the summary section (index, statistics) and close the file."""
-        if self._writer is None:
-            return
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
-            self._writer = self._file = None
+        """Write the summary section (index, statistics) and close the file; waits for a write in progress."""
+        with self._lock:      # the joint-state recorder may be writing from its thread right now
+            if self._writer is None:
+                return
+            try:
+                self._writer.finish()
+            finally:
+                self._file.close()
+                self._writer = self._file = None
+                self._closed = True
+
+    @property
+    def closed(self) -> bool:
+        """True once the log was opened and closed again (a write now raises CellError)."""
+        return self._closed
 
     def __enter__(self) -> RunLog:
         return self.open()

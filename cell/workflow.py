@@ -2,7 +2,8 @@
 
 `run_cell` is what `cell run`, `cell demo` and the remote-control service call. It never moves the robot on a
 trajectory the validator has not passed, refuses a saved plan whose start no longer matches the robot or the
-scene, and on any fault stops and reports the stage, the step and the reason.
+parts (perceived, or the cell file's initial poses when nothing is perceived), and on any fault stops and reports
+the stage, the step and the reason.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from cell.execute import PlanExecutor, RunReport
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
 from planner.plan import PlanResult
-from planner.trajectory import TimedPlan
 
 EventSink = Callable[[str, str, dict], None]
 
@@ -55,16 +55,18 @@ def pose_difference(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
 
 
 def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None, q_robot: dict[str, float] | None,
-                           tol_m: float = 0.005, tol_deg: float = 2.0, tol_rad: float = 0.01) -> None:
-    """Refuse a saved plan when the perceived scene or the robot's state no longer matches its start."""
+                           tol_m: float = 0.005, tol_deg: float = 2.0, tol_rad: float = 0.01,
+                           poses_from: str = "perceived") -> None:
+    """Refuse a saved plan when the parts' poses (`poses_from` says where they come from) or the robot's state
+    no longer match its start."""
     if poses is not None:
         for name, X in poses.items():
             if name not in plan.initial_poses:
                 raise CellError(f"the plan knows no part {name!r}; it plans {list(plan.initial_poses)}")
             dt, dr = pose_difference(plan.initial_poses[name], X)
             if dt > tol_m or dr > tol_deg:
-                raise CellError(f"part {name} is {dt * 1000:.1f} mm / {dr:.1f} deg away from where the plan "
-                                f"expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")
+                raise CellError(f"part {name} ({poses_from}) is {dt * 1000:.1f} mm / {dr:.1f} deg away from where "
+                                f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")
     if q_robot is not None:
         for i, name in enumerate(plan.joint_names):
             if name in q_robot and abs(q_robot[name] - plan.q_start[i]) > tol_rad:
@@ -88,7 +90,7 @@ class _StateRecorder:
     def __exit__(self, *exc):
         self._stop.set()
         if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
+            self._thread.join(timeout=5.0)   # one write at most; a write after close is ignored by _loop
 
     def _loop(self):
         last = None
@@ -97,15 +99,22 @@ class _StateRecorder:
             if state is None or state.stamp_ns == last:
                 continue
             last = state.stamp_ns
-            self.runlog.joint_state(state.stamp_ns, list(state.names), state.positions, state.velocities)
+            try:
+                self.runlog.joint_state(state.stamp_ns, list(state.names), state.positions, state.velocities)
+            except CellError:
+                if self._stop.is_set() or self.runlog.closed:   # the log closed at the end of the run: nothing lost
+                    return
+                raise
 
 
 def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=None, plan_file: str | Path | None = None,
              X_AB: np.ndarray | None = None, dry_run: bool = False, on_event: EventSink | None = None,
-             executor_box: list | None = None, time_factor: float = 1.0, time_limit_s: float | None = None) -> RunOutcome:
+             executor_box: list | None = None, time_factor: float | None = None,
+             time_limit_s: float | None = None) -> RunOutcome:
     """Perceive (if `scene` is a frame source), plan (or load `plan_file`), time, check, then execute on `driver`.
 
-    `executor_box`, if given, receives the PlanExecutor so another thread can stop the run.
+    `executor_box`, if given, receives the PlanExecutor so another thread can stop the run. `time_factor` is the
+    bridge's (simulated s per wall s) when the caller knows it; None lets the executor wait generously.
     """
     timings: dict[str, float] = {}
 
@@ -146,8 +155,12 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         if driver is not None and not dry_run:
             state = driver.state()
             q_robot = dict(zip(state.names, state.positions.tolist()))
+        poses_from = "perceived"
+        if poses is None:        # nothing perceived: the parts must still stand where the cell file puts them
+            poses_from = f"cell file {cell.path.name} initial_pose, nothing perceived"
         try:
-            check_plan_still_valid(plan, poses, q_robot)
+            check_plan_still_valid(plan, poses if poses is not None else cell.initial_poses(), q_robot,
+                                   tol_rad=cell.config.driver.start_tolerance_rad, poses_from=poses_from)
         except CellError as exc:
             return fail("plan", "refused", str(exc), plan=plan)
     else:
@@ -188,10 +201,3 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         return fail("execute", report.status.value, report.message, plan=plan, report=report, summary=summary)
     emit("done", f"assembled: {report.message}")
     return RunOutcome("done", "execute", report.message, plan, report, summary, timings)
-
-
-def timed_plan_of(plan: PlanResult) -> TimedPlan:
-    """The timed plan stored in a plan (after `time_and_check`)."""
-    if plan.timed is None:
-        raise CellError("the plan has no timed trajectories; time it first")
-    return TimedPlan.from_dict(plan.timed)

@@ -19,7 +19,7 @@ from drivers import messages as m
 from drivers.backends.base import Backend
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
-from drivers.limits import RobotLimits
+from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
 from drivers.validation import Tolerances, validate_trajectory
 from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
@@ -48,6 +48,8 @@ class _Active:
     id: str
     client_token: str | None
     duration_s: float
+    started: bool = False          # False while the (slow) controller has not been given it yet: stop cancels it
+    message: str = ""              # why it was cancelled before it started
 
 
 class Bridge:
@@ -74,8 +76,17 @@ class Bridge:
             conf, loopback = load_config(cfg.zenoh_config_file), False
         else:
             conf, loopback = loopback_config(cfg.listen, cfg.connect, cfg.lease_ms), True
-        self.backend.open()
+        try:
+            self._declare(conf, loopback)
+        except BaseException:
+            self.close()          # __exit__ does not run when __enter__ raises: release what was opened
+            raise
+        log.info("bridge for cell %s up on %s", cfg.cell_id, cfg.listen or cfg.zenoh_config_file)
+
+    def _declare(self, conf: zenoh.Config, loopback: bool) -> None:
+        # the session first: a taken port fails before we connect to the robot
         self._session = s = open_session(conf, require_loopback=loopback)
+        self.backend.open()
         k = self.keys
         self._state_pub = s.declare_publisher(k.state)
         self._event_pub = s.declare_publisher(k.events)
@@ -86,18 +97,19 @@ class Bridge:
             s.declare_queryable(k.stop, self._on_stop),
             s.liveliness().declare_subscriber(k.clients, self._on_client_liveliness, history=True),
         ]
-        if cfg.enable_fault_key:
+        if self.config.enable_fault_key:
             self._entities.append(s.declare_queryable(k.fault, self._on_fault))
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
         # the token last: once clients see it, every queryable is already there
         self._entities.append(s.liveliness().declare_token(k.alive))
-        log.info("bridge for cell %s up on %s", cfg.cell_id, cfg.listen or cfg.zenoh_config_file)
 
     def close(self) -> None:
-        """Stop any motion, undeclare everything, close the session and the backend."""
+        """Stop any motion, undeclare everything, close the session and the backend; safe after a failed start."""
         self._running.clear()
+        with self._lock:
+            self._cancel_pending("bridge shutting down")
         try:
             self.backend.stop("bridge shutting down")
         except DriverError as exc:
@@ -153,6 +165,8 @@ class Bridge:
             end = self.backend.take_end()
             if end is not None:
                 self._active = None
+        if active is not None and not active.started:
+            active = None            # nothing runs yet: no progress, and an end notice cannot be its
         st = self.backend.state()
         if self.backend.feedback_ok:
             msg = m.JointStateMsg(stamp_ns=st.stamp_ns, names=list(self.limits.names), positions=st.q.tolist(),
@@ -197,19 +211,52 @@ class Bridge:
                 return self._reject(msg.id, [m.Violation(kind="busy", message=text)], text)
             st = self.backend.state()
             violations = validate_trajectory(msg, self.limits, st.q, st.v, self.config.tolerances)
-            if msg.client_token is not None and not self._client_alive(msg.client_token):
-                violations.append(m.Violation(kind="client_not_alive", message=(
-                    f"client_token {msg.client_token!r} is not a live liveliness token; declare it under "
-                    f"{self.keys.clients[:-1]}<id> before sending, or omit client_token")))
+            violations += self._token_violations(msg.client_token)
             if violations:
                 return self._reject(msg.id, violations, f"{len(violations)} violations")
-            if self.backend.command_delay_s > 0:
-                time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller
             traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
-            self.backend.start(traj)
-            self._active = _Active(msg.id, msg.client_token, traj.duration_s)
+            active = self._active = _Active(msg.id, msg.client_token, traj.duration_s)
+        delay = self.backend.command_delay_s
+        if delay > 0:
+            # fault injection: a slow controller. Sleep without the lock so a stop (or the commander's loss) gets
+            # through and cancels the start; _active already makes every other trajectory "busy"
+            time.sleep(delay)
+        with self._lock:
+            if self._active is not active:
+                text = f"stopped before it started ({active.message})"
+                return self._reject(msg.id, [m.Violation(kind="stopped_before_start", message=text)], text)
+            try:
+                self.backend.start(traj)
+            except BaseException:
+                self._active = None
+                raise
+            active.started = True
         self._event("accepted", msg.id, 0.0, traj.duration_s)
         return m.TrajectoryReply(id=msg.id, status="accepted", duration_s=traj.duration_s)
+
+    def _token_violations(self, token: str | None) -> list[m.Violation]:
+        """Why a client_token cannot be watched: outside robot/clients/* (nobody subscribes there) or not alive."""
+        if token is None:
+            return []
+        if not self.keys.is_client(token):
+            return [m.Violation(kind="client_token_outside_clients", message=(
+                f"client_token {token!r} is not a key {self.keys.clients[:-1]}<client_id> (client_id: letters, "
+                "digits, '_', '-'); the bridge watches only those tokens, so it could not stop if yours vanished"))]
+        if not self._client_alive(token):
+            return [m.Violation(kind="client_not_alive", message=(
+                f"client_token {token!r} is not a live liveliness token; declare it before sending, "
+                "or omit client_token"))]
+        return []
+
+    def _cancel_pending(self, reason: str) -> str | None:
+        """Under _lock: drop a trajectory not yet started and publish its `stopped` end; its id, or None."""
+        active = self._active
+        if active is None or active.started:
+            return None
+        active.message = reason
+        self._active = None
+        self._event("stopped", active.id, 0.0, active.duration_s, f"stopped before it started: {reason}")
+        return active.id
 
     def _client_alive(self, token: str) -> bool:
         if token in self._alive_clients:
@@ -226,19 +273,27 @@ class Bridge:
         self._alive_clients.discard(key)
         with self._lock:
             active = self._active
-        if active is not None and active.client_token == key:
+            if active is None or active.client_token != key:
+                return
             log.warning("commanding client %s disappeared during %s: safe stop", key, active.id)
-            self.backend.stop(f"commanding client {key} disappeared")
+            reason = f"commanding client {key} disappeared"
+            if self._cancel_pending(reason) is None:
+                self.backend.stop(reason)
 
     def _on_stop(self, query: zenoh.Query) -> None:
         try:
             raw = query.payload.to_bytes() if query.payload is not None else b""
             msg = m.decode(m.StopMsg, raw or b'{"version": 1}')          # an empty stop still means stop
+            reason = msg.reason or "stop requested"
             with self._lock:
                 active = self._active
-                duration = self.backend.stop(msg.reason or "stop requested") if active else 0.0
+                if self._cancel_pending(reason) is not None:
+                    text, duration = "cancelled before it started: the robot did not move", 0.0
+                else:
+                    duration = self.backend.stop(reason) if active else 0.0
+                    text = "stopping" if active else "idle: nothing to stop"
             reply = m.StopReply(ok=True, stopped_id=active.id if active else None, stop_duration_s=duration,
-                                message="stopping" if active else "idle: nothing to stop")
+                                message=text)
         except DriverError as exc:
             reply = m.StopReply(ok=False, message=str(exc))
         self._reply(query, reply)
@@ -324,8 +379,23 @@ def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event:
 def _load_limits(path: str, acceleration: float | None) -> RobotLimits:
     p = Path(path)
     if p.suffix.lower() == ".urdf":
-        return RobotLimits.from_urdf(p, **({} if acceleration is None else {"acceleration": acceleration}))
+        # controller order, not the URDF's file order: --initial, the wire and the Nextage groups all use it
+        return RobotLimits.from_urdf(p, joint_names=CONTROLLER_ORDER,
+                                     **({} if acceleration is None else {"acceleration": acceleration}))
     return RobotLimits.from_file(p)
+
+
+def parse_initial(text: str, names: tuple[str, ...]) -> np.ndarray:
+    """--initial value: one finite joint position (rad) per joint, comma-separated, in `names` order."""
+    try:
+        q = np.array([float(x) for x in text.split(",")], dtype=np.float64)
+    except ValueError as exc:
+        raise DriverError(f"--initial {text!r}: {exc}; expected {len(names)} comma-separated numbers (rad) for "
+                          f"{', '.join(names)}") from exc
+    if q.shape != (len(names),) or not np.all(np.isfinite(q)):
+        raise DriverError(f"--initial has {q.size} values{'' if np.all(np.isfinite(q)) else ' (not all finite)'}; "
+                          f"expected {len(names)} finite numbers (rad) for {', '.join(names)}")
+    return q
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -353,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
         if not a.listen and not a.connect and not a.zenoh_config:
             raise DriverError("give --listen tcp/127.0.0.1:PORT (or --connect, or --zenoh-config FILE)")
         limits = _load_limits(a.limits, a.acceleration)
-        initial = None if a.initial is None else np.array([float(x) for x in a.initial.split(",")])
+        initial = None if a.initial is None else parse_initial(a.initial, limits.names)
         backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
                                [parse_fault(f) for f in a.fault])
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,

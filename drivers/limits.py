@@ -15,6 +15,9 @@ from drivers.errors import DriverError
 PLANNING_ACCELERATION = 1.5          # rad/s^2: MoveIt's Nextage arm cap, what the planner should aim for
 HARD_ACCELERATION = 2.0 * PLANNING_ACCELERATION   # rad/s^2: what the bridge accepts (URDFs carry no acceleration)
 DEFAULT_JERK = 30.0                  # rad/s^3: used only to shape the safe-stop profile
+# the Nextage Open's 15 joints as its controller (hrpsys) orders them: the one joint order on the wire
+CONTROLLER_ORDER: tuple[str, ...] = ("CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1",
+                                     *(f"RARM_JOINT{i}" for i in range(6)), *(f"LARM_JOINT{i}" for i in range(6)))
 
 
 @dataclass(frozen=True)
@@ -92,7 +95,7 @@ class RobotLimits:
 
     @classmethod
     def from_urdf(cls, path: str | Path, acceleration: float | dict[str, float] = HARD_ACCELERATION,
-                  jerk: float = DEFAULT_JERK, joint_names: list[str] | None = None) -> "RobotLimits":
+                  jerk: float = DEFAULT_JERK, joint_names: list[str] | tuple[str, ...] | None = None) -> "RobotLimits":
         """Revolute/prismatic joints of a URDF, in file order (or joint_names order); acceleration is given explicitly."""
         p = Path(path)
         try:

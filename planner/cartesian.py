@@ -64,8 +64,18 @@ def plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Ar
     """IK-tracked straight TCP line of `arm` from q_start (full, rad) to `target`.
 
     `target` is either a goal TCP pose X_WG (4x4) or a displacement (3,) of the TCP in W, metres.
-    The result's path holds one configuration per step; the workspace's clearance is restored on return.
+    The result's path holds one configuration per step; the workspace's clearance is restored on return, also
+    when an error escapes.
     """
+    caller_clearance = workspace.clearance_m
+    try:
+        return _plan_linear_motion(robot, workspace, arm, q_start, target, options)
+    finally:
+        workspace.set_clearance(caller_clearance)
+
+
+def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray,
+                        target: np.ndarray, options: LinearOptions) -> MotionResult:
     t0 = time.perf_counter()
     arm = Arm.parse(arm)
     q0 = checked_full_q(robot, q_start, "q_start")
@@ -94,7 +104,7 @@ def plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Ar
         why = str(report) if report.colliding else "start outside the joint limits"
         return result(MotionStatus.INVALID_START, reason=f"start configuration: {why}", pairs=report.pairs)
     ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5), rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
-                       max_iterations=30, restarts=0)
+                       max_iterations=30, restarts=0, symmetric_hand=False)  # stay on the hand turn it starts with
     data = robot.new_data()
     idx = robot.arm_indices[arm]
     path = [q0]

@@ -8,8 +8,9 @@ Every part has three geometry "slots" — on the table/world, in the right hand,
 all their pairs up front; placing, attaching and detaching only move slots and toggle pairs, so GeometryData
 never needs rebuilding (technotes pitfall 9). Parts are exact BVH meshes: they are small, and their concavity
 (a pocket) matters. Contacts that are part of the task (a part resting on the table or on the other part) are
-allowed up to `contact_tolerance_m` of penetration (each part has an eroded copy for those pairs); everything
-the robot touches counts, inflated by the clearance margin.
+allowed up to `contact_tolerance_m` of penetration between the parts and half of it into the table (each part has
+a copy eroded by half the tolerance for those pairs); everything the robot touches counts, inflated by the
+clearance margin.
 """
 
 from __future__ import annotations
@@ -158,7 +159,8 @@ class CollisionWorld:
         self.part_gid: dict[tuple[str, Arm | None], list[int]] = {}
         self.part_meshes = dict(parts)
         for pname, mesh in parts.items():
-            exact, inner = mesh_to_bvh(mesh), mesh_to_bvh(eroded(mesh, contact_tolerance_m))
+            # two eroded copies meet part to part: half the tolerance each adds up to the tolerance
+            exact, inner = mesh_to_bvh(mesh), mesh_to_bvh(eroded(mesh, contact_tolerance_m / 2))
             for arm in (None, *robot.arms):
                 tcp = model.frames[robot.tcp_frame[arm]] if arm is not None else None
                 for contact, bvh in ((False, exact), (True, inner)):
@@ -227,7 +229,8 @@ class CollisionWorld:
         group = {g.name: g.group for g in self.geoms}
         drop = {(a, b) for a, b in report.pairs if group[a] in robotish and group[b] in robotish}
         if drop:
-            log.debug("self pairs overlapping at the rest pose, dropped: %s", sorted(drop))
+            log.warning("robot self pairs overlapping at the rest pose are not checked (box-model overlaps): %s",
+                        sorted(drop))
         names = {g.gid: g.name for g in self.geoms}
         keep = [i for i, (a, b) in enumerate(self._pair_geoms) if (names[a], names[b]) not in drop]
         if len(keep) != len(self._pair_geoms):
@@ -302,6 +305,7 @@ class CollisionWorkspace:
     def attach_part(self, part: str, arm: Arm, X_GP: np.ndarray) -> None:
         """Let `arm` hold a part at X_GP (the part in the TCP frame); it then moves with the hand."""
         X_GP = _checked_pose(X_GP, f"grasp of part {part!r}")
+        arm = Arm.parse(arm)
         tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
         for slot_arm, gid in self._part_slots(part):
             self._set_slot(gid, (tcp.placement * pin.SE3(X_GP)).homogeneous if slot_arm == arm else None)
@@ -315,6 +319,7 @@ class CollisionWorkspace:
 
     def set_opening(self, arm: Arm, opening_m: float) -> None:
         """Move the fingers of `arm` to a jaw opening (m)."""
+        arm = Arm.parse(arm)
         tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
         for name, X_GB, _ in self.robot.gripper.boxes(opening_m):
             gid = self.world.gripper_gid[(arm, name)]

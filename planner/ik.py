@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from planner.errors import PlannerError
 from planner.robot import Arm, RobotModel
@@ -64,6 +65,18 @@ def _check_targets(X_WG: np.ndarray) -> np.ndarray:
     return X
 
 
+def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str, n: int | None = None) -> np.ndarray | None:
+    """A finite (nq,) configuration, or (n, nq) when n is given; PlannerError naming the expected shape."""
+    if q is None:
+        return None
+    q = np.asarray(q, dtype=np.float64)
+    shapes = [(robot.nq,)] + ([(n, robot.nq)] if n is not None else [])
+    if q.shape not in shapes or not np.all(np.isfinite(q)):
+        raise PlannerError(f"{what} must be finite with shape {' or '.join(map(str, shapes))} (rad, joints in order "
+                           f"{robot.joint_names}); got shape {q.shape}" + ("" if np.all(np.isfinite(q)) else " with NaN/inf"))
+    return q
+
+
 def _rotation_log(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (N,3) of rotation matrices (N,3,3), robust near 0 and pi."""
     cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
@@ -73,12 +86,8 @@ def _rotation_log(R: np.ndarray) -> np.ndarray:
     small = sin < 1e-6
     out = np.where(small[:, None], 0.5 * w, w * (angle / np.where(small, 1.0, 2.0 * sin))[:, None])
     near_pi = small & (cos < 0)
-    if np.any(near_pi):  # angle ~ pi: axis from the diagonal
-        Rp = R[near_pi]
-        axis = np.sqrt(np.clip((np.diagonal(Rp, axis1=1, axis2=2) + 1.0) / 2.0, 0.0, None))
-        sign = np.sign(np.stack([Rp[:, 2, 1] - Rp[:, 1, 2] + 1e-12, Rp[:, 0, 2] - Rp[:, 2, 0] + 1e-12,
-                                 Rp[:, 1, 0] - Rp[:, 0, 1] + 1e-12], axis=1))
-        out[near_pi] = axis * sign * np.pi
+    if np.any(near_pi):  # angle ~ pi: the skew part vanishes, let scipy find the axis
+        out[near_pi] = Rotation.from_matrix(R[near_pi]).as_rotvec()
     return out
 
 
@@ -203,6 +212,8 @@ class BatchIK:
         X = _check_targets(X_WG)
         n = X.shape[0]
         robot, chain = self.robot, self.chain
+        q_seed = _checked_configurations(robot, q_seed, "IK seed q_seed", n)
+        q_base = _checked_configurations(robot, q_base, "IK base configuration q_base")
         base = np.zeros(robot.nq) if q_base is None else np.asarray(q_base, dtype=float)
         finite = np.all(np.isfinite(X.reshape(n, -1)), axis=1)
         Xt = np.where(finite[:, None, None], X, np.eye(4))
@@ -327,6 +338,7 @@ def solve_ik(robot: RobotModel, arm: Arm, X_WG: np.ndarray, q_seed: np.ndarray |
     X = _check_targets(X_WG)
     if X.shape[0] != 1:
         raise PlannerError(f"solve_ik takes one target; got {X.shape[0]} (use BatchIK for many)")
+    q_seed = _checked_configurations(robot, q_seed, "IK seed q_seed")
     result = _solve_single(robot, arm, X, q_seed, options, data)
     if options.symmetric_hand and not result.success[0] and np.all(np.isfinite(X)):
         turned = _solve_single(robot, arm, X @ HALF_TURN_Z, q_seed, options, data)

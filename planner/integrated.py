@@ -27,7 +27,7 @@ from planner.cartesian import LinearOptions, plan_linear_motion
 from planner.collision import CollisionWorld
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
-from planner.ik import IKOptions, solve_ik
+from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, configure_ompl, plan_joint_motion
 from planner.parts import PartModel
 from planner.placements import intermediate_placements, stable_placements
@@ -37,7 +37,6 @@ from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
 
-HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
 FINE_IK = IKOptions(position_tol_m=1e-8, rotation_tol_rad=1e-8, max_iterations=30, restarts=0, symmetric_hand=False)
 
 
@@ -73,6 +72,20 @@ class PlannerOptions:
     layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
     motion: MotionOptions = field(default_factory=MotionOptions)
     linear: LinearOptions = field(default_factory=LinearOptions)
+
+    def __post_init__(self) -> None:
+        positive = ("time_limit_s", "retract_distance_m", "approach_distance_m", "lift_distance_m")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise PlannerError(f"PlannerOptions.{name} = {value!r}: must be finite and > 0")
+        if not (np.isfinite(self.stability_ratio) and self.stability_ratio >= 0):
+            raise PlannerError(f"PlannerOptions.stability_ratio = {self.stability_ratio!r}: must be finite and >= 0")
+        if self.yaw_count < 1 or self.max_repairs_per_graph < 1 or self.layer_chunk < 1:
+            raise PlannerError(f"PlannerOptions: yaw_count = {self.yaw_count}, max_repairs_per_graph = "
+                               f"{self.max_repairs_per_graph} and layer_chunk = {self.layer_chunk} must be >= 1")
+        if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
+            raise PlannerError(f"PlannerOptions.arms = {self.arms!r}: a non-empty tuple of {list(Arm)}")
 
 
 class PlannerSession:
@@ -112,6 +125,11 @@ def digest(*arrays) -> str:
         h.update(a.encode() if isinstance(a, str) else np.ascontiguousarray(a, dtype=np.float64).tobytes())
         h.update(b"|")
     return h.hexdigest()
+
+
+def part_digest(part: PartModel) -> str:
+    """Mesh, centre of mass and mass: everything about a part that placements and stability depend on."""
+    return digest(part.content_hash, part.com, np.array([part.mass_kg]))
 
 
 def grasps_digest(g: GraspSet) -> str:
@@ -173,7 +191,7 @@ class _Planner:
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
                     grasps_key: str) -> AccessibleGrasps:
         """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others)."""
-        key = (id(self.p.world), part, digest(X_WP), grasps_key, self.o.approach_distance_m,
+        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m,
                tuple(sorted((k, digest(v)) for k, v in others.items())))
         hit = self.session.accessible.get(key)
         if hit is None:
@@ -184,7 +202,7 @@ class _Planner:
         return hit
 
     def _stable_placements(self, part: str) -> list:
-        key = (part, self.p.parts[part].content_hash, self.o.stability_ratio)
+        key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)
         if key not in self.session.placements:
             self.session.placements[key] = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
         return self.session.placements[key]
@@ -194,7 +212,7 @@ class _Planner:
         p, o = self.p, self.o
         settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
                                     stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
-        key = (id(p.robot), id(p.world), tuple((n, m.content_hash, self._grasp_keys[n]) for n, m in p.parts.items()),
+        key = (id(p.robot), id(p.world), tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
                digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
                self.access.settings)
         level = self.session.levels.get(key)
@@ -256,7 +274,11 @@ class _Planner:
     def _refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
         r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
-        return r.q[0] if r.success[0] else q
+        if not r.success[0]:
+            log.warning("grasp configuration not polished (residual %.2e m, %.2e rad): kept the IK answer",
+                        r.position_error[0], r.rotation_error[0])
+            return q
+        return r.q[0]
 
     # -- top level --------------------------------------------------------------------------------------------
     def run(self) -> PlanResult:
@@ -323,6 +345,12 @@ class _Planner:
             X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
             if X.shape != (4, 4) or not np.all(np.isfinite(X)):
                 raise PlannerError(f"initial pose of part {name!r} must be a finite 4x4 pose; got {X.tolist()}")
+            R = X[:3, :3]
+            if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+                raise PlannerError(f"initial pose of part {name!r} has a rotation block that is not a rotation")
+        if abs(p.table_height_m - p.world.table.height_m) > 1e-9:
+            raise PlannerError(f"table_height_m = {p.table_height_m} m differs from the collision world's table "
+                               f"({p.world.table.height_m} m); build both from the same cell file")
         X_AB = np.asarray(p.X_AB, float)
         if X_AB.shape != (4, 4) or not np.all(np.isfinite(X_AB)):
             raise PlannerError(f"X_AB must be a finite 4x4 pose; got {X_AB.tolist()}")
@@ -414,7 +442,7 @@ class _Planner:
             layers: dict[str, Layer] = {}
             removed: list = []          # motion failures, re-applied whenever the graph is rebuilt
             repairs = 0
-            while repairs <= self.o.max_repairs_per_graph:
+            while repairs < self.o.max_repairs_per_graph:
                 self._check_time()
                 self.stats["graph_searches"] += 1
                 path = graph.shortest_path()
@@ -498,55 +526,54 @@ class _Planner:
         X_part = graph.layers["start"].X_WP
         held = None          # (X_GP, hold id) while the hand holds the part
         holds_used, placements = [], []
-        prev, last_open = SOURCE, robot.gripper.max_opening_m
+        last_open = robot.gripper.max_opening_m
         gripper = robot.gripper
         width_of = lambda hold: float(self.p.grasps[part].widths[np.flatnonzero(self.p.grasps[part].ids == hold // 2)[0]])  # noqa: E731
         # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
         open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
-        for node in path:
+        def pick(node, came_by):
+            """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
+            nonlocal q, held
             layer_key, hold = node
-            if hold < 0:          # the released hub of an intermediate placement
-                prev = node
-                continue
             layer = graph.layers[layer_key]
-            if held is None:      # pick this node: transit, approach, close, lift
-                row = layer.row(hold)
-                X_WG = X_part @ self._X_PG(part, hold)
-                q_grasp = self._refine(arm, layer.q[row], X_WG)
-                self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
-                z = robot.fk_tcp(arm, q_grasp)[:3, 2]
-                back = self._linear(arm, q_grasp, -self.o.approach_distance_m * z, node, "approach")
-                q_pre = back[-1]
-                segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self._joint(arm, q, q_pre, (prev, node),
-                                              "transit to pre-grasp"), part, False, opening_m=open_of(hold),
-                                              label=f"to pre-grasp of {part} at {layer_key}"))
-                X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
-                segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                              open_of(hold), gripper_after="close",
-                                              label=f"grasp {part} ({hold // 2}) at {layer_key}"))
-                self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
-                lift = self._linear(arm, q_grasp, [0, 0, self.o.lift_distance_m], node, "lift")
-                segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                              label=f"lift {part}"))
-                q, held = lift[-1], (X_GP, hold)
-                holds_used.append(hold)
-                placements.append(layer_key)
-                prev = node
-                continue
-            # transfer to this node: carry, descend or insert, open, retract
+            X_WG = X_part @ self._X_PG(part, hold)
+            q_grasp = self._refine(arm, layer.q[layer.row(hold)], X_WG)
+            self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
+            z = robot.fk_tcp(arm, q_grasp)[:3, 2]
+            back = self._linear(arm, q_grasp, -self.o.approach_distance_m * z, node, "approach")
+            segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self._joint(arm, q, back[-1], came_by,
+                                          "transit to pre-grasp"), part, False, opening_m=open_of(hold),
+                                          label=f"to pre-grasp of {part} at {layer_key}"))
+            X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
+            segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                          open_of(hold), gripper_after="close",
+                                          label=f"grasp {part} ({hold // 2}) at {layer_key}"))
+            self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
+            lift = self._linear(arm, q_grasp, [0, 0, self.o.lift_distance_m], node, "lift")
+            segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
+                                          label=f"lift {part}"))
+            q, held = lift[-1], (X_GP, hold)
+            holds_used.append(hold)
+            placements.append(layer_key)
+
+        def carry_and_place(node, came_by):
+            """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
+            nonlocal q, held, X_part, last_open
+            layer_key, hold = node
+            layer = graph.layers[layer_key]
             X_GP, _ = held
             row = layer.row(hold)
-            X_WG_place = layer.X_WP @ np.linalg.inv(X_GP)
             self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
             if insertion and layer_key == "goal":
-                q_ret = self._refine(arm, layer.extra["q_retracted"][row], layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
+                q_ret = self._refine(arm, layer.extra["q_retracted"][row],
+                                     layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
                 down = self._linear(arm, q_ret, -self.o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
-                carry = self._joint(arm, q, q_ret, (prev, node), "carry to the retracted pose")
+                carry = self._joint(arm, q, q_ret, came_by, "carry to the retracted pose")
                 place_kind, descend = SegmentKind.INSERT, down
             else:
-                q_place = self._refine(arm, layer.q[row], X_WG_place)
+                q_place = self._refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
                 up = self._linear(arm, q_place, [0, 0, self.o.lift_distance_m], node, "descend")
-                carry = self._joint(arm, q, up[-1], (prev, node), "carry")
+                carry = self._joint(arm, q, up[-1], came_by, "carry")
                 place_kind, descend = SegmentKind.DESCEND, up[::-1]
             segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
                                           label=f"carry {part} to {layer_key}"))
@@ -561,7 +588,22 @@ class _Planner:
                                           label=f"retract from {part}"))
             q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
+
+        # dispatch on the kind of each edge of the path, not on what the hand happens to hold
+        prev = SOURCE
+        for node in path:
+            kind = graph.graph.edges[prev, node]["kind"]
+            if kind in ("pick", "regrasp"):
+                pick(node, (prev, node))
+            elif kind == "transfer":
+                if held is None:      # the part rests at prev's layer (placed there by the last transfer)
+                    pick(prev, (prev, node))
+                carry_and_place(node, (prev, node))
+            elif kind != "release":
+                raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
             prev = node
+        if held is not None:
+            raise PlannerError(f"path {path} ends with {part} still in the hand")
         self._scene(others, part, X_WP=X_part, opening=last_open, arm=arm)
         home = self._joint(arm, q, q0, (prev, SINK), "return to rest")
         segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,

@@ -96,10 +96,6 @@ class MotionResult:
         """Whether the motion succeeded (status EXACT)."""
         return self.status is MotionStatus.EXACT
 
-    def arm_path(self, robot: RobotModel) -> np.ndarray:
-        """The arm's joints along the path, (M, 6) rad."""
-        return robot.arm_q(self.arm, self.path)
-
 
 @dataclass(frozen=True)
 class PathViolation:
@@ -214,8 +210,18 @@ def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarr
                       options: MotionOptions = MotionOptions()) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
 
-    The joints outside the arm must be equal in both; the workspace's clearance is restored on return.
+    The joints outside the arm must be equal in both; the workspace's clearance is restored on return, also
+    when an error escapes.
     """
+    caller_clearance = workspace.clearance_m
+    try:
+        return _plan_joint_motion(workspace, arm, q_start, q_goal, options)
+    finally:
+        workspace.set_clearance(caller_clearance)
+
+
+def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
+                       options: MotionOptions) -> MotionResult:
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)

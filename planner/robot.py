@@ -128,6 +128,7 @@ class RobotModel:
     # -- kinematics -----------------------------------------------------------------------------------------
     def fk_tcp(self, arm: Arm, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
         """TCP pose X_WG (4x4) of an arm at full configuration `q`."""
+        arm = Arm.parse(arm)
         data = data or self.new_data()
         q = self._checked_q(q)
         pin.forwardKinematics(self.model, data, q)

@@ -250,7 +250,8 @@ def time_segment(segment: Segment, limits: JointLimits, options: TimingOptions =
             break
         log.debug("segment %r try %d: %s at %.3f x its limit; refining the grid", segment.name, attempt, what, ratio)
         margin = margin / ratio * 0.99
-        gridpoints = np.linspace(0.0, 1.0, 2 * grid.shape[0] - 1)
+        # halve every interval of the current (curvature-adapted) grid: denser where it already was dense
+        gridpoints = np.sort(np.r_[grid, 0.5 * (grid[1:] + grid[:-1])])
     else:
         raise TimingError(
             f"segment {segment.name!r}: after {options.max_refinements} grid refinements the {what} still reaches "

@@ -12,7 +12,7 @@ import numpy as np
 from drivers.backends.base import Backend, BackendState
 from drivers.base import JointTrajectory
 from drivers.errors import DriverError
-from drivers.limits import RobotLimits
+from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import StopProfile, plan_stop, sample
 
 log = logging.getLogger(__name__)
@@ -24,7 +24,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "rarm": tuple(f"RARM_JOINT{i}" for i in range(6)),
     "larm": tuple(f"LARM_JOINT{i}" for i in range(6)),
 }
-CONTROLLER_ORDER = tuple(n for g in ("torso", "head", "rarm", "larm") for n in GROUPS[g])
+assert CONTROLLER_ORDER == tuple(n for g in ("torso", "head", "rarm", "larm") for n in GROUPS[g])
 STOP_SAMPLE_S = 0.005            # the stop profile is sent as a 200 Hz pattern
 MOVING_EPS_RAD = 1e-6            # a group whose joints move less than this is not commanded
 
@@ -57,6 +57,7 @@ class NextageBackend(Backend):
         self._client = None
         self._traj: JointTrajectory | None = None
         self._t0 = 0.0
+        self._groups: tuple[str, ...] = ()          # the groups start() sent a pattern to
         self._stop: StopProfile | None = None
         self._stop_t0 = 0.0
         self._stop_reason = ""
@@ -104,6 +105,7 @@ class NextageBackend(Backend):
             if self._traj is not None or self._stop is not None:
                 raise DriverError("nextage: a trajectory is already running; stop it first")
             durations = np.diff(traj.times_s).tolist()
+            commanded = []
             for gname, joints in GROUPS.items():
                 idx = [CONTROLLER_ORDER.index(j) for j in joints]
                 rows = traj.positions[:, idx]
@@ -111,7 +113,8 @@ class NextageBackend(Backend):
                     continue
                 # playPatternOfGroup takes radians and one duration per pose (time to reach it from the previous)
                 self._c().playPatternOfGroup(gname, rows[1:].tolist(), durations)
-            self._traj, self._t0 = traj, time.monotonic()
+                commanded.append(gname)
+            self._traj, self._t0, self._groups = traj, time.monotonic(), tuple(commanded)
 
     def progress_s(self) -> float:
         with self._lock:
@@ -129,10 +132,10 @@ class NextageBackend(Backend):
             stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
             ts, qs = stop.samples(STOP_SAMPLE_S)
             durations = np.diff(np.concatenate([[0.0], ts])).tolist()
-            for gname, joints in GROUPS.items():
-                idx = [CONTROLLER_ORDER.index(j) for j in joints]
-                if np.abs(v[idx]).max() <= 1e-9 and np.abs(a[idx]).max() <= 1e-9:
-                    continue
+            # every group we gave a pattern, resting or not: a resting group may still have motion queued later
+            # in its pattern, and only clearing it (then holding the stop profile, constant for it) cancels that
+            for gname in self._groups:
+                idx = [CONTROLLER_ORDER.index(j) for j in GROUPS[gname]]
                 self._c().clearOfGroup(gname)
                 self._c().playPatternOfGroup(gname, qs[:, idx].tolist(), durations)
             self._traj, self._stop, self._stop_t0, self._stop_reason = None, stop, time.monotonic(), reason

@@ -73,6 +73,7 @@ def test_kept_grippers_clear_the_table_checked_with_fcl(block_on_table, robot, g
 
 def test_kept_configurations_are_collision_free_holding_the_part(block_on_table, world, robot, grasps):
     acc = block_on_table
+    assert len(acc) > 0
     ws = world.workspace()
     row = {int(g): i for i, g in enumerate(grasps["block"].ids)}
     for gid, arm, q, flipped in zip(acc.grasp_ids, acc.arms, acc.q, acc.flipped):
@@ -84,6 +85,7 @@ def test_kept_configurations_are_collision_free_holding_the_part(block_on_table,
 
 def test_pre_grasp_pose_is_backed_off_along_the_approach_axis(block_on_table, robot, grasps):
     acc = block_on_table
+    assert len(acc) > 0 and acc.q_approach is not None
     for gid, arm, q, q_app in zip(acc.grasp_ids, acc.arms, acc.q, acc.q_approach):
         X, X_app = robot.fk_tcp(arm, q), robot.fk_tcp(arm, q_app)
         assert X_app[:3, 3] == pytest.approx(X[:3, 3] - 0.06 * X[:3, 2], abs=1e-3)
