@@ -6,8 +6,6 @@ G the hand TCP. Lengths in metres.
 
 from __future__ import annotations
 
-import shutil
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +16,11 @@ from calibration.check import check_reprojection
 from calibration.errors import CalibrationError
 from calibration.extrinsics import ExtrinsicsResult, extrinsics_from_table
 from calibration.files import Extrinsics, save_extrinsics
-from calibration.handeye import handeye_targets, run_hand_eye
+from calibration.handeye import handeye_targets
 from calibration.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from cell.build import Cell
 from cell.errors import CellError
+from cell.teachfile import write_keeping_backup
 from cell.vision import cell_camera, perception_config
 from perception.sources import FrameSource
 
@@ -97,25 +96,9 @@ def hand_targets(cell: Cell, board: str | None = None) -> list[np.ndarray]:
     return handeye_targets(hb.nominal_hand_pose.matrix(), hb.n_poses, hb.max_tilt_deg, hb.max_shift_m, pivot)
 
 
-def extrinsics_handeye(cell: Cell, move_to: Callable[[np.ndarray], np.ndarray], capture: Callable[[], np.ndarray],
-                       method: str = "park", board: str | None = None) -> tuple[ExtrinsicsResult, CameraModel]:
-    """X_WC with the board on the hand (eye-to-hand): `move_to(X_WG)` returns the reached pose, `capture()` an image.
-
-    The targets tilt and shift around perception.hand_board.nominal_hand_pose about the board centre; with a robot
-    behind a driver use `cell.handeye_robot.handeye_on_robot`, which also drops unreachable targets first.
-    """
-    spec, _, _ = hand_board(cell, board)
-    camera = cell_camera(cell)
-    return run_hand_eye(move_to, capture, hand_targets(cell, board), camera, spec, method), camera
-
-
 def write_extrinsics(cell: Cell, res: ExtrinsicsResult, camera: CameraModel) -> tuple[Path, Path | None]:
     """Write X_WC to the cell's extrinsics file atomically; an existing file is kept as `<name>.bak`."""
     path = extrinsics_path(cell)
-    backup = None
-    if path.exists():
-        backup = path.with_suffix(path.suffix + ".bak")
-        shutil.copy2(path, backup)
-    save_extrinsics(path, Extrinsics(res.X_WC, camera_frame=camera.frame_id, method=res.method,
-                                     residuals=res.summary()))
+    ext = Extrinsics(res.X_WC, camera_frame=camera.frame_id, method=res.method, residuals=res.summary())
+    backup = write_keeping_backup(path, lambda p: save_extrinsics(p, ext))
     return path, backup

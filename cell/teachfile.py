@@ -3,16 +3,35 @@
 from __future__ import annotations
 
 import os
-import tempfile
+import shutil
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
+from calibration.files import atomic_write_text
 from cell.errors import CellError
 
 TEACH_VERSION = 1
+FILE_MODE = 0o644      # mkstemp (inside the atomic write) creates 0600; these files are read by other users
+
+
+def write_keeping_backup(path: str | Path, write: Callable[[Path], object]) -> Path | None:
+    """Replace `path` by what `write(path)` writes atomically, first copying the old file to `<name>.bak`.
+
+    The old file stays in place until the new one replaces it, so a crash in between still leaves a readable file.
+    Returns the backup path, or None when there was no old file.
+    """
+    path = Path(path)
+    backup = None
+    if path.exists():
+        backup = path.with_suffix(path.suffix + ".bak")
+        shutil.copy2(path, backup)
+    write(path)
+    os.chmod(path, FILE_MODE)
+    return backup
 
 
 def write_teach_file(path: str | Path, X_AB: np.ndarray, parts: tuple[str, str], info: dict | None = None) -> Path:
@@ -26,18 +45,15 @@ def write_teach_file(path: str | Path, X_AB: np.ndarray, parts: tuple[str, str],
                  "quat_xyzw": [float(v) for v in Rotation.from_matrix(X_AB[:3, :3]).as_quat()]},
         "info": info or {},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        yaml.safe_dump(doc, f, sort_keys=False)
-    if path.exists():
-        os.replace(path, path.with_suffix(path.suffix + ".bak"))
-    os.replace(tmp, path)
+    write_keeping_backup(path, lambda p: atomic_write_text(p, yaml.safe_dump(doc, sort_keys=False)))
     return path
 
 
-def read_teach_file(path: str | Path) -> np.ndarray:
-    """X_AB from a teach file; errors name the file and the key."""
+def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.ndarray:
+    """X_AB from a teach file; with `parts` (the cell's (A, B) names) the file must be about those parts.
+
+    Errors name the file and the key.
+    """
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
@@ -46,10 +62,16 @@ def read_teach_file(path: str | Path) -> np.ndarray:
         X = np.eye(4)
         X[:3, :3] = Rotation.from_quat(doc["X_AB"]["quat_xyzw"]).as_matrix()
         X[:3, 3] = doc["X_AB"]["xyz_m"]
+        taught = doc.get("parts")
     except CellError:
         raise
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as exc:
         raise CellError(f"{path}: not a readable teach file (need version, X_AB.xyz_m, X_AB.quat_xyzw): {exc}") from exc
+    if parts is not None:
+        expected = {"A": parts[0], "B": parts[1]}
+        if taught != expected:
+            raise CellError(f"{path}: the teach file is for parts {taught!r}, the cell assembles {expected!r} "
+                            f"(A = the base part, B = the inserted one); teach again for this cell")
     if not np.all(np.isfinite(X)):
         raise CellError(f"{path}: X_AB contains NaN/inf")
     return X

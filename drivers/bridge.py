@@ -163,10 +163,10 @@ class Bridge:
         with self._lock:
             active = self._active
             end = self.backend.take_end()
-            if end is not None:
+            if active is not None and not active.started:
+                active = None        # not given to the robot yet: no progress, and an end notice cannot be its
+            elif end is not None:
                 self._active = None
-        if active is not None and not active.started:
-            active = None            # nothing runs yet: no progress, and an end notice cannot be its
         st = self.backend.state()
         if self.backend.feedback_ok:
             msg = m.JointStateMsg(stamp_ns=st.stamp_ns, names=list(self.limits.names), positions=st.q.tolist(),

@@ -66,6 +66,11 @@ class RobotKeys:
             raise DriverError(f"client id {client_id!r} is not valid; use letters, digits, '_' or '-' only")
         return f"{self.root}/clients/{client_id}"
 
+    def is_client(self, key: str) -> bool:
+        """True when key is exactly one client token under clients/ (what the bridge's subscriber sees)."""
+        prefix = f"{self.root}/clients/"
+        return key.startswith(prefix) and bool(_CELL_ID.match(key[len(prefix):]))
+
     @property
     def clients(self) -> str:
         """Wildcard over all client liveliness tokens."""

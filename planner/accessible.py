@@ -266,7 +266,9 @@ class GraspAccessibility:
             q_app[sel] = ra.q
             for k, j in enumerate(sel):
                 ws.set_opening(arm, opening[idx[j]])
-                ok[j] = bool(ra.success[k]) and not ws.in_collision(ra.q[k])
+                # the pre-grasp must keep the grasp's hand turn, or the approach line would spin the wrist
+                same_turn = bool(ra.flipped[k]) == bool(res.flipped[j])
+                ok[j] = bool(ra.success[k]) and same_turn and not ws.in_collision(ra.q[k])
             removed[f"{tag}_approach"] = int(len(sel) - ok.sum())
         sel = np.flatnonzero(ok)
         return idx[sel], res.q[sel], q_app[sel], res.flipped[sel]

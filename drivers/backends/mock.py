@@ -32,10 +32,12 @@ class MockBackend(Backend):
             raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s} and gripper_time_s "
                               f"{gripper_time_s} >= 0, step_s {step_s} > 0")
         j = len(limits.names)
-        q0 = np.clip(np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64),
-                     limits.lower, limits.upper)
-        if q0.shape != (j,):
-            raise DriverError(f"mock: initial_q has shape {q0.shape}; expected ({j},) for joints {list(limits.names)}")
+        q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
+        # checked before clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
+        if q0.shape != (j,) or not np.all(np.isfinite(q0)):
+            raise DriverError(f"mock: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
+                              f"expected ({j},) finite radians for joints {list(limits.names)}")
+        q0 = np.clip(q0, limits.lower, limits.upper)
         self.time_factor, self.lag_tau_s, self.gripper_time_s, self.step_s = time_factor, lag_tau_s, gripper_time_s, step_s
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
         self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
