@@ -166,15 +166,13 @@ def _handeye_source(cell, args, hb) -> str:
 
 
 def _handeye(cell, args):
-    """Hand-eye through the robot bridge (--robot zenoh), the images from `_handeye_source`."""
+    """Hand-eye through the robot bridge (--robot zenoh, the default), the images from `_handeye_source`."""
     import contextlib
 
     from cell.calibrate import HANDEYE_NEEDS_ROBOT, hand_board
     from cell.handeye_robot import handeye_on_robot, synthetic_board_capture
     from cell.robot_link import connect_driver
 
-    if args.robot is None:
-        raise CellError(f"--method handeye: {HANDEYE_NEEDS_ROBOT} ({cell.path}) and pass --robot zenoh")
     spec, hb, _ = hand_board(cell, args.board)
     try:  # first: without a robot nothing else matters
         driver = connect_driver(cell, timeout_s=args.connect_timeout)
@@ -224,8 +222,8 @@ def register(subparsers) -> None:
     """Add perceive, teach and calibrate to the `cell` CLI's subparsers."""
     src_help = "an MCAP file, a folder of images, a camera index or URL, or `synthetic` (default: perception.source)"
 
-    def common(p: argparse.ArgumentParser, frames_default: int | None) -> None:
-        p.add_argument("--source", help=src_help)
+    def common(p: argparse.ArgumentParser, frames_default: int | None, source_help: str = src_help) -> None:
+        p.add_argument("--source", help=source_help)
         p.add_argument("--topic", help="image topic of an MCAP source (default: perception.image_topic)")
         p.add_argument("--max-frames", type=int, default=frames_default, help="frames to use at most")
         p.add_argument("--json", action="store_true")
@@ -244,7 +242,7 @@ def register(subparsers) -> None:
     cal = subparsers.add_parser("calibrate", help="camera calibration: intrinsics or extrinsics")
     calsub = cal.add_subparsers(dest="calibration", required=True)
     p = calsub.add_parser("intrinsics", help="K and distortion from ChArUco views -> ROS camera_info YAML")
-    common(p, None)
+    common(p, None, "an MCAP file, a folder of images, a camera index or URL, or `synthetic` (with --cell)")
     p.add_argument("--board", required=True, help="charuco:COLSxROWS:SQUARE_M:MARKER_M:DICT[:legacy]")
     p.add_argument("--out", default="camera.yaml", help="camera file to write (default camera.yaml)")
     p.add_argument("--frame-id", default="camera", help="camera frame id written to the file")
@@ -258,7 +256,8 @@ def register(subparsers) -> None:
     common(p, None)
     p.add_argument("--board", help="board spec (default: perception.table_board / hand_board)")
     p.add_argument("--board-pose", help="table board X_WM as x,y,z,roll,pitch,yaw (m, deg; default: the cell file)")
-    p.add_argument("--robot", choices=["zenoh"], help="hand-eye: the robot connection (the bridge of `cell bridge CELL`)")
+    p.add_argument("--robot", choices=["zenoh"], default="zenoh",
+                   help="hand-eye: the robot connection (default zenoh: the bridge of `cell bridge CELL`)")
     p.add_argument("--connect-timeout", type=float, default=5.0, help="hand-eye: seconds to wait for the bridge")
     p.add_argument("--handeye-method", default="park", help="hand-eye seed method (tsai, park, horaud, ..., shah, li)")
     p.set_defaults(func=cmd_extrinsics)

@@ -62,42 +62,54 @@ def robot_q(cell: Cell, driver: RobotDriver) -> np.ndarray:
         raise CellError(f"the robot's joint state does not match the cell's URDF: {exc}") from exc
 
 
-def plan_hand_move(cell: Cell, arm: Arm, q_now: np.ndarray, X_WG: np.ndarray, workspace=None) -> HandMove:
-    """IK for X_WG from q_now, a collision-free joint path to it, timed rest to rest; CellError says what failed."""
-    arm = Arm.parse(arm)
+def _motion_options(cell: Cell) -> MotionOptions:
+    p = cell.config.planning
+    return MotionOptions(time_limit_s=p.motion_time_limit_s, seed=p.seed)
+
+
+def timed_arm_move(cell: Cell, arm: Arm, q_now: np.ndarray, q_goal: np.ndarray, ws, name: str,
+                   what: str) -> tuple[TimedTrajectory, str]:
+    """Plan a collision-free joint path q_now → q_goal (nq,) rad, time it rest to rest (arm joints only) and check
+    the timed samples too; returns (trajectory, planner method). CellError names `what` when a stage fails."""
     robot = cell.robot
-    ws = workspace if workspace is not None else cell.world.workspace()
-    res = BatchIK(robot, arm, _ik_options()).solve(np.asarray(X_WG, float)[None], q_seed=q_now, q_base=q_now)
-    if not res.success[0]:
-        raise CellError(f"hand pose unreachable by the {arm.value} arm (IK residual "
-                        f"{1000 * res.position_error[0]:.1f} mm / {np.degrees(res.rotation_error[0]):.2f} deg)")
-    q_goal = res.q[0]
-    if ws.in_collision(q_goal):
-        raise CellError(f"the {arm.value} arm collides at the hand pose: {ws.check(q_goal)}")
-    motion = plan_joint_motion(ws, arm, q_now, q_goal, MotionOptions(time_limit_s=cell.config.planning.motion_time_limit_s,
-                                                                      seed=cell.config.planning.seed))
+    motion = plan_joint_motion(ws, arm, q_now, q_goal, _motion_options(cell))
     if not motion.ok:
-        raise CellError(f"no collision-free motion of the {arm.value} arm to the hand pose: {motion.reason}")
+        raise CellError(f"no collision-free motion of the {arm.value} arm to {what}: {motion.reason}")
     from cell.planning import timing_caps
     from planner.plan_timing import robot_limits
 
     idx = robot.arm_indices[arm]
     names = tuple(robot.joint_names[j] for j in idx)
     if np.max(np.abs(motion.path[-1] - motion.path[0])) < 1e-6:   # already there: nothing to time
-        traj = TimedTrajectory("handeye", "joint", names, np.zeros(1), q_now[idx][None], np.zeros((1, 6)),
+        traj = TimedTrajectory(name, "joint", names, np.zeros(1), q_now[idx][None], np.zeros((1, 6)),
                                np.zeros((1, 6)))
-        return HandMove(q_goal, traj, motion.method)
+        return traj, motion.method
     try:
-        traj = time_segment(Segment("handeye", names, motion.path[:, idx]), robot_limits(robot, timing_caps(cell)))
+        traj = time_segment(Segment(name, names, motion.path[:, idx]), robot_limits(robot, timing_caps(cell)))
     except PlannerError as exc:
-        raise CellError(f"timing the hand-eye move: {exc}") from exc
+        raise CellError(f"timing the move to {what}: {exc}") from exc
     # the timed spline may leave the checked polyline: check its samples too
     q_full = np.array(q_now, float)
     for k in range(0, len(traj.t), COLLISION_STRIDE):
         q_full[idx] = traj.q[k]
         if ws.in_collision(q_full):
-            raise CellError(f"the timed move to the hand pose collides at t = {traj.t[k]:.2f} s: {ws.check(q_full)}")
-    return HandMove(q_goal, traj, motion.method)
+            raise CellError(f"the timed move to {what} collides at t = {traj.t[k]:.2f} s: {ws.check(q_full)}")
+    return traj, motion.method
+
+
+def plan_hand_move(cell: Cell, arm: Arm, q_now: np.ndarray, X_WG: np.ndarray, workspace=None) -> HandMove:
+    """IK for X_WG from q_now, a collision-free joint path to it, timed rest to rest; CellError says what failed."""
+    arm = Arm.parse(arm)
+    ws = workspace if workspace is not None else cell.world.workspace()
+    res = BatchIK(cell.robot, arm, _ik_options()).solve(np.asarray(X_WG, float)[None], q_seed=q_now, q_base=q_now)
+    if not res.success[0]:
+        raise CellError(f"hand pose unreachable by the {arm.value} arm (IK residual "
+                        f"{1000 * res.position_error[0]:.1f} mm / {np.degrees(res.rotation_error[0]):.2f} deg)")
+    q_goal = res.q[0]
+    if ws.in_collision(q_goal):
+        raise CellError(f"the {arm.value} arm collides at the hand pose: {ws.check(q_goal)}")
+    traj, method = timed_arm_move(cell, arm, q_now, q_goal, ws, "handeye", "the hand pose")
+    return HandMove(q_goal, traj, method)
 
 
 def wait_settled(cell: Cell, driver: RobotDriver, after_ns: int, timeout_s: float = SETTLE_TIMEOUT_S) -> np.ndarray:
@@ -219,10 +231,8 @@ def _home_after_failure(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.nd
 
 
 def move_joints_home(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray) -> None:
-    """Bring the arm back to q_home (its joints only) along a collision-checked joint path, through the driver."""
+    """Bring the arm back to q_home (its joints only) along a collision-checked timed move, through the driver."""
     from cell.execute import to_driver_trajectory
-    from cell.planning import timing_caps
-    from planner.plan_timing import robot_limits
 
     q_now = robot_q(cell, driver)
     idx = cell.robot.arm_indices[arm]
@@ -230,15 +240,12 @@ def move_joints_home(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarr
         return
     home = q_now.copy()
     home[idx] = q_home[idx]
-    motion = plan_joint_motion(cell.world.workspace(), arm, q_now, home)
-    if not motion.ok:
-        raise CellError(f"cannot bring the {arm.value} arm back to its start: {motion.reason}")
-    names = tuple(cell.robot.joint_names[j] for j in idx)
+    traj, _ = timed_arm_move(cell, arm, q_now, home, cell.world.workspace(), "handeye-home", "its start pose")
+    if len(traj.t) < 2:
+        return
     try:
-        traj = time_segment(Segment("handeye-home", names, motion.path[:, idx]),
-                            robot_limits(cell.robot, timing_caps(cell)))
         report = driver.execute(to_driver_trajectory(traj))
-    except (PlannerError, DriverError) as exc:
+    except DriverError as exc:
         raise CellError(f"return to the start pose: {exc}") from exc
     if not report.ok:
         raise CellError(f"return to the start pose ended {report.status.value}: {report.message}")

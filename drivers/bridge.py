@@ -78,8 +78,10 @@ class Bridge:
             conf, loopback = loopback_config(cfg.listen, cfg.connect, cfg.lease_ms), True
         try:
             self._declare(conf, loopback)
-        except BaseException:
+        except BaseException as exc:
             self.close()          # __exit__ does not run when __enter__ raises: release what was opened
+            if isinstance(exc, Exception) and not isinstance(exc, DriverError):
+                raise DriverError(f"bridge for cell {cfg.cell_id} could not start: {exc}") from exc
             raise
         log.info("bridge for cell %s up on %s", cfg.cell_id, cfg.listen or cfg.zenoh_config_file)
 

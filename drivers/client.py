@@ -13,13 +13,15 @@ import zenoh
 from drivers import messages as m
 from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus, GripperAction, JointState,
                           JointTrajectory, RobotDriver)
-from drivers.errors import ConnectionLost, DriverError, TrajectoryRejected
+from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
 from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 _END = {"done": ExecutionStatus.DONE, "stopped": ExecutionStatus.STOPPED, "fault": ExecutionStatus.FAULT}
+ZENOH_TIMEOUT = b"Timeout"            # the err reply zenoh itself delivers when a get's timeout passes
+END_WAIT_MARGIN_S = 1.0               # after a lost trajectory reply: extra wait for the end event (bounded)
 
 
 class _Handle(ExecutionHandle):
@@ -91,12 +93,18 @@ class ZenohRobotDriver(RobotDriver):
             conf, loopback = loopback_config(self._listen, self._connect, self._lease_ms), True
         self._session = s = open_session(conf, require_loopback=loopback)
         k = self.keys
-        self._entities = [
-            s.declare_subscriber(k.state, self._on_state),
-            s.declare_subscriber(k.events, self._on_event),
-            s.liveliness().declare_subscriber(k.alive, self._on_bridge_liveliness, history=True),
-            s.liveliness().declare_token(k.client(self.client_id)),
-        ]
+        try:
+            self._entities = [
+                s.declare_subscriber(k.state, self._on_state),
+                s.declare_subscriber(k.events, self._on_event),
+                s.liveliness().declare_subscriber(k.alive, self._on_bridge_liveliness, history=True),
+                s.liveliness().declare_token(k.client(self.client_id)),
+            ]
+        except BaseException as exc:
+            self.disconnect()          # __exit__ does not run when __enter__ raises; closing the session frees all
+            if isinstance(exc, Exception) and not isinstance(exc, DriverError):
+                raise DriverError(f"could not declare the robot protocol keys on {k.root}: {exc}") from exc
+            raise
         deadline = time.monotonic() + timeout_s
         if not self._bridge_alive.wait(timeout_s):
             self.disconnect()
@@ -191,10 +199,12 @@ class ZenohRobotDriver(RobotDriver):
         for r in replies:
             if r.ok is not None:
                 return m.decode(reply_type, r.ok.payload.to_bytes())
-            raise DriverError(f"{key}: bridge replied with an error: {r.err.payload.to_bytes().decode(errors='replace')}")
+            err = r.err.payload.to_bytes()
+            if err != ZENOH_TIMEOUT:       # zenoh's own timeout arrives as an err reply; the bridge sent nothing
+                raise DriverError(f"{key}: bridge replied with an error: {err.decode(errors='replace')}")
         if not self._bridge_alive.is_set():
             raise ConnectionLost(f"{key}: robot bridge lost before it replied")
-        raise DriverError(f"{key}: no reply within {timeout_s} s (bridge overloaded or gone?)")
+        raise NoReply(f"{key}: no reply from the bridge within {timeout_s} s (bridge overloaded or frozen?)")
 
     def execute_async(self, trajectory: JointTrajectory) -> ExecutionHandle:
         traj_id = uuid.uuid4().hex[:16]
@@ -204,10 +214,12 @@ class ZenohRobotDriver(RobotDriver):
             self._handles[traj_id] = handle
         try:
             reply = self._query(self.keys.trajectory, msg, m.TrajectoryReply, self.query_timeout_s)
-        except DriverError:
+        except ConnectionLost:
             with self._lock:
                 self._handles.pop(traj_id, None)
             raise
+        except DriverError as exc:
+            raise DriverError(self._abandon(handle, exc)) from exc
         if reply.status != "accepted":
             with self._lock:
                 self._handles.pop(traj_id, None)
@@ -216,6 +228,26 @@ class ZenohRobotDriver(RobotDriver):
             raise TrajectoryRejected(f"trajectory rejected: {reply.message}: {reasons}{more}", reply.violations)
         handle._accepted_at = time.monotonic()
         return handle
+
+    def _abandon(self, handle: _Handle, exc: DriverError) -> str:
+        """No usable reply to a trajectory: the bridge may run it anyway, so stop it and await its end (bounded)."""
+        text = f"trajectory {handle.trajectory_id} failed: {exc}"
+        try:
+            reply = self._query(self.keys.stop, m.StopMsg(reason=f"client {self.client_id} got no usable reply to "
+                                                          f"trajectory {handle.trajectory_id}"), m.StopReply, 2.0)
+            wait_s = reply.stop_duration_s + END_WAIT_MARGIN_S if reply.stopped_id == handle.trajectory_id else 0.0
+            text += f"; sent robot/stop ({reply.message})"
+        except DriverError as stop_exc:   # still wait: the end event may come even if the stop reply did not
+            wait_s = END_WAIT_MARGIN_S
+            text += f"; robot/stop failed too ({stop_exc})"
+        if handle._done.wait(wait_s):
+            r = handle._report
+            return f"{text}; the bridge then reported it {r.status.value}: {r.message}"
+        with self._lock:
+            self._handles.pop(handle.trajectory_id, None)
+        if wait_s == 0.0:
+            return f"{text}; the bridge is not running it"
+        return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
     def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0) -> str:
         try:

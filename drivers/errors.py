@@ -15,3 +15,7 @@ class TrajectoryRejected(DriverError):
 
 class ConnectionLost(DriverError):
     """The bridge's liveliness token disappeared (process died, network cut, or lease expired)."""
+
+
+class NoReply(DriverError):
+    """A query got no answer in time: the bridge may still act on it (a trajectory may still start)."""

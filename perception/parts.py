@@ -84,23 +84,6 @@ def pose_from_xyz_rpy(xyz_m, rpy_rad) -> np.ndarray:
     return X
 
 
-def layouts_from_dict(parts: dict) -> list[PartMarkers]:
-    """Part layouts from {part: [{id, size_m, xyz_m, rpy_rad}, ...]} (the demo_perception.yaml schema)."""
-    out = []
-    for part, entries in parts.items():
-        specs = []
-        for e in entries:
-            missing = {"id", "size_m", "xyz_m", "rpy_rad"} - set(e)
-            if missing:
-                raise PerceptionError(f"marker entry {e} of part {part!r} lacks {sorted(missing)}; "
-                                      f"each needs id, size_m, xyz_m, rpy_rad")
-            if float(e["size_m"]) <= 0:
-                raise PerceptionError(f"marker {e['id']} of part {part!r}: size_m must be > 0, got {e['size_m']}")
-            specs.append(MarkerSpec(int(e["id"]), float(e["size_m"]), pose_from_xyz_rpy(e["xyz_m"], e["rpy_rad"])))
-        out.append(PartMarkers(part, tuple(specs)))
-    return out
-
-
 def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     X = np.eye(4)
     X[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]

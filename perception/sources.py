@@ -17,7 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from calibration.camera import CameraModel
+from calibration.camera import CameraModel, camera_from_info_msg
+from calibration.errors import CalibrationError
 from perception.errors import PerceptionError
 
 IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage",
@@ -56,26 +57,16 @@ class FrameSource(abc.ABC):
         self.close()
 
 
-def camera_from_dict(d: dict) -> tuple[CameraModel, np.ndarray]:
-    """(CameraModel, X_WC) from the demo_perception.yaml `camera` mapping (width, height, K, dist, X_WC)."""
-    from perception.parts import pose_from_xyz_rpy
-
-    missing = {"width", "height", "K", "dist", "X_WC"} - set(d)
-    if missing:
-        raise PerceptionError(f"camera entry lacks {sorted(missing)}; needs width, height, K, dist, X_WC")
-    cam = CameraModel(K=np.array(d["K"], float), dist=np.array(d["dist"], float), width=int(d["width"]),
-                      height=int(d["height"]), frame_id=str(d.get("frame_id", "camera")))
-    return cam, pose_from_xyz_rpy(d["X_WC"]["xyz_m"], d["X_WC"]["rpy_rad"])
-
-
 def camera_from_info(msg, schema: str) -> CameraModel:
     """CameraModel from a decoded ROS 2 CameraInfo or Foxglove CameraCalibration message (object or dict)."""
-    get = (lambda k: msg[k]) if isinstance(msg, dict) else (lambda k: getattr(msg, k))
     if schema == "sensor_msgs/msg/CameraInfo":
-        K, D, frame = get("k"), get("d"), get("header")
-        frame_id = frame["frame_id"] if isinstance(frame, dict) else frame.frame_id
-    else:
-        K, D, frame_id = get("K"), get("D"), get("frame_id")
+        # one ROS CameraInfo reader for the project: it checks sizes and honours distortion_model
+        try:
+            return camera_from_info_msg(msg)
+        except CalibrationError as exc:
+            raise PerceptionError(f"CameraInfo in the recording: {exc}") from exc
+    get = (lambda k: msg[k]) if isinstance(msg, dict) else (lambda k: getattr(msg, k))
+    K, D, frame_id = get("K"), get("D"), get("frame_id")
     return CameraModel(K=np.array(list(K), float).reshape(3, 3), dist=np.array(list(D), float),
                        width=int(get("width")), height=int(get("height")), frame_id=str(frame_id))
 

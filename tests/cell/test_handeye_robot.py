@@ -102,8 +102,10 @@ def test_handeye_through_the_zenoh_mock_bridge_recovers_the_camera_pose(cell_fil
 
 
 def test_handeye_needs_a_live_or_synthetic_source_and_a_robot(cell_file, capsys):
-    rc = cli.main(["calibrate", "extrinsics", str(cell_file), "--method", "handeye", "--source", "synthetic"])
-    assert rc == 2 and "--robot zenoh" in capsys.readouterr().err
+    # zenoh is the default robot connection: without a bridge running the reason says to start one
+    rc = cli.main(["calibrate", "extrinsics", str(cell_file), "--method", "handeye", "--source", "synthetic",
+                   "--connect-timeout", "0.5"])
+    assert rc == 2 and "hand-eye needs a connected robot: start `cell bridge`" in capsys.readouterr().err
     cell = Cell.load(cell_file)
     with bridge_process(cell, "mock", time_factor=10):
         rc = cli.main(["calibrate", "extrinsics", str(cell_file), "--method", "handeye", "--robot", "zenoh",
