@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO))
 
 from drivers.base import JointTrajectory  # noqa: E402
 from drivers.client import ZenohRobotDriver  # noqa: E402
-from drivers.limits import RobotLimits  # noqa: E402
+from drivers.limits import CONTROLLER_ORDER, RobotLimits  # noqa: E402
 
 INIT_Q = [0, 0, 0, -0.010472, 0, -1.745329, 0.26529, 0.164061, 0.055851,
           0.010472, 0, -1.745329, -0.26529, 0.164061, -0.055851]
@@ -93,7 +93,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     n = 10 if ap.parse_args().quick else 30
-    limits = RobotLimits.from_urdf(REPO / "cell/assets/nextage_open.urdf")
+    limits = RobotLimits.from_urdf(REPO / "cell/assets/nextage_open.urdf", joint_names=CONTROLLER_ORDER)
     names = limits.names
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -126,7 +126,7 @@ class Cell:
         a = self.config.assembly
         if a.teach_file is not None and Path(a.teach_file).is_file():
             from cell.teachfile import read_teach_file
-            return read_teach_file(a.teach_file)
+            return read_teach_file(a.teach_file, tuple(self.config.part_names))
         if a.relative_pose is not None:
             return a.relative_pose.matrix()
         raise CellError(f"{self.path}: no assembly.relative_pose and no teach file "

@@ -18,9 +18,8 @@ import numpy as np
 from cell.build import Cell
 from cell.errors import CellError
 from drivers.client import ZenohRobotDriver
+from drivers.limits import CONTROLLER_ORDER
 
-CONTROLLER_ORDER = ("CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1", *(f"RARM_JOINT{i}" for i in range(6)),
-                    *(f"LARM_JOINT{i}" for i in range(6)))
 
 
 def rest_in_controller_order(cell: Cell) -> np.ndarray:

@@ -85,7 +85,7 @@ class CellService:
         self.listen = listen or z.service_endpoint
         self.bridge = bridge or z.bridge_endpoint
         self.log_dir = Path(log_dir or cell.path.parent / "runs").resolve()
-        self.time_factor = time_factor or cell.config.driver.time_factor
+        self.time_factor = time_factor  # None: the bridge's time factor is unknown, so steps wait for its events
         self.stop_grace_s, self.hard_stop_timeout_s = stop_grace_s, hard_stop_timeout_s
         self._lock = threading.RLock()
         self._session: zenoh.Session | None = None

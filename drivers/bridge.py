@@ -17,6 +17,7 @@ from pydantic import BaseModel, ValidationError
 
 from drivers import messages as m
 from drivers.backends.base import Backend
+from drivers.base import JointTrajectory
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
@@ -187,18 +188,45 @@ class Bridge:
         query.reply(query.key_expr, m.encode(msg), encoding=JSON)
 
     def _on_trajectory(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        admitted = self._answer(query, lambda: self._admit(payload))
+        if admitted is None:
+            return
+        delay = self.backend.command_delay_s
+        if delay <= 0:
+            self._answer(query, lambda: self._launch(*admitted))
+            return
+
+        def work() -> None:
+            time.sleep(delay)
+            self._answer(query, lambda: self._launch(*admitted))
+            query.drop()
+
+        # fault injection: a slow controller. Wait on a worker, not on zenoh's callback thread and not holding
+        # _lock, so a stop (or the commander's loss) gets through and cancels the start; _active keeps others busy
+        threading.Thread(target=work, name="bridge-slow-start", daemon=True).start()
+
+    def _answer(self, query: zenoh.Query, make):
+        """Reply with make()'s TrajectoryReply, or return its (active, trajectory) to launch (no reply yet)."""
         try:
-            reply = self._handle_trajectory(query.payload.to_bytes() if query.payload is not None else b"")
+            out = make()
         except Exception as exc:  # never leave a query without an answer
             log.exception("trajectory handler failed")
-            reply = m.TrajectoryReply(status="rejected", message=f"bridge error: {exc}")
-        self._reply(query, reply)
+            out = m.TrajectoryReply(status="rejected", message=f"bridge error: {exc}")
+        if not isinstance(out, m.TrajectoryReply):
+            return out
+        try:
+            self._reply(query, out)
+        except Exception as exc:  # the session may be closing under a late worker
+            log.warning("trajectory reply not sent: %s", exc)
+        return None
 
     def _reject(self, traj_id: str | None, violations: list[m.Violation], message: str) -> m.TrajectoryReply:
         log.info("rejected trajectory %s: %s", traj_id, message)
         return m.TrajectoryReply(id=traj_id, status="rejected", violations=violations, message=message)
 
-    def _handle_trajectory(self, payload: bytes) -> m.TrajectoryReply:
+    def _admit(self, payload: bytes) -> m.TrajectoryReply | tuple[_Active, JointTrajectory]:
+        """Validate a trajectory query: a rejection, or the admitted (active, trajectory over all joints)."""
         try:
             msg = m.TrajectoryMsg.model_validate_json(payload or b"{}")
         except ValidationError as exc:
@@ -217,24 +245,24 @@ class Bridge:
             if violations:
                 return self._reject(msg.id, violations, f"{len(violations)} violations")
             traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
+            # registered before it starts: from here on it is "the" trajectory (busy for others, stop cancels it)
             active = self._active = _Active(msg.id, msg.client_token, traj.duration_s)
-        delay = self.backend.command_delay_s
-        if delay > 0:
-            # fault injection: a slow controller. Sleep without the lock so a stop (or the commander's loss) gets
-            # through and cancels the start; _active already makes every other trajectory "busy"
-            time.sleep(delay)
+        return active, traj
+
+    def _launch(self, active: _Active, traj: JointTrajectory) -> m.TrajectoryReply:
+        """Give an admitted trajectory to the robot, unless a stop cancelled it meanwhile."""
         with self._lock:
             if self._active is not active:
                 text = f"stopped before it started ({active.message})"
-                return self._reject(msg.id, [m.Violation(kind="stopped_before_start", message=text)], text)
+                return self._reject(active.id, [m.Violation(kind="stopped_before_start", message=text)], text)
             try:
                 self.backend.start(traj)
             except BaseException:
                 self._active = None
                 raise
             active.started = True
-        self._event("accepted", msg.id, 0.0, traj.duration_s)
-        return m.TrajectoryReply(id=msg.id, status="accepted", duration_s=traj.duration_s)
+        self._event("accepted", active.id, 0.0, traj.duration_s)
+        return m.TrajectoryReply(id=active.id, status="accepted", duration_s=traj.duration_s)
 
     def _token_violations(self, token: str | None) -> list[m.Violation]:
         """Why a client_token cannot be watched: outside robot/clients/* (nobody subscribes there) or not alive."""

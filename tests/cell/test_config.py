@@ -108,3 +108,21 @@ def test_teach_file_round_trip_keeps_a_backup(tmp_path):
     path.write_text("version: 1\nX_AB: {xyz_m: [0, 0]}\n")
     with pytest.raises(CellError, match="not a readable teach file"):
         read_teach_file(path)
+
+
+def test_teach_file_for_other_parts_is_refused_naming_both(tmp_path):
+    path = write_teach_file(tmp_path / "teach.yaml", np.eye(4), ("block", "peg"))
+    assert np.allclose(read_teach_file(path, ("block", "peg")), np.eye(4))
+    with pytest.raises(CellError, match=r"'A': 'block', 'B': 'peg'.*'A': 'peg', 'B': 'block'"):
+        read_teach_file(path, ("peg", "block"))
+
+
+def test_teach_file_rewrite_keeps_the_old_one_readable_and_world_readable(tmp_path):
+    path = write_teach_file(tmp_path / "teach.yaml", np.eye(4), ("block", "peg"))
+    old = path.read_text()
+    X = np.eye(4)
+    X[2, 3] = 0.03
+    write_teach_file(path, X, ("block", "peg"))
+    assert path.with_suffix(".yaml.bak").read_text() == old        # a copy: the original stayed until replaced
+    assert (path.stat().st_mode & 0o777) == 0o644
+    assert np.allclose(read_teach_file(path), X)

@@ -62,3 +62,47 @@ def test_info_and_bad_file_exit_codes(capsys, tmp_path):
     assert main(["info", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "robot: missing" in err
+
+
+def test_driver_errors_of_every_subclass_are_one_line_reasons(capsys, monkeypatch):
+    import cell.cli as cli
+    from drivers.errors import ConnectionLost
+
+    def lost(args):
+        raise ConnectionLost("robot bridge of cell 'demo' lost (its liveliness token disappeared)")
+
+    monkeypatch.setattr(cli, "cmd_info", lost)
+    assert main(["info", DEMO]) == 2
+    err = capsys.readouterr().err
+    assert err.splitlines() == ["error: robot bridge of cell 'demo' lost (its liveliness token disappeared)"]
+
+
+def test_a_failed_plan_prints_its_reason_first_on_stderr(capsys, tmp_path):
+    import yaml
+
+    from cell.demo import write_demo_cell
+
+    path = write_demo_cell(tmp_path)
+    doc = yaml.safe_load(path.read_text())
+    doc["assembly"]["position_xy_m"] = [0.84, 0.58]     # the table's far corner: beyond both arms' reach
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    rc = main(["plan", str(path), "--check", "--time-limit", "5"])
+    out, err = capsys.readouterr()
+    assert rc == 1
+    first = err.splitlines()[0]
+    assert first.startswith("error: ") and len(first) > len("error: ") + 10, err
+
+
+def test_run_log_goes_beside_the_cell_file_wherever_the_command_runs(capsys, tmp_path, monkeypatch):
+    from cell.demo import write_demo_cell
+
+    cell_dir = tmp_path / "cell"
+    cell_dir.mkdir()
+    path = write_demo_cell(cell_dir)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert main(["run", str(path), "--dry-run", "--json"]) == 0, capsys.readouterr().err
+    log = Path(json.loads(capsys.readouterr().out)["run_log"])
+    assert log.parent == cell_dir / "runs" and log.is_file()
+    assert not (elsewhere / "runs").exists()

@@ -11,6 +11,7 @@ import struct
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import pytest
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
+from cell.build import Cell
 from cell.errors import CellError
 from cell.progress import Progress
 from cell.replay import format_story, replay_story
@@ -47,7 +49,10 @@ def _write_full_run(path: Path, recording: Path) -> np.ndarray:
         log.json(DETECTIONS_TOPIC, {"markers": [{"id": 3, "corners_px": np.ones((4, 2))}]})
         log.json(POSES_TOPIC, {"block": np.eye(4), "peg": np.eye(4)})
         log.event("plan", "planning", candidates=3)
-        log.json(PLAN_TOPIC, {"steps": [{"kind": "move"}, {"kind": "grasp"}, {"kind": "move"}], "raw": b"\x00\x01"})
+        # the plan document's shape (planner.plan.PlanResult.to_dict): geometric segments and the timed plan
+        log.json(PLAN_TOPIC, {"segments": [{"kind": "move"}, {"kind": "grasp"}, {"kind": "move"}], "raw": b"\x00\x01",
+                              "timed": {"motions": [{"name": "approach"}, {"name": "carry"}],
+                                        "gripper_events": [{"arm": "right", "command": "close"}]}})
         log.event("time", "timed 3 motions", duration_s=4.5)
         log.event("execute", "executing")
         for i in range(3):
@@ -78,7 +83,7 @@ def test_full_run_reads_back_with_every_stage_kind_and_schema(tmp_path):
     assert log.schemas[EVENTS_TOPIC] == "foxglove.Log"
     assert log.schemas["/camera/image/compressed"] == "foxglove.CompressedImage"
     assert log.schemas[PLAN_TOPIC] == "assembly_cell.Plan"
-    assert log.last_plan["steps"][1] == {"kind": "grasp"}
+    assert log.last_plan["segments"][1] == {"kind": "grasp"}
     assert base64.b64decode(log.last_plan["raw"]) == b"\x00\x01"
     assert log.last(TEACH_TOPIC)["X_AB"] == np.eye(4).tolist()
     assert log.last("/camera/recording")["size_bytes"] == recording.stat().st_size
@@ -204,3 +209,26 @@ def test_progress_draws_only_on_a_terminal():
         p.update(0.5, force=True)
     assert "planning  50%" in tty.getvalue() and "planning 100%" in tty.getvalue()
     assert pipe.getvalue() == ""
+
+
+def test_closing_the_log_while_the_state_recorder_writes_loses_nothing_and_raises_nothing(tmp_path):
+    from cell.demo import write_demo_cell
+    from cell.robot_link import bridge_process, connect_driver
+    from cell.workflow import _StateRecorder
+
+    cell = Cell.load(write_demo_cell(tmp_path))
+    errors = []
+    old_hook = threading.excepthook
+    threading.excepthook = lambda args: errors.append(args.exc_value)
+    try:
+        with bridge_process(cell, "mock") as proc, connect_driver(cell, proc=proc) as driver:
+            log = RunLog(tmp_path / "run.mcap").open()
+            with _StateRecorder(driver, log):
+                time.sleep(0.3)
+                log.close()          # the recorder is still running: its next write must not fail or corrupt
+                time.sleep(0.1)
+    finally:
+        threading.excepthook = old_hook
+    assert errors == []
+    contents = read_runlog(tmp_path / "run.mcap")
+    assert contents.complete and contents.topics[JOINT_STATES_TOPIC] >= 5

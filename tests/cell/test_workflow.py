@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
 from cell.build import Cell
 from cell.demo import RECORDINGS, write_demo_cell
@@ -128,3 +129,31 @@ def test_killing_the_bridge_mid_run_is_reported_and_the_log_is_complete_up_to_it
     assert outcome.report.failed_step is not None
     story = read_runlog(log_path)
     assert "abort" in story.stages and "plan" in story.stages
+
+
+def test_replay_counts_the_planned_steps_of_a_real_run(demo_run):
+    outcome, log_path = demo_run
+    from cell.replay import format_story, replay_story
+
+    story = replay_story(log_path)
+    timed = outcome.plan.timed
+    assert story[-1]["data"]["planned_steps"] == len(timed["motions"]) + len(timed["gripper_events"])
+    assert "planned steps ?" not in format_story(story)
+
+
+def test_saved_plan_without_a_source_is_checked_against_the_cell_files_initial_poses(demo, demo_run, tmp_path):
+    cell, taught, out = demo
+    outcome, _ = demo_run
+    plan_file = tmp_path / "plan.json"
+    outcome.plan.save(plan_file)
+    # the parts stand where the cell file says (the plan was made from a scene showing them there): accepted
+    same = run_cell(cell, None, plan_file=plan_file, dry_run=True)
+    assert same.status == "planned", same.message
+    # the cell file now puts the peg 3 cm further: nothing perceived, so the cell file's pose is what is compared
+    doc = yaml.safe_load(cell.path.read_text())
+    doc["parts"]["peg"]["initial_pose"]["xyz_m"][0] += 0.03
+    moved_path = tmp_path / "moved_cell.yaml"
+    moved_path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    moved = run_cell(Cell.load(moved_path), None, plan_file=plan_file, dry_run=True)
+    assert moved.status == "refused" and moved.stage == "plan"
+    assert "peg" in moved.message and "nothing perceived" in moved.message and "mm" in moved.message

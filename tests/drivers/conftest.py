@@ -38,7 +38,7 @@ def free_port() -> int:
 def nextage_limits() -> RobotLimits:
     """Limits from the project URDF, or the NXO numbers written out when the URDF is not there."""
     if URDF.is_file():
-        return RobotLimits.from_urdf(URDF)
+        return RobotLimits.from_urdf(URDF, joint_names=NAMES)
     deg = np.radians
     rows = [(-163, 163, 1.92), (-70, 70, 2.62), (-20, 70, 4.36)]
     for side in (1, -1):

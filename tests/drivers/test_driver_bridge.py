@@ -218,3 +218,108 @@ def test_bridge_dying_mid_trajectory_is_seen_as_lost(start_bridge, h):
         assert report.status is ExecutionStatus.LOST
         assert time.monotonic() - t0 < 0.3 + 1.0
         assert b.proc.wait(timeout=5) == 17
+
+
+def _fault(drv, **kw) -> dict:
+    rep = list(drv._session.get(drv.keys.fault, payload=json.dumps({"version": 1, **kw}).encode(), timeout=2))
+    return json.loads(rep[0].ok.payload.to_bytes())
+
+
+def test_trajectory_whose_reply_never_came_is_stopped_and_never_runs(shared_bridge, h):
+    with shared_bridge.client(query_timeout_s=0.3) as drv:
+        events: list = []
+        ev_sub = drv._session.declare_subscriber(drv.keys.events, h.record(events))
+        j = h.NAMES.index("RARM_JOINT0")
+        q_before = drv.state().positions.copy()
+        _fault(drv, delay_s=1.5)                              # the bridge answers 1.2 s after the client gave up
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(DriverError) as failed:
+                drv.execute_async(_plan(drv, h, "RARM_JOINT0", 0.1, 0.5))
+            elapsed = time.monotonic() - t0
+            text = str(failed.value)
+            assert not isinstance(failed.value, TrajectoryRejected)
+            assert "no reply from the bridge within 0.3 s" in text and "replied with an error" not in text
+            assert "sent robot/stop" in text and "stopped" in text and "stopped before it started" in text
+            assert elapsed < 1.0                                # the stop was not held up by the slow start
+            time.sleep(1.5 + 0.3 - elapsed)                     # past the moment the bridge would have started it
+            st = drv.state()
+            assert st.executing is None and st.positions[j] == pytest.approx(q_before[j], abs=1e-9)
+            mine = [e for _, e in events if e["kind"] != "progress"]
+            assert [e["kind"] for e in mine] == ["stopped"] and mine[0]["t_s"] == 0.0
+        finally:
+            _fault(drv, clear=True)
+            ev_sub.undeclare()
+        assert drv.execute(_plan(drv, h, "RARM_JOINT0", 0.05, 0.5), timeout_s=3.0).ok     # not left "busy"
+
+
+def test_client_token_outside_the_clients_key_is_refused(shared_bridge, h):
+    with shared_bridge.client() as drv:
+        elsewhere = f"cell/{shared_bridge.cell_id}/robot/elsewhere/ui"
+        token = drv._session.liveliness().declare_token(elsewhere)    # alive, but not where the bridge watches
+        try:
+            d = trajectory_to_msg(_plan(drv, h, "RARM_JOINT0", 0.05, 0.5), "outside", elsewhere).model_dump()
+            replies = list(drv._session.get(drv.keys.trajectory, payload=json.dumps(d).encode(), timeout=3.0))
+            reply = json.loads(replies[0].ok.payload.to_bytes())
+        finally:
+            token.undeclare()
+        assert reply["status"] == "rejected"
+        assert [v["kind"] for v in reply["violations"]] == ["client_token_outside_clients"]
+        assert "robot/clients/<client_id>" in reply["violations"][0]["message"]
+        assert drv.state().executing is None
+
+
+def test_urdf_limits_follow_the_controller_order_not_the_file_order(start_bridge, h, tmp_path):
+    if not h.URDF.is_file():
+        pytest.skip("cell/assets/nextage_open.urdf not written yet")
+    import xml.etree.ElementTree as ET
+    root = ET.parse(h.URDF).getroot()
+    joints = [j for j in root.findall("joint") if j.get("type") == "revolute"]
+    for j in joints:
+        root.remove(j)
+    for j in reversed(joints):                                         # LARM_JOINT5 first in the file now
+        root.append(j)
+    shuffled = tmp_path / "shuffled.urdf"
+    ET.ElementTree(root).write(shuffled)
+    b = start_bridge("--limits", str(shuffled), "--backend", "mock")
+    with b.client() as drv:
+        st = drv.state()
+        assert st.names == h.NAMES
+        assert np.allclose(st.positions, h.INIT_Q, atol=1e-9)          # --initial landed on the right joints
+
+
+def test_bad_initial_positions_are_a_clear_error_not_a_traceback(limits_file, h):
+    procs = [subprocess.Popen([sys.executable, "-m", "drivers.bridge", "--cell-id", "t", "--listen",
+                               f"tcp/127.0.0.1:{h.free_port()}", "--limits", str(limits_file), "--initial", bad],
+                              cwd=h.REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              env={"PYTHONPATH": str(h.REPO), "PATH": "/usr/bin:/bin"})
+             for bad in ("a", "0.1,0.2,0.3")]
+    for p in procs:
+        _, err = p.communicate(timeout=20)
+        assert p.returncode == 2, err.decode()
+        assert "Traceback" not in err.decode() and "expected 15" in err.decode() and "LARM_JOINT5" in err.decode()
+
+
+def test_mock_refuses_initial_positions_of_the_wrong_shape(limits):
+    from drivers.backends.mock import MockBackend
+    with pytest.raises(DriverError, match=r"shape \(3,\).*expected \(15,\)"):
+        MockBackend(limits, initial_q=np.array([0.1, 0.2, 0.3]))
+    with pytest.raises(DriverError, match=r"shape \(\)"):
+        MockBackend(limits, initial_q=np.array(0.0))                   # np.clip would have broadcast this
+
+
+def test_bridge_that_cannot_listen_leaves_no_mock_robot_running(limits, h):
+    from drivers.backends.mock import MockBackend
+    from drivers.bridge import Bridge, BridgeConfig
+    from drivers.zenoh_config import loopback_config, open_session
+    import threading
+    port = h.free_port()
+    taken = open_session(loopback_config([f"tcp/127.0.0.1:{port}"]))
+    try:
+        be = MockBackend(limits)
+        with pytest.raises(DriverError, match="could not open zenoh session"):
+            with Bridge(BridgeConfig(cell_id="busy", listen=[f"tcp/127.0.0.1:{port}"]), limits, be):
+                pass
+        assert be._thread is None and not [t for t in threading.enumerate() if t.name == "mock-robot"]
+    finally:
+        taken.close()

@@ -9,10 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from drivers.backends.nextage import CONTROLLER_ORDER, GROUPS, NextageBackend
+from drivers.backends.nextage import GROUPS, NextageBackend
 from drivers.base import ExecutionStatus
 from drivers.bridge import Bridge, BridgeConfig
 from drivers.errors import DriverError
+from drivers.limits import CONTROLLER_ORDER
 
 
 class RecordingNextageClient:
@@ -130,3 +131,56 @@ def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
             assert report.status is ExecutionStatus.DONE
             assert [c[1] for c in fake.calls if c[0] == "playPatternOfGroup"] == ["head"]
             assert h.wait_until(lambda: np.allclose(drv.state().positions, q1, atol=1e-9), 1.0)
+
+
+def test_stop_also_holds_a_resting_group_whose_motion_comes_later(limits, fake, h):
+    be = NextageBackend(limits, client_factory=lambda: fake)
+    be.open()
+    try:
+        r, l = h.NAMES.index("RARM_JOINT0"), h.NAMES.index("LARM_JOINT0")
+        first = h.min_jerk(h.INIT_Q, h.INIT_Q, 0.5)              # right arm moves in 0-0.5 s, left arm in 0.5-1 s
+        q_mid = h.INIT_Q.copy(); q_mid[r] += 0.2
+        q_end = q_mid.copy(); q_end[l] += 0.2
+        a, b = h.min_jerk(h.INIT_Q, q_mid, 0.5), h.min_jerk(q_mid, q_end, 0.5)
+        from drivers.base import JointTrajectory
+        traj = JointTrajectory(first.joint_names, np.concatenate([a.times_s, b.times_s[1:] + 0.5]),
+                               *(np.concatenate([getattr(a, k), getattr(b, k)[1:]])
+                                 for k in ("positions", "velocities", "accelerations")))
+        t0 = time.monotonic()
+        be.start(traj)
+        time.sleep(0.2)
+        be.stop("test")                                           # the left arm is at rest right now
+        cleared = {c[1] for c in fake.calls if c[0] == "clearOfGroup"}
+        assert cleared == {"rarm", "larm"}
+        assert h.wait_until(lambda: (e := be.take_end()) is not None and e.kind == "stopped", 2.0)
+        while time.monotonic() - t0 < 1.1:                        # past the end of the original left-arm motion
+            time.sleep(0.02)
+            assert be.state().q[l] == pytest.approx(h.INIT_Q[l], abs=1e-9)
+        rarm_stop = [c for c in fake.calls if c[:2] == ("playPatternOfGroup", "rarm")][-1][2]
+        assert be.state().q[r] == pytest.approx(rarm_stop[-1, 0], abs=1e-9)     # the right arm braked and rests
+        assert be.state().q[r] != pytest.approx(q_mid[r], abs=1e-3)
+    finally:
+        be.close()
+
+
+def test_bridge_that_fails_to_start_releases_the_robot_and_the_port(limits, fake, h):
+    from drivers.zenoh_config import loopback_config, open_session
+    port = h.free_port()
+    cfg = BridgeConfig(cell_id="nxo", listen=[f"tcp/127.0.0.1:{port}"])
+    taken = open_session(loopback_config([f"tcp/127.0.0.1:{port}"]))
+    try:                                                          # 1) the port is taken: the robot is not kept
+        be = NextageBackend(limits, client_factory=lambda: fake)
+        with pytest.raises(DriverError, match="could not open zenoh session"):
+            with Bridge(cfg, limits, be):
+                pass
+        assert be._client is None and be._watch is None
+    finally:
+        taken.close()
+
+    def no_robot():
+        raise DriverError("hrpsys not reachable")
+    with pytest.raises(DriverError, match="hrpsys not reachable"):  # 2) the robot fails: the session is closed
+        with Bridge(cfg, limits, NextageBackend(limits, client_factory=no_robot)):
+            pass
+    again = open_session(loopback_config([f"tcp/127.0.0.1:{port}"]))    # the listen port is free again
+    again.close()

@@ -148,3 +148,22 @@ def test_bad_limits_files_say_what_is_wrong(tmp_path):
         RobotLimits.from_file(tmp_path / "b.json")
     with pytest.raises(DriverError, match="unknown joints"):
         RobotLimits((JointLimits("A", 0, 1, 1),)).index(["B"])
+
+
+def _doc_json_after(heading: str, text: str) -> dict:
+    """The first ```json block after a heading of docs/protocol.md, parsed."""
+    body = text[text.index(heading):]
+    start = body.index("```json\n") + len("```json\n")
+    return json.loads(body[start:body.index("```", start)])
+
+
+def test_protocol_doc_trajectory_example_is_accepted_from_its_joint_state_example(h, limits):
+    doc = (h.REPO / "docs" / "protocol.md").read_text()
+    state = _doc_json_after("### JointState", doc)
+    traj = m.TrajectoryMsg.model_validate(_doc_json_after("### Trajectory", doc))
+    names = [n for n in state["names"] if n != "..."]
+    assert names[0] == limits.names[0] and names[-1] == limits.names[-1] and len(state["positions"]) == 15
+    assert validate_trajectory(traj, limits, np.array(state["positions"]), np.array(state["velocities"])) == []
+    from drivers.keys import RobotKeys
+    assert traj.velocities[0] == traj.velocities[-1] == [0.0]                        # rest to rest
+    assert RobotKeys("demo").is_client(traj.client_token)                            # a token the bridge watches
