@@ -198,6 +198,9 @@ class BatchIK:
             lib = np.broadcast_to(qc_fixed, (self.LIBRARY_SIZE, len(qc_fixed))).copy()
             lib[:, act] = rng.uniform(chain.lower, chain.upper, (self.LIBRARY_SIZE, act.size))
             T, _ = chain.fk(lib, want_jacobian=False)
+            if self.options.symmetric_hand:
+                # index both hand turns of every configuration: one lookup then serves either turn of a target
+                T = np.concatenate([T, T @ HALF_TURN_Z])
             self._libraries[key] = (lib, cKDTree(self._features(T)))
         return self._libraries[key]
 
@@ -278,13 +281,8 @@ class BatchIK:
         """Library indices (N, k) of the configurations whose TCP is nearest each target (either hand turn)."""
         n = Xt.shape[0]
         # approximate neighbours are good enough for seeds and several times cheaper
-        dist, idx = tree.query(self._features(Xt), k=k, eps=1.0)
-        dist, idx = dist.reshape(n, k), idx.reshape(n, k)
-        if self.options.symmetric_hand:
-            d2, i2 = tree.query(self._features(Xt @ HALF_TURN_Z), k=k, eps=1.0)
-            dist, idx = np.hstack([dist, d2.reshape(n, k)]), np.hstack([idx, i2.reshape(n, k)])
-            idx = np.take_along_axis(idx, np.argsort(dist, axis=1), axis=1)[:, :k]
-        return idx
+        _, idx = tree.query(self._features(Xt), k=k, eps=1.0)
+        return idx.reshape(n, k) % self.LIBRARY_SIZE   # a turned entry maps back to its configuration
 
     def _iterate(self, qc: np.ndarray, todo: np.ndarray, Xt: np.ndarray, pos_err: np.ndarray,
                  rot_err: np.ndarray, flipped: np.ndarray, iterations: int) -> None:
