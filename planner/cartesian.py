@@ -3,8 +3,10 @@
 The TCP moves on a straight line in W from its pose at the start configuration to a goal (a pose, or a
 displacement of the start pose), its orientation slerped from start to goal (constant for a displacement). Each
 step of ≤ `step_m` is solved by IK seeded from the previous step with no random restarts, so the arm stays on
-its branch; a joint change above `max_joint_step_rad` is rejected as a branch flip. Every step is checked without a
-clearance margin (an approach ends with open fingers around the part), and the joint path is re-checked densely.
+its branch; a step whose joints change by more than `max_joint_step_rad` is halved (near a singularity the joints
+move fast but continuously) and only counts as a branch flip if it still jumps after `max_bisections` halvings.
+Every step is checked without a clearance margin (an approach ends with open fingers around the part), and the
+joint path is re-checked densely.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ class LinearOptions:
     position_tol_m: float = 1e-4         # IK residual accepted at every step
     rotation_tol_rad: float = 1e-3
     dense_step_rad: float = 0.01
+    max_bisections: int = 3              # a jumping step is halved up to this often before it counts as a flip
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.step_m) and 0 < self.step_m <= 0.05):
@@ -39,6 +42,8 @@ class LinearOptions:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise PlannerError(f"LinearOptions.{name} = {value!r}: must be finite and > 0")
+        if not 0 <= self.max_bisections <= 8:
+            raise PlannerError(f"LinearOptions.max_bisections = {self.max_bisections!r}: must be an integer in [0, 8]")
 
 
 def approach_axis(X_WG: np.ndarray) -> np.ndarray:
@@ -109,24 +114,44 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
     idx = robot.arm_indices[arm]
     path = [q0]
     poses = line_poses(X_start, X_goal, options.step_m)
-    for k in range(1, len(poses)):
-        ik = solve_ik(robot, arm, poses[k], path[-1], ik_opt, data)
+
+    def track(q_prev: np.ndarray, X_a: np.ndarray, X_b: np.ndarray, depth: int):
+        """IK along X_a → X_b from q_prev; a step whose joints jump is split in two (near a singularity the
+        joints move fast but continuously), up to `max_bisections` times. Returns (configurations, failure)."""
+        ik = solve_ik(robot, arm, X_b, q_prev, ik_opt, data)
         q = ik.q[0]
         if ik.position_error[0] > options.position_tol_m or ik.rotation_error[0] > options.rotation_tol_rad:
-            return result(MotionStatus.IK_FAILED, reason=(
-                f"step {k}/{len(poses) - 1}: TCP pose {np.round(poses[k][:3, 3], 4).tolist()} unreachable from the "
-                f"previous step (IK residual {ik.position_error[0] * 1000:.3f} mm, {ik.rotation_error[0]:.4f} rad)"))
-        jump = np.abs(q[idx] - path[-1][idx])
-        if jump.max() > options.max_joint_step_rad:
+            return None, (MotionStatus.IK_FAILED, f"TCP pose {np.round(X_b[:3, 3], 4).tolist()} unreachable from "
+                          f"the previous step (IK residual {ik.position_error[0] * 1000:.3f} mm, "
+                          f"{ik.rotation_error[0]:.4f} rad)")
+        jump = np.abs(q[idx] - q_prev[idx])
+        if jump.max() <= options.max_joint_step_rad:
+            return [q], None
+        if depth >= options.max_bisections:
             j = int(np.argmax(jump))
-            return result(MotionStatus.JOINT_JUMP, reason=(
-                f"step {k}/{len(poses) - 1}: joint {robot.arms[arm].joint_names[j]} changes {jump[j]:.3f} rad "
-                f"> {options.max_joint_step_rad} rad (IK branch flip or singularity)"))
-        calls[0] += 1
-        if workspace.in_collision(q):
-            report = workspace.check(q)
-            return result(MotionStatus.COLLISION, reason=f"step {k}/{len(poses) - 1}: {report}", pairs=report.pairs)
-        path.append(q)
+            return None, (MotionStatus.JOINT_JUMP, f"joint {robot.arms[arm].joint_names[j]} changes {jump[j]:.3f} rad "
+                          f"> {options.max_joint_step_rad} rad even over a {options.step_m / 2 ** depth * 1000:.2f} mm "
+                          "step (IK branch flip)")
+        X_mid = X_a.copy()
+        X_mid[:3, 3] = (X_a[:3, 3] + X_b[:3, 3]) / 2
+        X_mid[:3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([X_a[:3, :3], X_b[:3, :3]])))(0.5).as_matrix()
+        first, why = track(q_prev, X_a, X_mid, depth + 1)
+        if first is None:
+            return None, why
+        second, why = track(first[-1], X_mid, X_b, depth + 1)
+        return (None, why) if second is None else (first + second, None)
+
+    for k in range(1, len(poses)):
+        qs, failure = track(path[-1], poses[k - 1], poses[k], 0)
+        if qs is None:
+            return result(failure[0], reason=f"step {k}/{len(poses) - 1}: {failure[1]}")
+        for q in qs:
+            calls[0] += 1
+            if workspace.in_collision(q):
+                report = workspace.check(q)
+                return result(MotionStatus.COLLISION, reason=f"step {k}/{len(poses) - 1}: {report}",
+                              pairs=report.pairs)
+            path.append(q)
     path = np.stack(path)
     violation = check_path(workspace, path, options.dense_step_rad, _calls=calls)
     if violation is not None:

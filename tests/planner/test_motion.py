@@ -123,6 +123,22 @@ def test_linear_approach_tracks_the_line_within_1mm(robot, world, carry_pair):
     assert check_path(ws, res.path, 0.01) is None
 
 
+def test_a_step_whose_joints_move_fast_is_split_not_rejected(robot, world, carry_pair):
+    """Joints that move more than the per-step bound over 5 mm are tracked in halved steps; with no halving
+    allowed the same line is refused as a possible branch flip."""
+    qa, _ = carry_pair
+    d = 0.03 * approach_axis(robot.fk_tcp(Arm.RIGHT, qa))
+    tight = 0.004   # rad: a 5 mm TCP step of this arm moves some joint by more than this
+    refused = plan_linear_motion(robot, world.workspace(), Arm.RIGHT, qa, d,
+                                 LinearOptions(max_joint_step_rad=tight, max_bisections=0))
+    assert refused.status is MotionStatus.JOINT_JUMP and "branch flip" in refused.reason
+    split = plan_linear_motion(robot, world.workspace(), Arm.RIGHT, qa, d,
+                               LinearOptions(max_joint_step_rad=tight, max_bisections=3))
+    assert split.ok, split.reason
+    assert len(split.path) > 7                                   # more configurations than 5 mm steps
+    assert np.abs(np.diff(robot.arm_q(Arm.RIGHT, split.path), axis=0)).max() <= tight + 1e-12
+
+
 def test_held_part_is_checked_against_the_table(robot, world, carry_pair, demo_parts):
     qa, _ = carry_pair
     ws = world.workspace()
