@@ -68,7 +68,7 @@ class _Geom:
     arm: Arm | None = None      # for ARM / GRIPPER, and for a part's hand slot
     part: str | None = None     # for PART slots
     chain_index: int = -1       # position of an arm link along its arm (0 = J0)
-    contact: bool = False       # a part's eroded copy, used against the table and the other part
+    contact: str = ""           # a part's eroded copy: "mesh" meets the other part, "hull" meets the table
 
 
 @dataclass
@@ -83,6 +83,13 @@ class CollisionReport:
 
     def __str__(self) -> str:
         return "collision-free" if not self.pairs else "collides: " + ", ".join(f"{a}↔{b}" for a, b in self.pairs)
+
+
+def convex_hull(mesh: trimesh.Trimesh) -> coal.ConvexBase:
+    """The mesh's convex hull as a coal convex shape (qhull inside coal)."""
+    points = coal.StdVec_Vec3s()
+    points.extend(list(np.asarray(mesh.convex_hull.vertices, dtype=np.float64)))
+    return coal.Convex.convexHull(points, True, None)
 
 
 def mesh_to_bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
@@ -160,11 +167,14 @@ class CollisionWorld:
         self.part_meshes = dict(parts)
         for pname, mesh in parts.items():
             # two eroded copies meet part to part: half the tolerance each adds up to the tolerance
-            exact, inner = mesh_to_bvh(mesh), mesh_to_bvh(eroded(mesh, contact_tolerance_m / 2))
+            inner_mesh = eroded(mesh, contact_tolerance_m / 2)
+            # against the table plane the convex hull is exact (and far cheaper than the mesh when resting on it)
+            copies = (("", mesh_to_bvh(mesh)), ("mesh", mesh_to_bvh(inner_mesh)), ("hull", convex_hull(inner_mesh)))
             for arm in (None, *robot.arms):
                 tcp = model.frames[robot.tcp_frame[arm]] if arm is not None else None
-                for contact, bvh in ((False, exact), (True, inner)):
-                    gname = f"{pname}@{'world' if arm is None else arm.value}{'~contact' if contact else ''}"
+                for contact, bvh in copies:
+                    suffix = {"": "", "mesh": "~contact", "hull": "~table"}[contact]
+                    gname = f"{pname}@{'world' if arm is None else arm.value}{suffix}"
                     gid = gm.addGeometryObject(pin.GeometryObject(
                         gname, 0 if arm is None else tcp.parentJoint, 0 if arm is None else robot.tcp_frame[arm],
                         pin.SE3.Identity(), bvh))
@@ -200,8 +210,9 @@ class CollisionWorld:
             part = a if a.group == Group.PART else b
             other = b if part is a else a
             if other.group in (Group.PART, Group.TABLE):
-                # task contacts: only the eroded copies meet the table and each other
-                if not part.contact or (other.group == Group.PART and not other.contact):
+                # task contacts: the eroded hull meets the table, the eroded meshes meet each other
+                wanted = "hull" if other.group == Group.TABLE else "mesh"
+                if part.contact != wanted or (other.group == Group.PART and other.contact != "mesh"):
                     return None
                 if other.group == Group.PART and (
                         other.part == part.part or (part.arm is not None and other.arm == part.arm)):

@@ -70,7 +70,7 @@ def test_held_part_into_table(robot, world, q_init):
     X_GP[2, 3] = 0.045                        # part origin (its bottom face) 45 mm beyond the TCP
     ws.attach_part("block", Arm.RIGHT, X_GP)
     report = ws.check(q)
-    assert ("table", "block@right~contact") in report.pairs or ("block@right~contact", "table") in report.pairs
+    assert ("table", "block@right~table") in report.pairs or ("block@right~table", "table") in report.pairs
     ws.remove_part("block")
     assert not ws.in_collision(q)
 
