@@ -216,17 +216,18 @@ class GraspAccessibility:
             keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
         removed["gripper_parts"] = int(before - keep.sum())
         idx = np.flatnonzero(keep)
-        rows: list[tuple] = []
-        for arm in s.arms:
-            arm_idx, seed = idx, None
-            if within is not None:  # only the pairs accessible there, seeded by their solutions
-                mine = [i for i, a in enumerate(within.arms) if a == arm]
-                row_of = {int(g): i for i, g in enumerate(grasps.ids)}
-                pairs = [(row_of[int(within.grasp_ids[i])], i) for i in mine if keep[row_of[int(within.grasp_ids[i])]]]
-                arm_idx = np.array([r for r, _ in pairs], dtype=np.int64)
-                seed = within.q[[i for _, i in pairs]] if pairs else None
-            rows.append(self._arm_filter(arm, part, X_WP, X_WG, X_WG_app if approach else None, arm_idx, seed,
-                                         widths, opening, others, removed))
+        # the part and its neighbours stay put for every grasp: check their contacts once, then skip them
+        self._scene({**others, part: X_WP})
+        clash = self.workspace.contacts_ok()
+        if clash.colliding:
+            idx = idx[:0]
+        removed["part_in_collision"] = int(len(np.flatnonzero(keep)) - len(idx))
+        self.workspace.ignore_task_contacts(True)
+        try:
+            rows = self._arms_filter(part, X_WP, X_WG, X_WG_app if approach else None, idx, within, grasps,
+                                     widths, opening, others, removed)
+        finally:
+            self.workspace.ignore_task_contacts(False)
         self._scene({})
         return AccessibleGrasps(
             part=part, X_WP=X_WP, n_input=n, grasp_ids=grasps.ids[np.concatenate([r[0] for r in rows])].astype(np.int64),
@@ -234,6 +235,22 @@ class GraspAccessibility:
             q=np.concatenate([r[1] for r in rows]).reshape(-1, nq),
             q_approach=np.concatenate([r[2] for r in rows]).reshape(-1, nq) if approach else None,
             flipped=np.concatenate([r[3] for r in rows]).astype(bool), removed=removed)
+
+    def _arms_filter(self, part, X_WP, X_WG, X_WG_app, idx, within, grasps, widths, opening, others,
+                     removed) -> list[tuple]:
+        """`_arm_filter` for every arm on grasp rows `idx`, restricted to the pairs of `within` when given."""
+        rows, allowed = [], set(idx.tolist())
+        row_of = {int(g): i for i, g in enumerate(grasps.ids)}
+        for arm in self.settings.arms:
+            arm_idx, seed = idx, None
+            if within is not None:  # only the pairs accessible there, seeded by their solutions
+                mine = [i for i, a in enumerate(within.arms) if a == arm]
+                pairs = [(row_of[int(within.grasp_ids[i])], i) for i in mine if row_of[int(within.grasp_ids[i])] in allowed]
+                arm_idx = np.array([r for r, _ in pairs], dtype=np.int64)
+                seed = within.q[[i for _, i in pairs]] if pairs else None
+            rows.append(self._arm_filter(arm, part, X_WP, X_WG, X_WG_app, arm_idx, seed, widths, opening, others,
+                                         removed))
+        return rows
 
     def _arm_filter(self, arm: Arm, part: str, X_WP, X_WG, X_WG_app, idx: np.ndarray, seed, widths, opening,
                     others, removed: dict[str, int]):
@@ -307,13 +324,18 @@ class GraspAccessibility:
                 path[:, k] = res.q
             self._scene(others)
             widths = grasps.widths[[row_of[int(g)] for g in gids]]
-            for j in np.flatnonzero(ok):
-                X_GP = np.linalg.inv(X_PG[j])
-                ws.attach_part(part, arm, HALF_TURN_Z @ X_GP if flip[j] else X_GP)
-                ws.set_opening(arm, min(widths[j], self.robot.gripper.max_opening_m))
-                if any(ws.in_collision(q) for q in path[j, 1:]):
-                    ok[j] = False
-                    lost_collision += 1
+            # the part's own sweep along the insertion line was checked by the assembly level (V): robot only
+            ws.ignore_task_contacts(True)
+            try:
+                for j in np.flatnonzero(ok):
+                    X_GP = np.linalg.inv(X_PG[j])
+                    ws.attach_part(part, arm, HALF_TURN_Z @ X_GP if flip[j] else X_GP)
+                    ws.set_opening(arm, min(widths[j], self.robot.gripper.max_opening_m))
+                    if any(ws.in_collision(q) for q in path[j, 1:]):
+                        ok[j] = False
+                        lost_collision += 1
+            finally:
+                ws.ignore_task_contacts(False)
             ids_out.append(gids[ok])
             arms_out += [arm] * int(ok.sum())
             paths_out.append(path[ok])

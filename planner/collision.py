@@ -277,6 +277,9 @@ class CollisionWorkspace:
             self._slot_pairs.setdefault(a, []).append(i)
             self._slot_pairs.setdefault(b, []).append(i)
         self.part_state: dict[str, tuple[Arm | None, np.ndarray] | None] = {p: None for p in world.part_names}
+        self._slot_active: dict[int, bool] = {}   # part slots only; every other geometry is always there
+        self._finger_placements: dict[tuple, list] = {}
+        self._ignore_contacts = False
         for gids in world.part_gid.values():
             for gid in gids:
                 self._set_slot(gid, None)
@@ -298,8 +301,41 @@ class CollisionWorkspace:
         obj = self.gmodel.geometryObjects[gid]
         active = placement is not None
         obj.placement = pin.SE3(placement) if active else FAR_AWAY
+        self._slot_active[gid] = active
         for i in self._slot_pairs.get(gid, ()):
-            self.gdata.activeCollisionPairs[i] = active
+            self._refresh_pair(i)
+
+    def _refresh_pair(self, i: int) -> None:
+        a, b = self.world._pair_geoms[i]
+        on = self._slot_active.get(a, True) and self._slot_active.get(b, True)
+        if self._ignore_contacts and self.world.pair_kind[i] == "contact":
+            on = False
+        self.gdata.activeCollisionPairs[i] = on
+
+    def ignore_task_contacts(self, ignore: bool) -> None:
+        """Skip (or check again) the part–part and part–table pairs.
+
+        For many robot configurations around one fixed arrangement of the parts (a grasp filter), the parts'
+        contacts with each other and the table do not change: check them once, then skip them.
+        """
+        self._ignore_contacts = bool(ignore)
+        for i, kind in enumerate(self.world.pair_kind):
+            if kind == "contact":
+                self._refresh_pair(i)
+
+    def contacts_ok(self) -> CollisionReport:
+        """Part–part and part–table collisions only (beyond the contact tolerance), robot ignored."""
+        pairs = []
+        for (a, b), kind in zip(self.world._pair_geoms, self.world.pair_kind):
+            if kind != "contact" or not (self._slot_active.get(a, True) and self._slot_active.get(b, True)):
+                continue
+            ga, gb = self.gmodel.geometryObjects[a], self.gmodel.geometryObjects[b]
+            res = coal.CollisionResult()
+            if coal.collide(ga.geometry, coal.Transform3s(ga.placement.rotation, ga.placement.translation),
+                            gb.geometry, coal.Transform3s(gb.placement.rotation, gb.placement.translation),
+                            coal.CollisionRequest(), res):
+                pairs.append((self.names[a], self.names[b]))
+        return CollisionReport(pairs)
 
     def _part_slots(self, part: str) -> list[tuple[Arm | None, int]]:
         if part not in self.part_state:
@@ -309,8 +345,7 @@ class CollisionWorkspace:
     def place_part(self, part: str, X_WP: np.ndarray) -> None:
         """Put a part at pose X_WP in the world (on the table, on the other part, anywhere not held)."""
         X_WP = _checked_pose(X_WP, f"pose of part {part!r}")
-        for arm, gid in self._part_slots(part):
-            self._set_slot(gid, X_WP if arm is None else None)
+        self._move_part(part, None, X_WP)
         self.part_state[part] = (None, X_WP)
 
     def attach_part(self, part: str, arm: Arm, X_GP: np.ndarray) -> None:
@@ -318,9 +353,21 @@ class CollisionWorkspace:
         X_GP = _checked_pose(X_GP, f"grasp of part {part!r}")
         arm = Arm.parse(arm)
         tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
-        for slot_arm, gid in self._part_slots(part):
-            self._set_slot(gid, (tcp.placement * pin.SE3(X_GP)).homogeneous if slot_arm == arm else None)
+        self._move_part(part, arm, (tcp.placement * pin.SE3(X_GP)).homogeneous)
         self.part_state[part] = (arm, X_GP)
+
+    def _move_part(self, part: str, slot: Arm | None, placement: np.ndarray) -> None:
+        """Show the part in one slot (world or a hand) at `placement`, every other slot parked."""
+        state = self.part_state.get(part)
+        if state is not None and state[0] == slot:
+            # same slot: only its placement changes, the active pairs stay as they are (the grasp filter's loop)
+            se3 = pin.SE3(placement)
+            for slot_arm, gid in self._part_slots(part):
+                if slot_arm == slot:
+                    self.gmodel.geometryObjects[gid].placement = se3
+            return
+        for slot_arm, gid in self._part_slots(part):
+            self._set_slot(gid, placement if slot_arm == slot else None)
 
     def remove_part(self, part: str) -> None:
         """Take a part out of the scene entirely."""
@@ -331,10 +378,16 @@ class CollisionWorkspace:
     def set_opening(self, arm: Arm, opening_m: float) -> None:
         """Move the fingers of `arm` to a jaw opening (m)."""
         arm = Arm.parse(arm)
-        tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
-        for name, X_GB, _ in self.robot.gripper.boxes(opening_m):
-            gid = self.world.gripper_gid[(arm, name)]
-            self.gmodel.geometryObjects[gid].placement = tcp.placement * pin.SE3(X_GB)
+        key = (arm, float(opening_m))
+        placements = self._finger_placements.get(key)
+        if placements is None:   # a handful of openings recur thousands of times in a grasp filter
+            tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
+            placements = [(self.world.gripper_gid[(arm, name)], tcp.placement * pin.SE3(X_GB))
+                          for name, X_GB, _ in self.robot.gripper.boxes(opening_m)]
+            if len(self._finger_placements) < 4096:
+                self._finger_placements[key] = placements
+        for gid, placement in placements:
+            self.gmodel.geometryObjects[gid].placement = placement
 
     # -- queries -------------------------------------------------------------------------------------------
     def in_collision(self, q: np.ndarray) -> bool:

@@ -225,7 +225,8 @@ class BatchIK:
         qc = q_full[:, chain.q_indices]
         lib, tree = self._library(qc[0])
         k = min(self.SEEDS_FROM_LIBRARY, self.LIBRARY_SIZE)
-        nearest = self._nearest_seeds(tree, Xt, k)
+        # a given seed usually suffices: look the library up only when it is needed
+        nearest = self._nearest_seeds(tree, Xt, k) if q_seed is None else None
         if q_seed is not None:
             seed = np.broadcast_to(np.asarray(q_seed, dtype=float), (n, robot.nq))
             qc[:, act] = seed[:, chain.q_indices[act]]
@@ -263,6 +264,9 @@ class BatchIK:
         ranks = np.arange(0 if q_seed is not None else 1, k)
         todo = np.flatnonzero(~done)
         if todo.size and ranks.size and opt.restarts > 0:
+            if nearest is None:
+                nearest = np.zeros((n, k), dtype=np.int64)
+                nearest[todo] = self._nearest_seeds(tree, Xt[todo], k)
             attempt(np.repeat(todo, ranks.size), lib[nearest[todo][:, ranks].reshape(-1)][:, act], opt.max_iterations)
         # 3. what is left from random configurations, with more iterations (they start far away)
         n_random = max(0, opt.restarts - ranks.size)
