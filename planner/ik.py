@@ -304,14 +304,15 @@ class BatchIK:
             T, J = chain.fk(q_sub[idx])
             Rt = np.transpose(T[:, :3, :3], (0, 2, 1))
             e_p = target[idx, :3, 3] - T[:, :3, 3]
-            e_r = _rotation_log(target[idx, :3, :3] @ Rt)
-            re = np.linalg.norm(e_r, axis=1)
+            M = target[idx, :3, :3] @ Rt
             if target_turned is not None:
-                e_r2 = _rotation_log(target_turned[idx, :3, :3] @ Rt)
-                re2 = np.linalg.norm(e_r2, axis=1)
-                turned = re2 < re
-                e_r[turned], re[turned] = e_r2[turned], re2[turned]
+                # steer towards the nearer hand turn: the larger trace is the smaller rotation angle
+                M_turned = target_turned[idx, :3, :3] @ Rt
+                turned = np.trace(M_turned, axis1=1, axis2=2) > np.trace(M, axis1=1, axis2=2)
+                M[turned] = M_turned[turned]
                 flipped[todo[idx]] = turned
+            e_r = _rotation_log(M)
+            re = np.linalg.norm(e_r, axis=1)
             pe = np.linalg.norm(e_p, axis=1)
             pos_err[todo[idx]], rot_err[todo[idx]] = pe, re
             ok = (pe < opt.position_tol_m) & (re < opt.rotation_tol_rad)
