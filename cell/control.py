@@ -11,12 +11,12 @@ import time
 from dataclasses import dataclass
 from typing import Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from cell.errors import CellError
 from drivers.keys import RobotKeys
+from drivers.messages import VersionedMessage
 
-SCHEMA_VERSION = 1
 COMMANDS = ("teach", "plan", "run")
 JobStatus = Literal["done", "planned", "stopped", "fault", "refused", "failed", "error"]
 
@@ -52,18 +52,7 @@ class ControlKeys:
         return f"{self.root}/alive"
 
 
-class _Msg(BaseModel):
-    """Common base: unknown fields are errors, every message carries the schema version."""
-
-    model_config = ConfigDict(extra="forbid")
-    version: int = SCHEMA_VERSION
-
-    @field_validator("version")
-    @classmethod
-    def _known_version(cls, v: int) -> int:
-        if v != SCHEMA_VERSION:
-            raise ValueError(f"unsupported schema version {v}; this side speaks version {SCHEMA_VERSION}")
-        return v
+_Msg = VersionedMessage   # one base for the robot and the control protocol (same schema version)
 
 
 # -- requests ---------------------------------------------------------------------------------------------------

@@ -14,8 +14,9 @@ SCHEMA_VERSION = 1
 ENCODING = "application/json"
 
 
-class _Msg(BaseModel):
-    """Common base: unknown fields are errors, every message carries the schema version."""
+class VersionedMessage(BaseModel):
+    """Common base of every wire message (robot and control keys): unknown fields are errors, every message
+    carries the schema version."""
 
     model_config = ConfigDict(extra="forbid")
     version: int = SCHEMA_VERSION
@@ -26,6 +27,9 @@ class _Msg(BaseModel):
         if v != SCHEMA_VERSION:
             raise ValueError(f"unsupported schema version {v}; this side speaks version {SCHEMA_VERSION}")
         return v
+
+
+_Msg = VersionedMessage
 
 
 class Violation(BaseModel):

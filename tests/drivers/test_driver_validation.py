@@ -123,8 +123,6 @@ def test_state_message_round_trips(h):
 
 
 def test_limits_load_from_the_project_urdf_in_controller_order(h):
-    if not h.URDF.is_file():
-        pytest.skip("cell/assets/nextage_open.urdf not written yet")
     lim = RobotLimits.from_urdf(h.URDF, acceleration=2.5)
     assert lim.names == h.NAMES
     i = lim.names.index("LARM_JOINT3")
