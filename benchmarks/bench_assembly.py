@@ -3,7 +3,9 @@
 Run: `.venv/bin/python benchmarks/bench_assembly.py [--repeats N]`.
 cold  = grasp planning for both parts (empty cache) + new IK solvers + phases 1 and 2;
 warm  = grasps loaded from the on-disk cache + new IK solvers + phases 1 and 2;
-warm+ = grasps from the cache and the `GraspAccessibility` (IK seed libraries) reused from an earlier call.
+warm+ = grasps from the cache and the `GraspAccessibility` (IK seed libraries) reused from an earlier call;
+cached = grasps and the whole assembly level from the on-disk caches (`planner.level_cache`), as a second
+        `cell plan` of the same cell does.
 Targets on the 2-core project machine: < 1.5 s cold, < 0.2 s warm.
 """
 
@@ -20,6 +22,7 @@ from planner.accessible import GraspAccessibility
 from planner.assembly import AssemblySettings, phase_one, plan_assembly_level
 from planner.assembly_report import format_table
 from planner.cache import GraspCache, cached_grasps
+from planner.level_cache import AssemblyLevelCache
 from planner.collision import CollisionWorld, TableSpec
 from planner.gripper import GripperSpec
 from planner.parts import load_part
@@ -44,7 +47,7 @@ def main() -> None:
     X_AB = np.eye(4)
     X_AB[2, 3] = 0.025
     settings = AssemblySettings(q_rest=q_rest)
-    times: dict[str, list[float]] = {"cold": [], "warm": [], "warm+": [], "phase 1 only": []}
+    times: dict[str, list[float]] = {"cold": [], "warm": [], "warm+": [], "cached": [], "phase 1 only": []}
     reused = GraspAccessibility(robot, world, q_rest, settings.access)
     result = None
     for _ in range(args.repeats):
@@ -59,6 +62,12 @@ def main() -> None:
             grasps = {n: cached_grasps(p, robot.gripper, cache=cache) for n, p in parts.items()}
             plan_assembly_level(parts, X_AB, robot, world, grasps, settings, access=reused)
             times["warm+"].append(time.perf_counter() - t)
+            level_cache = AssemblyLevelCache(tmp)
+            plan_assembly_level(parts, X_AB, robot, world, grasps, settings, access=reused, cache=level_cache)
+            t = time.perf_counter()
+            grasps = {n: cached_grasps(p, robot.gripper, cache=cache) for n, p in parts.items()}
+            plan_assembly_level(parts, X_AB, robot, world, grasps, settings, cache=level_cache)
+            times["cached"].append(time.perf_counter() - t)
             t = time.perf_counter()
             phase_one(parts["block"], parts["peg"], X_AB, world, settings)
             phase_one(parts["peg"], parts["block"], np.linalg.inv(X_AB), world, settings)

@@ -63,7 +63,8 @@ def cmd_candidates(args) -> int:
                                 AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
                                                  retract_distance_m=opts.retract_distance_m,
                                                  stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
-                                                 access=access.settings), access=access)
+                                                 access=access.settings), access=access,
+                                cache=problem.level_cache)
     if args.png:
         from cell.pictures import candidates_picture
         candidates_picture(cell, level, args.png)

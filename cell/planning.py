@@ -8,6 +8,7 @@ from cell.build import Cell
 from cell.info import grasp_cache, grasp_settings
 from planner.cache import cached_grasps
 from planner.integrated import AssemblyProblem, PlannerOptions, plan_assembly
+from planner.level_cache import AssemblyLevelCache
 from planner.motion import MotionOptions
 from planner.plan import PlanResult
 
@@ -29,13 +30,15 @@ def planner_options(cell: Cell, time_limit_s: float | None = None) -> PlannerOpt
 def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
                   X_AB: np.ndarray | None = None) -> AssemblyProblem:
     """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration."""
-    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=grasp_cache(cell))
+    cache = grasp_cache(cell)
+    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
               for name, part in cell.parts.items()}
     return AssemblyProblem(
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
-        q_start=cell.q_rest, table_height_m=cell.config.table.height_m)
+        q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
+        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,

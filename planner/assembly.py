@@ -280,10 +280,11 @@ def _retraction_blocked(bvh_contact, bvh, X_WB, bvh_base, X_WA, env, settings: A
 # -- phases 1 + 2: the facade -------------------------------------------------------------------------------
 def plan_assembly_level(parts: dict[str, PartModel], X_AB: np.ndarray, robot: RobotModel, world: CollisionWorld,
                         grasps: dict[str, GraspSet], settings: AssemblySettings = AssemblySettings(),
-                        access: GraspAccessibility | None = None) -> AssemblyLevelResult:
+                        access: GraspAccessibility | None = None, cache=None) -> AssemblyLevelResult:
     """Candidates for base A then base B with their accessible grasps; `parts` is ordered (A, B), X_AB = B in A.
 
-    Pass `access` to reuse IK seed libraries across calls.
+    Pass `access` to reuse IK seed libraries across calls, and a `planner.level_cache.AssemblyLevelCache` to reuse
+    the whole answer across processes (it does not depend on the parts' initial poses).
     """
     if len(parts) != 2:
         raise AssemblyError(f"need exactly two parts (A, B) in assembly order; got {list(parts)}")
@@ -294,6 +295,13 @@ def plan_assembly_level(parts: dict[str, PartModel], X_AB: np.ndarray, robot: Ro
         if name not in world.part_names:
             raise AssemblyError(f"part {name!r} is not in the collision world; its parts: {world.part_names}")
     X_AB = _rigid(X_AB, f"relative pose X_AB of {name_b!r} in {name_a!r}")
+    key = None
+    if cache is not None:
+        from planner.level_cache import assembly_level_key
+        key = assembly_level_key(parts, X_AB, world, grasps, settings)
+        cached = cache.load(key)
+        if cached is not None:
+            return cached
     q_rest = np.zeros(robot.nq) if settings.q_rest is None else settings.q_rest
     access = access or GraspAccessibility(robot, world, q_rest, settings.access)
     candidates = phase_one(part_a, part_b, X_AB, world, settings)
@@ -301,7 +309,10 @@ def plan_assembly_level(parts: dict[str, PartModel], X_AB: np.ndarray, robot: Ro
     for c in candidates:
         if c.accepted:
             _phase_two(c, grasps, access)
-    return AssemblyLevelResult(candidates, build_report(candidates))
+    level = AssemblyLevelResult(candidates, build_report(candidates))
+    if cache is not None:
+        cache.store(key, level)
+    return level
 
 
 def _phase_two(c: Candidate, grasps: dict[str, GraspSet], access: GraspAccessibility) -> None:

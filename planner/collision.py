@@ -127,6 +127,7 @@ class CollisionWorld:
                  q_rest: np.ndarray | None = None):
         self.robot = robot
         self.table = table
+        self.obstacles = tuple(obstacles)
         self.part_names = list(parts)
         self.contact_tolerance_m = contact_tolerance_m
         model = robot.model

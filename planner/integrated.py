@@ -52,6 +52,7 @@ class AssemblyProblem:
     initial_poses: dict[str, np.ndarray]
     q_start: np.ndarray
     table_height_m: float
+    level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,8 @@ class _Planner:
         return self.session.placements[key]
 
     def _assembly_level(self):
-        """The assembly level (phases 1 and 2), from the session when the same inputs were planned before."""
+        """The assembly level (phases 1 and 2), from the session (or the problem's disk cache) when the same inputs
+        were planned before."""
         p, o = self.p, self.o
         settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
                                     stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
@@ -218,7 +220,8 @@ class _Planner:
         level = self.session.levels.get(key)
         if level is None:
             self.session.misses["assembly_level"] += 1
-            level = plan_assembly_level(p.parts, p.X_AB, self.robot, p.world, p.grasps, settings, access=self.access)
+            level = plan_assembly_level(p.parts, p.X_AB, self.robot, p.world, p.grasps, settings, access=self.access,
+                                        cache=p.level_cache)
             self.session.levels[key] = level
         else:
             self.session.hits["assembly_level"] += 1
