@@ -56,7 +56,7 @@ class RobotConfig(_Strict):
     urdf: Path
     arms: dict[Literal["right", "left"], ArmConfig]
     torso_joint: str = "CHEST_JOINT0"
-    free_torso: bool = False
+    free_torso: bool = False   # the planner keeps the chest fixed; true is refused until it can move it
     rest_pose_deg: dict[str, float] = Field(default_factory=dict)
     planning_velocity_rad_s: float = Field(1.0, gt=0)
     planning_acceleration_rad_s2: float = Field(1.5, gt=0)
@@ -223,6 +223,8 @@ class ZenohConfig(_Strict):
 
 class DriverConfig(_Strict):
     backend: Literal["mock", "nextage"] = "mock"
+    nextage_robot: str = "RobotHardware0"              # hrpsys robot name for NextageClient.init
+    nextage_url: str = ""                              # hrpsys name server, e.g. "nextage:15005"
     time_factor: float = Field(1.0, gt=0)               # mock: simulated seconds per wall second
     hard_acceleration_rad_s2: float = Field(3.0, gt=0)  # the bridge's acceleration limit (none is published)
     start_tolerance_rad: float = Field(0.01, gt=0)
@@ -243,6 +245,14 @@ class CellConfig(_Strict):
     timing: TimingConfig = TimingConfig()
     perception: PerceptionConfig | None = None
     driver: DriverConfig = DriverConfig()
+
+    @field_validator("robot")
+    @classmethod
+    def _fixed_torso(cls, v):
+        if v.free_torso:
+            raise ValueError("free_torso: true is not supported yet: the planner keeps the chest joint fixed "
+                             "(set it to false)")
+        return v
 
     @field_validator("parts")
     @classmethod

@@ -378,7 +378,7 @@ def parse_fault(text: str) -> m.FaultMsg:
 
 def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
                  gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
-                 faults: list[m.FaultMsg] = ()) -> Backend:
+                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "") -> Backend:
     """A 'mock' or 'nextage' backend for these limits."""
     if kind == "mock":
         from drivers.backends.mock import MockBackend
@@ -391,7 +391,7 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
         if faults:
             raise DriverError("--fault switches exist only for --backend mock")
         from drivers.backends.nextage import NextageBackend
-        return NextageBackend(limits)
+        return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_time_s=gripper_time_s)
     raise DriverError(f"backend {kind!r} is unknown; valid: mock, nextage")
 
 
@@ -444,6 +444,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
     ap.add_argument("--fault", action="append", default=[], help="mock, test-only: " + parse_fault.__doc__)
     ap.add_argument("--enable-fault-key", action="store_true", help="mock, test-only: serve the robot/fault key")
+    ap.add_argument("--nextage-robot", default="RobotHardware0", help="nextage: hrpsys robot name (NextageClient.init)")
+    ap.add_argument("--nextage-url", default="", help="nextage: hrpsys name-server URL, e.g. nextage:15005 (empty: "
+                                                       "the client's default)")
     ap.add_argument("--state-rate", type=float, default=200.0, help="joint state publish rate (Hz)")
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
     ap.add_argument("--log-level", default="INFO")
@@ -455,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
         limits = _load_limits(a.limits, a.acceleration)
         initial = None if a.initial is None else parse_initial(a.initial, limits.names)
         backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
-                               [parse_fault(f) for f in a.fault])
+                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url)
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))

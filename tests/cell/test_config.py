@@ -51,6 +51,7 @@ def write_variant(tmp_path, edit) -> Path:
     (lambda d: d["robot"].update(planning_velocity_rad_s=0), r"robot.planning_velocity_rad_s"),
     (lambda d: d["parts"]["peg"]["initial_pose"].update(xyz_m=[0.4, float("nan"), 0]), r"initial_pose.xyz_m"),
     (lambda d: d.update(cell_id="my cell!"), r"cell_id"),
+    (lambda d: d["robot"].update(free_torso=True), r"free_torso: true is not supported yet"),
 ])
 def test_bad_cell_files_are_rejected_with_the_key(tmp_path, edit, message):
     path = write_variant(tmp_path, edit)
