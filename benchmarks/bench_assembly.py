@@ -26,13 +26,9 @@ from planner.level_cache import AssemblyLevelCache
 from planner.collision import CollisionWorld, TableSpec
 from planner.gripper import GripperSpec
 from planner.parts import load_part
-from planner.robot import RobotModel
+from planner.robot import NEXTAGE_GO_INITIAL_DEG, RobotModel
 
 ASSETS = Path(__file__).resolve().parents[1] / "cell" / "assets"
-INIT_POSE_DEG = {  # Nextage goInitial
-    **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
-    **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
-}
 
 
 def main() -> None:
@@ -41,7 +37,7 @@ def main() -> None:
     ap.add_argument("--table", action="store_true", help="also print the candidate report")
     args = ap.parse_args()
     robot = RobotModel(ASSETS / "nextage_open.urdf", GripperSpec())
-    q_rest = robot.q_from_named({k: np.deg2rad(v) for k, v in INIT_POSE_DEG.items()})
+    q_rest = robot.q_from_named({k: np.deg2rad(v) for k, v in NEXTAGE_GO_INITIAL_DEG.items()})
     parts = {n: load_part(ASSETS / "parts" / f"{n}.stl") for n in ("block", "peg")}
     world = CollisionWorld(robot, TableSpec(-0.15), {n: p.mesh for n, p in parts.items()}, q_rest=q_rest)
     X_AB = np.eye(4)

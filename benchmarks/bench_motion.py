@@ -19,12 +19,10 @@ from planner.gripper import GripperSpec  # noqa: E402
 from planner.ik import solve_ik  # noqa: E402
 from planner.motion import MotionOptions, check_path, configure_ompl, plan_joint_motion  # noqa: E402
 from planner.parts import load_part  # noqa: E402
-from planner.robot import Arm, RobotModel  # noqa: E402
+from planner.robot import NEXTAGE_GO_INITIAL_DEG, Arm, RobotModel  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 ASSETS = Path(__file__).resolve().parents[1] / "cell" / "assets"
-INIT_DEG = {**{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
-            **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])}}
 N_QUERIES = 60
 
 
@@ -53,7 +51,7 @@ def row(name, times, ok, calls):
 def main() -> None:
     configure_ompl(1)
     robot = RobotModel(ASSETS / "nextage_open.urdf", GripperSpec())
-    q0 = robot.q_from_named({k: np.deg2rad(v) for k, v in INIT_DEG.items()})
+    q0 = robot.q_from_named({k: np.deg2rad(v) for k, v in NEXTAGE_GO_INITIAL_DEG.items()})
     parts = {n: load_part(ASSETS / "parts" / f"{n}.stl", scale=0.001).mesh for n in ("block", "peg")}
     X_WO = np.eye(4)
     X_WO[:3, 3] = [0.45, -0.15, 0.0]

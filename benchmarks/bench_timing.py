@@ -15,16 +15,15 @@ from pathlib import Path
 import numpy as np
 
 from planner.gripper import GripperSpec
-from planner.robot import Arm, RobotModel
+from planner.robot import NEXTAGE_GO_INITIAL_DEG, Arm, RobotModel
 from planner.timing import (
     GripperAction, Segment, TimingOptions, min_time_velocity_only, stop_duration, safe_stop, time_segment,
     time_segments,
 )
-from planner.trajectory import GripperCommand, JointLimits, SegmentKind
+from planner.trajectory import GripperCommand, JointLimits, PathKind
 from planner.validate import validate_plan
 
 URDF = Path(__file__).resolve().parents[1] / "cell" / "assets" / "nextage_open.urdf"
-INIT_DEG = {Arm.RIGHT: [-0.6, 0, -100, 15.2, 9.4, 3.2], Arm.LEFT: [0.6, 0, -100, -15.2, 9.4, -3.2]}
 GRIPPER_S = 0.5
 
 
@@ -57,9 +56,7 @@ def straight_line(robot: RobotModel, arm: Arm, q: np.ndarray, delta_p: np.ndarra
 def demo_like_items(robot: RobotModel, seed: int = 0) -> list:
     """Per arm: free, approach, [close], lift, carry, insert, [open], retract: 12 segments, 4 gripper actions."""
     rng = np.random.default_rng(seed)
-    q = np.zeros(robot.nq)
-    for arm, deg in INIT_DEG.items():
-        q = robot.with_arm_q(arm, q, np.radians(deg))
+    q = robot.q_from_named({k: np.radians(v) for k, v in NEXTAGE_GO_INITIAL_DEG.items()})
     items: list = []
     for arm in (Arm.RIGHT, Arm.LEFT):
         names = robot.arms[arm].joint_names
@@ -68,7 +65,7 @@ def demo_like_items(robot: RobotModel, seed: int = 0) -> list:
         def cart(name, delta, v):
             nonlocal q
             W, P, q = straight_line(robot, arm, q, np.asarray(delta, dtype=float))
-            items.append(Segment(f"{arm.value}_{name}", names, W, SegmentKind.CARTESIAN, P, v))
+            items.append(Segment(f"{arm.value}_{name}", names, W, PathKind.CARTESIAN, P, v))
 
         def free(name, n_via):
             nonlocal q
@@ -117,7 +114,7 @@ def main() -> None:
         traj = time_segment(seg, limits, dense)  # 2 kHz samples for the overshoot columns
         sub = limits.subset(seg.joint_names)
         tcp = "-"
-        if seg.kind is SegmentKind.CARTESIAN:
+        if seg.kind is PathKind.CARTESIAN:
             arm = next(a for a, spec in robot.arms.items() if spec.joint_names == seg.joint_names)
             p = np.array([robot.fk_tcp(arm, robot.with_arm_q(arm, np.zeros(robot.nq), qa))[:3, 3] for qa in traj.q])
             tcp = f"{(np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(traj.t)).max() / seg.max_tcp_speed_mps:.4f}"

@@ -10,8 +10,10 @@ For a part pose X_WP the free grasps become X_WG = X_WP @ X_PG (eq. 12/14). A gr
 Both arms are tried; one row of the result is one (grasp, arm) pair with its IK solution.
 
 `insertion_grasps` is phase 2 for the second part: the (grasp, arm) pairs accessible at both the retracted and
-the assembled pose whose straight insertion line between them is IK-trackable (each step seeded from the last,
-joint jumps bounded) and collision-free while holding the part.
+the assembled pose whose straight insertion line between them passes a sampled filter: at `insertion_steps` poses
+along it (5 by default) the IK tracks (each step seeded from the last, joint jumps bounded) and the robot holding
+the part is collision-free. Between the samples nothing is checked here; the insertion motion itself is planned
+and checked densely later (`planner.cartesian.plan_linear_motion`).
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ class AccessSettings:
     arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
     approach_distance_m: float = 0.06     # pre-grasp / depart offset along −z_G
     clearance_m: float = 0.0              # extra margin of the gripper-vs-table test and of the arm checks
-    ik_restarts: int = 1                  # seeds beyond the first; the nearest-pose seed library does most work
+    # BatchIK `restarts`: 0 = the first seed only; >= 1 also retries failures from the other nearest seed-library
+    # poses, and from (restarts - those) random configurations when it is larger
+    ik_restarts: int = 1
     insertion_steps: int = 5              # IK poses from the retracted to the assembled pose, both ends included
     max_joint_step_rad: float = 0.3       # largest joint change between insertion steps (catches branch flips)
 
@@ -140,12 +144,15 @@ class GraspAccessibility:
         return self._bvh[part]
 
     def _scene(self, others: dict[str, np.ndarray]) -> None:
+        """Only `others` in the scene, nothing held, both hands' jaws fully open (no earlier query's opening)."""
         ws = self.workspace
         for name in self.world.part_names:
             if name in others:
                 ws.place_part(name, others[name])
             else:
                 ws.remove_part(name)
+        for arm in self.robot.arm_indices:
+            ws.set_opening(arm, self.robot.gripper.max_opening_m)
 
     # -- gripper-only tests ---------------------------------------------------------------------------------
     def _gripper_boxes(self, X_WG: np.ndarray, openings: np.ndarray):
@@ -292,7 +299,11 @@ class GraspAccessibility:
 
     def insertion_grasps(self, part: str, grasps: GraspSet, assembled: AccessibleGrasps,
                          retracted: AccessibleGrasps, others: dict[str, np.ndarray]) -> InsertionGrasps:
-        """Pairs accessible at both poses whose insertion line (retracted → assembled) is IK-trackable and free."""
+        """Pairs accessible at both poses whose insertion line (retracted → assembled) passes the sampled filter.
+
+        Only the `insertion_steps` sampled poses are checked (IK tracking, robot collisions holding the part); the
+        dense check of the whole line comes when the insertion is planned.
+        """
         s, nq = self.settings, self.robot.nq
         at_asm = {(int(g), a) for g, a in zip(assembled.grasp_ids, assembled.arms)}
         both = [i for i, key in enumerate(zip(retracted.grasp_ids.tolist(), retracted.arms)) if key in at_asm]

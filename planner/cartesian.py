@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from planner.collision import CollisionWorkspace
 from planner.errors import PlannerError
 from planner.ik import IKOptions, solve_ik
-from planner.motion import MotionResult, MotionStatus, check_path, checked_full_q
+from planner.motion import MotionResult, MotionStatus, _check_path, checked_full_q
 from planner.robot import Arm, RobotModel
 
 
@@ -153,7 +153,8 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
                               pairs=report.pairs)
             path.append(q)
     path = np.stack(path)
-    violation = check_path(workspace, path, options.dense_step_rad, _calls=calls)
+    violation, n_calls = _check_path(workspace, path, options.dense_step_rad)
+    calls[0] += n_calls
     if violation is not None:
         return result(MotionStatus.COLLISION, reason=f"between steps: {violation}", pairs=violation.pairs)
     return result(MotionStatus.EXACT, path)

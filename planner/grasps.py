@@ -103,7 +103,7 @@ class GraspSet:
 
 
 def smallest_width(part: PartModel) -> float:
-    """Minimum caliper width of the part's convex hull (m); it is attained along a hull face normal."""
+    """Smallest hull width over its face normals (m): an upper bound of the minimum (3-D: maybe edge–edge)."""
     projections = part.hull.vertices @ part.hull.face_normals.T
     return float(np.min(projections.max(axis=0) - projections.min(axis=0)))
 

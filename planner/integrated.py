@@ -10,143 +10,37 @@ directly, a chunk of poses at a time (most stable placement first) and first wit
 start or the goal (the ones a single regrasp can use); motion failures already found stay removed when the graph
 is rebuilt with more layers. A `PlannerSession` passed in keeps the assembly level and the accessible-grasp sets
 between calls (nothing is cached at module scope).
+
+The inputs live in `planner.problem`, the session caches in `planner.session` and the motions along one graph path
+in `planner.realize`; the names the cell and the tests use are re-exported here.
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
 from planner.assembly import AssemblySettings, Candidate, plan_assembly_level
-from planner.cartesian import LinearOptions, plan_linear_motion
-from planner.collision import CollisionWorld
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
-from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
-from planner.motion import MotionOptions, configure_ompl, plan_joint_motion
-from planner.parts import PartModel
+from planner.motion import MotionOptions, configure_ompl
 from planner.placements import intermediate_placements, stable_placements
-from planner.plan import MotionSegment, PartPlan, PlanResult, PlanStatus, SegmentKind, TraceEntry
-from planner.regrasp import SINK, SOURCE, Layer, RegraspGraph
-from planner.robot import Arm, RobotModel
+from planner.plan import PlanResult, PlanStatus, TraceEntry
+from planner.problem import AssemblyProblem, PlannerOptions
+from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
+from planner.regrasp import Layer, RegraspGraph
+from planner.robot import Arm
+from planner.session import PlannerSession, digest, grasps_digest, part_digest
+
+__all__ = ["AssemblyProblem", "PlannerOptions", "PlannerSession", "plan_assembly"]
 
 log = logging.getLogger(__name__)
 
-FINE_IK = IKOptions(position_tol_m=1e-8, rotation_tol_rad=1e-8, max_iterations=30, restarts=0, symmetric_hand=False)
-
-
-@dataclass
-class AssemblyProblem:
-    """Plain inputs: robot, collision world, the two parts in order (A, B) with their free grasps, X_AB, poses."""
-
-    robot: RobotModel
-    world: CollisionWorld
-    parts: dict[str, PartModel]
-    grasps: dict[str, GraspSet]
-    X_AB: np.ndarray
-    initial_poses: dict[str, np.ndarray]
-    q_start: np.ndarray
-    table_height_m: float
-    level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
-
-
-@dataclass(frozen=True)
-class PlannerOptions:
-    """Knobs of the integrated planner (m, rad, s)."""
-
-    seed: int = 0
-    time_limit_s: float = 30.0
-    assembly_xy_m: tuple[float, float] = (0.45, 0.0)
-    retract_distance_m: float = 0.05
-    stability_ratio: float = 0.1
-    approach_distance_m: float = 0.06
-    lift_distance_m: float = 0.08
-    regrasp_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
-    yaw_count: int = 8
-    arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
-    max_repairs_per_graph: int = 40
-    layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
-    motion: MotionOptions = field(default_factory=MotionOptions)
-    linear: LinearOptions = field(default_factory=LinearOptions)
-
-    def __post_init__(self) -> None:
-        positive = ("time_limit_s", "retract_distance_m", "approach_distance_m", "lift_distance_m")
-        for name in positive:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise PlannerError(f"PlannerOptions.{name} = {value!r}: must be finite and > 0")
-        if not (np.isfinite(self.stability_ratio) and self.stability_ratio >= 0):
-            raise PlannerError(f"PlannerOptions.stability_ratio = {self.stability_ratio!r}: must be finite and >= 0")
-        if self.yaw_count < 1 or self.max_repairs_per_graph < 1 or self.layer_chunk < 1:
-            raise PlannerError(f"PlannerOptions: yaw_count = {self.yaw_count}, max_repairs_per_graph = "
-                               f"{self.max_repairs_per_graph} and layer_chunk = {self.layer_chunk} must be >= 1")
-        if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
-            raise PlannerError(f"PlannerOptions.arms = {self.arms!r}: a non-empty tuple of {list(Arm)}")
-
-
-class PlannerSession:
-    """Explicit caches reused across `plan_assembly` calls on the same robot, world, parts and grasps.
-
-    Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
-    poses), the stable placements and every accessible-grasp set by (part, pose, grasps, other parts' poses). Keys
-    are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
-    between threads.
-    """
-
-    def __init__(self, max_entries: int = 4096) -> None:
-        self.max_entries = max_entries     # accessible-grasp sets kept; the oldest go first
-        self.accessibility: dict[tuple, GraspAccessibility] = {}
-        self.levels: dict[tuple, object] = {}
-        self.accessible: dict[tuple, AccessibleGrasps] = {}
-        self.placements: dict[tuple, list] = {}
-        self.hits = {"assembly_level": 0, "accessible": 0}
-        self.misses = {"assembly_level": 0, "accessible": 0}
-
-    def clear(self) -> None:
-        """Drop every cached entry (e.g. after the cell changed)."""
-        self.__init__(self.max_entries)
-
-    def remember(self, key: tuple, value: AccessibleGrasps) -> AccessibleGrasps:
-        """Store an accessible-grasp set, evicting the oldest beyond `max_entries`."""
-        self.accessible[key] = value
-        while len(self.accessible) > self.max_entries:
-            self.accessible.pop(next(iter(self.accessible)))
-        return value
-
-
-def digest(*arrays) -> str:
-    """Short content hash of arrays / strings, for cache keys."""
-    h = hashlib.sha1()
-    for a in arrays:
-        h.update(a.encode() if isinstance(a, str) else np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        h.update(b"|")
-    return h.hexdigest()
-
-
-def part_digest(part: PartModel) -> str:
-    """Mesh, centre of mass and mass: everything about a part that placements and stability depend on."""
-    return digest(part.content_hash, part.com, np.array([part.mass_kg]))
-
-
-def grasps_digest(g: GraspSet) -> str:
-    return digest(g.ids.astype(np.float64), g.X_PG, g.widths)
-
-
 class _Timeout(Exception):
     pass
-
-
-class _MotionFailed(Exception):
-    """A motion along the current graph path failed; `remove` says which edge or node to drop."""
-
-    def __init__(self, remove: tuple, reason: str):
-        super().__init__(reason)
-        self.remove, self.reason = remove, reason
 
 
 def subset(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
@@ -154,17 +48,6 @@ def subset(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
     keep = np.isin(grasps.ids, ids)
     return GraspSet(grasps.ids[keep], grasps.X_PG[keep], grasps.p0[keep], grasps.p1[keep], grasps.widths[keep],
                     grasps.scores[keep])
-
-
-def hold_ids(robot: RobotModel, arm: Arm, X_WP: np.ndarray, grasps: GraspSet, gids: np.ndarray, q: np.ndarray):
-    """Node ids 2·grasp + turned: which way round the hand holds the grasp (its fingers swap when turned)."""
-    X_PG = grasps.X_PG[np.searchsorted(grasps.ids, gids)] if np.all(np.diff(grasps.ids) > 0) else \
-        np.array([grasps.X_PG[np.flatnonzero(grasps.ids == g)[0]] for g in gids])
-    turned = np.zeros(len(gids), dtype=bool)
-    for i, (X, qi) in enumerate(zip(X_PG, q)):
-        y_nominal = (X_WP @ X)[:3, 1]
-        turned[i] = robot.fk_tcp(arm, qi)[:3, 1] @ y_nominal < 0
-    return gids.astype(np.int64) * 2 + turned
 
 
 class _Planner:
@@ -180,6 +63,7 @@ class _Planner:
         self.ws = problem.world.workspace()
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
+        self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
 
     def _access(self) -> GraspAccessibility:
         """The session's accessibility tester for this robot, world and start configuration."""
@@ -249,39 +133,6 @@ class _Planner:
         self.stats["motion_time_s"] += result.planning_time_s
         self.stats["motion_times_s"].append(result.planning_time_s)
         return result
-
-    def _scene(self, others: dict[str, np.ndarray], part: str, X_WP: np.ndarray | None = None,
-               held: tuple[Arm, np.ndarray] | None = None, opening: float | None = None, arm: Arm | None = None):
-        for name, X in others.items():
-            self.ws.place_part(name, X)
-        if held is not None:
-            self.ws.attach_part(part, held[0], held[1])
-        elif X_WP is not None:
-            self.ws.place_part(part, X_WP)
-        if arm is not None:
-            self.ws.set_opening(arm, self.robot.gripper.max_opening_m if opening is None else opening)
-
-    def _joint(self, arm, q_from, q_to, fail_remove, what):
-        res = self._timed(plan_joint_motion(self.ws, arm, q_from, q_to, self._motion_options()))
-        if not res.ok:
-            raise _MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
-
-    def _linear(self, arm, q_from, displacement, fail_remove, what):
-        res = self._timed(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
-                                             self.o.linear))
-        if not res.ok:
-            raise _MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
-
-    def _refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
-        """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
-        r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
-        if not r.success[0]:
-            log.warning("grasp configuration not polished (residual %.2e m, %.2e rad): kept the IK answer",
-                        r.position_error[0], r.rotation_error[0])
-            return q
-        return r.q[0]
 
     # -- top level --------------------------------------------------------------------------------------------
     def run(self) -> PlanResult:
@@ -367,13 +218,16 @@ class _Planner:
         p = self.p
         self._check_time()
         q = p.q_start.copy()
+        jaws = {arm: self.robot.gripper.max_opening_m for arm in Arm}   # both hands start open
         base_plan = self._plan_part(c, c.base, p.initial_poses[c.base], self._goal_layers(c, base=True),
-                                    {c.other: p.initial_poses[c.other]}, q, insertion=False)
+                                    {c.other: p.initial_poses[c.other]}, q, insertion=False, jaws=jaws)
         if base_plan is None:
             return False
         base_segments, base_part_plan, X_WA_final = base_plan
+        # the base's arm keeps the opening it let go of the base with while the other part moves
+        jaws = {**jaws, base_part_plan.arm: base_segments[-1].opening_m}
         second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
-                                 {c.base: X_WA_final}, q, insertion=True)
+                                 {c.base: X_WA_final}, q, insertion=True, jaws=jaws)
         if second is None:
             return False
         other_segments, other_part_plan, X_WB_final = second
@@ -392,18 +246,15 @@ class _Planner:
             for arm in self.o.arms:
                 rows = [i for i, a in enumerate(acc.arms) if a == arm]
                 if rows:
-                    gids = acc.grasp_ids[rows]
-                    q = acc.q[rows]
-                    holds = hold_ids(self.robot, arm, c.X_WA, self.p.grasps[c.base], gids, q)
-                    layers[arm] = Layer("goal", c.X_WA, holds, q, None)
+                    holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
+                    layers[arm] = Layer("goal", c.X_WA, holds, acc.q[rows], None)
         else:
             ins = c.insertion
             for arm in self.o.arms:
                 rows = [i for i, a in enumerate(ins.arms) if a == arm]
                 if rows:
-                    gids = ins.grasp_ids[rows]
                     q_path = ins.q_path[rows]
-                    holds = hold_ids(self.robot, arm, c.X_WB, self.p.grasps[c.other], gids, q_path[:, -1])
+                    holds = hold_of(ins.grasp_ids[rows], _turns(ins, rows))
                     layers[arm] = Layer("goal", c.X_WB, holds, q_path[:, -1], None,
                                         extra={"q_retracted": q_path[:, 0], "X_WP_retracted": c.X_WB_retracted})
         return layers
@@ -411,10 +262,9 @@ class _Planner:
     # -- one part through its regrasp graph ---------------------------------------------------------------------
     def _layer(self, key: str, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm, **kw) -> Layer:
         rows = [i for i, a in enumerate(acc.arms) if a == arm]
-        gids = acc.grasp_ids[rows]
-        q = acc.q[rows]
-        holds = hold_ids(self.robot, arm, X_WP, self.p.grasps[part], gids, q) if rows else np.zeros(0, np.int64)
-        return Layer(key, X_WP, holds, q, acc.q_approach[rows] if acc.q_approach is not None else None, **kw)
+        holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
+        q_approach = acc.q_approach[rows] if acc.q_approach is not None else None
+        return Layer(key, X_WP, holds, acc.q[rows], q_approach, **kw)
 
     def _arm_order(self, part: str, X_WP: np.ndarray) -> list[Arm]:
         # the arm on the part's side of the robot first (y < 0 is the right side)
@@ -423,7 +273,7 @@ class _Planner:
         return [a for a in order if a in self.o.arms]
 
     def _plan_part(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
-                   others: dict[str, np.ndarray], q: np.ndarray, insertion: bool):
+                   others: dict[str, np.ndarray], q: np.ndarray, insertion: bool, jaws: dict[Arm, float]):
         grasps = self.p.grasps[part]
         t = time.perf_counter()
         start_acc = self._accessible(part, X_start, grasps, others, self._grasp_keys[part])
@@ -463,8 +313,8 @@ class _Planner:
                         self._remove(graph, item)
                     continue
                 try:
-                    segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion)
-                except _MotionFailed as fail:
+                    segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion, jaws)
+                except MotionFailed as fail:
                     repairs += 1
                     self._note(c.base, c.index, part, arm, "repair", fail.reason)
                     removed.append(fail.remove)
@@ -479,10 +329,10 @@ class _Planner:
     @staticmethod
     def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:
         """Why no path is left: the layer sizes, shared grasps and the motion failures already removed."""
-        shared = len(np.intersect1d(start.grasp_ids // 2, goal.grasp_ids // 2))
+        shared = len(np.intersect1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)))
         middle = sum(layer.intermediate for layer in graph.layers.values())
-        return (f"regrasp graph disconnected: {len(np.unique(start.grasp_ids // 2))} grasps at the start, "
-                f"{len(np.unique(goal.grasp_ids // 2))} at the goal, {shared} usable at both, "
+        return (f"regrasp graph disconnected: {len(np.unique(grasp_of(start.grasp_ids)))} grasps at the start, "
+                f"{len(np.unique(grasp_of(goal.grasp_ids)))} at the goal, {shared} usable at both, "
                 f"{middle} intermediate placements with accessible grasps, {repairs} motion failures removed")
 
     @staticmethod
@@ -507,7 +357,7 @@ class _Planner:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
         if restrict:
-            useful = np.union1d(start.grasp_ids // 2, goal.grasp_ids // 2)
+            useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids))
             grasps = subset(grasps, useful)
             grasps_key = grasps_digest(grasps)
         layers = []
@@ -521,103 +371,19 @@ class _Planner:
         self.timings["intermediate_layers"] += time.perf_counter() - t
         return layers
 
-    def _realize(self, part, arm, graph: RegraspGraph, path, others, q0, insertion):
-        """Plan every motion along a graph path; raises _MotionFailed naming what to remove."""
-        robot = self.robot
-        segments: list[MotionSegment] = []
-        q = q0.copy()
-        X_part = graph.layers["start"].X_WP
-        held = None          # (X_GP, hold id) while the hand holds the part
-        holds_used, placements = [], []
-        last_open = robot.gripper.max_opening_m
-        gripper = robot.gripper
-        width_of = lambda hold: float(self.p.grasps[part].widths[np.flatnonzero(self.p.grasps[part].ids == hold // 2)[0]])  # noqa: E731
-        # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
-        open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
-        def pick(node, came_by):
-            """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
-            nonlocal q, held
-            layer_key, hold = node
-            layer = graph.layers[layer_key]
-            X_WG = X_part @ self._X_PG(part, hold)
-            q_grasp = self._refine(arm, layer.q[layer.row(hold)], X_WG)
-            self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
-            z = robot.fk_tcp(arm, q_grasp)[:3, 2]
-            back = self._linear(arm, q_grasp, -self.o.approach_distance_m * z, node, "approach")
-            segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self._joint(arm, q, back[-1], came_by,
-                                          "transit to pre-grasp"), part, False, opening_m=open_of(hold),
-                                          label=f"to pre-grasp of {part} at {layer_key}"))
-            X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
-            segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                          open_of(hold), gripper_after="close",
-                                          label=f"grasp {part} ({hold // 2}) at {layer_key}"))
-            self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
-            lift = self._linear(arm, q_grasp, [0, 0, self.o.lift_distance_m], node, "lift")
-            segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                          label=f"lift {part}"))
-            q, held = lift[-1], (X_GP, hold)
-            holds_used.append(hold)
-            placements.append(layer_key)
+    def _realize(self, part, arm, graph: RegraspGraph, path, others, q0, insertion,
+                 jaws: dict[Arm, float] | None = None):
+        """`PathRealizer.realize` for the part's grasps; `jaws` defaults to every arm's jaws fully open."""
+        jaws = jaws if jaws is not None else {a: self.robot.gripper.max_opening_m for a in Arm}
+        return self.realizer.realize(part, self.p.grasps[part], arm, graph, path, others, q0, insertion, jaws)
 
-        def carry_and_place(node, came_by):
-            """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
-            nonlocal q, held, X_part, last_open
-            layer_key, hold = node
-            layer = graph.layers[layer_key]
-            X_GP, _ = held
-            row = layer.row(hold)
-            self._scene(others, part, held=(arm, X_GP), opening=width_of(hold), arm=arm)
-            if insertion and layer_key == "goal":
-                q_ret = self._refine(arm, layer.extra["q_retracted"][row],
-                                     layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
-                down = self._linear(arm, q_ret, -self.o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
-                carry = self._joint(arm, q, q_ret, came_by, "carry to the retracted pose")
-                place_kind, descend = SegmentKind.INSERT, down
-            else:
-                q_place = self._refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
-                up = self._linear(arm, q_place, [0, 0, self.o.lift_distance_m], node, "descend")
-                carry = self._joint(arm, q, up[-1], came_by, "carry")
-                place_kind, descend = SegmentKind.DESCEND, up[::-1]
-            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                          label=f"carry {part} to {layer_key}"))
-            segments.append(MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
-                                          gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
-            q_release = descend[-1]
-            X_part = robot.fk_tcp(arm, q_release) @ X_GP
-            self._scene(others, part, X_WP=X_part, opening=open_of(hold), arm=arm)
-            z = robot.fk_tcp(arm, q_release)[:3, 2]
-            retract = self._linear(arm, q_release, -self.o.approach_distance_m * z, node, "retract")
-            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
-                                          label=f"retract from {part}"))
-            q, held, last_open = retract[-1], None, open_of(hold)
-            placements.append(layer_key)
 
-        # dispatch on the kind of each edge of the path, not on what the hand happens to hold
-        prev = SOURCE
-        for node in path:
-            kind = graph.graph.edges[prev, node]["kind"]
-            if kind in ("pick", "regrasp"):
-                pick(node, (prev, node))
-            elif kind == "transfer":
-                if held is None:      # the part rests at prev's layer (placed there by the last transfer)
-                    pick(prev, (prev, node))
-                carry_and_place(node, (prev, node))
-            elif kind != "release":
-                raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
-            prev = node
-        if held is not None:
-            raise PlannerError(f"path {path} ends with {part} still in the hand")
-        self._scene(others, part, X_WP=X_part, opening=last_open, arm=arm)
-        home = self._joint(arm, q, q0, (prev, SINK), "return to rest")
-        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
-                                      label="back to rest"))
-        grasp_seq = [h // 2 for h in holds_used]
-        return segments, PartPlan(part, arm, grasp_seq, placements), X_part
-
-    def _X_PG(self, part: str, hold: int) -> np.ndarray:
-        g = self.p.grasps[part]
-        X = g.X_PG[np.flatnonzero(g.ids == hold // 2)[0]]
-        return X @ HALF_TURN_Z if hold % 2 else X
+def _turns(grasps, rows: list[int]) -> np.ndarray:
+    """Hand turns of the given rows of an AccessibleGrasps / InsertionGrasps (from its IK, `flipped`)."""
+    if grasps.flipped is None:
+        raise PlannerError(f"accessible grasps of part {grasps.part!r} carry no hand turns (flipped); they come "
+                           f"from an older planner: clear the assembly-level cache and plan again")
+    return np.asarray(grasps.flipped, dtype=bool)[rows]
 
 
 def plan_assembly(problem: AssemblyProblem, options: PlannerOptions = PlannerOptions(),

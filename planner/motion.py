@@ -139,11 +139,17 @@ def interpolate_path(path: np.ndarray, max_step_rad: float) -> tuple[np.ndarray,
 
 
 def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: float = 0.01,
-               check_limits: bool = True, _calls: list[int] | None = None) -> PathViolation | None:
+               check_limits: bool = True) -> PathViolation | None:
     """First joint-limit or collision violation of a full-configuration path (M, nq) checked densely, or None.
 
     Uses the workspace as it is (its clearance, parts, attachments); interpolation is linear in joint space.
     """
+    return _check_path(workspace, path, max_step_rad, check_limits)[0]
+
+
+def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: float = 0.01,
+                check_limits: bool = True) -> tuple[PathViolation | None, int]:
+    """`check_path` plus the number of collision queries it made (for the planners' validity-call counts)."""
     robot = workspace.robot
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
@@ -159,15 +165,13 @@ def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: fl
             j = int(np.flatnonzero((path[i] < robot.lower - 1e-9) | (path[i] > robot.upper + 1e-9))[0])
             return PathViolation(max(i - 1, 0), 1.0 if i else 0.0, path[i].copy(), (),
                                  f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
-                                 f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]")
+                                 f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]"), 0
     dense, seg, frac = interpolate_path(path, max_step_rad)
     for k in range(len(dense)):
-        if _calls is not None:
-            _calls[0] += 1
         if workspace.in_collision(dense[k]):
             report = workspace.check(dense[k])
-            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report))
-    return None
+            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report)), k + 1
+    return None, len(dense)
 
 
 def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
@@ -340,7 +344,8 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             simplified = to_full(ss.getSolutionPath().getStates())
             workspace.set_clearance(0.0)
             for candidate in (simplified, raw):   # shortcutting pulls paths tight: fall back to the raw path
-                violation = check_path(workspace, candidate, options.dense_step_rad, _calls=calls)
+                violation, n_calls = _check_path(workspace, candidate, options.dense_step_rad)
+                calls[0] += n_calls
                 if violation is None:
                     return MotionStatus.EXACT, candidate, ""
                 last_violation = str(violation)

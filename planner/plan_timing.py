@@ -17,7 +17,7 @@ from planner.collision import CollisionWorld
 from planner.plan import MotionSegment, PlanResult, SegmentKind
 from planner.robot import RobotModel
 from planner.timing import GripperAction, Segment, TimingOptions, time_segments
-from planner.trajectory import GripperCommand, JointLimits, JointState, SegmentKind as TimingKind, TimedPlan
+from planner.trajectory import GripperCommand, JointLimits, JointState, PathKind, TimedPlan
 
 
 @dataclass(frozen=True)
@@ -58,9 +58,9 @@ def timing_items(plan: PlanResult, robot: RobotModel, caps: TimingCaps) -> list[
         if seg.kind.linear:
             tcp = np.array([robot.fk_tcp(seg.arm, q)[:3, 3] for q in seg.path])
             speed = caps.insertion_speed_m_s if seg.kind is SegmentKind.INSERT else caps.cartesian_speed_m_s
-            items.append(Segment(segment_name(i, seg), names, path, TimingKind.CARTESIAN, tcp, speed))
+            items.append(Segment(segment_name(i, seg), names, path, PathKind.CARTESIAN, tcp, speed))
         else:
-            items.append(Segment(segment_name(i, seg), names, path, TimingKind.JOINT))
+            items.append(Segment(segment_name(i, seg), names, path, PathKind.JOINT))
         if seg.gripper_after == "close":
             items.append(GripperAction(seg.arm.value, GripperCommand.CLOSE, caps.close_time_s))
         elif seg.gripper_after == "open":

@@ -47,6 +47,12 @@ NEXTAGE_ARMS = {
     Arm.LEFT: ArmSpec(tuple(f"LARM_JOINT{i}" for i in range(6)), "LARM_JOINT5_Link", "CHEST_JOINT0"),
 }
 
+# the Nextage's factory goInitial pose (deg by joint name; torso and head at 0), shared/nextage/NOTES.md §6
+NEXTAGE_GO_INITIAL_DEG = {
+    **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
+    **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
+}
+
 
 class RobotModel:
     """Pinocchio model of the robot plus one TCP frame per arm (named e.g. `right_tcp`)."""

@@ -22,7 +22,7 @@ from scipy.interpolate import CubicSpline
 from toppra.algorithm.algorithm import ParameterizationReturnCode
 
 from planner.trajectory import (
-    GripperCommand, GripperEvent, JointLimits, JointState, PlannedTrajectory, SegmentKind, TimedPlan,
+    GripperCommand, GripperEvent, JointLimits, JointState, PathKind, PlannedTrajectory, TimedPlan,
     TimedTrajectory, TimingError,
 )
 from planner.validate import validate_trajectory
@@ -48,7 +48,7 @@ class Segment:
     name: str
     joint_names: tuple[str, ...]
     path: np.ndarray
-    kind: SegmentKind = SegmentKind.JOINT
+    kind: PathKind = PathKind.JOINT
     tcp_positions: np.ndarray | None = None
     max_tcp_speed_mps: float = 0.05
 
@@ -114,7 +114,7 @@ def _clean_path(segment: Segment, limits: JointLimits, tol: float) -> tuple[np.n
             f"its limits [{limits.lower[j]:.4f}, {limits.upper[j]:.4f}]"
         )
     P = None
-    if segment.kind is SegmentKind.CARTESIAN:
+    if segment.kind is PathKind.CARTESIAN:
         if segment.tcp_positions is None:
             raise TimingError(f"segment {name!r}: a cartesian segment needs tcp_positions (N, 3) in m")
         P = np.asarray(segment.tcp_positions, dtype=float)
@@ -282,7 +282,7 @@ def _ruckig_sample(traj: Trajectory, name: str, lim: JointLimits, rate_hz: float
     ts = _sample_times(traj.duration, rate_hz) if traj.duration > 0 else np.zeros(1)  # already there: 1 sample
     rows = [traj.at_time(min(t, traj.duration)) for t in ts]
     q, qd, qdd = (np.array([r[i] for r in rows], dtype=float) for i in range(3))
-    return TimedTrajectory(name, SegmentKind.JOINT, lim.names, ts, q, qd, qdd)
+    return TimedTrajectory(name, PathKind.JOINT, lim.names, ts, q, qd, qdd)
 
 
 def _calculate(inp: InputParameter, dof: int, what: str) -> Trajectory:

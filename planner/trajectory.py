@@ -24,7 +24,7 @@ class TimingError(PlannerError):
     """Bad timing input or an impossible time parameterization; the message names the segment and the joint."""
 
 
-class SegmentKind(str, Enum):
+class PathKind(str, Enum):
     """What a motion segment is for; Cartesian segments get a TCP-speed cap on top of the joint limits."""
 
     JOINT = "joint"          # free or carry motion from the motion planner
@@ -144,7 +144,7 @@ class TimedTrajectory:
     """One timed motion sampled at the control rate: t (K,) s from 0, q/qd/qdd (K, dof) in `joint_names` order."""
 
     name: str
-    kind: SegmentKind
+    kind: PathKind
     joint_names: tuple[str, ...]
     t: np.ndarray
     q: np.ndarray
@@ -153,7 +153,7 @@ class TimedTrajectory:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
-        object.__setattr__(self, "kind", SegmentKind(self.kind))
+        object.__setattr__(self, "kind", PathKind(self.kind))
         dof = len(self.joint_names)
         t = np.asarray(self.t, dtype=float).reshape(-1)
         object.__setattr__(self, "t", t)
@@ -202,7 +202,7 @@ class TimedTrajectory:
             dof = len(data["joint_names"])
             return cls(
                 name=str(data["name"]),
-                kind=SegmentKind(data["kind"]),
+                kind=PathKind(data["kind"]),
                 joint_names=tuple(data["joint_names"]),
                 t=np.asarray(data["t"], dtype=float),
                 q=np.asarray(data["q"], dtype=float).reshape(-1, dof),

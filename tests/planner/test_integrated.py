@@ -269,6 +269,7 @@ def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_p
     """start(h) -> int(h) -> goal(h): the part is placed at the intermediate spot and picked again with the same
     hold, so it ends at the goal and the hand ends empty (the path a failed direct carry leaves)."""
     from planner.integrated import _Planner
+    from planner.realize import grasp_of
     from planner.regrasp import RegraspGraph
     from planner.robot import Arm
 
@@ -292,8 +293,35 @@ def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_p
     path = graph.shortest_path()
     assert path is not None and len(path) == 3 and path[1][0].startswith("int") and path[0][1] == path[2][1]
     segments, part_plan, X_final = planner._realize(part, arm, graph, path, others, problem.q_start, False)
-    assert part_plan.grasp_ids == [path[0][1] // 2] * 2           # the same grasp, picked twice
+    assert part_plan.grasp_ids == [int(grasp_of(path[0][1]))] * 2   # the same grasp, picked twice
     assert [s.gripper_after for s in segments if s.gripper_after] == ["close", "open", "close", "open"]
     np.testing.assert_allclose(X_final, goal.X_WP, atol=1e-6)
     for a, b in zip(segments, segments[1:]):
         np.testing.assert_allclose(a.path[-1], b.path[0], atol=1e-9)
+
+
+
+def test_hold_ids_say_which_way_round_the_hand_holds_each_grasp(demo):
+    """Each layer's hold id (2·grasp + turned, from the IK's hand turn) must give the TCP pose the arm really has
+    at the layer's configuration: X_WP @ X_PG(hold) = FK, the turned grasp's closing axis y_G reversed."""
+    from planner.integrated import _Planner
+    from planner.realize import PathRealizer, is_turned
+
+    cell, problem, options, session, _, _ = demo
+    planner = _Planner(problem, options, session)
+    planner.access = planner._access()
+    candidate = planner._assembly_level().accepted[0]
+    layers = [(candidate.base, arm, layer) for arm, layer in planner._goal_layers(candidate, base=True).items()]
+    layers += [(candidate.other, arm, layer) for arm, layer in planner._goal_layers(candidate, base=False).items()]
+    for part in cell.part_names:
+        X = problem.initial_poses[part]
+        others = {k: v for k, v in problem.initial_poses.items() if k != part}
+        acc = planner._accessible(part, X, problem.grasps[part], others, planner._grasp_keys[part])
+        layers += [(part, arm, planner._layer("start", part, X, acc, arm)) for arm in options.arms]
+    turns = []
+    for part, arm, layer in layers:
+        for hold, q in zip(layer.grasp_ids, layer.q):
+            X_WG = cell.robot.fk_tcp(arm, q)
+            np.testing.assert_allclose(layer.X_WP @ PathRealizer.X_PG(problem.grasps[part], hold), X_WG, atol=2e-3)
+            turns.append(bool(is_turned(hold)))
+    assert len(turns) > 50 and any(turns) and not all(turns)   # both hand turns occur on the demo

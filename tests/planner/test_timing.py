@@ -18,7 +18,7 @@ from planner.timing import (
     GripperAction, Segment, TimingOptions, join, min_time_velocity_only, safe_stop, stop_duration, time_segment,
     time_segments,
 )
-from planner.trajectory import GripperCommand, JointLimits, JointState, SegmentKind, TimedPlan, TimingError
+from planner.trajectory import GripperCommand, JointLimits, JointState, PathKind, TimedPlan, TimingError
 from planner.validate import validate_plan, validate_trajectory
 
 # Nextage Open right arm (kinematics.yaml: URDF position limits, MoveIt velocity 1.0 rad/s, acceleration 1.5 rad/s²);
@@ -43,7 +43,7 @@ def cartesian_segment(scale: float = 1.0) -> tuple[Segment, np.ndarray]:
     A = np.random.default_rng(7).normal(size=(3, 6)) * 0.2  # m per rad
     q0 = 0.5 * (LOWER + UPPER)
     W = np.linspace(q0, q0 + scale * np.array([0.1, -0.2, 0.15, 0.05, 0.1, -0.1]), 20)
-    return Segment("insert", RARM, W, SegmentKind.CARTESIAN, W @ A.T, 0.05), A
+    return Segment("insert", RARM, W, PathKind.CARTESIAN, W @ A.T, 0.05), A
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -210,7 +210,7 @@ def demo_like_sequence() -> list[Segment | GripperAction]:
     insert = np.linspace(carry[-1], carry[-1] + np.array([0.0, -0.04, 0.06, 0.0, -0.02, 0.0]), 15)
     retract = insert[::-1]
     A = np.random.default_rng(3).normal(size=(3, 6)) * 0.2
-    cart = lambda name, W, v: Segment(name, RARM, W, SegmentKind.CARTESIAN, W @ A.T, v)  # noqa: E731
+    cart = lambda name, W, v: Segment(name, RARM, W, PathKind.CARTESIAN, W @ A.T, v)  # noqa: E731
     return [
         cart("approach", approach, 0.1), GripperAction("right", GripperCommand.CLOSE, 0.5),
         cart("lift", lift, 0.1), Segment("carry", RARM, carry), cart("insert", insert, 0.05),
@@ -326,7 +326,7 @@ def test_cartesian_cap_holds_on_the_real_nextage_fk():
     W = np.linspace(q_init, q_init + np.array([0.05, -0.08, 0.06, 0.0, 0.03, 0.0]), 20)
     full = lambda qa: robot.with_arm_q(Arm.RIGHT, np.zeros(robot.nq), qa)  # noqa: E731
     tcp = np.array([robot.fk_tcp(Arm.RIGHT, full(qa))[:3, 3] for qa in W])
-    seg = Segment("insert", RARM, W, SegmentKind.CARTESIAN, tcp, 0.05)
+    seg = Segment("insert", RARM, W, PathKind.CARTESIAN, tcp, 0.05)
     traj = time_segment(seg, LIMITS, TimingOptions(control_rate_hz=1000.0))
     p = np.array([robot.fk_tcp(Arm.RIGHT, full(qa))[:3, 3] for qa in traj.q])
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(traj.t)

@@ -1,0 +1,65 @@
+"""The integrated planner's inputs: the assembly problem (robot, world, parts, grasps, poses) and its options."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.cartesian import LinearOptions
+from planner.collision import CollisionWorld
+from planner.errors import PlannerError
+from planner.grasps import GraspSet
+from planner.motion import MotionOptions
+from planner.parts import PartModel
+from planner.robot import Arm, RobotModel
+
+
+@dataclass
+class AssemblyProblem:
+    """Plain inputs: robot, collision world, the two parts in order (A, B) with their free grasps, X_AB, poses."""
+
+    robot: RobotModel
+    world: CollisionWorld
+    parts: dict[str, PartModel]
+    grasps: dict[str, GraspSet]
+    X_AB: np.ndarray
+    initial_poses: dict[str, np.ndarray]
+    q_start: np.ndarray
+    table_height_m: float
+    level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Knobs of the integrated planner (m, rad, s)."""
+
+    seed: int = 0
+    time_limit_s: float = 30.0
+    assembly_xy_m: tuple[float, float] = (0.45, 0.0)
+    retract_distance_m: float = 0.05
+    stability_ratio: float = 0.1
+    approach_distance_m: float = 0.06
+    lift_distance_m: float = 0.08
+    regrasp_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
+    yaw_count: int = 8
+    arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
+    max_repairs_per_graph: int = 40
+    layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
+    motion: MotionOptions = field(default_factory=MotionOptions)
+    linear: LinearOptions = field(default_factory=LinearOptions)
+
+    def __post_init__(self) -> None:
+        positive = ("time_limit_s", "retract_distance_m", "approach_distance_m", "lift_distance_m")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise PlannerError(f"PlannerOptions.{name} = {value!r}: must be finite and > 0")
+        if not (np.isfinite(self.stability_ratio) and self.stability_ratio >= 0):
+            raise PlannerError(f"PlannerOptions.stability_ratio = {self.stability_ratio!r}: must be finite and >= 0")
+        if self.yaw_count < 1 or self.max_repairs_per_graph < 1 or self.layer_chunk < 1:
+            raise PlannerError(f"PlannerOptions: yaw_count = {self.yaw_count}, max_repairs_per_graph = "
+                               f"{self.max_repairs_per_graph} and layer_chunk = {self.layer_chunk} must be >= 1")
+        if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
+            raise PlannerError(f"PlannerOptions.arms = {self.arms!r}: a non-empty tuple of {list(Arm)}")
+

@@ -1,0 +1,213 @@
+"""The motions along one regrasp-graph path: pick, carry, place or insert, regrasp, return to rest.
+
+`PathRealizer.realize` turns a path of (layer, hold id) nodes of one part and one arm into motion segments, planned
+in a shared `CollisionWorkspace`; a motion that fails raises `MotionFailed` naming the graph edge or node to remove
+before the search tries again. A hold id encodes a grasp and the hand's turn: `hold_of(grasp_id, turned)` =
+2·grasp id + turned, where turned means the hand holds the grasp rotated by pi about its approach axis z_G (the
+fingers swapped); `grasp_of` and `is_turned` decode it.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+import numpy as np
+
+from planner.cartesian import plan_linear_motion
+from planner.collision import CollisionWorkspace
+from planner.errors import PlannerError
+from planner.grasps import GraspSet
+from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
+from planner.motion import MotionOptions, MotionResult, plan_joint_motion
+from planner.plan import MotionSegment, PartPlan, SegmentKind
+from planner.problem import PlannerOptions
+from planner.regrasp import SINK, SOURCE, RegraspGraph
+from planner.robot import Arm, RobotModel
+
+log = logging.getLogger(__name__)
+
+FINE_IK = IKOptions(position_tol_m=1e-8, rotation_tol_rad=1e-8, max_iterations=30, restarts=0, symmetric_hand=False)
+
+
+def hold_of(grasp_id: int | np.ndarray, turned: bool | np.ndarray) -> np.ndarray:
+    """Hold id(s) 2·grasp id + turned (int or int64 array) of grasp id(s) held with (or without) the hand turned."""
+    return np.asarray(grasp_id, dtype=np.int64) * 2 + np.asarray(turned, dtype=bool)
+
+
+def grasp_of(hold: int | np.ndarray) -> np.ndarray:
+    """The grasp id(s) of hold id(s)."""
+    return np.asarray(hold, dtype=np.int64) // 2
+
+
+def is_turned(hold: int | np.ndarray) -> np.ndarray:
+    """Whether hold id(s) hold the grasp turned by pi about z_G."""
+    return np.asarray(hold, dtype=np.int64) % 2 == 1
+
+
+def grasp_row(grasps: GraspSet, hold: int) -> int:
+    """Row of a hold's grasp in the grasp set."""
+    return int(np.flatnonzero(grasps.ids == grasp_of(hold))[0])
+
+
+class MotionFailed(Exception):
+    """A motion along the current graph path failed; `remove` says which edge or node to drop."""
+
+    def __init__(self, remove: tuple, reason: str):
+        super().__init__(reason)
+        self.remove, self.reason = remove, reason
+
+
+class PathRealizer:
+    """Plans the motions of graph paths in one workspace; `motion_options()` gives the joint planner's options
+    (e.g. capped by the time left) and `record(result)` sees every motion result (e.g. for statistics)."""
+
+    def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
+                 motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult]):
+        self.robot, self.ws, self.o = robot, ws, options
+        self.motion_options, self.record = motion_options, record
+
+    # -- one motion --------------------------------------------------------------------------------------------
+    def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
+              X_WP: np.ndarray | None = None, held: tuple[Arm, np.ndarray] | None = None) -> None:
+        """Place the other parts, the part (resting at X_WP or held), and set every arm's jaws explicitly: `arm`'s
+        to `opening`, the idle arms' to `jaws` (what they were left at), so no earlier query's opening leaks."""
+        for name, X in others.items():
+            self.ws.place_part(name, X)
+        if held is not None:
+            self.ws.attach_part(part, held[0], held[1])
+        elif X_WP is not None:
+            self.ws.place_part(part, X_WP)
+        for a in Arm:
+            if a in self.robot.arm_indices:
+                self.ws.set_opening(a, opening if a == arm else jaws[a])
+
+    def joint(self, arm: Arm, q_from, q_to, fail_remove, what: str) -> np.ndarray:
+        """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
+        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options()))
+        if not res.ok:
+            raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
+        return res.path
+
+    def linear(self, arm: Arm, q_from, displacement, fail_remove, what: str) -> np.ndarray:
+        """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
+        res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
+                                             self.o.linear))
+        if not res.ok:
+            raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
+        return res.path
+
+    def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
+        """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
+        r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+        if not r.success[0]:
+            log.warning("grasp configuration not polished (residual %.2e m, %.2e rad): kept the IK answer",
+                        r.position_error[0], r.rotation_error[0])
+            return q
+        return r.q[0]
+
+    @staticmethod
+    def X_PG(grasps: GraspSet, hold: int) -> np.ndarray:
+        """The TCP in the part frame for a hold (the grasp pose, turned by pi about z_G when the hold is)."""
+        X = grasps.X_PG[grasp_row(grasps, hold)]
+        return X @ HALF_TURN_Z if is_turned(hold) else X
+
+    # -- one path ----------------------------------------------------------------------------------------------
+    def realize(self, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph, path, others, q0, insertion: bool,
+                jaws: dict[Arm, float]):
+        """Plan every motion along a graph path; raises MotionFailed naming what to remove.
+
+        `jaws` is every arm's jaw opening (m) when the path starts. Returns (segments, PartPlan, final X_WP).
+        """
+        robot, o = self.robot, self.o
+        segments: list[MotionSegment] = []
+        q = q0.copy()
+        X_part = graph.layers["start"].X_WP
+        held = None          # (X_GP, hold id) while the hand holds the part
+        holds_used, placements = [], []
+        gripper = robot.gripper
+        last_open = jaws[arm]
+        width_of = lambda hold: float(grasps.widths[grasp_row(grasps, hold)])  # noqa: E731
+        # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
+        open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
+        scene = lambda opening, **kw: self.scene(others, part, arm, jaws, opening, **kw)  # noqa: E731
+
+        def pick(node, came_by):
+            """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
+            nonlocal q, held
+            layer_key, hold = node
+            layer = graph.layers[layer_key]
+            X_WG = X_part @ self.X_PG(grasps, hold)
+            q_grasp = self.refine(arm, layer.q[layer.row(hold)], X_WG)
+            scene(open_of(hold), X_WP=X_part)
+            z = robot.fk_tcp(arm, q_grasp)[:3, 2]
+            back = self.linear(arm, q_grasp, -o.approach_distance_m * z, node, "approach")
+            segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
+                                          "transit to pre-grasp"), part, False, opening_m=open_of(hold),
+                                          label=f"to pre-grasp of {part} at {layer_key}"))
+            X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
+            segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                          open_of(hold), gripper_after="close",
+                                          label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"))
+            scene(width_of(hold), held=(arm, X_GP))
+            lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], node, "lift")
+            segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
+                                          label=f"lift {part}"))
+            q, held = lift[-1], (X_GP, hold)
+            holds_used.append(hold)
+            placements.append(layer_key)
+
+        def carry_and_place(node, came_by):
+            """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
+            nonlocal q, held, X_part, last_open
+            layer_key, hold = node
+            layer = graph.layers[layer_key]
+            X_GP, _ = held
+            row = layer.row(hold)
+            scene(width_of(hold), held=(arm, X_GP))
+            if insertion and layer_key == "goal":
+                q_ret = self.refine(arm, layer.extra["q_retracted"][row],
+                                    layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
+                down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
+                carry = self.joint(arm, q, q_ret, came_by, "carry to the retracted pose")
+                place_kind, descend = SegmentKind.INSERT, down
+            else:
+                q_place = self.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
+                up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], node, "descend")
+                carry = self.joint(arm, q, up[-1], came_by, "carry")
+                place_kind, descend = SegmentKind.DESCEND, up[::-1]
+            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                          label=f"carry {part} to {layer_key}"))
+            segments.append(MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
+                                          gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
+            q_release = descend[-1]
+            X_part = robot.fk_tcp(arm, q_release) @ X_GP
+            scene(open_of(hold), X_WP=X_part)
+            z = robot.fk_tcp(arm, q_release)[:3, 2]
+            retract = self.linear(arm, q_release, -o.approach_distance_m * z, node, "retract")
+            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
+                                          label=f"retract from {part}"))
+            q, held, last_open = retract[-1], None, open_of(hold)
+            placements.append(layer_key)
+
+        # dispatch on the kind of each edge of the path, not on what the hand happens to hold
+        prev = SOURCE
+        for node in path:
+            kind = graph.graph.edges[prev, node]["kind"]
+            if kind in ("pick", "regrasp"):
+                pick(node, (prev, node))
+            elif kind == "transfer":
+                if held is None:      # the part rests at prev's layer (placed there by the last transfer)
+                    pick(prev, (prev, node))
+                carry_and_place(node, (prev, node))
+            elif kind != "release":
+                raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
+            prev = node
+        if held is not None:
+            raise PlannerError(f"path {path} ends with {part} still in the hand")
+        scene(last_open, X_WP=X_part)
+        home = self.joint(arm, q, q0, (prev, SINK), "return to rest")
+        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
+                                      label="back to rest"))
+        grasp_seq = [int(grasp_of(h)) for h in holds_used]
+        return segments, PartPlan(part, arm, grasp_seq, placements), X_part

@@ -1,0 +1,61 @@
+"""Caches the integrated planner keeps between calls (`PlannerSession`) and the content digests that key them."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from planner.accessible import AccessibleGrasps, GraspAccessibility
+from planner.grasps import GraspSet
+from planner.parts import PartModel
+
+
+class PlannerSession:
+    """Explicit caches reused across `plan_assembly` calls on the same robot, world, parts and grasps.
+
+    Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
+    poses), the stable placements and every accessible-grasp set by (part, pose, grasps, other parts' poses). Keys
+    are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
+    between threads.
+    """
+
+    def __init__(self, max_entries: int = 4096) -> None:
+        self.max_entries = max_entries     # accessible-grasp sets kept; the oldest go first
+        self.accessibility: dict[tuple, GraspAccessibility] = {}
+        self.levels: dict[tuple, object] = {}
+        self.accessible: dict[tuple, AccessibleGrasps] = {}
+        self.placements: dict[tuple, list] = {}
+        self.hits = {"assembly_level": 0, "accessible": 0}
+        self.misses = {"assembly_level": 0, "accessible": 0}
+
+    def clear(self) -> None:
+        """Drop every cached entry (e.g. after the cell changed)."""
+        self.__init__(self.max_entries)
+
+    def remember(self, key: tuple, value: AccessibleGrasps) -> AccessibleGrasps:
+        """Store an accessible-grasp set, evicting the oldest beyond `max_entries`."""
+        self.accessible[key] = value
+        while len(self.accessible) > self.max_entries:
+            self.accessible.pop(next(iter(self.accessible)))
+        return value
+
+
+def digest(*arrays) -> str:
+    """Short content hash of arrays / strings, for cache keys."""
+    h = hashlib.sha1()
+    for a in arrays:
+        h.update(a.encode() if isinstance(a, str) else np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        h.update(b"|")
+    return h.hexdigest()
+
+
+def part_digest(part: PartModel) -> str:
+    """Mesh, centre of mass and mass: everything about a part that placements and stability depend on."""
+    return digest(part.content_hash, part.com, np.array([part.mass_kg]))
+
+
+def grasps_digest(g: GraspSet) -> str:
+    """Ids, poses and widths of a grasp set."""
+    return digest(g.ids.astype(np.float64), g.X_PG, g.widths)
+
