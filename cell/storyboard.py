@@ -174,9 +174,18 @@ def _new_figure(rows: int, cols: int, panel_px: tuple[int, int]) -> Figure:
     return fig
 
 
+def _uniform(polys: list[np.ndarray]) -> np.ndarray:
+    """Every polygon with the same vertex count (the last vertex repeated): matplotlib pads ragged polygon lists
+    itself and that padding was seen to carry garbage values that overflow the 3-D projection."""
+    n = max(len(p) for p in polys)
+    return np.array([np.vstack([p, np.repeat(p[-1:], n - len(p), axis=0)]) for p in polys])
+
+
 def _draw_panel(ax, faces: _Faces, bounds: np.ndarray, title: str, subtitle: str = "") -> None:
-    coll = Poly3DCollection(faces.polys, facecolors=faces.face, edgecolors=faces.edge, linewidths=faces.width)
-    ax.add_collection3d(coll)
+    coll = Poly3DCollection(_uniform(faces.polys), facecolors=faces.face, edgecolors=faces.edge,
+                            linewidths=faces.width)
+    # limits are set explicitly below: matplotlib's autoscale of 3-D collections can overflow to inf
+    ax.add_collection3d(coll, autolim=False)
     coll.set_clip_path(ax.patch)  # with zoom the scene may spill past its panel; keep it out of the neighbours
     ax.set_xlim(*bounds[:, 0])
     ax.set_ylim(*bounds[:, 1])
