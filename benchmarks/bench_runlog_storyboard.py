@@ -19,13 +19,10 @@ from cell.storyboard import KeyFrame, render_storyboard
 from planner.collision import TableSpec
 from planner.gripper import GripperSpec
 from planner.parts import load_part
-from planner.robot import Arm, RobotModel
+from planner.robot import NEXTAGE_GO_INITIAL_DEG, Arm, RobotModel
 
 ASSETS = Path(__file__).resolve().parents[1] / "cell" / "assets"
-INIT_POSE_DEG = {  # Nextage goInitial
-    **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
-    **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
-}
+INIT_POSE_DEG = NEXTAGE_GO_INITIAL_DEG
 TABLE_HEIGHT_M = -0.15
 
 

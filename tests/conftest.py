@@ -10,7 +10,7 @@ import pytest
 from planner.collision import CollisionWorld, TableSpec
 from planner.gripper import GripperSpec
 from planner.parts import load_part
-from planner.robot import RobotModel
+from planner.robot import NEXTAGE_GO_INITIAL_DEG, RobotModel
 
 REPO = Path(__file__).resolve().parents[1]
 ASSETS = REPO / "cell" / "assets"
@@ -18,10 +18,7 @@ URDF = ASSETS / "nextage_open.urdf"
 TABLE_HEIGHT_M = -0.15
 
 # goInitial pose of the Nextage (deg), shared/nextage/NOTES.md §6
-INIT_POSE_DEG = {
-    **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
-    **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
-}
+INIT_POSE_DEG = NEXTAGE_GO_INITIAL_DEG
 
 
 @pytest.fixture(scope="session")
