@@ -22,6 +22,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from cell.processes import end_process  # noqa: E402
 from drivers.base import JointTrajectory  # noqa: E402
 from drivers.client import ZenohRobotDriver  # noqa: E402
 from drivers.limits import CONTROLLER_ORDER, RobotLimits  # noqa: E402
@@ -72,15 +73,7 @@ class Bridge:
         return self
 
     def __exit__(self, *exc) -> None:
-        if self.proc.poll() is None:
-            if self.proc.returncode is None:
-                os.kill(self.proc.pid, signal.SIGCONT)
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
+        end_process(self.proc)
 
 
 def stats(xs) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 
 from cell.build import Cell
 from cell.errors import CellError
+from cell.processes import end_process
 from drivers.client import ZenohRobotDriver
 from drivers.limits import CONTROLLER_ORDER
 
@@ -50,20 +51,14 @@ def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None 
                    faults: tuple[str, ...] = (), enable_fault_key: bool = False):
     """Run the robot bridge as a separate process for the duration of the block; it is always ended after."""
     cmd = [sys.executable, "-m", "drivers.bridge", *bridge_argv(cell, backend, time_factor, faults, enable_fault_key)]
-    out = open(log_path, "w") if log_path else subprocess.DEVNULL
-    proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-        if log_path:
-            out.close()
+    with contextlib.ExitStack() as stack:
+        out = stack.enter_context(open(log_path, "w")) if log_path else subprocess.DEVNULL
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            yield proc
+        finally:
+            end_process(proc)
 
 
 def make_driver(cell: Cell) -> ZenohRobotDriver:

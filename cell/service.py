@@ -27,6 +27,7 @@ import zenoh
 
 from cell import control as c
 from cell.build import Cell
+from cell.processes import end_process
 from cell.errors import CellError
 from drivers import messages as robot_msgs
 from drivers.keys import RobotKeys
@@ -337,11 +338,7 @@ def _wait(p: subprocess.Popen, timeout_s: float) -> bool:
 
 def _end_process(w: _Worker) -> None:
     """Terminate a worker process if still running and release its socket."""
-    if w.process.poll() is None:
-        w.process.terminate()
-        if not _wait(w.process, 5.0):
-            w.process.kill()
-            _wait(w.process, 5.0)
+    end_process(w.process)
     try:
         w.conn.close()
     except OSError:

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from cell.processes import end_process
 from drivers.base import JointTrajectory
 from drivers.client import ZenohRobotDriver
 from drivers.limits import JointLimits, RobotLimits
@@ -107,13 +108,7 @@ class BridgeProc:
             self.proc.send_signal(sig)
 
     def cleanup(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
+        end_process(self.proc)
         for f in (self.proc.stdout, self.proc.stderr):
             f.close()
 
