@@ -50,7 +50,8 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
 def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None = None, log_path: Path | None = None,
                    faults: tuple[str, ...] = (), enable_fault_key: bool = False):
     """Run the robot bridge as a separate process for the duration of the block; it is always ended after."""
-    cmd = [sys.executable, "-m", "drivers.bridge", *bridge_argv(cell, backend, time_factor, faults, enable_fault_key)]
+    cmd = [sys.executable, "-m", "drivers.bridge", *bridge_argv(cell, backend, time_factor, faults, enable_fault_key),
+           "--parent-pid", str(os.getpid())]          # it exits when we die, however we die
     with contextlib.ExitStack() as stack:
         out = stack.enter_context(open(log_path, "w")) if log_path else subprocess.DEVNULL
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,

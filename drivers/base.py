@@ -148,8 +148,11 @@ class RobotDriver(abc.ABC):
         return handle.wait(trajectory.duration_s + 5.0 if timeout_s is None else timeout_s)
 
     @abc.abstractmethod
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0) -> str:
-        """Open or close one gripper; returns its new state ('open'/'closed') once done."""
+    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+                while_moving: bool = False) -> str:
+        """Open or close one gripper; returns its new state ('open'/'closed') once done.
+
+        Refused while an arm moves unless while_moving (then only the owner of the running trajectory may)."""
 
     @abc.abstractmethod
     def stop(self, timeout_s: float = 2.0) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -23,10 +24,12 @@ from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
 from drivers.validation import Tolerances, validate_trajectory
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, load_config, loopback_config, open_session
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
+PARENT_POLL_S = 0.2               # how often the bridge checks that its parent process lives
+GRIPPER_REST_RAD_S = 0.02          # joint speeds below this count as at rest for a gripper command
 
 
 @dataclass
@@ -62,6 +65,8 @@ class Bridge:
         self.config, self.limits, self.backend = config, limits, backend
         self.keys = RobotKeys(config.cell_id)
         self._lock = threading.RLock()
+        self._admission = threading.Semaphore(1)      # one trajectory request checked at a time
+        self._gripper_busy = threading.Lock()         # gripper commands run one at a time
         self._active: _Active | None = None
         self._alive_clients: set[str] = set()
         self._running = threading.Event()
@@ -126,10 +131,7 @@ class Bridge:
                 pass
         self._entities = []
         if self._session is not None:
-            try:
-                self._session.close()
-            except Exception as exc:  # a frozen peer can make zenoh's close time out
-                log.warning("zenoh session close: %s", exc)
+            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
             self._session = None
         self.backend.close()
 
@@ -184,27 +186,44 @@ class Bridge:
             self._event("progress", active.id, self.backend.progress_s(), active.duration_s)
 
     # ---- queries ---------------------------------------------------------------------------------------------
-    def _reply(self, query: zenoh.Query, msg: BaseModel) -> None:
-        query.reply(query.key_expr, m.encode(msg), encoding=JSON)
+    def _reply(self, query: zenoh.Query, msg: BaseModel, key: str) -> None:
+        query.reply(key, m.encode(msg), encoding=JSON)
+
+    def _command_payload(self, query: zenoh.Query, key: str) -> tuple[bytes | None, str]:
+        """The payload of a command query, or None with the reason it must not act (wrong key, none, too big)."""
+        if str(query.key_expr) != key:
+            return None, (f"commands act only on a query for exactly {key} (this one was for {query.key_expr}); "
+                          "see docs/protocol.md")
+        if query.payload is None:
+            return None, f"{key} needs a JSON command payload (see docs/protocol.md)"
+        size = len(query.payload)
+        if size > m.MAX_PAYLOAD_BYTES:
+            return None, f"payload of {size} bytes is over the limit of {m.MAX_PAYLOAD_BYTES} bytes"
+        return query.payload.to_bytes(), ""
 
     def _on_trajectory(self, query: zenoh.Query) -> None:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        admitted = self._answer(query, lambda: self._admit(payload))
-        if admitted is None:
+        key = self.keys.trajectory
+        payload, why = self._command_payload(query, key)
+        if payload is None:
+            self._answer(query, lambda: self._reject(None, [m.Violation(kind="not_a_command", message=why)], why))
             return
-        delay = self.backend.command_delay_s
-        if delay <= 0:
-            self._answer(query, lambda: self._launch(*admitted))
+        if not self._admission.acquire(blocking=False):
+            text = "busy: another trajectory request is being checked; send one at a time"
+            self._answer(query, lambda: self._reject(None, [m.Violation(kind="busy", message=text)], text))
             return
 
+        # parsing and checking a large message takes time: never on zenoh's callback thread, never under _lock
         def work() -> None:
-            time.sleep(delay)
-            self._answer(query, lambda: self._launch(*admitted))
+            try:
+                admitted = self._answer(query, lambda: self._admit(payload))
+            finally:
+                self._admission.release()
+            if admitted is not None:
+                time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller (0 normally)
+                self._answer(query, lambda: self._launch(*admitted))
             query.drop()
 
-        # fault injection: a slow controller. Wait on a worker, not on zenoh's callback thread and not holding
-        # _lock, so a stop (or the commander's loss) gets through and cancels the start; _active keeps others busy
-        threading.Thread(target=work, name="bridge-slow-start", daemon=True).start()
+        threading.Thread(target=work, name="bridge-admit", daemon=True).start()
 
     def _answer(self, query: zenoh.Query, make):
         """Reply with make()'s TrajectoryReply, or return its (active, trajectory) to launch (no reply yet)."""
@@ -216,35 +235,54 @@ class Bridge:
         if not isinstance(out, m.TrajectoryReply):
             return out
         try:
-            self._reply(query, out)
+            self._reply(query, out, self.keys.trajectory)
         except Exception as exc:  # the session may be closing under a late worker
             log.warning("trajectory reply not sent: %s", exc)
         return None
 
-    def _reject(self, traj_id: str | None, violations: list[m.Violation], message: str) -> m.TrajectoryReply:
-        log.info("rejected trajectory %s: %s", traj_id, message)
-        return m.TrajectoryReply(id=traj_id, status="rejected", violations=violations, message=message)
+    def _reject(self, traj_id: str | None, violations: list[m.Violation], message: str,
+                client: str | None = None) -> m.TrajectoryReply:
+        log.info("rejected trajectory %s from %s: %s%s", traj_id, client or "unknown client", message,
+                 "".join(f"; {v.message}" for v in violations[:3]))
+        listed = violations[:m.MAX_VIOLATIONS]
+        if len(violations) > len(listed):
+            message += f" (the first {len(listed)} of {len(violations)} are listed)"
+        return m.TrajectoryReply(id=traj_id, status="rejected", violations=listed, message=message)
+
+    def _busy(self) -> str | None:
+        active = self._active
+        if active is None:
+            return None
+        return f"busy: trajectory {active.id} is running; stop it or wait for its end event"
 
     def _admit(self, payload: bytes) -> m.TrajectoryReply | tuple[_Active, JointTrajectory]:
         """Validate a trajectory query: a rejection, or the admitted (active, trajectory over all joints)."""
         try:
-            msg = m.TrajectoryMsg.model_validate_json(payload or b"{}")
+            msg = m.TrajectoryMsg.model_validate_json(payload)
         except ValidationError as exc:
             v = m.schema_violations(exc)
-            return self._reject(None, v, f"malformed trajectory message: {len(v)} problems")
+            return self._reject(None, v, f"malformed trajectory message: {exc.error_count()} problems")
+        who = msg.client_token
         refusal = self.backend.consume_rejection()
         if refusal:
-            return self._reject(msg.id, [m.Violation(kind="robot_refused", message=refusal)], refusal)
+            return self._reject(msg.id, [m.Violation(kind="robot_refused", message=refusal)], refusal, who)
         with self._lock:
-            if self._active is not None:
-                text = f"busy: trajectory {self._active.id} is running; stop it or wait for its end event"
-                return self._reject(msg.id, [m.Violation(kind="busy", message=text)], text)
-            st = self.backend.state()
-            violations = validate_trajectory(msg, self.limits, st.q, st.v, self.config.tolerances)
-            violations += self._token_violations(msg.client_token)
-            if violations:
-                return self._reject(msg.id, violations, f"{len(violations)} violations")
-            traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
+            busy = self._busy()
+        if busy:
+            return self._reject(msg.id, [m.Violation(kind="busy", message=busy)], busy, who)
+        # the robot is idle, so its state holds still while we check (outside the lock: stop and state go on)
+        st = self.backend.state()
+        violations = validate_trajectory(msg, self.limits, st.q, st.v, self.config.tolerances)
+        violations += self._token_violations(msg.client_token)
+        if violations:
+            return self._reject(msg.id, violations, f"{len(violations)} violations", who)
+        traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
+        with self._lock:
+            busy = self._busy()
+            moved = np.abs(self.backend.state().q - st.q).max()
+            if busy or moved > self.config.tolerances.start_position_rad:
+                text = busy or f"the robot moved {moved:.4f} rad while the trajectory was checked; send it again"
+                return self._reject(msg.id, [m.Violation(kind="busy", message=text)], text, who)
             # registered before it starts: from here on it is "the" trajectory (busy for others, stop cancels it)
             active = self._active = _Active(msg.id, msg.client_token, traj.duration_s)
         return active, traj
@@ -262,6 +300,8 @@ class Bridge:
                 raise
             active.started = True
         self._event("accepted", active.id, 0.0, traj.duration_s)
+        log.info("admitted trajectory %s from %s: %.3f s, %d samples", active.id, active.client_token or "unknown client",
+                 traj.duration_s, len(traj.times_s))
         return m.TrajectoryReply(id=active.id, status="accepted", duration_s=traj.duration_s)
 
     def _token_violations(self, token: str | None) -> list[m.Violation]:
@@ -311,9 +351,14 @@ class Bridge:
                 self.backend.stop(reason)
 
     def _on_stop(self, query: zenoh.Query) -> None:
+        key = self.keys.stop
         try:
-            raw = query.payload.to_bytes() if query.payload is not None else b""
-            msg = m.decode(m.StopMsg, raw or b'{"version": 1}')          # an empty stop still means stop
+            raw, why = self._command_payload(query, key)
+            if raw is None:
+                log.info("ignored stop query: %s", why)
+                self._reply(query, m.StopReply(ok=False, message=why), key)
+                return
+            msg = m.decode(m.StopMsg, raw)
             reason = msg.reason or "stop requested"
             with self._lock:
                 active = self._active
@@ -322,37 +367,78 @@ class Bridge:
                 else:
                     duration = self.backend.stop(reason) if active else 0.0
                     text = "stopping" if active else "idle: nothing to stop"
+            log.info("stop (%s): %s%s", reason, text, f" trajectory {active.id}" if active else "")
             reply = m.StopReply(ok=True, stopped_id=active.id if active else None, stop_duration_s=duration,
                                 message=text)
         except DriverError as exc:
             reply = m.StopReply(ok=False, message=str(exc))
-        self._reply(query, reply)
+        self._reply(query, reply, key)
 
     def _on_gripper(self, query: zenoh.Query) -> None:
-        # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
-        payload = query.payload.to_bytes() if query.payload is not None else b""
+        key = self.keys.gripper
+        raw, why = self._command_payload(query, key)
+        try:
+            if raw is None:
+                raise DriverError(why)
+            msg = m.decode(m.GripperMsg, raw)
+            self._gripper_allowed(msg)
+        except DriverError as exc:
+            log.info("refused gripper command: %s", exc)
+            self._reply(query, m.GripperReply(ok=False, message=str(exc)), key)
+            return
+        if not self._gripper_busy.acquire(blocking=False):
+            self._reply(query, m.GripperReply(ok=False, arm=msg.arm, message=(
+                "busy: another gripper command is running; send one at a time")), key)
+            return
 
+        # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
         def work() -> None:
             try:
-                msg = m.decode(m.GripperMsg, payload)
                 state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0)
                 reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
+                log.info("gripper %s %s from %s: %s", msg.arm, msg.command, msg.client_token or "unknown client", state)
             except DriverError as exc:
-                reply = m.GripperReply(ok=False, message=str(exc))
-            self._reply(query, reply)
+                reply = m.GripperReply(ok=False, arm=msg.arm, message=str(exc))
+            finally:
+                self._gripper_busy.release()
+            try:
+                self._reply(query, reply, key)
+            except Exception as exc:  # the session may be closing under a late worker
+                log.warning("gripper reply not sent: %s", exc)
             query.drop()
 
         threading.Thread(target=work, name="bridge-gripper", daemon=True).start()
 
+    def _gripper_allowed(self, msg: m.GripperMsg) -> None:
+        """Raise DriverError unless this gripper command may run now (who commands it, and is an arm moving)."""
+        with self._lock:
+            active = self._active
+        if active is not None:
+            if active.client_token is None or msg.client_token != active.client_token:
+                raise DriverError(f"trajectory {active.id} is running: only its owner (client_token "
+                                  f"{active.client_token}) may command the grippers until it ends")
+            if not msg.while_moving:
+                raise DriverError(f"trajectory {active.id} is running: a gripper command during a motion needs "
+                                  "while_moving: true (the plan says so)")
+            return
+        speed = float(np.abs(self.backend.state().v).max())
+        if speed > GRIPPER_REST_RAD_S and not msg.while_moving:
+            raise DriverError(f"the robot still moves ({speed:.3f} rad/s): gripper commands wait until it is at rest "
+                              f"(<= {GRIPPER_REST_RAD_S} rad/s) unless while_moving: true")
+
     def _on_fault(self, query: zenoh.Query) -> None:
+        key = self.keys.fault
         try:
-            msg = m.decode(m.FaultMsg, query.payload.to_bytes() if query.payload is not None else b"")
+            raw, why = self._command_payload(query, key)
+            if raw is None:
+                raise DriverError(why)
+            msg = m.decode(m.FaultMsg, raw)
             if not hasattr(self.backend, "set_faults"):
                 raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock only)")
             reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
         except DriverError as exc:
             reply = m.FaultReply(ok=False, message=str(exc))
-        self._reply(query, reply)
+        self._reply(query, reply, key)
 
 
 # ---- process entry -----------------------------------------------------------------------------------------------
@@ -395,15 +481,19 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
     raise DriverError(f"backend {kind!r} is unknown; valid: mock, nextage")
 
 
-def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None) -> None:
-    """Serve until stop_event is set (or SIGINT/SIGTERM when run as the main thread)."""
+def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None,
+        parent_pid: int | None = None) -> None:
+    """Serve until stop_event is set, SIGINT/SIGTERM (as the main thread), or process parent_pid is gone."""
     stop_event = stop_event or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop_event.set())
     with Bridge(config, limits, backend):
-        while not stop_event.wait(0.2):
-            pass
+        while not stop_event.wait(PARENT_POLL_S):
+            # an orphan is re-parented (getppid changes): the process that started us died, even by SIGKILL
+            if parent_pid is not None and os.getppid() != parent_pid:
+                log.warning("parent process %d is gone: the bridge stops the robot and exits", parent_pid)
+                break
 
 
 def _load_limits(path: str, acceleration: float | None) -> RobotLimits:
@@ -450,6 +540,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--state-rate", type=float, default=200.0, help="joint state publish rate (Hz)")
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
     ap.add_argument("--log-level", default="INFO")
+    ap.add_argument("--parent-pid", type=int, help="exit (stopping the robot) when this process, our parent, dies")
     a = ap.parse_args(argv)
     logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
@@ -462,7 +553,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))
-        run(cfg, limits, backend)
+        if a.parent_pid is not None and os.getppid() != a.parent_pid:
+            raise DriverError(f"--parent-pid {a.parent_pid} is not this process's parent ({os.getppid()})")
+        run(cfg, limits, backend, parent_pid=a.parent_pid)
     except DriverError as exc:
         print(f"bridge: {exc}", file=sys.stderr)
         return 2

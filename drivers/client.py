@@ -15,7 +15,7 @@ from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus
                           JointTrajectory, RobotDriver)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, load_config, loopback_config, open_session
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -121,10 +121,7 @@ class ZenohRobotDriver(RobotDriver):
                 pass
         self._entities = []
         if self._session is not None:
-            try:
-                self._session.close()
-            except Exception as exc:  # zenoh times out closing links to a frozen peer; the session is gone anyway
-                log.warning("zenoh session close: %s", exc)
+            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
             self._session = None
         self._bridge_alive.clear()
 
@@ -249,9 +246,11 @@ class ZenohRobotDriver(RobotDriver):
             return f"{text}; the bridge is not running it"
         return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0) -> str:
+    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+                while_moving: bool = False) -> str:
         try:
-            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value)
+            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, client_token=self.client_token,
+                               while_moving=bool(while_moving))
         except ValueError as exc:
             raise DriverError(f"gripper({arm!r}, {command!r}): arm must be left/right, command open/close") from exc
         reply = self._query(self.keys.gripper, msg, m.GripperReply, timeout_s)

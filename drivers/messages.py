@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -12,13 +12,17 @@ from drivers.errors import DriverError
 
 SCHEMA_VERSION = 1
 ENCODING = "application/json"
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024     # a larger command payload is refused unread
+MAX_SAMPLES = 60_000                    # samples of one trajectory (5 min at 200 Hz)
+MAX_JOINTS = 64                         # joint names of one trajectory
+MAX_VIOLATIONS = 50                     # violations listed in one reply (the message gives the total)
 
 
 class VersionedMessage(BaseModel):
     """Common base of every wire message (robot and control keys): unknown fields are errors, every message
     carries the schema version."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)     # strict: no "1" -> 1 or "yes" -> True
     version: int = SCHEMA_VERSION
 
     @field_validator("version")
@@ -50,12 +54,12 @@ class TrajectoryMsg(_Msg):
     """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s), accelerations (rad/s^2)."""
 
     id: str = Field(min_length=1, max_length=64)
-    joint_names: list[str] = Field(min_length=1)
-    times: list[float] = Field(min_length=2)
-    positions: list[list[float]]
-    velocities: list[list[float]]
-    accelerations: list[list[float]]
-    client_token: str | None = None      # liveliness key of the commander; the bridge stops if it disappears
+    joint_names: list[Annotated[str, Field(max_length=64)]] = Field(min_length=1, max_length=MAX_JOINTS)
+    times: list[float] = Field(min_length=2, max_length=MAX_SAMPLES)
+    positions: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    velocities: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    accelerations: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    client_token: str | None = Field(None, max_length=256)   # liveliness key of the commander; stop if it vanishes
 
     @model_validator(mode="after")
     def _shapes(self) -> "TrajectoryMsg":
@@ -81,10 +85,12 @@ class TrajectoryReply(_Msg):
 
 
 class GripperMsg(_Msg):
-    """Open or close one gripper."""
+    """Open or close one gripper; while a trajectory runs only its owner may, and only with while_moving."""
 
     arm: Literal["left", "right"]
     command: Literal["open", "close"]
+    client_token: str | None = Field(None, max_length=256)    # the sender's liveliness key (robot/clients/<id>)
+    while_moving: bool = False           # the plan actuates the gripper while an arm moves (refused otherwise)
 
 
 class GripperReply(_Msg):
@@ -99,7 +105,7 @@ class GripperReply(_Msg):
 class StopMsg(_Msg):
     """Safe stop of the running trajectory (no-op when idle)."""
 
-    reason: str = ""
+    reason: str = Field("", max_length=1000)
 
 
 class StopReply(_Msg):
@@ -168,21 +174,24 @@ def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
 
 
-def schema_violations(exc: ValidationError) -> list[Violation]:
-    """One 'schema' violation per pydantic error, naming the field path."""
+def schema_violations(exc: ValidationError, limit: int = MAX_VIOLATIONS) -> list[Violation]:
+    """One 'schema' violation per pydantic error (at most `limit`), naming the field path."""
     return [Violation(kind="schema", message=f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}")
-            for e in exc.errors()]
+            for e in exc.errors(include_url=False, include_input=False)[:limit]]
 
 
 def decode(model: type[M], payload: bytes | None) -> M:
     """Parse and validate a payload; DriverError listing every schema problem otherwise."""
     if not payload:
         raise DriverError(f"empty payload; expected a JSON {model.__name__} (see docs/protocol.md)")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise DriverError(f"payload of {len(payload)} bytes is over the limit of {MAX_PAYLOAD_BYTES} bytes")
     try:
         return model.model_validate_json(payload)
     except ValidationError as exc:
-        problems = "; ".join(v.message for v in schema_violations(exc))
-        raise DriverError(f"invalid {model.__name__}: {problems}") from exc
+        problems = "; ".join(v.message for v in schema_violations(exc, 10))
+        more = f" (+{exc.error_count() - 10} more)" if exc.error_count() > 10 else ""
+        raise DriverError(f"invalid {model.__name__}: {problems}{more}") from exc
 
 
 def trajectory_to_msg(traj: JointTrajectory, traj_id: str, client_token: str | None = None) -> TrajectoryMsg:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,6 +10,8 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 
 from drivers.base import JointTrajectory
 from drivers.errors import DriverError
+
+log = logging.getLogger(__name__)
 
 
 def sample(traj: JointTrajectory, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,13 +60,44 @@ class StopProfile:
         return ts, np.array([self.at(float(t))[0] for t in ts])
 
 
-def plan_stop(q: np.ndarray, v: np.ndarray, a: np.ndarray, max_velocity: np.ndarray, max_acceleration: np.ndarray,
-              max_jerk: np.ndarray) -> StopProfile:
-    """Time-optimal jerk-limited stop to zero velocity (ruckig Velocity interface, Phase sync) from (q, v, a)."""
+def _brake_distance(u: np.ndarray, b: np.ndarray, A: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """Distance of the time-optimal stop from speed u >= 0 with acceleration b along it (|b| <= A)."""
+    full = u + b * b / (2 * J) >= A * A / J          # the deceleration reaches -A (else a triangular profile)
+    a_p = np.maximum(np.where(full, A, np.sqrt(np.maximum(J * u + b * b / 2, 0.0))), 1e-12)
+    t1 = np.maximum((b + a_p) / J, 0.0)
+    t2 = np.maximum((u + b * b / (2 * J) - a_p * a_p / J) / a_p, 0.0)
+    x, vv, aa = np.zeros_like(u), u, b
+    for t, j in ((t1, -J), (t2, 0.0 * J), (a_p / J, J)):   # jerk -J, hold -a_p, jerk +J
+        x = x + vv * t + aa * t**2 / 2 + j * t**3 / 6
+        vv = vv + aa * t + j * t**2 / 2
+        aa = aa + j * t
+    return x
+
+
+def stop_extent(q: np.ndarray, v: np.ndarray, a: np.ndarray, max_acceleration: np.ndarray,
+                max_jerk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest position (rad) each joint reaches during its time-optimal jerk-limited stop from (q, v, a).
+
+    Arrays broadcast over (..., J). This is the stop of `plan_stop` without synchronization, the shortest one.
+    """
+    q, v, a = (np.asarray(x, dtype=np.float64) for x in (q, v, a))
+    s = np.where(v != 0, np.sign(v), np.where(a != 0, np.sign(a), 1.0))       # the direction of travel
+    u, A, J = s * v, np.broadcast_to(max_acceleration, v.shape), np.broadcast_to(max_jerk, v.shape)
+    b = np.clip(s * a, -A, A)
+    # decelerating so hard that easing the deceleration off already passes v = 0: it then stops backwards
+    over = (b < 0) & (u <= b * b / (2 * J))
+    t = np.where(over, (-b - np.sqrt(np.maximum(b * b - 2 * J * u, 0.0))) / J, 0.0)
+    d_over = u * t + b * t**2 / 2 + J * t**3 / 6
+    back = d_over - _brake_distance(np.zeros_like(u), -(b + J * t), A, J)
+    ends = np.stack([np.zeros_like(u), np.where(over, d_over, _brake_distance(u, b, A, J)), np.where(over, back, 0.0)])
+    return q + np.min(s * ends, axis=0), q + np.max(s * ends, axis=0)
+
+
+def _ruckig_stop(q, v, a, max_velocity, max_acceleration, max_jerk, sync: Synchronization) -> Trajectory:
     dof = len(q)
     inp = InputParameter(dof)
     inp.control_interface = ControlInterface.Velocity       # the target is "v = 0", wherever that happens
-    inp.synchronization = Synchronization.Phase             # straight stopping line when v and a are collinear
+    inp.synchronization = sync
     inp.current_position = [float(x) for x in q]
     inp.current_velocity = [float(x) for x in v]
     # ruckig rejects a start acceleration beyond its limit; the validator already bounds it, clip rounding
@@ -80,4 +114,24 @@ def plan_stop(q: np.ndarray, v: np.ndarray, a: np.ndarray, max_velocity: np.ndar
         raise DriverError(f"ruckig could not plan a safe stop from v={list(v)}: {exc}") from exc
     if res not in (Result.Working, Result.Finished):
         raise DriverError(f"ruckig safe stop failed with {res} from v={list(v)}, a={list(a)}")
+    return traj
+
+
+def plan_stop(q: np.ndarray, v: np.ndarray, a: np.ndarray, max_velocity: np.ndarray, max_acceleration: np.ndarray,
+              max_jerk: np.ndarray, lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> StopProfile:
+    """Jerk-limited stop to zero velocity from (q, v, a) that stays inside [lower, upper] when it can.
+
+    The straight-line stop (ruckig Phase sync) is used when its positions stay inside the limits (or where the
+    joint already was); otherwise every joint stops on its own shortest profile, which is what the bridge's
+    admission check guarantees to stay inside.
+    """
+    traj = _ruckig_stop(q, v, a, max_velocity, max_acceleration, max_jerk, Synchronization.Phase)
+    if lower is not None and upper is not None:
+        lo, hi = np.minimum(lower, q), np.maximum(upper, q)
+        ext = traj.position_extrema
+        if any(e.min < lo[j] or e.max > hi[j] for j, e in enumerate(ext)):
+            traj = _ruckig_stop(q, v, a, max_velocity, max_acceleration, max_jerk, Synchronization.No)
+            bad = [j for j, e in enumerate(traj.position_extrema) if e.min < lo[j] - 1e-9 or e.max > hi[j] + 1e-9]
+            if bad:
+                log.error("safe stop from v=%s leaves the position limits of joints %s", list(v), bad)
     return StopProfile(traj, float(traj.duration))

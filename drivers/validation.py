@@ -8,6 +8,7 @@ import numpy as np
 
 from drivers.limits import RobotLimits
 from drivers.messages import Violation, TrajectoryMsg
+from drivers.motion import stop_extent
 
 DENSE_POINTS = 4            # interior points per sample interval where the cubic Hermite interpolant is checked
 
@@ -20,9 +21,10 @@ class Tolerances:
     start_velocity: float = 0.05
     end_velocity: float = 0.01
     limit_slack: float = 1e-3            # relative slack on every limit (rounding of the planner's numbers)
-    fd_velocity_frac: float = 0.1        # |dq/dt - mean(v)| allowed, as a fraction of the velocity limit
+    fd_velocity_abs: float = 0.01        # rad/s: |dq/dt - mean(v)| allowed (plus what an acceleration switch explains)
     fd_acceleration_frac: float = 0.25   # |dv/dt - mean(a)| allowed, as a fraction of the acceleration limit
     max_interval_s: float = 0.1          # samples must be at most this far apart (the planner sends 200 Hz)
+    recovery_velocity: float = 0.1       # rad/s: max |v| of a joint while it is outside its position limits
 
 
 def _worst(kind: str, joint_names: list[str], bad: np.ndarray, value: np.ndarray, limit: np.ndarray,
@@ -75,9 +77,12 @@ def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.n
     if out:
         return out
     idx = limits.index(names)
-    lo, hi = limits.lower[idx], limits.upper[idx]
+    lo_lim, hi_lim = limits.lower[idx], limits.upper[idx]
+    # a joint already outside its limits may only move back, slowly: its bound on that side is where it is now
+    q_now = q[0] if current_q is None else np.asarray(current_q, dtype=np.float64)[idx]
+    lo, hi = np.minimum(lo_lim, q_now), np.maximum(hi_lim, q_now)
     vmax, amax = limits.velocity[idx] * (1 + tol.limit_slack), limits.acceleration[idx] * (1 + tol.limit_slack)
-    slack = (hi - lo) * tol.limit_slack
+    slack = (hi_lim - lo_lim) * tol.limit_slack
     out += _worst("position_low", names, q < lo - slack, q, np.broadcast_to(lo, q.shape), t, "position")
     out += _worst("position_high", names, q > hi + slack, q, np.broadcast_to(hi, q.shape), t, "position")
     out += _worst("velocity", names, np.abs(v) > vmax, v, vmax, t, "velocity")
@@ -99,10 +104,16 @@ def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.n
     vd_ext = np.take_along_axis(vd, np.abs(vd).argmax(axis=0)[None], axis=0)[0]
     if not any(x.kind == "velocity" for x in out):
         out += _worst("velocity_between_samples", names, vd_w > vmax, vd_ext, vmax, t, "velocity")
-    # light consistency: the velocities/accelerations must match the positions' finite differences
+    outside = (q < lo_lim - slack) | (q > hi_lim + slack)
+    out += _worst("recovery_too_fast", names, outside & (np.abs(v) > tol.recovery_velocity), v,
+                  np.full(len(names), tol.recovery_velocity), t, "velocity outside the position limits")
+    # consistency: the claimed velocities must be the positions' rate of change (what the robot will really do).
+    # The mean of the end velocities is exact for a quadratic between samples; an acceleration switch inside the
+    # interval explains up to dt * |a1 - a0| / 8 more
     fd_v = np.diff(q, axis=0) / dt[:, None]
-    out += _worst("velocity_inconsistent", names, np.abs(fd_v - (v[:-1] + v[1:]) / 2) > tol.fd_velocity_frac * vmax,
-                  fd_v - (v[:-1] + v[1:]) / 2, tol.fd_velocity_frac * vmax, t[1:], "dq/dt - mean(v)")
+    v_tol = tol.fd_velocity_abs + dt[:, None] * np.abs(np.diff(a, axis=0)) / 8
+    out += _worst("velocity_inconsistent", names, np.abs(fd_v - (v[:-1] + v[1:]) / 2) > v_tol,
+                  fd_v - (v[:-1] + v[1:]) / 2, v_tol, t[1:], "dq/dt - mean(v)")
     fd_a = np.diff(v, axis=0) / dt[:, None]
     # a time-optimal profile switches its acceleration inside a sample interval: dv/dt then lies anywhere
     # between the two samples' accelerations, so half their difference is allowed on top of the slack
@@ -112,6 +123,12 @@ def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.n
     if not any(x.kind == "acceleration" for x in out):
         out += _worst("acceleration_finite_difference", names, np.abs(fd_a) > amax * (1 + tol.fd_acceleration_frac),
                       fd_a, amax * (1 + tol.fd_acceleration_frac), t[1:], "dv/dt")
+    # a safe stop may come at any instant: from every sample, the shortest jerk-limited stop must stay inside
+    if not any(x.kind.startswith("position") for x in out):
+        s_lo, s_hi = stop_extent(q, v, np.clip(a, -amax, amax), limits.acceleration[idx], limits.jerk[idx])
+        over = np.where(s_hi > hi + slack, s_hi - hi, np.where(s_lo < lo - slack, s_lo - lo, 0.0))
+        out += _worst("stop_leaves_limits", names, over != 0, over, np.zeros(len(names)), t,
+                      "a safe stop from here would pass the position limit by (rad)")
     end_bad = np.abs(v[-1]) > tol.end_velocity
     for j in np.flatnonzero(end_bad):
         out.append(Violation(kind="end_not_at_rest", joint=names[j], index=len(t) - 1, time_s=float(t[-1]),

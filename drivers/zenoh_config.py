@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import json
+import logging
+import threading
 from pathlib import Path
 
 import zenoh
 
 from drivers.errors import DriverError
+
+log = logging.getLogger(__name__)
 
 DEFAULT_LEASE_MS = 1000          # ~1 s: a frozen peer is declared dead after about this long
 LOOPBACK_PREFIX = "tcp/127.0.0.1:"
@@ -92,3 +96,28 @@ def open_session(conf: zenoh.Config, require_loopback: bool = True) -> zenoh.Ses
         return zenoh.open(conf)
     except Exception as exc:
         raise DriverError(f"could not open zenoh session: {exc} (is the listen port already in use?)") from exc
+
+
+def close_session(session: zenoh.Session, timeout_s: float = 0.3) -> bool:
+    """Close a session, waiting at most timeout_s; True if it closed in time.
+
+    zenoh waits up to 10 s for a frozen peer when closing its links; the rest of the close then finishes in the
+    background (the session is unusable either way).
+    """
+    errors: list[Exception] = []
+
+    def close() -> None:
+        try:
+            session.close()
+        except Exception as exc:  # zenoh raises its own error types
+            errors.append(exc)
+
+    t = threading.Thread(target=close, name="zenoh-close", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        log.warning("zenoh session close still waits for a peer after %.1f s; continuing without it", timeout_s)
+        return False
+    if errors:
+        log.warning("zenoh session close: %s", errors[0])
+    return not errors

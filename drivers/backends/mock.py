@@ -19,6 +19,8 @@ from drivers.motion import StopProfile, plan_stop, sample
 
 log = logging.getLogger(__name__)
 DIE_EXIT_CODE = 17                    # exit status of a bridge killed by the die_at_fraction fault
+MAX_STEP_FACTOR = 5                   # one integration step covers at most this many nominal steps
+STALL_S = 0.1                         # a wall-clock gap longer than this (process frozen): stop the trajectory
 
 
 class MockBackend(Backend):
@@ -37,10 +39,13 @@ class MockBackend(Backend):
         if q0.shape != (j,) or not np.all(np.isfinite(q0)):
             raise DriverError(f"mock: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
                               f"expected ({j},) finite radians for joints {list(limits.names)}")
-        q0 = np.clip(q0, limits.lower, limits.upper)
+        out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
+        if out.size:      # a real robot can be there too; only recovery moves back inside are admitted
+            log.warning("mock starts outside the position limits of %s", [limits.names[i] for i in out])
         self.time_factor, self.lag_tau_s, self.gripper_time_s, self.step_s = time_factor, lag_tau_s, gripper_time_s, step_s
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
         self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
+        self._ref_v = np.zeros(j)                               # the reference's real rate of change
         self._traj: JointTrajectory | None = None
         self._t = 0.0
         self._stop: StopProfile | None = None
@@ -125,9 +130,10 @@ class MockBackend(Backend):
             return max(self._stop.duration_s - self._stop_t, 0.0)
         if self._traj is None:
             return 0.0
-        q, v, a = self._ref
+        q, _, a = self._ref
         lim = self.limits
-        self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
+        # from how the reference really moves, not the velocity the trajectory claims
+        self._stop = plan_stop(q, self._ref_v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
         self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
         return self._stop.duration_s
 
@@ -157,11 +163,23 @@ class MockBackend(Backend):
         while self._running.is_set():
             time.sleep(self.step_s)
             now = time.monotonic()
-            self._step((now - last) * self.time_factor)
+            gap = now - last
             last = now
+            if gap > STALL_S:
+                self._stalled(gap)
+            # never integrate a long gap in one go: the reference would jump
+            self._step(min(gap, MAX_STEP_FACTOR * self.step_s) * self.time_factor)
+
+    def _stalled(self, gap_s: float) -> None:
+        """The process was frozen for gap_s: the trajectory's timing is lost, so stop it from where it is."""
+        with self._lock:
+            if self._traj is not None:
+                log.warning("mock was frozen for %.2f s: safe stop of the running trajectory", gap_s)
+                self._begin_stop("stopped", f"the robot controller was frozen for {gap_s:.2f} s; safe stop")
 
     def _step(self, dt: float) -> None:
         with self._lock:
+            ref_q_prev = self._ref[0].copy()
             if self._traj is not None:
                 self._advance_trajectory(dt)
             elif self._stop is not None:
@@ -173,14 +191,15 @@ class MockBackend(Backend):
                     self._notify_end(kind, msg)
             else:
                 self._ref[1][:], self._ref[2][:] = 0.0, 0.0
+            if dt > 0:
+                self._ref_v = (self._ref[0] - ref_q_prev) / dt
             q_prev = self._q.copy()
             if self.lag_tau_s > 0:
                 self._q += (self._ref[0] - self._q) * (1.0 - math.exp(-dt / self.lag_tau_s))
             else:
                 self._q = self._ref[0].copy()
+            # the reported velocity is the measured motion, whatever the trajectory claimed
             self._v = (self._q - q_prev) / dt if dt > 0 else self._v
-            if self.lag_tau_s == 0:
-                self._v = self._ref[1].copy()
             t_sim = self._t_sim_now()
             for arm, until in list(self._gripper_until.items()):
                 if t_sim >= until:

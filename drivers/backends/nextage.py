@@ -129,7 +129,7 @@ class NextageBackend(Backend):
             # the commanded reference now: the sequencer follows our pattern, so sample it instead of asking hrpsys
             q, v, a = sample(self._traj, time.monotonic() - self._t0)
             lim = self.limits
-            stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
+            stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
             ts, qs = stop.samples(STOP_SAMPLE_S)
             durations = np.diff(np.concatenate([[0.0], ts])).tolist()
             # every group we gave a pattern, resting or not: a resting group may still have motion queued later

@@ -1,4 +1,5 @@
-"""Child process for tests: connect a ZenohRobotDriver, send the trajectory in argv[3] (JSON file), then sleep."""
+"""Child process for tests: connect a ZenohRobotDriver, send the trajectory in argv[3] (JSON file), then sleep
+(or, with argv[4] == "wait", wait for its end, print the status, disconnect and exit)."""
 
 import json
 import sys
@@ -17,4 +18,8 @@ drv = ZenohRobotDriver(cell_id, connect=[endpoint])
 drv.connect(timeout_s=5.0)
 handle = drv.execute_async(traj)
 print("accepted", handle.trajectory_id, flush=True)
+if sys.argv[4:] == ["wait"]:
+    print(handle.wait(30.0).status.value, flush=True)
+    drv.disconnect()
+    sys.exit(0)
 time.sleep(30)             # the test kills us long before this
