@@ -298,7 +298,8 @@ class CellService:
             return False
         try:
             replies = list(self._session.get(self.robot_keys.stop, payload=robot_msgs.encode(
-                robot_msgs.StopMsg(reason=reason)), encoding=JSON, timeout=0.5))
+                robot_msgs.StopMsg(reason=reason)), encoding=JSON, timeout=0.5, priority=zenoh.Priority.REAL_TIME,
+                express=True))
         except Exception as exc:  # noqa: BLE001 - a zenoh error must not keep the stop reply from going out
             log.warning("robot stop: %s", exc)
             return False

@@ -17,13 +17,14 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from drivers import messages as m
+from drivers.admission import AdmissionWorker
 from drivers.backends.base import Backend
 from drivers.base import JointTrajectory
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
-from drivers.validation import Tolerances, validate_trajectory
+from drivers.validation import Tolerances
 from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, load_config, loopback_config, open_session
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,7 @@ class Bridge:
         self.keys = RobotKeys(config.cell_id)
         self._lock = threading.RLock()
         self._admission = threading.Semaphore(1)      # one trajectory request checked at a time
+        self._checker = AdmissionWorker(limits, config.tolerances)
         self._gripper_busy = threading.Lock()         # gripper commands run one at a time
         self._active: _Active | None = None
         self._alive_clients: set[str] = set()
@@ -94,6 +96,7 @@ class Bridge:
     def _declare(self, conf: zenoh.Config, loopback: bool) -> None:
         # the session first: a taken port fails before we connect to the robot
         self._session = s = open_session(conf, require_loopback=loopback)
+        self._checker.open()
         self.backend.open()
         k = self.keys
         self._state_pub = s.declare_publisher(k.state)
@@ -130,6 +133,7 @@ class Bridge:
             except Exception:  # already gone with the session
                 pass
         self._entities = []
+        self._checker.close()
         if self._session is not None:
             close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
             self._session = None
@@ -187,9 +191,11 @@ class Bridge:
 
     # ---- queries ---------------------------------------------------------------------------------------------
     def _reply(self, query: zenoh.Query, msg: BaseModel, key: str) -> None:
-        query.reply(key, m.encode(msg), encoding=JSON)
+        urgent = {"priority": zenoh.Priority.REAL_TIME, "express": True} if key == self.keys.stop else {}
+        query.reply(key, m.encode(msg), encoding=JSON, **urgent)
 
-    def _command_payload(self, query: zenoh.Query, key: str) -> tuple[bytes | None, str]:
+    def _command_payload(self, query: zenoh.Query, key: str, max_bytes: int = m.MAX_SMALL_PAYLOAD_BYTES
+                         ) -> tuple[bytes | None, str]:
         """The payload of a command query, or None with the reason it must not act (wrong key, none, too big)."""
         if str(query.key_expr) != key:
             return None, (f"commands act only on a query for exactly {key} (this one was for {query.key_expr}); "
@@ -197,13 +203,13 @@ class Bridge:
         if query.payload is None:
             return None, f"{key} needs a JSON command payload (see docs/protocol.md)"
         size = len(query.payload)
-        if size > m.MAX_PAYLOAD_BYTES:
-            return None, f"payload of {size} bytes is over the limit of {m.MAX_PAYLOAD_BYTES} bytes"
+        if size > max_bytes:
+            return None, f"payload of {size} bytes is over the limit of {max_bytes} bytes for {key}"
         return query.payload.to_bytes(), ""
 
     def _on_trajectory(self, query: zenoh.Query) -> None:
         key = self.keys.trajectory
-        payload, why = self._command_payload(query, key)
+        payload, why = self._command_payload(query, key, m.MAX_PAYLOAD_BYTES)
         if payload is None:
             self._answer(query, lambda: self._reject(None, [m.Violation(kind="not_a_command", message=why)], why))
             return
@@ -257,34 +263,31 @@ class Bridge:
 
     def _admit(self, payload: bytes) -> m.TrajectoryReply | tuple[_Active, JointTrajectory]:
         """Validate a trajectory query: a rejection, or the admitted (active, trajectory over all joints)."""
-        try:
-            msg = m.TrajectoryMsg.model_validate_json(payload)
-        except ValidationError as exc:
-            v = m.schema_violations(exc)
-            return self._reject(None, v, f"malformed trajectory message: {exc.error_count()} problems")
-        who = msg.client_token
-        refusal = self.backend.consume_rejection()
-        if refusal:
-            return self._reject(msg.id, [m.Violation(kind="robot_refused", message=refusal)], refusal, who)
         with self._lock:
             busy = self._busy()
-        if busy:
-            return self._reject(msg.id, [m.Violation(kind="busy", message=busy)], busy, who)
-        # the robot is idle, so its state holds still while we check (outside the lock: stop and state go on)
+        # the robot is idle, so its state holds still while the worker process parses and checks the message
         st = self.backend.state()
-        violations = validate_trajectory(msg, self.limits, st.q, st.v, self.config.tolerances)
-        violations += self._token_violations(msg.client_token)
+        head, violations, checked = self._checker.check(payload, st.q, st.v)
+        traj_id, who = head.get("id"), head.get("client_token")
+        if "schema_errors" in head:
+            return self._reject(None, violations, f"malformed trajectory message: {head['schema_errors']} problems")
+        refusal = self.backend.consume_rejection()
+        if refusal:
+            return self._reject(traj_id, [m.Violation(kind="robot_refused", message=refusal)], refusal, who)
+        if busy:
+            return self._reject(traj_id, [m.Violation(kind="busy", message=busy)], busy, who)
+        violations += self._token_violations(who)
         if violations:
-            return self._reject(msg.id, violations, f"{len(violations)} violations", who)
-        traj = expand(m.msg_to_trajectory(msg), self.limits.names, st.q)
+            return self._reject(traj_id, violations, f"{len(violations)} violations", who)
+        traj = expand(checked, self.limits.names, st.q)
         with self._lock:
             busy = self._busy()
             moved = np.abs(self.backend.state().q - st.q).max()
             if busy or moved > self.config.tolerances.start_position_rad:
                 text = busy or f"the robot moved {moved:.4f} rad while the trajectory was checked; send it again"
-                return self._reject(msg.id, [m.Violation(kind="busy", message=text)], text, who)
+                return self._reject(traj_id, [m.Violation(kind="busy", message=text)], text, who)
             # registered before it starts: from here on it is "the" trajectory (busy for others, stop cancels it)
-            active = self._active = _Active(msg.id, msg.client_token, traj.duration_s)
+            active = self._active = _Active(traj_id, who, traj.duration_s)
         return active, traj
 
     def _launch(self, active: _Active, traj: JointTrajectory) -> m.TrajectoryReply:

@@ -192,7 +192,8 @@ class ZenohRobotDriver(RobotDriver):
 
     def _query(self, key: str, msg: m.BaseModel, reply_type: type, timeout_s: float):
         s = self._require()
-        replies = list(s.get(key, payload=m.encode(msg), encoding=JSON, timeout=timeout_s))
+        urgent = {"priority": zenoh.Priority.REAL_TIME, "express": True} if key == self.keys.stop else {}
+        replies = list(s.get(key, payload=m.encode(msg), encoding=JSON, timeout=timeout_s, **urgent))
         for r in replies:
             if r.ok is not None:
                 return m.decode(reply_type, r.ok.payload.to_bytes())

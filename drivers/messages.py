@@ -12,7 +12,8 @@ from drivers.errors import DriverError
 
 SCHEMA_VERSION = 1
 ENCODING = "application/json"
-MAX_PAYLOAD_BYTES = 4 * 1024 * 1024     # a larger command payload is refused unread
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024     # a larger trajectory payload is refused unread
+MAX_SMALL_PAYLOAD_BYTES = 16 * 1024     # the same for stop, gripper and fault commands
 MAX_SAMPLES = 60_000                    # samples of one trajectory (5 min at 200 Hz)
 MAX_JOINTS = 64                         # joint names of one trajectory
 MAX_VIOLATIONS = 50                     # violations listed in one reply (the message gives the total)

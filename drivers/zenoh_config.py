@@ -15,6 +15,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_LEASE_MS = 1000          # ~1 s: a frozen peer is declared dead after about this long
 LOOPBACK_PREFIX = "tcp/127.0.0.1:"
+MAX_MESSAGE_BYTES = 8 * 1024 * 1024      # largest zenoh message accepted (command payloads are capped lower)
 
 
 def endpoint(port: int, host: str = "127.0.0.1") -> str:
@@ -49,6 +50,8 @@ def loopback_config(listen: list[str] | tuple[str, ...] = (), connect: list[str]
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # zenoh drops larger messages itself: they never reach (or cost) our callbacks
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     return conf
 
 

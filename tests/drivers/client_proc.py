@@ -21,5 +21,6 @@ print("accepted", handle.trajectory_id, flush=True)
 if sys.argv[4:] == ["wait"]:
     print(handle.wait(30.0).status.value, flush=True)
     drv.disconnect()
+    print("disconnected", flush=True)
     sys.exit(0)
 time.sleep(30)             # the test kills us long before this

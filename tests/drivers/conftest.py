@@ -80,7 +80,7 @@ class BridgeProc:
         self.cell_id = cell_id
         cmd = [sys.executable, "-m", "drivers.bridge", "--cell-id", cell_id, "--listen", self.endpoint,
                "--limits", str(limits_file), "--initial", ",".join(str(x) for x in INIT_Q),
-               "--log-level", "WARNING", *extra]
+               "--log-level", "WARNING", "--parent-pid", str(os.getpid()), *extra]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      env={**os.environ, "PYTHONPATH": str(REPO)})
 

@@ -180,15 +180,17 @@ def test_client_gives_up_on_a_sigstopped_bridge_within_1_5_s(start_bridge, h, tm
         time.sleep(0.3)
         t0 = time.monotonic()
         b.kill(signal.SIGSTOP)
+        lines = [(time.monotonic() - t0, line.decode().strip()) for line in child.stdout]
         child.wait(timeout=20)
-        gave_up = time.monotonic() - t0
-        out = child.stdout.read().decode()
+        exited = time.monotonic() - t0
     finally:
         b.kill(signal.SIGCONT)
         if child.poll() is None:
             child.kill(); child.wait(5)
         child.stdout.close(); child.stderr.close()
-    assert "lost" in out and gave_up < 1.5, (out, gave_up)
+    assert [text for _, text in lines] == ["lost", "disconnected"], lines
+    assert lines[-1][0] < 1.5, lines                   # detected (1 s lease) and let go of the session
+    assert exited < 2.5, exited                        # the interpreter's exit adds zenoh's runtime teardown
 
 
 def test_mock_never_jumps_after_its_process_was_frozen(start_bridge, h):
