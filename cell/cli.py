@@ -166,7 +166,8 @@ def cmd_bridge(args) -> int:
     from drivers.bridge import main as bridge_main
 
     cell = Cell.load(args.cell)
-    return bridge_main(bridge_argv(cell, args.backend, args.time_factor))
+    return bridge_main(bridge_argv(cell, args.backend, args.time_factor, listen=args.listen,
+                                   zenoh_config=args.zenoh_config))
 
 
 def cmd_replay(args) -> int:
@@ -232,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cell")
     p.add_argument("--backend", choices=["mock", "nextage"], default=None)
     p.add_argument("--time-factor", type=float, default=None, help="mock: simulated seconds per wall second")
+    p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.bridge_endpoint of the cell file)")
+    p.add_argument("--zenoh-config", help="deployment zenoh config (JSON5), merged onto the loopback defaults "
+                                          "(default: driver.zenoh.bridge_config_file)")
     p.set_defaults(func=cmd_bridge)
 
     p = sub.add_parser("replay", help="print the story of a run log")

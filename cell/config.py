@@ -215,10 +215,21 @@ class PerceptionConfig(_Strict):
 
 
 class ZenohConfig(_Strict):
-    config_file: Path | None = None     # a deployment's own zenoh config (TLS, auth, ACL), loaded as is
-    bridge_endpoint: str = "tcp/127.0.0.1:7447"
-    service_endpoint: str = "tcp/127.0.0.1:7448"
-    lease_ms: int = Field(1000, gt=0)
+    """Endpoints and a deployment's own zenoh config files (TLS, auth, ACL), merged onto the loopback defaults."""
+
+    bridge_config_file: Path | None = None    # the robot side (`cell bridge`): it listens
+    client_config_file: Path | None = None    # `cell run`, `cell serve`, `cell remote`, `cell demo`: they connect
+    bridge_endpoint: str = Field("tcp/127.0.0.1:7447", max_length=200)
+    service_endpoint: str = Field("tcp/127.0.0.1:7448", max_length=200)
+    lease_ms: int = Field(1000, ge=100, le=60000)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_file_per_side(cls, v):
+        if isinstance(v, dict) and "config_file" in v:
+            raise ValueError("config_file is split in two: bridge_config_file (the bridge, which listens) and "
+                             "client_config_file (cell run/serve/remote, which connect); see docs/protocol.md")
+        return v
 
 
 class DriverConfig(_Strict):
@@ -268,7 +279,8 @@ class CellConfig(_Strict):
 
 def _resolve(raw: dict, base: Path) -> dict:
     """Make every path-valued key absolute relative to the cell file's folder."""
-    path_keys = {"urdf", "mesh", "teach_file", "cache_dir", "camera_file", "extrinsics_file", "path", "config_file"}
+    path_keys = {"urdf", "mesh", "teach_file", "cache_dir", "camera_file", "extrinsics_file", "path",
+                 "bridge_config_file", "client_config_file"}
     out = {}
     for key, value in raw.items():
         if isinstance(value, dict):

@@ -18,6 +18,7 @@ from drivers.keys import RobotKeys
 from drivers.messages import VersionedMessage
 
 COMMANDS = ("teach", "plan", "run")
+MAX_PATH_CHARS = 4096                  # a path or source in a request
 JobStatus = Literal["done", "planned", "stopped", "fault", "refused", "failed", "error"]
 
 
@@ -59,22 +60,22 @@ _Msg = VersionedMessage   # one base for the robot and the control protocol (sam
 class TeachRequest(_Msg):
     """Teach X_AB from `source` (MCAP path, image folder, camera index/URL, `synthetic`; None = the cell file's)."""
 
-    source: str | None = None
+    source: str | None = Field(None, max_length=MAX_PATH_CHARS)
     max_frames: int = Field(60, ge=1, le=1000)
 
 
 class PlanRequest(_Msg):
     """Plan (and time and check) from the parts perceived in `scene`, or the cell file's poses when None."""
 
-    scene: str | None = None
+    scene: str | None = Field(None, max_length=MAX_PATH_CHARS)
     time_limit_s: float | None = Field(None, gt=0, le=3600)
 
 
 class RunRequest(_Msg):
     """Perceive `scene`, plan (or load `plan`, a plan file on the service's machine), time, check, execute."""
 
-    scene: str | None = None
-    plan: str | None = None
+    scene: str | None = Field(None, max_length=MAX_PATH_CHARS)
+    plan: str | None = Field(None, max_length=MAX_PATH_CHARS)
     dry_run: bool = False
     time_limit_s: float | None = Field(None, gt=0, le=3600)
 
@@ -82,7 +83,7 @@ class RunRequest(_Msg):
 class StopRequest(_Msg):
     """Stop whatever runs: the robot stops safely, nothing else starts."""
 
-    reason: str = ""
+    reason: str = Field("", max_length=1000)
 
 
 REQUESTS: dict[str, type[_Msg]] = {"teach": TeachRequest, "plan": PlanRequest, "run": RunRequest}

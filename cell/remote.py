@@ -19,7 +19,7 @@ import zenoh
 
 from cell import control as c
 from cell.errors import CellError
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
 
 JSON = zenoh.Encoding.APPLICATION_JSON
 DEFAULT_SERVICE = "tcp/127.0.0.1:7448"
@@ -38,10 +38,8 @@ class RemoteCell:
         self._cond = threading.Condition()
 
     def __enter__(self) -> "RemoteCell":
-        if self.config_file:
-            self._session = open_session(load_config(self.config_file), require_loopback=False)
-        else:
-            self._session = open_session(loopback_config([], [self.endpoint], DEFAULT_LEASE_MS))
+        conf = session_config([], [self.endpoint], DEFAULT_LEASE_MS, self.config_file)
+        self._session = open_session(conf, require_loopback=not self.config_file)
         # subscribed before any command is sent: the command's events travel after this declaration
         self._sub = self._session.declare_subscriber(self.keys.events, self._on_event)
         return self
@@ -50,7 +48,7 @@ class RemoteCell:
         if self._sub is not None:
             self._sub.undeclare()
         if self._session is not None:
-            self._session.close()
+            close_session(self._session)
         self._session = self._sub = None
 
     def _on_event(self, sample: zenoh.Sample) -> None:
@@ -127,7 +125,7 @@ def _cell_identity(path: Path) -> tuple[str, str, str | None]:
         cell_id = raw["cell_id"]
     except (OSError, yaml.YAMLError, AttributeError, KeyError, TypeError) as exc:
         raise CellError(f"cannot read cell_id from cell file {path}: {exc}; give --cell-id instead") from exc
-    config_file = z.get("config_file")
+    config_file = z.get("client_config_file")
     if config_file and not Path(config_file).is_absolute():
         config_file = str((path.parent / config_file).resolve())
     return str(cell_id), z.get("service_endpoint", DEFAULT_SERVICE), config_file
@@ -225,7 +223,7 @@ def register(subparsers) -> None:
 # -- serve --------------------------------------------------------------------------------------------------------
 def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path | None = None,
           time_factor: float | None = None, ready: threading.Event | None = None,
-          quit_event: threading.Event | None = None) -> int:
+          quit_event: threading.Event | None = None, data_dirs: tuple[str, ...] = ()) -> int:
     """Run the control service for a cell until SIGINT/SIGTERM (or `quit_event`); a running job is stopped."""
     from cell.build import Cell
     from cell.service import CellService
@@ -235,7 +233,7 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: quit_event.set())
-    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor) as svc:
+    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor, data_dirs=data_dirs) as svc:
         print(f"serving cell {cell.config.cell_id} on {svc.listen} (robot bridge {svc.bridge}); "
               f"run logs in {svc.log_dir}; Ctrl-C to quit", file=sys.stderr, flush=True)
         if ready is not None:
@@ -247,7 +245,8 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
 
 
 def cmd_serve(args) -> int:
-    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor)
+    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor,
+                 data_dirs=tuple(args.data_dir))
 
 
 def register_serve(subparsers) -> None:
@@ -257,4 +256,6 @@ def register_serve(subparsers) -> None:
     p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.service_endpoint)")
     p.add_argument("--log-dir", help="folder for the run logs (default: runs/ beside the cell file)")
     p.add_argument("--time-factor", type=float, help="mock bridge's time factor (scales step timeouts)")
+    p.add_argument("--data-dir", action="append", default=[], help="a folder whose files requests may name "
+                   "(repeatable; the cell file's folder and the log folder always are)")
     p.set_defaults(func=cmd_serve)

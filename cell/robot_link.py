@@ -1,7 +1,7 @@
 """The cell's link to its robot: start the bridge process, connect the zenoh driver, name the joints.
 
-All zenoh traffic goes through `drivers.zenoh_config` (loopback, multicast scouting and gossip off) unless the
-cell file names a deployment's own zenoh config file.
+All zenoh traffic goes through `drivers.zenoh_config` (loopback, multicast scouting and gossip off); a deployment's
+own zenoh config files (one for the bridge, one for the clients) are merged onto those defaults.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ def rest_in_controller_order(cell: Cell) -> np.ndarray:
 
 
 def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,
-                faults: tuple[str, ...] = (), enable_fault_key: bool = False) -> list[str]:
-    """Arguments of `python -m drivers.bridge` for this cell."""
+                faults: tuple[str, ...] = (), enable_fault_key: bool = False, listen: str | None = None,
+                zenoh_config: str | None = None) -> list[str]:
+    """Arguments of `python -m drivers.bridge` for this cell (listen/zenoh_config override the cell file's)."""
     d = cell.config.driver
     z = d.zenoh
     argv = ["--cell-id", cell.config.cell_id, "--limits", str(cell.config.robot.urdf),
@@ -38,7 +39,9 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
             "--time-factor", str(time_factor or d.time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
             "--lease-ms", str(z.lease_ms), "--nextage-robot", d.nextage_robot, "--nextage-url", d.nextage_url,
             "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
-    argv += ["--zenoh-config", str(z.config_file)] if z.config_file else ["--listen", z.bridge_endpoint]
+    argv += ["--listen", listen or z.bridge_endpoint]
+    zenoh_config = zenoh_config or z.bridge_config_file
+    argv += ["--zenoh-config", str(zenoh_config)] if zenoh_config else []
     for f in faults:
         argv += ["--fault", f]
     if enable_fault_key:
@@ -65,8 +68,9 @@ def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None 
 def make_driver(cell: Cell) -> ZenohRobotDriver:
     """The zenoh robot driver for this cell (not yet connected)."""
     z = cell.config.driver.zenoh
-    return ZenohRobotDriver(cell.config.cell_id, connect=[] if z.config_file else [z.bridge_endpoint],
-                            zenoh_config_file=str(z.config_file) if z.config_file else None, lease_ms=z.lease_ms)
+    return ZenohRobotDriver(cell.config.cell_id, connect=[z.bridge_endpoint],
+                            zenoh_config_file=str(z.client_config_file) if z.client_config_file else None,
+                            lease_ms=z.lease_ms)
 
 
 def connect_driver(cell: Cell, timeout_s: float = 10.0, proc: subprocess.Popen | None = None) -> ZenohRobotDriver:

@@ -31,7 +31,7 @@ from cell.processes import end_process
 from cell.errors import CellError
 from drivers import messages as robot_msgs
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import load_config, loopback_config, open_session
+from drivers.zenoh_config import close_session, open_session, session_config
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -78,7 +78,7 @@ class CellService:
 
     def __init__(self, cell: Cell, *, listen: str | None = None, bridge: str | None = None,
                  log_dir: str | Path | None = None, time_factor: float | None = None, stop_grace_s: float = 0.5,
-                 hard_stop_timeout_s: float = 10.0) -> None:
+                 hard_stop_timeout_s: float = 10.0, data_dirs: tuple[str | Path, ...] = ()) -> None:
         z = cell.config.driver.zenoh
         self.cell = cell
         self.keys = c.ControlKeys(cell.config.cell_id)
@@ -88,6 +88,8 @@ class CellService:
         self.log_dir = Path(log_dir or cell.path.parent / "runs").resolve()
         self.time_factor = time_factor  # None: the bridge's time factor is unknown, so steps wait for its events
         self.stop_grace_s, self.hard_stop_timeout_s = stop_grace_s, hard_stop_timeout_s
+        # requests may name files only under these folders (plus the cell file's camera source)
+        self.data_dirs = tuple(Path(d).resolve() for d in (cell.path.parent, self.log_dir, *data_dirs))
         self._lock = threading.RLock()
         self._session: zenoh.Session | None = None
         self._entities: list = []
@@ -108,10 +110,8 @@ class CellService:
             return self
         z = self.cell.config.driver.zenoh
         self._closing = False
-        if z.config_file:
-            self._session = open_session(load_config(z.config_file), require_loopback=False)
-        else:
-            self._session = open_session(loopback_config([self.listen], [self.bridge], z.lease_ms))
+        conf = session_config([self.listen], [self.bridge], z.lease_ms, z.client_config_file)
+        self._session = open_session(conf, require_loopback=z.client_config_file is None)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         s, k = self._session, self.keys
         self._pub = s.declare_publisher(k.events)
@@ -149,7 +149,7 @@ class CellService:
             except Exception:  # noqa: BLE001 - the session may be closing already
                 pass
         self._entities = []
-        self._session.close()
+        close_session(self._session)
         self._session = None
 
     def __enter__(self) -> "CellService":
@@ -164,29 +164,45 @@ class CellService:
 
     # -- queryables (zenoh threads: answer at once, never block on the work) ------------------------------------
     def _on_status(self, q: zenoh.Query) -> None:
-        with self._lock:
-            job, last = self._job, self._last_result
-            reply = c.StatusReply(cell_id=self.keys.cell_id, state="idle" if job is None else "busy",
-                                  running=None if job is None else job.running(), last_result=last,
-                                  bridge_alive=self.bridge_alive, log_dir=str(self.log_dir), stamp_ns=c.now_ns())
-        q.reply(q.key_expr, c.encode(reply), encoding=JSON)
+        key = self.keys.command("status")
+        try:
+            with self._lock:
+                job, last = self._job, self._last_result
+                reply = c.StatusReply(cell_id=self.keys.cell_id, state="idle" if job is None else "busy",
+                                      running=None if job is None else job.running(), last_result=last,
+                                      bridge_alive=self.bridge_alive, log_dir=str(self.log_dir), stamp_ns=c.now_ns())
+            q.reply(key, c.encode(reply), encoding=JSON)
+        except Exception:  # noqa: BLE001 - a status query must not leave a traceback in zenoh's thread
+            log.exception("status reply failed")
 
     def _on_command(self, q: zenoh.Query, command: str) -> None:
-        q.reply(q.key_expr, c.encode(self.submit(command, _payload(q))), encoding=JSON)
+        key = self.keys.command(command)
+        try:
+            payload, why = _command_payload(q, key)
+            reply = (self.submit(command, payload) if payload is not None else
+                     c.CommandReply(status="rejected", command=command, message=why))
+        except Exception as exc:  # noqa: BLE001 - every request gets a reply, never a traceback
+            log.exception("%s request failed", command)
+            reply = c.CommandReply(status="rejected", command=command, message=f"service error: {exc}"[:500])
+        _reply(q, key, reply)
 
     def _on_stop(self, q: zenoh.Query) -> None:
-        note = ""
+        key = self.keys.command("stop")
+        payload, why = _command_payload(q, key)
         try:
-            reason = c.decode(c.StopRequest, _payload(q)).reason
-        except CellError as exc:                  # a malformed stop still stops
-            reason, note = "stop (malformed request)", f"; request ignored: {exc}"
+            if payload is None:
+                raise CellError(why)
+            reason = c.decode(c.StopRequest, payload).reason
+        except CellError as exc:
+            _reply(q, key, c.StopReply(ok=False, message=f"not a stop request, nothing stopped: {exc}"))
+            return
         with self._lock:
             job = self._job
         sent = self._stop(job, reason or "stop requested over zenoh")
         what = f"stopping {job.command} job {job.job_id}" if job is not None else "idle: no job running"
         reply = c.StopReply(ok=True, stopped=None if job is None else job.running(), robot_stop_sent=sent,
-                            message=what + ("" if sent else "; robot bridge did not answer the stop") + note)
-        q.reply(q.key_expr, c.encode(reply), encoding=JSON)
+                            message=what + ("" if sent else "; robot bridge did not answer the stop"))
+        _reply(q, key, reply)
 
     def _on_bridge_liveliness(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
@@ -199,7 +215,7 @@ class CellService:
         """Start a teach/plan/run job unless one is running (busy) or the request is invalid (rejected)."""
         try:
             request = c.decode(c.REQUESTS[command], payload)
-            _check_paths(request)
+            self._check_sources(request)
         except CellError as exc:
             return c.CommandReply(status="rejected", command=command, message=str(exc))
         with self._lock:
@@ -223,6 +239,24 @@ class CellService:
         threading.Thread(target=self._read_worker, args=(job,), name=f"job-{job_id}", daemon=True).start()
         return c.CommandReply(status="accepted", command=command, job_id=job_id, run_log=str(run_log),
                               message=f"{command} job {job_id} started; follow {self.keys.events}")
+
+    def _check_sources(self, request: c._Msg) -> None:
+        """Refuse a request naming a source or file the cell does not allow (before looking at the file system)."""
+        cam = self.cell.config.perception.source if self.cell.config.perception else None
+        cell_sources = {str(x) for x in (cam.path, cam.device) if x is not None} if cam else set()
+        for name in ("scene", "source", "plan"):
+            value = getattr(request, name, None)
+            if value is None or (name != "plan" and (value == "synthetic" or value in cell_sources)):
+                continue
+            path = Path(value)
+            allowed = path.is_absolute() and "://" not in value and any(
+                path.resolve().is_relative_to(d) for d in self.data_dirs)
+            if not allowed:
+                raise CellError(f"{name} {value[:200]!r} is not allowed: a request may name the cell file's camera "
+                                f"source, 'synthetic', or an absolute path under "
+                                f"{', '.join(str(d) for d in self.data_dirs)}")
+            if (name == "plan" or value.lower().endswith(".mcap")) and not path.is_file():
+                raise CellError(f"{name} file {value} does not exist on the service's machine; give a path there")
 
     def _spawn(self) -> _Worker:
         parent, child = socket.socketpair()
@@ -316,16 +350,25 @@ class CellService:
             self._robot_stop(f"{job.stop_reason} (worker ended)")  # in case it had just started a motion
 
 
-def _payload(q: zenoh.Query) -> bytes | None:
-    return q.payload.to_bytes() if q.payload is not None else None
+MAX_REQUEST_BYTES = 64 * 1024          # a control request is a few hundred bytes
 
 
-def _check_paths(request: c._Msg) -> None:
-    """Refuse at once a request naming a recording or plan file that does not exist on this machine."""
-    for name in ("scene", "source", "plan"):
-        value = getattr(request, name, None)
-        if value and (name == "plan" or value.lower().endswith(".mcap")) and not Path(value).is_file():
-            raise CellError(f"{name} file {value} does not exist on the service's machine; give a path there")
+def _command_payload(q: zenoh.Query, key: str) -> tuple[bytes | None, str]:
+    """The payload of a command query, or None with the reason it must not act (wrong key, none, too big)."""
+    if str(q.key_expr) != key:
+        return None, f"commands act only on a query for exactly {key} (this one was for {q.key_expr})"
+    if q.payload is None or len(q.payload) == 0:
+        return None, f"{key} needs a JSON request payload, at least {{\"version\": 1}} (see docs/protocol.md §4)"
+    if len(q.payload) > MAX_REQUEST_BYTES:
+        return None, f"request of {len(q.payload)} bytes is over the limit of {MAX_REQUEST_BYTES} bytes"
+    return q.payload.to_bytes(), ""
+
+
+def _reply(q: zenoh.Query, key: str, msg) -> None:
+    try:
+        q.reply(key, c.encode(msg), encoding=JSON)
+    except Exception as exc:  # noqa: BLE001 - the session may be closing
+        log.warning("reply on %s not sent: %s", key, exc)
 
 
 def _wait(p: subprocess.Popen, timeout_s: float) -> bool:

@@ -25,7 +25,7 @@ from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
 from drivers.validation import Tolerances
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -35,7 +35,7 @@ GRIPPER_REST_RAD_S = 0.02          # joint speeds below this count as at rest fo
 
 @dataclass
 class BridgeConfig:
-    """Where the bridge listens and how often it publishes; zenoh_config_file replaces the loopback default."""
+    """Where the bridge listens and how often it publishes; zenoh_config_file is merged onto the loopback defaults."""
 
     cell_id: str
     listen: list[str] = field(default_factory=list)
@@ -80,12 +80,9 @@ class Bridge:
     def start(self) -> None:
         """Open the backend and the zenoh session, declare the protocol, start publishing."""
         cfg = self.config
-        if cfg.zenoh_config_file:
-            conf, loopback = load_config(cfg.zenoh_config_file), False
-        else:
-            conf, loopback = loopback_config(cfg.listen, cfg.connect, cfg.lease_ms), True
         try:
-            self._declare(conf, loopback)
+            conf = session_config(cfg.listen, cfg.connect, cfg.lease_ms, cfg.zenoh_config_file)
+            self._declare(conf, loopback=cfg.zenoh_config_file is None)
         except BaseException as exc:
             self.close()          # __exit__ does not run when __enter__ raises: release what was opened
             if isinstance(exc, Exception) and not isinstance(exc, DriverError):
@@ -200,7 +197,7 @@ class Bridge:
         if str(query.key_expr) != key:
             return None, (f"commands act only on a query for exactly {key} (this one was for {query.key_expr}); "
                           "see docs/protocol.md")
-        if query.payload is None:
+        if query.payload is None or len(query.payload) == 0:
             return None, f"{key} needs a JSON command payload (see docs/protocol.md)"
         size = len(query.payload)
         if size > max_bytes:
@@ -527,7 +524,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cell-id", required=True)
     ap.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     ap.add_argument("--connect", action="append", default=[], help="endpoint to connect to (repeatable)")
-    ap.add_argument("--zenoh-config", help="deployment zenoh config file (JSON5); replaces the loopback default")
+    ap.add_argument("--zenoh-config", help="deployment zenoh config file (JSON5: TLS, ACL, ...), merged onto the "
+                                           "loopback defaults")
     ap.add_argument("--limits", required=True, help="limits JSON/YAML, or a URDF")
     ap.add_argument("--acceleration", type=float, help="acceleration limit (rad/s^2) when --limits is a URDF")
     ap.add_argument("--backend", choices=["mock", "nextage"], default="mock")

@@ -15,7 +15,7 @@ from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus
                           JointTrajectory, RobotDriver)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -85,13 +85,10 @@ class ZenohRobotDriver(RobotDriver):
     def connect(self, timeout_s: float = 5.0) -> None:
         if self._session is not None:
             return
-        if self._config_file:
-            conf, loopback = load_config(self._config_file), False
-        else:
-            if not self._connect:
-                raise DriverError("ZenohRobotDriver needs connect endpoints, e.g. ['tcp/127.0.0.1:7447'], or a config file")
-            conf, loopback = loopback_config(self._listen, self._connect, self._lease_ms), True
-        self._session = s = open_session(conf, require_loopback=loopback)
+        if not self._connect and not self._config_file:
+            raise DriverError("ZenohRobotDriver needs connect endpoints, e.g. ['tcp/127.0.0.1:7447'], or a config file")
+        conf = session_config(self._listen, self._connect, self._lease_ms, self._config_file)
+        self._session = s = open_session(conf, require_loopback=self._config_file is None)
         k = self.keys
         try:
             self._entities = [

@@ -35,11 +35,11 @@ def _check_endpoints(kind: str, endpoints: list[str], allow_non_loopback: bool) 
 
 
 def loopback_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
-                    lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+                    lease_ms: int = DEFAULT_LEASE_MS, allow_non_loopback: bool = False) -> zenoh.Config:
     """A peer-mode config with explicit loopback endpoints, multicast scouting and gossip off, and a short lease."""
     listen, connect = list(listen), list(connect)
-    _check_endpoints("listen", listen, allow_non_loopback=False)
-    _check_endpoints("connect", connect, allow_non_loopback=False)
+    _check_endpoints("listen", listen, allow_non_loopback)
+    _check_endpoints("connect", connect, allow_non_loopback)
     if lease_ms <= 0:
         raise DriverError(f"lease_ms={lease_ms} must be a positive number of milliseconds (default {DEFAULT_LEASE_MS})")
     conf = zenoh.Config()
@@ -56,7 +56,7 @@ def loopback_config(listen: list[str] | tuple[str, ...] = (), connect: list[str]
 
 
 def load_config(path: str | Path) -> zenoh.Config:
-    """A deployment's own zenoh config file (JSON5: TLS, user/password, ACL), loaded as written."""
+    """A deployment's own zenoh config file (JSON5: TLS, user/password, ACL), as written (see session_config)."""
     p = Path(path)
     if not p.is_file():
         raise DriverError(f"zenoh config file {p} does not exist; pass an existing JSON5 zenoh config file")
@@ -64,6 +64,51 @@ def load_config(path: str | Path) -> zenoh.Config:
         return zenoh.Config.from_file(str(p))
     except Exception as exc:  # zenoh raises its own ZError type
         raise DriverError(f"zenoh config file {p} could not be parsed: {exc}") from exc
+
+
+def _leaves(tree: object, prefix: str = "") -> dict[str, object]:
+    if isinstance(tree, dict) and tree:
+        out: dict[str, object] = {}
+        for k, v in tree.items():
+            out.update(_leaves(v, f"{prefix}/{k}" if prefix else k))
+        return out
+    return {prefix: tree}
+
+
+def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] | tuple[str, ...] = (),
+                   lease_ms: int = DEFAULT_LEASE_MS, config_file: str | Path | None = None) -> zenoh.Config:
+    """The safe defaults (these endpoints, scouting and gossip off, short lease) with a deployment file on top.
+
+    Only the settings the file changes from zenoh's own defaults are merged, so a file holding just an
+    `access_control` or `transport/link/tls` block keeps every loopback safeguard. A warning line is logged
+    whenever the result listens beyond loopback or enables scouting.
+    """
+    conf = loopback_config(listen, connect, lease_ms, allow_non_loopback=config_file is not None)
+    if config_file is None:
+        return conf
+    defaults = _leaves(json.loads(str(zenoh.Config())))
+    missing = object()
+    for key, value in _leaves(json.loads(str(load_config(config_file)))).items():
+        if defaults.get(key, missing) != value:
+            try:
+                conf.insert_json5(key, json.dumps(value))
+            except Exception as exc:  # zenoh raises its own error types
+                raise DriverError(f"zenoh config file {config_file}: {key} = {value!r} cannot be set: {exc}") from exc
+    for problem in exposure(conf):
+        log.warning("zenoh config %s: %s", config_file, problem)
+    return conf
+
+
+def exposure(conf: zenoh.Config) -> list[str]:
+    """How a config reaches beyond loopback: non-loopback listen endpoints, scouting or gossip on (empty: it does not)."""
+    out = []
+    listen = [e for e in _endpoints_of(conf, "listen/endpoints") if not e.startswith(LOOPBACK_PREFIX)]
+    if listen or json.loads(conf.get_json("listen/endpoints")) is None:
+        out.append(f"listens beyond loopback on {listen or 'every interface (listen/endpoints unset)'}")
+    for key in ("scouting/multicast/enabled", "scouting/gossip/enabled"):
+        if json.loads(conf.get_json(key)) is not False:
+            out.append(f"{key} is {conf.get_json(key)} (other hosts may discover this session)")
+    return out
 
 
 def _endpoints_of(conf: zenoh.Config, key: str) -> list[str]:

@@ -5,6 +5,9 @@ asks the same question again. The key is a digest of everything the answer depen
 arms and gripper, the table and obstacles, the contact tolerance, each part's mesh, centre of mass and mass, the
 grasp sets, X_AB and the assembly/accessibility settings (with the rest configuration) — plus a version to bump
 whenever the algorithm changes. A miss or an unreadable entry just recomputes, with a log line.
+
+Entries are data only — one `.npz` (loaded with allow_pickle=False) holding the arrays and a JSON description of
+the result's dataclasses, decoded against a fixed list of our own types — so a crafted file can never run code.
 """
 
 from __future__ import annotations
@@ -13,20 +16,26 @@ import dataclasses
 import hashlib
 import json
 import logging
+import enum
 import os
-import pickle
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from planner.accessible import AccessibleGrasps, InsertionGrasps
+from planner.assembly import AssemblyLevelResult, Candidate, Reason
 from planner.collision import CollisionWorld
 from planner.grasps import GraspSet
 from planner.parts import PartModel
+from planner.robot import Arm
 
 log = logging.getLogger(__name__)
 
-LEVEL_CACHE_VERSION = 1
+LEVEL_CACHE_VERSION = 2       # 2: data-only npz entries (1 was pickle)
+_TYPES = {t.__name__: t for t in (AssemblyLevelResult, Candidate, AccessibleGrasps, InsertionGrasps)}
+_ENUMS = {t.__name__: t for t in (Reason, Arm)}
 
 
 def _jsonable(obj):
@@ -67,14 +76,55 @@ def assembly_level_key(parts: dict[str, PartModel], X_AB: np.ndarray, world: Col
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
+def _encode(obj, arrays: dict[str, np.ndarray]):
+    """JSON-ready form of a level result; arrays go to `arrays` under generated names."""
+    if isinstance(obj, np.ndarray):
+        name = f"a{len(arrays)}"
+        arrays[name] = obj
+        return {"__array__": name}
+    if isinstance(obj, enum.Enum):
+        return {"__enum__": type(obj).__name__, "value": obj.value}
+    if dataclasses.is_dataclass(obj):
+        if type(obj).__name__ not in _TYPES:
+            raise TypeError(f"cannot store a {type(obj).__name__}")
+        return {"__type__": type(obj).__name__,
+                "fields": {f.name: _encode(getattr(obj, f.name), arrays) for f in dataclasses.fields(obj)}}
+    if isinstance(obj, dict):
+        return {"__dict__": [[_encode(k, arrays), _encode(v, arrays)] for k, v in obj.items()]}
+    if isinstance(obj, (list, tuple)):
+        return [_encode(v, arrays) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"cannot store a {type(obj).__name__}")
+
+
+def _decode(obj, arrays):
+    """Inverse of _encode, accepting only our own dataclasses and enums."""
+    if isinstance(obj, list):
+        return [_decode(v, arrays) for v in obj]
+    if not isinstance(obj, dict):
+        return obj
+    if "__array__" in obj:
+        return np.array(arrays[obj["__array__"]])
+    if "__enum__" in obj:
+        return _ENUMS[obj["__enum__"]](obj["value"])
+    if "__type__" in obj:
+        return _TYPES[obj["__type__"]](**{k: _decode(v, arrays) for k, v in obj["fields"].items()})
+    if "__dict__" in obj:
+        return {_decode(k, arrays): _decode(v, arrays) for k, v in obj["__dict__"]}
+    raise ValueError(f"unexpected entry {sorted(obj)[:5]}")
+
+
 class AssemblyLevelCache:
-    """A directory of `level-<key>.pickle` files written by this program; unreadable entries are misses."""
+    """A directory of `level-<key>.npz` files (data only); unreadable entries are misses."""
 
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
 
     def path(self, key: str) -> Path:
-        return self.directory / f"level-{key}.pickle"
+        return self.directory / f"level-{key}.npz"
 
     def load(self, key: str):
         path = self.path(key)
@@ -82,21 +132,30 @@ class AssemblyLevelCache:
             log.info("assembly-level cache miss: %s", path)
             return None
         try:
-            with open(path, "rb") as f:
-                level = pickle.load(f)
-            if not hasattr(level, "candidates") or not hasattr(level, "report"):
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            tree = json.loads(arrays.pop("__tree__").tobytes().decode())
+            level = _decode(tree, arrays)
+            if not isinstance(level, AssemblyLevelResult):
                 raise ValueError("not an assembly-level result")
-        except Exception as exc:  # noqa: BLE001 - any unreadable entry is a miss
+        except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
             log.warning("assembly-level cache entry %s is unreadable (%s); recomputing", path, exc)
             return None
         log.info("assembly-level cache hit: %s", path)
         return level
 
     def store(self, key: str, level) -> Path:
+        arrays: dict[str, np.ndarray] = {}
+        tree = _encode(level, arrays)
+        arrays["__tree__"] = np.frombuffer(json.dumps(tree).encode(), dtype=np.uint8)
         self.directory.mkdir(parents=True, exist_ok=True)
         path = self.path(key)
         fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(level, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         return path

@@ -57,3 +57,40 @@ def test_a_broken_entry_is_recomputed_with_a_warning(tmp_path, robot, world, inp
     assert any("unreadable" in r.message for r in caplog.records)
     assert len(level.accepted) == 2
     assert cache.load(key).report == level.report     # and the entry was rewritten
+
+
+class _Payload:
+    """Unpickling this would create a file: proof that a cache entry ran code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_a_crafted_cache_entry_never_runs_code(tmp_path, inputs, world):
+    import pickle
+    parts, X_AB, grasps, settings = inputs
+    cache = AssemblyLevelCache(tmp_path)
+    key = assembly_level_key(parts, X_AB, world, grasps, settings)
+    marker = tmp_path / "pwned"
+    blob = pickle.dumps(_Payload(marker))
+    for path in (cache.path(key), tmp_path / f"level-{key}.pickle"):   # this format's name and the old one
+        path.write_bytes(blob)
+    assert cache.load(key) is None                 # unreadable: a miss
+    assert not marker.exists()
+    np.savez(cache.path(key), __tree__=np.array([_Payload(marker)], dtype=object))   # a pickled array inside npz
+    assert cache.load(key) is None and not marker.exists()
+
+
+def test_entries_are_plain_arrays_and_json(tmp_path, robot, world, inputs):
+    import json
+    parts, X_AB, grasps, settings = inputs
+    cache = AssemblyLevelCache(tmp_path)
+    plan_assembly_level(parts, X_AB, robot, world, grasps, settings, cache=cache)
+    (entry,) = tmp_path.glob("level-*")
+    with np.load(entry, allow_pickle=False) as data:                  # raises if anything needed pickle
+        assert all(data[k].dtype != object for k in data.files)
+        tree = json.loads(data["__tree__"].tobytes())
+    assert tree["__type__"] == "AssemblyLevelResult"
