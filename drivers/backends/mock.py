@@ -20,6 +20,7 @@ from drivers.motion import StopProfile, plan_stop, sample
 log = logging.getLogger(__name__)
 DIE_EXIT_CODE = 17                    # exit status of a bridge killed by the die_at_fraction fault
 MAX_STEP_FACTOR = 5                   # one integration step covers at most this many nominal steps
+FD_STEP_S = 1e-3                      # sim s: the finite difference that gives the commanded path's speed
 STALL_S = 0.1                         # a wall-clock gap longer than this (process frozen): stop the trajectory
 
 
@@ -179,27 +180,29 @@ class MockBackend(Backend):
 
     def _step(self, dt: float) -> None:
         with self._lock:
-            ref_q_prev = self._ref[0].copy()
             if self._traj is not None:
                 self._advance_trajectory(dt)
             elif self._stop is not None:
                 self._stop_t += dt
                 self._ref = list(self._stop.at(self._stop_t))
+                self._ref_v = self._ref[1].copy()               # our own ruckig profile: its velocity is real
                 if self._stop_t >= self._stop.duration_s:
                     kind, msg = self._stop_end
                     self._stop = None
                     self._notify_end(kind, msg)
             else:
                 self._ref[1][:], self._ref[2][:] = 0.0, 0.0
-            if dt > 0:
-                self._ref_v = (self._ref[0] - ref_q_prev) / dt
+                self._ref_v = np.zeros_like(self._ref_v)
             q_prev = self._q.copy()
             if self.lag_tau_s > 0:
                 self._q += (self._ref[0] - self._q) * (1.0 - math.exp(-dt / self.lag_tau_s))
             else:
                 self._q = self._ref[0].copy()
             # the reported velocity is the measured motion, whatever the trajectory claimed
-            self._v = (self._q - q_prev) / dt if dt > 0 else self._v
+            if self.lag_tau_s > 0:
+                self._v = (self._q - q_prev) / dt if dt > 0 else self._v
+            else:
+                self._v = self._ref_v.copy()
             t_sim = self._t_sim_now()
             for arm, until in list(self._gripper_until.items()):
                 if t_sim >= until:
@@ -217,10 +220,14 @@ class MockBackend(Backend):
         if jf is not None and frac >= jf.at_fraction:
             self._faults = self._faults.model_copy(update={"joint_fault": None})
             self._ref = list(sample(traj, self._t))
+            self._ref_v = (self._ref[0] - sample(traj, self._t - FD_STEP_S)[0]) / FD_STEP_S
             self._begin_stop("fault", f"joint {jf.joint}: simulated servo fault at t={self._t:.3f} s; safe stop")
             return
         self._ref = list(sample(traj, self._t))
+        # the commanded path's own rate of change now (positions only, not the velocities it claims)
+        self._ref_v = (self._ref[0] - sample(traj, self._t - FD_STEP_S)[0]) / FD_STEP_S
         if self._t >= traj.duration_s:
             self._traj = None
             self._ref[1][:], self._ref[2][:] = 0.0, 0.0
+            self._ref_v = np.zeros_like(self._ref_v)
             self._notify_end("done", f"reached the last sample after {traj.duration_s:.3f} s")

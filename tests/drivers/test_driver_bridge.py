@@ -109,8 +109,8 @@ def test_second_trajectory_while_busy_is_refused_and_stop_brakes_within_ruckig_l
         v = np.array([s["velocities"][j] for _, s in after])
         ts = np.array([s["stamp_ns"] for _, s in after]) * 1e-9
         assert abs(v[0]) > 0.5                                             # it was moving fast when stopped
-        assert abs(v[-1]) < 1e-3                                           # and it is at rest now
-        stop_end = ts[np.flatnonzero(np.abs(v) < 1e-3)[0]] - ts[0]
+        assert abs(v[-1]) < 1e-9                                           # and it is at rest now
+        stop_end = ts[np.flatnonzero(np.abs(v) < 1e-9)[0]] - ts[0]
         assert stop_end < abs(v[0]) / limits.acceleration[j] + 0.3         # v/a_max plus the jerk ramp
         # deceleration over >= 80 ms windows (the stamps are publish times: a loaded machine adds jitter) stays
         # within the limit
@@ -151,7 +151,7 @@ def test_bridge_stops_by_itself_when_the_commanding_client_is_killed(start_bridg
         assert "disappeared" in stopped["message"] and stopped["t_s"] < 1.2
         st = watcher.state()
         j = h.NAMES.index("RARM_JOINT1")
-        assert abs(st.velocities[j]) < 1e-3 and st.positions[j] > traj.positions[-1, j] + 0.1
+        assert abs(st.velocities[j]) < 1e-9 and st.positions[j] > traj.positions[-1, j] + 0.1
 
 
 def test_client_reports_a_killed_bridge_within_one_second(start_bridge, h):
