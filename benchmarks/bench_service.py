@@ -45,7 +45,7 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rows = []
     with bridge_process(cell, "mock", time_factor=10.0) as _, \
-            CellService(cell, listen=endpoint, log_dir=out / "runs", time_factor=10) as svc:
+            CellService(cell, listen=endpoint, log_dir=out / "runs", time_factor=10, data_dirs=(RECORDINGS,)) as svc:
         session = open_session(loopback_config([], [endpoint, cell.config.driver.zenoh.bridge_endpoint]))
         events, robot_events = [], []
         session.declare_subscriber(f"cell/{cid}/control/events",

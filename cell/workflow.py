@@ -19,8 +19,10 @@ import numpy as np
 from cell.build import Cell
 from cell.errors import CellError
 from cell.execute import PlanExecutor, RunReport
+from cell.plan_meaning import check_plan_meaning
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
+from planner.errors import PlannerError
 from planner.plan import PlanResult
 
 EventSink = Callable[[str, str, dict], None]
@@ -149,7 +151,12 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     # -- plan ----------------------------------------------------------------------------------------------------
     t = time.perf_counter()
     if plan_file is not None:
-        plan = PlanResult.load(plan_file)
+        try:
+            plan = PlanResult.load(plan_file)
+            check_plan_meaning(plan, cell.robot, cell.config.part_names, X_AB if X_AB is not None else
+                               cell.relative_pose(), cell.config.assembly.position_xy_m)
+        except (PlannerError, CellError) as exc:
+            return fail("plan", "refused", f"plan file {plan_file}: {exc}")
         emit("plan", f"loaded plan {plan_file}")
         q_robot = None
         if driver is not None and not dry_run:

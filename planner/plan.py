@@ -151,6 +151,9 @@ class PlanResult:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlanResult":
+        if not isinstance(d, dict):
+            raise PlannerError(f"a plan is a JSON object with schema_version {PLAN_SCHEMA_VERSION}; got "
+                               f"{type(d).__name__}")
         if d.get("schema_version") != PLAN_SCHEMA_VERSION:
             raise PlannerError(f"plan schema version {d.get('schema_version')!r} is not supported; "
                                f"this planner reads version {PLAN_SCHEMA_VERSION}")
@@ -179,5 +182,5 @@ class PlanResult:
     def load(cls, path: str | Path) -> "PlanResult":
         try:
             return cls.from_dict(json.loads(Path(path).read_text()))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise PlannerError(f"{path}: not a readable plan file: {exc}") from exc
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+            raise PlannerError(f"{path}: not a readable plan file: {exc!r}"[:500]) from exc

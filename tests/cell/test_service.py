@@ -79,7 +79,8 @@ def served(tmp_path_factory):
     cell = Cell.load(write_demo_cell(out, free_port()))
     service_ep = f"tcp/127.0.0.1:{free_port()}"
     with bridge_process(cell, "mock", time_factor=10.0, log_path=out / "bridge.log"), \
-            CellService(cell, listen=service_ep, log_dir=out / "runs", time_factor=10.0) as service:
+            CellService(cell, listen=service_ep, log_dir=out / "runs", time_factor=10.0,
+                        data_dirs=(RECORDINGS,)) as service:
         client = PlainClient(service_ep, cell.config.driver.zenoh.bridge_endpoint)
         try:
             deadline = time.monotonic() + 10.0
