@@ -6,6 +6,7 @@ The libraries never see this file: `cell.build` maps it onto their plain inputs.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -18,7 +19,12 @@ from cell.errors import CellError
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # every float key refuses NaN and inf (the error names the key)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+MAX_SEED = 2**31 - 1              # OMPL and numpy seeds are 32-bit
+MAX_PATH_CHARS = 1024             # a path longer than this in a cell file is a mistake
 
 
 class PoseSpec(_Strict):
@@ -58,9 +64,9 @@ class RobotConfig(_Strict):
     torso_joint: str = "CHEST_JOINT0"
     free_torso: bool = False   # the planner keeps the chest fixed; true is refused until it can move it
     rest_pose_deg: dict[str, float] = Field(default_factory=dict)
-    planning_velocity_rad_s: float = Field(1.0, gt=0)
-    planning_acceleration_rad_s2: float = Field(1.5, gt=0)
-    planning_jerk_rad_s3: float = Field(15.0, gt=0)
+    planning_velocity_rad_s: float = Field(1.0, gt=0, le=10)
+    planning_acceleration_rad_s2: float = Field(1.5, gt=0, le=50)
+    planning_jerk_rad_s3: float = Field(15.0, gt=0, le=1000)
 
 
 class GripperConfig(_Strict):
@@ -79,10 +85,17 @@ class GripperConfig(_Strict):
 
 
 class TableConfig(_Strict):
-    height_m: float
+    height_m: float = Field(ge=-2, le=2)
     x_range_m: tuple[float, float] = (0.15, 0.85)
     y_range_m: tuple[float, float] = (-0.6, 0.6)
-    thickness_m: float = Field(0.05, gt=0)
+    thickness_m: float = Field(0.05, gt=0, le=1)
+
+    @field_validator("x_range_m", "y_range_m")
+    @classmethod
+    def _range(cls, v):
+        if not v[0] < v[1]:
+            raise ValueError(f"must be [min, max] with min < max (m), got {list(v)}")
+        return v
 
 
 class MarkerConfig(PoseSpec):
@@ -102,7 +115,7 @@ class PartConfig(_Strict):
     mass_kg: float | None = Field(None, gt=0)
     com_m: tuple[float, float, float] | None = None
     initial_pose: PoseSpec | None = None
-    markers: tuple[MarkerConfig, ...] = ()
+    markers: tuple[MarkerConfig, ...] = Field((), max_length=64)
 
     @model_validator(mode="after")
     def _mass(self):
@@ -117,38 +130,38 @@ class PartConfig(_Strict):
 
 class AssemblyConfig(_Strict):
     position_xy_m: tuple[float, float]
-    retract_distance_m: float = Field(0.05, gt=0)
+    retract_distance_m: float = Field(0.05, gt=0, le=0.5)
     relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
     teach_file: Path | None = None
 
 
 class RegraspConfig(_Strict):
-    positions_xy_m: tuple[tuple[float, float], ...]
-    yaw_count: int = Field(8, ge=1)
+    positions_xy_m: tuple[tuple[float, float], ...] = Field(max_length=32)
+    yaw_count: int = Field(8, ge=1, le=72)
 
 
 class GraspConfig(_Strict):
-    friction_coefficient: float = Field(0.3, gt=0)
-    hand_rotations: int = Field(8, ge=1)
-    seed: int = 0
+    friction_coefficient: float = Field(0.3, gt=0, le=5)
+    hand_rotations: int = Field(8, ge=1, le=64)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
 
 
 class PlanningConfig(_Strict):
-    seed: int = 0
-    time_limit_s: float = Field(30.0, gt=0)
-    motion_time_limit_s: float = Field(2.0, gt=0)
-    clearance_m: float = Field(0.01, ge=0)
-    stability_ratio: float = Field(0.1, ge=0)
-    approach_distance_m: float = Field(0.06, gt=0)
-    lift_distance_m: float = Field(0.08, gt=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
+    time_limit_s: float = Field(30.0, gt=0, le=3600)
+    motion_time_limit_s: float = Field(2.0, gt=0, le=600)
+    clearance_m: float = Field(0.01, ge=0, le=0.2)
+    stability_ratio: float = Field(0.1, ge=0, le=1)
+    approach_distance_m: float = Field(0.06, gt=0, le=0.5)
+    lift_distance_m: float = Field(0.08, gt=0, le=0.5)
     grasp: GraspConfig = GraspConfig()
     cache_dir: Path | None = None
 
 
 class TimingConfig(_Strict):
-    control_rate_hz: float = Field(200.0, gt=0)
-    insertion_speed_m_s: float = Field(0.05, gt=0)
-    cartesian_speed_m_s: float = Field(0.10, gt=0)
+    control_rate_hz: float = Field(200.0, ge=10, le=1000)   # the bridge wants samples <= 0.1 s apart
+    insertion_speed_m_s: float = Field(0.05, gt=0, le=1)
+    cartesian_speed_m_s: float = Field(0.10, gt=0, le=2)
 
 
 class CameraSourceConfig(_Strict):
@@ -164,8 +177,8 @@ class SyntheticCameraConfig(_Strict):
     """The demo's simulated camera: its true model and pose X_WC, used by the `synthetic` source and scripts/."""
 
     frame_id: str = "camera"
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
+    width: int = Field(gt=0, le=10000)
+    height: int = Field(gt=0, le=10000)
     K: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
     dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     X_WC: PoseSpec
@@ -191,7 +204,7 @@ class HandBoardConfig(_Strict):
     arm: Literal["right", "left"] = "right"
     mount: PoseSpec | None = None          # X_GM, only to aim the tilts about the board centre
     nominal_hand_pose: PoseSpec            # X_WG around which the targets tilt and shift
-    n_poses: int = Field(14, ge=4)
+    n_poses: int = Field(14, ge=4, le=200)
     max_tilt_deg: float = Field(25.0, gt=0)
     max_shift_m: float = Field(0.04, ge=0)
 
@@ -207,7 +220,7 @@ class PerceptionConfig(_Strict):
     X_WC: PoseSpec | None = None            # fallback camera pose in W when the extrinsics file is absent
     image_topic: str = "/camera/image_raw/compressed"
     info_topic: str = "/camera/camera_info"
-    max_frames: int = Field(20, ge=1)
+    max_frames: int = Field(20, ge=1, le=1000)
     source: CameraSourceConfig | None = None    # used when a command gets no --source
     table_board: TableBoardConfig | None = None
     hand_board: HandBoardConfig | None = None
@@ -236,9 +249,9 @@ class DriverConfig(_Strict):
     backend: Literal["mock", "nextage"] = "mock"
     nextage_robot: str = "RobotHardware0"              # hrpsys robot name for NextageClient.init
     nextage_url: str = ""                              # hrpsys name server, e.g. "nextage:15005"
-    time_factor: float = Field(1.0, gt=0)               # mock: simulated seconds per wall second
-    hard_acceleration_rad_s2: float = Field(3.0, gt=0)  # the bridge's acceleration limit (none is published)
-    start_tolerance_rad: float = Field(0.01, gt=0)
+    time_factor: float = Field(1.0, gt=0, le=100)       # mock: simulated seconds per wall second
+    hard_acceleration_rad_s2: float = Field(3.0, gt=0, le=50)  # the bridge's acceleration limit (none is published)
+    start_tolerance_rad: float = Field(0.01, gt=0, le=0.5)
     zenoh: ZenohConfig = ZenohConfig()
 
 
@@ -286,6 +299,9 @@ def _resolve(raw: dict, base: Path) -> dict:
         if isinstance(value, dict):
             out[key] = _resolve(value, base)
         elif key in path_keys and isinstance(value, str):
+            if len(value) > MAX_PATH_CHARS or "\0" in value:
+                raise CellError(f"{key}: a path of {len(value)} characters{' with a NUL byte' if chr(0) in value else ''}"
+                                f" is not a file name (at most {MAX_PATH_CHARS} characters)")
             out[key] = str((base / value).resolve()) if not Path(value).is_absolute() else value
         else:
             out[key] = value
@@ -300,11 +316,15 @@ def load_cell(path: str | Path) -> CellConfig:
     try:
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
-        raise CellError(f"{path}: not valid YAML: {exc}") from exc
+        raise CellError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CellError(f"{path}: cannot be read as a YAML text file ({exc})") from exc
     if not isinstance(raw, dict):
         raise CellError(f"{path}: the cell file must be a mapping of keys (cell_id, robot, table, parts, ...)")
     try:
         cfg = CellConfig.model_validate(_resolve(raw, path.parent.resolve()))
+    except CellError as exc:
+        raise CellError(f"{path}: {exc}") from None
     except ValidationError as exc:
         lines = []
         for err in exc.errors():
@@ -312,10 +332,30 @@ def load_cell(path: str | Path) -> CellConfig:
             msg = err["msg"]
             if err["type"] == "extra_forbidden":
                 msg = "unknown key"
-            lines.append(f"{key}: {msg} (got {err.get('input')!r})" if err["type"] != "missing" else f"{key}: missing")
-        raise CellError(f"{path}: invalid cell file:\n  " + "\n  ".join(lines)) from None
+            got = repr(err.get("input"))
+            got = got if len(got) <= 80 else got[:77] + "..."
+            lines.append(f"{key}: {msg} (got {got})" if err["type"] != "missing" else f"{key}: missing")
+        # the first line names the first problem; the others follow, one per line
+        raise CellError(f"{path}: invalid cell file: {lines[0]}" + "".join(f"\n  {line}" for line in lines[1:])) \
+            from None
+    _check_cache_dir(path, cfg.planning.cache_dir)
     missing = [(f"parts.{n}.mesh", p.mesh) for n, p in cfg.parts.items() if not Path(p.mesh).is_file()]
     missing += [("robot.urdf", cfg.robot.urdf)] if not Path(cfg.robot.urdf).is_file() else []
     if missing:
         raise CellError(f"{path}: missing files: " + ", ".join(f"{k} = {v}" for k, v in missing))
     return cfg
+
+
+def _check_cache_dir(path: Path, cache_dir: Path | None) -> None:
+    """Refuse a planning.cache_dir that is a file or that could not be created or written."""
+    if cache_dir is None:
+        return
+    d = Path(cache_dir)
+    if d.exists() and not d.is_dir():
+        raise CellError(f"{path}: planning.cache_dir = {d} is a file, not a folder; give a folder (or remove the key)")
+    parent = d
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise CellError(f"{path}: planning.cache_dir = {d} cannot be written ({parent} is not writable); "
+                        "give a writable folder (or remove the key)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from cell.build import Cell
@@ -74,7 +76,35 @@ def time_and_check(cell: Cell, plan: PlanResult, check: bool = False):
     report = validate_plan(timed, robot_limits(cell.robot, caps),
                            start=JointState(tuple(cell.robot.joint_names), np.asarray(plan.q_start)),
                            check_jerk=False, in_collision=plan_checker(plan, cell.robot, cell.world))
+    # the bridge's own admission rules too: a plan that passes the check is one the robot side accepts
+    bridge = bridge_violations(cell, timed, np.asarray(plan.q_start))
+    if bridge:
+        report = replace(report, violations=tuple(report.violations) + tuple(bridge))
     return timed, report
+
+
+def bridge_violations(cell: Cell, timed, q_start: np.ndarray) -> list:
+    """Every reason the cell's bridge would refuse a trajectory of the timed plan (drivers.validation's rules)."""
+    from cell.execute import to_driver_trajectory
+    from drivers.limits import CONTROLLER_ORDER, RobotLimits
+    from drivers.messages import trajectory_to_msg
+    from drivers.validation import Tolerances, validate_trajectory
+    from planner.validate import Violation
+
+    d = cell.config.driver
+    limits = RobotLimits.from_urdf(cell.config.robot.urdf, acceleration=d.hard_acceleration_rad_s2,
+                                   joint_names=CONTROLLER_ORDER)
+    q = {n: float(v) for n, v in zip(cell.robot.joint_names, q_start)}
+    out = []
+    for motion in timed.motions:
+        traj = motion.trajectory
+        now = np.array([q.get(n, 0.0) for n in limits.names])
+        msg = trajectory_to_msg(to_driver_trajectory(traj), "check")
+        for v in validate_trajectory(msg, limits, now, np.zeros(len(limits.names)), Tolerances()):
+            out.append(Violation(f"bridge:{v.kind}", traj.name, v.joint, v.time_s, float(v.value or 0.0),
+                                 float(v.limit or 0.0), v.message))
+        q.update({n: float(x) for n, x in zip(traj.joint_names, traj.q[-1])})
+    return out
 
 
 def plan_summary(plan: PlanResult) -> dict:

@@ -98,3 +98,16 @@ def test_plan_files_that_are_not_plans_are_refused_in_one_line(cell, tmp_path, t
     path.write_text(text)
     outcome = run_cell(cell, plan_file=path, dry_run=True)
     assert outcome.status == "refused" and str(path) in outcome.message and "\n" not in outcome.message
+
+
+def test_the_plan_check_applies_the_bridges_admission_rules(cell, plan_dict):
+    from cell.planning import time_and_check
+    _, report = time_and_check(cell, PlanResult.from_dict(plan_dict), check=True)
+    assert report.ok, [str(v) for v in report.violations[:3]]             # what the bridge accepts passes
+    # a bridge stricter than the planner's caps (its acceleration limit below the planning one)
+    strict = Cell(cell.config.model_copy(update={"driver": cell.config.driver.model_copy(
+        update={"hard_acceleration_rad_s2": 0.5})}), cell.path)
+    _, report = time_and_check(strict, PlanResult.from_dict(plan_dict), check=True)
+    kinds = {v.check for v in report.violations}
+    assert "bridge:acceleration" in kinds, kinds
+    assert all(v.check.startswith("bridge:") for v in report.violations)   # the planner's own check still passes

@@ -1,0 +1,83 @@
+"""Hostile or careless cell files: every bad key gives a one-line reason naming it, fast, without a traceback."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cell import control as c
+from cell.cli import main
+from cell.demo import write_demo_cell
+from cell.errors import CellError
+
+
+@pytest.fixture(scope="module")
+def demo_doc(tmp_path_factory) -> dict:
+    return yaml.safe_load(write_demo_cell(tmp_path_factory.mktemp("demo"), 7447).read_text())
+
+
+def _set(doc: dict, dotted: str, value) -> dict:
+    out = yaml.safe_load(yaml.safe_dump(doc))
+    node = out
+    *head, last = dotted.split(".")
+    for k in head:
+        node = node.setdefault(k, {})
+    node[last] = value
+    return out
+
+
+CASES = [
+    ("planning.seed", 2**70, "planning.seed"), ("planning.seed", -1, "planning.seed"),
+    ("planning.grasp.seed", 2**40, "planning.grasp.seed"),
+    ("assembly.retract_distance_m", 1e9, "assembly.retract_distance_m"),
+    ("planning.grasp.hand_rotations", 10**9, "planning.grasp.hand_rotations"),
+    ("regrasp.yaw_count", 10**9, "regrasp.yaw_count"),
+    ("timing.control_rate_hz", 1e9, "timing.control_rate_hz"),
+    ("timing.control_rate_hz", 5, "timing.control_rate_hz"),
+    ("table.x_range_m", [0.85, 0.15], "table.x_range_m"), ("table.y_range_m", [0.2, 0.2], "table.y_range_m"),
+    ("table.height_m", float("nan"), "table.height_m"), ("table.thickness_m", float("inf"), "table.thickness_m"),
+    ("gripper.max_opening_m", float("nan"), "gripper.max_opening_m"),
+    ("robot.planning_velocity_rad_s", float("inf"), "robot.planning_velocity_rad_s"),
+    ("parts.peg.mesh", "x" * 5000, "mesh"),
+    ("driver.zenoh.config_file", "z.json5", "bridge_config_file"),
+]
+
+
+@pytest.mark.parametrize("key,value,named", CASES, ids=[f"{k}={str(v)[:12]}" for k, v, _ in CASES])
+def test_a_bad_key_is_refused_in_one_line_naming_it(demo_doc, tmp_path, capsys, key, value, named):
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(_set(demo_doc, key, value)))
+    t0 = time.monotonic()
+    assert main(["info", str(path)]) == 2
+    assert time.monotonic() - t0 < 10
+    err = capsys.readouterr().err
+    first = err.splitlines()[0]
+    assert first.startswith("error: ") and named in first, err
+    assert "Traceback" not in err and len(first) < 400
+
+
+def test_unusable_cache_dir_is_refused(demo_doc, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(_set(demo_doc, "planning.cache_dir", str(blocker))))
+    assert main(["info", str(path)]) == 2
+    assert "planning.cache_dir" in capsys.readouterr().err.splitlines()[0]
+
+
+def test_a_binary_cell_file_is_refused_in_one_line(tmp_path, capsys):
+    path = tmp_path / "cell.yaml"
+    path.write_bytes(bytes(range(256)) * 4)
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and str(path) in err.splitlines()[0] and "Traceback" not in err
+
+
+@pytest.mark.parametrize("body", [{"dry_run": "yes"}, {"version": "1"}, {"dry_run": 1}, {"time_limit_s": "5"}])
+def test_control_requests_do_not_coerce(body):
+    import json
+    with pytest.raises(CellError, match="invalid RunRequest"):
+        c.decode(c.RunRequest, json.dumps({"version": 1, **body}).encode())
