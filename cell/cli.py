@@ -170,10 +170,22 @@ def cmd_bridge(args) -> int:
                                    zenoh_config=args.zenoh_config))
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"    # the first 8 bytes of every MCAP file
+
+
 def cmd_replay(args) -> int:
     from cell.replay import format_story, replay_story
 
-    story = replay_story(args.log)
+    path = Path(args.log)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise CellError(f"run log {path} cannot be read: {exc.strerror or exc}") from exc
+    if head != MCAP_MAGIC:
+        raise CellError(f"{path} is not an MCAP file ({'empty' if not head else 'no MCAP magic at its start'}); "
+                        "give a run log written by cell run/demo/serve")
+    story = replay_story(path)
     _print_json(story) if args.json else print(format_story(story))
     return 0
 

@@ -188,8 +188,7 @@ class Bridge:
 
     # ---- queries ---------------------------------------------------------------------------------------------
     def _reply(self, query: zenoh.Query, msg: BaseModel, key: str) -> None:
-        urgent = {"priority": zenoh.Priority.REAL_TIME, "express": True} if key == self.keys.stop else {}
-        query.reply(key, m.encode(msg), encoding=JSON, **urgent)
+        query.reply(key, m.encode(msg), encoding=JSON)        # a reply travels at its query's priority
 
     def _command_payload(self, query: zenoh.Query, key: str, max_bytes: int = m.MAX_SMALL_PAYLOAD_BYTES
                          ) -> tuple[bytes | None, str]:

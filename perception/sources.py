@@ -172,7 +172,6 @@ class McapSource(FrameSource):
             self._file = None
 
     def _reader(self):
-        from mcap.exceptions import McapError
         from mcap.reader import make_reader
         from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
 
@@ -186,8 +185,9 @@ class McapSource(FrameSource):
         try:
             reader = make_reader(self._file, decoder_factories=decoders)
             summary = reader.get_summary()
-        except (McapError, ValueError, EOFError, OSError) as e:
-            raise PerceptionError(f"{self.path} is not a readable MCAP file ({type(e).__name__}: {e})") from e
+        except Exception as e:  # noqa: BLE001 - a damaged file makes the mcap library raise almost anything
+            raise PerceptionError(f"{self.path} is not a readable MCAP file ({type(e).__name__}: "
+                                  f"{' '.join(str(e).split())[:200]})") from e
         return reader, summary
 
     def topics(self) -> dict[str, str]:
@@ -198,7 +198,6 @@ class McapSource(FrameSource):
         return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
 
     def frames(self) -> Iterator[Frame]:
-        from mcap.exceptions import McapError
 
         if self._file is None:
             self.open()
@@ -231,8 +230,11 @@ class McapSource(FrameSource):
                                               f"camera model on {self.info_topic!r}")
                     yield Frame(_decode_image(schema.name, dec), int(_msg.log_time), camera, truth)
                     truth = {}
-        except (McapError, EOFError, ValueError, KeyError) as e:
-            raise PerceptionError(f"{self.path} is truncated or corrupt ({type(e).__name__}: {e})") from e
+        except PerceptionError:
+            raise
+        except Exception as e:  # noqa: BLE001 - bad schema text, CDR payload or zstd/lz4 chunk: any error type
+            raise PerceptionError(f"{self.path} is truncated or corrupt ({type(e).__name__}: "
+                                  f"{' '.join(str(e).split())[:200]})") from e
 
 
 def _truth_from_tf(msg) -> dict:

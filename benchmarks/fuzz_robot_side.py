@@ -1,0 +1,246 @@
+"""Long fuzz run of the robot side, plus stop latency under a flood; prints counts and latencies.
+
+Every case goes through the real code (tests/fuzz/mutations.py oracles): trajectory, stop/gripper/fault and control
+messages, cell-file and plan-file mutations, damaged MCAP recordings, and fuzzed queries to a live mock bridge
+process. Counted per kind: cases, accepted, typed errors (the package's own one-line refusals), tracebacks (any
+other exception) and hangs (a case still running after --case-timeout). Then a second client floods a bridge with
+pathological payloads while the first one stops a running trajectory: the stop's reply latency is measured.
+
+Run: .venv/bin/python benchmarks/fuzz_robot_side.py [--cases 2400] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+import threading
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests" / "fuzz"))
+
+import zenoh  # noqa: E402
+from mutations import (CONTROL_DOCS, SMALL_DOCS, INIT_Q, NAMES, Oracles, damage_bytes, damaged_mcap,  # noqa: E402
+                       mcap_seed_bytes, mutate_json, new_workdir, small_payload, trajectory_payload)
+
+from cell.processes import end_process  # noqa: E402
+from drivers import messages as m  # noqa: E402
+from drivers.base import JointTrajectory  # noqa: E402
+from drivers.client import ZenohRobotDriver  # noqa: E402
+from drivers.zenoh_config import loopback_config  # noqa: E402
+
+# share of the cases per kind (sums to 1)
+MIX = {"trajectory": 0.22, "stop/gripper/fault": 0.12, "control": 0.12, "cell file": 0.16, "plan file": 0.14,
+       "mcap": 0.08, "bridge wire": 0.16}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_bridge(cell_id: str) -> tuple[str, subprocess.Popen]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "drivers.bridge", "--cell-id", cell_id, "--listen", endpoint,
+                             "--limits", str(REPO / "cell/assets/nextage_open.urdf"), "--log-level", "ERROR",
+                             "--initial", ",".join(str(x) for x in INIT_Q), "--parent-pid", str(os.getpid()),
+                             "--enable-fault-key"],
+                            cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+    deadline = time.monotonic() + 30
+    while True:
+        drv = ZenohRobotDriver(cell_id, connect=[endpoint])
+        try:
+            drv.connect(timeout_s=1.0)
+            return endpoint, proc
+        except Exception:  # noqa: BLE001 - not up yet
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("bridge did not come up")
+        finally:
+            drv.disconnect()
+
+
+def run_case(fn, timeout_s: float) -> tuple[str, str]:
+    """(verdict, detail): ok | typed | traceback | hang."""
+    out: list = []
+
+    def work() -> None:
+        try:
+            out.append((fn(), ""))
+        except Exception:  # noqa: BLE001 - this is what we count
+            out.append(("traceback", traceback.format_exc(limit=3)))
+
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return out[0] if out else ("hang", "")
+
+
+def fuzz(n_cases: int, seed: int, case_timeout_s: float) -> tuple[dict, list]:
+    oracles = Oracles(new_workdir())
+    mcap = mcap_seed_bytes()
+    endpoint, proc = start_bridge("fuzz")
+    session = zenoh.open(loopback_config([], [endpoint]))
+    root = "cell/fuzz/robot"
+
+    def wire(rng: random.Random) -> str:
+        key, doc = rng.choice([("trajectory", None), ("gripper", "GripperMsg"), ("stop", "StopMsg"),
+                               ("fault", None)])
+        payload = trajectory_payload(rng) if doc is None else small_payload(rng, SMALL_DOCS[doc])
+        replies = list(session.get(f"{root}/{key}", payload=payload, timeout=5.0))
+        if proc.poll() is not None:
+            raise RuntimeError(f"bridge died (exit {proc.returncode})")
+        if not any(r.ok is not None for r in replies):
+            raise RuntimeError(f"no reply on {key}")
+        return "typed"
+
+    makers = {
+        "trajectory": lambda rng: oracles.trajectory(trajectory_payload(rng)),
+        "stop/gripper/fault": lambda rng: oracles.small(*(lambda n: (n, small_payload(rng, SMALL_DOCS[n])))(
+            rng.choice(sorted(SMALL_DOCS)))),
+        "control": lambda rng: oracles.control(*(lambda n: (n, small_payload(rng, CONTROL_DOCS[n])))(
+            rng.choice(sorted(CONTROL_DOCS)))),
+        "cell file": lambda rng: oracles.cell_file(mutate_json(oracles.cell_doc, rng, rng.randint(1, 4))),
+        "plan file": lambda rng: oracles.plan_file(
+            (lambda t: damage_bytes(t.encode(), rng) if rng.random() < 0.3 else t)(
+                json.dumps(mutate_json(oracles.plan_doc, rng, rng.randint(1, 4))))),
+        "mcap": lambda rng: oracles.mcap(damaged_mcap(mcap, rng)),
+        "bridge wire": wire,
+    }
+    counts = {k: Counter() for k in MIX}
+    examples: list = []
+    try:
+        k = 0
+        for kind, share in MIX.items():
+            for _ in range(max(1, round(share * n_cases))):
+                case_seed = seed * 1_000_003 + k
+                k += 1
+                verdict, detail = run_case(lambda: makers[kind](random.Random(case_seed)), case_timeout_s)
+                counts[kind][verdict] += 1
+                if verdict in ("traceback", "hang") and len(examples) < 10:
+                    examples.append((kind, case_seed, verdict, detail.strip().splitlines()[-1:] if detail else ""))
+    finally:
+        session.close()
+        end_process(proc)
+    return counts, examples
+
+
+def min_jerk(q0, joint: int, dq: float, duration_s: float) -> JointTrajectory:
+    t = np.linspace(0.0, duration_s, int(round(duration_s * 200)) + 1)
+    s = t / duration_s
+    q = np.tile(q0, (len(t), 1)); v = np.zeros_like(q); a = np.zeros_like(q)
+    q[:, joint] += dq * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    v[:, joint] = dq * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s
+    a[:, joint] = dq * (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2
+    return JointTrajectory(NAMES, t, q, v, a)
+
+
+def _when_free(send, timeout_s: float = 20.0):
+    """send() again while the bridge is still busy checking the flood's last messages (bounded)."""
+    from drivers.errors import TrajectoryRejected
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return send()
+        except TrajectoryRejected as exc:
+            if not any(v.kind == "busy" for v in exc.violations) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+def flood_latency(rounds: int) -> dict[str, list[float]]:
+    """Stop reply latency (s) of one client while another floods the bridge; per flood kind."""
+    floods = {
+        "none": None,
+        "20k unknown joints": b'{"version": 1, "id": "f", "joint_names": ' + json.dumps(
+            [f"J{i}" for i in range(20000)]).encode() + b"}",
+        "400k schema errors": b'{"version": 1, "id": "g", "times": [' + b'"x",' * 400000 + b'"x"]}',
+        "4 MiB junk": b"\x00" * (m.MAX_PAYLOAD_BYTES - 16),
+        "32 MiB (over the cap)": b"[" + b"0.0," * (8 * 1024 * 1024) + b"0]",
+    }
+    endpoint, proc = start_bridge("flood")
+    out: dict[str, list[float]] = {}
+    try:
+        with ZenohRobotDriver("flood", connect=[endpoint]) as drv:
+            for name, junk in floods.items():
+                lat = []
+                for _ in range(rounds):
+                    st = drv.state()
+                    handle = _when_free(lambda: drv.execute_async(min_jerk(st.positions, 3, 0.2, 1.5)))
+                    flooder = zenoh.open(loopback_config([], [endpoint]))
+                    done = threading.Event()
+
+                    def spam() -> None:
+                        k = 0
+                        while not done.is_set() and k < 2000:
+                            for key in ("trajectory", "gripper"):
+                                flooder.get(f"cell/flood/robot/{key}", payload=junk, timeout=2.0)
+                            k += 1
+                            time.sleep(0.001)
+
+                    threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)] if junk else []
+                    for t in threads:
+                        t.start()
+                    try:
+                        time.sleep(0.4)
+                        t0 = time.monotonic()
+                        drv.stop()
+                        lat.append(time.monotonic() - t0)
+                        handle.wait(3.0)
+                    finally:
+                        done.set()
+                        for t in threads:
+                            t.join(10)
+                        flooder.close()
+                    back = drv.state().positions
+                    _when_free(lambda: drv.execute(min_jerk(back, 3, INIT_Q[3] - back[3], 1.5), timeout_s=5.0))
+                out[name] = lat
+    finally:
+        end_process(proc)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=2400)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--case-timeout", type=float, default=20.0, help="s after which a case counts as a hang")
+    ap.add_argument("--flood-rounds", type=int, default=10)
+    a = ap.parse_args()
+    print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min) on "
+          f"{os.cpu_count()} cores")
+    t0 = time.monotonic()
+    counts, examples = fuzz(a.cases, a.seed, a.case_timeout)
+    print(f"\nfuzz: {sum(sum(c.values()) for c in counts.values())} cases in {time.monotonic() - t0:.0f} s "
+          f"(seed {a.seed})")
+    print(f"{'kind':<20}{'cases':>7}{'accepted':>10}{'typed':>8}{'traceback':>11}{'hang':>6}")
+    total = Counter()
+    for kind, c in counts.items():
+        total.update(c)
+        print(f"{kind:<20}{sum(c.values()):>7}{c['ok']:>10}{c['typed']:>8}{c['traceback']:>11}{c['hang']:>6}")
+    print(f"{'total':<20}{sum(total.values()):>7}{total['ok']:>10}{total['typed']:>8}{total['traceback']:>11}"
+          f"{total['hang']:>6}")
+    for ex in examples:
+        print("  example:", ex)
+    print(f"\nstop reply latency while another peer floods the bridge ({a.flood_rounds} stops each), "
+          f"load {os.getloadavg()[0]:.2f}")
+    print(f"{'flood':<24}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}")
+    for name, lat in flood_latency(a.flood_rounds).items():
+        ms = np.array(lat) * 1e3
+        print(f"{name:<24}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}{ms.max():>8.1f}")
+    return 0 if total["traceback"] == 0 and total["hang"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
