@@ -108,21 +108,32 @@ def test_batched_ik_reports_failures_per_target(robot, q_init):
 
 
 def test_other_joints_stay_fixed(robot, q_init):
+    """A right-arm solve moves right-arm joints only; the left arm, head and waist keep their (non-default) values."""
+    q_base = q_init.copy()
+    for arm in (Arm.LEFT,):
+        q_base[robot.arm_indices[arm]] += 0.1
+    q_base[robot.q_index("HEAD_JOINT0")] = 0.2
     X = robot.fk_tcp(Arm.RIGHT, q_init)
     X[0, 3] += 0.05
-    res = BatchIK(robot, Arm.RIGHT).solve(X, q_base=q_init)
-    moved = np.flatnonzero(~np.isclose(res.q[0], q_init))
+    res = BatchIK(robot, Arm.RIGHT).solve(X, q_base=q_base)
+    assert res.success[0]
+    moved = np.flatnonzero(~np.isclose(res.q[0], q_base))
+    assert len(moved) > 0
     assert set(moved) <= set(robot.arm_indices[Arm.RIGHT])
+    assert np.allclose(robot.fk_tcp(Arm.RIGHT, res.q[0])[:3, 3], X[:3, 3], atol=1e-3)
 
 
 def test_free_torso_adds_reach(robot, q_init):
-    """With the torso free, a pose behind the right shoulder on the left side becomes reachable for the right arm."""
+    """A point far on the left side is out of the right arm's reach with the waist fixed, reachable with it free."""
     X = robot.fk_tcp(Arm.RIGHT, q_init)
     X[:3, 3] = [0.30, 0.35, -0.10]
     fixed = BatchIK(robot, Arm.RIGHT).solve(X, q_base=q_init)
     free = BatchIK(robot, Arm.RIGHT, IKOptions(free_torso=True)).solve(X, q_base=q_init)
+    assert not fixed.success[0]
     assert free.success[0]
-    assert free.success[0] >= fixed.success[0]
+    waist = robot.q_index("CHEST_JOINT0")
+    assert not np.isclose(free.q[0, waist], q_init[waist])
+    assert np.allclose(robot.fk_tcp(Arm.RIGHT, free.q[0])[:3, 3], X[:3, 3], atol=1e-3)
 
 
 def test_bad_inputs_are_typed_errors(robot):
