@@ -123,11 +123,21 @@ class Cell:
 
     def relative_pose(self) -> np.ndarray:
         """X_AB, the second part in the first part's frame when assembled: from CAD or the teach file."""
+        X_AB, source = self.relative_pose_source()
+        log.info("assembled relative pose X_AB %s", source)
+        return X_AB
+
+    def relative_pose_source(self) -> tuple[np.ndarray, str]:
+        """X_AB and where it came from, in words ("from the teach file …" or "from CAD …")."""
         a = self.config.assembly
         if a.teach_file is not None and Path(a.teach_file).is_file():
             from cell.teachfile import read_teach_file
-            return read_teach_file(a.teach_file, tuple(self.config.part_names))
+            return read_teach_file(a.teach_file, tuple(self.config.part_names)), f"from the teach file {a.teach_file}"
         if a.relative_pose is not None:
-            return a.relative_pose.matrix()
+            if a.teach_file is not None:
+                log.warning("teach file %s does not exist: using the CAD relative pose from %s", a.teach_file,
+                            self.path)
+                return a.relative_pose.matrix(), f"from CAD (assembly.relative_pose; teach file {a.teach_file} missing)"
+            return a.relative_pose.matrix(), "from CAD (assembly.relative_pose)"
         raise CellError(f"{self.path}: no assembly.relative_pose and no teach file "
                         f"({a.teach_file}); run `cell teach` first or give the pose from CAD")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from cell.build import Cell
+from cell.errors import CellError
 from planner.cache import cached_grasps, GraspCache
 from planner.grasps import GraspSettings
 from planner.placements import stable_placements
@@ -48,8 +49,18 @@ def cell_info(cell: Cell) -> dict:
         "assembly_position_xy_m": list(cfg.assembly.position_xy_m),
         "regrasp_positions_xy_m": [list(p) for p in cfg.regrasp.positions_xy_m],
         "regrasp_yaws": cfg.regrasp.yaw_count,
+        "relative_pose": relative_pose_info(cell),
         "parts": parts,
     }
+
+
+def relative_pose_info(cell: Cell) -> dict:
+    """X_AB and its source, or why there is none."""
+    try:
+        X_AB, source = cell.relative_pose_source()
+    except CellError as exc:
+        return {"source": f"none: {exc}", "xyz_m": None}
+    return {"source": source, "xyz_m": [round(float(v), 5) for v in X_AB[:3, 3]]}
 
 
 def format_info(info: dict) -> str:
@@ -61,7 +72,9 @@ def format_info(info: dict) -> str:
              f"  gripper stroke 0-{info['gripper']['max_opening_m'] * 1000:.0f} mm",
              f"  table   top at z = {info['table']['height_m']} m, x {info['table']['x_range_m']}, y {info['table']['y_range_m']}",
              f"  assembly at {info['assembly_position_xy_m']}, regrasp at {info['regrasp_positions_xy_m']} "
-             f"x {info['regrasp_yaws']} yaws"]
+             f"x {info['regrasp_yaws']} yaws",
+             f"  X_AB    {info['relative_pose']['source']}"
+             + (f", offset {info['relative_pose']['xyz_m']} m" if info["relative_pose"]["xyz_m"] else "")]
     for name, p in info["parts"].items():
         lines.append(f"  part {name:<6} {p['extent_m']} m, {p['volume_cm3']} cm^3, {p['mass_kg']} kg, "
                      f"{p['stable_placements']} stable placements, {p['grasps']} grasps")

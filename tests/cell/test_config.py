@@ -127,3 +127,28 @@ def test_teach_file_rewrite_keeps_the_old_one_readable_and_world_readable(tmp_pa
     assert path.with_suffix(".yaml.bak").read_text() == old        # a copy: the original stayed until replaced
     assert (path.stat().st_mode & 0o777) == 0o644
     assert np.allclose(read_teach_file(path), X)
+
+
+def test_the_source_of_the_relative_pose_is_said_in_the_log_and_in_cell_info(tmp_path, caplog):
+    """A missing teach file falls back to CAD with a warning naming the file; a present one is used and named."""
+    from cell.info import format_info, relative_pose_info
+
+    cell = Cell.load(write_variant(tmp_path, lambda d: None))
+    with caplog.at_level("INFO", logger="cell.build"):
+        X_AB = cell.relative_pose()
+    assert np.allclose(X_AB[:3, 3], [0.0, 0.0, 0.025])
+    assert any(r.levelname == "WARNING" and "teach.yaml does not exist" in r.getMessage() for r in caplog.records)
+    assert "from CAD" in relative_pose_info(cell)["source"] and "missing" in relative_pose_info(cell)["source"]
+    X = np.eye(4)
+    X[:3, 3] = [0.001, -0.002, 0.026]
+    write_teach_file(tmp_path / "teach.yaml", X, ("block", "peg"))
+    info = relative_pose_info(cell)
+    assert info["source"].startswith("from the teach file") and info["xyz_m"] == [0.001, -0.002, 0.026]
+    assert "X_AB    from the teach file" in format_info({**cell_info_stub(), "relative_pose": info})
+
+
+def cell_info_stub() -> dict:
+    return {"cell_id": "c", "robot": {"joints": [], "arms": {}, "planning_velocity_rad_s": 1,
+                                      "planning_acceleration_rad_s2": 1},
+            "gripper": {"max_opening_m": 0.08}, "table": {"height_m": 0, "x_range_m": [0, 1], "y_range_m": [0, 1]},
+            "assembly_position_xy_m": [0, 0], "regrasp_positions_xy_m": [], "regrasp_yaws": 1, "parts": {}}
