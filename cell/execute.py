@@ -67,9 +67,9 @@ def to_driver_trajectory(traj: TimedTrajectory) -> JointTrajectory:
 
 
 def plan_steps(timed: TimedPlan) -> list[tuple[str, object]]:
-    """Trajectories and gripper events in time order."""
-    items = [(m.t_start_s, 0, "trajectory", m.trajectory) for m in timed.motions]
-    items += [(g.t_start_s, 1, "gripper", g) for g in timed.gripper_events]
+    """Trajectories and gripper events in time order; a gripper event runs before a trajectory that starts with it."""
+    items = [(m.t_start_s, 1, "trajectory", m.trajectory) for m in timed.motions]
+    items += [(g.t_start_s, 0, "gripper", g) for g in timed.gripper_events]
     return [(kind, obj) for _, _, kind, obj in sorted(items, key=lambda x: (x[0], x[1]))]
 
 

@@ -118,3 +118,19 @@ def test_a_gripper_waits_for_the_arm_at_rest_where_the_last_trajectory_ended(rig
     assert report.ok, report.message
     assert [s.kind for s in report.steps] == ["trajectory", "gripper"]
     assert report.steps[-1].message == "closed"         # the gripper reply: its new state
+
+
+def test_a_zero_duration_gripper_close_runs_before_the_lift_that_starts_with_it():
+    """Plan clock: approach ends at 1 s, close at 1 s taking 0 s, lift from 1 s — the hand closes before it lifts."""
+    from cell.execute import plan_steps
+    from planner.trajectory import PathKind, TimedTrajectory
+
+    def traj(name):
+        t = np.array([0.0, 1.0])
+        z = np.zeros((2, 1))
+        return TimedTrajectory(name, PathKind.CARTESIAN, ("J",), t, z, z, z)
+
+    timed = TimedPlan(200.0, (PlannedTrajectory(0.0, traj("approach")), PlannedTrajectory(1.0, traj("lift"))),
+                      (GripperEvent("right", GripperCommand.CLOSE, 1.0, 0.0),))
+    order = [obj.name if kind == "trajectory" else f"{obj.command.value}" for kind, obj in plan_steps(timed)]
+    assert order == ["approach", "close", "lift"]
