@@ -123,7 +123,7 @@ def fuzz(n_cases: int, seed: int, case_timeout_s: float) -> tuple[dict, list]:
     try:
         k = 0
         for kind, share in MIX.items():
-            for _ in range(max(1, round(share * n_cases))):
+            for _ in range(round(share * n_cases)):
                 case_seed = seed * 1_000_003 + k
                 k += 1
                 verdict, detail = run_case(lambda: makers[kind](random.Random(case_seed)), case_timeout_s)
@@ -159,8 +159,9 @@ def _when_free(send, timeout_s: float = 20.0):
             time.sleep(0.1)
 
 
-def flood_latency(rounds: int) -> dict[str, list[float]]:
-    """Stop reply latency (s) of one client while another floods the bridge; per flood kind."""
+def flood_latency(rounds: int) -> None:
+    """Print the stop reply latency of one client while another floods the bridge, per flood kind (a fresh bridge
+    each); a stop that got no reply, or a bridge lost to its 1 s lease, is counted as failed."""
     floods = {
         "none": None,
         "20k unknown joints": b'{"version": 1, "id": "f", "joint_names": ' + json.dumps(
@@ -169,15 +170,13 @@ def flood_latency(rounds: int) -> dict[str, list[float]]:
         "4 MiB junk": b"\x00" * (m.MAX_PAYLOAD_BYTES - 16),
         "32 MiB (over the cap)": b"[" + b"0.0," * (8 * 1024 * 1024) + b"0]",
     }
-    endpoint, proc = start_bridge("flood")
-    out: dict[str, list[float]] = {}
-    try:
-        with ZenohRobotDriver("flood", connect=[endpoint]) as drv:
-            for name, junk in floods.items():
-                lat = []
+    print(f"{'flood':<24}{'stops':>6}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'failed':>8}")
+    for name, junk in floods.items():
+        endpoint, proc = start_bridge("flood")
+        lat, failed = [], 0
+        try:
+            with ZenohRobotDriver("flood", connect=[endpoint]) as drv:
                 for _ in range(rounds):
-                    st = drv.state()
-                    handle = _when_free(lambda: drv.execute_async(min_jerk(st.positions, 3, 0.2, 1.5)))
                     flooder = zenoh.open(loopback_config([], [endpoint]))
                     done = threading.Event()
 
@@ -189,26 +188,38 @@ def flood_latency(rounds: int) -> dict[str, list[float]]:
                             k += 1
                             time.sleep(0.001)
 
-                    threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)] if junk else []
-                    for t in threads:
-                        t.start()
                     try:
+                        st = drv.state()
+                        handle = _when_free(lambda: drv.execute_async(min_jerk(st.positions, 3, 0.2, 1.5)))
+                        threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)] if junk else []
+                        for t in threads:
+                            t.start()
                         time.sleep(0.4)
                         t0 = time.monotonic()
                         drv.stop()
                         lat.append(time.monotonic() - t0)
                         handle.wait(3.0)
+                    except Exception as exc:  # noqa: BLE001 - counted, reported below
+                        failed += 1
+                        print(f"  {name}: {type(exc).__name__}: {str(exc)[:120]}")
                     finally:
                         done.set()
-                        for t in threads:
+                        for t in threads if junk else []:
                             t.join(10)
                         flooder.close()
+                    if not drv.is_connected:
+                        failed += rounds - len(lat) - failed
+                        break
                     back = drv.state().positions
                     _when_free(lambda: drv.execute(min_jerk(back, 3, INIT_Q[3] - back[3], 1.5), timeout_s=5.0))
-                out[name] = lat
-    finally:
-        end_process(proc)
-    return out
+        except Exception as exc:  # noqa: BLE001 - the bridge was lost: reported as failed stops
+            print(f"  {name}: {type(exc).__name__}: {str(exc)[:120]}")
+            failed = rounds - len(lat)
+        finally:
+            end_process(proc)
+        ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
+        print(f"{name:<24}{len(lat):>6}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}{ms.max():>8.1f}"
+              f"{failed:>8}", flush=True)
 
 
 def main() -> int:
@@ -217,11 +228,12 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--case-timeout", type=float, default=20.0, help="s after which a case counts as a hang")
     ap.add_argument("--flood-rounds", type=int, default=10)
+    ap.add_argument("--flood-only", action="store_true", help="skip the fuzz cases")
     a = ap.parse_args()
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min) on "
           f"{os.cpu_count()} cores")
     t0 = time.monotonic()
-    counts, examples = fuzz(a.cases, a.seed, a.case_timeout)
+    counts, examples = fuzz(0 if a.flood_only else a.cases, a.seed, a.case_timeout)
     print(f"\nfuzz: {sum(sum(c.values()) for c in counts.values())} cases in {time.monotonic() - t0:.0f} s "
           f"(seed {a.seed})")
     print(f"{'kind':<20}{'cases':>7}{'accepted':>10}{'typed':>8}{'traceback':>11}{'hang':>6}")
@@ -235,10 +247,7 @@ def main() -> int:
         print("  example:", ex)
     print(f"\nstop reply latency while another peer floods the bridge ({a.flood_rounds} stops each), "
           f"load {os.getloadavg()[0]:.2f}")
-    print(f"{'flood':<24}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}")
-    for name, lat in flood_latency(a.flood_rounds).items():
-        ms = np.array(lat) * 1e3
-        print(f"{name:<24}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}{ms.max():>8.1f}")
+    flood_latency(a.flood_rounds)
     return 0 if total["traceback"] == 0 and total["hang"] == 0 else 1
 
 
