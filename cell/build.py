@@ -32,16 +32,26 @@ def gripper_spec(cfg: CellConfig) -> GripperSpec:
     )
 
 
+MAX_MESH_FACES = 200_000        # a part mesh larger than this is refused (grasp planning would take minutes)
+
+
 def load_part_model(name: str, mesh_path: Path, scale: float, density: float | None, mass: float | None,
                     com: tuple | None) -> PartModel:
     """Load, check and (only where trimesh can do it safely) repair a part mesh; lengths converted to m."""
     try:
-        mesh = trimesh.load(mesh_path, force="mesh")
+        mesh = trimesh.load(mesh_path, force="mesh", process=False)   # as written: NaNs are not dropped silently
     except Exception as exc:
         raise CellError(f"parts.{name}.mesh = {mesh_path}: cannot be read as a mesh ({exc})") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise CellError(f"parts.{name}.mesh = {mesh_path}: contains no triangles")
-    mesh = mesh.copy()
+    if len(mesh.faces) > MAX_MESH_FACES:
+        raise CellError(f"parts.{name}.mesh = {mesh_path}: {len(mesh.faces)} triangles is over the limit of "
+                        f"{MAX_MESH_FACES}; decimate it (e.g. trimesh's simplify_quadric_decimation) and export again")
+    bad = int((~np.isfinite(mesh.vertices)).any(axis=1).sum())
+    if bad:
+        raise CellError(f"parts.{name}.mesh = {mesh_path}: {bad} vertices are NaN or infinite; fix the export "
+                        "(the mesh is refused, not repaired)")
+    mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     mesh.apply_scale(scale)
     if not mesh.is_volume:
         repaired = mesh.copy()
@@ -62,6 +72,30 @@ def load_part_model(name: str, mesh_path: Path, scale: float, density: float | N
                                    density_kg_m3=density if density is not None else 1000.0)
     except PlannerError as exc:
         raise CellError(f"parts.{name}: {exc}") from exc
+
+
+def check_arm_chains(urdf: Path, arms: dict[str, tuple[tuple[str, ...], str]]) -> None:
+    """Refuse an arm whose joints are not the last moving joints of one serial chain from the root to its tip_link."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(urdf).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise CellError(f"robot.urdf = {urdf}: cannot be read ({exc})") from exc
+    parent_of = {j.find("child").get("link"): (j.get("name"), j.get("type"), j.find("parent").get("link"))
+                 for j in root.iter("joint") if j.find("child") is not None and j.find("parent") is not None}
+    links = {link.get("name") for link in root.iter("link")}
+    for arm, (joints, tip) in arms.items():
+        if tip not in links:
+            raise CellError(f"robot.arms.{arm}.tip_link = {tip!r} is not a link of {urdf.name}")
+        chain, link = [], tip
+        while link in parent_of and len(chain) < 1000:
+            name, kind, link = parent_of[link]
+            if kind in ("revolute", "prismatic", "continuous"):
+                chain.append(name)
+        chain.reverse()
+        if tuple(chain[-len(joints):]) != tuple(joints):
+            raise CellError(f"robot.arms.{arm}: joints {list(joints)} are not one serial chain ending at tip_link "
+                            f"{tip!r}; the moving joints from the root to that link are {chain}")
 
 
 @dataclass
@@ -87,6 +121,7 @@ class Cell:
     def robot(self) -> RobotModel:
         r = self.config.robot
         arms = {Arm(name): ArmSpec(tuple(a.joints), a.tip_link, r.torso_joint) for name, a in r.arms.items()}
+        check_arm_chains(Path(r.urdf), {name: (tuple(a.joints), a.tip_link) for name, a in r.arms.items()})
         try:
             return RobotModel(r.urdf, self.gripper, arms)
         except PlannerError as exc:

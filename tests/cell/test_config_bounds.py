@@ -81,3 +81,46 @@ def test_control_requests_do_not_coerce(body):
     import json
     with pytest.raises(CellError, match="invalid RunRequest"):
         c.decode(c.RunRequest, json.dumps({"version": 1, **body}).encode())
+
+
+@pytest.mark.parametrize("arm_edit,phrase", [
+    ({"tip_link": "LARM_JOINT5_Link"}, "not one serial chain"),
+    ({"joints": ["RARM_JOINT0", "LARM_JOINT1", "RARM_JOINT2", "RARM_JOINT3", "RARM_JOINT4", "RARM_JOINT5"]},
+     "not one serial chain"),
+    ({"tip_link": "no_such_link"}, "is not a link"),
+])
+def test_an_arm_that_is_not_one_serial_chain_to_its_tip_is_refused(demo_doc, tmp_path, arm_edit, phrase):
+    from cell.build import Cell
+    doc = yaml.safe_load(yaml.safe_dump(demo_doc))
+    doc["robot"]["arms"]["right"].update(arm_edit)
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(CellError, match=phrase) as exc:
+        Cell.load(path).robot
+    assert "robot.arms.right" in str(exc.value)
+
+
+def test_a_mesh_with_nan_vertices_is_refused_not_repaired(tmp_path):
+    import numpy as np
+    import trimesh
+
+    from cell.build import load_part_model
+    box = trimesh.creation.box((0.02, 0.02, 0.02))
+    v = box.vertices.copy()
+    v[0] = np.nan
+    trimesh.Trimesh(v, box.faces, process=False).export(tmp_path / "nan.stl")
+    with pytest.raises(CellError, match="parts.peg.mesh.*NaN"):
+        load_part_model("peg", tmp_path / "nan.stl", 1.0, None, None, None)
+
+
+def test_a_huge_mesh_is_refused_at_once_with_what_to_do(tmp_path):
+    import trimesh
+
+    from cell.build import MAX_MESH_FACES, load_part_model
+    sphere = trimesh.creation.icosphere(subdivisions=7, radius=0.02)          # 327,680 triangles
+    assert len(sphere.faces) > MAX_MESH_FACES
+    sphere.export(tmp_path / "big.stl")
+    t0 = time.monotonic()
+    with pytest.raises(CellError, match="decimate"):
+        load_part_model("peg", tmp_path / "big.stl", 1.0, None, None, None)
+    assert time.monotonic() - t0 < 10
