@@ -77,10 +77,23 @@ def cmd_candidates(args) -> int:
     return 0
 
 
+def _check_output_file(flag: str, value: str | None) -> None:
+    """Refuse an output path that is a folder or lies in a folder that does not exist."""
+    if value is None:
+        return
+    path = Path(value)
+    if path.is_dir():
+        raise CellError(f"{flag} {path} is a folder; give a file name, e.g. {path / ('plan.json' if flag == '--out' else 'plan.png')}")
+    if not path.parent.is_dir():
+        raise CellError(f"{flag} {path}: the folder {path.parent} does not exist")
+
+
 def cmd_plan(args) -> int:
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
+    for flag, value in (("--out", args.out), ("--png", args.png)):
+        _check_output_file(flag, value)          # before minutes of planning, not after
     cell = Cell.load(args.cell)
     poses = None
     if args.scene:

@@ -37,6 +37,8 @@ def write_keeping_backup(path: str | Path, write: Callable[[Path], object]) -> P
 def write_teach_file(path: str | Path, X_AB: np.ndarray, parts: tuple[str, str], info: dict | None = None) -> Path:
     """Write X_AB atomically; an existing file is kept as `<name>.bak`."""
     path = Path(path)
+    if path.is_dir():
+        raise CellError(f"assembly.teach_file = {path} is a folder; give a file name such as {path / 'teach.yaml'}")
     X_AB = np.asarray(X_AB, dtype=float)
     doc = {
         "version": TEACH_VERSION,

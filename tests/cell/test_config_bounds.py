@@ -124,3 +124,20 @@ def test_a_huge_mesh_is_refused_at_once_with_what_to_do(tmp_path):
     with pytest.raises(CellError, match="decimate"):
         load_part_model("peg", tmp_path / "big.stl", 1.0, None, None, None)
     assert time.monotonic() - t0 < 10
+
+
+def test_a_teach_file_that_is_a_folder_is_refused(tmp_path):
+    import numpy as np
+
+    from cell.teachfile import write_teach_file
+    with pytest.raises(CellError, match="is a folder"):
+        write_teach_file(tmp_path, np.eye(4), ("block", "peg"))
+
+
+@pytest.mark.parametrize("flag", ["--png", "--out"])
+def test_plan_outputs_that_are_folders_are_refused_before_planning(tmp_path, capsys, flag):
+    from cell.demo import DEMO_CELL
+    t0 = time.monotonic()
+    assert main(["plan", str(DEMO_CELL), flag, str(tmp_path)]) == 2
+    assert time.monotonic() - t0 < 5
+    assert "is a folder" in capsys.readouterr().err.splitlines()[0]
