@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -33,8 +34,10 @@ def _router_config(port: int, users: str) -> str:
 
 
 def _client_config(path, user: str, password: str):
-    # through a router, sessions are zenoh clients (peers with gossip off are not routed to each other)
-    path.write_text(f'{{ mode: "client", transport: {{ auth: {{ usrpwd: {{ user: "{user}", password: "{password}" }} }} }} }}')
+    # through a router, sessions are zenoh clients (peers with gossip off are not routed to each other) that listen
+    # nowhere (the service's own listen endpoint would be the router's)
+    path.write_text(f'{{ mode: "client", listen: {{ endpoints: [] }}, '
+                    f'transport: {{ auth: {{ usrpwd: {{ user: "{user}", password: "{password}" }} }} }} }}')
     return path
 
 
@@ -87,6 +90,7 @@ def test_two_cells_through_one_router_and_an_acl_that_confines_a_client(tmp_path
                 _client_config(tmp_path / "bad.json5", "alice", "wrong")))
             with pytest.raises(DriverError):
                 wrong.connect(timeout_s=2.0)                  # a wrong password gets no session at all
+            _two_services_and_one_remote_client(tmp_path, router_ep, robot)
         finally:
             for d in drivers.values():
                 d.disconnect()
@@ -94,3 +98,42 @@ def test_two_cells_through_one_router_and_an_acl_that_confines_a_client(tmp_path
         for p in reversed(procs):
             end_process(p)
         procs[0].stdout.close()
+
+
+def _two_services_and_one_remote_client(tmp_path, router_ep: str, robot_config) -> None:
+    """A control service per cell through the same router; one `cell remote` process asks and commands both."""
+    import json
+
+    import yaml
+
+    from cell.build import Cell
+    from cell.demo import write_demo_cell
+    from cell.service import CellService
+
+    services, files = [], {}
+    try:
+        for cell_id in ("a", "b"):
+            folder = tmp_path / f"cell_{cell_id}"
+            folder.mkdir()
+            path = write_demo_cell(folder, 7447)
+            doc = yaml.safe_load(path.read_text())
+            doc["cell_id"] = cell_id
+            doc["driver"]["zenoh"] = {"bridge_endpoint": router_ep, "service_endpoint": router_ep,
+                                      "client_config_file": str(robot_config)}
+            path.write_text(yaml.safe_dump(doc))
+            files[cell_id] = path
+            services.append(CellService(Cell.load(path), log_dir=folder / "runs").connect())
+        for cell_id, path in files.items():
+            out = subprocess.run([sys.executable, "-m", "cell.cli", "remote", "status", "--cell", str(path), "--json",
+                                  "--timeout", "10"], capture_output=True, text=True, timeout=60,
+                                 env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+            assert out.returncode == 0, out.stderr
+            status = json.loads(out.stdout)
+            assert status["cell_id"] == cell_id and status["state"] == "idle" and status["bridge_alive"] is True
+            out = subprocess.run([sys.executable, "-m", "cell.cli", "remote", "stop", "--cell", str(path), "--json",
+                                  "--reason", f"test stop of {cell_id}"], capture_output=True, text=True, timeout=60,
+                                 env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+            assert out.returncode == 0 and json.loads(out.stdout)["ok"] is True, out.stderr
+    finally:
+        for svc in services:
+            svc.close()
