@@ -42,7 +42,10 @@ def read_yaml_mapping(path: str | os.PathLike, what: str) -> dict:
     except FileNotFoundError:
         raise CalibrationError(f"{what} file {path} does not exist") from None
     except yaml.YAMLError as exc:
-        raise CalibrationError(f"{what} file {path} is not valid YAML: {exc}") from None
+        raise CalibrationError(f"{what} file {path} is not valid YAML: {' '.join(str(exc).split())}") from None
+    except (OSError, UnicodeDecodeError) as exc:        # a folder, a binary file, no permission
+        raise CalibrationError(f"{what} file {path} cannot be read as YAML text ({type(exc).__name__}: "
+                               f"{getattr(exc, 'strerror', None) or exc})") from None
     if not isinstance(data, dict):
         raise CalibrationError(f"{what} file {path} must hold a YAML mapping; got {type(data).__name__}")
     return data

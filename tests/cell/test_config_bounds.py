@@ -141,3 +141,15 @@ def test_plan_outputs_that_are_folders_are_refused_before_planning(tmp_path, cap
     assert main(["plan", str(DEMO_CELL), flag, str(tmp_path)]) == 2
     assert time.monotonic() - t0 < 5
     assert "is a folder" in capsys.readouterr().err.splitlines()[0]
+
+
+@pytest.mark.parametrize("reader", ["camera", "extrinsics"])
+def test_binary_camera_and_extrinsics_files_are_refused_in_one_line(tmp_path, reader):
+    from calibration.errors import CalibrationError
+    from calibration.files import read_yaml_mapping
+    path = tmp_path / "file.yaml"
+    path.write_bytes(bytes(range(256)) * 8)
+    with pytest.raises(CalibrationError, match=f"{reader} file .* cannot be read as YAML text"):
+        read_yaml_mapping(path, reader)
+    with pytest.raises(CalibrationError, match="cannot be read"):
+        read_yaml_mapping(tmp_path, reader)                               # a folder
