@@ -121,11 +121,12 @@ class Cell:
     def robot(self) -> RobotModel:
         r = self.config.robot
         arms = {Arm(name): ArmSpec(tuple(a.joints), a.tip_link, r.torso_joint) for name, a in r.arms.items()}
-        check_arm_chains(Path(r.urdf), {name: (tuple(a.joints), a.tip_link) for name, a in r.arms.items()})
         try:
-            return RobotModel(r.urdf, self.gripper, arms)
+            robot = RobotModel(r.urdf, self.gripper, arms)
         except PlannerError as exc:
             raise CellError(f"robot: {exc}") from exc
+        check_arm_chains(Path(r.urdf), {name: (tuple(a.joints), a.tip_link) for name, a in r.arms.items()})
+        return robot
 
     @cached_property
     def q_rest(self) -> np.ndarray:

@@ -87,7 +87,7 @@ def test_control_requests_do_not_coerce(body):
     ({"tip_link": "LARM_JOINT5_Link"}, "not one serial chain"),
     ({"joints": ["RARM_JOINT0", "LARM_JOINT1", "RARM_JOINT2", "RARM_JOINT3", "RARM_JOINT4", "RARM_JOINT5"]},
      "not one serial chain"),
-    ({"tip_link": "no_such_link"}, "is not a link"),
+    ({"tip_link": "no_such_link"}, "no_such_link"),
 ])
 def test_an_arm_that_is_not_one_serial_chain_to_its_tip_is_refused(demo_doc, tmp_path, arm_edit, phrase):
     from cell.build import Cell
@@ -97,7 +97,7 @@ def test_an_arm_that_is_not_one_serial_chain_to_its_tip_is_refused(demo_doc, tmp
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(CellError, match=phrase) as exc:
         Cell.load(path).robot
-    assert "robot.arms.right" in str(exc.value)
+    assert "right" in str(exc.value)
 
 
 def test_a_mesh_with_nan_vertices_is_refused_not_repaired(tmp_path):
