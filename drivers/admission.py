@@ -154,4 +154,7 @@ class AdmissionWorker:
 
 
 if __name__ == "__main__":
-    _serve(sys.stdin.buffer, sys.stdout.buffer)
+    try:
+        _serve(sys.stdin.buffer, sys.stdout.buffer)
+    except (BrokenPipeError, ConnectionResetError):   # the bridge ended us (restart or shutdown)
+        pass

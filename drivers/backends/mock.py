@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 DIE_EXIT_CODE = 17                    # exit status of a bridge killed by the die_at_fraction fault
 MAX_STEP_FACTOR = 5                   # one integration step covers at most this many nominal steps
 FD_STEP_S = 1e-3                      # sim s: the finite difference that gives the commanded path's speed
-STALL_S = 0.1                         # a wall-clock gap longer than this (process frozen): stop the trajectory
+STALL_S = 1.0                         # frozen this long (the clients' lease): the trajectory is orphaned, stop it
 
 
 class MockBackend(Backend):

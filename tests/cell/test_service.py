@@ -179,7 +179,9 @@ def test_stop_during_planning_ends_the_job_and_the_service_takes_the_next(served
     result = pc.result(plan["job_id"], timeout_s=5.0)
     assert result["status"] == "stopped" and result["stage"] == "plan"
     assert time.perf_counter() - t < 5.0
-    nxt = pc.ask("plan", {"version": 1, "scene": "/no/such/scene.mcap"})
+    nxt = pc.ask("plan", {"version": 1, "scene": "/no/such/scene.mcap"})       # outside the allowed folders:
+    assert nxt["status"] == "rejected" and "not allowed" in nxt["message"]       # refused before looking at it
+    nxt = pc.ask("plan", {"version": 1, "scene": str(RECORDINGS / "no_such_scene.mcap")})
     assert nxt["status"] == "rejected" and "does not exist" in nxt["message"]
     assert pc.ask("stop", {"version": 1})["stopped"] is None          # idle: stop is still accepted
 

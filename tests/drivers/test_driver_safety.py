@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 from ruckig import ControlInterface, InputParameter, Ruckig, Trajectory
 
 from drivers import messages as m
@@ -19,6 +20,7 @@ from drivers.base import ExecutionStatus, JointTrajectory
 from drivers.errors import TrajectoryRejected
 from drivers.motion import plan_stop, stop_extent
 from drivers.validation import validate_trajectory
+from drivers.zenoh_config import loopback_config
 
 
 def _kinds(violations) -> set[str]:
@@ -206,12 +208,41 @@ def test_mock_never_jumps_after_its_process_was_frozen(start_bridge, h):
         b.kill(signal.SIGSTOP)
         time.sleep(0.5)                                   # shorter than the 1 s lease: the sessions survive
         b.kill(signal.SIGCONT)
-        report = handle.wait(5.0)
+        report = handle.wait(6.0)
         sub.undeclare()
-    assert report.status is ExecutionStatus.STOPPED and "frozen" in report.message, report
+    assert report.status is ExecutionStatus.DONE, report   # a short freeze only delays the motion
+    assert report.elapsed_s > 3.0 + 0.3
     q = np.array([s["positions"][j] for _, s in seen])
     steps = np.abs(np.diff(q))
     assert steps.max() < 0.02, steps.max()                # 0.5 s at 0.37 rad/s would be a 0.19 rad jump
+
+
+def test_a_trajectory_orphaned_by_a_long_freeze_is_stopped_without_a_jump(start_bridge, h):
+    b = start_bridge()
+    # a watcher whose own lease (10 s) outlives the freeze, so it keeps hearing the bridge afterwards
+    watcher = zenoh.open(loopback_config([], [b.endpoint], lease_ms=10000))
+    states: list = []
+    events: list = []
+    watcher.declare_subscriber(f"cell/{b.cell_id}/robot/state", h.record(states))
+    watcher.declare_subscriber(f"cell/{b.cell_id}/robot/events", h.record(events))
+    try:
+        with b.client() as drv:
+            j = h.NAMES.index("RARM_JOINT0")
+            st = drv.state()
+            q1 = st.positions.copy(); q1[j] += 0.6
+            drv.execute_async(h.min_jerk(st.positions, q1, 3.0))
+            time.sleep(1.2)
+            b.kill(signal.SIGSTOP)
+            time.sleep(1.6)                               # longer than the lease: the commander gives it up
+            b.kill(signal.SIGCONT)
+            assert h.wait_until(lambda: any(e["kind"] in ("stopped", "done") for _, e in events), 8.0)
+    finally:
+        watcher.close()
+    end = next(e for _, e in events if e["kind"] in ("stopped", "done"))
+    assert end["kind"] == "stopped", end
+    q = np.array([s["positions"][j] for _, s in states])
+    assert np.abs(np.diff(q)).max() < 0.02
+    assert q[-1] < q1[j] - 0.1                           # it stopped on the way, it did not finish the move
 
 
 # ---- 6: the bridge dies with its parent ---------------------------------------------------------------------------
