@@ -269,7 +269,7 @@ def perceive(cell: Cell, source: FrameSource, max_frames: int = 20) -> dict[str,
     n_frames = 0
     for frame in _frames(vision, source, max_frames):
         n_frames += 1
-        detections = detector.detect(frame.image)
+        detections = detector.detect(frame.image, estimator.wanted_ids())
         unknown.update(estimator.unknown_ids(detections))
         for part, pose in estimator.estimate(detections).items():
             tp = snap_to_table(pose, vision.camera, vision.X_WC, X_WT, vision.placements[part])
@@ -329,7 +329,7 @@ def teach(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact:
     vision = Vision.of(cell)
     detector, estimator = vision.detector(), vision.estimator()
     a, b = cell.part_names
-    per_frame = [estimator.estimate(detector.detect(f.image)) for f in _frames(vision, source, max_frames)]
+    per_frame = [estimator.estimate(detector.detect(f.image, estimator.wanted_ids())) for f in _frames(vision, source, max_frames)]
     try:
         res = teach_relative_pose(per_frame, a, b)
     except PerceptionError as exc:

@@ -38,10 +38,39 @@ class Detection:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge)."""
+    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge).
+
+    `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
+    contrast-normalised (CLAHE) image, keeping only ids the earlier passes missed.
+    """
 
     dictionary: str = "DICT_4X4_50"
     corner_refinement: str = "edge"
+    second_pass: bool = True
+
+
+def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
+    """OpenCV detector parameters tuned for small, blurred markers (measured on tests/perception/imagegen.py).
+
+    Bits are sampled on an 8 px grid per cell with a quarter-cell margin (OpenCV: 4 px, 0.13), which reads the bits
+    of 15-25 px markers under blur more often; a looser polygon fit keeps the rounded corners of blurred squares.
+    """
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = refinement
+    params.perspectiveRemovePixelPerCell = 8
+    params.perspectiveRemoveIgnoredMarginPerCell = 0.25
+    params.polygonalApproxAccuracyRate = 0.05
+    return params
+
+
+def sharpened(gray: np.ndarray) -> np.ndarray:
+    """Unsharp mask (sigma 2 px, amount 1): steepens blurred marker edges before thresholding."""
+    return cv2.addWeighted(gray, 2.0, cv2.GaussianBlur(gray, (0, 0), 2.0), -1.0, 0)
+
+
+def contrast_normalised(gray: np.ndarray) -> np.ndarray:
+    """CLAHE (clip 2, 8x8 tiles): lifts markers in dark, glared or gamma-compressed regions."""
+    return cv2.createCLAHE(2.0, (8, 8)).apply(gray)
 
 
 class MarkerDetector:
@@ -56,20 +85,32 @@ class MarkerDetector:
                                   f"{', '.join(REFINEMENTS)}")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
-        params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = REFINEMENTS[config.corner_refinement]
-        self._detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+        self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """All markers in `image` (uint8 HxW or HxWx3 BGR), corners refined as configured."""
+    def _raw(self, gray: np.ndarray) -> list[Detection]:
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+            return []
+        return [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
+
+    def detect(self, image: np.ndarray, wanted: list[set[int]] | None = None) -> list[Detection]:
+        """All markers in `image` (uint8 HxW or HxWx3 BGR), corners refined as configured.
+
+        `wanted`: groups of ids (one per part); a group with no detection triggers the second pass (config).
+        """
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise PerceptionError(f"image must be uint8 HxW or HxWx3, got {image.dtype} with shape {image.shape}")
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+        out = self._raw(gray)
+        if self.config.second_pass and wanted:
+            for prepare in (sharpened, contrast_normalised):
+                seen = {d.marker_id for d in out}
+                if all(group & seen for group in wanted if group):
+                    break
+                out += [d for d in self._raw(prepare(gray)) if d.marker_id not in seen]
+        if not out:
             return []
-        out = [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":

@@ -114,6 +114,10 @@ class PartPoseEstimator:
         self.config = config
         self._owner = {m.id: lay.part for lay in layouts for m in lay.markers}
 
+    def wanted_ids(self) -> list[set[int]]:
+        """The marker ids of each part, one set per part (the detector's second-pass trigger)."""
+        return [{m.id for m in lay.markers} for lay in self.layouts.values()]
+
     def unknown_ids(self, detections: list[Detection]) -> list[int]:
         """Detected ids that belong to no part's layout."""
         return sorted({d.marker_id for d in detections if d.marker_id not in self._owner})
@@ -311,11 +315,16 @@ def _nearest_placement(X_TP: np.ndarray, placements: np.ndarray) -> tuple[int, f
 
 def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: np.ndarray,
                   placements_X_TP: np.ndarray, max_tilt_rad: float = np.radians(12.0),
-                  max_height_m: float = 0.012) -> TablePose:
+                  max_height_m: float = 0.04, max_reproj_px: float = 1.5,
+                  same_pose_m: float = 0.003, same_yaw_rad: float = np.radians(2.0)) -> TablePose:
     """Snap a part lying on the table (frame T, z up) to its nearest stable placement; fit x, y, yaw to the pixels.
 
-    The placements (K, 4, 4) put the part on z = 0 of T. Both IPPE solutions are tried, so a single-marker pose
-    that was ambiguous in 3-D is resolved when only one of its solutions rests on the table.
+    The placements (K, 4, 4) put the part on z = 0 of T. Each IPPE solution (the pose and its flipped alternative)
+    seeds a fit of x, y, yaw over every used marker corner with height and tilt exact: its nearest placement within
+    `max_tilt_rad` and `max_height_m` (a small marker's depth is its least certain coordinate, so the seed is moved
+    along its viewing ray onto the placement's height). A fit is accepted within `max_reproj_px` rms. When two
+    solutions rest on the table as different poses with similar fits the part is refused as ambiguous. A refusal
+    names the first cause: the estimator's reason (e.g. an ambiguous marker) before the table's.
     """
     placements = np.asarray(placements_X_TP, np.float64).reshape(-1, 4, 4)
     if len(placements) == 0:
@@ -323,22 +332,8 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
     if pose.X_CP is None:
         return TablePose(pose.part, False, pose.reason)
     X_TC = np.linalg.inv(X_WT) @ X_WC
-    hyps = [pose.X_CP] + ([pose.alternative_X_CP] if pose.alternative_X_CP is not None else [])
-    fits = []
-    for X_CP in hyps:
-        X_TP = X_TC @ X_CP
-        k, yaw, tilt = _nearest_placement(X_TP, placements)
-        height = float(X_TP[2, 3] - placements[k][2, 3])
-        if tilt <= max_tilt_rad and abs(height) <= max_height_m:
-            fits.append((X_TP, k, yaw, tilt, height))
-    if not fits:
-        X_TP = X_TC @ pose.X_CP
-        k, _, tilt = _nearest_placement(X_TP, placements)
-        return TablePose(pose.part, False,
-                         f"part {pose.part!r} is not lying on the table: {np.degrees(tilt):.1f} deg from its nearest "
-                         f"stable placement ({k}) and {1000 * (X_TP[2, 3] - placements[k][2, 3]):.1f} mm off its "
-                         f"height; limits {np.degrees(max_tilt_rad):.0f} deg, {1000 * max_height_m:.0f} mm")
     X_CT = np.linalg.inv(X_TC)
+    c_T = X_TC[:3, 3]
 
     def X_TP_of(q: np.ndarray, k: int) -> np.ndarray:
         X = np.eye(4)
@@ -351,17 +346,41 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         p, _ = cv2.projectPoints(pose.obj_P, r, t, camera.K, camera.dist)
         return (p.reshape(-1, 2) - pose.img_px).ravel()
 
-    results = []
-    for X_TP, k, yaw, tilt, height in fits:
-        o = _rz(yaw) @ placements[k][:3, 3]
-        q0 = np.array([X_TP[0, 3] - o[0], X_TP[1, 3] - o[1], yaw])
+    hyps = [pose.X_CP] + ([pose.alternative_X_CP] if pose.alternative_X_CP is not None else [])
+    results, misses = [], []
+    for X_CP in hyps:
+        X_TP = X_TC @ X_CP
+        k, yaw, tilt = _nearest_placement(X_TP, placements)
+        height = float(X_TP[2, 3] - placements[k][2, 3])
+        if tilt > max_tilt_rad or abs(height) > max_height_m:
+            misses.append((tilt, height, k))
+            continue
+        o = _rz(yaw) @ placements[k][:3, 3]       # the placement's origin offset, turned by yaw
+        p = X_TP[:3, 3]
+        p = c_T + (p - c_T) * (placements[k][2, 3] - c_T[2]) / (p[2] - c_T[2]) if abs(p[2] - c_T[2]) > 1e-6 else p
+        q0 = np.array([p[0] - o[0], p[1] - o[1], yaw])
         sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="lm")
         rms = float(np.sqrt(np.mean(sol.fun ** 2)))
         results.append((rms, sol.x, k, tilt, height))
+    first = f"{pose.reason}; " if not pose.found and pose.reason else ""
+    if not results:
+        tilt, height, k = min(misses)
+        return TablePose(pose.part, False,
+                         f"{first}part {pose.part!r} is not lying on the table: {np.degrees(tilt):.1f} deg from its "
+                         f"nearest stable placement ({k}) and {1000 * height:.1f} mm off its height; limits "
+                         f"{np.degrees(max_tilt_rad):.0f} deg, {1000 * max_height_m:.0f} mm")
     results.sort(key=lambda r: r[0])
     rms, q, k, tilt, height = results[0]
-    if len(results) > 1 and results[1][2] != k and results[1][0] < 2.0 * rms:
-        return TablePose(pose.part, False, f"part {pose.part!r} is ambiguous on the table: placements {k} and "
-                         f"{results[1][2]} fit its markers equally ({rms:.2f} vs {results[1][0]:.2f} px)")
+    if rms > max_reproj_px:
+        return TablePose(pose.part, False, f"{first}part {pose.part!r} resting on the table in placement {k} does not "
+                         f"fit its markers {pose.marker_ids}: {rms:.2f} px rms, limit {max_reproj_px} px")
+    for rms2, q2, k2, _, _ in results[1:]:
+        if rms2 >= max(2.0 * rms, 0.3):
+            continue
+        dyaw = abs((q2[2] - q[2] + np.pi) % (2 * np.pi) - np.pi)
+        if k2 != k or np.hypot(*(q2[:2] - q[:2])) > same_pose_m or dyaw > same_yaw_rad:
+            return TablePose(pose.part, False, f"{first}part {pose.part!r} is ambiguous on the table: placements "
+                             f"{k} and {k2} ({np.degrees(dyaw):.0f} deg apart in yaw) fit its markers "
+                             f"{pose.marker_ids} alike ({rms:.2f} vs {rms2:.2f} px)")
     X_WP = X_WT @ X_TP_of(q, k)
     return TablePose(pose.part, True, "", X_WP, k, float(q[0]), float(q[1]), float(q[2]), tilt, height, rms)
