@@ -66,6 +66,14 @@ class CameraModel:
             and np.allclose(self.dist, other.dist, atol=atol_dist, rtol=0)
         )
 
+    def pixel_difference(self, other: "CameraModel", grid: int = 9) -> float:
+        """Largest shift (px) of a pixel when its viewing ray under this model is imaged by `other` (same size)."""
+        u, v = np.meshgrid(np.linspace(0, self.width - 1, grid), np.linspace(0, self.height - 1, grid))
+        px = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+        rays = cv2.undistortPoints(px, self.K, self.dist).reshape(-1, 2)
+        p_C = np.column_stack([rays, np.ones(len(rays))])
+        return float(np.max(np.linalg.norm(other.project(p_C) - px.reshape(-1, 2), axis=1)))
+
     def check_image_size(self, width: int, height: int, what: str = "image") -> None:
         """Raise CalibrationError unless an image of width x height px matches this camera."""
         if (int(width), int(height)) != (self.width, self.height):

@@ -72,6 +72,30 @@ class IntrinsicsResult:
         """Reports of the views rejected, each with its reasons."""
         return [v for v in self.views if not v.used]
 
+    def position_error_m(self, distance_m: float) -> tuple[float, float]:
+        """(at the image centre, worst over the image) 1-sigma position error (m) at `distance_m` from std_K."""
+        return position_error_m(self.camera, self.std_K, distance_m)
+
+
+def position_error_m(camera: CameraModel, std_K: np.ndarray, distance_m: float, grid: int = 9) -> tuple[float, float]:
+    """1-sigma lateral position error (m) of a point `distance_m` in front of the camera, from the standard deviations
+    of fx, fy, cx, cy (px): each parameter moved by its sigma, the point re-found on its pixel's ray at the same depth,
+    the four shifts added in quadrature. Returns (at the image centre, worst over a grid across the image)."""
+    std = np.asarray(std_K, float).reshape(-1)[:4]
+    if not (np.isfinite(distance_m) and distance_m > 0) or std.size != 4 or not np.all(np.isfinite(std)):
+        raise CalibrationError(f"position error needs a distance > 0 m and four finite sigmas; got {distance_m}, {std}")
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
+    px = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    px = np.vstack([[camera.K[0, 2], camera.K[1, 2], 1.0], px])
+    p = distance_m * px @ np.linalg.inv(camera.K).T
+    sq = np.zeros(len(px))
+    for (r, c), s in zip(((0, 0), (1, 1), (0, 2), (1, 2)), std):
+        K = camera.K.copy()
+        K[r, c] += s
+        sq += np.sum((distance_m * px @ np.linalg.inv(K).T - p) ** 2, axis=1)
+    err = np.sqrt(sq)
+    return float(err[0]), float(err[1:].max())
+
 
 def estimate_blur_px(gray: np.ndarray, det: BoardDetection) -> float | None:
     """Gaussian edge-blur sigma (px) over the board region: contrast / (sqrt(2 pi) * peak gradient).

@@ -59,22 +59,30 @@ def cmd_perceive(args) -> int:
     cell = Cell.load(args.cell)
     pc = cell.config.perception
     max_frames = args.max_frames or (pc.max_frames if pc is not None else 20)
-    parts = perceive(cell, open_source(cell, args.source, topic=args.topic, max_frames=max_frames), max_frames)
+    parts = perceive(cell, open_source(cell, args.source, topic=args.topic, max_frames=max_frames), max_frames,
+                     use_recorded_camera=args.use_recorded_camera)
     obj = {"cell": str(cell.path), "source": args.source, "parts": {
         n: {"found": p.found, "reason": p.reason, "frames_found": p.n_found, "frames": p.n_frames,
             **({"X_WP": _pose_dict(p.X_WP), "placement": p.placement, "marker_ids": p.marker_ids,
-                "spread_mm": 1000 * p.spread_t_m, "spread_deg": float(np.degrees(p.spread_r_rad))} if p.found else {})}
+                "spread_mm": _measured(1000 * p.spread_t_m),
+                "spread_deg": _measured(float(np.degrees(p.spread_r_rad)))} if p.found else {})}
         for n, p in parts.items()}}
     lines = []
     for n, p in parts.items():
         if p.found:
+            spread = (f"spread {1000 * p.spread_t_m:.2f} mm / {np.degrees(p.spread_r_rad):.2f} deg"
+                      if np.isfinite(p.spread_t_m) else f"spread not measured ({p.n_found} frame)")
             lines.append(f"{n}: {_pose_text(p.X_WP)}  placement {p.placement}, markers {p.marker_ids}, "
-                         f"{p.n_found}/{p.n_frames} frames, spread {1000 * p.spread_t_m:.2f} mm / "
-                         f"{np.degrees(p.spread_r_rad):.2f} deg")
+                         f"{p.n_found}/{p.n_frames} frames, {spread}")
         else:
             lines.append(f"{n}: NOT FOUND - {p.reason}")
     _out(args, obj, "\n".join(lines))
     return 0 if all(p.found for p in parts.values()) else 1
+
+
+def _measured(value: float) -> float | None:
+    """A spread for JSON: None when it was not measured (NaN)."""
+    return float(value) if np.isfinite(value) else None
 
 
 def cmd_teach(args) -> int:
@@ -84,7 +92,7 @@ def cmd_teach(args) -> int:
     cell = Cell.load(args.cell)
     src = open_source(cell, args.source, topic=args.topic, scene="teach", max_frames=args.max_frames)
     res = teach(cell, src, max_frames=args.max_frames or 60, refine_contact=not args.no_contact,
-                source_name=str(args.source))
+                source_name=str(args.source), use_recorded_camera=args.use_recorded_camera)
     a, b = res.parts
     obj = {"teach_file": str(res.path), "backup": str(res.backup) if res.backup else None, "parts": list(res.parts),
            "X_AB": _pose_dict(res.X_AB), **res.info}
@@ -120,15 +128,48 @@ def cmd_intrinsics(args) -> int:
         camera = CameraModel.ideal(1, 1)  # pixels only: intrinsics never reads the source's camera model
     src = open_source(cell, args.source, topic=args.topic, camera=camera, max_frames=args.max_frames, scene="table")
     res, path = intrinsics(src, board, args.out, frame_id=args.frame_id, max_frames=args.max_frames or 400)
-    K = res.camera.K
+    K, std = res.camera.K, res.std_K
+    distance, where = _working_distance(cell, args.working_distance)
+    centre, worst = res.position_error_m(distance)
     obj = {"camera_file": str(path), "rms_px": res.rms_px, "views_used": len(res.used), "views_rejected": len(res.rejected),
            "K": K.tolist(), "dist": res.camera.dist.tolist(), "width": res.camera.width, "height": res.camera.height,
+           "std_fx_fy_cx_cy_px": std.tolist(), "working_distance_m": distance,
+           "position_error_mm": {"centre": 1000 * centre, "worst": 1000 * worst},
            "rejected": {str(v.stamp): v.reasons for v in res.rejected}}
     text = (f"intrinsics from {len(res.used)} views ({len(res.rejected)} rejected): RMS {res.rms_px:.3f} px\n"
-            f"  fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, dist "
-            f"{np.round(res.camera.dist, 5).tolist()}\n  wrote {path}")
+            f"  fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px (1-sigma {std[0]:.2f} "
+            f"{std[1]:.2f} {std[2]:.2f} {std[3]:.2f}), dist {np.round(res.camera.dist, 5).tolist()}\n"
+            f"  expected position error from these sigmas at {distance:.2f} m ({where}): {1000 * centre:.2f} mm at the "
+            f"image centre, up to {1000 * worst:.2f} mm at the edges; recalibrate if that exceeds what the task "
+            f"allows\n  wrote {path}")
     _out(args, obj, text)
     return 0
+
+
+def _working_distance(cell, given: float | None) -> tuple[float, str]:
+    """(metres, where from): --working-distance, else the cell camera's distance to the assembly position on the
+    table, else 1 m."""
+    if given is not None:
+        if not (np.isfinite(given) and given > 0):
+            raise CellError(f"--working-distance {given}: give a distance in metres > 0")
+        return float(given), "--working-distance"
+    if cell is not None and cell.config.perception is not None:
+        from cell.vision import table_frame
+
+        pc = cell.config.perception
+        from calibration.errors import CalibrationError
+        from calibration.files import load_extrinsics
+
+        X_WC = pc.X_WC.matrix() if pc.X_WC is not None else None
+        if pc.extrinsics_file is not None and pc.extrinsics_file.is_file():
+            try:
+                X_WC = load_extrinsics(pc.extrinsics_file).X_WC
+            except CalibrationError:  # reported by the commands that use the extrinsics; the inline pose will do
+                pass
+        if X_WC is not None:
+            target = np.array([*cell.config.assembly.position_xy_m, table_frame(cell)[2, 3]])
+            return float(np.linalg.norm(target - X_WC[:3, 3])), "camera to the assembly position"
+    return 1.0, "no --cell or --working-distance given: per metre"
 
 
 LIVE_STALE_FRAMES = 3     # frames dropped before each live capture: the camera buffer holds ones from the move
@@ -228,14 +269,18 @@ def register(subparsers) -> None:
         p.add_argument("--max-frames", type=int, default=frames_default, help="frames to use at most")
         p.add_argument("--json", action="store_true")
 
+    recorded_help = ("read the recording with its own CameraInfo instead of perception.camera_file (by default they "
+                     "are compared: another resolution is refused, other intrinsics warned about)")
     p = subparsers.add_parser("perceive", help="part poses on the table from the camera")
     p.add_argument("cell", help="path to the cell YAML")
     common(p, None)
+    p.add_argument("--use-recorded-camera", action="store_true", help=recorded_help)
     p.set_defaults(func=cmd_perceive)
 
     p = subparsers.add_parser("teach", help="teach the assembled relative pose X_AB and write the teach file")
     p.add_argument("cell", help="path to the cell YAML")
     common(p, None)
+    p.add_argument("--use-recorded-camera", action="store_true", help=recorded_help)
     p.add_argument("--no-contact", action="store_true", help="keep X_AB as seen (no shift to mesh contact)")
     p.set_defaults(func=cmd_teach)
 
@@ -247,7 +292,10 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="camera.yaml", help="camera file to write (default camera.yaml)")
     p.add_argument("--frame-id", default="camera", help="camera frame id written to the file")
     p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a live camera")
-    p.add_argument("--cell", help="a cell file (only for `--source synthetic`)")
+    p.add_argument("--cell", help="a cell file (for `--source synthetic`, and the working distance of the error report)")
+    p.add_argument("--working-distance", type=float,
+                   help="distance (m) for the expected position error (default: the cell camera to the assembly "
+                        "position, with --cell; else 1 m)")
     p.set_defaults(func=cmd_intrinsics)
 
     p = calsub.add_parser("extrinsics", help="camera pose X_WC -> the cell's extrinsics file")

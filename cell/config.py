@@ -201,6 +201,7 @@ class PerceptionConfig(_Strict):
 
     dictionary: str = "DICT_4X4_50"
     corner_refinement: Literal["none", "subpix", "contour", "apriltag", "edge"] = "edge"
+    image_gamma: float = Field(1.0, ge=0.2, le=5.0)  # the camera's encoding gamma (1 linear, ~2.2 sRGB)
     quiet_zone_frac: float = Field(1.0 / 6.0, gt=0)   # white margin around a marker, fraction of size_m
     camera_file: Path                       # ROS camera_info YAML (calibration); may not exist before it
     extrinsics_file: Path | None = None     # calibration's X_WC file; wins over the inline X_WC when present
@@ -208,6 +209,7 @@ class PerceptionConfig(_Strict):
     image_topic: str = "/camera/image_raw/compressed"
     info_topic: str = "/camera/camera_info"
     max_frames: int = Field(20, ge=1)
+    min_frames: int = Field(3, ge=1)      # frames that must agree on a part's pose (of those read) to accept it
     source: CameraSourceConfig | None = None    # used when a command gets no --source
     table_board: TableBoardConfig | None = None
     hand_board: HandBoardConfig | None = None

@@ -7,6 +7,7 @@ The camera model comes from `perception.camera_file`, X_WC from `perception.extr
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import Counter
 from dataclasses import dataclass, field
@@ -30,6 +31,8 @@ from perception.synthetic import Scene, SyntheticCamera, Table, body_with_marker
 from perception.teach import refine_to_contact, teach_relative_pose
 
 log = logging.getLogger(__name__)
+
+CAMERA_TOLERANCE_PX = 2.0   # largest pixel shift between the recording's camera and the camera file before a warning
 
 
 def perception_config(cell: Cell) -> PerceptionConfig:
@@ -97,7 +100,8 @@ class Vision:
         else:
             raise CellError(f"{cell.path}: no camera pose: extrinsics file {pc.extrinsics_file} is absent and there "
                             f"is no perception.X_WC; run `cell calibrate extrinsics {cell.path} --method table ...`")
-        return cls(cell, camera, X_WC, where, marker_layouts(cell), DetectorConfig(pc.dictionary, pc.corner_refinement))
+        detector = DetectorConfig(pc.dictionary, pc.corner_refinement, image_gamma=pc.image_gamma)
+        return cls(cell, camera, X_WC, where, marker_layouts(cell), detector)
 
     @cached_property
     def placements(self) -> dict[str, np.ndarray]:
@@ -240,17 +244,52 @@ class PerceivedPart:
     marker_ids: list[int] = field(default_factory=list)
 
 
-def _frames(vision: Vision, source: FrameSource, max_frames: int):
-    """Up to max_frames frames of `source`, each checked against the camera file's image size."""
+def resolve_camera(vision: Vision, source: FrameSource, use_recorded_camera: bool = False) -> Vision:
+    """The Vision to read `source` with: the camera file checked against the source's recorded CameraInfo.
+
+    Different resolutions are refused, intrinsics that move a pixel more than CAMERA_TOLERANCE_PX are warned
+    about; `use_recorded_camera` takes the recording's model instead of the camera file.
+    """
+    rec = getattr(source, "recorded_camera", None)
+    path = perception_config(vision.cell).camera_file
+    if rec is None:
+        if use_recorded_camera:
+            raise CellError("--use-recorded-camera: the source carries no CameraInfo; drop the flag to use the "
+                            f"camera file {path}")
+        return vision
+    if use_recorded_camera:
+        log.warning("using the recording's camera model (fx %.2f fy %.2f cx %.2f cy %.2f px), not %s",
+                    rec.K[0, 0], rec.K[1, 1], rec.K[0, 2], rec.K[1, 2], path)
+        return dataclasses.replace(vision, camera=rec)
+    cam = vision.camera
+    if (rec.width, rec.height) != (cam.width, cam.height):
+        raise CellError(f"the recording's CameraInfo is {rec.width}x{rec.height} px but the camera file {path} is "
+                        f"{cam.width}x{cam.height} px: another camera or mode; use its camera file, or "
+                        f"--use-recorded-camera to trust the recording's model")
+    shift = cam.pixel_difference(rec)
+    if shift > CAMERA_TOLERANCE_PX:
+        log.warning("the recording's CameraInfo (fx %.2f fy %.2f cx %.2f cy %.2f px) differs from the camera file %s "
+                    "(fx %.2f fy %.2f cx %.2f cy %.2f px) by up to %.1f px across the image (tolerance %.1f px); "
+                    "using the camera file, pass --use-recorded-camera to use the recording's",
+                    rec.K[0, 0], rec.K[1, 1], rec.K[0, 2], rec.K[1, 2], path, cam.K[0, 0], cam.K[1, 1], cam.K[0, 2],
+                    cam.K[1, 2], shift, CAMERA_TOLERANCE_PX)
+    return vision
+
+
+def _frames(vision: Vision, source: FrameSource, max_frames: int, use_recorded_camera: bool = False):
+    """(vision, frame) for up to max_frames frames of `source`; the camera is resolved at the first frame
+    (`resolve_camera`) and every frame is checked against its image size."""
     n = 0
     with source:
         for frame in source.frames():
+            if n == 0:
+                vision = resolve_camera(vision, source, use_recorded_camera)
             h, w = frame.image.shape[:2]
             try:
                 vision.camera.check_image_size(w, h, what=f"frame {n} of the source")
             except CalibrationError as exc:
                 raise CellError(str(exc)) from exc
-            yield frame
+            yield vision, frame
             n += 1
             if n >= max_frames:
                 return
@@ -258,43 +297,69 @@ def _frames(vision: Vision, source: FrameSource, max_frames: int):
         raise CellError("the source gave no frames; check the recording, folder or camera")
 
 
-def perceive(cell: Cell, source: FrameSource, max_frames: int = 20) -> dict[str, PerceivedPart]:
-    """Poses X_WP of the parts lying on the table, fused over up to max_frames frames; per-part reason if not found."""
+def perceive(cell: Cell, source: FrameSource, max_frames: int = 20,
+             use_recorded_camera: bool = False) -> dict[str, PerceivedPart]:
+    """Poses X_WP of the parts lying on the table, fused over up to max_frames frames; per-part reason if not found.
+
+    A part is found when at least perception.min_frames of the frames read (all of them, if fewer were read)
+    agree on its pose; the spread is reported only when two or more frames were fused.
+    """
     vision = Vision.of(cell)
-    detector, estimator = vision.detector(), vision.estimator()
+    detector = vision.detector()
+    estimator = None
     X_WT = table_frame(cell)
     hits: dict[str, list] = {n: [] for n in cell.part_names}
-    misses: dict[str, list[str]] = {n: [] for n in cell.part_names}
+    misses: dict[str, list[tuple[int, str]]] = {n: [] for n in cell.part_names}
     unknown: set[int] = set()
     n_frames = 0
-    for frame in _frames(vision, source, max_frames):
-        n_frames += 1
+    for vis, frame in _frames(vision, source, max_frames, use_recorded_camera):
+        if estimator is None:
+            vision, estimator = vis, vis.estimator()
         detections = detector.detect(frame.image, estimator.wanted_ids())
         unknown.update(estimator.unknown_ids(detections))
         for part, pose in estimator.estimate(detections).items():
             tp = snap_to_table(pose, vision.camera, vision.X_WC, X_WT, vision.placements[part])
             if tp.found:
-                hits[part].append((tp, pose.marker_ids))
+                hits[part].append((n_frames, tp, pose.marker_ids))
             else:
-                misses[part].append(tp.reason)
+                misses[part].append((n_frames, tp.reason))
+        n_frames += 1
     if unknown:
         log.warning("marker ids %s belong to no part of %s", sorted(unknown), cell.path)
+    need = min(perception_config(cell).min_frames, n_frames)
     out = {}
     for part in cell.part_names:
         if not hits[part]:
-            reason = Counter(misses[part]).most_common(1)[0][0]
-            out[part] = PerceivedPart(part, False, f"{part} not found in {n_frames} frames: {reason}",
-                                      n_frames=n_frames)
+            reason, count = Counter(r for _, r in misses[part]).most_common(1)[0]
+            out[part] = PerceivedPart(part, False, f"{part} not found in {n_frames} frames: {reason}"
+                                      + (f" (frames {_frame_list([i for i, r in misses[part] if r == reason])})"
+                                         if count < n_frames else ""), n_frames=n_frames)
             continue
         # the placement most frames agree on, then a robust mean of those snapped poses (it stays on the table:
         # the mean of R_z(yaw_i) R_k is R_z(mean yaw) R_k)
-        placement = Counter(tp.placement for tp, _ in hits[part]).most_common(1)[0][0]
-        same = [(tp, ids) for tp, ids in hits[part] if tp.placement == placement]
-        fused = fuse_poses(np.array([tp.X_WP for tp, _ in same]))
-        ids = sorted({i for _, m in same for i in m})
-        out[part] = PerceivedPart(part, True, "", fused.X, placement, fused.n_used, n_frames, fused.spread_t_m,
-                                  fused.spread_r_rad, ids)
+        placement = Counter(tp.placement for _, tp, _ in hits[part]).most_common(1)[0][0]
+        same = [(i, tp, ids) for i, tp, ids in hits[part] if tp.placement == placement]
+        fused = fuse_poses(np.array([tp.X_WP for _, tp, _ in same]))
+        if fused.n_used < need:
+            seen = [i for i, _, _ in hits[part]]
+            why = Counter(r for _, r in misses[part]).most_common(1)[0][0] if misses[part] else ""
+            out[part] = PerceivedPart(part, False, f"{part} found in only {fused.n_used} agreeing of {n_frames} "
+                                      f"frames (frames {_frame_list(seen)}), need {need} (perception.min_frames)"
+                                      + (f"; elsewhere: {why}" if why else ""), n_found=fused.n_used,
+                                      n_frames=n_frames)
+            continue
+        ids = sorted({i for _, _, m in same for i in m})
+        measured = fused.n_used >= 2
+        out[part] = PerceivedPart(part, True, "", fused.X, placement, fused.n_used, n_frames,
+                                  fused.spread_t_m if measured else float("nan"),
+                                  fused.spread_r_rad if measured else float("nan"), ids)
     return out
+
+
+def _frame_list(frames: list[int], limit: int = 8) -> str:
+    """Frame numbers as text, the first `limit` of them."""
+    text = ", ".join(str(i) for i in frames[:limit])
+    return text + (f", ... ({len(frames)} in all)" if len(frames) > limit else "")
 
 
 # -- teach ------------------------------------------------------------------------------------------------------
@@ -322,14 +387,18 @@ def teach_path(cell: Cell) -> Path:
 
 
 def teach(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact: bool = True,
-          source_name: str = "") -> TeachResult:
+          source_name: str = "", use_recorded_camera: bool = False) -> TeachResult:
     """Teach X_AB from frames showing both parts assembled and write the teach file (atomic, backup kept)."""
     from cell.teachfile import write_teach_file
 
     vision = Vision.of(cell)
-    detector, estimator = vision.detector(), vision.estimator()
+    detector, estimator = vision.detector(), None
     a, b = cell.part_names
-    per_frame = [estimator.estimate(detector.detect(f.image, estimator.wanted_ids())) for f in _frames(vision, source, max_frames)]
+    per_frame = []
+    for vis, f in _frames(vision, source, max_frames, use_recorded_camera):
+        if estimator is None:
+            vision, estimator = vis, vis.estimator()
+        per_frame.append(estimator.estimate(detector.detect(f.image, estimator.wanted_ids())))
     try:
         res = teach_relative_pose(per_frame, a, b)
     except PerceptionError as exc:

@@ -42,11 +42,15 @@ class DetectorConfig:
 
     `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
     contrast-normalised (CLAHE) image, keeping only ids the earlier passes missed.
+    `image_gamma`: the camera's encoding gamma (1.0 linear, about 2.2 for sRGB output); the edge refinement finds
+    the 50 % crossing in linear light, so a gamma-encoded image is linearised for it (otherwise corners move
+    towards the dark side, about 0.5 px inward on a blurred 20 px marker at gamma 2.2).
     """
 
     dictionary: str = "DICT_4X4_50"
     corner_refinement: str = "edge"
     second_pass: bool = True
+    image_gamma: float = 1.0
 
 
 def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
@@ -80,6 +84,9 @@ class MarkerDetector:
         if config.dictionary not in DICTIONARIES:
             raise PerceptionError(f"unknown marker dictionary {config.dictionary!r}; valid: "
                                   f"{', '.join(sorted(DICTIONARIES))}")
+        if not (np.isfinite(config.image_gamma) and 0.2 <= config.image_gamma <= 5.0):
+            raise PerceptionError(f"image_gamma {config.image_gamma!r} is not a camera gamma; give 1.0 (linear) "
+                                  f"to 5.0, e.g. 2.2 for sRGB")
         if config.corner_refinement not in REFINEMENTS:
             raise PerceptionError(f"unknown corner refinement {config.corner_refinement!r}; valid: "
                                   f"{', '.join(REFINEMENTS)}")
@@ -115,6 +122,8 @@ class MarkerDetector:
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
             g = gray.astype(np.float32)
+            if self.config.image_gamma != 1.0:
+                g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
             out = [Detection(d.marker_id, refine_corners_edges(g, d.corners_px)) for d in out]
         return out
 

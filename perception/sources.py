@@ -153,12 +153,17 @@ def _decode_image(schema: str, msg) -> np.ndarray:
 
 
 class McapSource(FrameSource):
-    """Replays images of `topic` from an MCAP file with the camera model from `info_topic` (or a given one)."""
+    """Replays images of `topic` from an MCAP file with the camera model from `info_topic` (or a given one).
+
+    A given `camera` wins for the frames; the recording's own CameraInfo, when the file has one, is still read
+    and kept as `recorded_camera` so the caller can compare the two.
+    """
 
     def __init__(self, path: str | Path, topic: str, info_topic: str | None = None,
                  camera: CameraModel | None = None, truth_topic: str | None = None) -> None:
         self.path, self.topic, self.info_topic = Path(path), topic, info_topic
         self.camera, self.truth_topic = camera, truth_topic
+        self.recorded_camera: CameraModel | None = None
         self._file = None
 
     def open(self) -> None:
@@ -215,14 +220,16 @@ class McapSource(FrameSource):
             if self.info_topic is None or self.info_topic not in topics:
                 raise PerceptionError(f"no camera model: camera-info topic {self.info_topic!r} is not in "
                                       f"{self.path} (camera-info topics there: {infos}); pass info_topic or camera")
-        wanted = [self.topic] + ([self.info_topic] if camera is None else []) + \
+        wanted = [self.topic] + ([self.info_topic] if self.info_topic in topics else []) + \
                  ([self.truth_topic] if self.truth_topic in topics else [])
         reader, _ = self._reader()
         truth: dict = {}
         try:
             for schema, channel, _msg, dec in reader.iter_decoded_messages(topics=wanted, log_time_order=True):
-                if channel.topic == self.info_topic and camera is None:
-                    camera = camera_from_info(dec, schema.name)
+                if channel.topic == self.info_topic:
+                    if self.recorded_camera is None:
+                        self.recorded_camera = camera_from_info(dec, schema.name)
+                    camera = camera or self.recorded_camera
                 elif channel.topic == self.truth_topic:
                     truth = _truth_from_tf(dec)
                 elif channel.topic == self.topic:

@@ -31,7 +31,7 @@ class TeachResult:
 def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_b: str, min_frames: int = 5,
                         max_spread_t_m: float = 0.002, max_spread_r_rad: float = np.radians(1.0)) -> TeachResult:
     """X_AB from per-frame part poses (PartPose by part name); refuses with the reason if too few agree."""
-    X_AB, rejected = [], []
+    X_AB, frames, rejected = [], [], []
     for i, poses in enumerate(per_frame):
         a, b = poses.get(part_a), poses.get(part_b)
         missing = [p for p, est in ((part_a, a), (part_b, b)) if est is None or not est.found]
@@ -40,18 +40,22 @@ def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_
             rejected.append(f"frame {i}: {why}")
             continue
         X_AB.append(np.linalg.inv(a.X_CP) @ b.X_CP)
+        frames.append(i)
     if len(X_AB) < min_frames:
         raise PerceptionError(f"cannot teach X_{part_a}{part_b}: only {len(X_AB)} of {len(per_frame)} frames show "
                               f"both parts (need {min_frames}); " + ("; ".join(rejected[:3]) or "no frames"))
     fused = fuse_poses(np.array(X_AB))
     if fused.n_used < min_frames:
-        raise PerceptionError(f"cannot teach X_{part_a}{part_b}: only {fused.n_used} of {len(X_AB)} frames agree "
-                              f"(need {min_frames}); the parts may have moved relative to each other")
+        raise PerceptionError(f"cannot teach X_{part_a}{part_b}: only {fused.n_used} of the {len(X_AB)} frames showing "
+                              f"both parts agree (need {min_frames}; agreeing frames "
+                              f"{[frames[i] for i in np.flatnonzero(fused.inliers)]}); the parts may have moved "
+                              f"relative to each other")
     if fused.spread_t_m > max_spread_t_m or fused.spread_r_rad > max_spread_r_rad:
         raise PerceptionError(f"cannot teach X_{part_a}{part_b}: the consistent frames still spread "
                               f"{1000 * fused.spread_t_m:.2f} mm / {np.degrees(fused.spread_r_rad):.2f} deg, limits "
                               f"{1000 * max_spread_t_m:.1f} mm / {np.degrees(max_spread_r_rad):.1f} deg")
-    rejected += [f"frame (pose {i}) disagrees with the others" for i in np.flatnonzero(~fused.inliers)]
+    rejected += [f"frame {frames[i]}: X_{part_a}{part_b} disagrees with the other frames"
+                 for i in np.flatnonzero(~fused.inliers)]
     return TeachResult(fused.X, fused.n_used, len(per_frame), fused.spread_t_m, fused.spread_r_rad, rejected)
 
 
