@@ -147,19 +147,18 @@ def cmd_intrinsics(args) -> int:
 
 
 def _working_distance(cell, given: float | None) -> tuple[float, str]:
-    """(metres, where from): --working-distance, else the cell camera's distance to the assembly position on the
-    table, else 1 m."""
+    """(metres, where from): --working-distance, else the cell's working distance (camera to the assembly position;
+    extrinsics file, else the inline perception.X_WC), else 1 m."""
     if given is not None:
         if not (np.isfinite(given) and given > 0):
             raise CellError(f"--working-distance {given}: give a distance in metres > 0")
         return float(given), "--working-distance"
     if cell is not None and cell.config.perception is not None:
-        from cell.vision import table_frame
-
-        pc = cell.config.perception
         from calibration.errors import CalibrationError
         from calibration.files import load_extrinsics
+        from cell.vision import working_distance_m
 
+        pc = cell.config.perception
         X_WC = pc.X_WC.matrix() if pc.X_WC is not None else None
         if pc.extrinsics_file is not None and pc.extrinsics_file.is_file():
             try:
@@ -167,8 +166,7 @@ def _working_distance(cell, given: float | None) -> tuple[float, str]:
             except CalibrationError:  # reported by the commands that use the extrinsics; the inline pose will do
                 pass
         if X_WC is not None:
-            target = np.array([*cell.config.assembly.position_xy_m, table_frame(cell)[2, 3]])
-            return float(np.linalg.norm(target - X_WC[:3, 3])), "camera to the assembly position"
+            return working_distance_m(cell, X_WC), "camera to the assembly position"
     return 1.0, "no --cell or --working-distance given: per metre"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from cell.build import Cell
+from cell.vision import marker_size_report
 from planner.cache import cached_grasps, GraspCache
 from planner.grasps import GraspSettings
 from planner.placements import stable_placements
@@ -49,6 +50,7 @@ def cell_info(cell: Cell) -> dict:
         "regrasp_positions_xy_m": [list(p) for p in cfg.regrasp.positions_xy_m],
         "regrasp_yaws": cfg.regrasp.yaw_count,
         "parts": parts,
+        "markers": marker_size_report(cell),
     }
 
 
@@ -65,4 +67,5 @@ def format_info(info: dict) -> str:
     for name, p in info["parts"].items():
         lines.append(f"  part {name:<6} {p['extent_m']} m, {p['volume_cm3']} cm^3, {p['mass_kg']} kg, "
                      f"{p['stable_placements']} stable placements, {p['grasps']} grasps")
+    lines += [f"  WARNING {w}" for w in info.get("markers", {}).get("warnings", [])]
     return "\n".join(lines)

@@ -122,6 +122,44 @@ class Vision:
         return MarkerDetector(self.detector_config)
 
 
+def working_distance_m(cell: Cell, X_WC: np.ndarray) -> float:
+    """Distance (m) from the camera at X_WC to the assembly position on the table: the cell's working distance."""
+    target = np.array([*cell.config.assembly.position_xy_m, cell.config.table.height_m])
+    return float(np.linalg.norm(target - np.asarray(X_WC)[:3, 3]))
+
+
+def marker_size_report(cell: Cell) -> dict:
+    """Each part's markers' frontal side (px) at the working distance and a warning per part whose markers are
+    smaller than MIN_MARKER_SIDE_PX. Uses the camera file, else perception.synthetic; {} without perception."""
+    from perception.markers import MIN_MARKER_SIDE_PX, marker_side_px
+
+    pc = cell.config.perception
+    if pc is None:
+        return {}
+    try:
+        vision = Vision.of(cell)
+        camera, X_WC, source = vision.camera, vision.X_WC, f"{pc.camera_file}"
+    except CellError:
+        if pc.synthetic is None:
+            return {"warnings": [f"no camera file {pc.camera_file} yet: marker sizes not checked"]}
+        camera, X_WC = synthetic_truth(cell)
+        source = "perception.synthetic"
+    d = working_distance_m(cell, X_WC)
+    f = float(np.sqrt(camera.K[0, 0] * camera.K[1, 1]))
+    sides = {n: {m.id: round(marker_side_px(m.size_m, f, d), 1) for m in p.markers}
+             for n, p in cell.config.parts.items() if p.markers}
+    warnings = []
+    for n, by_id in sides.items():
+        small = {i: s for i, s in by_id.items() if s < MIN_MARKER_SIDE_PX}
+        if small:
+            warnings.append(f"part {n!r}: markers {sorted(small)} image at {min(small.values()):.0f}-"
+                            f"{max(small.values()):.0f} px at the working distance {d:.2f} m (f {f:.0f} px, "
+                            f"{source}); below {MIN_MARKER_SIDE_PX:.0f} px they are often lost under blur or glare: "
+                            f"use markers of >= {1000 * MIN_MARKER_SIDE_PX * d / f:.0f} mm")
+    return {"working_distance_m": round(d, 3), "f_px": round(f, 1), "min_side_px": MIN_MARKER_SIDE_PX,
+            "marker_side_px": sides, "warnings": warnings}
+
+
 # -- synthetic scenes of the cell (the demo's mock camera) ----------------------------------------------------
 
 

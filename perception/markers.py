@@ -21,6 +21,15 @@ REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
                "edge": cv2.aruco.CORNER_REFINE_NONE}
 _APRILTAG_SHIFT_PX = 0.5
+# Smallest marker side (px, frontal, at the working distance) that is found reliably under blur, glare and JPEG:
+# markers of >= 26 px were found in 95-100 % of frames of every generated condition, 12-20 px ones far less
+# (docs/perception.md, benchmarks/bench_perception.py).
+MIN_MARKER_SIDE_PX = 26.0
+
+
+def marker_side_px(size_m: float, f_px: float, distance_m: float) -> float:
+    """Side (px) of a marker of black-square side size_m facing the camera from distance_m, focal length f_px."""
+    return f_px * size_m / distance_m
 
 
 @dataclass(frozen=True)
