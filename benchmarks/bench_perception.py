@@ -1,12 +1,21 @@
-"""Benchmark perception on synthetic data with ground truth: time per frame, pose errors, teach error, data size.
+"""Benchmark perception on synthetic data with ground truth: time per frame, pose errors, teach error, data size,
+and robustness under camera conditions on the independent generator (tests/perception/imagegen.py).
 
-Cameras at 640x480 (f 500 px) and 1280x720 (f 1000 px), 0.6 and 0.9 m from the table centre, looking down 34 deg
-from vertical like the demo camera. Random upright block and peg poses on the table; per frame: detect (edge
-refinement) + joint PnP + table snap. Run: .venv/bin/python benchmarks/bench_perception.py
+Part 1: cameras at 640x480 (f 500 px) and 1280x720 (f 1000 px), 0.6 and 0.9 m from the table centre, looking down
+34 deg from vertical like the demo camera; random upright block and peg poses; per frame: detect (edge refinement)
++ joint PnP + table snap (perception/synthetic.py renders).
+Part 2 (robustness): random demo table scenes (block upright or on a side, peg upright or on its side, random yaw)
+rendered by the independent generator, JPEG-encoded like a camera, under clean, noise, motion blur 6 px, defocus
+2 px, gamma 2.2, JPEG q40, a lighting gradient, specular blobs, a hand-sized occluder and a combined setting; per
+part found rate and position / rotation median, p95, max of the table-snapped pose; time per frame split into
+decode, detect and estimate (poses of both parts + table snap); detection rate by marker size.
+Run: .venv/bin/python benchmarks/bench_perception.py [--robustness-only] [--scenes 30] [--frames 3]
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -66,7 +75,7 @@ def run(w, h, f, dist_m, demo, rng):
         for i in range(N_FRAMES):
             img = sim.render(scene).image
             t0 = time.perf_counter()
-            poses = est.estimate(det.detect(img))
+            poses = est.estimate(det.detect(img, est.wanted_ids()))
             snapped = {n: snap_to_table(p, cam, X_WC, X_WT, placements[n]) for n, p in poses.items()}
             times.append(time.perf_counter() - t0)
             for n, tp in snapped.items():
@@ -82,7 +91,103 @@ def run(w, h, f, dist_m, demo, rng):
     return times, s, fu, missed
 
 
+def robustness(n_scenes: int, n_frames: int) -> None:
+    """The robustness tables (markdown) over generated conditions; see the module docstring."""
+    import cv2
+
+    from cell.build import Cell
+    from cell.vision import Vision, table_frame
+    from tests.perception.imagegen import CONDITIONS, ImageGenerator
+
+    cell = Cell.load(ROOT / "cell" / "assets" / "demo_cell.yaml")
+    vision = Vision.of(cell)
+    gen = ImageGenerator()
+    s = gen.setup
+    cam = CameraModel(K=s.K, dist=np.zeros(5), width=s.width, height=s.height)   # the generator's true camera
+    X_WT = table_frame(cell)
+    est = PartPoseEstimator(vision.layouts, cam)
+    wanted = est.wanted_ids()
+    rng = np.random.default_rng(7)
+    t0 = time.perf_counter()
+    scenes = [gen.random_scene(rng) for _ in range(n_scenes)]
+    lins = [gen.render_linear(sc) for sc in scenes]
+    print(f"\nrobustness: {n_scenes} scenes x {n_frames} frames per condition, 1280x720 JPEG (q92 unless the condition "
+          f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
+    runs = [(c, DetectorConfig()) for c in CONDITIONS] + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))]
+    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": []}, {}
+    bins = [0, 16, 20, 26, 32, 1e9]
+    for name, config in runs:
+        cond = name.split(" ")[0]
+        det = MarkerDetector(config)
+        stats = {p: {"found": 0, "n": 0, "all_hidden": 0, "t": [], "r": [], "why": []} for p in ("block", "peg")}
+        for k, (sc, lin) in enumerate(zip(scenes, lins)):
+            for i in range(n_frames):
+                occluded = ("block", "peg")[(k + i) % 2]
+                sc.occluded_ids.clear()
+                buf = gen.jpeg(lin, cond, np.random.default_rng(10_000 * k + i), sc, occluded)
+                t1 = time.perf_counter()
+                img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR)
+                t2 = time.perf_counter()
+                dets = det.detect(img, wanted)
+                t3 = time.perf_counter()
+                poses = est.estimate(dets)
+                snapped = {n: snap_to_table(p, cam, s.X_WC, X_WT, vision.placements[n]) for n, p in poses.items()}
+                t4 = time.perf_counter()
+                if config.image_gamma == 1.0:
+                    times["decode"].append(t2 - t1), times["detect"].append(t3 - t2), times["estimate"].append(t4 - t3)
+                    seen = {d.marker_id for d in dets}
+                    for m in sc.marker_corners_px:
+                        if m in sc.occluded_ids:
+                            continue
+                        b = int(np.digitize(np.sqrt(cv2.contourArea(sc.marker_corners_px[m].astype(np.float32))), bins)) - 1
+                        hit = by_size.setdefault(cond, [[0, 0] for _ in bins[:-1]])
+                        hit[b][0] += m in seen
+                        hit[b][1] += 1
+                for n, tp in snapped.items():
+                    st = stats[n]
+                    st["n"] += 1
+                    mine = {m for m in sc.marker_corners_px if (m >= 10) == (n == "peg")}
+                    if cond == "occluder" and n == occluded and mine and mine <= sc.occluded_ids:
+                        st["all_hidden"] += 1
+                    if tp.found:
+                        st["found"] += 1
+                        et, er = err(tp.X_WP, sc.X_WP[n])
+                        st["t"].append(et), st["r"].append(er)
+                    else:
+                        st["why"].append(tp.reason)
+        for n, st in stats.items():
+            t, r = np.array(st["t"] or [np.nan]), np.array(st["r"] or [np.nan])
+            hidden = f" ({st['all_hidden']} all markers hidden)" if st["all_hidden"] else ""
+            rows.append(f"| {name} | {n} | {st['found']}/{st['n']} = {100 * st['found'] / st['n']:.0f} %{hidden} | "
+                        f"{np.median(t):.2f} / {np.percentile(t, 95):.2f} / {t.max():.2f} | "
+                        f"{np.median(r):.2f} / {np.percentile(r, 95):.2f} / {r.max():.2f} |")
+    print("| condition | part | found | position median / p95 / max (mm) | rotation median / p95 / max (deg) |")
+    print("|---|---|---|---|---|")
+    print("\n".join(rows))
+    ms = {k: 1000 * np.array(v) for k, v in times.items()}
+    total = ms["detect"] + ms["estimate"]
+    print(f"\ntime per frame (ms, median / p95 over {len(total)} frames, load {os.getloadavg()[0]:.1f}): decode "
+          f"{np.median(ms['decode']):.1f} / {np.percentile(ms['decode'], 95):.1f}, detect {np.median(ms['detect']):.1f} / "
+          f"{np.percentile(ms['detect'], 95):.1f}, estimate {np.median(ms['estimate']):.1f} / "
+          f"{np.percentile(ms['estimate'], 95):.1f}; detect + estimate {np.median(total):.1f} / "
+          f"{np.percentile(total, 95):.1f}")
+    print("\nmarker detection rate by projected size (px, square root of the imaged area), markers facing the camera and not occluded")
+    labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
+    print("| condition | " + " | ".join(labels) + " |")
+    print("|---|" + "---|" * len(labels))
+    for cond, hits in by_size.items():
+        print(f"| {cond} | " + " | ".join(f"{100 * h / n:.0f} % ({n})" if n else "-" for h, n in hits) + " |")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robustness-only", action="store_true")
+    ap.add_argument("--scenes", type=int, default=30)
+    ap.add_argument("--frames", type=int, default=3)
+    args = ap.parse_args()
+    if args.robustness_only:
+        robustness(args.scenes, args.frames)
+        return
     demo = mtd.load_demo()
     rng = np.random.default_rng(0)
     print(f"{N_SCENES} scenes x {N_FRAMES} frames x 2 parts per row; errors of table-snapped poses vs truth")
@@ -111,6 +216,7 @@ def main() -> None:
     sizes = {p.name: p.stat().st_size for p in sorted((ROOT / "tests/data").glob("*.mcap"))}
     print("recordings: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sizes.items())
           + f"; total {sum(sizes.values()) / 1e6:.2f} MB")
+    robustness(args.scenes, args.frames)
 
 
 if __name__ == "__main__":

@@ -21,10 +21,10 @@ REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
                "edge": cv2.aruco.CORNER_REFINE_NONE}
 _APRILTAG_SHIFT_PX = 0.5
-# Smallest marker side (px, frontal, at the working distance) that is found reliably under blur, glare and JPEG:
-# markers of >= 26 px were found in 95-100 % of frames of every generated condition, 12-20 px ones far less
-# (docs/perception.md, benchmarks/bench_perception.py).
-MIN_MARKER_SIDE_PX = 26.0
+# Smallest marker side (px, facing the camera at the working distance) found in >= 95 % of frames under 6 px motion
+# blur on the generated images; 26-32 px markers were found in 69 % there (92-100 % under the other conditions
+# except glare), 16-20 px ones in 3 % (benchmarks/bench_perception.py, docs/perception.md).
+MIN_MARKER_SIDE_PX = 32.0
 
 
 def marker_side_px(size_m: float, f_px: float, distance_m: float) -> float:

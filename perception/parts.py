@@ -6,6 +6,7 @@ T table (z up, origin on the table top). Lengths in metres, reprojection errors 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -97,8 +98,8 @@ def _rvec_tvec(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle (rad) of the rotation between two rotation matrices."""
-    c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    c = (float(np.sum(R_a * R_b)) - 1.0) / 2.0  # trace(R_a^T R_b) without the product
+    return math.acos(min(1.0, max(-1.0, c)))
 
 
 class PartPoseEstimator:
@@ -303,14 +304,13 @@ def _rz(yaw: float) -> np.ndarray:
 
 def _nearest_placement(X_TP: np.ndarray, placements: np.ndarray) -> tuple[int, float, float]:
     """(index, yaw, residual tilt) of the placement R_z(yaw) @ X_k nearest in rotation to X_TP."""
-    best = (-1, 0.0, np.inf)
-    for k, X_k in enumerate(placements):
-        M = X_TP[:3, :3] @ X_k[:3, :3].T  # = R_z(yaw) when the part rests exactly in placement k
-        yaw = float(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))
-        tilt = rotation_angle(_rz(yaw) @ X_k[:3, :3], X_TP[:3, :3])
-        if tilt < best[2]:
-            best = (k, yaw, tilt)
-    return best
+    M = X_TP[:3, :3] @ np.transpose(placements[:, :3, :3], (0, 2, 1))  # = R_z(yaw) when resting exactly in k
+    yaw = np.arctan2(M[:, 1, 0] - M[:, 0, 1], M[:, 0, 0] + M[:, 1, 1])
+    # angle between R_z(yaw) and M: trace(R_z(yaw)^T M) = cos(yaw) (M00 + M11) + sin(yaw) (M10 - M01) + M22
+    tr = np.cos(yaw) * (M[:, 0, 0] + M[:, 1, 1]) + np.sin(yaw) * (M[:, 1, 0] - M[:, 0, 1]) + M[:, 2, 2]
+    tilt = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    k = int(np.argmin(tilt))
+    return k, float(yaw[k]), float(tilt[k])
 
 
 def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: np.ndarray,

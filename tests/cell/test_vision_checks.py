@@ -135,10 +135,13 @@ def test_marker_size_warning_names_the_small_markers(tmp_path):
     report = marker_size_report(Cell.load(DEMO))
     f, d = report["f_px"], report["working_distance_m"]
     assert report["marker_side_px"]["peg"][11] == pytest.approx(f * 0.015 / d, abs=0.1)
-    assert len(report["warnings"]) == 1 and "part 'peg': markers [11, 12, 13, 14]" in report["warnings"][0]
+    warnings = "\n".join(report["warnings"])
+    assert "part 'peg': markers [11, 12, 13, 14] image at 21-21 px" in warnings
+    assert "part 'block': markers [0, 1] image at 30-30 px" in warnings   # 22 mm: just below 32 px
     doc = yaml.safe_load(DEMO.read_text())
-    for m in doc["parts"]["peg"]["markers"]:
-        m["size_m"] = max(m["size_m"], 0.02)
+    for part in doc["parts"].values():
+        for m in part["markers"]:
+            m["size_m"] = max(m["size_m"], 0.024)
     for key in ("camera_file", "extrinsics_file"):
         doc["perception"][key] = str(DEMO.parent / doc["perception"][key])
     for part in doc["parts"].values():

@@ -74,7 +74,7 @@ class DemoSetup:
 
 @dataclass
 class Scene:
-    """Parts at X_WP on the table; `truth_visible[part]` lists the ids whose marker faces the camera unhidden."""
+    """Parts at X_WP on the table and, after rendering, the projected corners of every marker facing the camera."""
 
     X_WP: dict[str, np.ndarray]
     marker_corners_px: dict[int, np.ndarray] = field(default_factory=dict)  # each facing marker's square (4, 2)
@@ -90,7 +90,7 @@ def _stable_pose_sets(setup: DemoSetup) -> dict[str, list[np.ndarray]]:
     """Per part, the stable poses X_TP used by random scenes: block upright or on a side; peg upright or on its side."""
     out = {}
     for name, mesh in setup.meshes.items():
-        poses, prob = trimesh.poses.compute_stable_poses(mesh)
+        poses, _ = trimesh.poses.compute_stable_poses(mesh)
         keep = []
         for X in poses:
             z = X[:3, 2]   # part z axis in the table frame
@@ -261,7 +261,7 @@ class ImageGenerator:
         img = cv2.GaussianBlur(img, (0, 0), 0.5)        # optics + sensor
         img = np.clip(img, 0, 1) ** (1.0 / gamma)
         out = np.clip(img * 255 + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_GRAY2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg])
+        _, buf = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_GRAY2BGR), [cv2.IMWRITE_JPEG_QUALITY, jpeg])
         return buf.tobytes()
 
 
