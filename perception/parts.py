@@ -191,10 +191,25 @@ class PartPoseEstimator:
             inl = new_inl
         for i in np.flatnonzero(~inl):
             rejected[usable[i].marker_id] = f"disagrees with the other markers ({per_all[i]:.2f} px reprojection error)"
+        # a marker damaged by glare, an occluder or blocking can spoil a joint fit the others agree on: drop the
+        # worst one while the fit is over the limit and others remain
+        X, err = sols[0]
+        while float(np.sqrt(np.mean(err ** 2))) > cfg.max_reproj_px and inl.sum() > 1:
+            worst = int(np.flatnonzero(inl)[np.argmax(per_all[inl])])
+            trial = inl.copy()
+            trial[worst] = False
+            pts = np.repeat(trial, 4)
+            trial_sols = self._solutions(cands, obj_all[pts], img_all[pts])
+            if not trial_sols:
+                break
+            rejected[usable[worst].marker_id] = (f"spoils the joint fit of the others ({per_all[worst]:.2f} px "
+                                                 f"reprojection error)")
+            inl, sols = trial, trial_sols
+            X, err = sols[0]
+            per_all = marker_rms(X)
         usable = [d for d, k in zip(usable, inl) if k]
         pts = np.repeat(inl, 4)
         obj, img = obj_all[pts], img_all[pts]
-        X, err = sols[0]
         per = {d.marker_id: float(per_all[i]) for i, d in zip(np.flatnonzero(inl), usable)}
         rms = float(np.sqrt(np.mean(err ** 2)))
         ids = [d.marker_id for d in usable]
