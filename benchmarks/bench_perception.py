@@ -114,7 +114,8 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     print(f"\nrobustness: {n_scenes} scenes x {n_frames} frames per condition, 1280x720 JPEG (q92 unless the condition "
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
     runs = [(c, DetectorConfig()) for c in CONDITIONS] + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))]
-    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": []}, {}
+    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": []}, {}
+    plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
         cond = name.split(" ")[0]
@@ -135,6 +136,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                 t4 = time.perf_counter()
                 if config.image_gamma == 1.0:
                     times["decode"].append(t2 - t1), times["detect"].append(t3 - t2), times["estimate"].append(t4 - t3)
+                    t5 = time.perf_counter()
+                    plain.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+                    times["opencv"].append(time.perf_counter() - t5)
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -170,7 +174,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"{np.median(ms['decode']):.1f} / {np.percentile(ms['decode'], 95):.1f}, detect {np.median(ms['detect']):.1f} / "
           f"{np.percentile(ms['detect'], 95):.1f}, estimate {np.median(ms['estimate']):.1f} / "
           f"{np.percentile(ms['estimate'], 95):.1f}; detect + estimate {np.median(total):.1f} / "
-          f"{np.percentile(total, 95):.1f}")
+          f"{np.percentile(total, 95):.1f}; OpenCV's plain detectMarkers (default parameters, no refinement) on the "
+          f"same frames, interleaved: {np.median(ms['opencv']):.1f} ms median, so detect + estimate = "
+          f"{np.median(total) / np.median(ms['opencv']):.1f}x that")
     print("\nmarker detection rate by projected size (px, square root of the imaged area), markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
     print("| condition | " + " | ".join(labels) + " |")

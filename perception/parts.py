@@ -374,7 +374,9 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         p = X_TP[:3, 3]
         p = c_T + (p - c_T) * (placements[k][2, 3] - c_T[2]) / (p[2] - c_T[2]) if abs(p[2] - c_T[2]) > 1e-6 else p
         q0 = np.array([p[0] - o[0], p[1] - o[1], yaw])
-        sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="lm")
+        # soft-L1 beyond 0.5 px: a few corners damaged by glare or blur do not pull the pose
+        sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="trf",
+                            loss="soft_l1", f_scale=0.5)
         rms = float(np.sqrt(np.mean(sol.fun ** 2)))
         results.append((rms, sol.x, k, tilt, height))
     first = f"{pose.reason}; " if not pose.found and pose.reason else ""

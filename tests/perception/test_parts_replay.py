@@ -71,3 +71,14 @@ def test_contact_refinement_removes_a_millimetre_of_teaching_error(demo, dz):
     X[2, 3] += dz  # -: the cap penetrates the block top; +: it floats above it
     X_ref, shift = refine_to_contact(demo.meshes["block"], demo.meshes["peg"], X)
     assert abs(X_ref[2, 3] - 0.025) < 5e-5 and abs(shift + dz) < 5e-5
+
+
+def test_ambiguous_single_marker_is_resolved_by_the_table_when_one_solution_rests_on_it(demo):
+    frame = replay("scene_regrasp.mcap")[0]
+    only_11 = [d for d in demo.detector.detect(frame.image) if d.marker_id == 11]   # one 15 mm cap-side marker
+    pose = demo.estimator.estimate(only_11)["peg"]
+    assert not pose.found and pose.ambiguous and "ambiguous (IPPE two-fold)" in pose.reason
+    tp = snap_to_table(pose, frame.camera, demo.X_WC, demo.X_WT, demo.placements["peg"])
+    assert tp.found, tp.reason
+    dt, dr = pose_error(tp.X_WP, frame.truth["peg"])
+    assert dt < 0.001 and dr < 0.5, (dt, dr)
