@@ -30,6 +30,7 @@ from planner.motion import MotionOptions, configure_ompl
 from planner.placements import intermediate_placements, stable_placements
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
+from planner.handover_search import HandoverSearch, describe_arms
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, RegraspGraph
 from planner.robot import Arm
@@ -64,6 +65,8 @@ class _Planner:
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
+        self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
+        self._handovers = HandoverSearch(self)
 
     def _access(self) -> GraspAccessibility:
         """The session's accessibility tester for this robot, world and start configuration."""
@@ -165,14 +168,15 @@ class _Planner:
                 if solved:
                     result.status = PlanStatus.SOLVED
                     result.reason = (f"base {c.base} in placement {c.placement_id} (candidate {c.index}); "
-                                     + ", ".join(f"{k}: {v.arm.value} arm, {v.regrasps} regrasp(s)"
+                                     + ", ".join(f"{k}: {describe_arms(v)}, {v.regrasps} regrasp(s)"
                                                  for k, v in result.parts.items()))
                     break
             else:
                 accepted = len(level.accepted)
                 failures = [t.reason for t in self.trace if t.outcome in ("rejected", "failed")]
                 result.reason = (f"no plan: {len(level.candidates)} candidates, {accepted} passed the assembly level"
-                                 + (f"; last failure: {failures[-1]}" if failures else ""))
+                                 + (f"; last failure: {failures[-1]}" if failures else "")
+                                 + self._handovers.needed_reason())
         except _Timeout:
             result.status = PlanStatus.TIMEOUT
             last = next((t.reason for t in reversed(self.trace) if t.reason), "")
@@ -224,8 +228,8 @@ class _Planner:
         if base_plan is None:
             return False
         base_segments, base_part_plan, X_WA_final = base_plan
-        # the base's arm keeps the opening it let go of the base with while the other part moves
-        jaws = {**jaws, base_part_plan.arm: base_segments[-1].opening_m}
+        # each arm keeps the opening it last had (it let go of the base with it) while the other part moves
+        jaws = {**jaws, **{s.arm: s.opening_m for s in base_segments}}
         second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
                                  {c.base: X_WA_final}, q, insertion=True, jaws=jaws)
         if second is None:
@@ -287,6 +291,7 @@ class _Planner:
                            "no accessible grasp at the " + ("start" if not len(start.grasp_ids) else "goal"))
                 continue
             graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
+            tried = self._one_arm_tries.setdefault((c.base, c.index, part), {})
             # intermediate placements are added lazily, a chunk of poses at a time, first with only the grasps
             # a single regrasp can use (start or goal grasps), then all at once with every grasp
             poses = self._intermediate_poses(part, arm)
@@ -294,6 +299,7 @@ class _Planner:
             tiers = [(True, poses[i:i + chunk]) for i in range(0, len(poses), chunk)] + [(False, poses)]
             layers: dict[str, Layer] = {}
             removed: list = []          # motion failures, re-applied whenever the graph is rebuilt
+            tried[arm] = (layers, removed)   # kept for a two-arm search with hand-overs
             repairs = 0
             while repairs < self.o.max_repairs_per_graph:
                 self._check_time()
@@ -305,7 +311,7 @@ class _Planner:
                         break
                     restrict, batch = tiers.pop(0)
                     if not restrict:
-                        layers = {}
+                        layers.clear()
                     for layer in self._intermediate_layers(part, arm, others, start, goal, restrict, batch):
                         layers[layer.key] = layer
                     graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, list(layers.values()), q)
@@ -324,7 +330,7 @@ class _Planner:
                 return segments, plan, X_final
             else:
                 self._note(c.base, c.index, part, arm, "failed", f"gave up after {repairs} motion repairs")
-        return None
+        return self._handovers.search(c, part, X_start, start_acc, goals, others, q, insertion, jaws)
 
     @staticmethod
     def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:

@@ -15,7 +15,8 @@ import numpy as np
 from planner.errors import PlannerError
 from planner.robot import Arm
 
-PLAN_SCHEMA_VERSION = 1
+PLAN_SCHEMA_VERSION = 2
+READABLE_SCHEMA_VERSIONS = (1, 2)   # version 1 plans have no hand-over and read unchanged
 
 
 class PlanStatus(str, enum.Enum):
@@ -37,6 +38,8 @@ class SegmentKind(str, enum.Enum):
     DESCEND = "descend"      # linear, -n_t, holding the part, onto a placement
     INSERT = "insert"        # linear, -n_t, holding the second part, into the base
     RETRACT = "retract"      # linear, back along the approach axis, after releasing
+    TAKE = "take"            # hand-over: linear, along the approach axis onto the part the other hand holds
+    GIVE = "give"            # hand-over: the hand opens (gripper_before) and backs off along its approach axis
 
     @property
     def linear(self) -> bool:
@@ -56,40 +59,51 @@ class MotionSegment:
     opening_m: float = 0.085           # jaw opening during the segment
     gripper_after: str | None = None   # "close" or "open" at the end of the segment
     label: str = ""                    # e.g. "pick block at start with grasp 12"
+    gripper_before: str | None = None  # "open" or "close" of this segment's arm before it moves (hand-over: GIVE)
 
     def to_dict(self) -> dict:
         return {"arm": self.arm.value, "kind": self.kind.value, "path": np.asarray(self.path).tolist(),
                 "part": self.part, "held": self.held,
                 "X_GP": None if self.X_GP is None else np.asarray(self.X_GP).tolist(),
-                "opening_m": self.opening_m, "gripper_after": self.gripper_after, "label": self.label}
+                "opening_m": self.opening_m, "gripper_before": self.gripper_before,
+                "gripper_after": self.gripper_after, "label": self.label}
 
     @classmethod
     def from_dict(cls, d: dict) -> "MotionSegment":
         return cls(Arm(d["arm"]), SegmentKind(d["kind"]), np.asarray(d["path"], dtype=float), d["part"], d["held"],
                    None if d["X_GP"] is None else np.asarray(d["X_GP"], dtype=float), d["opening_m"],
-                   d["gripper_after"], d.get("label", ""))
+                   d["gripper_after"], d.get("label", ""), d.get("gripper_before"))
 
 
 @dataclass
 class PartPlan:
-    """How one part travels: the arm, the grasp ids in order and the placements it rests on."""
+    """How one part travels: the arm that finishes, the grasp ids in order (with the arm of each when the part
+    changes hands) and the places it passes: table layers it rests on and hand-over poses ("handover<k>")."""
 
     part: str
     arm: Arm
     grasp_ids: list[int]
     placements: list[str]
+    arms: list[Arm] = field(default_factory=list)   # arm of each grasp; empty: all `arm`
 
     @property
     def regrasps(self) -> int:
+        """Table regrasps and hand-overs: every grasp after the first."""
         return max(0, len(self.grasp_ids) - 1)
+
+    @property
+    def handovers(self) -> int:
+        """How often the part changes hands."""
+        return sum(a != b for a, b in zip(self.arms, self.arms[1:]))
 
     def to_dict(self) -> dict:
         return {"part": self.part, "arm": self.arm.value, "grasp_ids": self.grasp_ids, "placements": self.placements,
-                "regrasps": self.regrasps}
+                "regrasps": self.regrasps, "arms": [a.value for a in self.arms], "handovers": self.handovers}
 
     @classmethod
     def from_dict(cls, d: dict) -> "PartPlan":
-        return cls(d["part"], Arm(d["arm"]), list(d["grasp_ids"]), list(d["placements"]))
+        return cls(d["part"], Arm(d["arm"]), list(d["grasp_ids"]), list(d["placements"]),
+                   [Arm(a) for a in d.get("arms", [])])
 
 
 @dataclass
@@ -151,9 +165,9 @@ class PlanResult:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlanResult":
-        if d.get("schema_version") != PLAN_SCHEMA_VERSION:
+        if d.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
             raise PlannerError(f"plan schema version {d.get('schema_version')!r} is not supported; "
-                               f"this planner reads version {PLAN_SCHEMA_VERSION}")
+                               f"this planner reads versions {list(READABLE_SCHEMA_VERSIONS)}")
         arr = lambda v: None if v is None else np.asarray(v, dtype=float)  # noqa: E731
         return cls(
             status=PlanStatus(d["status"]), reason=d["reason"], joint_names=list(d["joint_names"]),

@@ -52,6 +52,8 @@ def timing_items(plan: PlanResult, robot: RobotModel, caps: TimingCaps) -> list[
     """The plan's segments as timing segments (moving arm's joints only) and gripper actions, in order."""
     items: list[Segment | GripperAction] = []
     for i, seg in enumerate(plan.segments):
+        if seg.gripper_before is not None:    # a hand-over's giver opens after the taker has closed
+            items.append(_gripper_action(seg.arm, seg.gripper_before, caps))
         idx = robot.arm_indices[seg.arm]
         names = tuple(robot.joint_names[j] for j in idx)
         path = np.asarray(seg.path)[:, idx]
@@ -61,11 +63,15 @@ def timing_items(plan: PlanResult, robot: RobotModel, caps: TimingCaps) -> list[
             items.append(Segment(segment_name(i, seg), names, path, PathKind.CARTESIAN, tcp, speed))
         else:
             items.append(Segment(segment_name(i, seg), names, path, PathKind.JOINT))
-        if seg.gripper_after == "close":
-            items.append(GripperAction(seg.arm.value, GripperCommand.CLOSE, caps.close_time_s))
-        elif seg.gripper_after == "open":
-            items.append(GripperAction(seg.arm.value, GripperCommand.OPEN, caps.open_time_s))
+        if seg.gripper_after is not None:
+            items.append(_gripper_action(seg.arm, seg.gripper_after, caps))
     return items
+
+
+def _gripper_action(arm, command: str, caps: TimingCaps) -> GripperAction:
+    """Open or close `arm`'s gripper, taking the cell's open or close time."""
+    cmd = GripperCommand(command)
+    return GripperAction(arm.value, cmd, caps.close_time_s if cmd is GripperCommand.CLOSE else caps.open_time_s)
 
 
 def time_plan(plan: PlanResult, robot: RobotModel, caps: TimingCaps = TimingCaps()) -> TimedPlan:
@@ -79,31 +85,47 @@ def time_plan(plan: PlanResult, robot: RobotModel, caps: TimingCaps = TimingCaps
 def plan_checker(plan: PlanResult, robot: RobotModel, world: CollisionWorld) -> dict[str, Callable]:
     """Per timed-motion collision checks: each sets up the scene its segment was planned in, then checks q.
 
+    The scene follows the plan's gripper actions: a part closed on rides in that hand (also while the other arm
+    moves, as in a hand-over) until the hand opens; every arm's jaws stand at the opening of its last segment.
     The callables take the moving arm's joints (the timed trajectory's columns) and return the colliding pair
     names as a string, or None.
     """
     ws = world.workspace()
     checks: dict[str, Callable] = {}
     poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
+    holders: dict[str, dict] = {k: {} for k in poses}    # part -> {arm: X_GP} of the hands closed on it
+    openings = {arm: robot.gripper.max_opening_m for arm in robot.arm_indices}
     for i, seg in enumerate(plan.segments):
-        scene = {k: v.copy() for k, v in poses.items() if not (seg.held and k == seg.part)}
-        held = (seg.part, seg.arm, np.asarray(seg.X_GP)) if seg.held else None
+        if seg.gripper_before == "open":
+            for hands in holders.values():
+                hands.pop(seg.arm, None)
+        if seg.held:
+            holders[seg.part] = {seg.arm: np.asarray(seg.X_GP)}
+        openings[seg.arm] = seg.opening_m
+        # a part held by two hands rides in the one that is not about to let go (the one that closed last)
+        held = [(name, *list(hands.items())[-1]) for name, hands in holders.items() if hands]
+        scene = {k: v.copy() for k, v in poses.items() if not holders[k]}
         base_q = np.asarray(seg.path[0], dtype=float).copy()
         idx = robot.arm_indices[seg.arm]
-        opening = seg.opening_m
 
-        def check(q_arm, scene=scene, held=held, base_q=base_q, idx=idx, arm=seg.arm, opening=opening):
+        def check(q_arm, scene=scene, held=held, base_q=base_q, idx=idx, jaws=dict(openings)):
             for name, X in scene.items():
                 ws.place_part(name, X)
-            if held is not None:
-                ws.attach_part(held[0], held[1], held[2])
-            ws.set_opening(arm, opening)
+            for name, arm, X_GP in held:
+                ws.attach_part(name, arm, X_GP)
+            for arm, opening in jaws.items():
+                ws.set_opening(arm, opening)
             q = base_q.copy()
             q[idx] = q_arm
             report = ws.check(q) if ws.in_collision(q) else None
             return None if report is None else str(report)
 
         checks[segment_name(i, seg)] = check
-        if seg.held and seg.gripper_after == "open":
-            poses[seg.part] = robot.fk_tcp(seg.arm, seg.path[-1]) @ np.asarray(seg.X_GP)
+        X_WG_end = robot.fk_tcp(seg.arm, seg.path[-1])
+        if seg.gripper_after == "close" and seg.part is not None and seg.X_GP is not None:
+            holders[seg.part][seg.arm] = np.asarray(seg.X_GP)
+        elif seg.gripper_after == "open" and seg.part is not None and seg.arm in holders[seg.part]:
+            X_GP = holders[seg.part].pop(seg.arm)
+            if not holders[seg.part]:
+                poses[seg.part] = X_WG_end @ X_GP
     return checks

@@ -46,6 +46,12 @@ class PlannerOptions:
     arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
     max_repairs_per_graph: int = 40
     layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
+    # hand-overs between the arms (planner.handover), tried when neither arm alone can move a part
+    handover: bool = True
+    handover_cost: float = 8.0       # graph weight of one hand-over on top of both arms' joint distances
+    handover_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
+    handover_height_m: float = 0.25  # the part's origin above the table top at a hand-over
+    handover_chunk: int = 6          # hand-over poses evaluated per lazy expansion of a two-arm graph
     motion: MotionOptions = field(default_factory=MotionOptions)
     linear: LinearOptions = field(default_factory=LinearOptions)
 
@@ -57,6 +63,9 @@ class PlannerOptions:
                 raise PlannerError(f"PlannerOptions.{name} = {value!r}: must be finite and > 0")
         if not (np.isfinite(self.stability_ratio) and self.stability_ratio >= 0):
             raise PlannerError(f"PlannerOptions.stability_ratio = {self.stability_ratio!r}: must be finite and >= 0")
+        if not (np.isfinite(self.handover_cost) and self.handover_cost >= 0) or self.handover_chunk < 1:
+            raise PlannerError(f"PlannerOptions: handover_cost = {self.handover_cost!r} must be finite and >= 0, "
+                               f"handover_chunk = {self.handover_chunk} >= 1")
         if self.yaw_count < 1 or self.max_repairs_per_graph < 1 or self.layer_chunk < 1:
             raise PlannerError(f"PlannerOptions: yaw_count = {self.yaw_count}, max_repairs_per_graph = "
                                f"{self.max_repairs_per_graph} and layer_chunk = {self.layer_chunk} must be >= 1")

@@ -22,7 +22,7 @@ from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
 from planner.problem import PlannerOptions
-from planner.regrasp import SINK, SOURCE, RegraspGraph
+from planner.regrasp import CARRY_EDGE, SINK, SOURCE, RegraspGraph
 from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
@@ -114,16 +114,20 @@ class PathRealizer:
 
     # -- one path ----------------------------------------------------------------------------------------------
     def realize(self, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph, path, others, q0, insertion: bool,
-                jaws: dict[Arm, float]):
+                jaws: dict[Arm, float], held_start: tuple[np.ndarray, int] | None = None,
+                q_home: np.ndarray | None = None, home: bool = True):
         """Plan every motion along a graph path; raises MotionFailed naming what to remove.
 
         `jaws` is every arm's jaw opening (m) when the path starts. Returns (segments, PartPlan, final X_WP).
+        A stretch of a two-arm path (`planner.handover_motion`) may start with the part already in the hand
+        (`held_start` = (X_GP, hold id) at path[0], from q0), end holding it after a `carry` edge (`home=False`)
+        and go back to `q_home` instead of q0.
         """
         robot, o = self.robot, self.o
         segments: list[MotionSegment] = []
         q = q0.copy()
-        X_part = graph.layers["start"].X_WP
-        held = None          # (X_GP, hold id) while the hand holds the part
+        X_part = graph.layers[path[0][0]].X_WP
+        held = held_start    # (X_GP, hold id) while the hand holds the part
         holds_used, placements = [], []
         gripper = robot.gripper
         last_open = jaws[arm]
@@ -190,24 +194,43 @@ class PathRealizer:
             q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
 
+        def carry_to(node, came_by):
+            """Carry the held part to `node`'s layer (a hand-over pose) and hold it there."""
+            nonlocal q
+            layer_key, hold = node
+            layer = graph.layers[layer_key]
+            X_GP, _ = held
+            q_to = self.refine(arm, layer.q[layer.row(hold)], layer.X_WP @ np.linalg.inv(X_GP))
+            scene(width_of(hold), held=(arm, X_GP))
+            carry = self.joint(arm, q, q_to, came_by, f"carry to {layer_key}")
+            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                          label=f"carry {part} to {layer_key}"))
+            q = carry[-1]
+            placements.append(layer_key)
+
         # dispatch on the kind of each edge of the path, not on what the hand happens to hold
-        prev = SOURCE
-        for node in path:
+        prev, rest = (SOURCE, path) if held_start is None else (path[0], path[1:])
+        for node in rest:
             kind = graph.graph.edges[prev, node]["kind"]
             if kind in ("pick", "regrasp"):
                 pick(node, (prev, node))
-            elif kind == "transfer":
+            elif kind in ("transfer", CARRY_EDGE):
                 if held is None:      # the part rests at prev's layer (placed there by the last transfer)
                     pick(prev, (prev, node))
-                carry_and_place(node, (prev, node))
+                (carry_and_place if kind == "transfer" else carry_to)(node, (prev, node))
             elif kind != "release":
                 raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
             prev = node
+        if not home:
+            if held is None:
+                raise PlannerError(f"path {path} was to end holding {part}, but the hand let go of it")
+            grasp_seq = [int(grasp_of(h)) for h in holds_used]
+            return segments, PartPlan(part, arm, grasp_seq, placements), X_part
         if held is not None:
             raise PlannerError(f"path {path} ends with {part} still in the hand")
         scene(last_open, X_WP=X_part)
-        home = self.joint(arm, q, q0, (prev, SINK), "return to rest")
-        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
+        back = self.joint(arm, q, q0 if q_home is None else q_home, (prev, SINK), "return to rest")
+        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=last_open,
                                       label="back to rest"))
         grasp_seq = [int(grasp_of(h)) for h in holds_used]
         return segments, PartPlan(part, arm, grasp_seq, placements), X_part

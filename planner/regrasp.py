@@ -112,3 +112,111 @@ class RegraspGraph:
         kinds = nx.get_edge_attributes(self.graph, "kind").values()
         return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
                 "transfer": sum(k == "transfer" for k in kinds), "layers": len(self.layers)}
+
+
+HANDOVER_EDGE = "handover"    # the giving arm's hold -> the taking arm's hold at one hand-over pose
+CARRY_EDGE = "carry"          # a transfer into a hand-over layer: the hand carries the part there, holding on
+
+
+def dual_node(arm: Arm, node: tuple) -> tuple:
+    """A node of one arm's graph as a node of the part's two-arm graph: (arm value, layer key, hold id)."""
+    return node if node in (SOURCE, SINK) else (arm.value, *node)
+
+
+def arm_node(node: tuple) -> tuple[Arm | None, tuple]:
+    """The inverse of `dual_node`: (arm, (layer key, hold id)); (None, node) for the source and the sink."""
+    return (None, node) if node in (SOURCE, SINK) else (Arm(node[0]), tuple(node[1:]))
+
+
+class DualRegraspGraph:
+    """One part's regrasp graph over both arms: each arm's `RegraspGraph` plus hand-over layers joining them.
+
+    Nodes are (arm value, layer key, hold id). Each hand-over pose k adds, per arm, a layer "give<k>" (reached by
+    `carry` edges from the arm's start and intermediate layers with the same hold: the hand carries the part there)
+    and a layer "take<k>" (left by transfer edges to the arm's intermediate and goal layers with the same hold).
+    A `handover` edge joins (giver, give<k>, g) to (taker, take<k>, t) for every valid grasp pair; its weight,
+    `handover_cost` plus the joint distances both arms travel between their current configuration and the
+    hand-over, stands for the extra motion (the taker comes over, the giver goes back). Table regrasps, hand-overs
+    or both: Dijkstra takes the cheapest path from the source to the sink.
+    """
+
+    def __init__(self, part: str, graphs: dict[Arm, RegraspGraph], handovers: list, q_current: np.ndarray,
+                 handover_cost: float = 8.0):
+        self.part, self.graphs, self.handover_cost = part, dict(graphs), handover_cost
+        self.layers: dict[tuple[Arm, str], Layer] = {}
+        g = nx.DiGraph()
+        for arm, rg in self.graphs.items():
+            for key, layer in rg.layers.items():
+                self.layers[(arm, key)] = layer
+            for u, v, data in rg.graph.edges(data=True):
+                g.add_edge(dual_node(arm, u), dual_node(arm, v), **data)
+        q_current = np.asarray(q_current, float)
+        for pose in handovers:
+            self._add_handover(g, pose, q_current)
+        self.graph = g
+
+    def _add_handover(self, g: nx.DiGraph, pose, q_current: np.ndarray) -> None:
+        rows_of: dict[Arm, dict[int, int]] = {}
+        for arm, rg in self.graphs.items():
+            give = Layer(f"give{pose.id}", pose.X_WP, pose.holds[arm], pose.q[arm], pose.q_approach[arm],
+                         extra={"handover": pose.id})
+            take = Layer(f"take{pose.id}", pose.X_WP, pose.holds[arm], pose.q[arm], pose.q_approach[arm],
+                         extra={"handover": pose.id})
+            self.layers[(arm, give.key)], self.layers[(arm, take.key)] = give, take
+            rows_of[arm] = {int(h): i for i, h in enumerate(pose.holds[arm])}
+            idx = rg.idx
+            for layer in rg.layers.values():
+                for h in np.intersect1d(layer.grasp_ids, pose.holds[arm]):
+                    h = int(h)
+                    d = float(np.linalg.norm(layer.q[layer.row(h)][idx] - pose.q[arm][rows_of[arm][h]][idx]))
+                    if layer.key != "goal":
+                        g.add_edge((arm.value, layer.key, h), (arm.value, give.key, h), kind=CARRY_EDGE,
+                                   weight=d + rg.transfer_cost)
+                    if layer.key != "start":
+                        g.add_edge((arm.value, take.key, h), (arm.value, layer.key, h), kind="transfer",
+                                   weight=d + rg.transfer_cost)
+        pairs = pose.pair_holds()
+        for giver, taker in ((Arm.RIGHT, Arm.LEFT), (Arm.LEFT, Arm.RIGHT)):
+            if giver not in self.graphs or taker not in self.graphs:
+                continue
+            gi, ti = self.graphs[giver].idx, self.graphs[taker].idx
+            for hr, hl in pairs:
+                hg, ht = (int(hr), int(hl)) if giver == Arm.RIGHT else (int(hl), int(hr))
+                u, v = (giver.value, f"give{pose.id}", hg), (taker.value, f"take{pose.id}", ht)
+                if not (g.has_node(u) and g.in_degree(u)) or not (g.has_node(v) and g.out_degree(v)):
+                    continue    # no path can use it: keep the graph small
+                qg, qt = pose.q[giver][rows_of[giver][hg]], pose.q[taker][rows_of[taker][ht]]
+                w = (self.handover_cost + float(np.linalg.norm(qt[ti] - q_current[ti]))
+                     + float(np.linalg.norm(qg[gi] - q_current[gi])))
+                g.add_edge(u, v, kind=HANDOVER_EDGE, weight=w)
+
+    def shortest_path(self) -> list[tuple] | None:
+        """The cheapest node sequence from a start layer to a goal layer, or None if disconnected."""
+        try:
+            path = nx.dijkstra_path(self.graph, SOURCE, SINK, weight="weight")
+        except (nx.NetworkXNoPath, nx.NodeNotFound):
+            return None
+        return path[1:-1]
+
+    def path_cost(self, path: list[tuple]) -> float:
+        """The summed edge weights of a path from the source through `path` to the sink."""
+        nodes = [SOURCE, *path, SINK]
+        return float(sum(self.graph.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
+
+    def connected(self) -> bool:
+        """Whether any path joins the source to the sink (no motion checked)."""
+        return self.graph.has_node(SOURCE) and self.graph.has_node(SINK) and nx.has_path(self.graph, SOURCE, SINK)
+
+    def remove_edge(self, a: tuple, b: tuple) -> None:
+        if self.graph.has_edge(a, b):
+            self.graph.remove_edge(a, b)
+
+    def remove_node(self, node: tuple) -> None:
+        if self.graph.has_node(node):
+            self.graph.remove_node(node)
+
+    @property
+    def size(self) -> dict[str, int]:
+        kinds = list(nx.get_edge_attributes(self.graph, "kind").values())
+        return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
+                "handover": sum(k == HANDOVER_EDGE for k in kinds), "layers": len(self.layers)}

@@ -1,0 +1,184 @@
+"""The integrated search's hand-over stage: one part's two-arm regrasp graph, searched when neither arm alone can.
+
+When both arms' own graphs (direct transfers and table regrasps) fail for a part, `HandoverSearch.search` joins
+them into a `DualRegraspGraph` with the intermediate layers and the motion failures they already found, adds
+hand-over poses a chunk at a time (only the grasp pairs some path can use: a hold the giver has at the start or an
+intermediate placement, and a hold the taker has at the goal or an intermediate placement) until the graph
+connects, and plans the cheapest path's motions, removing what fails, as the one-arm search does. With hand-overs
+forbidden (`PlannerOptions.handover = False`) it only checks whether a hand-over would connect the graph, so an
+infeasible result can say so.
+"""
+
+from __future__ import annotations
+
+import time
+
+import networkx as nx
+import numpy as np
+
+from planner.handover import HandoverPose, HandoverSettings, handover_pose, sample_handover_poses
+from planner.handover_motion import lift_item, realize_dual
+from planner.plan import PartPlan
+from planner.realize import MotionFailed, grasp_of
+from planner.regrasp import HANDOVER_EDGE, SINK, SOURCE, DualRegraspGraph, Layer, RegraspGraph
+from planner.robot import Arm
+from planner.session import digest, grasps_digest
+
+
+def describe_arms(plan: PartPlan) -> str:
+    """'right arm', or 'right -> left arm (1 hand-over)' when the part changes hands."""
+    if not plan.handovers:
+        return f"{plan.arm.value} arm"
+    chain = [plan.arms[0]] + [b for a, b in zip(plan.arms, plan.arms[1:]) if a != b]
+    return " -> ".join(a.value for a in chain) + f" arm ({plan.handovers} hand-over{'s' * (plan.handovers > 1)})"
+
+
+class HandoverSearch:
+    """The hand-over stage of one `_Planner` run (it reads the planner's problem, options, session and caches)."""
+
+    def __init__(self, planner):
+        self.pl = planner
+        o = planner.o
+        self.settings = HandoverSettings(positions_xy_m=o.handover_positions_xy_m,
+                                         height_above_table_m=o.handover_height_m)
+        self._poses: np.ndarray | None = None
+        self.needed: list[str] = []       # parts a forbidden hand-over would have moved
+
+    def needed_reason(self) -> str:
+        """The suffix of an infeasible result's reason when a hand-over would have connected a part's graph."""
+        if not self.needed:
+            return ""
+        return (f"; a hand-over between the arms would connect the regrasp graph of {', '.join(sorted(set(self.needed)))}"
+                f" (hand-overs are off: planning.handover / PlannerOptions.handover)")
+
+    # -- building the two-arm graph ---------------------------------------------------------------------------
+    def _sampled(self) -> np.ndarray:
+        if self._poses is None:
+            self._poses = sample_handover_poses(self.pl.p.table_height_m, self.settings)
+        return self._poses
+
+    def _graphs(self, c, part, X_start, start_acc, goals, q) -> tuple[dict[Arm, RegraspGraph], list]:
+        """Both arms' one-arm graphs with the layers and motion failures the one-arm search left."""
+        pl = self.pl
+        tried = pl._one_arm_tries.get((c.base, c.index, part), {})
+        graphs, removed = {}, []
+        for arm in (Arm.RIGHT, Arm.LEFT):
+            if arm not in pl.o.arms:
+                continue
+            start = pl._layer("start", part, X_start, start_acc, arm)
+            goal = goals.get(arm)
+            if goal is None:   # this arm cannot finish: it may still give the part away
+                goal = Layer("goal", np.eye(4), np.zeros(0, np.int64), np.zeros((0, pl.robot.nq)), None)
+            layers, failures = tried.get(arm, ({}, []))
+            graphs[arm] = RegraspGraph(part, arm, pl.robot.arm_indices[arm], start, goal, list(layers.values()), q)
+            removed += [lift_item(arm, item) for item in failures]
+        return graphs, removed
+
+    def _useful(self, graphs: dict[Arm, RegraspGraph]) -> dict[Arm, tuple[set, set]]:
+        """Per arm: the holds it could give (start, intermediates) and take (goal, intermediates)."""
+        out = {}
+        for arm, g in graphs.items():
+            give, take = set(), set()
+            for layer in g.layers.values():
+                holds = {int(h) for h in layer.grasp_ids}
+                if layer.key != "goal":
+                    give |= holds
+                if layer.key != "start":
+                    take |= holds
+            out[arm] = (give, take)
+        return out
+
+    def _pose(self, part: str, k: int, useful: dict[Arm, tuple[set, set]]) -> HandoverPose:
+        """Hand-over pose k of `part` with the pairs `useful` allows, through the session cache."""
+        from planner.integrated import subset   # the planner's own grasp-subset rule (it imports this module)
+
+        pl = self.pl
+        X_WP = self._sampled()[k]
+        ids = np.unique(grasp_of(np.array(sorted(set().union(*(g | t for g, t in useful.values()))), np.int64)))
+        grasps = subset(pl.p.grasps[part], ids)
+        grasps_key = grasps_digest(grasps)
+        key = (id(pl.p.world), part, digest(X_WP, pl.p.q_start), grasps_key, pl.o.approach_distance_m, self.settings,
+               tuple(sorted((a.value, tuple(sorted(g)), tuple(sorted(t))) for a, (g, t) in useful.items())))
+        hit = pl.session.handovers.get(key)
+        if hit is None:
+            acc = pl._accessible(part, X_WP, grasps, {}, grasps_key)
+            hit = handover_pose(pl.access, pl.p.world, part, grasps, k, X_WP, self.settings, useful, accessible=acc)
+            pl.session.handovers[key] = hit
+        return hit
+
+    # -- the search -------------------------------------------------------------------------------------------
+    def search(self, c, part: str, X_start: np.ndarray, start_acc, goals: dict, others: dict, q: np.ndarray,
+               insertion: bool, jaws: dict[Arm, float]):
+        """(segments, PartPlan, final X_WP) through hand-overs, or None (noted in the trace)."""
+        pl = self.pl
+        if len([a for a in (Arm.RIGHT, Arm.LEFT) if a in pl.o.arms]) < 2:
+            return None
+        t = time.perf_counter()
+        graphs, removed = self._graphs(c, part, X_start, start_acc, goals, q)
+        useful = self._useful(graphs)
+        if not any(g for g, _ in useful.values()) or not any(t_ for _, t_ in useful.values()):
+            return None
+        n = len(self._sampled())
+        chunk = pl.o.handover_chunk
+        poses: list[HandoverPose] = []
+        next_k, repairs = 0, 0
+        dual = None
+        try:
+            while True:
+                pl._check_time()
+                if dual is None:
+                    dual = DualRegraspGraph(part, graphs, poses, q, pl.o.handover_cost)
+                    for item in removed:
+                        pl._remove(dual, item)
+                path = dual.shortest_path() if pl.o.handover else None
+                connected = path is not None or (not pl.o.handover and _uses_handover(dual))
+                if not connected:
+                    if next_k >= n:
+                        pl._note(c.base, c.index, part, None, "failed",
+                                 f"no hand-over connects the two arms' regrasp graphs ({len(poses)} of {n} hand-over "
+                                 f"poses with grasp pairs, {repairs} motion failures removed)")
+                        return None
+                    t_pose = time.perf_counter()
+                    for k in range(next_k, min(n, next_k + chunk)):
+                        pose = self._pose(part, k, useful)
+                        if len(pose.pairs):
+                            poses.append(pose)
+                    pl.timings["handover_layers"] = pl.timings.get("handover_layers", 0.0) + time.perf_counter() - t_pose
+                    next_k += chunk
+                    dual = None
+                    continue
+                if not pl.o.handover:
+                    self.needed.append(part)
+                    pl._note(c.base, c.index, part, None, "failed",
+                             "a hand-over between the arms would connect the regrasp graph; hand-overs are off")
+                    return None
+                if repairs >= pl.o.max_repairs_per_graph:
+                    pl._note(c.base, c.index, part, None, "failed",
+                             f"hand-over search gave up after {repairs} motion repairs")
+                    return None
+                pl.stats["graph_searches"] += 1
+                try:
+                    out = realize_dual(pl.realizer, part, pl.p.grasps[part], dual, path, others, q, pl.p.q_start,
+                                       insertion, jaws)
+                except MotionFailed as fail:
+                    repairs += 1
+                    pl._note(c.base, c.index, part, None, "repair", fail.reason)
+                    removed.append(fail.remove)
+                    pl._remove(dual, fail.remove)
+                    continue
+                plan = out[1]
+                pl._note(c.base, c.index, part, plan.arm, "planned",
+                         f"{describe_arms(plan)}, {plan.regrasps} regrasp(s) (cost {dual.path_cost(path):.2f})")
+                return out
+        finally:
+            pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
+
+
+def _uses_handover(dual: DualRegraspGraph) -> bool:
+    """Whether the graph connects only because of hand-over edges (it connects, and not without them)."""
+    if not dual.connected():
+        return False
+    g = dual.graph.copy()
+    g.remove_edges_from([(u, v) for u, v, k in dual.graph.edges(data="kind") if k == HANDOVER_EDGE])
+    return not nx.has_path(g, SOURCE, SINK)
+
