@@ -90,7 +90,8 @@ def cmd_plan(args) -> int:
         if missing:
             raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
         poses = {n: p.X_WP for n, p in found.items()}
-    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
+                     handover=False if args.no_handover else None)
     report = None
     if plan.solved:
         _, report = time_and_check(cell, plan, check=args.check)
@@ -212,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
     p.add_argument("--png", help="write a storyboard PNG of the plan")
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
+    p.add_argument("--no-handover", action="store_true",
+                   help="never pass a part between the hands (overrides planning.handover of the cell file)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
 

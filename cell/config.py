@@ -141,6 +141,7 @@ class PlanningConfig(_Strict):
     stability_ratio: float = Field(0.1, ge=0)
     approach_distance_m: float = Field(0.06, gt=0)
     lift_distance_m: float = Field(0.08, gt=0)
+    handover: bool = True          # pass a part between the hands when neither arm alone can move it
     grasp: GraspConfig = GraspConfig()
     cache_dir: Path | None = None
 

@@ -6,6 +6,11 @@ the cell's start tolerance (before a gripper action: at rest where the previous 
 rejection, a lost bridge, a stop, a state mismatch, a step that outlives its timeout (the robot is then stopped) —
 aborts the run and the report says which step and why. Nothing moves on a trajectory the planner's validator has
 not passed.
+
+Steps run in the plan's time order; a gripper action that starts when a trajectory starts goes first (it ends at
+that instant when it takes no time), and simultaneous gripper actions keep the plan's order. In a hand-over the
+taking hand closes, then the giving hand opens: the open is sent only once the bridge reports the taker's
+gripper closed (the state its close step ended with), so the part is never let go of by both.
 """
 
 from __future__ import annotations
@@ -67,10 +72,22 @@ def to_driver_trajectory(traj: TimedTrajectory) -> JointTrajectory:
 
 
 def plan_steps(timed: TimedPlan) -> list[tuple[str, object]]:
-    """Trajectories and gripper events in time order."""
-    items = [(m.t_start_s, 0, "trajectory", m.trajectory) for m in timed.motions]
-    items += [(g.t_start_s, 1, "gripper", g) for g in timed.gripper_events]
-    return [(kind, obj) for _, _, kind, obj in sorted(items, key=lambda x: (x[0], x[1]))]
+    """Trajectories and gripper events in time order (module docstring: ties go to gripper events, in plan order)."""
+    items = [(m.t_start_s, 1, i, "trajectory", m.trajectory) for i, m in enumerate(timed.motions)]
+    items += [(g.t_start_s, 0, i, "gripper", g) for i, g in enumerate(timed.gripper_events)]
+    return [(kind, obj) for _, _, _, kind, obj in sorted(items, key=lambda x: x[:3])]
+
+
+def handover_mismatch(event, previous: tuple | None) -> str | None:
+    """Why the giver must not open yet, or None: `previous` = (event, reported state) of the gripper step right
+    before; when that closed the other hand, it must have reported 'closed'."""
+    if previous is None or event.command.value != "open":
+        return None
+    before, taker = previous
+    if before.command.value != "close" or before.arm == event.arm or str(taker) == "closed":
+        return None
+    return (f"hand-over: the {previous.arm} gripper reports {taker!r}, not 'closed'; opening the {event.arm} "
+            f"gripper now would drop the part")
 
 
 def state_mismatch(driver: RobotDriver, names: tuple[str, ...], q_expected: np.ndarray, tol_rad: float) -> str | None:
@@ -184,6 +201,7 @@ class PlanExecutor:
         steps = plan_steps(timed)
         report = RunReport(RunStatus.DONE, "")
         last: TimedTrajectory | None = None       # the trajectory executed before the current step
+        last_gripper = None                       # the gripper event right before this step (None after a motion)
         for i, (kind, obj) in enumerate(steps):
             with self._lock:
                 if self._stop.is_set():
@@ -212,7 +230,7 @@ class PlanExecutor:
                     if result.status is not ExecutionStatus.DONE:
                         status = RunStatus.STOPPED if result.status is ExecutionStatus.STOPPED else RunStatus.FAULT
                         return self._abort(report, i, status, f"{traj.name}: {result.status.value} {message}")
-                    last = traj
+                    last, last_gripper = traj, None
                 else:
                     event = obj
                     if last is not None:
@@ -221,6 +239,9 @@ class PlanExecutor:
                             return self._abort(report, i, RunStatus.FAULT,
                                                f"before {event.arm} {event.command.value}: {why}")
                     state = self.driver.state()
+                    why = handover_mismatch(event, last_gripper)
+                    if why is not None:
+                        return self._abort(report, i, RunStatus.FAULT, f"before {event.arm} {event.command.value}: {why}")
                     report.states_at_gripper.append({"step": i, "arm": event.arm, "command": event.command.value,
                                                      "names": list(state.names),
                                                      "positions": state.positions.tolist()})
@@ -233,6 +254,7 @@ class PlanExecutor:
                                               "state": str(result), "joint_state": report.states_at_gripper[-1]})
                     report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", "done", str(result),
                                                    time.monotonic() - t0))
+                    last_gripper = (event, result)
             except DriverError as exc:
                 with self._lock:
                     self._handle = None

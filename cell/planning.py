@@ -13,10 +13,11 @@ from planner.motion import MotionOptions
 from planner.plan import PlanResult
 
 
-def planner_options(cell: Cell, time_limit_s: float | None = None) -> PlannerOptions:
-    """The integrated planner's options from the cell file."""
+def planner_options(cell: Cell, time_limit_s: float | None = None, handover: bool | None = None) -> PlannerOptions:
+    """The integrated planner's options from the cell file (`handover` overrides planning.handover)."""
     c = cell.config
     return PlannerOptions(
+        handover=c.planning.handover if handover is None else handover,
         seed=c.planning.seed, time_limit_s=time_limit_s or c.planning.time_limit_s,
         assembly_xy_m=tuple(c.assembly.position_xy_m), retract_distance_m=c.assembly.retract_distance_m,
         stability_ratio=c.planning.stability_ratio, approach_distance_m=c.planning.approach_distance_m,
@@ -42,9 +43,9 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,
-              time_limit_s: float | None = None) -> PlanResult:
+              time_limit_s: float | None = None, handover: bool | None = None) -> PlanResult:
     """Integrated plan for the cell's parts from the given (or the cell file's) initial poses."""
-    return plan_assembly(build_problem(cell, initial_poses, X_AB), planner_options(cell, time_limit_s))
+    return plan_assembly(build_problem(cell, initial_poses, X_AB), planner_options(cell, time_limit_s, handover))
 
 
 def timing_caps(cell: Cell):
@@ -84,7 +85,8 @@ def plan_summary(plan: PlanResult) -> dict:
     return {
         "status": plan.status.value, "reason": plan.reason, "base": plan.base,
         "base_placement": plan.base_placement_id, "candidate": plan.candidate_index,
-        "parts": {k: {"arm": p.arm.value, "regrasps": p.regrasps, "grasps": p.grasp_ids,
+        "parts": {k: {"arm": p.arm.value, "regrasps": p.regrasps, "grasps": p.grasp_ids, "handovers": p.handovers,
+                      "arms": [a.value for a in p.arms] or [p.arm.value] * len(p.grasp_ids),
                       "placements": [s for i, s in enumerate(p.placements) if i == 0 or s != p.placements[i - 1]]}
                   for k, p in plan.parts.items()},
         "segments": len(plan.segments),
@@ -99,7 +101,9 @@ def format_plan_summary(s: dict) -> str:
     if s["status"] == "solved":
         lines.append(f"  base {s['base']} in placement {s['base_placement']} (candidate {s['candidate']})")
         for name, p in s["parts"].items():
-            lines.append(f"  {name:<6} {p['arm']} arm, {p['regrasps']} regrasp(s), via {' -> '.join(p['placements'])}")
+            arms = [a for i, a in enumerate(p["arms"]) if i == 0 or a != p["arms"][i - 1]] or [p["arm"]]
+            hands = " -> ".join(arms) + " arm" + (f" ({p['handovers']} hand-over(s))" if p["handovers"] else "")
+            lines.append(f"  {name:<6} {hands}, {p['regrasps']} regrasp(s), via {' -> '.join(p['placements'])}")
         lines.append(f"  {s['segments']} motion segments; {s['candidates_rejected']} candidates rejected, "
                      f"{s['motion_failures']} motion failures repaired")
         if s["cycle_time_s"] is not None:

@@ -66,6 +66,8 @@ class _Planner:
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
+        self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers, reused by the hand-over pass
+        self._handover_pass = False
         self._handovers = HandoverSearch(self)
 
     def _access(self) -> GraspAccessibility:
@@ -163,9 +165,13 @@ class _Planner:
                 self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
         t = time.perf_counter()
         try:
-            for c in level.accepted:
-                solved = self._try_candidate(c, result)
-                if solved:
+            # every candidate with each part moved by one arm first (so plans that need no hand-over stay as they
+            # were), then again with hand-overs for the parts no arm could move alone
+            for handover_pass in (False, True):
+                self._handover_pass = handover_pass
+                solved = next((c for c in level.accepted if self._try_candidate(c, result)), None)
+                if solved is not None:
+                    c = solved
                     result.status = PlanStatus.SOLVED
                     result.reason = (f"base {c.base} in placement {c.placement_id} (candidate {c.index}); "
                                      + ", ".join(f"{k}: {describe_arms(v)}, {v.regrasps} regrasp(s)"
@@ -278,6 +284,19 @@ class _Planner:
 
     def _plan_part(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
                    others: dict[str, np.ndarray], q: np.ndarray, insertion: bool, jaws: dict[Arm, float]):
+        """One arm alone first; in the hand-over pass, a part no arm could move alone goes to the two-arm search."""
+        key = (c.base, c.index, part, digest(q, X_start), tuple(sorted((k, digest(v)) for k, v in others.items())),
+               tuple(sorted((a.value, float(w)) for a, w in jaws.items())))
+        if key not in self._one_arm_results:
+            self._one_arm_results[key] = self._plan_part_one_arm(c, part, X_start, goals, others, q, insertion, jaws)
+        found = self._one_arm_results[key]
+        if found is not None or not self._handover_pass:
+            return found
+        start_acc = self._accessible(part, X_start, self.p.grasps[part], others, self._grasp_keys[part])
+        return self._handovers.search(c, part, X_start, start_acc, goals, others, q, insertion, jaws)
+
+    def _plan_part_one_arm(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
+                           others: dict[str, np.ndarray], q: np.ndarray, insertion: bool, jaws: dict[Arm, float]):
         grasps = self.p.grasps[part]
         t = time.perf_counter()
         start_acc = self._accessible(part, X_start, grasps, others, self._grasp_keys[part])
@@ -330,7 +349,7 @@ class _Planner:
                 return segments, plan, X_final
             else:
                 self._note(c.base, c.index, part, arm, "failed", f"gave up after {repairs} motion repairs")
-        return self._handovers.search(c, part, X_start, start_acc, goals, others, q, insertion, jaws)
+        return None
 
     @staticmethod
     def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:

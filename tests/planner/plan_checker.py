@@ -9,6 +9,8 @@ what) and checks:
   - the gripper closes only with part material between the pads (rays along the closing axis), and the part then
     follows the hand rigidly with X_GP taken from forward kinematics at the closing configuration — the plan's
     own X_GP is compared against it; a part moves only while held;
+  - a hand-over: a hand may close on a part the other hand holds; nothing moves while both hold it; the first
+    hand then opens (a segment's `gripper_before`) and the part stays with the second;
   - a released part rests on the table (lowest point at the table height) or is the second part assembled;
   - the final poses equal the base's goal composed with the relative pose, and the plan's `final_poses`.
 Nothing from `planner.integrated` is used; the collision world and the robot model are the shared ones.
@@ -35,6 +37,7 @@ class CheckReport:
     states_checked: int = 0
     grasps_closed: int = 0
     releases: int = 0
+    handovers: int = 0
     final_poses: dict[str, np.ndarray] = field(default_factory=dict)
     max_joint_step_rad: float = 0.0
     max_tcp_step_m: float = 0.0
@@ -143,7 +146,7 @@ class PlanChecker:
         robot, ws = self.robot, self.world.workspace(0.0)
         lo, hi = robot.lower - 1e-9, robot.upper + 1e-9
         poses = {k: np.asarray(v, float).copy() for k, v in plan.initial_poses.items()}
-        held: dict[str, tuple[Arm, np.ndarray]] = {}   # part -> (arm, X_GP from FK at closing)
+        held: dict[str, dict[Arm, np.ndarray]] = {}   # part -> {arm: X_GP from FK at closing}, closing order
         for name in self.world.part_names:
             ws.place_part(name, poses[name])
         q = np.asarray(plan.q_start, float).copy()
@@ -154,6 +157,13 @@ class PlanChecker:
         opening = {arm: robot.gripper.max_opening_m for arm in Arm}
         for i, seg in enumerate(plan.segments):
             tag = f"segment {i} ({seg.kind.value}, {seg.arm.value}, {seg.label!r})"
+            if seg.gripper_before == "open":
+                self._open(tag, seg.arm, q, poses, held, ws)
+            elif seg.gripper_before is not None:
+                self._err(f"{tag}: unknown gripper action before it {seg.gripper_before!r}")
+            both = [p for p, hands in held.items() if len(hands) > 1]
+            if both:
+                self._err(f"{tag}: moves while both hands hold {both}")
             path = np.asarray(seg.path, float)
             if path.ndim != 2 or path.shape[1] != robot.nq or len(path) < 1 or not np.all(np.isfinite(path)):
                 raise _Fail(f"{tag}: path is not a finite (M, {robot.nq}) array")
@@ -165,7 +175,7 @@ class PlanChecker:
             bad = np.flatnonzero(np.any((path < lo) | (path > hi), axis=1))
             if bad.size:
                 self._err(f"{tag}: waypoint {bad[0]} outside the joint limits")
-            mine = [p for p, (arm, _) in held.items() if arm == seg.arm]
+            mine = [p for p, hands in held.items() if seg.arm in hands]
             if seg.held != bool(mine) or (mine and seg.part not in mine):
                 self._err(f"{tag}: plan says held={seg.held} for {seg.part}, replay holds {mine}")
             if mine:
@@ -187,18 +197,12 @@ class PlanChecker:
                     self._err(f"{tag}: collision at dense state {k}/{len(states)}: {ws.check(qs)}")
                     break
             q = path[-1].copy()
+            self._q_now = q
             X_WG = self._tcp(seg.arm, q)
             if seg.gripper_after == "close":
                 self._close(tag, seg, X_WG, poses, held, opening, ws)
             elif seg.gripper_after == "open":
-                if not mine:
-                    raise _Fail(f"{tag}: opens the gripper while holding nothing")
-                part = mine[0]
-                arm, X_GP = held.pop(part)
-                poses[part] = X_WG @ X_GP
-                ws.place_part(part, poses[part])
-                self._resting(part, poses[part], poses)
-                self.report.releases += 1
+                self._open(tag, seg.arm, q, poses, held, ws)
             elif seg.gripper_after is not None:
                 self._err(f"{tag}: unknown gripper action {seg.gripper_after!r}")
         if held:
@@ -206,21 +210,51 @@ class PlanChecker:
         self.report.final_poses = poses
         self._final(plan, poses)
 
+    def _where(self, part: str, q: np.ndarray, poses, held) -> np.ndarray:
+        """The part's pose now: where it rests, or where the hand holding it carries it."""
+        if held.get(part):
+            arm, X_GP = next(iter(held[part].items()))
+            return self._tcp(arm, q) @ X_GP
+        return poses[part]
+
     def _close(self, tag, seg, X_WG, poses, held, opening, ws) -> None:
-        candidates = [p for p in self.world.part_names if p not in held]
-        if seg.part not in candidates:
-            raise _Fail(f"{tag}: closes on {seg.part!r}, which is not a free part ({candidates})")
-        width = self._material_between_pads(seg.part, poses[seg.part], X_WG, opening[seg.arm])
+        if seg.part not in self.world.part_names:
+            raise _Fail(f"{tag}: closes on {seg.part!r}, which is not a part ({self.world.part_names})")
+        if seg.arm in held.get(seg.part, {}) or any(seg.arm in hands for hands in held.values()):
+            raise _Fail(f"{tag}: closes on {seg.part!r} with a hand that already holds a part")
+        q = self._q_now
+        X_WP = self._where(seg.part, q, poses, held)
+        width = self._material_between_pads(seg.part, X_WP, X_WG, opening[seg.arm])
         if width > self.robot.gripper.max_opening_m:
             raise _Fail(f"{tag}: {seg.part} is {width * 1e3:.1f} mm wide between the pads, beyond the stroke")
-        X_GP = np.linalg.inv(X_WG) @ poses[seg.part]
+        X_GP = np.linalg.inv(X_WG) @ X_WP
         if seg.X_GP is not None and np.abs(np.asarray(seg.X_GP) - X_GP).max() > 1e-6:
             self._err(f"{tag}: the plan's X_GP differs from forward kinematics by "
                       f"{np.abs(np.asarray(seg.X_GP) - X_GP).max():.2e}")
-        held[seg.part] = (seg.arm, X_GP)
+        held.setdefault(seg.part, {})[seg.arm] = X_GP
         opening[seg.arm] = width
         ws.attach_part(seg.part, seg.arm, X_GP)
         self.report.grasps_closed += 1
+
+    def _open(self, tag, arm: Arm, q: np.ndarray, poses, held, ws) -> None:
+        """`arm` lets go: the part stays in the other hand if one holds it, else it must rest."""
+        mine = [p for p, hands in held.items() if arm in hands]
+        if not mine:
+            raise _Fail(f"{tag}: opens the {arm.value} gripper while holding nothing")
+        part = mine[0]
+        X_WP = self._tcp(arm, q) @ held[part].pop(arm)
+        if held[part]:              # a hand-over: the part rides on in the other hand
+            other, X_GP = next(iter(held[part].items()))
+            if np.abs(self._tcp(other, q) @ X_GP - X_WP).max() > 1e-6:
+                self._err(f"{tag}: the two hands disagree on where {part} is")
+            ws.attach_part(part, other, X_GP)
+            self.report.handovers += 1
+            return
+        del held[part]
+        poses[part] = X_WP
+        ws.place_part(part, poses[part])
+        self._resting(part, poses[part], poses)
+        self.report.releases += 1
 
     def _final(self, plan: PlanResult, poses: dict[str, np.ndarray]) -> None:
         a, b = self.order
