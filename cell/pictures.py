@@ -12,7 +12,8 @@ from planner.plan import PlanResult
 
 
 def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
-    """One frame per key moment: the start, every grasp (gripper closes), every release, and the end."""
+    """One frame per key moment: the start, every grasp (gripper closes; a hand-over's take, the part in the other
+    hand), every release, and the end."""
     poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
     frames = [KeyFrame("start", np.asarray(plan.q_start), dict(poses))]
     for seg in plan.segments:
@@ -20,6 +21,8 @@ def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
             continue
         q = np.asarray(seg.path[-1])
         if seg.gripper_after == "close":
+            if seg.X_GP is not None:   # where the part is when the hand closes on it (in the other hand, at a hand-over)
+                poses[seg.part] = robot.fk_tcp(seg.arm, q) @ np.asarray(seg.X_GP)
             frames.append(KeyFrame(seg.label or f"grasp {seg.part}", q, dict(poses), held={seg.part: seg.arm}))
         else:
             poses[seg.part] = robot.fk_tcp(seg.arm, q) @ np.asarray(seg.X_GP)
