@@ -86,7 +86,7 @@ def handover_mismatch(event, previous: tuple | None) -> str | None:
     before, taker = previous
     if before.command.value != "close" or before.arm == event.arm or str(taker) == "closed":
         return None
-    return (f"hand-over: the {previous.arm} gripper reports {taker!r}, not 'closed'; opening the {event.arm} "
+    return (f"hand-over: the {before.arm} gripper reports {taker!r}, not 'closed'; opening the {event.arm} "
             f"gripper now would drop the part")
 
 
