@@ -5,6 +5,8 @@ Each run is a fresh child process with `XDG_CACHE_HOME` pointing at an empty tem
 number includes grasp planning, the assembly level and every accessibility test; the warm number is a second
 `plan_assembly` call in the same process with the same `PlannerSession`. Cold also excludes the Python imports and
 the cell loading (URDF, meshes, collision world), reported separately.
+The cells' runs are interleaved (run 1 of every cell, then run 2, ...) so that load changes hit them alike; the
+hand-over variant's cold and warm times are also printed as ratios to the demo's (target < 2).
 Run: .venv/bin/python benchmarks/bench_planner.py [--runs 3]
 """
 
@@ -22,8 +24,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS = {"demo": REPO / "cell" / "assets" / "demo_cell.yaml",
-         "demo_peg_first": REPO / "cell" / "assets" / "demo_cell_peg_first.yaml"}
+         "demo_peg_first": REPO / "cell" / "assets" / "demo_cell_peg_first.yaml",
+         "demo_handover": REPO / "cell" / "assets" / "demo_cell_handover.yaml"}
 TARGETS = {"cold_s": 3.0, "warm_s": 0.5, "motion_median_ms": 20.0, "peak_rss_mb": 1024.0}
+HANDOVER_RATIO_TARGET = 2.0    # the hand-over variant's planning time / the demo's, cold and warm
 
 
 def child(cell_path: str) -> dict:
@@ -56,6 +60,7 @@ def child(cell_path: str) -> dict:
     times = lambda r: r.stats.get("motion_times_s", [])  # noqa: E731
     return {"status": cold.status.value, "warm_status": warm.status.value, "base": cold.base,
             "regrasps": {k: p.regrasps for k, p in cold.parts.items()},
+            "handovers": sum(p.handovers for p in cold.parts.values()),
             "load_s": t_load, "grasps_s": t_grasps, "cold_s": t_cold, "warm_s": t_warm,
             "cold_phases": cold.timings_s, "warm_phases": warm.timings_s,
             "motion_queries": cold.stats["motion_queries"], "motion_median_s": cold.stats["motion_median_s"],
@@ -84,13 +89,18 @@ def main() -> None:
         return
     print(f"integrated planner, {args.runs} fresh processes per cell (median over runs; motion stats over all "
           f"cold queries)\n")
-    header = ("| cell | status | base | regrasps | load s | grasps s | cold s | warm s | assembly s | start layers s "
-              "| interm. layers s | search+motion s | motion s | queries | median ms | p95 ms | peak RSS MB |")
+    header = ("| cell | status | base | regrasps | hand-overs | load s | grasps s | cold s | warm s | assembly s "
+              "| start layers s | interm. layers s | hand-over s | search+motion s | motion s | queries | median ms "
+              "| p95 ms | peak RSS MB |")
     print(header)
     print("|" + "---|" * (header.count("|") - 1))
     summary = {}
-    for name, path in CELLS.items():
-        runs = [run_fresh(path) for _ in range(args.runs)]
+    all_runs = {name: [] for name in CELLS}
+    for _ in range(args.runs):
+        for name, path in CELLS.items():
+            all_runs[name].append(run_fresh(path))
+    for name in CELLS:
+        runs = all_runs[name]
         med = lambda key: float(np.median([r[key] for r in runs]))  # noqa: E731
         phase = lambda key: float(np.median([r["cold_phases"].get(key, 0.0) for r in runs]))  # noqa: E731
         times = np.concatenate([r["motion_times_s"] for r in runs]) * 1e3
@@ -99,18 +109,25 @@ def main() -> None:
                "peak_rss_mb": max(r["peak_rss_mb"] for r in runs)}
         summary[name] = row
         regrasps = ", ".join(f"{k} {v}" for k, v in r0["regrasps"].items())
-        print(f"| {name} | {r0['status']} | {r0['base']} | {regrasps} | {med('load_s'):.2f} | {med('grasps_s'):.2f} "
-              f"| {row['cold_s']:.2f} | {row['warm_s']:.3f} | {phase('assembly_level'):.2f} "
-              f"| {phase('start_layers'):.2f} | {phase('intermediate_layers'):.2f} "
+        print(f"| {name} | {r0['status']} | {r0['base']} | {regrasps} | {r0['handovers']} | {med('load_s'):.2f} "
+              f"| {med('grasps_s'):.2f} | {row['cold_s']:.2f} | {row['warm_s']:.3f} | {phase('assembly_level'):.2f} "
+              f"| {phase('start_layers'):.2f} | {phase('intermediate_layers'):.2f} | {phase('handover_search'):.2f} "
               f"| {phase('search_and_motion'):.2f} | {phase('motion'):.2f} | {r0['motion_queries']} "
               f"| {row['motion_median_ms']:.1f} | {np.percentile(times, 95):.1f} | {row['peak_rss_mb']:.0f} |")
         warm = r0["warm_phases"]
-        print(f"|   warm phases ({name}) | {r0['warm_status']} | | | | | | | {warm['assembly_level']:.3f} "
-              f"| {warm['start_layers']:.3f} | {warm['intermediate_layers']:.3f} | {warm['search_and_motion']:.3f} "
+        print(f"|   warm phases ({name}) | {r0['warm_status']} | | | | | | | | {warm['assembly_level']:.3f} "
+              f"| {warm['start_layers']:.3f} | {warm['intermediate_layers']:.3f} "
+              f"| {warm.get('handover_search', 0.0):.3f} | {warm['search_and_motion']:.3f} "
               f"| {warm['motion']:.3f} | {r0['warm_motion_queries']} | | | |")
     print("\ntargets (demo): " + ", ".join(
         f"{k} < {v:g}: {'ok' if summary['demo'][k] < v else 'MISSED'} ({summary['demo'][k]:.3g})"
         for k, v in TARGETS.items()))
+    # per-run ratios of interleaved runs (run i of both cells ran back to back), then their median
+    ratios = {key: float(np.median([h[key] / d[key] for h, d in zip(all_runs["demo_handover"], all_runs["demo"])]))
+              for key in ("cold_s", "warm_s")}
+    print("hand-over variant / demo (median of per-run ratios): " + ", ".join(
+        f"{k} {v:.2f} ({'ok' if v < HANDOVER_RATIO_TARGET else 'MISSED'}, target < {HANDOVER_RATIO_TARGET:g})"
+        for k, v in ratios.items()))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ import pytest
 
 from cell.build import Cell
 from cell.execute import PlanExecutor, handover_mismatch, plan_steps
-from cell.planning import plan_cell, time_and_check
+from cell.pictures import plan_keyframes, plan_storyboard
+from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 from cell.robot_link import bridge_process, connect_driver
 from planner.plan import SegmentKind
 from planner.trajectory import GripperCommand, GripperEvent, PathKind, PlannedTrajectory, TimedPlan, TimedTrajectory
@@ -78,3 +79,23 @@ def test_the_hand_over_plan_runs_on_the_mock_bridge(handover_plan):
     np.testing.assert_allclose([q[n] for n in names],
                                [take.path[-1][plan.joint_names.index(n)] for n in names], atol=0.01)
     assert grippers == {"left": "open", "right": "open"}
+
+
+@pytest.mark.slow
+def test_the_summary_and_the_storyboard_show_the_hand_over(handover_plan, tmp_path):
+    cell, plan, timed = handover_plan
+    summary = plan_summary(plan)
+    peg = summary["parts"]["peg"]
+    assert peg["handovers"] == 1 and len(set(peg["arms"])) == 2
+    text = format_plan_summary(summary)
+    assert f"{peg['arms'][0]} -> {peg['arms'][-1]} arm (1 hand-over(s))" in text
+    assert "handover" in next(line for line in text.splitlines() if line.strip().startswith("peg"))
+    frames = plan_keyframes(plan, cell.robot)
+    hand_over = [f for f in frames if "hand-over" in f.title]
+    assert len(hand_over) == 1
+    # the frame shows the part up in the air between the hands, not where it last rested
+    z = (cell.parts["peg"].mesh.vertices @ hand_over[0].part_poses["peg"][:3, :3].T
+         + hand_over[0].part_poses["peg"][:3, 3])[:, 2]
+    assert z.min() > cell.config.table.height_m + 0.1
+    png = plan_storyboard(cell, plan, tmp_path / "story.png")
+    assert png.stat().st_size > 10_000
