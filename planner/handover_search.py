@@ -90,7 +90,7 @@ class HandoverSearch:
 
     def _pose(self, part: str, k: int, useful: dict[Arm, tuple[set, set]]) -> HandoverPose:
         """Hand-over pose k of `part` with the pairs `useful` allows, through the session cache."""
-        from planner.integrated import subset   # the planner's own grasp-subset rule (it imports this module)
+        from planner.integrated import subset  # the planner's own grasp-subset rule (it imports this module)
 
         pl = self.pl
         X_WP = self._sampled()[k]

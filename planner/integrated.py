@@ -26,11 +26,11 @@ from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibil
 from planner.assembly import AssemblySettings, Candidate, plan_assembly_level
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
+from planner.handover_search import HandoverSearch, describe_arms
 from planner.motion import MotionOptions, configure_ompl
 from planner.placements import intermediate_placements, stable_placements
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
-from planner.handover_search import HandoverSearch, describe_arms
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, RegraspGraph
 from planner.robot import Arm

@@ -10,6 +10,10 @@ grasp turned by pi about its approach axis (the fingers swapped), else 2·grasp 
 A virtual source connects to every start node (weight: distance from the arm's current configuration to the
 pre-grasp), every goal node connects to a virtual sink. Edges are checked lazily by the caller, which removes
 an edge or node that fails motion planning and searches again.
+
+`DualRegraspGraph` joins the two arms' graphs of one part into one graph over (arm, layer, hold) nodes through
+hand-over layers (`planner.handover`): `carry` edges take the part to a hand-over pose, `handover` edges pass it
+from one hand to the other there.
 """
 
 from __future__ import annotations

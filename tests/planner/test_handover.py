@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cell.build import Cell
-from cell.planning import build_problem, planner_options
+from cell.planning import build_problem
 from planner.accessible import AccessSettings, GraspAccessibility
 from planner.handover import HandoverSettings, handover_pose, handover_rotations, sample_handover_poses
 from planner.regrasp import HANDOVER_EDGE, DualRegraspGraph, Layer, RegraspGraph
