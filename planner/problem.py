@@ -10,6 +10,7 @@ from planner.cartesian import LinearOptions
 from planner.collision import CollisionWorld
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
+from planner.handover import HandoverSettings
 from planner.motion import MotionOptions
 from planner.parts import PartModel
 from planner.robot import Arm, RobotModel
@@ -69,6 +70,7 @@ class PlannerOptions:
         if self.yaw_count < 1 or self.max_repairs_per_graph < 1 or self.layer_chunk < 1:
             raise PlannerError(f"PlannerOptions: yaw_count = {self.yaw_count}, max_repairs_per_graph = "
                                f"{self.max_repairs_per_graph} and layer_chunk = {self.layer_chunk} must be >= 1")
+        HandoverSettings(positions_xy_m=self.handover_positions_xy_m, height_above_table_m=self.handover_height_m)
         if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
             raise PlannerError(f"PlannerOptions.arms = {self.arms!r}: a non-empty tuple of {list(Arm)}")
 

@@ -163,3 +163,14 @@ def test_the_cheaper_of_a_table_regrasp_and_a_hand_over_is_chosen():
     assert [n[1] for n in path] == ["start", "give0", "take0", "goal"]
     assert cheap.path_cost(path) < cheap.path_cost([("right", "start", 2), ("right", "int0", 2), ("right", "int0", -1),
                                                     ("right", "int0", 4), ("right", "goal", 4)])
+
+
+@pytest.mark.parametrize("bad", [{"handover_cost": -1.0}, {"handover_cost": float("nan")}, {"handover_chunk": 0},
+                                 {"handover_height_m": 0.0}, {"handover_positions_xy_m": ()},
+                                 {"handover_positions_xy_m": ((0.4, float("inf")),)}])
+def test_bad_hand_over_options_fail_early_with_the_key_named(bad):
+    from planner.errors import PlannerError
+    from planner.problem import PlannerOptions
+
+    with pytest.raises(PlannerError, match="handover|positions_xy_m|height_above_table_m"):
+        PlannerOptions(**bad)
