@@ -156,19 +156,13 @@ def handover_pose(access: GraspAccessibility, world: CollisionWorld, part: str, 
     if not len(candidates):
         pose.removed["pairs_checked"] = 0
         return pose
-    # cheap cull: the two TCPs must be at least a finger width plus both fingers' thickness apart
-    p = {a: np.stack([robot.fk_tcp(a, qq)[:3, 3] for qq in q[a]]) for a in (Arm.RIGHT, Arm.LEFT)}
-    gap = np.linalg.norm(p[Arm.RIGHT][candidates[:, 0]] - p[Arm.LEFT][candidates[:, 1]], axis=1)
-    near = gap < gripper.finger_width_m + 2 * gripper.finger_thickness_m
     ws = access.workspace          # the filter's own workspace: its next query resets parts and jaws
     for name in world.part_names:
         ws.remove_part(name)
     X_GP = {a: np.linalg.inv(np.stack([robot.fk_tcp(a, qq) for qq in q[a]])) @ X_WP for a in (Arm.RIGHT, Arm.LEFT)}
     q_rest = access.q_rest
     kept = []
-    for (r, l), too_near in zip(candidates, near):
-        if too_near:
-            continue
+    for r, l in candidates:
         if _pair_free(ws, robot, part, pose, q_rest, r, l, X_WP, X_GP, widths):
             kept.append((r, l))
             if len(kept) >= settings.max_pairs:
@@ -176,7 +170,6 @@ def handover_pose(access: GraspAccessibility, world: CollisionWorld, part: str, 
     ws.remove_part(part)
     pose.pairs = np.array(kept, dtype=np.int64).reshape(-1, 2)
     pose.removed["pairs_checked"] = int(len(candidates))
-    pose.removed["pairs_too_near"] = int(near.sum())
     return pose
 
 
