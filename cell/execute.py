@@ -72,7 +72,8 @@ def to_driver_trajectory(traj: TimedTrajectory) -> JointTrajectory:
 
 
 def plan_steps(timed: TimedPlan) -> list[tuple[str, object]]:
-    """Trajectories and gripper events in time order (module docstring: ties go to gripper events, in plan order)."""
+    """Trajectories and gripper events in time order; a gripper event runs before a trajectory that starts with it,
+    and simultaneous gripper events keep the plan's order."""
     items = [(m.t_start_s, 1, i, "trajectory", m.trajectory) for i, m in enumerate(timed.motions)]
     items += [(g.t_start_s, 0, i, "gripper", g) for i, g in enumerate(timed.gripper_events)]
     return [(kind, obj) for _, _, _, kind, obj in sorted(items, key=lambda x: x[:3])]
