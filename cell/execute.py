@@ -242,7 +242,8 @@ class PlanExecutor:
                     state = self.driver.state()
                     why = handover_mismatch(event, last_gripper)
                     if why is not None:
-                        return self._abort(report, i, RunStatus.FAULT, f"before {event.arm} {event.command.value}: {why}")
+                        return self._abort(report, i, RunStatus.FAULT,
+                                           f"before {event.arm} {event.command.value}: {why}")
                     report.states_at_gripper.append({"step": i, "arm": event.arm, "command": event.command.value,
                                                      "names": list(state.names),
                                                      "positions": state.positions.tolist()})

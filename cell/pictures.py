@@ -21,7 +21,7 @@ def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
             continue
         q = np.asarray(seg.path[-1])
         if seg.gripper_after == "close":
-            if seg.X_GP is not None:   # where the part is when the hand closes on it (in the other hand, at a hand-over)
+            if seg.X_GP is not None:   # where the part is as the hand closes (in the other hand at a hand-over)
                 poses[seg.part] = robot.fk_tcp(seg.arm, q) @ np.asarray(seg.X_GP)
             frames.append(KeyFrame(seg.label or f"grasp {seg.part}", q, dict(poses), held={seg.part: seg.arm}))
         else:

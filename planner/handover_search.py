@@ -48,8 +48,9 @@ class HandoverSearch:
         """The suffix of an infeasible result's reason when a hand-over would have connected a part's graph."""
         if not self.needed:
             return ""
-        return (f"; a hand-over between the arms would connect the regrasp graph of {', '.join(sorted(set(self.needed)))}"
-                f" (hand-overs are off: planning.handover / PlannerOptions.handover)")
+        parts = ", ".join(sorted(set(self.needed)))
+        return (f"; a hand-over between the arms would connect the regrasp graph of {parts} (hand-overs are off: "
+                f"planning.handover / PlannerOptions.handover)")
 
     # -- building the two-arm graph ---------------------------------------------------------------------------
     def _sampled(self) -> np.ndarray:
@@ -131,7 +132,9 @@ class HandoverSearch:
                     for item in removed:
                         pl._remove(dual, item)
                 path = dual.shortest_path() if pl.o.handover else None
-                connected = path is not None or (not pl.o.handover and _uses_handover(dual))
+                if not pl.o.handover and _connected_without_handover(dual):
+                    return None      # one arm alone still has paths: it is not a hand-over that is missing
+                connected = path is not None or (not pl.o.handover and dual.connected())
                 if not connected:
                     if next_k >= n:
                         pl._note(c.base, c.index, part, None, "failed",
@@ -143,14 +146,15 @@ class HandoverSearch:
                         pose = self._pose(part, k, useful)
                         if len(pose.pairs):
                             poses.append(pose)
-                    pl.timings["handover_layers"] = pl.timings.get("handover_layers", 0.0) + time.perf_counter() - t_pose
+                    spent = time.perf_counter() - t_pose
+                    pl.timings["handover_layers"] = pl.timings.get("handover_layers", 0.0) + spent
                     next_k += chunk
                     dual = None
                     continue
                 if not pl.o.handover:
                     self.needed.append(part)
                     pl._note(c.base, c.index, part, None, "failed",
-                             "a hand-over between the arms would connect the regrasp graph; hand-overs are off")
+                             "hand-overs are off; one would connect the two arms' regrasp graphs")
                     return None
                 if repairs >= pl.o.max_repairs_per_graph:
                     pl._note(c.base, c.index, part, None, "failed",
@@ -174,11 +178,9 @@ class HandoverSearch:
             pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
 
 
-def _uses_handover(dual: DualRegraspGraph) -> bool:
-    """Whether the graph connects only because of hand-over edges (it connects, and not without them)."""
-    if not dual.connected():
-        return False
+def _connected_without_handover(dual: DualRegraspGraph) -> bool:
+    """Whether the graph connects the source to the sink without any hand-over edge (one arm alone)."""
     g = dual.graph.copy()
     g.remove_edges_from([(u, v) for u, v, k in dual.graph.edges(data="kind") if k == HANDOVER_EDGE])
-    return not nx.has_path(g, SOURCE, SINK)
+    return g.has_node(SOURCE) and g.has_node(SINK) and nx.has_path(g, SOURCE, SINK)
 
