@@ -52,7 +52,7 @@ class PlannerOptions:
     handover_cost: float = 8.0       # graph weight of one hand-over on top of both arms' joint distances
     handover_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
     handover_height_m: float = 0.25  # the part's origin above the table top at a hand-over
-    handover_chunk: int = 6          # hand-over poses evaluated per lazy expansion of a two-arm graph
+    handover_chunk: int = 3          # hand-over poses evaluated per lazy expansion of a two-arm graph
     motion: MotionOptions = field(default_factory=MotionOptions)
     linear: LinearOptions = field(default_factory=LinearOptions)
 
