@@ -68,6 +68,12 @@ def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_
             moved = np.abs(robot.arm_q(a, path) - robot.arm_q(a, path[:1])).max()
             if moved > STILL_RAD:
                 raise CellError(f"{where} also moves the {a.value} arm by {moved:.4f} rad; a segment moves one arm")
+        if seg.gripper_before == "open":          # a hand-over's giver lets go before it backs off
+            if holding[seg.arm] is None:
+                raise CellError(f"{where}: opens the {seg.arm.value} hand, which holds nothing")
+            holding[seg.arm] = None
+        elif seg.gripper_before is not None:
+            raise CellError(f"{where}: gripper_before {seg.gripper_before!r}; valid: open, null")
         held = holding[seg.arm]
         if seg.held:
             if seg.part not in poses:
