@@ -153,3 +153,24 @@ def test_binary_camera_and_extrinsics_files_are_refused_in_one_line(tmp_path, re
         read_yaml_mapping(path, reader)
     with pytest.raises(CalibrationError, match="cannot be read"):
         read_yaml_mapping(tmp_path, reader)                               # a folder
+
+
+def test_control_commands_act_only_on_their_exact_key_with_a_payload():
+    from types import SimpleNamespace
+
+    from cell.service import _command_payload
+    import zenoh
+    key = "cell/demo/control/run"
+    # what the handler reads of a query: its key expression and its payload (zenoh bytes)
+    q = lambda k, p: SimpleNamespace(key_expr=k, payload=None if p is None else zenoh.ZBytes(p))  # noqa: E731
+    assert _command_payload(q(key, b'{"version": 1}'), key) == (b'{"version": 1}', "")
+    for query in (q("cell/demo/**", None), q("cell/demo/**", b'{"version": 1}'), q(key, None), q(key, b""),
+                  q(key, b"x" * (1 << 20))):
+        payload, why = _command_payload(query, key)
+        assert payload is None and why
+
+
+def test_a_megabyte_source_path_is_refused_by_the_schema():
+    import json
+    with pytest.raises(CellError, match="source"):
+        c.decode(c.TeachRequest, json.dumps({"version": 1, "source": "/" + "a" * (1 << 20)}).encode())
