@@ -131,3 +131,20 @@ class Cell:
             return a.relative_pose.matrix()
         raise CellError(f"{self.path}: no assembly.relative_pose and no teach file "
                         f"({a.teach_file}); run `cell teach` first or give the pose from CAD")
+
+    def assembled_poses(self) -> dict[str, np.ndarray]:
+        """X_1P of every part in the first part's frame when assembled: the N-part teach file, else assembly.poses
+        (with two parts, the relative pose as X_AB)."""
+        names = self.config.part_names
+        a = self.config.assembly
+        if len(names) == 2 and a.poses is None:
+            return {names[0]: np.eye(4), names[1]: self.relative_pose()}
+        if a.teach_file is not None and Path(a.teach_file).is_file():
+            from cell.teachfile import read_teach_poses
+            return read_teach_poses(a.teach_file, tuple(names))
+        given = a.poses or {}
+        missing = [n for n in names[1:] if n not in given]
+        if missing:
+            raise CellError(f"{self.path}: assembly.poses gives no pose for part(s) {missing} and there is no teach "
+                            f"file ({a.teach_file}); give each part's pose relative to {names[0]!r} or run `cell teach`")
+        return {n: (np.eye(4) if n == names[0] else given[n].matrix()) for n in names}

@@ -120,6 +120,9 @@ class AssemblyConfig(_Strict):
     retract_distance_m: float = Field(0.05, gt=0)
     relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
     teach_file: Path | None = None
+    # three or more parts: every part's assembled pose relative to the first part (CAD values; the first's own
+    # entry, if given, is the identity); the teach file, when present, wins
+    poses: dict[str, PoseSpec] | None = None
 
 
 class RegraspConfig(_Strict):
@@ -257,9 +260,25 @@ class CellConfig(_Strict):
     @field_validator("parts")
     @classmethod
     def _two_parts(cls, v):
-        if len(v) != 2:
-            raise ValueError(f"a cell assembles exactly two parts; got {len(v)}: {list(v)}")
+        if len(v) < 2:
+            raise ValueError(f"a cell assembles two or more parts; got {len(v)}: {list(v)}")
         return v
+
+    @model_validator(mode="after")
+    def _assembly_poses(self):
+        names = list(self.parts)
+        poses = self.assembly.poses
+        if poses is not None:
+            unknown = [n for n in poses if n not in self.parts]
+            if unknown:
+                raise ValueError(f"assembly.poses names unknown part(s) {unknown}; the parts are {names}")
+            if names[0] in poses and not np.allclose(poses[names[0]].matrix(), np.eye(4), atol=1e-9):
+                raise ValueError(f"assembly.poses.{names[0]}: the first part defines the assembly frame; its pose "
+                                 f"must be the identity (or left out)")
+        if len(names) > 2 and self.assembly.relative_pose is not None:
+            raise ValueError(f"assembly.relative_pose is for two parts; with {len(names)} parts give assembly.poses "
+                             f"(each part's pose relative to {names[0]!r})")
+        return self
 
     @property
     def part_names(self) -> list[str]:

@@ -41,9 +41,28 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
         level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
 
 
+def build_sequence_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
+                           assembled_poses: dict[str, np.ndarray] | None = None):
+    """The sequence planner's plain inputs for a cell of three or more parts."""
+    from planner.sequence import SequenceProblem
+
+    cache = grasp_cache(cell)
+    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
+              for name, part in cell.parts.items()}
+    return SequenceProblem(
+        robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
+        assembled_poses=cell.assembled_poses() if assembled_poses is None else assembled_poses,
+        initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
+        q_start=cell.q_rest, table_height_m=cell.config.table.height_m)
+
+
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,
               time_limit_s: float | None = None) -> PlanResult:
-    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses."""
+    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses; with three or more
+    parts the sequence search chooses the order too."""
+    if len(cell.part_names) > 2:
+        from planner.sequence import plan_sequence
+        return plan_sequence(build_sequence_problem(cell, initial_poses), planner_options(cell, time_limit_s))
     return plan_assembly(build_problem(cell, initial_poses, X_AB), planner_options(cell, time_limit_s))
 
 
@@ -91,7 +110,16 @@ def plan_summary(plan: PlanResult) -> dict:
         "candidates_rejected": len(rejected), "motion_failures": len(failed),
         "planning_time_s": round(plan.timings_s.get("total", 0.0), 3),
         "cycle_time_s": None if plan.stats.get("cycle_time_s") is None else round(plan.stats["cycle_time_s"], 2),
+        **({} if plan.sequence is None else {"sequence": sequence_summary(plan.sequence)}),
     }
+
+
+def sequence_summary(seq: dict) -> dict:
+    """The order chosen, the orders tried (with why each failed) and the orders the sequence level rejected."""
+    return {"order": seq.get("order"), "orders_tried": seq.get("orders_tried", 0),
+            "tried": [{"order": t["order"], "placement_id": t["placement_id"], "outcome": t["outcome"],
+                       "reason": t["reason"]} for t in seq.get("tried", [])],
+            "rejected": seq.get("rejected", [])}
 
 
 def format_plan_summary(s: dict) -> str:
@@ -104,5 +132,15 @@ def format_plan_summary(s: dict) -> str:
                      f"{s['motion_failures']} motion failures repaired")
         if s["cycle_time_s"] is not None:
             lines.append(f"  robot cycle time {s['cycle_time_s']} s")
+    if "sequence" in s:
+        q = s["sequence"]
+        if q["order"]:
+            lines.append(f"  order {' -> '.join(q['order'])} ({q['orders_tried']} order(s) tried)")
+        for t in q["tried"]:
+            lines.append(f"  tried ({', '.join(t['order'])}) placement {t['placement_id']}: {t['outcome']}"
+                         + (f": {t['reason']}" if t["reason"] else ""))
+        for r in q["rejected"]:
+            lines.append(f"  rejected ({', '.join(r['order'])}) base {r['base']} placement {r['placement_id']}: "
+                         f"{r['reason']}")
     lines.append(f"  planning time {s['planning_time_s']} s")
     return "\n".join(lines)

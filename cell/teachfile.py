@@ -75,3 +75,47 @@ def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.
     if not np.all(np.isfinite(X)):
         raise CellError(f"{path}: X_AB contains NaN/inf")
     return X
+
+
+TEACH_POSES_VERSION = 2   # three or more parts: every part's pose in the first part's frame
+
+
+def write_teach_poses(path: str | Path, poses: dict[str, np.ndarray], info: dict | None = None) -> Path:
+    """Write every part's assembled pose X_1P (the first part's is the identity) atomically, keeping a backup."""
+    path = Path(path)
+    doc = {"version": TEACH_POSES_VERSION, "parts": list(poses),
+           "poses": {n: {"xyz_m": [float(v) for v in np.asarray(X)[:3, 3]],
+                         "quat_xyzw": [float(v) for v in Rotation.from_matrix(np.asarray(X)[:3, :3]).as_quat()]}
+                     for n, X in poses.items()},
+           "info": info or {}}
+    write_keeping_backup(path, lambda p: atomic_write_text(p, yaml.safe_dump(doc, sort_keys=False)))
+    return path
+
+
+def read_teach_poses(path: str | Path, parts: Sequence[str]) -> dict[str, np.ndarray]:
+    """X_1P per part from an N-part teach file, which must be about exactly `parts` in that order."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+        if doc.get("version") != TEACH_POSES_VERSION:
+            raise CellError(f"{path}: teach file version {doc.get('version')!r}; a cell of {len(parts)} parts reads "
+                            f"version {TEACH_POSES_VERSION} (every part's pose); teach again for this cell")
+        poses = {}
+        for n, spec in doc["poses"].items():
+            X = np.eye(4)
+            X[:3, :3] = Rotation.from_quat(spec["quat_xyzw"]).as_matrix()
+            X[:3, 3] = spec["xyz_m"]
+            poses[n] = X
+        taught = list(doc.get("parts", []))
+    except CellError:
+        raise
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CellError(f"{path}: not a readable teach file (need version, parts, poses.<part>.xyz_m, "
+                        f"poses.<part>.quat_xyzw): {exc}") from exc
+    if taught != list(parts) or list(poses) != list(parts):
+        raise CellError(f"{path}: the teach file is for parts {taught}, the cell assembles {list(parts)}; "
+                        f"teach again for this cell")
+    if not all(np.all(np.isfinite(X)) for X in poses.values()):
+        raise CellError(f"{path}: a taught pose contains NaN/inf")
+    return poses
+

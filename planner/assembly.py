@@ -317,11 +317,20 @@ def plan_assembly_level(parts: dict[str, PartModel], X_AB: np.ndarray, robot: Ro
 
 def _phase_two(c: Candidate, grasps: dict[str, GraspSet], access: GraspAccessibility) -> None:
     """Fill the candidate's grasp sets (eqs. 11–12) and reject it at the first empty one."""
-    c.base_goal = access.accessible(c.base, c.X_WA, grasps[c.base], others={})
-    if not len(c.base_goal):
-        c.reason = Reason.NO_GRASP_BASE_GOAL
-        return
-    base = {c.base: c.X_WA}
+    phase_two(c, grasps, access)
+
+
+def phase_two(c: Candidate, grasps: dict[str, GraspSet], access: GraspAccessibility,
+              obstacles: dict[str, np.ndarray] | None = None, base_moves: bool = True) -> None:
+    """Phase 2 on one candidate with `obstacles` (other parts that stay put, name -> X_WP) in the scene; with
+    `base_moves` False the base is already at its goal (a sequence step) and its grasps are not needed."""
+    obstacles = dict(obstacles or {})
+    if base_moves:
+        c.base_goal = access.accessible(c.base, c.X_WA, grasps[c.base], others=obstacles)
+        if not len(c.base_goal):
+            c.reason = Reason.NO_GRASP_BASE_GOAL
+            return
+    base = {**obstacles, c.base: c.X_WA}
     c.assembled = access.accessible(c.other, c.X_WB, grasps[c.other], others=base)
     if not len(c.assembled):
         c.reason = Reason.NO_GRASP_ASSEMBLED

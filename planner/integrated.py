@@ -23,7 +23,8 @@ import time
 import numpy as np
 
 from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
-from planner.assembly import AssemblySettings, Candidate, plan_assembly_level
+from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
+from planner.assembly_report import build_report
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.motion import MotionOptions, configure_ompl
@@ -51,8 +52,10 @@ def subset(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
 
 
 class _Planner:
-    def __init__(self, problem: AssemblyProblem, options: PlannerOptions, session: PlannerSession | None = None):
+    def __init__(self, problem: AssemblyProblem, options: PlannerOptions, session: PlannerSession | None = None,
+                 candidates: list[Candidate] | None = None):
         self.p, self.o = problem, options
+        self.candidates = candidates
         self.robot = problem.robot
         self.session = session if session is not None else PlannerSession()
         self.t0 = time.perf_counter()
@@ -149,7 +152,8 @@ class _Planner:
         self.access = self._access()
         t = time.perf_counter()
         try:
-            level = self._assembly_level()
+            level = (self._assembly_level() if self.candidates is None
+                     else AssemblyLevelResult(self.candidates, build_report(self.candidates)))
         except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate
             result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
             return result
@@ -202,6 +206,10 @@ class _Planner:
             R = X[:3, :3]
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
                 raise PlannerError(f"initial pose of part {name!r} has a rotation block that is not a rotation")
+        for name, X in p.fixed_parts.items():
+            if name not in p.world.part_names or np.asarray(X).shape != (4, 4) or not np.all(np.isfinite(X)):
+                raise PlannerError(f"fixed part {name!r} must be a part of the collision world "
+                                   f"({p.world.part_names}) with a finite 4x4 pose")
         if abs(p.table_height_m - p.world.table.height_m) > 1e-9:
             raise PlannerError(f"table_height_m = {p.table_height_m} m differs from the collision world's table "
                                f"({p.world.table.height_m} m); build both from the same cell file")
@@ -219,23 +227,29 @@ class _Planner:
         self._check_time()
         q = p.q_start.copy()
         jaws = {arm: self.robot.gripper.max_opening_m for arm in Arm}   # both hands start open
-        base_plan = self._plan_part(c, c.base, p.initial_poses[c.base], self._goal_layers(c, base=True),
-                                    {c.other: p.initial_poses[c.other]}, q, insertion=False, jaws=jaws)
-        if base_plan is None:
-            return False
-        base_segments, base_part_plan, X_WA_final = base_plan
-        # the base's arm keeps the opening it let go of the base with while the other part moves
-        jaws = {**jaws, base_part_plan.arm: base_segments[-1].opening_m}
+        fixed = {k: np.asarray(v) for k, v in p.fixed_parts.items() if k not in (c.base, c.other)}
+        parts: dict = {}
+        base_segments: list = []
+        if c.base in p.fixed_parts:     # a sequence step: the base (subassembly) already stands at its goal
+            X_WA_final = np.asarray(p.fixed_parts[c.base])
+        else:
+            base_plan = self._plan_part(c, c.base, p.initial_poses[c.base], self._goal_layers(c, base=True),
+                                        {**fixed, c.other: p.initial_poses[c.other]}, q, insertion=False, jaws=jaws)
+            if base_plan is None:
+                return False
+            base_segments, parts[c.base], X_WA_final = base_plan
+            # the base's arm keeps the opening it let go of the base with while the other part moves
+            jaws = {**jaws, parts[c.base].arm: base_segments[-1].opening_m}
         second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
-                                 {c.base: X_WA_final}, q, insertion=True, jaws=jaws)
+                                 {**fixed, c.base: X_WA_final}, q, insertion=True, jaws=jaws)
         if second is None:
             return False
-        other_segments, other_part_plan, X_WB_final = second
+        other_segments, parts[c.other], X_WB_final = second
         result.base, result.base_placement_id, result.candidate_index = c.base, c.placement_id, c.index
-        result.parts = {c.base: base_part_plan, c.other: other_part_plan}
+        result.parts = parts
         result.segments = base_segments + other_segments
         result.final_poses = {c.base: X_WA_final, c.other: X_WB_final}
-        self._note(c.base, c.index, None, None, "solved", result.parts[c.base].arm.value)
+        self._note(c.base, c.index, None, None, "solved", next(iter(parts.values())).arm.value)
         return True
 
     def _goal_layers(self, c: Candidate, base: bool) -> dict[Arm, Layer]:
@@ -387,9 +401,10 @@ def _turns(grasps, rows: list[int]) -> np.ndarray:
 
 
 def plan_assembly(problem: AssemblyProblem, options: PlannerOptions = PlannerOptions(),
-                  session: PlannerSession | None = None) -> PlanResult:
+                  session: PlannerSession | None = None, candidates: list[Candidate] | None = None) -> PlanResult:
     """Plan which part is the base, where it goes and every motion to assemble the pair (Fig. 7).
 
-    Pass the same `session` to successive calls to reuse the assembly level and accessible grasps.
+    Pass the same `session` to successive calls to reuse the assembly level and accessible grasps. `candidates`
+    (e.g. one step of a sequence, filled by `planner.assembly.phase_two`) replace the assembly level's.
     """
-    return _Planner(problem, options, session).run()
+    return _Planner(problem, options, session, candidates).run()

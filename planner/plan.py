@@ -128,6 +128,7 @@ class PlanResult:
     seed: int = 0
     stats: dict = field(default_factory=dict)
     timed: dict | None = None          # the timed plan (planner.trajectory.TimedPlan.to_dict()), when timed
+    sequence: dict | None = None       # N parts (planner.sequence): the order, its steps, the orders tried
 
     @property
     def solved(self) -> bool:
@@ -135,6 +136,7 @@ class PlanResult:
 
     def to_dict(self) -> dict:
         poses = lambda d: {k: np.asarray(v).tolist() for k, v in d.items()}  # noqa: E731
+        extra = {} if self.sequence is None else {"sequence": self.sequence}   # absent for two parts
         return {
             "schema_version": PLAN_SCHEMA_VERSION,
             "status": self.status.value, "reason": self.reason, "joint_names": self.joint_names,
@@ -146,7 +148,7 @@ class PlanResult:
             "initial_poses": poses(self.initial_poses), "final_poses": poses(self.final_poses),
             "X_AB": None if self.X_AB is None else np.asarray(self.X_AB).tolist(),
             "q_start": None if self.q_start is None else np.asarray(self.q_start).tolist(),
-            "seed": self.seed, "stats": self.stats, "timed": self.timed,
+            "seed": self.seed, "stats": self.stats, "timed": self.timed, **extra,
         }
 
     @classmethod
@@ -164,7 +166,7 @@ class PlanResult:
             initial_poses={k: arr(v) for k, v in d["initial_poses"].items()},
             final_poses={k: arr(v) for k, v in d["final_poses"].items()},
             X_AB=arr(d["X_AB"]), q_start=arr(d["q_start"]), seed=d["seed"], stats=d.get("stats", {}),
-            timed=d.get("timed"),
+            timed=d.get("timed"), sequence=d.get("sequence"),
         )
 
     def to_json(self) -> str:

@@ -28,6 +28,9 @@ class AssemblyProblem:
     q_start: np.ndarray
     table_height_m: float
     level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+    # parts that do not move in this search (name -> X_WP), obstacles for every motion: in a sequence step the
+    # placed subassembly (the base among them stays at its goal) and the parts still waiting on the table
+    fixed_parts: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
