@@ -11,6 +11,8 @@ what) and checks:
     own X_GP is compared against it; a part moves only while held;
   - a released part rests on the table (lowest point at the table height) or is the second part assembled;
   - the final poses equal the base's goal composed with the relative pose, and the plan's `final_poses`.
+With `assembled_poses` (every part's pose in the first part's frame, three or more parts) "assembled" means at
+that relation to another part, and at the end every part stands at it relative to the base.
 Nothing from `planner.integrated` is used; the collision world and the robot model are the shared ones.
 """
 
@@ -38,6 +40,7 @@ class CheckReport:
     final_poses: dict[str, np.ndarray] = field(default_factory=dict)
     max_joint_step_rad: float = 0.0
     max_tcp_step_m: float = 0.0
+    timed_samples_checked: int = 0
 
     @property
     def ok(self) -> bool:
@@ -58,9 +61,12 @@ class PlanChecker:
 
     def __init__(self, robot: RobotModel, world: CollisionWorld, order: tuple[str, str], X_AB: np.ndarray,
                  max_step_rad: float = 0.01, max_tcp_step_m: float = 0.005, pose_tol_m: float = 1e-6,
-                 rest_tol_m: float = 1.5e-3, width_tol_m: float = 2e-3):
+                 rest_tol_m: float = 1.5e-3, width_tol_m: float = 2e-3,
+                 assembled_poses: dict[str, np.ndarray] | None = None):
         self.robot, self.world, self.order = robot, world, tuple(order)
-        self.X_AB = np.asarray(X_AB, float)
+        self.X_AB = None if X_AB is None else np.asarray(X_AB, float)
+        self.assembled = None if assembled_poses is None else {k: np.asarray(v, float)
+                                                               for k, v in assembled_poses.items()}
         self.max_step, self.max_tcp = max_step_rad, max_tcp_step_m
         self.pose_tol, self.rest_tol, self.width_tol = pose_tol_m, rest_tol_m, width_tol_m
         self.data = robot.new_data()
@@ -113,6 +119,15 @@ class PlanChecker:
         z = (self.meshes[part].vertices @ X_WP[:3, :3].T + X_WP[:3, 3])[:, 2].min()
         if abs(z - self.world.table.height_m) <= self.rest_tol:
             return "table"
+        if self.assembled is not None:
+            for other, X_WO in poses.items():
+                if other == part:
+                    continue
+                X_expect = X_WO @ np.linalg.inv(self.assembled[other]) @ self.assembled[part]
+                if np.abs(X_expect - X_WP).max() <= 1e-4:
+                    return "assembled"
+            raise _Fail(f"{part} released at a pose that is neither on the table (lowest point {z:.4f} m) nor "
+                        f"assembled on another part")
         a, b = self.order
         if part == b and a in poses:
             X_expect = poses[a] @ self.X_AB
@@ -126,9 +141,14 @@ class PlanChecker:
                     f"{self.world.table.height_m} m) nor assembled on the other part")
 
     # -- the replay -----------------------------------------------------------------------------------------------
-    def check(self, plan: PlanResult) -> CheckReport:
+    def check(self, plan: PlanResult, timed: bool = False) -> CheckReport:
+        """Replay the plan; with `timed`, also every sample of its timed motions (`plan.timed`) in the same scenes:
+        inside the joint limits and the URDF velocity limits, collision-free, starting and ending on the path."""
         self.report = CheckReport()
+        self.timed = None
         try:
+            if timed:
+                self.timed = self._timed_motions(plan)
             self._replay(plan)
         except _Fail as exc:
             self.report.errors.append(str(exc))
@@ -186,6 +206,8 @@ class PlanChecker:
                 if ws.in_collision(qs):
                     self._err(f"{tag}: collision at dense state {k}/{len(states)}: {ws.check(qs)}")
                     break
+            if self.timed is not None:
+                self._check_timed(tag, i, seg, path, ws, lo, hi)
             q = path[-1].copy()
             X_WG = self._tcp(seg.arm, q)
             if seg.gripper_after == "close":
@@ -206,6 +228,40 @@ class PlanChecker:
         self.report.final_poses = poses
         self._final(plan, poses)
 
+    def _timed_motions(self, plan: PlanResult) -> list[dict]:
+        if not plan.timed or len(plan.timed.get("motions", [])) != len(plan.segments):
+            raise _Fail(f"the plan carries {len((plan.timed or {}).get('motions', []))} timed motions for "
+                        f"{len(plan.segments)} segments")
+        motions = plan.timed["motions"]
+        for a, b in zip(motions[:-1], motions[1:]):
+            if b["t_start_s"] < a["t_start_s"] + a["duration_s"] - 1e-9:
+                raise _Fail(f"timed motion {b['name']} starts before {a['name']} ends")
+        return motions
+
+    def _check_timed(self, tag, i, seg, path, ws, lo, hi) -> None:
+        """Every timed sample of segment i: the moving arm's joints only, limits, collisions, on the path's ends."""
+        m = self.timed[i]
+        idx = [self.robot.joint_names.index(n) for n in m["joint_names"]]
+        if sorted(idx) != sorted(self.robot.arm_indices[seg.arm].tolist()):
+            self._err(f"{tag}: the timed motion moves {m['joint_names']}, not the {seg.arm.value} arm")
+            return
+        q_arm, qd = np.asarray(m["q"], float), np.asarray(m["qd"], float)
+        if np.abs(q_arm[0] - path[0, idx]).max() > 1e-6 or np.abs(q_arm[-1] - path[-1, idx]).max() > 1e-6:
+            self._err(f"{tag}: the timed motion does not start and end where the path does")
+        vmax = self.robot.velocity_limit[idx]
+        if np.any(np.abs(qd) > vmax * (1 + 1e-6)):
+            self._err(f"{tag}: timed velocity {np.abs(qd).max():.3f} rad/s beyond the URDF limit")
+        q = path[0].copy()
+        for k, row in enumerate(q_arm):
+            q[idx] = row
+            self.report.timed_samples_checked += 1
+            if np.any((q < lo) | (q > hi)):
+                self._err(f"{tag}: timed sample {k} outside the joint limits")
+                return
+            if ws.in_collision(q):
+                self._err(f"{tag}: collision at timed sample {k}/{len(q_arm)}: {ws.check(q)}")
+                return
+
     def _close(self, tag, seg, X_WG, poses, held, opening, ws) -> None:
         candidates = [p for p in self.world.part_names if p not in held]
         if seg.part not in candidates:
@@ -223,6 +279,9 @@ class PlanChecker:
         self.report.grasps_closed += 1
 
     def _final(self, plan: PlanResult, poses: dict[str, np.ndarray]) -> None:
+        if self.assembled is not None:
+            self._final_n(plan, poses)
+            return
         a, b = self.order
         if plan.base not in (a, b):
             raise _Fail(f"plan base {plan.base!r} is not one of {self.order}")
@@ -233,6 +292,22 @@ class PlanChecker:
         dR = np.abs(poses[other][:3, :3] - X_expect[:3, :3]).max()
         if dp > self.pose_tol or dR > self.pose_tol:
             self._err(f"{other} ends {dp:.2e} m / {dR:.2e} (rotation) away from its assembled pose on {plan.base}")
+        for name, X in plan.final_poses.items():
+            d = np.abs(np.asarray(X) - poses[name]).max()
+            if d > self.pose_tol:
+                self._err(f"plan.final_poses[{name!r}] differs from the replay by {d:.2e}")
+
+    def _final_n(self, plan: PlanResult, poses: dict[str, np.ndarray]) -> None:
+        """Every part at its assembled pose relative to the base, and the plan's final poses as replayed."""
+        if plan.base not in self.assembled:
+            raise _Fail(f"plan base {plan.base!r} is not one of {list(self.assembled)}")
+        X_W1 = poses[plan.base] @ np.linalg.inv(self.assembled[plan.base])
+        for name, X_1P in self.assembled.items():
+            X_expect = X_W1 @ X_1P
+            dp = np.linalg.norm(poses[name][:3, 3] - X_expect[:3, 3])
+            dR = np.abs(poses[name][:3, :3] - X_expect[:3, :3]).max()
+            if dp > self.pose_tol or dR > self.pose_tol:
+                self._err(f"{name} ends {dp:.2e} m / {dR:.2e} (rotation) away from its assembled pose on {plan.base}")
         for name, X in plan.final_poses.items():
             d = np.abs(np.asarray(X) - poses[name]).max()
             if d > self.pose_tol:

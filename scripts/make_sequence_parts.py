@@ -1,4 +1,4 @@
-"""Regenerate the three-part demo's meshes (cell/assets/parts3/*.stl, in millimetres).
+"""Regenerate the meshes of the three-part demo (cell/assets/parts3/*.stl) and the four-part case (parts4/), in mm.
 
 "plate": a 90 x 70 x 35 mm plate with an 18 x 18 mm blind hole, 25 mm deep, in its top face.
 "spacer": a 56 x 56 x 25 mm block with an 18 x 18 mm hole through it; assembled it rests on the plate.
@@ -9,6 +9,11 @@ the spacer. Every frame sits at the centre of the part's bottom face, so relativ
 
 The head makes the order matter: the spacer cannot go on after the pin (it would have to pass the head), so the
 sequence search must reject (plate, pin, spacer) and plan (plate, spacer, pin).
+
+The four-part case: "bar", a 160 x 70 x 35 mm plate with the 18 x 18 mm hole (25 mm deep) at x = -40 mm and a
+28 x 28 mm pocket (25 mm deep) at x = +40 mm; the spacer and the pin over the hole as above, and "peg" (a
+50 x 40 x 20 mm cap on a 24 x 24 x 25 mm stem) in the pocket. Relative to the bar: spacer (-40, 0, 35) mm,
+pin (-40, 0, 10) mm, peg (40, 0, 10) mm. Three orders work (the peg anywhere, the spacer before the pin).
 Booleans go through manifold3d.
 """
 
@@ -18,7 +23,7 @@ from pathlib import Path
 
 import trimesh
 
-OUT = Path(__file__).resolve().parents[1] / "cell" / "assets" / "parts3"
+ASSETS = Path(__file__).resolve().parents[1] / "cell" / "assets"
 
 
 def box(size, center):
@@ -45,12 +50,29 @@ def pin() -> trimesh.Trimesh:
     return trimesh.boolean.union([shaft, head], engine="manifold")
 
 
+def bar() -> trimesh.Trimesh:
+    body = box((160, 70, 35), (0, 0, 17.5))
+    hole = box((18, 18, 26), (-40, 0, 10 + 13))
+    pocket = box((28, 28, 26), (40, 0, 10 + 13))
+    return trimesh.boolean.difference([body, hole, pocket], engine="manifold")
+
+
+def peg() -> trimesh.Trimesh:
+    stem = box((24, 24, 25.5), (0, 0, 12.75))
+    cap = box((50, 40, 20), (0, 0, 25 + 10))
+    return trimesh.boolean.union([stem, cap], engine="manifold")
+
+
 def main() -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
-    for name, mesh in (("plate", plate()), ("spacer", spacer()), ("pin", pin())):
-        assert mesh.is_watertight and mesh.is_volume, name
-        mesh.export(OUT / f"{name}.stl")
-        print(f"{name}: {len(mesh.faces)} faces, volume {mesh.volume / 1e3:.1f} cm^3, watertight {mesh.is_watertight}")
+    sets = {"parts3": (("plate", plate()), ("spacer", spacer()), ("pin", pin())),
+            "parts4": (("bar", bar()), ("spacer", spacer()), ("pin", pin()), ("peg", peg()))}
+    for folder, meshes in sets.items():
+        out = ASSETS / folder
+        out.mkdir(parents=True, exist_ok=True)
+        for name, mesh in meshes:
+            assert mesh.is_watertight and mesh.is_volume, name
+            mesh.export(out / f"{name}.stl")
+            print(f"{folder}/{name}: {len(mesh.faces)} faces, volume {mesh.volume / 1e3:.1f} cm^3")
 
 
 if __name__ == "__main__":
