@@ -208,9 +208,10 @@ class Disassembly:
 
     def resting(self, base: str, placement: Placement, X_WB: np.ndarray, subset) -> tuple[float, str]:
         """(stability margin m, "") of a subassembly on the table, or (-inf, why it cannot stand there)."""
+        subset = sorted(subset)           # a fixed order: the first reason found does not depend on hashing
         poses = self.world_poses(X_WB, base, subset)
         h_t = self.world.table.height_m
-        for n in sorted(subset):
+        for n in subset:
             if n == base:
                 continue
             hit = _first_hit(self.bvh[n], self.bvh_contact[n], poses[n], self.env)

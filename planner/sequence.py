@@ -16,6 +16,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -51,23 +52,67 @@ class SequenceProblem:
 
 
 @dataclass
-class _StepOutcome:
+class StepOutcome:
+    """How one step went: ok, or why not; the step's plan when it worked."""
+
     ok: bool
     reason: str
     plan: PlanResult | None = None
     time_s: float = 0.0
 
 
+StepPlanner = Callable[[SequenceCandidate, int], StepOutcome]
+
+
 @dataclass
-class _Search:
-    problem: SequenceProblem
-    options: PlannerOptions
-    session: PlannerSession
-    deadline: float
-    memo: dict = field(default_factory=dict)
-    tried: list = field(default_factory=list)
-    trace: list = field(default_factory=list)
+class OrderSearch:
+    """What the lazy search over orders did: the solved order and its step plans, every order tried, the trace."""
+
+    solved: SequenceCandidate | None = None
+    plans: list[PlanResult] = field(default_factory=list)
+    tried: list[dict] = field(default_factory=list)
+    trace: list[TraceEntry] = field(default_factory=list)
     steps_planned: int = 0
+    timed_out: bool = False
+
+
+def search_orders(candidates: list[SequenceCandidate], plan_step: StepPlanner, deadline: float) -> OrderSearch:
+    """Try the orders best first, step by step; a failing step rolls back to the next order.
+
+    A step's outcome is remembered by (base, placement, placed parts, part): an order needing a step that already
+    failed is rejected without planning, one sharing a solved step reuses its plan.
+    """
+    out = OrderSearch()
+    memo: dict[tuple, StepOutcome] = {}
+    for cand in candidates:
+        if time.perf_counter() > deadline:
+            out.timed_out = True
+            break
+        plans: list[PlanResult] | None = []
+        why = ""
+        for k, step in enumerate(cand.steps):
+            key = (cand.base, cand.placement_id, frozenset(step.into), step.part)
+            outcome = memo.get(key)
+            if outcome is None:
+                out.steps_planned += 1
+                outcome = memo[key] = plan_step(cand, k)
+            what = f"step {k + 1} (insert {step.part} into {{{', '.join(step.into)}}})"
+            if not outcome.ok:
+                why = f"{what}: {outcome.reason}"
+                out.trace.append(TraceEntry(cand.base, cand.rank, step.part, None, "failed",
+                                            f"order ({', '.join(cand.order)}): {why}"))
+                plans = None
+                break
+            if outcome.plan is not None:
+                out.trace.extend(dataclasses.replace(t, reason=f"{what}: {t.reason}") for t in outcome.plan.trace)
+                plans.append(outcome.plan)
+        out.tried.append({"rank": cand.rank, "order": list(cand.order), "base": cand.base,
+                          "placement_id": cand.placement_id, "expected_regrasps": cand.expected_regrasps,
+                          "outcome": "solved" if plans is not None else "failed", "reason": why})
+        if plans is not None:
+            out.solved, out.plans = cand, plans
+            break
+    return out
 
 
 def sequence_settings(options: PlannerOptions) -> SequenceSettings:
@@ -114,41 +159,29 @@ def plan_sequence(problem: SequenceProblem, options: PlannerOptions = PlannerOpt
         result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
         return result
     t_level = time.perf_counter() - t0
-    search = _Search(p, options, session if session is not None else PlannerSession(), t0 + options.time_limit_s)
-    for r in level.rejected:
-        search.trace.append(TraceEntry(r.base, None, None, None, "rejected",
-                                       f"order ({', '.join(r.order)}), placement {r.placement_id}: {r.reason}"))
-    solved = None
-    for cand in level.candidates:
-        if time.perf_counter() > search.deadline:
-            result.status = PlanStatus.TIMEOUT
-            break
-        plans, why = _try_order(search, cand)
-        search.tried.append({"rank": cand.rank, "order": list(cand.order), "base": cand.base,
-                             "placement_id": cand.placement_id, "expected_regrasps": cand.expected_regrasps,
-                             "outcome": "solved" if plans is not None else "failed", "reason": why})
-        if plans is not None:
-            solved = (cand, plans)
-            break
-    total = time.perf_counter() - t0
+    session = session if session is not None else PlannerSession()
+    deadline = t0 + options.time_limit_s
+    found = search_orders(level.candidates, lambda cand, k: _plan_step(p, options, session, deadline, cand, k),
+                          deadline)
+    result.trace = [TraceEntry(r.base, None, None, None, "rejected",
+                               f"order ({', '.join(r.order)}), placement {r.placement_id}: {r.reason}")
+                    for r in level.rejected] + found.trace
     result.sequence = {
         "order": None, "assembled_poses": {k: np.asarray(v).tolist() for k, v in p.assembled_poses.items()},
         "candidates": level.report()["candidates"], "rejected": [r.to_dict() for r in level.rejected],
-        "tried": search.tried, "orders_tried": len(search.tried), "steps_planned": search.steps_planned,
+        "tried": found.tried, "orders_tried": len(found.tried), "steps_planned": found.steps_planned,
         "steps": []}
-    result.timings_s = {"sequence_level": t_level, "total": total}
-    result.trace = search.trace
-    if solved is None:
-        if result.status is PlanStatus.TIMEOUT or time.perf_counter() > search.deadline:
+    result.timings_s = {"sequence_level": t_level, "total": time.perf_counter() - t0}
+    if found.solved is None:
+        if found.timed_out or time.perf_counter() > deadline:
             result.status = PlanStatus.TIMEOUT
-            result.reason = f"time limit {options.time_limit_s:g} s reached after {len(search.tried)} order(s) tried"
+            result.reason = f"time limit {options.time_limit_s:g} s reached after {len(found.tried)} order(s) tried"
         else:
             result.reason = (f"no plan: {len(level.candidates)} executable order(s) of {len(p.parts)} parts, "
                              f"{len(level.rejected)} rejected by the sequence level"
-                             + (f"; last failure: {search.tried[-1]['reason']}" if search.tried else ""))
+                             + (f"; last failure: {found.tried[-1]['reason']}" if found.tried else ""))
         return result
-    cand, plans = solved
-    _merge(result, cand, plans)
+    _merge(result, found.solved, found.plans)
     result.timings_s["total"] = time.perf_counter() - t0
     return result
 
@@ -172,36 +205,14 @@ def _merge(result: PlanResult, cand: SequenceCandidate, plans: list[PlanResult])
                                                         for k, v in result.parts.items()))
 
 
-def _try_order(search: _Search, cand: SequenceCandidate) -> tuple[list[PlanResult] | None, str]:
-    """Plan the order's steps in turn; (plans, "") or (None, why the first failing step failed)."""
-    plans = []
-    for k, step in enumerate(cand.steps):
-        key = (cand.base, cand.placement_id, frozenset(step.into), step.part)
-        outcome = search.memo.get(key)
-        if outcome is None:
-            outcome = _plan_step(search, cand, k)
-            search.memo[key] = outcome
-        what = f"step {k + 1} (insert {step.part} into {{{', '.join(step.into)}}})"
-        if not outcome.ok:
-            why = f"{what}: {outcome.reason}"
-            search.trace.append(TraceEntry(cand.base, cand.rank, step.part, None, "failed",
-                                           f"order ({', '.join(cand.order)}): {why}"))
-            return None, why
-        search.trace.extend(dataclasses.replace(t, reason=f"{what}: {t.reason}".rstrip(": "))
-                            for t in outcome.plan.trace)
-        plans.append(outcome.plan)
-    return plans, ""
-
-
-def _plan_step(search: _Search, cand: SequenceCandidate, k: int) -> _StepOutcome:
+def _plan_step(p: SequenceProblem, o: PlannerOptions, session: PlannerSession, deadline: float,
+               cand: SequenceCandidate, k: int) -> StepOutcome:
     """Step k of an order through the two-part search: the base moves in step 0 only."""
-    p, o = search.problem, search.options
     t = time.perf_counter()
     step = cand.steps[k]
-    remaining = max(0.05, search.deadline - t)
-    if search.deadline - t <= 0:
-        return _StepOutcome(False, "time limit reached")
-    search.steps_planned += 1
+    remaining = max(0.05, deadline - t)
+    if deadline - t <= 0:
+        return StepOutcome(False, "time limit reached")
     base, part = cand.base, step.part
     X_W1 = cand.X_WB @ np.linalg.inv(np.asarray(p.assembled_poses[base]))
     final = {n: X_W1 @ np.asarray(p.assembled_poses[n]) for n in cand.order}
@@ -215,30 +226,29 @@ def _plan_step(search: _Search, cand: SequenceCandidate, k: int) -> _StepOutcome
     c = Candidate(index=cand.rank, base=base, other=part, placement_id=cand.placement_id, X_WA=final[base],
                   X_WB=final[part], X_WB_retracted=X_WBr,
                   checks={"collision_free": True, "stable": True, "retractable": True})
-    access = _access(search)
+    access = _access(p, o, session)
     obstacles = {n: X for n, X in fixed.items() if n != base}
     phase_two(c, {base: p.grasps[base], part: p.grasps[part]}, access, obstacles=obstacles, base_moves=base_moves)
     if not c.accepted:
-        return _StepOutcome(False, c.reason.value.replace("_", " "), time_s=time.perf_counter() - t)
+        return StepOutcome(False, c.reason.value.replace("_", " "), time_s=time.perf_counter() - t)
     step_problem = AssemblyProblem(
         robot=p.robot, world=p.world, parts={base: p.parts[base], part: p.parts[part]},
         grasps={base: p.grasps[base], part: p.grasps[part]}, X_AB=X_AB,
         initial_poses={base: np.asarray(p.initial_poses[base]) if base_moves else final[base],
                        part: np.asarray(p.initial_poses[part])},
         q_start=p.q_start, table_height_m=p.table_height_m, fixed_parts=fixed)
-    plan = plan_assembly(step_problem, dataclasses.replace(o, time_limit_s=remaining), search.session, [c])
+    plan = plan_assembly(step_problem, dataclasses.replace(o, time_limit_s=remaining), session, [c])
     dt = time.perf_counter() - t
     log.info("sequence %s step %d (%s): %s in %.2f s", cand.order, k + 1, part, plan.status.value, dt)
     if not plan.solved:
-        return _StepOutcome(False, f"{plan.status.value}: {plan.reason}", time_s=dt)
-    return _StepOutcome(True, "", plan, dt)
+        return StepOutcome(False, f"{plan.status.value}: {plan.reason}", time_s=dt)
+    return StepOutcome(True, "", plan, dt)
 
 
-def _access(search: _Search) -> GraspAccessibility:
+def _access(p: SequenceProblem, o: PlannerOptions, session: PlannerSession) -> GraspAccessibility:
     """The session's accessibility tester (the same key the two-part search uses, so both share it)."""
-    p, o = search.problem, search.options
     settings = AccessSettings(approach_distance_m=o.approach_distance_m)
     key = (id(p.robot), id(p.world), digest(p.q_start), settings)
-    if key not in search.session.accessibility:
-        search.session.accessibility[key] = GraspAccessibility(p.robot, p.world, p.q_start, settings)
-    return search.session.accessibility[key]
+    if key not in session.accessibility:
+        session.accessibility[key] = GraspAccessibility(p.robot, p.world, p.q_start, settings)
+    return session.accessibility[key]
