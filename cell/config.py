@@ -264,21 +264,23 @@ class CellConfig(_Strict):
             raise ValueError(f"a cell assembles two or more parts; got {len(v)}: {list(v)}")
         return v
 
-    @model_validator(mode="after")
-    def _assembly_poses(self):
-        names = list(self.parts)
-        poses = self.assembly.poses
-        if poses is not None:
-            unknown = [n for n in poses if n not in self.parts]
+    @field_validator("assembly")
+    @classmethod
+    def _assembly_poses(cls, v, info):
+        names = list(info.data.get("parts") or {})
+        if not names:
+            return v
+        if v.poses is not None:
+            unknown = [n for n in v.poses if n not in names]
             if unknown:
                 raise ValueError(f"assembly.poses names unknown part(s) {unknown}; the parts are {names}")
-            if names[0] in poses and not np.allclose(poses[names[0]].matrix(), np.eye(4), atol=1e-9):
+            if names[0] in v.poses and not np.allclose(v.poses[names[0]].matrix(), np.eye(4), atol=1e-9):
                 raise ValueError(f"assembly.poses.{names[0]}: the first part defines the assembly frame; its pose "
                                  f"must be the identity (or left out)")
-        if len(names) > 2 and self.assembly.relative_pose is not None:
+        if len(names) > 2 and v.relative_pose is not None:
             raise ValueError(f"assembly.relative_pose is for two parts; with {len(names)} parts give assembly.poses "
                              f"(each part's pose relative to {names[0]!r})")
-        return self
+        return v
 
     @property
     def part_names(self) -> list[str]:

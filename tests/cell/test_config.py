@@ -47,7 +47,7 @@ def write_variant(tmp_path, edit) -> Path:
     (lambda d: d["table"].pop("height_m"), r"table.height_m: missing"),
     (lambda d: d["parts"]["block"].update(units="inch"), r"parts.block.units"),
     (lambda d: d["parts"]["block"].update(mesh="parts/missing.stl"), r"parts.block.mesh = .*missing.stl"),
-    (lambda d: d["parts"].pop("peg"), r"exactly two parts"),
+    (lambda d: d["parts"].pop("peg"), r"two or more parts; got 1"),
     (lambda d: d["robot"].update(planning_velocity_rad_s=0), r"robot.planning_velocity_rad_s"),
     (lambda d: d["parts"]["peg"]["initial_pose"].update(xyz_m=[0.4, float("nan"), 0]), r"initial_pose.xyz_m"),
     (lambda d: d.update(cell_id="my cell!"), r"cell_id"),
