@@ -55,6 +55,11 @@ def cmd_candidates(args) -> int:
     from planner.assembly_report import format_table
 
     cell = Cell.load(args.cell)
+    if len(cell.part_names) > 2:     # three or more parts: the sequence level's orders
+        from cell.sequence_report import format_sequence_report, sequence_report
+        report = sequence_report(cell)
+        _print_json(report) if args.json else print(format_sequence_report(report))
+        return 0
     problem = build_problem(cell)
     opts = planner_options(cell)
     access = GraspAccessibility(cell.robot, cell.world, cell.q_rest,

@@ -83,6 +83,8 @@ def cmd_teach(args) -> int:
 
     cell = Cell.load(args.cell)
     src = open_source(cell, args.source, topic=args.topic, scene="teach", max_frames=args.max_frames)
+    if len(cell.part_names) > 2:
+        return _teach_parts(args, cell, src)
     res = teach(cell, src, max_frames=args.max_frames or 60, refine_contact=not args.no_contact,
                 source_name=str(args.source))
     a, b = res.parts
@@ -93,6 +95,23 @@ def cmd_teach(args) -> int:
             f"{np.degrees(res.spread_r_rad):.2f} deg, contact shift {1000 * res.contact_shift_m:+.2f} mm\n"
             f"  wrote {res.path}" + (f" (previous kept as {res.backup.name})" if res.backup else ""))
     _out(args, obj, text)
+    return 0
+
+
+def _teach_parts(args, cell, src) -> int:
+    """`cell teach` for three or more parts: every part's pose relative to the first."""
+    from cell.teach_parts import teach_parts
+
+    res = teach_parts(cell, src, max_frames=args.max_frames or 60, refine_contact=not args.no_contact,
+                      source_name=str(args.source))
+    obj = {"teach_file": str(res.path), "backup": str(res.backup) if res.backup else None,
+           "poses": {n: _pose_dict(X) for n, X in res.poses.items()}, **res.info}
+    lines = [f"taught X_{cell.part_names[0]}{n}: {_pose_text(X)}" for n, X in res.poses.items()
+             if n != cell.part_names[0]]
+    lines.append(f"  {res.n_used} of {res.n_frames} frames show every part; contact shifts "
+                 f"{res.info['contact_shift_mm']} mm")
+    lines.append(f"  wrote {res.path}" + (f" (previous kept as {res.backup.name})" if res.backup else ""))
+    _out(args, obj, "\n".join(lines))
     return 0
 
 

@@ -213,10 +213,9 @@ def _synthetic_source(cell: Cell, scene: str, max_frames: int | None) -> Synthet
     sim = synthetic_camera(cell)
     if scene == "teach":
         n = max_frames or 12
-        X_AB = cell.relative_pose()
-        a, b = cell.part_names
-        return SyntheticSource(sim, lambda i: synthetic_scene(cell, {a: synthetic_teach_pose(i, n),
-                                                                     b: synthetic_teach_pose(i, n) @ X_AB}), n)
+        X_1P = cell.assembled_poses()    # two parts: the first at the identity, the second at X_AB
+        return SyntheticSource(sim, lambda i: synthetic_scene(cell, {p: synthetic_teach_pose(i, n) @ X
+                                                                     for p, X in X_1P.items()}), n)
     table = synthetic_scene(cell, cell.initial_poses())
     return SyntheticSource(sim, lambda i: table, max_frames or 4)
 

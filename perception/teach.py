@@ -120,3 +120,57 @@ def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np
         else:
             hi = mid
     return shifted(hi), float(hi)
+
+
+@dataclass
+class AssemblyTeachResult:
+    """Every part's taught pose X_1P in the first part's frame (the first's is the identity), per-part results."""
+
+    poses: dict[str, np.ndarray]
+    per_part: dict[str, TeachResult]
+    contact_shift_m: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_used(self) -> int:
+        """Frames that showed every part (the fewest over the parts)."""
+        return min(r.n_used for r in self.per_part.values())
+
+
+def teach_assembled_poses(per_frame: list[dict[str, PartPose]], parts: list[str], **limits) -> AssemblyTeachResult:
+    """X_1P of every part from per-frame part poses of the whole assembly in one view, each fused over the frames
+    (`teach_relative_pose` against the first part, with its limits); refuses naming the part that fails."""
+    if len(parts) < 2:
+        raise PerceptionError(f"need at least two parts to teach; got {parts}")
+    first = parts[0]
+    per_part = {p: teach_relative_pose(per_frame, first, p, **limits) for p in parts[1:]}
+    poses = {first: np.eye(4), **{p: r.X_AB for p, r in per_part.items()}}
+    return AssemblyTeachResult(poses, per_part)
+
+
+def refine_assembly_to_contact(meshes: dict[str, trimesh.Trimesh], poses: dict[str, np.ndarray],
+                               direction_1=(0.0, 0.0, 1.0), max_shift_m: float = 0.005,
+                               tol_m: float = 1e-5) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Nudge the parts one by one along direction_1 (the first part's frame) to touch the ones below them.
+
+    The parts settle in the order of their highest point along direction_1, lowest first (a stack settles from
+    the bottom: a pin whose head rests on a spacer settles after the spacer, though its shaft reaches lower);
+    each is shifted onto the union of the first part and those already settled, with `refine_to_contact`.
+    Returns (poses, shift per part, m).
+    """
+    names = list(poses)
+    first = names[0]
+    d = np.asarray(direction_1, float) / np.linalg.norm(direction_1)
+    out, shifts = {first: np.asarray(poses[first], float)}, {}
+
+    def top(n: str) -> float:
+        X = np.asarray(poses[n], float)
+        return float(np.max((meshes[n].vertices @ X[:3, :3].T + X[:3, 3]) @ d))
+
+    for name in sorted(names[1:], key=top):
+        below = trimesh.util.concatenate([meshes[n].copy().apply_transform(X) for n, X in out.items()])
+        try:
+            out[name], shifts[name] = refine_to_contact(below, meshes[name], np.asarray(poses[name], float), d,
+                                                        max_shift_m, tol_m)
+        except PerceptionError as exc:
+            raise PerceptionError(f"part {name}: {exc}") from exc
+    return {n: out[n] for n in names}, shifts

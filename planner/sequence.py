@@ -161,7 +161,7 @@ def plan_sequence(problem: SequenceProblem, options: PlannerOptions = PlannerOpt
     t_level = time.perf_counter() - t0
     session = session if session is not None else PlannerSession()
     deadline = t0 + options.time_limit_s
-    found = search_orders(level.candidates, lambda cand, k: _plan_step(p, options, session, deadline, cand, k),
+    found = search_orders(level.candidates, lambda cand, k: plan_step(p, options, session, deadline, cand, k),
                           deadline)
     result.trace = [TraceEntry(r.base, None, None, None, "rejected",
                                f"order ({', '.join(r.order)}), placement {r.placement_id}: {r.reason}")
@@ -205,7 +205,7 @@ def _merge(result: PlanResult, cand: SequenceCandidate, plans: list[PlanResult])
                                                         for k, v in result.parts.items()))
 
 
-def _plan_step(p: SequenceProblem, o: PlannerOptions, session: PlannerSession, deadline: float,
+def plan_step(p: SequenceProblem, o: PlannerOptions, session: PlannerSession, deadline: float,
                cand: SequenceCandidate, k: int) -> StepOutcome:
     """Step k of an order through the two-part search: the base moves in step 0 only."""
     t = time.perf_counter()

@@ -1,0 +1,91 @@
+"""The N-part sequence search: planning time against the number of parts, orders tried and steps planned.
+
+Cases, interleaved in one process, each planned with a fresh `PlannerSession` (grasps come from the disk cache,
+so grasp planning is not timed):
+  - the two-part demo through the two-part search (`plan_assembly`) and through the sequence search;
+  - the three-part demo (plate, spacer, pin);
+  - the four-part case (bar, spacer, pin, peg), and the same with the last step of the first k orders failed
+    after it was planned (an injected failure, standing in for a motion failure found late): the search rolls
+    back and plans the next orders, so the orders tried and steps planned grow with real planning work.
+The claim: time per planned step stays flat, i.e. planning time grows no worse than linearly in the steps tried.
+Run: .venv/bin/python benchmarks/bench_sequence.py [--runs 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from cell.build import Cell  # noqa: E402
+from cell.planning import build_problem, build_sequence_problem, planner_options  # noqa: E402
+from planner.disassembly import assembly_sequences  # noqa: E402
+from planner.integrated import PlannerSession, plan_assembly  # noqa: E402
+from planner.sequence import StepOutcome, plan_step, search_orders, sequence_settings  # noqa: E402
+
+ASSETS = REPO / "cell" / "assets"
+
+
+def run_sequence(cell: Cell, fail_first: int = 0) -> dict:
+    """Plan a cell with the sequence search; the last step of the first `fail_first` orders fails after planning."""
+    t0 = time.perf_counter()
+    problem, options = build_sequence_problem(cell), planner_options(cell, time_limit_s=600)
+    level = assembly_sequences(problem.parts, problem.assembled_poses, problem.world, sequence_settings(options),
+                               initial_poses=problem.initial_poses)
+    session, deadline = PlannerSession(), t0 + options.time_limit_s
+    doomed = {c.rank for c in level.candidates[:fail_first]}
+
+    def step(cand, k):
+        out = plan_step(problem, options, session, deadline, cand, k)
+        if cand.rank in doomed and k == len(cand.steps) - 1 and out.ok:
+            return StepOutcome(False, "injected failure", time_s=out.time_s)
+        return out
+
+    found = search_orders(level.candidates, step, deadline)
+    # an injected failure is remembered like a real one: the memo key is the step, so later orders must differ
+    assert found.solved is not None, [t["reason"] for t in found.tried]
+    return {"parts": len(cell.part_names), "orders_tried": len(found.tried), "steps": found.steps_planned,
+            "time_s": time.perf_counter() - t0, "order": " ".join(found.solved.order)}
+
+
+def run_two_part(cell: Cell) -> dict:
+    t0 = time.perf_counter()
+    plan = plan_assembly(build_problem(cell), planner_options(cell), PlannerSession())
+    assert plan.solved, plan.reason
+    return {"parts": 2, "orders_tried": 1, "steps": 1, "time_s": time.perf_counter() - t0, "order": plan.base + " first"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=1)
+    args = ap.parse_args()
+    cells = {n: Cell.load(ASSETS / f) for n, f in (("2", "demo_cell.yaml"), ("3", "demo_cell_3parts.yaml"),
+                                                    ("4", "demo_cell_4parts.yaml"))}
+    cases = [("two-part search", lambda: run_two_part(cells["2"])),
+             ("sequence, 2 parts", lambda: run_sequence(cells["2"])),
+             ("sequence, 3 parts", lambda: run_sequence(cells["3"])),
+             ("sequence, 4 parts", lambda: run_sequence(cells["4"])),
+             ("4 parts, 1st order fails", lambda: run_sequence(cells["4"], 1)),
+             ("4 parts, 2 orders fail", lambda: run_sequence(cells["4"], 2))]
+    for name, _ in cases[:1]:   # warm the grasp cache and imports outside the timed runs
+        cases[0][1]()
+    print(f"load before: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), "
+          f"{os.cpu_count()} cores")
+    rows = []
+    for _ in range(args.runs):
+        for name, fn in cases:
+            rows.append((name, fn()))
+    print(f"{'case':<26} {'parts':>5} {'orders tried':>12} {'steps':>6} {'planning s':>11} {'s/step':>7}  order")
+    for name, r in rows:
+        print(f"{name:<26} {r['parts']:>5} {r['orders_tried']:>12} {r['steps']:>6} {r['time_s']:>11.2f} "
+              f"{r['time_s'] / r['steps']:>7.2f}  {r['order']}")
+    print(f"load after: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
