@@ -37,11 +37,14 @@ def run_sequence(cell: Cell, fail_first: int = 0) -> dict:
     problem, options = build_sequence_problem(cell), planner_options(cell, time_limit_s=600)
     level = assembly_sequences(problem.parts, problem.assembled_poses, problem.world, sequence_settings(options),
                                initial_poses=problem.initial_poses)
+    t_level = time.perf_counter() - t0
     session, deadline = PlannerSession(), t0 + options.time_limit_s
     doomed = {c.rank for c in level.candidates[:fail_first]}
+    step_times = []
 
     def step(cand, k):
         out = plan_step(problem, options, session, deadline, cand, k)
+        step_times.append(out.time_s)
         if cand.rank in doomed and k == len(cand.steps) - 1 and out.ok:
             return StepOutcome(False, "injected failure", time_s=out.time_s)
         return out
@@ -50,14 +53,17 @@ def run_sequence(cell: Cell, fail_first: int = 0) -> dict:
     # an injected failure is remembered like a real one: the memo key is the step, so later orders must differ
     assert found.solved is not None, [t["reason"] for t in found.tried]
     return {"parts": len(cell.part_names), "orders_tried": len(found.tried), "steps": found.steps_planned,
-            "time_s": time.perf_counter() - t0, "order": " ".join(found.solved.order)}
+            "time_s": time.perf_counter() - t0, "level_s": t_level, "step_s": step_times,
+            "order": " ".join(found.solved.order)}
 
 
 def run_two_part(cell: Cell) -> dict:
     t0 = time.perf_counter()
     plan = plan_assembly(build_problem(cell), planner_options(cell), PlannerSession())
     assert plan.solved, plan.reason
-    return {"parts": 2, "orders_tried": 1, "steps": 1, "time_s": time.perf_counter() - t0, "order": plan.base + " first"}
+    dt = time.perf_counter() - t0
+    return {"parts": 2, "orders_tried": 1, "steps": 1, "time_s": dt, "level_s": plan.timings_s["assembly_level"],
+            "step_s": [dt], "order": plan.base + " first"}
 
 
 def main() -> None:
@@ -72,18 +78,20 @@ def main() -> None:
              ("sequence, 4 parts", lambda: run_sequence(cells["4"])),
              ("4 parts, 1st order fails", lambda: run_sequence(cells["4"], 1)),
              ("4 parts, 2 orders fail", lambda: run_sequence(cells["4"], 2))]
-    for name, _ in cases[:1]:   # warm the grasp cache and imports outside the timed runs
-        cases[0][1]()
+    for cell in cells.values():   # grasps into the disk cache outside the timed runs
+        build_sequence_problem(cell) if len(cell.part_names) > 2 else build_problem(cell)
     print(f"load before: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), "
           f"{os.cpu_count()} cores")
     rows = []
     for _ in range(args.runs):
         for name, fn in cases:
             rows.append((name, fn()))
-    print(f"{'case':<26} {'parts':>5} {'orders tried':>12} {'steps':>6} {'planning s':>11} {'s/step':>7}  order")
+    print(f"{'case':<26} {'parts':>5} {'orders tried':>12} {'steps':>6} {'planning s':>11} {'s/step':>7} "
+          f"{'level s':>8}  step times s; order")
     for name, r in rows:
+        steps = " ".join(f"{t:.1f}" for t in r["step_s"])
         print(f"{name:<26} {r['parts']:>5} {r['orders_tried']:>12} {r['steps']:>6} {r['time_s']:>11.2f} "
-              f"{r['time_s'] / r['steps']:>7.2f}  {r['order']}")
+              f"{r['time_s'] / r['steps']:>7.2f} {r['level_s']:>8.2f}  [{steps}]; {r['order']}")
     print(f"load after: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
 
 
