@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from cell.build import Cell
 from cell.errors import CellError
 from planner.cache import cached_grasps, GraspCache
@@ -55,7 +57,17 @@ def cell_info(cell: Cell) -> dict:
 
 
 def relative_pose_info(cell: Cell) -> dict:
-    """X_AB and its source, or why there is none."""
+    """X_AB and its source, or why there is none; with three or more parts, every part's assembled pose."""
+    if len(cell.part_names) > 2:
+        a = cell.config.assembly
+        taught = a.teach_file is not None and Path(a.teach_file).is_file()
+        try:
+            poses = cell.assembled_poses()
+        except CellError as exc:
+            return {"source": f"none: {exc}", "xyz_m": None}
+        where = f"from the teach file {a.teach_file}" if taught else "from CAD (assembly.poses)"
+        return {"source": f"every part relative to {cell.part_names[0]} {where}", "xyz_m": None,
+                "poses_xyz_m": {n: [round(float(v), 5) for v in X[:3, 3]] for n, X in poses.items()}}
     try:
         X_AB, source = cell.relative_pose_source()
     except CellError as exc:

@@ -22,8 +22,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.assembly import (AssemblyError, _collide, _contact_points, _first_hit, _horizontal_triangles, _margin,
-                              _obstacles, _rigid, check_relative_pose)
+from planner.assembly import (
+    AssemblyError,
+    _collide,
+    _contact_points,
+    _first_hit,
+    _horizontal_triangles,
+    _margin,
+    _obstacles,
+    _rigid,
+    check_relative_pose,
+)
 from planner.collision import CollisionWorld, eroded, mesh_to_bvh
 from planner.parts import PartModel
 from planner.placements import Placement, stable_placements

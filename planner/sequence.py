@@ -15,14 +15,20 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from planner.accessible import AccessSettings, GraspAccessibility
 from planner.assembly import Candidate, phase_two
-from planner.disassembly import SequenceCandidate, SequenceLevel, SequenceSettings, assembly_sequences
+from planner.collision import CollisionWorld
+from planner.disassembly import (
+    SequenceCandidate,
+    SequenceLevel,
+    SequenceSettings,
+    assembly_sequences,
+)
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.integrated import PlannerSession, plan_assembly
@@ -30,7 +36,6 @@ from planner.parts import PartModel
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.robot import RobotModel
-from planner.collision import CollisionWorld
 from planner.session import digest
 
 log = logging.getLogger(__name__)

@@ -14,7 +14,12 @@ from scipy.spatial.transform import Rotation
 from cell.build import Cell
 from cell.planning import build_sequence_problem, planner_options, time_and_check
 from planner.assembly import AssemblyError
-from planner.disassembly import Disassembly, SequenceSettings, assembly_sequences, expected_regrasps
+from planner.disassembly import (
+    Disassembly,
+    SequenceSettings,
+    assembly_sequences,
+    expected_regrasps,
+)
 from planner.plan import PlanResult, PlanStatus, SegmentKind
 from planner.sequence import StepOutcome, plan_sequence, search_orders
 from tests.conftest import ASSETS
@@ -45,7 +50,7 @@ def test_removal_directions_of_the_plate_spacer_pin_stack(cell3):
     the spacer is caught between the pin's head and the plate; without the pin it slides off up or sideways."""
     dis = Disassembly(cell3.parts, cell3.assembled_poses(), cell3.world)
     full = frozenset(cell3.parts)
-    as_set = lambda dirs: {tuple(np.round(d, 6)) for d in dirs}  # noqa: E731
+    as_set = lambda dirs: {tuple(np.round(d, 6)) for d in dirs}
     assert as_set(dis.free_directions("pin", full)) == {(0.0, 0.0, 1.0)}
     assert as_set(dis.free_directions("plate", full)) == {(0.0, 0.0, -1.0)}
     assert dis.free_directions("spacer", full) == []
@@ -195,7 +200,7 @@ def _checker(cell) -> PlanChecker:
 
 @pytest.mark.slow
 def test_three_part_demo_plans_times_and_passes_the_independent_check(demo3):
-    cell, problem, plan = demo3
+    cell, _, plan = demo3
     assert plan.status is PlanStatus.SOLVED, plan.reason
     assert plan.sequence["order"] == ["plate", "spacer", "pin"]
     assert set(plan.parts) == {"plate", "spacer", "pin"}
@@ -207,7 +212,7 @@ def test_three_part_demo_plans_times_and_passes_the_independent_check(demo3):
     # the report names the rejected order and its reason
     assert any(r["order"] == ["plate", "pin", "spacer"] and "hits pin" in r["reason"]
                for r in plan.sequence["rejected"])
-    timed, report = time_and_check(cell, plan, check=True)
+    _, report = time_and_check(cell, plan, check=True)
     assert report.ok, [str(v) for v in report.violations[:3]]
     check = _checker(cell).check(plan, timed=True)
     assert check.ok, str(check)
