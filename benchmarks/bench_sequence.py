@@ -4,10 +4,12 @@ Cases, interleaved in one process, each planned with a fresh `PlannerSession` (g
 so grasp planning is not timed):
   - the two-part demo through the two-part search (`plan_assembly`) and through the sequence search;
   - the three-part demo (plate, spacer, pin);
-  - the four-part case (bar, spacer, pin, peg), and the same with the last step of the first k orders failed
-    after it was planned (an injected failure, standing in for a motion failure found late): the search rolls
-    back and plans the next orders, so the orders tried and steps planned grow with real planning work.
+  - the four-part case (bar, spacer, pin, peg), and the same with the first order's first or last step failed
+    after it was planned (an injected failure, standing in for a motion failure found there): the search rolls
+    back and plans the next orders, so the orders tried and steps planned grow with real planning work (a step
+    shared with a failed order is not planned again).
 The claim: time per planned step stays flat, i.e. planning time grows no worse than linearly in the steps tried.
+The machine is shared: compare the columns within one run, and read the load printed before and after.
 Run: .venv/bin/python benchmarks/bench_sequence.py [--runs 1]
 """
 
@@ -31,26 +33,27 @@ from planner.sequence import StepOutcome, plan_step, search_orders, sequence_set
 ASSETS = REPO / "cell" / "assets"
 
 
-def run_sequence(cell: Cell, fail_first: int = 0) -> dict:
-    """Plan a cell with the sequence search; the last step of the first `fail_first` orders fails after planning."""
+def run_sequence(cell: Cell, fail_step: int | None = None) -> dict:
+    """Plan a cell with the sequence search; with `fail_step` (0 = first, -1 = last) that step of the first order
+    fails after it was planned."""
     t0 = time.perf_counter()
     problem, options = build_sequence_problem(cell), planner_options(cell, time_limit_s=600)
     level = assembly_sequences(problem.parts, problem.assembled_poses, problem.world, sequence_settings(options),
                                initial_poses=problem.initial_poses)
     t_level = time.perf_counter() - t0
     session, deadline = PlannerSession(), t0 + options.time_limit_s
-    doomed = {c.rank for c in level.candidates[:fail_first]}
+    first = level.candidates[0]
+    doomed = None if fail_step is None else (first.rank, range(len(first.steps))[fail_step])
     step_times = []
 
     def step(cand, k):
         out = plan_step(problem, options, session, deadline, cand, k)
         step_times.append(out.time_s)
-        if cand.rank in doomed and k == len(cand.steps) - 1 and out.ok:
+        if (cand.rank, k) == doomed and out.ok:
             return StepOutcome(False, "injected failure", time_s=out.time_s)
         return out
 
     found = search_orders(level.candidates, step, deadline)
-    # an injected failure is remembered like a real one: the memo key is the step, so later orders must differ
     assert found.solved is not None, [t["reason"] for t in found.tried]
     return {"parts": len(cell.part_names), "orders_tried": len(found.tried), "steps": found.steps_planned,
             "time_s": time.perf_counter() - t0, "level_s": t_level, "step_s": step_times,
@@ -76,8 +79,8 @@ def main() -> None:
              ("sequence, 2 parts", lambda: run_sequence(cells["2"])),
              ("sequence, 3 parts", lambda: run_sequence(cells["3"])),
              ("sequence, 4 parts", lambda: run_sequence(cells["4"])),
-             ("4 parts, 1st order fails", lambda: run_sequence(cells["4"], 1)),
-             ("4 parts, 2 orders fail", lambda: run_sequence(cells["4"], 2))]
+             ("4 parts, 1st fails step 1", lambda: run_sequence(cells["4"], 0)),
+             ("4 parts, 1st fails step 3", lambda: run_sequence(cells["4"], -1))]
     for cell in cells.values():   # grasps into the disk cache outside the timed runs
         build_sequence_problem(cell) if len(cell.part_names) > 2 else build_problem(cell)
     print(f"load before: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min), "

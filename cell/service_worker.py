@@ -89,6 +89,8 @@ def _teach(cell, job: dict, log, reporter: _Reporter) -> dict:
         log.reference("/recordings/teach", source)
     src = open_source(cell, source, scene="teach")
     t = time.perf_counter()
+    if len(cell.part_names) > 2:
+        return _teach_parts(cell, src, req, source, log, t)
     res = teach(cell, src, max_frames=req.get("max_frames", 60), source_name=str(source or "cell file source"))
     log.json(TEACH_TOPIC, {"X_AB": res.X_AB, "info": res.info, "path": str(res.path)})
     msg = (f"taught X_AB from {res.n_used} of {res.n_frames} frames: translation "
@@ -96,6 +98,20 @@ def _teach(cell, job: dict, log, reporter: _Reporter) -> dict:
     log.event("teach", msg, **res.info)
     return {"status": "done", "stage": "teach", "message": msg, "teach_file": str(res.path),
             "summary": {"X_AB": res.X_AB.tolist(), **res.info}, "timings_s": {"teach": time.perf_counter() - t}}
+
+
+def _teach_parts(cell, src, req: dict, source, log, t: float) -> dict:
+    """The teach job on a cell of three or more parts: every part's pose relative to the first."""
+    from cell.runlog import TEACH_TOPIC
+    from cell.teach_parts import teach_parts
+
+    res = teach_parts(cell, src, max_frames=req.get("max_frames", 60), source_name=str(source or "cell file source"))
+    poses = {n: X.tolist() for n, X in res.poses.items()}
+    log.json(TEACH_TOPIC, {"poses": poses, "info": res.info, "path": str(res.path)})
+    msg = f"taught the assembled poses of {len(poses)} parts from {res.n_used} of {res.n_frames} frames"
+    log.event("teach", msg, **res.info)
+    return {"status": "done", "stage": "teach", "message": msg, "teach_file": str(res.path),
+            "summary": {"poses": poses, **res.info}, "timings_s": {"teach": time.perf_counter() - t}}
 
 
 def _plan_or_run(cell, job: dict, log, reporter: _Reporter, executor_box: list) -> dict:

@@ -325,6 +325,9 @@ def teach(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact:
     """Teach X_AB from frames showing both parts assembled and write the teach file (atomic, backup kept)."""
     from cell.teachfile import write_teach_file
 
+    if len(cell.part_names) != 2:
+        raise CellError(f"teach() teaches the two parts' X_AB; this cell has {len(cell.part_names)} parts: use "
+                        f"cell.teach_parts.teach_parts (every part's pose relative to the first)")
     vision = Vision.of(cell)
     detector, estimator = vision.detector(), vision.estimator()
     a, b = cell.part_names
