@@ -191,7 +191,7 @@ class Disassembly:
         normals = mesh.face_normals @ R.T
         probes = np.concatenate([tri.mean(axis=1), tri[:, 0], tri[:, 1], tri[:, 2]])
         owner = np.tile(np.arange(len(tri)), 4)
-        for n in rest:
+        for n in sorted(rest):
             if n == part:
                 continue
             other = self.parts[n].mesh
