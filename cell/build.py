@@ -153,6 +153,8 @@ class Cell:
             from cell.teachfile import read_teach_poses
             return read_teach_poses(a.teach_file, tuple(names))
         given = a.poses or {}
+        if a.teach_file is not None:
+            log.warning("teach file %s does not exist: using the CAD assembled poses from %s", a.teach_file, self.path)
         missing = [n for n in names[1:] if n not in given]
         if missing:
             raise CellError(f"{self.path}: assembly.poses gives no pose for part(s) {missing} and there is no teach "

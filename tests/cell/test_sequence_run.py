@@ -4,6 +4,8 @@ the gripper events, and the run log holds the sequence report."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -66,4 +68,8 @@ def test_three_part_demo_executes_on_the_mock(tmp_path):
     assert log.topics["/robot/gripper"] == 2 * sum(1 + p.regrasps for p in outcome.plan.parts.values())
     logged = log.last(PLAN_TOPIC)
     assert logged["sequence"]["order"] == ["plate", "spacer", "pin"]
+    # the storyboard renders the N-part plan
+    from cell.pictures import plan_storyboard
+    png = plan_storyboard(cell, outcome.plan, tmp_path / "story.png")
+    assert Path(png).stat().st_size > 50_000
     assert any(r["order"] == ["plate", "pin", "spacer"] for r in logged["sequence"]["rejected"])
