@@ -11,6 +11,9 @@ start or the goal (the ones a single regrasp can use); motion failures already f
 is rebuilt with more layers. A `PlannerSession` passed in keeps the assembly level and the accessible-grasp sets
 between calls (nothing is cached at module scope).
 
+For the N-part sequence search (`planner.sequence`) one step is this search on given candidates, with the parts
+that do not move (`AssemblyProblem.fixed_parts`) as obstacles; a base among them already stands at its goal.
+
 The inputs live in `planner.problem`, the session caches in `planner.session` and the motions along one graph path
 in `planner.realize`; the names the cell and the tests use are re-exported here.
 """
