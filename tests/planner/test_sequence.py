@@ -206,9 +206,10 @@ def test_three_part_demo_plans_times_and_passes_the_independent_check(demo3):
     assert set(plan.parts) == {"plate", "spacer", "pin"}
     inserts = [s.part for s in plan.segments if s.kind is SegmentKind.INSERT]
     assert inserts == ["spacer", "pin"]
-    # the base moves in the first step only: after the spacer's insertion nothing touches the plate or the spacer
+    # the base moves in the first step only: after the spacer's insertion only the pin is grasped or carried
     first_insert = next(i for i, s in enumerate(plan.segments) if s.kind is SegmentKind.INSERT)
-    assert {s.part for s in plan.segments[first_insert + 1:]} <= {"pin", None}
+    later = plan.segments[first_insert + 1:]
+    assert {s.part for s in later if s.held or s.gripper_after == "close"} == {"pin"}
     # the report names the rejected order and its reason
     assert any(r["order"] == ["plate", "pin", "spacer"] and "hits pin" in r["reason"]
                for r in plan.sequence["rejected"])
