@@ -4,6 +4,7 @@ orders with rollback and shared steps, and the three-part demo planned, timed an
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 
@@ -253,3 +254,12 @@ def test_two_part_files_and_bad_n_part_input(cell3):
     problem.grasps = {k: v for k, v in problem.grasps.items() if k != "pin"}
     plan = plan_sequence(problem, planner_options(cell3))
     assert plan.status is PlanStatus.INVALID_INPUT and "grasps missing for part(s) ['pin']" in plan.reason
+
+
+def test_tiny_time_limit_times_out_with_a_reason(cell3):
+    options = dataclasses.replace(planner_options(cell3), time_limit_s=0.2)
+    t = time.perf_counter()
+    plan = plan_sequence(build_sequence_problem(cell3), options)
+    assert plan.status is PlanStatus.TIMEOUT and "time limit 0.2 s reached" in plan.reason
+    assert time.perf_counter() - t < 30
+    assert plan.sequence["rejected"], "the sequence level's rejections are reported even on a timeout"
