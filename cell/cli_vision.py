@@ -111,7 +111,7 @@ def _teach_parts(args, cell, src) -> int:
     from cell.teach_parts import teach_parts
 
     res = teach_parts(cell, src, max_frames=args.max_frames or 60, refine_contact=not args.no_contact,
-                      source_name=str(args.source))
+                      source_name=str(args.source), use_recorded_camera=args.use_recorded_camera)
     obj = {"teach_file": str(res.path), "backup": str(res.backup) if res.backup else None,
            "poses": {n: _pose_dict(X) for n, X in res.poses.items()}, **res.info}
     lines = [f"taught X_{cell.part_names[0]}{n}: {_pose_text(X)}" for n, X in res.poses.items()

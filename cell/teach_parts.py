@@ -32,15 +32,19 @@ class PartsTeachResult:
 
 
 def teach_parts(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact: bool = True,
-                source_name: str = "") -> PartsTeachResult:
+                source_name: str = "", use_recorded_camera: bool = False) -> PartsTeachResult:
     """Teach every part's assembled pose from frames of the whole assembly and write the N-part teach file."""
     from cell.teachfile import write_teach_poses
     from cell.vision import Vision, _frames, teach_path
 
     vision = Vision.of(cell)
-    detector, estimator = vision.detector(), vision.estimator()
+    detector, estimator = vision.detector(), None
     names = cell.part_names
-    per_frame = [estimator.estimate(detector.detect(f.image)) for f in _frames(vision, source, max_frames)]
+    per_frame = []
+    for vis, f in _frames(vision, source, max_frames, use_recorded_camera):
+        if estimator is None:      # the camera is resolved against the source at its first frame
+            vision, estimator = vis, vis.estimator()
+        per_frame.append(estimator.estimate(detector.detect(f.image, estimator.wanted_ids())))
     try:
         res = teach_assembled_poses(per_frame, names)
         poses, shifts = res.poses, {}
