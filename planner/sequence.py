@@ -31,6 +31,7 @@ from planner.disassembly import (
 )
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
+from planner.handover_search import describe_arms
 from planner.integrated import PlannerSession, plan_assembly
 from planner.parts import PartModel
 from planner.plan import PlanResult, PlanStatus, TraceEntry
@@ -206,7 +207,7 @@ def _merge(result: PlanResult, cand: SequenceCandidate, plans: list[PlanResult])
     result.sequence["order"] = list(cand.order)
     result.sequence["steps"] = [{"part": s.part, "into": list(s.into)} for s in cand.steps]
     result.reason = (f"order ({', '.join(cand.order)}), base {cand.base} in placement {cand.placement_id} "
-                     f"(rank {cand.rank}); " + ", ".join(f"{k}: {v.arm.value} arm, {v.regrasps} regrasp(s)"
+                     f"(rank {cand.rank}); " + ", ".join(f"{k}: {describe_arms(v)}, {v.regrasps} regrasp(s)"
                                                         for k, v in result.parts.items()))
 
 
