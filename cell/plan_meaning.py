@@ -31,12 +31,12 @@ def _pose(value, what: str) -> np.ndarray:
     return X
 
 
-def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_AB: np.ndarray,
+def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_AB: np.ndarray | None,
                        assembly_xy_m: tuple[float, float], tol_m: float = 1e-3, tol_deg: float = 0.5) -> None:
     """Raise CellError unless executing `plan` grasps each part before moving it and leaves them assembled.
 
-    `parts` is the cell's (A, B) order, X_AB the cell's relative pose of B in A, assembly_xy_m where the base
-    goes (m, in W). Poses must agree within tol_m / tol_deg.
+    `parts` is the cell's (A, B) order, X_AB the cell's relative pose of B in A (None: not checked, e.g. N parts),
+    assembly_xy_m where the base goes (m, in W). Poses must agree within tol_m / tol_deg.
     """
     if not plan.solved:
         raise CellError(f"plan status is {plan.status.value}, not solved: there is nothing to execute")
@@ -109,6 +109,8 @@ def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_
         err = _pose_error(poses[n], _pose(plan.final_poses[n], f"final pose of {n}"))
         if err[0] > tol_m or err[1] > tol_deg:
             raise CellError(f"plan leaves {n} {err[0] * 1e3:.1f} mm / {err[1]:.1f} deg away from its final pose")
+    if X_AB is None or len(parts) != 2:
+        return                 # an N-part cell's assembled poses are checked by its sequence planner, not here
     a, b = parts
     err = _pose_error(np.linalg.inv(poses[a]) @ poses[b], np.asarray(X_AB, dtype=np.float64))
     if err[0] > tol_m or err[1] > tol_deg:

@@ -153,7 +153,8 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if plan_file is not None:
         try:
             plan = PlanResult.load(plan_file)
-            check_plan_meaning(plan, cell.robot, cell.config.part_names, X_AB if X_AB is not None else
+            two = len(cell.config.part_names) == 2
+            check_plan_meaning(plan, cell.robot, cell.config.part_names, X_AB if X_AB is not None or not two else
                                cell.relative_pose(), cell.config.assembly.position_xy_m)
         except (PlannerError, CellError) as exc:
             return fail("plan", "refused", f"plan file {plan_file}: {exc}")
