@@ -115,10 +115,13 @@ class AdmissionWorker:
             except OSError:
                 pass
         try:
-            proc.wait(1.0)
+            proc.wait(1.0)                     # it exits on EOF of its stdin
         except subprocess.TimeoutExpired:
             proc.kill()
-            proc.wait(1.0)
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:  # a loaded machine; the kill is certain, reaping can wait
+                log.warning("trajectory check process %d not reaped yet after SIGKILL", proc.pid)
 
     def check(self, payload: bytes, q: np.ndarray, v: np.ndarray) -> tuple[dict, list[m.Violation],
                                                                             JointTrajectory | None]:
