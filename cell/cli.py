@@ -82,10 +82,23 @@ def cmd_candidates(args) -> int:
     return 0
 
 
+def _check_output_file(flag: str, value: str | None) -> None:
+    """Refuse an output path that is a folder or lies in a folder that does not exist."""
+    if value is None:
+        return
+    path = Path(value)
+    if path.is_dir():
+        raise CellError(f"{flag} {path} is a folder; give a file name, e.g. {path / ('plan.json' if flag == '--out' else 'plan.png')}")
+    if not path.parent.is_dir():
+        raise CellError(f"{flag} {path}: the folder {path.parent} does not exist")
+
+
 def cmd_plan(args) -> int:
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
+    for flag, value in (("--out", args.out), ("--png", args.png)):
+        _check_output_file(flag, value)          # before minutes of planning, not after
     cell = Cell.load(args.cell)
     poses = None
     if args.scene:
@@ -172,13 +185,26 @@ def cmd_bridge(args) -> int:
     from drivers.bridge import main as bridge_main
 
     cell = Cell.load(args.cell)
-    return bridge_main(bridge_argv(cell, args.backend, args.time_factor))
+    return bridge_main(bridge_argv(cell, args.backend, args.time_factor, listen=args.listen,
+                                   zenoh_config=args.zenoh_config))
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"    # the first 8 bytes of every MCAP file
 
 
 def cmd_replay(args) -> int:
     from cell.replay import format_story, replay_story
 
-    story = replay_story(args.log)
+    path = Path(args.log)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise CellError(f"run log {path} cannot be read: {exc.strerror or exc}") from exc
+    if head != MCAP_MAGIC:
+        raise CellError(f"{path} is not an MCAP file ({'empty' if not head else 'no MCAP magic at its start'}); "
+                        "give a run log written by cell run/demo/serve")
+    story = replay_story(path)
     _print_json(story) if args.json else print(format_story(story))
     return 0
 
@@ -240,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cell")
     p.add_argument("--backend", choices=["mock", "nextage"], default=None)
     p.add_argument("--time-factor", type=float, default=None, help="mock: simulated seconds per wall second")
+    p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.bridge_endpoint of the cell file)")
+    p.add_argument("--zenoh-config", help="deployment zenoh config (JSON5), merged onto the loopback defaults "
+                                          "(default: driver.zenoh.bridge_config_file)")
     p.set_defaults(func=cmd_bridge)
 
     p = sub.add_parser("replay", help="print the story of a run log")
