@@ -11,8 +11,6 @@ import logging
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from cell.errors import CellError
 
 DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
@@ -23,6 +21,8 @@ def _print_json(obj) -> None:
 
 
 def _json_default(o):
+    import numpy as np  # imported here: `cell --help` stays fast
+
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer, np.bool_)):

@@ -7,12 +7,12 @@ not found makes `perceive` exit 1 (the other parts are still reported).
 from __future__ import annotations
 
 import argparse
+import math
 import warnings
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
 from cell.errors import CellError
+
+# numpy/scipy are imported inside the commands: `cell --help` imports this module
 
 
 def _out(args, obj: dict, text: str) -> None:
@@ -22,6 +22,8 @@ def _out(args, obj: dict, text: str) -> None:
 
 
 def _rpy_deg(X: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
     with warnings.catch_warnings():  # a part on its side is at pitch -90 deg: gimbal lock is expected, not news
         warnings.simplefilter("ignore", UserWarning)
         return Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)
@@ -43,7 +45,7 @@ def _board_pose(text: str | None) -> np.ndarray | None:
         return None
     try:
         v = [float(s) for s in text.split(",")]
-        if len(v) != 6 or not np.all(np.isfinite(v)):
+        if len(v) != 6 or not all(map(math.isfinite, v)):
             raise ValueError
     except ValueError:
         raise CellError(f"--board-pose {text!r}: give x,y,z,roll,pitch,yaw of the board frame in W (m, deg)") from None
@@ -63,14 +65,14 @@ def cmd_perceive(args) -> int:
     obj = {"cell": str(cell.path), "source": args.source, "parts": {
         n: {"found": p.found, "reason": p.reason, "frames_found": p.n_found, "frames": p.n_frames,
             **({"X_WP": _pose_dict(p.X_WP), "placement": p.placement, "marker_ids": p.marker_ids,
-                "spread_mm": 1000 * p.spread_t_m, "spread_deg": float(np.degrees(p.spread_r_rad))} if p.found else {})}
+                "spread_mm": 1000 * p.spread_t_m, "spread_deg": math.degrees(p.spread_r_rad)} if p.found else {})}
         for n, p in parts.items()}}
     lines = []
     for n, p in parts.items():
         if p.found:
             lines.append(f"{n}: {_pose_text(p.X_WP)}  placement {p.placement}, markers {p.marker_ids}, "
                          f"{p.n_found}/{p.n_frames} frames, spread {1000 * p.spread_t_m:.2f} mm / "
-                         f"{np.degrees(p.spread_r_rad):.2f} deg")
+                         f"{math.degrees(p.spread_r_rad):.2f} deg")
         else:
             lines.append(f"{n}: NOT FOUND - {p.reason}")
     _out(args, obj, "\n".join(lines))
@@ -90,7 +92,7 @@ def cmd_teach(args) -> int:
            "X_AB": _pose_dict(res.X_AB), **res.info}
     text = (f"taught X_{a}{b}: {_pose_text(res.X_AB)}\n"
             f"  {res.n_used} of {res.n_frames} frames, spread {1000 * res.spread_t_m:.2f} mm / "
-            f"{np.degrees(res.spread_r_rad):.2f} deg, contact shift {1000 * res.contact_shift_m:+.2f} mm\n"
+            f"{math.degrees(res.spread_r_rad):.2f} deg, contact shift {1000 * res.contact_shift_m:+.2f} mm\n"
             f"  wrote {res.path}" + (f" (previous kept as {res.backup.name})" if res.backup else ""))
     _out(args, obj, text)
     return 0
@@ -126,7 +128,7 @@ def cmd_intrinsics(args) -> int:
            "rejected": {str(v.stamp): v.reasons for v in res.rejected}}
     text = (f"intrinsics from {len(res.used)} views ({len(res.rejected)} rejected): RMS {res.rms_px:.3f} px\n"
             f"  fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f} px, dist "
-            f"{np.round(res.camera.dist, 5).tolist()}\n  wrote {path}")
+            f"{[round(float(d), 5) for d in res.camera.dist]}\n  wrote {path}")
     _out(args, obj, text)
     return 0
 

@@ -13,15 +13,14 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import yaml
-import zenoh
-
-from cell import control as c
 from cell.errors import CellError
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
 
-JSON = zenoh.Encoding.APPLICATION_JSON
+if TYPE_CHECKING:
+    import zenoh
+
+# zenoh, pydantic (cell.control) and yaml are imported where used: `cell --help` imports this module
 DEFAULT_SERVICE = "tcp/127.0.0.1:7448"
 
 
@@ -30,6 +29,8 @@ class RemoteCell:
 
     def __init__(self, cell_id: str, endpoint: str = DEFAULT_SERVICE, zenoh_config_file: str | None = None,
                  timeout_s: float = 3.0) -> None:
+        from cell import control as c
+
         self.keys = c.ControlKeys(cell_id)
         self.endpoint, self.config_file, self.timeout_s = endpoint, zenoh_config_file, timeout_s
         self._session: zenoh.Session | None = None
@@ -38,6 +39,8 @@ class RemoteCell:
         self._cond = threading.Condition()
 
     def __enter__(self) -> "RemoteCell":
+        from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+
         if self.config_file:
             self._session = open_session(load_config(self.config_file), require_loopback=False)
         else:
@@ -59,11 +62,13 @@ class RemoteCell:
             self._cond.notify_all()
 
     def _ask(self, name: str, body: dict | None = None) -> dict:
+        import zenoh
+
         key = self.keys.command(name)
         deadline = time.monotonic() + self.timeout_s
         while True:                               # right after opening, the link may still be coming up
             replies = list(self._session.get(key, payload=json.dumps({"version": 1, **(body or {})}).encode(),
-                                             encoding=JSON, timeout=self.timeout_s))
+                                             encoding=zenoh.Encoding.APPLICATION_JSON, timeout=self.timeout_s))
             for r in replies:
                 if r.ok is None:
                     raise CellError(f"{key}: the service replied with an error: {r.err.payload.to_bytes()!r}")
@@ -121,6 +126,8 @@ def _client(args) -> RemoteCell:
 def _cell_identity(path: Path) -> tuple[str, str, str | None]:
     """Cell id, service endpoint and zenoh config file from a cell file, read without its assets (the robot's
     URDF and meshes need not exist on the client's machine)."""
+    import yaml
+
     try:
         raw = yaml.safe_load(path.read_text())
         z = (raw.get("driver") or {}).get("zenoh") or {}
