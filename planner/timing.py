@@ -14,6 +14,10 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+
+from planner.deferred_import import defer_module
+
+defer_module("matplotlib.pyplot")  # toppra imports it for its plots only: 1 s of a `cell plan`
 import toppra as ta
 import toppra.algorithm as ta_algo
 import toppra.constraint as ta_constraint
