@@ -11,6 +11,7 @@ from planner.integrated import AssemblyProblem, PlannerOptions, plan_assembly
 from planner.level_cache import AssemblyLevelCache
 from planner.motion import MotionOptions
 from planner.plan import PlanResult
+from planner.reach_cache import ReachCache
 
 
 def planner_options(cell: Cell, time_limit_s: float | None = None) -> PlannerOptions:
@@ -38,7 +39,8 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
         q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
-        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
+        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None,
+        reach_cache=ReachCache(cache.directory) if cache is not None else None)
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,

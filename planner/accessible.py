@@ -105,6 +105,58 @@ class InsertionGrasps:
             "pairs": len(self)}}
 
 
+# first test a (grasp, arm) row fails with no other part in the scene; UNTRIED rows are computed on demand
+UNTRIED, FAILS_IK, FAILS_ARM, FAILS_APPROACH, REACHED = -1, 1, 2, 3, 4
+
+
+@dataclass
+class ReachTable:
+    """A part's grasps at one pose X_WP with no other part in the scene: per arm and grasp row the IK solutions
+    and the first failed test (`UNTRIED` until asked for).
+
+    None of it depends on where the other parts are, so it is reused (in memory or on disk) when they move;
+    `GraspAccessibility.accessible` fills the rows it needs and checks only the other parts on top.
+    """
+
+    part: str
+    X_WP: np.ndarray
+    approach: bool
+    table_ok: np.ndarray                   # (n,) bool: the gripper boxes stay above the table (grasp + pre-grasp)
+    status: dict[Arm, np.ndarray]          # (n,) int8 per arm
+    q: dict[Arm, np.ndarray]               # (n, nq) at the grasp
+    q_approach: dict[Arm, np.ndarray]      # (n, nq) at the pre-grasp
+    flipped: dict[Arm, np.ndarray]         # (n,) bool hand turns
+    dirty: bool = False                    # rows were computed since it was made or loaded
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays (for `np.savez`)."""
+        out = {"X_WP": self.X_WP, "approach": np.array(self.approach), "table_ok": self.table_ok}
+        for arm in self.status:
+            for name in ("status", "q", "q_approach", "flipped"):
+                out[f"{arm.value}.{name}"] = getattr(self, name)[arm]
+        return out
+
+    @classmethod
+    def from_arrays(cls, part: str, arrays, arms: tuple[Arm, ...], n: int, nq: int) -> "ReachTable":
+        """Inverse of `arrays`; PlannerError on missing keys or wrong shapes."""
+        try:
+            table = cls(part, np.array(arrays["X_WP"], float), bool(arrays["approach"]),
+                        np.array(arrays["table_ok"], bool),
+                        *({arm: np.array(arrays[f"{arm.value}.{name}"], dtype) for arm in arms}
+                          for name, dtype in (("status", np.int8), ("q", float), ("q_approach", float),
+                                              ("flipped", bool))))
+        except KeyError as exc:
+            raise PlannerError(f"reach table of part {part!r} lacks array {exc}") from None
+        shapes = [(table.X_WP.shape, (4, 4)), (table.table_ok.shape, (n,))]
+        for arm in arms:
+            shapes += [(table.status[arm].shape, (n,)), (table.q[arm].shape, (n, nq)),
+                       (table.q_approach[arm].shape, (n, nq)), (table.flipped[arm].shape, (n,))]
+        if any(a != b for a, b in shapes) or not all(np.all(np.isfinite(v)) for v in (*table.q.values(),
+                                                                                    *table.q_approach.values())):
+            raise PlannerError(f"reach table of part {part!r} has wrong shapes or non-finite values")
+        return table
+
+
 def _box_corners(size: np.ndarray) -> np.ndarray:
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
     return 0.5 * signs * size
@@ -190,32 +242,61 @@ class GraspAccessibility:
         return free
 
     # -- the full filter ------------------------------------------------------------------------------------
+    def reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, approach: bool = True) -> ReachTable:
+        """An empty reach table of `part` at X_WP (only the cheap gripper-above-table test done)."""
+        X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
+        n, nq = len(grasps), self.robot.nq
+        X_WG, X_WG_app, opening = self._grasp_poses(X_WP, grasps)
+        table_ok = np.ones(n, bool)
+        for X in ([X_WG, X_WG_app] if approach else [X_WG]):
+            boxes_W, sizes = self._gripper_boxes(X, opening)
+            table_ok &= self._above_table(boxes_W, sizes)
+        arms = self.settings.arms
+        return ReachTable(part, X_WP, approach, table_ok, {a: np.full(n, UNTRIED, np.int8) for a in arms},
+                          {a: np.zeros((n, nq)) for a in arms}, {a: np.zeros((n, nq)) for a in arms},
+                          {a: np.zeros(n, bool) for a in arms})
+
+    def _grasp_poses(self, X_WP: np.ndarray, grasps: GraspSet):
+        """Grasp poses X_WG (N,4,4), pre-grasp poses backed off along −z_G, and the approach jaw openings (N,)."""
+        gripper = self.robot.gripper
+        X_WG = X_WP @ grasps.X_PG
+        opening = np.minimum(np.asarray(grasps.widths, float) + gripper.open_margin_m, gripper.max_opening_m)
+        back = np.eye(4)
+        back[2, 3] = -self.settings.approach_distance_m
+        return X_WG, X_WG @ back, opening
+
+    # -- the full filter ------------------------------------------------------------------------------------
     def accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
-                   approach: bool = True, within: AccessibleGrasps | None = None) -> AccessibleGrasps:
+                   approach: bool = True, within: AccessibleGrasps | None = None, reach: ReachTable | None = None,
+                   only_ids: np.ndarray | None = None) -> AccessibleGrasps:
         """(grasp, arm) pairs usable on `part` at X_WP with `others` (name -> X_WO) in the scene.
 
         `within` restricts the IK to the pairs accessible in another set (seeded by their solutions), e.g. the
-        retracted pose tested only for the pairs that work at the assembled pose.
+        retracted pose tested only for the pairs that work at the assembled pose. `reach` is this part's
+        `ReachTable` at X_WP for `grasps` (made by `reach_table`, maybe filled by earlier calls): the rows needed
+        are filled in, so a caller that keeps it answers again for other `others` without IK. `only_ids` offers
+        just those grasp ids (the answer is that of the subset of `grasps`).
         """
         unknown = [p for p in (part, *others) if p not in self.world.part_names]
         if unknown:
             raise PlannerError(f"unknown part(s) {unknown}; parts in the collision world: {self.world.part_names}")
         X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
         others = {k: _finite_pose(v, f"pose of part {k!r}") for k, v in others.items()}
-        s, gripper, nq = self.settings, self.robot.gripper, self.robot.nq
-        n = len(grasps)
-        X_WG = X_WP @ grasps.X_PG
+        if reach is None:
+            reach = self.reach_table(part, X_WP, grasps, approach)
+        elif within is not None:
+            raise PlannerError("a reach table holds unseeded IK answers: pass either `reach` or `within`")
+        elif (reach.part != part or reach.approach != approach or len(reach.table_ok) != len(grasps)
+              or not np.array_equal(reach.X_WP, X_WP)):
+            raise PlannerError(f"reach table of part {reach.part!r} at another pose, grasp set or approach "
+                               f"setting than the query for part {part!r}")
+        offered = np.ones(len(grasps), bool) if only_ids is None else np.isin(grasps.ids, only_ids)
+        n = int(offered.sum())
+        X_WG, X_WG_app, opening = self._grasp_poses(X_WP, grasps)
         widths = np.asarray(grasps.widths, float)
-        opening = np.minimum(widths + gripper.open_margin_m, gripper.max_opening_m)
-        back = np.eye(4)
-        back[2, 3] = -s.approach_distance_m
-        X_WG_app = X_WG @ back
         poses = [X_WG, X_WG_app] if approach else [X_WG]
         removed: dict[str, int] = {}
-        keep = np.ones(n, bool)
-        for X in poses:
-            boxes_W, sizes = self._gripper_boxes(X, opening)
-            keep &= self._above_table(boxes_W, sizes)
+        keep = offered & reach.table_ok
         removed["gripper_table"] = int(n - keep.sum())
         before = int(keep.sum())
         for X in poses:
@@ -232,19 +313,20 @@ class GraspAccessibility:
         self.workspace.ignore_task_contacts(True)
         try:
             rows = self._arms_filter(part, X_WP, X_WG, X_WG_app if approach else None, idx, within, grasps,
-                                     widths, opening, others, removed)
+                                     widths, opening, others, removed, reach)
         finally:
             self.workspace.ignore_task_contacts(False)
         self._scene({})
+        nq = self.robot.nq
         return AccessibleGrasps(
             part=part, X_WP=X_WP, n_input=n, grasp_ids=grasps.ids[np.concatenate([r[0] for r in rows])].astype(np.int64),
-            arms=[a for arm, r in zip(s.arms, rows) for a in [arm] * len(r[0])],
+            arms=[a for arm, r in zip(self.settings.arms, rows) for a in [arm] * len(r[0])],
             q=np.concatenate([r[1] for r in rows]).reshape(-1, nq),
             q_approach=np.concatenate([r[2] for r in rows]).reshape(-1, nq) if approach else None,
             flipped=np.concatenate([r[3] for r in rows]).astype(bool), removed=removed)
 
     def _arms_filter(self, part, X_WP, X_WG, X_WG_app, idx, within, grasps, widths, opening, others,
-                     removed) -> list[tuple]:
+                     removed, reach: ReachTable) -> list[tuple]:
         """`_arm_filter` for every arm on grasp rows `idx`, restricted to the pairs of `within` when given."""
         rows, allowed = [], set(idx.tolist())
         row_of = {int(g): i for i, g in enumerate(grasps.ids)}
@@ -256,12 +338,46 @@ class GraspAccessibility:
                 arm_idx = np.array([r for r, _ in pairs], dtype=np.int64)
                 seed = within.q[[i for _, i in pairs]] if pairs else None
             rows.append(self._arm_filter(arm, part, X_WP, X_WG, X_WG_app, arm_idx, seed, widths, opening, others,
-                                         removed))
+                                         removed, reach))
         return rows
 
+    def _reach_rows(self, arm: Arm, reach: ReachTable, part: str, X_WP, X_WG, X_WG_app, rows: np.ndarray, seed,
+                    widths, opening) -> None:
+        """Fill `rows` of the reach table for one arm: IK, the robot holding the part (no other part in the
+        scene), and the pre-grasp (IK keeping the hand turn, open hand, the part resting at X_WP)."""
+        nq, gripper, ws = self.robot.nq, self.robot.gripper, self.workspace
+        status = reach.status[arm]
+        ik = self.ik(arm)
+        res = ik.solve(X_WG[rows], q_seed=seed, q_base=self.q_rest)
+        reach.q[arm][rows], reach.flipped[arm][rows] = res.q, res.flipped
+        status[rows] = FAILS_IK
+        self._scene({})
+        X_GP = np.linalg.inv(X_WG[rows]) @ X_WP
+        ok = res.success.copy()
+        for j in np.flatnonzero(ok):
+            # a half-turned hand holds the part turned too (the IK accepts either: symmetric fingers)
+            ws.attach_part(part, arm, HALF_TURN_Z @ X_GP[j] if res.flipped[j] else X_GP[j])
+            ws.set_opening(arm, min(widths[rows[j]], gripper.max_opening_m))
+            ok[j] = not ws.in_collision(res.q[j])
+        status[rows[res.success & ~ok]] = FAILS_ARM
+        sel = np.flatnonzero(ok)
+        if X_WG_app is not None and sel.size:
+            ra = ik.solve(X_WG_app[rows[sel]], q_seed=res.q[sel], q_base=self.q_rest)
+            self._scene({part: X_WP})   # released: the part stays, the open hand backs off
+            reach.q_approach[arm][rows[sel]] = ra.q
+            for k, j in enumerate(sel):
+                ws.set_opening(arm, opening[rows[j]])
+                # the pre-grasp must keep the grasp's hand turn, or the approach line would spin the wrist
+                same_turn = bool(ra.flipped[k]) == bool(res.flipped[j])
+                ok[j] = bool(ra.success[k]) and same_turn and not ws.in_collision(ra.q[k])
+            status[rows[sel[~ok[sel]]]] = FAILS_APPROACH
+        status[rows[ok]] = REACHED
+        reach.dirty = True
+
     def _arm_filter(self, arm: Arm, part: str, X_WP, X_WG, X_WG_app, idx: np.ndarray, seed, widths, opening,
-                    others, removed: dict[str, int]):
-        """IK, arm collision (holding the part) and the approach pose for one arm on grasp rows `idx`."""
+                    others, removed: dict[str, int], reach: ReachTable):
+        """IK, arm collision (holding the part) and the approach pose for one arm on grasp rows `idx`: the reach
+        table answers for the robot alone, then only the other parts are checked."""
         nq, gripper, ws = self.robot.nq, self.robot.gripper, self.workspace
         empty = (np.zeros(0, np.int64), np.zeros((0, nq)), np.zeros((0, nq)), np.zeros(0, bool))
         tag = arm.value
@@ -270,32 +386,35 @@ class GraspAccessibility:
             removed[f"{tag}_approach"] = 0
         if len(idx) == 0:
             return empty
-        ik = self.ik(arm)
-        res = ik.solve(X_WG[idx], q_seed=seed, q_base=self.q_rest)
-        ok = res.success.copy()
-        removed[f"{tag}_ik"] = int(len(idx) - ok.sum())
-        self._scene(others)
-        X_GP = np.linalg.inv(X_WG[idx]) @ X_WP
-        for j in np.flatnonzero(ok):
-            # a half-turned hand holds the part turned too (the IK accepts either: symmetric fingers)
-            ws.attach_part(part, arm, HALF_TURN_Z @ X_GP[j] if res.flipped[j] else X_GP[j])
-            ws.set_opening(arm, min(widths[idx[j]], gripper.max_opening_m))
-            ok[j] = not ws.in_collision(res.q[j])
-        removed[f"{tag}_arm_collision"] = int(res.success.sum() - ok.sum())
-        q_app = np.zeros((len(idx), nq))
-        if X_WG_app is not None and ok.any():
-            sel = np.flatnonzero(ok)
-            ra = ik.solve(X_WG_app[idx[sel]], q_seed=res.q[sel], q_base=self.q_rest)
-            self._scene({**others, part: X_WP})   # released: the part stays, the open hand backs off
-            q_app[sel] = ra.q
-            for k, j in enumerate(sel):
-                ws.set_opening(arm, opening[idx[j]])
-                # the pre-grasp must keep the grasp's hand turn, or the approach line would spin the wrist
-                same_turn = bool(ra.flipped[k]) == bool(res.flipped[j])
-                ok[j] = bool(ra.success[k]) and same_turn and not ws.in_collision(ra.q[k])
-            removed[f"{tag}_approach"] = int(len(sel) - ok.sum())
-        sel = np.flatnonzero(ok)
-        return idx[sel], res.q[sel], q_app[sel], res.flipped[sel]
+        status = reach.status[arm]
+        todo = status[idx] == UNTRIED
+        if todo.any():
+            self._reach_rows(arm, reach, part, X_WP, X_WG, X_WG_app, idx[todo],
+                             None if seed is None else np.asarray(seed)[todo], widths, opening)
+        st = status[idx]
+        removed[f"{tag}_ik"] = int((st == FAILS_IK).sum())
+        q, q_app, flipped = reach.q[arm], reach.q_approach[arm], reach.flipped[arm]
+        ok = st >= FAILS_APPROACH       # the robot alone is free at the grasp
+        if others and ok.any():
+            self._scene(others)
+            X_GP = np.linalg.inv(X_WG[idx]) @ X_WP
+            for j in np.flatnonzero(ok):
+                r = idx[j]
+                ws.attach_part(part, arm, HALF_TURN_Z @ X_GP[j] if flipped[r] else X_GP[j])
+                ws.set_opening(arm, min(widths[r], gripper.max_opening_m))
+                ok[j] = not ws.in_collision(q[r])
+        removed[f"{tag}_arm_collision"] = int((st >= FAILS_ARM).sum() - ok.sum())
+        if X_WG_app is not None:
+            n_sel = int(ok.sum())
+            ok &= st == REACHED
+            if others and ok.any():
+                self._scene({**others, part: X_WP})
+                for j in np.flatnonzero(ok):
+                    ws.set_opening(arm, opening[idx[j]])
+                    ok[j] = not ws.in_collision(q_app[idx[j]])
+            removed[f"{tag}_approach"] = int(n_sel - ok.sum())
+        sel = idx[ok]
+        return sel, q[sel], q_app[sel] if X_WG_app is not None else np.zeros((len(sel), nq)), flipped[sel]
 
     def insertion_grasps(self, part: str, grasps: GraspSet, assembled: AccessibleGrasps,
                          retracted: AccessibleGrasps, others: dict[str, np.ndarray]) -> InsertionGrasps:

@@ -43,13 +43,6 @@ class _Timeout(Exception):
     pass
 
 
-def subset(grasps: GraspSet, ids: np.ndarray) -> GraspSet:
-    """The grasps with the given ids, in their original order."""
-    keep = np.isin(grasps.ids, ids)
-    return GraspSet(grasps.ids[keep], grasps.X_PG[keep], grasps.p0[keep], grasps.p1[keep], grasps.widths[keep],
-                    grasps.scores[keep])
-
-
 class _Planner:
     def __init__(self, problem: AssemblyProblem, options: PlannerOptions, session: PlannerSession | None = None):
         self.p, self.o = problem, options
@@ -64,6 +57,7 @@ class _Planner:
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
+        self._reach_context: str | None = None
 
     def _access(self) -> GraspAccessibility:
         """The session's accessibility tester for this robot, world and start configuration."""
@@ -74,17 +68,41 @@ class _Planner:
         return self.session.accessibility[key]
 
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
-                    grasps_key: str) -> AccessibleGrasps:
-        """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others)."""
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m,
+                    grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
+        """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others), from the
+        part's reach table at X_WP (session, then disk) so that only the other parts are checked again."""
+        only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
+        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
                tuple(sorted((k, digest(v)) for k, v in others.items())))
         hit = self.session.accessible.get(key)
         if hit is None:
             self.stats["accessible_cache_misses"] += 1
-            hit = self.session.remember(key, self.access.accessible(part, X_WP, grasps, others))
+            reach = self._reach_table(part, X_WP, grasps, grasps_key)
+            hit = self.session.remember(key, self.access.accessible(part, X_WP, grasps, others, reach=reach,
+                                                                    only_ids=only_ids))
+            if reach.dirty and self.p.reach_cache is not None:
+                self.p.reach_cache.store(self._reach_disk_key(part, X_WP, grasps), reach)
         else:
             self.stats["accessible_cache_hits"] += 1
         return hit
+
+    def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
+        """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
+        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
+        table = self.session.reach.get(key)
+        if table is None and self.p.reach_cache is not None:
+            table = self.p.reach_cache.load(self._reach_disk_key(part, X_WP, grasps), part, self.access.settings.arms,
+                                            len(grasps), self.robot.nq)
+        if table is None:
+            table = self.access.reach_table(part, X_WP, grasps)
+        return self.session.remember_reach(key, table)
+
+    def _reach_disk_key(self, part: str, X_WP: np.ndarray, grasps: GraspSet) -> str:
+        from planner.reach_cache import reach_context_key, reach_key
+
+        if self._reach_context is None:
+            self._reach_context = reach_context_key(self.access)
+        return reach_key(self._reach_context, part, self.p.parts[part].content_hash, X_WP, grasps, True)
 
     def _stable_placements(self, part: str) -> list:
         key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)
@@ -356,14 +374,12 @@ class _Planner:
                              poses: list) -> list[Layer]:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
-        if restrict:
-            useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids))
-            grasps = subset(grasps, useful)
-            grasps_key = grasps_digest(grasps)
+        # first only the grasps a single regrasp can use (the start's or the goal's)
+        useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)) if restrict else None
         layers = []
         for ip in poses:
             self._check_time()
-            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key)
+            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
             layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
                                 yaw_rad=ip.yaw_rad)
             if len(layer.grasp_ids):

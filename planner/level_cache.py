@@ -46,25 +46,36 @@ def _jsonable(obj):
 def assembly_level_key(parts: dict[str, PartModel], X_AB: np.ndarray, world: CollisionWorld,
                        grasps: dict[str, GraspSet], settings) -> str:
     """Hex digest of every input of `plan_assembly_level`."""
-    robot = world.robot
     payload = {
         "version": LEVEL_CACHE_VERSION,
+        "world": world_payload(world),
+        "parts": [[n, p.content_hash, _jsonable(p.com), p.mass_kg] for n, p in parts.items()],
+        "grasps": {n: grasp_set_digest(g) for n, g in grasps.items()},
+        "X_AB": _jsonable(np.asarray(X_AB)),
+        "settings": _jsonable(settings),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def world_payload(world: CollisionWorld) -> dict:
+    """JSON-ready digest of a collision world: robot URDF bytes, arms, gripper, table, obstacles, part meshes."""
+    robot = world.robot
+    return {
         "urdf": hashlib.sha256(Path(robot.urdf_path).read_bytes()).hexdigest(),
         "arms": {a.value: [list(s.joint_names), s.tip_link, s.torso_joint] for a, s in robot.arms.items()},
         "gripper": _jsonable(robot.gripper),
         "table": _jsonable(world.table),
         "obstacles": [[o.name, list(o.size_m), _jsonable(np.asarray(o.X_WO))] for o in world.obstacles],
         "contact_tolerance_m": world.contact_tolerance_m,
-        "parts": [[n, p.content_hash, _jsonable(p.com), p.mass_kg] for n, p in parts.items()],
         "world_parts": {n: hashlib.sha256(np.ascontiguousarray(m.vertices, dtype=np.float64).tobytes()).hexdigest()
                         for n, m in world.part_meshes.items()},
-        "grasps": {n: hashlib.sha256(b"".join(np.ascontiguousarray(a, dtype=np.float64).tobytes()
-                                              for a in (g.ids, g.X_PG, g.widths))).hexdigest()
-                   for n, g in grasps.items()},
-        "X_AB": _jsonable(np.asarray(X_AB)),
-        "settings": _jsonable(settings),
     }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def grasp_set_digest(g: GraspSet) -> str:
+    """sha256 of a grasp set's ids, poses and widths."""
+    return hashlib.sha256(b"".join(np.ascontiguousarray(a, dtype=np.float64).tobytes()
+                                   for a in (g.ids, g.X_PG, g.widths))).hexdigest()
 
 
 class AssemblyLevelCache:

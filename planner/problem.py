@@ -28,6 +28,7 @@ class AssemblyProblem:
     q_start: np.ndarray
     table_height_m: float
     level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+    reach_cache: object | None = None    # a planner.reach_cache.ReachCache, to reuse grasps' IK across processes
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ class PlannerSession:
     """Explicit caches reused across `plan_assembly` calls on the same robot, world, parts and grasps.
 
     Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
-    poses), the stable placements and every accessible-grasp set by (part, pose, grasps, other parts' poses). Keys
+    poses), the stable placements, every accessible-grasp set by (part, pose, grasps, other parts' poses) and every
+    reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses. Keys
     are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
     between threads.
     """
@@ -26,6 +27,7 @@ class PlannerSession:
         self.levels: dict[tuple, object] = {}
         self.accessible: dict[tuple, AccessibleGrasps] = {}
         self.placements: dict[tuple, list] = {}
+        self.reach: dict[tuple, object] = {}   # planner.accessible.ReachTable by (part, pose, grasps)
         self.hits = {"assembly_level": 0, "accessible": 0}
         self.misses = {"assembly_level": 0, "accessible": 0}
 
@@ -39,6 +41,13 @@ class PlannerSession:
         while len(self.accessible) > self.max_entries:
             self.accessible.pop(next(iter(self.accessible)))
         return value
+
+    def remember_reach(self, key: tuple, table):
+        """Store a reach table, evicting the oldest beyond `max_entries`."""
+        self.reach[key] = table
+        while len(self.reach) > self.max_entries:
+            self.reach.pop(next(iter(self.reach)))
+        return table
 
 
 def digest(*arrays) -> str:
