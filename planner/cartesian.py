@@ -6,7 +6,8 @@ step of ≤ `step_m` is solved by IK seeded from the previous step with no rando
 its branch; a step whose joints change by more than `max_joint_step_rad` is halved (near a singularity the joints
 move fast but continuously) and only counts as a branch flip if it still jumps after `max_bisections` halvings.
 Every step is checked without a clearance margin (an approach ends with open fingers around the part), and the
-joint path is re-checked densely.
+joint path is re-checked densely. The tracking is pure kinematics: a `kinematics` dict passed in keeps it per
+(arm, start, goal, options), so a re-plan in another scene only checks collisions again.
 """
 
 from __future__ import annotations
@@ -65,22 +66,23 @@ def line_poses(X_WG_start: np.ndarray, X_WG_goal: np.ndarray, step_m: float) -> 
 
 
 def plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray,
-                       target: np.ndarray, options: LinearOptions = LinearOptions()) -> MotionResult:
+                       target: np.ndarray, options: LinearOptions = LinearOptions(),
+                       kinematics: dict | None = None) -> MotionResult:
     """IK-tracked straight TCP line of `arm` from q_start (full, rad) to `target`.
 
     `target` is either a goal TCP pose X_WG (4x4) or a displacement (3,) of the TCP in W, metres.
     The result's path holds one configuration per step; the workspace's clearance is restored on return, also
-    when an error escapes.
+    when an error escapes. `kinematics` (a dict the caller keeps) caches the IK tracking between calls.
     """
     caller_clearance = workspace.clearance_m
     try:
-        return _plan_linear_motion(robot, workspace, arm, q_start, target, options)
+        return _plan_linear_motion(robot, workspace, arm, q_start, target, options, kinematics)
     finally:
         workspace.set_clearance(caller_clearance)
 
 
 def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray,
-                        target: np.ndarray, options: LinearOptions) -> MotionResult:
+                        target: np.ndarray, options: LinearOptions, kinematics: dict | None = None) -> MotionResult:
     t0 = time.perf_counter()
     arm = Arm.parse(arm)
     q0 = checked_full_q(robot, q_start, "q_start")
@@ -104,15 +106,42 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
 
     workspace.set_clearance(0.0)
     calls[0] += 1
-    report = workspace.check(q0)
-    if report.colliding or not robot.within_limits(q0):
-        why = str(report) if report.colliding else "start outside the joint limits"
+    colliding = workspace.in_collision(q0)   # the early-exit test; the full report only to say what collides
+    if colliding or not robot.within_limits(q0):
+        report = workspace.check(q0)
+        why = str(report) if colliding else "start outside the joint limits"
         return result(MotionStatus.INVALID_START, reason=f"start configuration: {why}", pairs=report.pairs)
+    key = (arm.value, q0.tobytes(), X_goal.tobytes(), options)
+    tracked = kinematics.get(key) if kinematics is not None else None
+    if tracked is None:
+        tracked = _track_line(robot, arm, q0, X_start, X_goal, options)
+        if kinematics is not None:
+            kinematics[key] = tracked
+    steps, Q, failure = tracked
+    n_steps = len(line_poses(X_start, X_goal, options.step_m)) - 1
+    for k, q in zip(steps, Q):                  # in order along the line: a collision before an IK failure wins
+        calls[0] += 1
+        if workspace.in_collision(q):
+            report = workspace.check(q)
+            return result(MotionStatus.COLLISION, reason=f"step {k}/{n_steps}: {report}", pairs=report.pairs)
+    if failure is not None:
+        return result(failure[1], reason=f"step {failure[0]}/{n_steps}: {failure[2]}")
+    path = np.concatenate([q0[None], Q])
+    violation, n_calls = _check_path(workspace, path, options.dense_step_rad)
+    calls[0] += n_calls
+    if violation is not None:
+        return result(MotionStatus.COLLISION, reason=f"between steps: {violation}", pairs=violation.pairs)
+    return result(MotionStatus.EXACT, path)
+
+
+def _track_line(robot: RobotModel, arm: Arm, q0: np.ndarray, X_start: np.ndarray, X_goal: np.ndarray,
+                options: LinearOptions) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+    """IK along the line: the step index and configuration of every tracked state (M,), (M, nq), and the first
+    failure (step, status, reason) or None. No collision checks."""
     ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5), rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
                        max_iterations=30, restarts=0, symmetric_hand=False)  # stay on the hand turn it starts with
     data = robot.new_data()
     idx = robot.arm_indices[arm]
-    path = [q0]
     poses = line_poses(X_start, X_goal, options.step_m)
 
     def track(q_prev: np.ndarray, X_a: np.ndarray, X_b: np.ndarray, depth: int):
@@ -141,20 +170,12 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
         second, why = track(first[-1], X_mid, X_b, depth + 1)
         return (None, why) if second is None else (first + second, None)
 
+    steps, Q, q_prev = [], [], q0
     for k in range(1, len(poses)):
-        qs, failure = track(path[-1], poses[k - 1], poses[k], 0)
+        qs, failure = track(q_prev, poses[k - 1], poses[k], 0)
         if qs is None:
-            return result(failure[0], reason=f"step {k}/{len(poses) - 1}: {failure[1]}")
-        for q in qs:
-            calls[0] += 1
-            if workspace.in_collision(q):
-                report = workspace.check(q)
-                return result(MotionStatus.COLLISION, reason=f"step {k}/{len(poses) - 1}: {report}",
-                              pairs=report.pairs)
-            path.append(q)
-    path = np.stack(path)
-    violation, n_calls = _check_path(workspace, path, options.dense_step_rad)
-    calls[0] += n_calls
-    if violation is not None:
-        return result(MotionStatus.COLLISION, reason=f"between steps: {violation}", pairs=violation.pairs)
-    return result(MotionStatus.EXACT, path)
+            return np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), (k, failure[0], failure[1])
+        steps += [k] * len(qs)
+        Q += qs
+        q_prev = qs[-1]
+    return np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), None

@@ -17,6 +17,7 @@ in `planner.realize`; the names the cell and the tests use are re-exported here.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -56,7 +57,9 @@ class _Planner:
         self.ws = problem.world.workspace()
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
-        self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
+        self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed,
+                                     self._roadmap if options.roadmap is not None else None,
+                                     self.session.kinematics)
         self._reach_context: str | None = None
 
     def _access(self) -> GraspAccessibility:
@@ -103,6 +106,28 @@ class _Planner:
         if self._reach_context is None:
             self._reach_context = reach_context_key(self.access)
         return reach_key(self._reach_context, part, self.p.parts[part].content_hash, X_WP, grasps, True)
+
+    def _roadmap(self, arm: Arm):
+        """The arm's roadmap of the static cell (the other arm at the start configuration): session, disk, or new."""
+        from planner.reach_cache import roadmap_key
+        from planner.roadmap import build_roadmap
+
+        settings = dataclasses.replace(self.o.roadmap, seed=self.o.seed)
+        key = (id(self.p.world), arm, digest(self.p.q_start), settings)
+        roadmap = self.session.roadmaps.get(key)
+        if roadmap is None:
+            t = time.perf_counter()
+            cache, disk_key = self.p.reach_cache, None
+            if cache is not None:
+                disk_key = roadmap_key(self.p.world, arm, self.p.q_start, settings)
+                roadmap = cache.load_roadmap(disk_key)
+            if roadmap is None:
+                roadmap = build_roadmap(self.p.world.workspace(), arm, self.p.q_start, settings)
+                if cache is not None:
+                    cache.store_roadmap(disk_key, roadmap)
+            self.session.roadmaps[key] = roadmap
+            self.timings["roadmaps"] = self.timings.get("roadmaps", 0.0) + time.perf_counter() - t
+        return roadmap
 
     def _stable_placements(self, part: str) -> list:
         key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)

@@ -1,7 +1,10 @@
-"""Joint-space motions of one arm: straight segment first, else OMPL RRTConnect, then a dense re-check.
+"""Joint-space motions of one arm: straight segment first, then the arm's roadmap if one is given, else OMPL
+RRTConnect, then a dense re-check.
 
 `plan_joint_motion` moves the 6 joints of one arm between two full configurations (the other arm and the torso
-stay where they are; the workspace carries part poses, attachments and jaw openings). The planning checker
+stay where they are; the workspace carries part poses, attachments and jaw openings). A `planner.roadmap.Roadmap`
+of the static cell answers most queries that the straight segment does not, checking only the edges it uses in
+the current scene (deterministic: no OMPL random state involved). The planning checker
 inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
 space extent); the simplified path is then re-checked without the margin at ≤ `dense_step_rad` per joint
 (technotes §3, pitfall 1). `check_path` is that dense check, reusable by an independent plan checker.
@@ -26,6 +29,7 @@ import numpy as np
 
 from planner.collision import CollisionWorkspace, Group
 from planner.errors import PlannerError
+from planner.roadmap import Roadmap, bisection_order, search
 from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
@@ -84,7 +88,7 @@ class MotionResult:
     arm: Arm
     path: np.ndarray                     # (M, nq) full configurations, rad
     reason: str = ""
-    method: str = ""                     # "straight", "rrtconnect" or "linear"
+    method: str = ""                     # "straight", "roadmap", "rrtconnect" or "linear"
     planning_time_s: float = 0.0
     validity_calls: int = 0
     clearance_m: float = 0.0             # the planning margin actually used
@@ -192,6 +196,8 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
 
 def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:
     workspace.set_clearance(clearance_m)
+    if not workspace.in_collision(q):      # the early-exit test first: the full report only to say what collides
+        return ()
     return tuple(workspace.check(q).pairs)
 
 
@@ -211,21 +217,22 @@ def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                      options: MotionOptions = MotionOptions()) -> MotionResult:
+                      options: MotionOptions = MotionOptions(), roadmap: Roadmap | None = None) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
 
     The joints outside the arm must be equal in both; the workspace's clearance is restored on return, also
-    when an error escapes.
+    when an error escapes. `roadmap` (of this arm, built with the other joints as they are here) is tried after
+    the straight segment, within half the time limit.
     """
     caller_clearance = workspace.clearance_m
     try:
-        return _plan_joint_motion(workspace, arm, q_start, q_goal, options)
+        return _plan_joint_motion(workspace, arm, q_start, q_goal, options, roadmap)
     finally:
         workspace.set_clearance(caller_clearance)
 
 
 def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                       options: MotionOptions) -> MotionResult:
+                       options: MotionOptions, roadmap: Roadmap | None = None) -> MotionResult:
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
@@ -266,13 +273,20 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         straight = np.stack([qs, qg])
         dense, _, _ = interpolate_path(straight, options.dense_step_rad)
         free = True
-        for q in dense[1:-1]:
+        for k in bisection_order(len(dense) - 2):   # coarse to fine: a blocked line fails after a few checks
             calls[0] += 1
-            if workspace.in_collision(q):
+            if workspace.in_collision(dense[k + 1]):
                 free = False
                 break
         if free:  # free with the margin at the dense step implies free without it
             return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
+
+    if roadmap is not None and roadmap.arm == arm and roadmap.applies_to(robot, qs):
+        # every state of the answer is checked here with the margin at the dense step, as the straight segment
+        path, n_calls = search(roadmap, workspace, qs, qg, options.dense_step_rad, t0 + 0.5 * options.time_limit_s)
+        calls[0] += n_calls
+        if path is not None:
+            return result(MotionStatus.EXACT, path, method="roadmap", clearance_m=clearance)
 
     seed = configure_ompl(options.seed)
     status, path, reason = _plan_rrtconnect(workspace, robot, arm, qs, qg, clearance, options, t0, calls)

@@ -12,6 +12,7 @@ from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.motion import MotionOptions
 from planner.parts import PartModel
+from planner.roadmap import RoadmapSettings
 from planner.robot import Arm, RobotModel
 
 
@@ -48,6 +49,7 @@ class PlannerOptions:
     max_repairs_per_graph: int = 40
     layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
     motion: MotionOptions = field(default_factory=MotionOptions)
+    roadmap: RoadmapSettings | None = field(default_factory=RoadmapSettings)   # None: straight line, else RRT
     linear: LinearOptions = field(default_factory=LinearOptions)
 
     def __post_init__(self) -> None:

@@ -63,9 +63,12 @@ class PathRealizer:
     (e.g. capped by the time left) and `record(result)` sees every motion result (e.g. for statistics)."""
 
     def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
-                 motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult]):
+                 motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult],
+                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None):
         self.robot, self.ws, self.o = robot, ws, options
         self.motion_options, self.record = motion_options, record
+        self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
+        self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
 
     # -- one motion --------------------------------------------------------------------------------------------
     def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
@@ -84,7 +87,8 @@ class PathRealizer:
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
-        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options()))
+        roadmap = self.roadmap_of(arm) if self.roadmap_of is not None else None
+        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
@@ -92,19 +96,24 @@ class PathRealizer:
     def linear(self, arm: Arm, q_from, displacement, fail_remove, what: str) -> np.ndarray:
         """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
         res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
-                                             self.o.linear))
+                                             self.o.linear, self.kinematics))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
 
     def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
-        r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+        key = ("refine", arm.value, np.asarray(q, float).tobytes(), np.asarray(X_WG, float).tobytes())
+        r = self.kinematics.get(key) if self.kinematics is not None else None
+        if r is None:
+            r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+            if self.kinematics is not None:
+                self.kinematics[key] = r
         if not r.success[0]:
             log.warning("grasp configuration not polished (residual %.2e m, %.2e rad): kept the IK answer",
                         r.position_error[0], r.rotation_error[0])
             return q
-        return r.q[0]
+        return r.q[0].copy()
 
     @staticmethod
     def X_PG(grasps: GraspSet, hold: int) -> np.ndarray:

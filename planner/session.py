@@ -16,7 +16,8 @@ class PlannerSession:
 
     Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
     poses), the stable placements, every accessible-grasp set by (part, pose, grasps, other parts' poses) and every
-    reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses. Keys
+    reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses — each
+    arm's roadmap of the static cell, and the IK tracking of straight TCP lines and polished grasps. Keys
     are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
     between threads.
     """
@@ -28,6 +29,8 @@ class PlannerSession:
         self.accessible: dict[tuple, AccessibleGrasps] = {}
         self.placements: dict[tuple, list] = {}
         self.reach: dict[tuple, object] = {}   # planner.accessible.ReachTable by (part, pose, grasps)
+        self.roadmaps: dict[tuple, object] = {}   # planner.roadmap.Roadmap by (world, arm, start, settings)
+        self.kinematics = _BoundedDict(16 * max_entries)   # IK-tracked lines and polished grasps (pure kinematics)
         self.hits = {"assembly_level": 0, "accessible": 0}
         self.misses = {"assembly_level": 0, "accessible": 0}
 
@@ -48,6 +51,19 @@ class PlannerSession:
         while len(self.reach) > self.max_entries:
             self.reach.pop(next(iter(self.reach)))
         return table
+
+
+class _BoundedDict(dict):
+    """A dict that forgets its oldest entries beyond `limit`."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.limit = limit
+
+    def __setitem__(self, key, value) -> None:
+        super().__setitem__(key, value)
+        while len(self) > self.limit:
+            self.pop(next(iter(self)))
 
 
 def digest(*arrays) -> str:

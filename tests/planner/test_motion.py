@@ -67,7 +67,8 @@ def test_free_transit_uses_the_straight_segment(world, carry_pair):
     qa, qb = carry_pair
     res = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb)
     assert res.ok and res.method == "straight" and len(res.path) == 2
-    assert res.planning_time_s < 0.05
+    # no tree grown: the endpoints, the margin and the line's dense states only (a work bound, not a timing)
+    assert res.ompl_seed is None and res.validity_calls < 200
 
 
 def test_invalid_start_and_goal_name_the_colliding_pair(robot, pillar_world, carry_pair, q_init):

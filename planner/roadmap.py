@@ -1,0 +1,275 @@
+"""A per-arm roadmap of the static cell, searched lazily: joint-space motions without a tree grown per query.
+
+`build_roadmap` samples configurations of one arm (seeded, deterministic) that are collision-free in the static
+cell — table, torso, obstacles, the other joints as given (the other arm at rest), no parts, jaws fully open —
+and links each to its k nearest neighbours. Edges are not checked when built. `search` answers a query in the
+scene as it is now (parts placed or held, jaw openings): it joins the start and goal to their nearest nodes,
+runs Dijkstra, checks only the edges of the best path (coarse to fine: the states of an edge in bisection order,
+so a blocked edge fails after a few checks), drops the edges that fail and searches again, then pulls the path
+tight with straight shortcuts. Every state on the answer was checked in the current scene at the query's
+clearance and step, so the answer needs no other check; a roadmap that finds nothing lets the caller fall back.
+
+Roadmaps are plain arrays (`arrays` / `from_arrays`), so a cache can keep them on disk without pickle.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from planner.collision import CollisionWorkspace
+from planner.errors import PlannerError
+from planner.robot import Arm
+
+ROADMAP_VERSION = 1
+
+
+@dataclass(frozen=True)
+class RoadmapSettings:
+    """Size and reach of a roadmap (angles rad, lengths m)."""
+
+    nodes: int = 1500
+    neighbours: int = 12              # k nearest nodes linked to each node
+    connect: int = 12                 # nearest nodes tried for the query's start and goal
+    clearance_m: float = 0.015        # margin of the node test (the query checks again at its own margin)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.nodes < 2 or self.neighbours < 1 or self.connect < 1:
+            raise PlannerError(f"RoadmapSettings: nodes = {self.nodes} must be >= 2, neighbours = {self.neighbours} "
+                               f"and connect = {self.connect} >= 1")
+        if not (np.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise PlannerError(f"RoadmapSettings.clearance_m = {self.clearance_m!r}: must be finite and >= 0")
+
+
+@dataclass
+class Roadmap:
+    """Nodes (N, 6) of one arm's joints and each node's k nearest neighbours (N, k); `q_fixed` is the full
+    configuration whose other joints the nodes were tested with."""
+
+    arm: Arm
+    q_fixed: np.ndarray
+    nodes: np.ndarray
+    neighbours: np.ndarray
+    _tree: cKDTree | None = field(default=None, repr=False)
+    _edges: tuple | None = field(default=None, repr=False)
+
+    def applies_to(self, robot, q: np.ndarray) -> bool:
+        """Whether configuration q has the other joints the roadmap was built with."""
+        others = np.setdiff1d(np.arange(robot.nq), robot.arm_indices[self.arm])
+        return bool(np.all(np.abs(q[others] - self.q_fixed[others]) <= 1e-9))
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.nodes)
+        return self._tree
+
+    @property
+    def edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Undirected node-node edges (u < v) with their joint-space lengths, each pair once."""
+        if self._edges is None:
+            n, k = self.neighbours.shape
+            rows, cols = np.repeat(np.arange(n), k), self.neighbours.reshape(-1)
+            pair = np.unique(np.minimum(rows, cols) * n + np.maximum(rows, cols))
+            u, v = pair // n, pair % n
+            self._edges = (u, v, np.linalg.norm(self.nodes[u] - self.nodes[v], axis=1) + 1e-9)
+        return self._edges
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays (for `np.savez`)."""
+        return {"version": np.array(ROADMAP_VERSION), "arm": np.array(self.arm.value), "q_fixed": self.q_fixed,
+                "nodes": self.nodes, "neighbours": self.neighbours}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "Roadmap":
+        """Inverse of `arrays`; PlannerError on a wrong version, missing keys or inconsistent shapes."""
+        try:
+            if int(arrays["version"]) != ROADMAP_VERSION:
+                raise PlannerError(f"roadmap version {int(arrays['version'])}, expected {ROADMAP_VERSION}")
+            rm = cls(Arm(str(arrays["arm"])), np.array(arrays["q_fixed"], float), np.array(arrays["nodes"], float),
+                     np.array(arrays["neighbours"], np.int64))
+        except (KeyError, ValueError) as exc:
+            raise PlannerError(f"not a roadmap: {exc}") from None
+        n = len(rm.nodes)
+        if (rm.nodes.ndim != 2 or rm.nodes.shape[1] != 6 or rm.neighbours.shape[0] != n or rm.neighbours.ndim != 2
+                or (n and (rm.neighbours.min() < 0 or rm.neighbours.max() >= n)) or not np.all(np.isfinite(rm.nodes))):
+            raise PlannerError("roadmap arrays have inconsistent shapes or values")
+        return rm
+
+
+def build_roadmap(workspace: CollisionWorkspace, arm: Arm, q_fixed: np.ndarray,
+                  settings: RoadmapSettings = RoadmapSettings()) -> Roadmap:
+    """Sample `settings.nodes` free configurations of `arm` in the workspace as it is (it should hold the static
+    cell only) with the other joints at q_fixed, and link each to its nearest neighbours."""
+    robot = workspace.robot
+    arm = Arm.parse(arm)
+    q_fixed = np.asarray(q_fixed, float)
+    if q_fixed.shape != (robot.nq,) or not np.all(np.isfinite(q_fixed)):
+        raise PlannerError(f"q_fixed must be a finite ({robot.nq},) configuration; got shape {q_fixed.shape}")
+    idx = robot.arm_indices[arm]
+    lo, hi = robot.lower[idx], robot.upper[idx]
+    rng = np.random.default_rng(settings.seed)
+    caller = workspace.clearance_m
+    from planner.motion import set_motion_clearance
+
+    set_motion_clearance(workspace, arm, settings.clearance_m)
+    try:
+        nodes, q = [], q_fixed.copy()
+        for _ in range(50):    # batches until enough free samples (bounded: a cell with no free space fails)
+            batch = rng.uniform(lo, hi, (settings.nodes, len(idx)))
+            for row in batch:
+                q[idx] = row
+                if not workspace.in_collision(q):
+                    nodes.append(row)
+                    if len(nodes) == settings.nodes:
+                        break
+            if len(nodes) == settings.nodes:
+                break
+    finally:
+        workspace.set_clearance(caller)
+    if len(nodes) < 2:
+        raise PlannerError(f"roadmap of the {arm.value} arm: fewer than 2 free configurations in "
+                           f"{50 * settings.nodes} samples")
+    nodes = np.array(nodes)
+    k = min(settings.neighbours, len(nodes) - 1)
+    _, nbr = cKDTree(nodes).query(nodes, k=k + 1)
+    return Roadmap(arm, q_fixed.copy(), nodes, np.asarray(nbr[:, 1:], np.int64))
+
+
+def bisection_order(n: int) -> np.ndarray:
+    """Indices 0..n-1 in coarse-to-fine order (middle first, then the quarter points, ...)."""
+    order, seen, step = [], set(), n
+    while step >= 1:
+        for i in range(step // 2, n, max(step, 1)):
+            if i not in seen:
+                seen.add(i)
+                order.append(i)
+        step //= 2
+    order += [i for i in range(n) if i not in seen]
+    return np.array(order, dtype=np.int64)
+
+
+class _EdgeChecker:
+    """Checks straight joint segments of one arm in the workspace as it is, at ≤ step per joint; counts calls."""
+
+    def __init__(self, workspace: CollisionWorkspace, q_base: np.ndarray, idx: np.ndarray, step: float):
+        self.ws, self.q, self.idx, self.step = workspace, q_base.copy(), idx, step
+        self.calls = 0
+
+    def free(self, a: np.ndarray, b: np.ndarray, ends: bool = False, coarse: float = 1.0) -> bool:
+        """Whether the segment a → b (arm joints) is free at the step (`ends` also checks a and b); `coarse` > 1
+        checks only the states of a `coarse` times larger step (a quick test before the full one)."""
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / (self.step * coarse))))
+        s = np.arange(0 if ends else 1, n + 1 if ends else n) / n
+        for i in bisection_order(len(s)):
+            self.q[self.idx] = a + s[i] * (b - a)
+            self.calls += 1
+            if self.ws.in_collision(self.q):
+                return False
+        return True
+
+
+def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: np.ndarray, step_rad: float,
+           deadline: float, max_rounds: int = 60) -> tuple[np.ndarray | None, int]:
+    """Full-configuration path qs → qg through the roadmap, free in the workspace as it is (its clearance, parts,
+    openings) at ≤ step_rad per joint, or None; plus the number of collision checks made."""
+    robot = workspace.robot
+    idx = robot.arm_indices[roadmap.arm]
+    nodes, n = roadmap.nodes, len(roadmap.nodes)
+    check = _EdgeChecker(workspace, qs, idx, step_rad)
+    a, b = qs[idx], qg[idx]
+    S, G = n, n + 1
+    k = min(n, roadmap.neighbours.shape[1])
+    _, near_s = roadmap.tree.query(a, k=k)
+    _, near_g = roadmap.tree.query(b, k=k)
+    near_s, near_g = np.atleast_1d(near_s), np.atleast_1d(near_g)
+    u0, v0, w0 = roadmap.edges
+    u = np.concatenate([u0, near_s, near_g])
+    v = np.concatenate([v0, np.full(k, S), np.full(k, G)])
+    pts = np.vstack([nodes, a, b])
+    w = np.concatenate([w0, np.linalg.norm(nodes[near_s] - a, axis=1) + 1e-9,
+                        np.linalg.norm(nodes[near_g] - b, axis=1) + 1e-9])
+    edge_of = {}                                 # (i, j) -> edge index, for the edges of candidate paths
+    status = np.zeros(len(u), np.int8)           # 0 unknown, 1 free, -1 blocked (in this scene)
+    coarse_ok = np.zeros(len(u), bool)           # passed the coarse pass
+    node_ok = np.zeros(n + 2, np.int8)
+    node_ok[[S, G]] = 1
+    incident: dict[int, np.ndarray] = {}
+
+    def block_node(node: int) -> None:
+        if node not in incident:
+            incident[node] = np.flatnonzero((u == node) | (v == node))
+        status[incident[node]] = -1
+
+    for _ in range(max_rounds):
+        if time.perf_counter() > deadline:
+            return None, check.calls
+        live = status >= 0
+        graph = csr_matrix((w[live], (u[live], v[live])), shape=(n + 2, n + 2))
+        dist, pred = dijkstra(graph, directed=False, indices=S, return_predecessors=True)
+        if not np.isfinite(dist[G]):
+            return None, check.calls
+        path = [G]
+        while path[-1] != S:
+            path.append(int(pred[path[-1]]))
+        path.reverse()
+        edges = []
+        for i, j in zip(path[:-1], path[1:]):
+            key = (min(i, j), max(i, j))
+            if key not in edge_of:
+                hit = np.flatnonzero(((u == key[0]) & (v == key[1])) | ((u == key[1]) & (v == key[0])))
+                edge_of[key] = int(hit[np.argmin(w[hit])])
+            edges.append((i, j, edge_of[key]))
+        blocked = False
+        # coarse to fine over the whole path: nodes, then every unknown edge at a coarse step, then the full step
+        for i, j, e in edges:
+            for node in (i, j):
+                if node_ok[node] == 0:
+                    check.q[idx] = pts[node]
+                    check.calls += 1
+                    node_ok[node] = -1 if workspace.in_collision(check.q) else 1
+                if node_ok[node] < 0:
+                    block_node(node)
+                    blocked = True
+            if blocked:
+                break
+        for phase in (8.0, 1.0):
+            if blocked:
+                break
+            for i, j, e in edges:
+                if status[e] == 1 or (phase > 1 and coarse_ok[e]):
+                    continue
+                if check.free(pts[i], pts[j], ends=False, coarse=phase):
+                    if phase > 1:
+                        coarse_ok[e] = True
+                    else:
+                        status[e] = 1
+                else:
+                    status[e] = -1
+                    blocked = True
+                    break
+        if not blocked:
+            Q = _shortcut(pts[path], check)
+            full = np.broadcast_to(qs, (len(Q), robot.nq)).copy()
+            full[:, idx] = Q
+            full[0], full[-1] = qs, qg
+            return full, check.calls
+    return None, check.calls
+
+
+def _shortcut(P: np.ndarray, check: _EdgeChecker) -> np.ndarray:
+    """Greedy string pulling: from each kept point, jump to the farthest later point joined by a free segment."""
+    out, i = [P[0]], 0
+    while i < len(P) - 1:
+        for j in range(len(P) - 1, i, -1):
+            if j == i + 1 or check.free(P[i], P[j], ends=False):
+                out.append(P[j])
+                i = j
+                break
+    return np.array(out)
