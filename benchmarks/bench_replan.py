@@ -53,9 +53,10 @@ def measure(queries: int, seed: int = 0) -> dict:
     for k in range(queries):
         name, poses = moved_poses(base_poses, rng, k)
         problem.initial_poses = poses
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         plan = plan_assembly(problem, options, session)
         rows.append({"part": name, "status": plan.status.value, "wall_s": time.perf_counter() - t,
+                     "cpu_s": time.process_time() - c,
                      "planner_s": plan.timings_s["total"], "start_layers_s": plan.timings_s["start_layers"],
                      "intermediate_layers_s": plan.timings_s["intermediate_layers"],
                      "motion_s": plan.timings_s.get("motion", 0.0), "queries": plan.stats["motion_queries"]})
@@ -66,18 +67,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--queries", type=int, default=12)
     args = ap.parse_args()
-    print(f"load: {os.getloadavg()[0]:.2f} (1-min average), {os.cpu_count()} cores")
+    load = os.getloadavg()[0]
     r = measure(min(max(args.queries, 1), 100))
+    print(f"load: {load:.2f} at the start, {os.getloadavg()[0]:.2f} at the end (1-min average), {os.cpu_count()} cores")
     print(f"first plan (fills the session): {r['first_s']:.2f} s, {r['first_status']}\n")
-    print("| # | moved | status | planner s | start layers s | interm. layers s | motion s | motion queries |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| # | moved | status | planner s | CPU s | start layers s | interm. layers s | motion s | motion queries |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for i, row in enumerate(r["rows"]):
-        print(f"| {i} | {row['part']} | {row['status']} | {row['planner_s']:.3f} | {row['start_layers_s']:.3f} "
+        print(f"| {i} | {row['part']} | {row['status']} | {row['planner_s']:.3f} | {row['cpu_s']:.3f} "
+              f"| {row['start_layers_s']:.3f} "
               f"| {row['intermediate_layers_s']:.3f} | {row['motion_s']:.3f} | {row['queries']} |")
     times = np.array([row["planner_s"] for row in r["rows"]])
     solved = sum(row["status"] == "solved" for row in r["rows"])
     med = float(np.median(times))
-    print(f"\nwarm re-plan: median {med:.3f} s, p95 {np.percentile(times, 95):.3f} s, {solved}/{len(times)} solved; "
+    cpu = float(np.median([row["cpu_s"] for row in r["rows"]]))
+    print(f"\nwarm re-plan: median {med:.3f} s (CPU {cpu:.3f} s), p95 {np.percentile(times, 95):.3f} s, "
+          f"{solved}/{len(times)} solved; "
           f"target median < {TARGET_MEDIAN_S} s: {'ok' if med < TARGET_MEDIAN_S else 'MISSED'}")
 
 

@@ -117,8 +117,7 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
         tracked = _track_line(robot, arm, q0, X_start, X_goal, options)
         if kinematics is not None:
             kinematics[key] = tracked
-    steps, Q, failure = tracked
-    n_steps = len(line_poses(X_start, X_goal, options.step_m)) - 1
+    steps, Q, failure, n_steps = tracked
     for k, q in zip(steps, Q):                  # in order along the line: a collision before an IK failure wins
         calls[0] += 1
         if workspace.in_collision(q):
@@ -127,7 +126,7 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
     if failure is not None:
         return result(failure[1], reason=f"step {failure[0]}/{n_steps}: {failure[2]}")
     path = np.concatenate([q0[None], Q])
-    violation, n_calls = _check_path(workspace, path, options.dense_step_rad)
+    violation, n_calls = _check_path(workspace, path, options.dense_step_rad, waypoints_checked=True)
     calls[0] += n_calls
     if violation is not None:
         return result(MotionStatus.COLLISION, reason=f"between steps: {violation}", pairs=violation.pairs)
@@ -135,9 +134,9 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
 
 
 def _track_line(robot: RobotModel, arm: Arm, q0: np.ndarray, X_start: np.ndarray, X_goal: np.ndarray,
-                options: LinearOptions) -> tuple[np.ndarray, np.ndarray, tuple | None]:
-    """IK along the line: the step index and configuration of every tracked state (M,), (M, nq), and the first
-    failure (step, status, reason) or None. No collision checks."""
+                options: LinearOptions) -> tuple[np.ndarray, np.ndarray, tuple | None, int]:
+    """IK along the line: the step index and configuration of every tracked state (M,), (M, nq), the first
+    failure (step, status, reason) or None, and the number of steps of the line. No collision checks."""
     ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5), rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
                        max_iterations=30, restarts=0, symmetric_hand=False)  # stay on the hand turn it starts with
     data = robot.new_data()
@@ -174,8 +173,9 @@ def _track_line(robot: RobotModel, arm: Arm, q0: np.ndarray, X_start: np.ndarray
     for k in range(1, len(poses)):
         qs, failure = track(q_prev, poses[k - 1], poses[k], 0)
         if qs is None:
-            return np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), (k, failure[0], failure[1])
+            return (np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), (k, failure[0], failure[1]),
+                    len(poses) - 1)
         steps += [k] * len(qs)
         Q += qs
         q_prev = qs[-1]
-    return np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), None
+    return np.array(steps, np.int64), np.array(Q).reshape(-1, robot.nq), None, len(poses) - 1

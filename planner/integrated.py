@@ -168,7 +168,7 @@ class _Planner:
         m = self.o.motion
         return MotionOptions(time_limit_s=min(m.time_limit_s, remaining), clearance_m=m.clearance_m,
                              resolution=m.resolution, dense_step_rad=m.dense_step_rad,
-                             simplify_time_s=m.simplify_time_s, range_rad=m.range_rad, replans=m.replans,
+                             range_rad=m.range_rad, replans=m.replans,
                              try_straight=m.try_straight, seed=self.o.seed)
 
     def _timed(self, result):

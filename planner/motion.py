@@ -6,14 +6,16 @@ stay where they are; the workspace carries part poses, attachments and jaw openi
 of the static cell answers most queries that the straight segment does not, checking only the edges it uses in
 the current scene (deterministic: no OMPL random state involved). The planning checker
 inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
-space extent); the simplified path is then re-checked without the margin at ≤ `dense_step_rad` per joint
-(technotes §3, pitfall 1). `check_path` is that dense check, reusable by an independent plan checker.
+space extent); the path, shortcut by a fixed amount of simplification (no time bound, so the load cannot change
+it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (technotes §3, pitfall 1).
+`check_path` is that dense check, reusable by an independent plan checker.
 
 Determinism: OMPL draws every planner/simplifier RNG seed from one process-wide generator seeded once by
 `configure_ompl(seed)` (a second seed cannot be applied; per-instance seeds of the planner's sampler are not
 exposed by the 2.0.1 bindings, and Python subclasses of the state space are not called back). So a given seed and
 the same sequence of queries in a fresh process give the same paths; a query's path may depend on how many OMPL
-queries ran before it in that process. Straight-segment answers never touch OMPL and are fully deterministic.
+queries ran before it in that process. Straight-segment and roadmap answers never touch OMPL and are fully
+deterministic.
 No OMPL object outlives a call (technotes §3.3); `solve()` holds the GIL, so call this from a worker process
 when an event loop shares the process (pitfall 4).
 """
@@ -60,14 +62,13 @@ class MotionOptions:
     clearance_m: float = 0.015           # planning margin on robot pairs; halved down to 0 if an endpoint violates it
     resolution: float = 0.003            # OMPL longestValidSegmentFraction of the joint-space extent
     dense_step_rad: float = 0.01         # re-check step: max joint change between checked configurations
-    simplify_time_s: float = 0.2
     range_rad: float = 0.0               # RRTConnect extension length; 0 = OMPL default (0.2 × extent)
     replans: int = 2                     # new RRTConnect attempts when a path fails the dense re-check
     try_straight: bool = True
     seed: int = 0                        # OMPL process seed (applied by the first query in a process)
 
     def __post_init__(self) -> None:
-        for name in ("time_limit_s", "resolution", "dense_step_rad", "simplify_time_s"):
+        for name in ("time_limit_s", "resolution", "dense_step_rad"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise PlannerError(f"MotionOptions.{name} = {value!r}: must be finite and > 0")
@@ -152,8 +153,9 @@ def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: fl
 
 
 def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: float = 0.01,
-                check_limits: bool = True) -> tuple[PathViolation | None, int]:
-    """`check_path` plus the number of collision queries it made (for the planners' validity-call counts)."""
+                check_limits: bool = True, waypoints_checked: bool = False) -> tuple[PathViolation | None, int]:
+    """`check_path` plus the number of collision queries it made (for the planners' validity-call counts);
+    `waypoints_checked` skips the path's own rows (the caller checked them in this scene already)."""
     robot = workspace.robot
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
@@ -171,11 +173,14 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
                                  f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
                                  f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]"), 0
     dense, seg, frac = interpolate_path(path, max_step_rad)
-    for k in range(len(dense)):
+    rows = np.flatnonzero(frac < 1.0)[1:] if waypoints_checked else range(len(dense))
+    calls = 0
+    for k in rows:
+        calls += 1
         if workspace.in_collision(dense[k]):
             report = workspace.check(dense[k])
-            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report)), k + 1
-    return None, len(dense)
+            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report)), calls
+    return None, calls
 
 
 def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
@@ -352,9 +357,10 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
                         f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
                         f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
             raw = to_full(ss.getSolutionPath().getStates())
-            remaining = options.time_limit_s - (time.perf_counter() - t0)
-            if remaining > 0:
-                ss.simplifySolution(min(options.simplify_time_s, remaining))
+            # a fixed amount of shortcutting (no time bound): the same seed gives the same path under any load
+            simplifier = ss.getPathSimplifier()
+            simplifier.simplifyMax(ss.getSolutionPath())
+            del simplifier
             simplified = to_full(ss.getSolutionPath().getStates())
             workspace.set_clearance(0.0)
             for candidate in (simplified, raw):   # shortcutting pulls paths tight: fall back to the raw path
