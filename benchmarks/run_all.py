@@ -38,19 +38,23 @@ def row(name: str, value: float | None, target: float, unit: str, below: bool = 
                  f"{'<' if below else '≥'} {target:g} {unit}", "ok" if ok else "MISSED"))
 
 
-def _process_s(args: list[str], env: dict, repeats: int) -> float:
-    times = []
+def _process_s(args: list[str], env: dict, repeats: int) -> tuple[float, str]:
+    """Median process wall time and a note naming any non-zero exit (e.g. a plan not solved in its time limit)."""
+    times, codes = [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        subprocess.run([sys.executable, *args], env=env, cwd=REPO, capture_output=True, timeout=600, check=True)
+        out = subprocess.run([sys.executable, *args], env=env, cwd=REPO, capture_output=True, text=True, timeout=600)
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        if out.returncode:
+            codes.append(f"exit {out.returncode}: {(out.stderr.strip().splitlines() or [''])[0][:80]}")
+    return statistics.median(times), "; ".join(codes)
 
 
 def startup(repeats: int) -> None:
     """`cell --help`, the imports of `cell plan`, and `cell plan` on the demo with an empty and a warm cache."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    row("`cell --help` process wall", _process_s(["-m", "cell.cli", "--help"], env, repeats), 0.3, "s")
+    wall, note = _process_s(["-m", "cell.cli", "--help"], env, repeats)
+    row("`cell --help` process wall", wall, 0.3, "s", note=note)
     code = ("import time; t = time.perf_counter(); import cell.cli, cell.build, cell.planning, planner.plan_timing, "
             "planner.validate; print(time.perf_counter() - t)")
     out = [float(subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
@@ -58,10 +62,10 @@ def startup(repeats: int) -> None:
     row("imports of `cell plan`", statistics.median(out), 1.0, "s")
     with tempfile.TemporaryDirectory() as cache:
         env_c = {**env, "XDG_CACHE_HOME": cache}
-        row("`cell plan` demo, empty cache, process wall", _process_s(["-m", "cell.cli", "plan", str(DEMO)], env_c, 1),
-            4.0, "s")
-        row("`cell plan` demo, warm disk cache, process wall",
-            _process_s(["-m", "cell.cli", "plan", str(DEMO)], env_c, repeats), 2.0, "s")
+        wall, note = _process_s(["-m", "cell.cli", "plan", str(DEMO)], env_c, 1)
+        row("`cell plan` demo, empty cache, process wall", wall, 4.0, "s", note=note)
+        wall, note = _process_s(["-m", "cell.cli", "plan", str(DEMO)], env_c, repeats)
+        row("`cell plan` demo, warm disk cache, process wall", wall, 2.0, "s", note=note)
 
 
 def planner_rows() -> None:
