@@ -189,14 +189,16 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     Pairs between bodies that do not move cannot change along the motion; a margin on them would only reject
     endpoints (the Nextage init pose has the idle arm within 2 cm of the waist).
     """
-    workspace.set_clearance(clearance_m)
-    if clearance_m == 0.0:
+    if clearance_m == 0.0 or not (np.isfinite(clearance_m) and clearance_m > 0):
+        workspace.set_clearance(clearance_m)    # (validates the value)
         return
     moving = {g.gid for g in workspace.world.geoms
               if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
-    for cp, req in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests):
-        if cp.first not in moving and cp.second not in moving:
-            req.security_margin = 0.0
+    # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
+    for cp, req, kind in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests,
+                             workspace.world.pair_kind):
+        req.security_margin = clearance_m if kind == "robot" and (cp.first in moving or cp.second in moving) else 0.0
+    workspace.clearance_m = clearance_m
 
 
 def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:
@@ -248,11 +250,9 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
     if moved.size:
         raise PlannerError(f"plan_joint_motion moves only the {arm.value} arm; joints "
                            f"{[robot.joint_names[j] for j in moved]} differ between start and goal")
-    caller_clearance = workspace.clearance_m
     calls = [0]
 
-    def result(status: MotionStatus, path=None, **kw) -> MotionResult:
-        workspace.set_clearance(caller_clearance)
+    def result(status: MotionStatus, path=None, **kw) -> MotionResult:   # plan_joint_motion restores the clearance
         return MotionResult(status, arm, np.empty((0, robot.nq)) if path is None else path,
                             planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
 
@@ -272,7 +272,8 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         if not workspace.in_collision(qs) and not workspace.in_collision(qg):
             break
         clearance = clearance / 2 if clearance > 0.002 else 0.0
-    set_motion_clearance(workspace, arm, clearance)
+    else:   # no margin both endpoints satisfy (the loop set the last one it tried)
+        set_motion_clearance(workspace, arm, 0.0)
 
     if options.try_straight:
         straight = np.stack([qs, qg])
