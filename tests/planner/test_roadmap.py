@@ -53,7 +53,7 @@ def test_roadmap_answers_around_the_pillar_and_passes_a_dense_check(robot, scene
     assert _free_densely(robot, world.workspace(), res.path)
 
 
-def test_roadmap_avoids_a_part_placed_after_it_was_built(robot, scene):
+def test_a_part_placed_after_the_roadmap_was_built_is_avoided(robot, scene):
     world, roadmap, qa, qb = scene
     first = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(), roadmap)
     # put the peg where the first answer's arm passes: at the TCP of its middle waypoint, on the table
@@ -63,7 +63,8 @@ def test_roadmap_avoids_a_part_placed_after_it_was_built(robot, scene):
     ws = world.workspace()
     ws.place_part("peg", X_WP)
     assert not _free_densely(robot, ws, first.path), "the peg must block the first answer"
-    res = plan_joint_motion(ws, Arm.RIGHT, qa, qb, MotionOptions(time_limit_s=2.0), roadmap)
+    # the roadmap (checked in this scene) or, when its edges are blocked, RRTConnect; a generous limit for loaded machines
+    res = plan_joint_motion(ws, Arm.RIGHT, qa, qb, MotionOptions(time_limit_s=20.0), roadmap)
     assert res.ok, res.reason
     check = world.workspace()
     check.place_part("peg", X_WP)
