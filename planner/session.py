@@ -31,6 +31,7 @@ class PlannerSession:
         self.reach: dict[tuple, object] = {}   # planner.accessible.ReachTable by (part, pose, grasps)
         self.roadmaps: dict[tuple, object] = {}   # planner.roadmap.Roadmap by (world, arm, start, settings)
         self.kinematics = _BoundedDict(16 * max_entries)   # IK-tracked lines and polished grasps (pure kinematics)
+        self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
         self.hits = {"assembly_level": 0, "accessible": 0}
         self.misses = {"assembly_level": 0, "accessible": 0}
 
