@@ -13,6 +13,7 @@ from planner.grasps import GraspSet
 from planner.handover import HandoverSettings
 from planner.motion import MotionOptions
 from planner.parts import PartModel
+from planner.roadmap import RoadmapSettings
 from planner.robot import Arm, RobotModel
 
 
@@ -29,6 +30,7 @@ class AssemblyProblem:
     q_start: np.ndarray
     table_height_m: float
     level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+    reach_cache: object | None = None    # a planner.reach_cache.ReachCache, to reuse grasps' IK across processes
     # parts that do not move in this search (name -> X_WP), obstacles for every motion: in a sequence step the
     # placed subassembly (the base among them stays at its goal) and the parts still waiting on the table
     fixed_parts: dict[str, np.ndarray] = field(default_factory=dict)
@@ -57,6 +59,7 @@ class PlannerOptions:
     handover_height_m: float = 0.25  # the part's origin above the table top at a hand-over
     handover_chunk: int = 3          # hand-over poses evaluated per lazy expansion of a two-arm graph
     motion: MotionOptions = field(default_factory=MotionOptions)
+    roadmap: RoadmapSettings | None = field(default_factory=RoadmapSettings)   # None: straight line, else RRT
     linear: LinearOptions = field(default_factory=LinearOptions)
 
     def __post_init__(self) -> None:
