@@ -258,8 +258,10 @@ def _frames(vision: Vision, source: FrameSource, max_frames: int):
         raise CellError("the source gave no frames; check the recording, folder or camera")
 
 
-def perceive(cell: Cell, source: FrameSource, max_frames: int = 20) -> dict[str, PerceivedPart]:
-    """Poses X_WP of the parts lying on the table, fused over up to max_frames frames; per-part reason if not found."""
+def perceive(cell: Cell, source: FrameSource, max_frames: int = 20, on_frame=None) -> dict[str, PerceivedPart]:
+    """Poses X_WP of the parts lying on the table, fused over up to max_frames frames; per-part reason if not found.
+
+    `on_frame(vision, frame, detections, poses)`, if given, sees each frame with its markers and the parts' X_CP."""
     vision = Vision.of(cell)
     detector, estimator = vision.detector(), vision.estimator()
     X_WT = table_frame(cell)
@@ -271,7 +273,10 @@ def perceive(cell: Cell, source: FrameSource, max_frames: int = 20) -> dict[str,
         n_frames += 1
         detections = detector.detect(frame.image)
         unknown.update(estimator.unknown_ids(detections))
-        for part, pose in estimator.estimate(detections).items():
+        estimates = estimator.estimate(detections)
+        if on_frame is not None:
+            on_frame(vision, frame, detections, estimates)
+        for part, pose in estimates.items():
             tp = snap_to_table(pose, vision.camera, vision.X_WC, X_WT, vision.placements[part])
             if tp.found:
                 hits[part].append((tp, pose.marker_ids))

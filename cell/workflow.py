@@ -21,6 +21,7 @@ from cell.errors import CellError
 from cell.execute import PlanExecutor, RunReport
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
+from cell.runlog_scene import HoldFollower, frame_logger, start_scene
 from planner.plan import PlanResult
 
 EventSink = Callable[[str, str, dict], None]
@@ -117,10 +118,17 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     bridge's (simulated s per wall s) when the caller knows it; None lets the executor wait generously.
     """
     timings: dict[str, float] = {}
+    scene3d = start_scene(runlog, cell) if runlog is not None else None
+    holds: list[HoldFollower] = []      # set once the plan is known; follows the parts through gripper actions
 
     def emit(event_stage: str, message: str, **data):
         if runlog is not None:
             runlog.event(event_stage, message, **data)
+            if event_stage == "gripper" and holds:
+                if driver is not None:   # the robot's state right now (at rest): the part is released there
+                    state = driver.state()
+                    runlog.joint_state(state.stamp_ns, list(state.names), state.positions, state.velocities)
+                holds[0].on_gripper(data["arm"], data["command"])
         if on_event is not None:
             on_event(event_stage, message, data)
 
@@ -135,7 +143,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
 
         t = time.perf_counter()
         emit("perceive", "finding the parts")
-        found = perceive(cell, scene)
+        found = perceive(cell, scene, on_frame=None if runlog is None else frame_logger(runlog, scene3d))
         timings["perceive"] = time.perf_counter() - t
         if runlog is not None:
             runlog.json(POSES_TOPIC, {n: {"found": p.X_WP is not None, "reason": p.reason,
@@ -145,6 +153,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         if missing:
             return fail("perceive", "failed", "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
         poses = {n: np.asarray(p.X_WP) for n, p in found.items()}
+        for name, X_WP in poses.items():
+            if runlog is not None:
+                runlog.place_part(name, X_WP)
         emit("perceive", "found " + ", ".join(f"{n} at ({X[0, 3]:.3f}, {X[1, 3]:.3f})" for n, X in poses.items()))
     # -- plan ----------------------------------------------------------------------------------------------------
     t = time.perf_counter()
@@ -178,6 +189,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     summary = plan_summary(plan)
     if runlog is not None:
         runlog.json(PLAN_TOPIC, plan.to_dict())
+        for name, X_WP in plan.initial_poses.items():
+            runlog.place_part(name, X_WP)
+        holds.append(HoldFollower(runlog, plan))
     emit("plan", f"planned: {plan.reason}; robot cycle time {timed.cycle_time_s:.1f} s", summary=summary)
     if not check.ok:
         return fail("check", "refused", "the timed plan failed validation: " +

@@ -3,8 +3,9 @@
 What goes in: the 15 revolute joints (origin, axis, position limits; velocity = the hrpsys model's `uvlimit`,
 the robot's hard maximum; the cell file keeps its own conservative planning caps), link inertials, and collision
 boxes from the per-link bounds, with the finer sub-boxes for the pedestal, waist column, wrist flange and tool
-changer. The hand (palm + fingers) is NOT in the URDF: its size is a cell-file parameter (planner/gripper.py),
-added to the collision model at load time.
+changer, each box also a coloured `<visual>` so RViz, Foxglove and MoveIt show the robot. The hand (palm +
+fingers) is NOT in this file: its size is a cell-file parameter (planner/gripper.py), added to the collision model
+at load time and, as visuals of one `<arm>_hand` link per arm, to the URDF written into run logs (cell/scene3d.py).
 
 Usage: python scripts/make_urdf.py [path/to/kinematics.yaml]
 """
@@ -27,13 +28,25 @@ def fmt(v) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
 
 
-def box_xml(lo, hi) -> str:
+#: visual colours (RGBA) by link group; the collision boxes are the geometry
+MATERIALS = {"body": "0.80 0.81 0.83 1", "head": "0.30 0.32 0.36 1", "arm": "0.93 0.93 0.92 1",
+             "wrist": "0.45 0.47 0.52 1"}
+
+
+def material_of(link: str) -> str:
+    if link.startswith("HEAD"):
+        return "head"
+    if link.endswith("JOINT5_Link"):
+        return "wrist"
+    return "arm" if "ARM" in link else "body"
+
+
+def box_xml(lo, hi, material: str) -> str:
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     c, s = (lo + hi) / 2.0, hi - lo
-    return (
-        f'    <collision>\n      <origin xyz="{fmt(c)}" rpy="0 0 0"/>\n'
-        f'      <geometry><box size="{fmt(s)}"/></geometry>\n    </collision>\n'
-    )
+    geometry = f'      <origin xyz="{fmt(c)}" rpy="0 0 0"/>\n      <geometry><box size="{fmt(s)}"/></geometry>\n'
+    return (f"    <visual>\n{geometry}      <material name={quoteattr(material)}/>\n    </visual>\n"
+            f"    <collision>\n{geometry}    </collision>\n")
 
 
 def link_boxes(link: dict, subparts: dict) -> list[tuple[list, list]]:
@@ -57,8 +70,10 @@ def make_urdf(facts: dict) -> str:
     subparts = facts["link_subparts_for_finer_collision"]
     out = ['<?xml version="1.0"?>\n',
            "<!-- Kawada NEXTAGE OPEN, authored by scripts/make_urdf.py from shared/nextage/kinematics.yaml.\n"
-           "     Collision geometry: boxes from the real meshes' bounds; the hand is added from the cell file. -->\n",
+           "     Collision geometry: boxes from the real meshes' bounds, also the coloured visuals; the hand is added\n"
+           "     from the cell file. -->\n",
            '<robot name="NextageOpen">\n']
+    out += [f'  <material name="{name}"><color rgba="{rgba}"/></material>\n' for name, rgba in MATERIALS.items()]
     for link in facts["links"]:
         mass = float(link.get("mass_urdf") or 0.01)
         com = link.get("com_urdf") or [0.0, 0.0, 0.0]
@@ -68,7 +83,7 @@ def make_urdf(facts: dict) -> str:
             '      <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>\n    </inertial>\n'
         )
         for lo, hi in link_boxes(link, subparts):
-            out.append(box_xml(lo, hi))
+            out.append(box_xml(lo, hi, material_of(link["name"])))
         out.append("  </link>\n")
     for j in facts["joints"]:
         out.append(

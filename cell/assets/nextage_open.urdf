@@ -1,17 +1,32 @@
 <?xml version="1.0"?>
 <!-- Kawada NEXTAGE OPEN, authored by scripts/make_urdf.py from shared/nextage/kinematics.yaml.
-     Collision geometry: boxes from the real meshes' bounds; the hand is added from the cell file. -->
+     Collision geometry: boxes from the real meshes' bounds, also the coloured visuals; the hand is added
+     from the cell file. -->
 <robot name="NextageOpen">
+  <material name="body"><color rgba="0.80 0.81 0.83 1"/></material>
+  <material name="head"><color rgba="0.30 0.32 0.36 1"/></material>
+  <material name="arm"><color rgba="0.93 0.93 0.92 1"/></material>
+  <material name="wrist"><color rgba="0.45 0.47 0.52 1"/></material>
   <link name="WAIST">
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="1000"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.1829 0 -0.485" rpy="0 0 0"/>
+      <geometry><box size="0.5874 0.5878 0.97"/></geometry>
+      <material name="body"/>
+    </visual>
     <collision>
       <origin xyz="-0.1829 0 -0.485" rpy="0 0 0"/>
       <geometry><box size="0.5874 0.5878 0.97"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="-5e-05 0.0002 0.1148" rpy="0 0 0"/>
+      <geometry><box size="0.1259 0.1256 0.2296"/></geometry>
+      <material name="body"/>
+    </visual>
     <collision>
       <origin xyz="-5e-05 0.0002 0.1148" rpy="0 0 0"/>
       <geometry><box size="0.1259 0.1256 0.2296"/></geometry>
@@ -23,6 +38,11 @@
       <mass value="3"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.05095 0.00045 0.39175" rpy="0 0 0"/>
+      <geometry><box size="0.2717 0.4443 0.3243"/></geometry>
+      <material name="body"/>
+    </visual>
     <collision>
       <origin xyz="-0.05095 0.00045 0.39175" rpy="0 0 0"/>
       <geometry><box size="0.2717 0.4443 0.3243"/></geometry>
@@ -34,6 +54,11 @@
       <mass value="0.317929"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.0125 0.007 -0.00225" rpy="0 0 0"/>
+      <geometry><box size="0.083 0.072 0.0505"/></geometry>
+      <material name="head"/>
+    </visual>
     <collision>
       <origin xyz="-0.0125 0.007 -0.00225" rpy="0 0 0"/>
       <geometry><box size="0.083 0.072 0.0505"/></geometry>
@@ -45,6 +70,11 @@
       <mass value="0.0808593"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.03535 0 0.08395" rpy="0 0 0"/>
+      <geometry><box size="0.2385 0.2182 0.2079"/></geometry>
+      <material name="head"/>
+    </visual>
     <collision>
       <origin xyz="-0.03535 0 0.08395" rpy="0 0 0"/>
       <geometry><box size="0.2385 0.2182 0.2079"/></geometry>
@@ -56,6 +86,11 @@
       <mass value="1.32626"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.00135 0.0074 0.0166" rpy="0 0 0"/>
+      <geometry><box size="0.0867 0.0938 0.156"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.00135 0.0074 0.0166" rpy="0 0 0"/>
       <geometry><box size="0.0867 0.0938 0.156"/></geometry>
@@ -67,6 +102,11 @@
       <mass value="1.14898"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.02235 0.11475 -0.1245" rpy="0 0 0"/>
+      <geometry><box size="0.1173 0.1495 0.321"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.02235 0.11475 -0.1245" rpy="0 0 0"/>
       <geometry><box size="0.1173 0.1495 0.321"/></geometry>
@@ -78,6 +118,11 @@
       <mass value="0.577518"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.017 0.0214 -0.05915" rpy="0 0 0"/>
+      <geometry><box size="0.1038 0.1248 0.1877"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.017 0.0214 -0.05915" rpy="0 0 0"/>
       <geometry><box size="0.1038 0.1248 0.1877"/></geometry>
@@ -89,6 +134,11 @@
       <mass value="0.457418"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-5e-05 0.01325 -0.1991" rpy="0 0 0"/>
+      <geometry><box size="0.0719 0.0995 0.1182"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-5e-05 0.01325 -0.1991" rpy="0 0 0"/>
       <geometry><box size="0.0719 0.0995 0.1182"/></geometry>
@@ -100,6 +150,11 @@
       <mass value="0.418434"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.00375 0.0224 -0.0459" rpy="0 0 0"/>
+      <geometry><box size="0.0745 0.0978 0.1406"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.00375 0.0224 -0.0459" rpy="0 0 0"/>
       <geometry><box size="0.0745 0.0978 0.1406"/></geometry>
@@ -111,10 +166,20 @@
       <mass value="1.05156"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="0.019 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.038 0.044 0.044"/></geometry>
+      <material name="wrist"/>
+    </visual>
     <collision>
       <origin xyz="0.019 0 0" rpy="0 0 0"/>
       <geometry><box size="0.038 0.044 0.044"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="-0.0325 0.0035 -0.032" rpy="0 0 0"/>
+      <geometry><box size="0.065 0.067 0.124"/></geometry>
+      <material name="wrist"/>
+    </visual>
     <collision>
       <origin xyz="-0.0325 0.0035 -0.032" rpy="0 0 0"/>
       <geometry><box size="0.065 0.067 0.124"/></geometry>
@@ -126,6 +191,11 @@
       <mass value="1.32626"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.00135 -0.0074 0.0166" rpy="0 0 0"/>
+      <geometry><box size="0.0867 0.0938 0.156"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.00135 -0.0074 0.0166" rpy="0 0 0"/>
       <geometry><box size="0.0867 0.0938 0.156"/></geometry>
@@ -137,6 +207,11 @@
       <mass value="1.14898"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.02235 -0.11475 -0.1245" rpy="0 0 0"/>
+      <geometry><box size="0.1173 0.1495 0.321"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.02235 -0.11475 -0.1245" rpy="0 0 0"/>
       <geometry><box size="0.1173 0.1495 0.321"/></geometry>
@@ -148,6 +223,11 @@
       <mass value="0.577518"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.017 -0.0214 -0.05915" rpy="0 0 0"/>
+      <geometry><box size="0.1038 0.1248 0.1877"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.017 -0.0214 -0.05915" rpy="0 0 0"/>
       <geometry><box size="0.1038 0.1248 0.1877"/></geometry>
@@ -159,6 +239,11 @@
       <mass value="0.457418"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-5e-05 -0.01325 -0.1991" rpy="0 0 0"/>
+      <geometry><box size="0.0719 0.0995 0.1182"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-5e-05 -0.01325 -0.1991" rpy="0 0 0"/>
       <geometry><box size="0.0719 0.0995 0.1182"/></geometry>
@@ -170,6 +255,11 @@
       <mass value="0.418434"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.00375 -0.0224 -0.0459" rpy="0 0 0"/>
+      <geometry><box size="0.0745 0.0978 0.1406"/></geometry>
+      <material name="arm"/>
+    </visual>
     <collision>
       <origin xyz="-0.00375 -0.0224 -0.0459" rpy="0 0 0"/>
       <geometry><box size="0.0745 0.0978 0.1406"/></geometry>
@@ -181,10 +271,20 @@
       <mass value="1.05156"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
+    <visual>
+      <origin xyz="0.019 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.038 0.044 0.044"/></geometry>
+      <material name="wrist"/>
+    </visual>
     <collision>
       <origin xyz="0.019 0 0" rpy="0 0 0"/>
       <geometry><box size="0.038 0.044 0.044"/></geometry>
     </collision>
+    <visual>
+      <origin xyz="-0.0325 0.0035 -0.032" rpy="0 0 0"/>
+      <geometry><box size="0.065 0.067 0.124"/></geometry>
+      <material name="wrist"/>
+    </visual>
     <collision>
       <origin xyz="-0.0325 0.0035 -0.032" rpy="0 0 0"/>
       <geometry><box size="0.065 0.067 0.124"/></geometry>

@@ -19,14 +19,16 @@ import cv2
 import numpy as np
 import pytest
 from mcap.exceptions import McapError
+import jsonschema
 from mcap.reader import NonSeekingReader, make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from cell.build import Cell
 from cell.errors import CellError
 from cell.progress import Progress
 from cell.replay import format_story, replay_story
 from cell.runlog import (
-    DETECTIONS_TOPIC, EVENTS_TOPIC, GRIPPER_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, POSES_TOPIC, TEACH_TOPIC,
+    DETECTIONS_TOPIC, EVENT_DATA_TOPIC, EVENTS_TOPIC, GRIPPER_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, POSES_TOPIC, TEACH_TOPIC,
     TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLog, read_runlog,
 )
 
@@ -42,25 +44,33 @@ def _write_full_run(path: Path, recording: Path) -> np.ndarray:
     with RunLog(path, metadata={"cell": "demo"}) as log:
         log.event("start", "run started", cell="demo")
         log.event("teach", "teach file loaded")
-        log.json(TEACH_TOPIC, {"X_AB": np.eye(4), "parts": ("block", "peg")})
+        log.json(TEACH_TOPIC, {"X_AB": np.eye(4), "info": {"parts": ("block", "peg")}, "path": "teach.yaml"})
         log.event("perceive", "perceiving")
         log.reference("/camera/recording", recording)
         log.image("/camera/image/compressed", frame, stamp_ns=1_000, frame_id="cam0")
         log.json(DETECTIONS_TOPIC, {"markers": [{"id": 3, "corners_px": np.ones((4, 2))}]})
-        log.json(POSES_TOPIC, {"block": np.eye(4), "peg": np.eye(4)})
+        log.json(POSES_TOPIC, {"block": {"found": True, "reason": "", "X_WP": np.eye(4)},
+                               "peg": {"found": False, "reason": "no marker", "X_WP": None}})
         log.event("plan", "planning", candidates=3)
         # the plan document's shape (planner.plan.PlanResult.to_dict): geometric segments and the timed plan
-        log.json(PLAN_TOPIC, {"segments": [{"kind": "move"}, {"kind": "grasp"}, {"kind": "move"}], "raw": b"\x00\x01",
-                              "timed": {"motions": [{"name": "approach"}, {"name": "carry"}],
+        segment = {"arm": "right", "kind": "transit", "path": np.zeros((2, 6)), "part": None, "held": False,
+                   "X_GP": None, "gripper_after": None}
+        log.json(PLAN_TOPIC, {"schema_version": 1, "status": "solved", "reason": "", "joint_names": JOINTS,
+                              "segments": [segment, {**segment, "kind": "approach"}, segment], "initial_poses": {},
+                              "raw": b"\x00\x01",
+                              "timed": {"format": "timed-plan", "motions": [{"name": "approach"}, {"name": "carry"}],
                                         "gripper_events": [{"arm": "right", "command": "close"}]}})
         log.event("time", "timed 3 motions", duration_s=4.5)
         log.event("execute", "executing")
         for i in range(3):
-            log.json(TRAJECTORY_TOPIC, {"id": i, "points": np.zeros((5, 6))})
+            log.json(TRAJECTORY_TOPIC, {"step": i, "name": f"m{i}", "kind": "transit", "joint_names": JOINTS,
+                                        "duration_s": 1.0, "t": [0.0, 1.0], "q": np.zeros((2, 6)),
+                                        "qd": np.zeros((2, 6)), "qdd": np.zeros((2, 6))})
             for k in range(4):
                 log.joint_state(2_000 + 10 * k, JOINTS, np.full(6, 0.1 * i), np.zeros(6))
-            log.json(TRAJECTORY_REPLY_TOPIC, {"id": i, "kind": "done"})
-        log.json(GRIPPER_TOPIC, {"arm": "right", "action": "close", "opening_m": 0.04})
+            log.json(TRAJECTORY_REPLY_TOPIC, {"step": i, "name": f"m{i}", "status": "done", "message": "",
+                                              "elapsed_s": 1.0})
+        log.json(GRIPPER_TOPIC, {"step": 3, "arm": "right", "command": "close", "state": "closed"})
         log.event("execute", "collision margin small", level=LogLevel.WARNING, margin_m=0.004)
         log.event("done", "assembled")
     return frame
@@ -83,7 +93,7 @@ def test_full_run_reads_back_with_every_stage_kind_and_schema(tmp_path):
     assert log.schemas[EVENTS_TOPIC] == "foxglove.Log"
     assert log.schemas["/camera/image/compressed"] == "foxglove.CompressedImage"
     assert log.schemas[PLAN_TOPIC] == "assembly_cell.Plan"
-    assert log.last_plan["segments"][1] == {"kind": "grasp"}
+    assert log.last_plan["segments"][1]["kind"] == "approach"
     assert base64.b64decode(log.last_plan["raw"]) == b"\x00\x01"
     assert log.last(TEACH_TOPIC)["X_AB"] == np.eye(4).tolist()
     assert log.last("/camera/recording")["size_bytes"] == recording.stat().st_size
@@ -91,15 +101,19 @@ def test_full_run_reads_back_with_every_stage_kind_and_schema(tmp_path):
     events_in_time = [e.stamp_ns for e in log.events]
     assert events_in_time == sorted(events_in_time)
 
-    # the stock mcap reader (seeking, with CRCs) sees the same file: summary, JSON schemas and a decodable JPEG
+    # the stock mcap reader (seeking, with CRCs) sees the same file: every JSON message valid against its stored
+    # schema, and a JPEG decoded with the protobuf descriptor stored in the file
     with open(path, "rb") as f:
-        reader = make_reader(f, validate_crcs=True)
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
-        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
-        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-        images = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/camera/image/compressed"])]
-    assert images[0]["format"] == "jpeg" and images[0]["timestamp"] == {"sec": 0, "nsec": 1_000}
-    decoded = cv2.imdecode(np.frombuffer(base64.b64decode(images[0]["data"]), np.uint8), cv2.IMREAD_COLOR)
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema", "protobuf"}
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        for schema, channel, message in reader.iter_messages():
+            if schema.encoding == "jsonschema":
+                jsonschema.Draft202012Validator(json.loads(schema.data)).validate(json.loads(message.data))
+        images = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/camera/image/compressed"])]
+    assert images[0].format == "jpeg" and images[0].timestamp.ToNanoseconds() == 1_000
+    decoded = cv2.imdecode(np.frombuffer(images[0].data, np.uint8), cv2.IMREAD_COLOR)
     assert decoded.shape == frame.shape and np.abs(decoded.astype(int) - frame).mean() < 4
 
 
@@ -134,7 +148,7 @@ _KILLED_WRITER = textwrap.dedent("""
     with RunLog(sys.argv[1]) as log:
         log.event("start", "run started")
         log.event("plan", "planned")
-        log.json(TRAJECTORY_TOPIC, {"id": 0})
+        log.json(TRAJECTORY_TOPIC, {"step": 0})
         log.event("execute", "executing")
         print("ready", flush=True)
         for k in range(100000):   # bounded; the test kills the process long before the end
@@ -168,7 +182,8 @@ def test_sigkilled_writer_leaves_a_file_readable_up_to_the_kill(tmp_path):
                 topics.append(channel.topic)
         except (McapError, ValueError, struct.error):  # the record the kill cut short
             pass
-    assert topics[:4] == [EVENTS_TOPIC, EVENTS_TOPIC, TRAJECTORY_TOPIC, EVENTS_TOPIC]
+    assert topics[:7] == [EVENTS_TOPIC, EVENT_DATA_TOPIC, EVENTS_TOPIC, EVENT_DATA_TOPIC, TRAJECTORY_TOPIC,
+                          EVENTS_TOPIC, EVENT_DATA_TOPIC]
     assert topics.count(JOINT_STATES_TOPIC) > 100
 
     log = read_runlog(path)
@@ -189,6 +204,8 @@ def test_bad_input_is_refused_with_the_reason(tmp_path):
             log.json(PLAN_TOPIC, {"cost": float("nan")})
         with pytest.raises(CellError, match="pass schema_name"):
             log.json("/unknown/topic", {})
+        with pytest.raises(CellError, match="has no JSON schema"):
+            log.json("/unknown/topic", {}, schema_name="assembly_cell.Unknown")
         with pytest.raises(CellError, match="velocities"):
             log.joint_state(0, JOINTS, np.zeros(5))
         with pytest.raises(CellError, match="does not exist"):
