@@ -1,6 +1,7 @@
 """Regenerate tests/data/*.mcap: synthetic recordings of the demo parts with ground truth (issue 6).
 
-Recordings (ROS 2 CompressedImage + CameraInfo, ground truth as tf2_msgs/TFMessage from WAIST to block/peg/camera):
+Recordings (ROS 2 CompressedImage + CameraInfo, ground truth as tf2_msgs/TFMessage from WAIST to block, peg and the
+camera frame the images are stamped with):
   teach.mcap           block and peg assembled (X_AB = (0, 0, 0.025)), held in the air and moving, TEACH_FRAMES frames
   scene_upright.mcap   block upright near (0.40, -0.25), peg upright near (0.40, +0.25)
   scene_regrasp.mcap   block upright, peg lying on its side (cap top facing the camera): needs a regrasp
@@ -65,7 +66,8 @@ def record(path: Path, sim: SyntheticCamera, scenes: list[tuple[Scene, dict]]) -
     with McapRecorder(path) as rec:
         for i, (scene, truth) in enumerate(scenes):
             fr = sim.render(scene, stamp_ns=1_000_000_000 + i * 100_000_000)
-            rec.write(fr.image, fr.stamp_ns, sim.camera, {**truth, "camera": sim.X_WC})
+            # the camera pose under the images' frame_id, so the image sits in the recording's TF tree
+            rec.write(fr.image, fr.stamp_ns, sim.camera, {**truth, sim.camera.frame_id: sim.X_WC})
     return path.stat().st_size
 
 
