@@ -169,6 +169,23 @@ def cmd_bridge(args) -> int:
     return bridge_main(bridge_argv(cell, args.backend, args.time_factor))
 
 
+def cmd_view(args) -> int:
+    from cell.view import load_timeline
+
+    scene, timeline = load_timeline(args.target, args.cell)
+    return _serve_view(scene, timeline, args.port, args.seconds)
+
+
+def _serve_view(scene, timeline, port: int, seconds: float | None) -> int:
+    from cell.view import open_viewer
+    from cell.view.server import serve_until
+
+    with open_viewer(scene, timeline, port=port) as viewer:
+        print(f"viewer: {viewer.url}  ({timeline.title}; Ctrl-C to stop)", flush=True)
+        serve_until(viewer, seconds)
+    return 0
+
+
 def cmd_replay(args) -> int:
     from cell.replay import format_story, replay_story
 
@@ -233,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["mock", "nextage"], default=None)
     p.add_argument("--time-factor", type=float, default=None, help="mock: simulated seconds per wall second")
     p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("view", help="3-D viewer in the browser: a cell, a saved plan or a run log")
+    p.add_argument("target", help="a cell YAML, a plan JSON (`cell plan --out`) or a run log MCAP")
+    p.add_argument("--cell", help="the cell the plan or run log belongs to (default: the demo cell / the log's)")
+    p.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (0: any free port)")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("replay", help="print the story of a run log")
     p.add_argument("log")

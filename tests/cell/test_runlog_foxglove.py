@@ -174,3 +174,18 @@ def test_transforms_put_links_and_parts_where_they_were(decoded):
     carried = [tf for tf in tfs if any(t.child_frame_id == "peg" and t.parent_frame_id.endswith("_hand")
                                        for t in tf.transforms)]
     assert len(carried) > 5
+
+
+@pytest.mark.slow
+def test_viewer_timeline_of_the_run_log_follows_the_parts(demo_log, decoded):
+    from cell.view import load_timeline
+
+    rows, _, _ = decoded
+    plan = [v for n, _, _, _, _, v in rows if n == "assembly_cell.Plan"][-1]
+    scene, timeline = load_timeline(demo_log)
+    for part, X in plan["final_poses"].items():
+        assert np.linalg.norm(timeline.parts[part][-1][:3, 3] - np.array(X)[:3, 3]) < 1e-3
+    kinds = [s.kind for s in timeline.steps]
+    assert kinds.count("grasp") == kinds.count("release") == 3 and "insert" in kinds
+    assert any("regrasp" in s.words for s in timeline.steps)
+    assert any(c.chosen for c in timeline.candidates)
