@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cell.errors import CellError
+from cell.progress import StageLog
 
 DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
 
@@ -54,20 +55,25 @@ def cmd_candidates(args) -> int:
     from planner.assembly import AssemblySettings, plan_assembly_level
     from planner.assembly_report import format_table
 
+    progress = StageLog(enabled=False if args.json else None)
     cell = Cell.load(args.cell)
-    problem = build_problem(cell)
+    with progress.working("candidates", "placements and grasps of the parts"):
+        problem = build_problem(cell)
     opts = planner_options(cell)
     access = GraspAccessibility(cell.robot, cell.world, cell.q_rest,
                                 AccessSettings(approach_distance_m=opts.approach_distance_m))
-    level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
-                                AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
-                                                 retract_distance_m=opts.retract_distance_m,
-                                                 stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
-                                                 access=access.settings), access=access,
-                                cache=problem.level_cache)
+    with progress.working("candidates", "assembly candidates and their accessible grasps"):
+        level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
+                                    AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
+                                                     retract_distance_m=opts.retract_distance_m,
+                                                     stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
+                                                     access=access.settings), access=access,
+                                    cache=problem.level_cache)
+    progress.say("candidates", f"{len(level.candidates)} candidates")
     if args.png:
         from cell.pictures import candidates_picture
-        candidates_picture(cell, level, args.png)
+        with progress.working("picture", f"drawing {args.png}"):
+            candidates_picture(cell, level, args.png)
     if args.json:
         _print_json(level.report)
     else:
@@ -81,24 +87,34 @@ def cmd_plan(args) -> int:
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
+    progress = StageLog(enabled=False if args.json else None)
     cell = Cell.load(args.cell)
     poses = None
     if args.scene:
         from cell.vision import open_source, perceive
-        found = perceive(cell, open_source(cell, args.scene))
+        with progress.working("perceive", f"finding the parts in {args.scene}"):
+            found = perceive(cell, open_source(cell, args.scene))
         missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
         if missing:
             raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
         poses = {n: p.X_WP for n, p in found.items()}
-    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
-    report = None
+    with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
+        plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+    progress.say("plan", f"{plan.status.value}: {plan.reason}")
+    report = timed = None
     if plan.solved:
-        _, report = time_and_check(cell, plan, check=args.check)
+        with progress.working("time", "timing" + (" and checking every sample" if args.check else "")):
+            timed, report = time_and_check(cell, plan, check=args.check)
     if args.out:
         plan.save(args.out)
     if args.png and plan.solved:
         from cell.pictures import plan_storyboard
-        plan_storyboard(cell, plan, args.png)
+        with progress.working("picture", f"drawing the storyboard {args.png}"):
+            plan_storyboard(cell, plan, args.png)
+    if args.plot and plan.solved:
+        from cell.timing_plot import timing_plot
+        with progress.working("picture", f"drawing the timing plot {args.plot}"):
+            timing_plot(cell, plan, args.plot, timed)
     summary = plan_summary(plan)
     if report is not None:
         summary["check"] = "passed" if report.ok else [str(v) for v in report.violations]
@@ -120,6 +136,14 @@ def cmd_plan(args) -> int:
             print(f"  plan written to {args.out}")
         if args.png and plan.solved:
             print(f"  storyboard: {args.png}")
+        if args.plot and plan.solved:
+            print(f"  timing plot: {args.plot}")
+    if args.view and plan.solved:
+        from cell.scene3d import CellScene
+        from cell.view.timeline import plan_timeline
+
+        scene = CellScene(cell)
+        _serve_view(scene, plan_timeline(scene, plan, timed), args.port, args.view_seconds)
     return 0 if plan.solved and (report is None or report.ok) else 1
 
 
@@ -228,6 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the plan JSON here")
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
     p.add_argument("--png", help="write a storyboard PNG of the plan")
+    p.add_argument("--plot", help="write a timing plot PNG: joint positions, velocities, accelerations vs limits")
+    p.add_argument("--view", action="store_true", help="open the plan in the 3-D viewer (prints its URL)")
+    p.add_argument("--port", type=int, default=8080, help="viewer port on 127.0.0.1 (0: any free port)")
+    p.add_argument("--view-seconds", type=float, default=None, help="stop the viewer after this long (default: Ctrl-C)")
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)

@@ -7,25 +7,47 @@ from pathlib import Path
 import numpy as np
 
 from cell.build import Cell
-from cell.storyboard import VERDICT_COLOURS, KeyFrame, render_candidates, render_storyboard
+from cell.storyboard import VERDICT_COLOURS, VERDICT_WORDS, KeyFrame, render_candidates, render_storyboard
+
+BASE_COLOUR = "#d9c36a"
 from planner.plan import PlanResult
 
 
 def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
-    """One frame per key moment: the start, every grasp (gripper closes), every release, and the end."""
+    """One frame per key moment: the start, every grasp (gripper closes), every release, and the end; titled in
+    plain words, with the time on the plan clock and the executor step when the plan is timed."""
+    from cell.steps import gripper_words
+
     poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
-    frames = [KeyFrame("start", np.asarray(plan.q_start), dict(poses))]
+    timed = plan.timed or {}
+    n_steps = len(timed.get("motions", [])) + len(timed.get("gripper_events", [])) if timed else 0
+    events = sorted(timed.get("gripper_events", []), key=lambda g: g["t_start_s"])
+    starts = sorted([m["t_start_s"] for m in timed.get("motions", [])] + [g["t_start_s"] for g in events])
+
+    def caption(k: int | None) -> str:
+        if k is None or k >= len(events):
+            return f"t = {timed['cycle_time_s']:.1f} s · all {n_steps} steps done" if timed and k is not None else ""
+        t = events[k]["t_start_s"]
+        return f"t = {t:.1f} s · step {starts.index(t) + 1} of {n_steps}"
+
+    frames = [KeyFrame("start", np.asarray(plan.q_start), dict(poses), caption="t = 0.0 s" if timed else "")]
+    k = 0
     for seg in plan.segments:
         if seg.gripper_after is None:
             continue
         q = np.asarray(seg.path[-1])
+        X = poses.get(seg.part)
         if seg.gripper_after == "close":
-            frames.append(KeyFrame(seg.label or f"grasp {seg.part}", q, dict(poses), held={seg.part: seg.arm}))
+            title = gripper_words("close", seg.part, seg.label, X, plan.base)
+            frames.append(KeyFrame(title, q, dict(poses), held={seg.part: seg.arm}, moving_arm=seg.arm,
+                                   caption=caption(k)))
         else:
             poses[seg.part] = robot.fk_tcp(seg.arm, q) @ np.asarray(seg.X_GP)
-            frames.append(KeyFrame(seg.label or f"release {seg.part}", q, dict(poses)))
+            title = gripper_words("open", seg.part, seg.label, poses[seg.part], plan.base)
+            frames.append(KeyFrame(title, q, dict(poses), moving_arm=seg.arm, caption=caption(k)))
+        k += 1
     frames.append(KeyFrame("assembled", np.asarray(plan.segments[-1].path[-1]) if plan.segments else
-                           np.asarray(plan.q_start), dict(poses)))
+                           np.asarray(plan.q_start), dict(poses), caption=caption(len(events)) if timed else ""))
     return frames
 
 
@@ -36,14 +58,21 @@ def plan_storyboard(cell: Cell, plan: PlanResult, path: str | Path) -> Path:
 
 
 def candidates_picture(cell: Cell, level, path: str | Path) -> Path:
-    """One column per candidate: the base and the attached part, the attached part coloured by verdict."""
-    columns = []
-    for c in level.candidates:
+    """A grid, one panel per candidate: the base (tan) and the attached part coloured by its verdict, the verdict
+    in words, grasp counts (base at its goal, second part along the insertion) and the candidate the planner
+    tries first (the first accepted) framed; a colour legend under the grid."""
+    panels, chosen = [], None
+    for k, c in enumerate(level.candidates):
         reason = c.reason.value
         key = ("table_collision" if reason == "collides_with_table" else
                "no_grasp" if reason.startswith("no_grasp") else reason)
-        colour = VERDICT_COLOURS[key]
-        columns.append((f"{c.index}: {c.base} pl. {c.placement_id}\n{c.reason.value}",
-                        {c.base: (cell.parts[c.base].mesh, c.X_WA, "#d9c36a"),
-                         c.other: (cell.parts[c.other].mesh, c.X_WB, colour)}))
-    return render_candidates(columns, path)
+        if chosen is None and c.accepted:
+            chosen = k
+        count = lambda g: "-" if g is None else str(len(set(g.grasp_ids.tolist())))  # noqa: E731
+        words = VERDICT_WORDS[key] + ("" if key != "no_grasp" else f" ({reason.removeprefix('no_grasp_')})")
+        panels.append((f"#{c.index}: base {c.base}, placement {c.placement_id}\n{words}\n"
+                       f"grasps: base {count(c.base_goal)}, insertion {count(c.insertion)}",
+                       {c.base: (cell.parts[c.base].mesh, c.X_WA, BASE_COLOUR),
+                        c.other: (cell.parts[c.other].mesh, c.X_WB, VERDICT_COLOURS[key])}))
+    legend = {"base part": BASE_COLOUR, **{VERDICT_WORDS[k]: v for k, v in VERDICT_COLOURS.items()}}
+    return render_candidates(panels, path, chosen=chosen, legend=legend)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from typing import TextIO
 
 MIN_INTERVAL_S = 0.1  # redraw at most 10 times a second; a planner may report thousands of times
@@ -56,3 +58,57 @@ class Progress:
         stream.write("\r" + text.ljust(self._width))
         stream.flush()
         self._width = len(text)
+
+
+HEARTBEAT_S = 5.0  # a long stage says it is still working this often
+
+
+class StageLog:
+    """Stage lines with the elapsed time, `[  3.1 s] plan     planning`, on stderr as `cell demo` prints them; while
+    a long stage runs (`working`), a line every `heartbeat_s` says it still does. Only on a terminal unless
+    `enabled` says otherwise, so a failure's one-line reason stays first in a pipe."""
+
+    def __init__(self, stream: TextIO | None = None, enabled: bool | None = None, clock=time.monotonic,
+                 heartbeat_s: float = HEARTBEAT_S):
+        self._stream = stream
+        self._enabled = enabled
+        self._clock = clock
+        self._t0 = clock()
+        self.heartbeat_s = heartbeat_s
+        self._lock = threading.Lock()
+
+    @property
+    def enabled(self) -> bool:
+        if self._enabled is None:
+            self._enabled = bool(getattr(self._stream or sys.stderr, "isatty", lambda: False)())
+        return self._enabled
+
+    def say(self, stage: str, message: str) -> None:
+        """One line: elapsed seconds, stage, message."""
+        if not self.enabled:
+            return
+        with self._lock:
+            stream = self._stream or sys.stderr
+            stream.write(f"[{self._clock() - self._t0:6.1f} s] {stage:<10} {message}\n")
+            stream.flush()
+
+    @contextmanager
+    def working(self, stage: str, message: str):
+        """Say `message`, then `still <message>` every heartbeat until the block ends."""
+        self.say(stage, message)
+        done = threading.Event()
+        start = self._clock()
+
+        def beat():
+            while not done.wait(self.heartbeat_s):
+                self.say(stage, f"still {message} ({self._clock() - start:.0f} s)")
+
+        thread = threading.Thread(target=beat, daemon=True) if self.enabled else None
+        if thread is not None:
+            thread.start()
+        try:
+            yield self
+        finally:
+            done.set()
+            if thread is not None:
+                thread.join(timeout=1.0)

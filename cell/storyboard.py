@@ -28,12 +28,18 @@ VIEW_AZIM_DEG = -38.0          # viewer in front of (+x) and to the right of (�
 PANEL_PX = (520, 440)          # width, height of one storyboard panel
 DPI = 100
 MAX_COLS = 4
+MAX_CANDIDATE_COLS = 4
+LEGEND_PX = 40                 # the legend strip under the panels
+CHOSEN_COLOUR = "#111111"
 BELOW_TABLE_M = 0.12           # robot pedestal drawn this far below the table top, then cut
 TABLE_TILE_M = 0.05
 LIGHT_W = np.array([0.5, -0.6, 0.9]) / np.linalg.norm([0.5, -0.6, 0.9])
 
 ROBOT_COLOUR = "#b8bcc4"
 GRIPPER_COLOUR = "#5a5f69"
+MOVING_ARM_COLOUR = "#7cc47f"     # the arm that acts in a frame
+MOVING_HAND_COLOUR = "#3e8e41"
+WORK_MARGIN_M = 0.12              # the zoomed view: parts and acting hands plus this margin
 TABLE_COLOUR = "#d9c29a"
 HELD_EDGE_COLOUR = "#ffd000"
 PART_COLOURS = ("#1f77d4", "#e8601c", "#9b2fae", "#1a9e77", "#d62728", "#8c564b")
@@ -41,10 +47,19 @@ PART_COLOURS = ("#1f77d4", "#e8601c", "#9b2fae", "#1a9e77", "#d62728", "#8c564b"
 #: verdict of an assembly candidate → colour on the candidates sheet (`cell candidates --png`)
 VERDICT_COLOURS = {
     "accepted": "#2ca02c",
-    "unstable": "#a8e6a1",
+    "unstable": "#8cb8e8",
     "table_collision": "#f4a6c8",
     "insertion_blocked": "#ff8c1a",
     "no_grasp": "#9e9e9e",
+}
+
+#: verdict -> the words the candidates sheet uses for it
+VERDICT_WORDS = {
+    "accepted": "accepted",
+    "unstable": "would not stand (unstable)",
+    "table_collision": "a part would hit the table",
+    "insertion_blocked": "insertion path blocked",
+    "no_grasp": "no reachable grasp",
 }
 
 _VIEW_W = np.array([np.cos(np.radians(VIEW_ELEV_DEG)) * np.cos(np.radians(VIEW_AZIM_DEG)),
@@ -66,6 +81,8 @@ class KeyFrame:
     part_poses: dict[str, np.ndarray]
     held: dict[str, Arm] = field(default_factory=dict)
     gripper_opening_m: dict[Arm, float] = field(default_factory=dict)   # default: fully open, closed if holding
+    moving_arm: Arm | None = None      # drawn highlighted
+    caption: str = ""                  # under the panel, e.g. "t = 11.4 s · step 12 of 26"
 
 
 class _Faces:
@@ -134,13 +151,17 @@ class _RobotGeometry:
             if not hasattr(obj.geometry, "halfSide"):
                 raise CellError(f"storyboard draws URDF collision boxes only; {obj.name} is a "
                                 f"{type(obj.geometry).__name__}")
-            self.boxes.append((i, 2.0 * np.asarray(obj.geometry.halfSide)))
+            self.boxes.append((i, 2.0 * np.asarray(obj.geometry.halfSide), obj.parentJoint))
+        self.arm_joints = {arm: {robot.model.getJointId(j) for j in spec.joint_names}
+                           for arm, spec in robot.arms.items()}
 
-    def draw(self, faces: _Faces, q: np.ndarray, z_min: float) -> None:
+    def draw(self, faces: _Faces, q: np.ndarray, z_min: float, moving: Arm | None = None) -> None:
         pin.forwardKinematics(self.robot.model, self.data, q)
         pin.updateGeometryPlacements(self.robot.model, self.data, self.gmodel, self.gdata)
-        for i, size in self.boxes:
-            faces.box(self.gdata.oMg[i].homogeneous, size, ROBOT_COLOUR, z_min=z_min)
+        lit = self.arm_joints.get(moving, set())
+        for i, size, joint in self.boxes:
+            faces.box(self.gdata.oMg[i].homogeneous, size, MOVING_ARM_COLOUR if joint in lit else ROBOT_COLOUR,
+                      z_min=z_min)
 
 
 def _check_frame(frame: KeyFrame, robot: RobotModel, parts: dict[str, trimesh.Trimesh]) -> np.ndarray:
@@ -166,11 +187,13 @@ def storyboard_layout(n_panels: int) -> tuple[int, int]:
     return -(-n_panels // cols), cols
 
 
-def _new_figure(rows: int, cols: int, panel_px: tuple[int, int]) -> Figure:
-    fig = Figure(figsize=(cols * panel_px[0] / DPI, rows * panel_px[1] / DPI), dpi=DPI, facecolor="white")
+def _new_figure(rows: int, cols: int, panel_px: tuple[int, int], legend_px: int = 0) -> Figure:
+    height_px = rows * panel_px[1] + legend_px
+    fig = Figure(figsize=(cols * panel_px[0] / DPI, height_px / DPI), dpi=DPI, facecolor="white")
     FigureCanvasAgg(fig)
-    # panels tile the image exactly (titles drawn inside), so panel k is the k-th cell of a rows x cols grid
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1.0, wspace=0.0, hspace=0.0)
+    # panels tile the image exactly above the legend strip (titles drawn inside), so panel k is the k-th cell of
+    # a rows x cols grid of panel_px cells
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=legend_px / height_px, top=1.0, wspace=0.0, hspace=0.0)
     return fig
 
 
@@ -195,7 +218,8 @@ def _draw_panel(ax, faces: _Faces, bounds: np.ndarray, title: str, subtitle: str
     ax.set_axis_off()
     ax.text2D(0.5, 0.97, title, transform=ax.transAxes, ha="center", va="top", fontsize=10)
     if subtitle:
-        ax.text2D(0.5, 0.02, subtitle, transform=ax.transAxes, ha="center", fontsize=8, color="#444444")
+        ax.text2D(0.5, 0.015, subtitle, transform=ax.transAxes, ha="center", va="bottom", fontsize=8.5,
+                  color="#333333", bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.5})
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
@@ -215,17 +239,21 @@ def render_storyboard(frames: list[KeyFrame], robot: RobotModel, parts: dict[str
     geometry = _RobotGeometry(robot)
     z_min = table.height_m - BELOW_TABLE_M
     rows, cols = storyboard_layout(len(frames))
-    fig = _new_figure(rows, cols, panel_px)
+    fig = _new_figure(rows, cols, panel_px, LEGEND_PX)
     panels = []
+    work = []   # points of the working area: parts and the acting hands
     for frame, q in zip(frames, checked):
         faces = _Faces()
-        geometry.draw(faces, q, z_min)
+        moving = Arm.parse(frame.moving_arm) if frame.moving_arm is not None else None
+        geometry.draw(faces, q, z_min, moving)
         holding = {Arm.parse(arm): name for name, arm in frame.held.items()}
         for arm in robot.arms:
             default = robot.gripper.min_opening_m if arm in holding else robot.gripper.max_opening_m
             X_WG = robot.fk_tcp(arm, q)
             for _, X_GB, size in robot.gripper.boxes(frame.gripper_opening_m.get(arm, default)):
-                faces.box(X_WG @ X_GB, size, GRIPPER_COLOUR)
+                faces.box(X_WG @ X_GB, size, MOVING_HAND_COLOUR if arm is moving else GRIPPER_COLOUR)
+            if arm is moving or arm in holding:
+                work.append(X_WG[:3, 3])
         X_WT = np.eye(4)
         X_WT[:3, 3] = [np.mean(table.x_range_m), np.mean(table.y_range_m), table.height_m - table.thickness_m / 2]
         faces.box(X_WT, [np.ptp(table.x_range_m), np.ptp(table.y_range_m), table.thickness_m], TABLE_COLOUR,
@@ -233,25 +261,57 @@ def render_storyboard(frames: list[KeyFrame], robot: RobotModel, parts: dict[str
         faces.tiled_top(table.x_range_m, table.y_range_m, table.height_m, TABLE_TILE_M, TABLE_COLOUR)
         for name, X_WP in frame.part_poses.items():
             held = name in frame.held
-            faces.mesh(parts[name], np.asarray(X_WP, float), colours[name],
+            X_WP = np.asarray(X_WP, float)
+            faces.mesh(parts[name], X_WP, colours[name],
                        edge=HELD_EDGE_COLOUR if held else "face", width=1.6 if held else 0.3)
-        subtitle = ", ".join(f"{name} in {Arm.parse(arm).value} hand" for name, arm in frame.held.items())
-        panels.append((frame.title, faces, subtitle))
-    # one shared box for every panel so the robot keeps its size and place from panel to panel
-    bounds = np.array([np.min([f.bounds()[0] for _, f, _ in panels], axis=0),
-                       np.max([f.bounds()[1] for _, f, _ in panels], axis=0)])
+            work.extend(np.asarray(parts[name].vertices) @ X_WP[:3, :3].T + X_WP[:3, 3])
+        subtitle = " · ".join(x for x in (frame.caption, ", ".join(
+            f"{name} in {Arm.parse(arm).value} hand" for name, arm in frame.held.items())) if x)
+        panels.append((frame.title if len(frames) == 1 else f"{len(panels) + 1}. {frame.title}", faces, subtitle))
+    bounds = _working_area(np.array(work), table) if work else np.array(
+        [np.min([f.bounds()[0] for _, f, _ in panels], axis=0), np.max([f.bounds()[1] for _, f, _ in panels], axis=0)])
     for k, (title, faces, subtitle) in enumerate(panels):
-        _draw_panel(fig.add_subplot(rows, cols, k + 1, projection="3d"), faces, bounds, title, subtitle)
+        ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
+        _draw_panel(ax, faces, bounds, title, subtitle)
+    _legend(fig, {**{name: (c, "face") for name, c in colours.items()}, "held part": ("white", HELD_EDGE_COLOUR),
+                  "arm acting in the frame": (MOVING_ARM_COLOUR, "face"), "robot": (ROBOT_COLOUR, "face"),
+                  "table": (TABLE_COLOUR, "face")})
     return _save(fig, path)
 
 
+def _working_area(points: np.ndarray, table: TableSpec) -> np.ndarray:
+    """One box for every panel (the robot keeps its size and place): parts and acting hands plus a margin,
+    from just under the table top upwards; the rest of the robot is cut at the panel's edge."""
+    lo, hi = points.min(axis=0) - WORK_MARGIN_M, points.max(axis=0) + WORK_MARGIN_M
+    lo[2] = table.height_m - 0.03
+    hi[2] = max(hi[2], lo[2] + 0.25)
+    half = np.max(hi - lo) / 2
+    centre = (lo + hi) / 2
+    centre[2] = lo[2] + half     # a cube resting on the table keeps the view's proportions
+    return np.array([centre - half, centre + half])
+
+
+def _legend(fig: Figure, entries: dict[str, tuple[str, str]]) -> None:
+    """A one-row legend in the strip under the panels: label -> (face colour, edge colour or "face")."""
+    from matplotlib.patches import Patch
+
+    handles = [Patch(facecolor=face, edgecolor=face if edge == "face" else edge, linewidth=0 if edge == "face" else 2,
+                     label=label) for label, (face, edge) in entries.items()]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), frameon=False, fontsize=9,
+               borderaxespad=0.4)
+
+
 def render_candidates(columns: list[tuple[str, dict[str, tuple[trimesh.Trimesh, np.ndarray, str]]]],
-                      path: str | Path, panel_px: tuple[int, int] = (300, 320)) -> Path:
-    """Write a PNG with one column per base placement: `(title, {part: (mesh, X_WP, colour)})`, e.g. coloured
-    by `VERDICT_COLOURS`; a thin floor patch is drawn under each column's parts."""
+                      path: str | Path, panel_px: tuple[int, int] = (300, 320), chosen: int | None = None,
+                      legend: dict[str, str] | None = None, max_cols: int = MAX_CANDIDATE_COLS) -> Path:
+    """Write a PNG grid (at most `max_cols` per row) with one panel per candidate: `(title, {part: (mesh, X_WP,
+    colour)})`, e.g. coloured by `VERDICT_COLOURS`, a thin floor patch under each panel's parts; panel `chosen`
+    framed, and a legend of `legend` (words -> colour) under the grid."""
     if not columns:
         raise CellError("candidates picture needs at least one column")
-    fig = _new_figure(1, len(columns), panel_px)
+    cols = min(max_cols, len(columns))
+    rows = -(-len(columns) // cols)
+    fig = _new_figure(rows, cols, panel_px, LEGEND_PX if legend else 0)
     for k, (title, parts) in enumerate(columns):
         if not parts:
             raise CellError(f"candidate column {title!r} has no parts")
@@ -269,6 +329,15 @@ def render_candidates(columns: list[tuple[str, dict[str, tuple[trimesh.Trimesh, 
         floor[:3, 3] = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2] - 0.001]
         faces.box(floor, [hi[0] - lo[0] + 2 * pad, hi[1] - lo[1] + 2 * pad, 0.002], TABLE_COLOUR)
         centre, half = (lo + hi) / 2, np.max(hi - lo) / 2 + pad
-        _draw_panel(fig.add_subplot(1, len(columns), k + 1, projection="3d"), faces,
-                    np.array([centre - half, centre + half]), title)
+        ax = fig.add_subplot(rows, cols, k + 1, projection="3d")
+        lines = title.split("\n")
+        _draw_panel(ax, faces, np.array([centre - half, centre + half]), lines[0], "\n".join(lines[1:]))
+        if k == chosen:
+            ax.patch.set_edgecolor(CHOSEN_COLOUR)
+            ax.patch.set_linewidth(6)
+            ax.patch.set_visible(True)
+            ax.text2D(0.03, 0.9, "first choice", transform=ax.transAxes, fontsize=10, fontweight="bold",
+                      color=CHOSEN_COLOUR)
+    if legend:
+        _legend(fig, {words: (colour, "face") for words, colour in legend.items()})
     return _save(fig, path)
