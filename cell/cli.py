@@ -196,17 +196,25 @@ def cmd_bridge(args) -> int:
 def cmd_view(args) -> int:
     from cell.view import load_timeline
 
+    if args.live and Path(args.target).suffix.lower() not in (".yaml", ".yml"):
+        raise CellError(f"view --live shows the robot of a cell file; {args.target} is not a .yaml cell file")
     scene, timeline = load_timeline(args.target, args.cell)
-    return _serve_view(scene, timeline, args.port, args.seconds)
+    return _serve_view(scene, timeline, args.port, args.seconds, live=args.live)
 
 
-def _serve_view(scene, timeline, port: int, seconds: float | None) -> int:
+def _serve_view(scene, timeline, port: int, seconds: float | None, live: bool = False) -> int:
     from cell.view import open_viewer
-    from cell.view.server import serve_until
+    from cell.view.server import LiveFeed, serve_until
 
     with open_viewer(scene, timeline, port=port) as viewer:
-        print(f"viewer: {viewer.url}  ({timeline.title}; Ctrl-C to stop)", flush=True)
-        serve_until(viewer, seconds)
+        feed = LiveFeed(viewer).start() if live else None
+        what = "live robot state from the bridge" if live else timeline.title
+        print(f"viewer: {viewer.url}  ({what}; Ctrl-C to stop)", flush=True)
+        try:
+            serve_until(viewer, seconds)
+        finally:
+            if feed is not None:
+                feed.stop()
     return 0
 
 
@@ -284,6 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cell", help="the cell the plan or run log belongs to (default: the demo cell / the log's)")
     p.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (0: any free port)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.add_argument("--live", action="store_true", help="a cell file: stream the robot's state from its bridge")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("replay", help="print the story of a run log")

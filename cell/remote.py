@@ -7,6 +7,7 @@ once the job is accepted.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
@@ -225,8 +226,9 @@ def register(subparsers) -> None:
 # -- serve --------------------------------------------------------------------------------------------------------
 def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path | None = None,
           time_factor: float | None = None, ready: threading.Event | None = None,
-          quit_event: threading.Event | None = None) -> int:
-    """Run the control service for a cell until SIGINT/SIGTERM (or `quit_event`); a running job is stopped."""
+          quit_event: threading.Event | None = None, view_port: int | None = None) -> int:
+    """Run the control service for a cell until SIGINT/SIGTERM (or `quit_event`); a running job is stopped.
+    With `view_port`, the 3-D viewer runs beside it on 127.0.0.1 with the robot's state streamed live."""
     from cell.build import Cell
     from cell.service import CellService
 
@@ -235,9 +237,12 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: quit_event.set())
-    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor) as svc:
+    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor) as svc, \
+            _live_viewer(cell, view_port) as viewer:
         print(f"serving cell {cell.config.cell_id} on {svc.listen} (robot bridge {svc.bridge}); "
               f"run logs in {svc.log_dir}; Ctrl-C to quit", file=sys.stderr, flush=True)
+        if viewer is not None:
+            print(f"viewer: {viewer.url} (live robot state)", file=sys.stderr, flush=True)
         if ready is not None:
             ready.set()
         while not quit_event.wait(0.5):
@@ -246,8 +251,30 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
     return 0
 
 
+@contextlib.contextmanager
+def _live_viewer(cell, port: int | None):
+    """The viewer of `cell` with the live robot state on 127.0.0.1:port, or nothing when port is None."""
+    if port is None:
+        yield None
+        return
+    from cell.scene3d import CellScene
+    from cell.view import open_viewer
+    from cell.view.server import LiveFeed
+    from cell.view.timeline import static_timeline
+
+    scene = CellScene(cell)
+    with open_viewer(scene, static_timeline(scene, cell.initial_poses(), f"cell {cell.path.name}, live"),
+                     port=port) as viewer:
+        feed = LiveFeed(viewer).start()
+        try:
+            yield viewer
+        finally:
+            feed.stop()
+
+
 def cmd_serve(args) -> int:
-    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor)
+    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor,
+                 view_port=args.view_port)
 
 
 def register_serve(subparsers) -> None:
@@ -257,4 +284,6 @@ def register_serve(subparsers) -> None:
     p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.service_endpoint)")
     p.add_argument("--log-dir", help="folder for the run logs (default: runs/ beside the cell file)")
     p.add_argument("--time-factor", type=float, help="mock bridge's time factor (scales step timeouts)")
+    p.add_argument("--view-port", type=int, default=None,
+                   help="also serve the 3-D viewer with the live robot state on 127.0.0.1 at this port")
     p.set_defaults(func=cmd_serve)

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from cell.runlog import (
-    GRIPPER_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
+    ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
     read_runlog,
 )
 
@@ -82,6 +82,10 @@ def format_story(story: list[dict]) -> str:
     replies = ", ".join(f"{k} {v}" for k, v in d["trajectory_replies"].items()) or "none"
     lines.append(f"  planned steps {planned}; trajectories sent {d['trajectories_sent']} (replies: {replies}); "
                  f"gripper events {d['gripper_events']}; joint states {d['joint_states']}")
+    topics = d["topics"]
+    if topics.get(TF_TOPIC) or topics.get(IMAGE_TOPIC):
+        lines.append(f"  3-D: {topics.get(TF_TOPIC, 0)} transform sets, {topics.get(IMAGE_TOPIC, 0)} camera frames "
+                     f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` or Foxglove shows them")
     if not d["complete_file"]:
         lines.append("  the file has no footer: it was read up to its last complete chunk")
     return "\n".join(lines)

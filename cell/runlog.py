@@ -381,9 +381,9 @@ class RunLog:
         self._write(topic, CameraCalibration.DESCRIPTOR.full_name, msg, self._clock(), int(stamp_ns))
 
     def annotations(self, topic: str, stamp_ns: int, markers: dict[int, np.ndarray],
-                    outlines: dict[str, np.ndarray]) -> None:
+                    outlines: dict[str, np.ndarray], colours: dict[str, tuple] | None = None) -> None:
         """Image overlays (pixels): each marker's corners (4, 2) as a green loop with its id, and each part's
-        estimated outline (N, 2) as a loop in its colour, named at its first point."""
+        estimated outline (N, 2) as a loop in its colour (`colours`: part -> RGBA 0..1), named at its top."""
         msg = ImageAnnotations()
         stamp = int(stamp_ns)
 
@@ -408,10 +408,10 @@ class RunLog:
         for marker_id, corners in markers.items():
             pts = loop(corners, (0.1, 0.9, 0.2, 1.0), 2.0)
             text(pts[0], f"id {marker_id}", (0.1, 0.9, 0.2, 1.0))
-        for k, (name, outline) in enumerate(outlines.items()):
-            from cell.scene3d import PART_RGBA
+        from cell.scene3d import PART_RGBA
 
-            rgba = PART_RGBA[k % len(PART_RGBA)]
+        for k, (name, outline) in enumerate(outlines.items()):
+            rgba = (colours or {}).get(name, PART_RGBA[k % len(PART_RGBA)])
             pts = loop(outline, rgba, 3.0)
             text(pts[np.argmin(pts[:, 1])], name, rgba)
         self._write(topic, ImageAnnotations.DESCRIPTOR.full_name, msg, self._clock(), stamp)

@@ -39,7 +39,7 @@ def frame_logger(runlog: RunLog, scene: CellScene):
         outlines = {n: part_outline_px(scene.part_meshes[n].vertices, p.X_CP, cam)
                     for n, p in estimates.items() if p.found and p.X_CP is not None}
         runlog.annotations(ANNOTATIONS_TOPIC, frame.stamp_ns, {d.marker_id: d.corners_px for d in detections},
-                           {n: o for n, o in outlines.items() if len(o) >= 3})
+                           {n: o for n, o in outlines.items() if len(o) >= 3}, scene.part_colours)
         runlog.json(DETECTIONS_TOPIC, {
             "stamp_ns": frame.stamp_ns, "frame_id": cam.frame_id,
             "markers": [{"id": d.marker_id, "corners_px": d.corners_px} for d in detections],

@@ -170,23 +170,36 @@ class Viewer:
         with self._lock:
             tl = self.timeline
             i = tl.index_at(t)
-            X_W = self.scene.link_poses(tl.q[i])
-            with self.server.atomic():
-                for link, handle in self.frames.items():
-                    handle.position, handle.wxyz = X_W[link][:3, 3], _wxyz(X_W[link])
-                for name, handle in self.parts.items():
-                    X = tl.parts[name][i] if name in tl.parts else np.eye(4)
-                    handle.position, handle.wxyz = X[:3, 3], _wxyz(X)
-                step = tl.step_at(t)
-                self._show_grasp(step, i)
-            hands = ", ".join(f"{a.value} hand ({', '.join(f'{1000 * v:.1f}' for v in X_W[hand_frame(a)][:3, 3])})"
-                              for a in self.scene.robot.arms)
-            self.pose_text.content = f"pose at {tl.t_s[i]:.2f} s: {hands} mm"
+            step = tl.step_at(t)
+            X_W = self._put(tl.q[i], i, step)
+            self.pose_text.content = f"pose at {tl.t_s[i]:.2f} s: {self._hands(X_W)}"
             if step != self._shown_step:
                 self._shown_step = step
                 self.step_text.content = self._steps_md(step)
                 data, _ = self._plot_data(step)
                 self.plot.data = data
+
+    def show_live(self, q: np.ndarray, stamp_ns: int) -> None:
+        """Put the robot at configuration q (rad) as the robot reports it now; parts stay where the timeline starts."""
+        with self._lock:
+            X_W = self._put(np.asarray(q, float), 0, None)
+            self.pose_text.content = f"live pose at {time.strftime('%H:%M:%S', time.gmtime(stamp_ns * 1e-9))} " \
+                                     f"UTC: {self._hands(X_W)}"
+
+    def _put(self, q: np.ndarray, i: int, step: int | None) -> dict[str, np.ndarray]:
+        X_W = self.scene.link_poses(q)
+        with self.server.atomic():
+            for link, handle in self.frames.items():
+                handle.position, handle.wxyz = X_W[link][:3, 3], _wxyz(X_W[link])
+            for name, handle in self.parts.items():
+                X = self.timeline.parts[name][i] if name in self.timeline.parts else np.eye(4)
+                handle.position, handle.wxyz = X[:3, 3], _wxyz(X)
+            self._show_grasp(step, i)
+        return X_W
+
+    def _hands(self, X_W: dict[str, np.ndarray]) -> str:
+        return ", ".join(f"{a.value} hand ({', '.join(f'{1000 * v:.1f}' for v in X_W[hand_frame(a)][:3, 3])})"
+                         for a in self.scene.robot.arms) + " mm"
 
     def _show_grasp(self, step: int | None, i: int) -> None:
         """The grasp in use as a yellow bar between the two fingertip contacts, drawn on its part."""
@@ -225,6 +238,54 @@ class Viewer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class LiveFeed:
+    """Streams the robot's joint states from the cell's bridge into a viewer (read-only: it never commands)."""
+
+    def __init__(self, viewer: Viewer, rate_hz: float = PLAY_RATE_HZ, connect_timeout_s: float = 30.0):
+        self.viewer, self.period, self.connect_timeout_s = viewer, 1.0 / rate_hz, connect_timeout_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="viewer-live", daemon=True)
+        self.error: str | None = None
+        self.states_shown = 0
+
+    def start(self) -> "LiveFeed":
+        self._thread.start()
+        return self
+
+    def _loop(self) -> None:
+        from cell.robot_link import connect_driver
+
+        cell = self.viewer.scene.cell
+        deadline = time.monotonic() + self.connect_timeout_s
+        driver = None
+        while driver is None and not self._stop.is_set() and time.monotonic() < deadline:
+            try:
+                driver = connect_driver(cell, timeout_s=min(5.0, max(0.5, deadline - time.monotonic())))
+            except CellError as exc:
+                self.error = str(exc)
+        if driver is None:
+            self.viewer.status.content = f"live: no robot bridge ({self.error})"
+            return
+        self.viewer.status.content = "scene ready · live robot state"
+        last = None
+        try:
+            while not self._stop.wait(self.period):
+                state = driver.last_state
+                if state is None or state.stamp_ns == last:
+                    continue
+                last = state.stamp_ns
+                q = self.viewer.scene.q_from_joint_state(list(state.names), state.positions)
+                self.viewer.show_live(q, state.stamp_ns)
+                self.states_shown += 1
+        finally:
+            driver.disconnect()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
 
 
 def serve_until(viewer: Viewer, seconds: float | None) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import os
 import subprocess
 import sys
@@ -189,3 +190,12 @@ def test_viewer_timeline_of_the_run_log_follows_the_parts(demo_log, decoded):
     assert kinds.count("grasp") == kinds.count("release") == 3 and "insert" in kinds
     assert any("regrasp" in s.words for s in timeline.steps)
     assert any(c.chosen for c in timeline.candidates)
+
+
+@pytest.mark.slow
+def test_replay_tells_the_story_and_points_to_the_3d_view(demo_log):
+    from cell.replay import format_story, replay_story
+
+    text = format_story(replay_story(demo_log))
+    assert "finished in stage done" in text
+    assert re.search(r"3-D: \d{2,} transform sets, [1-9]\d* camera frames with [1-9]\d* overlays", text), text

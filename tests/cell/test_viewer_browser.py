@@ -23,7 +23,8 @@ from cell.view.timeline import plan_timeline
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1", "--enable-unsafe-swiftshader"]
+                 "--no-proxy-server", "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
+                 "--enable-unsafe-swiftshader"]
 POSE = re.compile(r"pose at ([\d.]+) s: right hand \(([-\d.]+), ([-\d.]+), ([-\d.]+)\), "
                   r"left hand \(([-\d.]+), ([-\d.]+), ([-\d.]+)\) mm")
 
