@@ -1,4 +1,6 @@
-"""Benchmark: storyboard rendering (8 panels, target < 3 s) and run-log write/read throughput.
+"""Benchmark: storyboard rendering (8 panels, target < 3 s), run-log write/read throughput, and the cost of the
+3-D view in the log (FrameTransforms of every link, hand and part with each joint state), interleaved with plain
+joint states in one process.
 
 Run: `.venv/bin/python benchmarks/bench_runlog_storyboard.py [--repeats N]`.
 """
@@ -79,12 +81,39 @@ def bench_runlog(out: Path) -> list[tuple[str, float]]:
             ("file size (MB)", path.stat().st_size / 1e6)]
 
 
+def bench_runlog_scene(out: Path, rounds: int = 5, n: int = 400) -> list[tuple[str, float]]:
+    from cell.build import Cell
+    from cell.scene3d import CellScene
+
+    cell = Cell.load(ASSETS / "demo_cell.yaml")
+    scene = CellScene(cell)
+    names, q = list(cell.robot.joint_names), np.asarray(cell.q_rest)
+    per = {"plain": [], "with TF tree": []}
+    for r in range(rounds):                  # interleaved: plain, with TF, plain, with TF, ...
+        for kind in per:
+            with RunLog(out / f"{kind}{r}.mcap") as log:
+                if kind != "plain":
+                    log.scene(scene, q)
+                    log.place_part("block", _at(0.4, -0.2, TABLE_HEIGHT_M))
+                    log.attach_part("peg", Arm.LEFT, _at(0, 0, 0.03))
+                t = time.perf_counter()
+                for k in range(n):
+                    log.joint_state(k, names, q + 1e-4 * k, np.zeros(len(names)))
+                per[kind].append((time.perf_counter() - t) / n)
+    plain, tf = float(np.median(per["plain"])), float(np.median(per["with TF tree"]))
+    size = {k: (out / f"{k}0.mcap").stat().st_size / n for k in per}
+    return [("joint state, plain JointStates (us)", 1e6 * plain), ("joint state + TF tree of 20 frames (us)", 1e6 * tf),
+            ("  ratio with TF / plain", tf / plain), ("  bytes per state on disk, plain (zstd)", size["plain"]),
+            ("  bytes per state on disk, with TF (zstd)", size["with TF tree"])]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        rows = bench_storyboard(Path(tmp), max(1, min(args.repeats, 20))) + bench_runlog(Path(tmp))
+        rows = (bench_storyboard(Path(tmp), max(1, min(args.repeats, 20))) + bench_runlog(Path(tmp))
+                + bench_runlog_scene(Path(tmp)))
     print(f"| {'measure':<58} | {'value':>9} |\n|{'-' * 60}|{'-' * 11}|")
     for name, value in rows:
         print(f"| {name:<58} | {value:9.3f} |")

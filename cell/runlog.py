@@ -346,10 +346,13 @@ class RunLog:
         rows = list(self._scene.transforms(self._q)) + self._static
         rows += [(parent or self._scene.root, name, X) for name, (parent, X) in self._parts.items()]
         msg = FrameTransforms()
-        for parent, child, X in rows:
+        X_all = np.array([X for _, _, X in rows], float)
+        quats = Rotation.from_matrix(X_all[:, :3, :3]).as_quat()   # one batched call: x, y, z, w
+        for (parent, child, _), X, q in zip(rows, X_all, quats):
             tf = msg.transforms.add(parent_frame_id=parent, child_frame_id=child)
             tf.timestamp.FromNanoseconds(stamp_ns)
-            _set_pose(tf, X)
+            tf.translation.x, tf.translation.y, tf.translation.z = map(float, X[:3, 3])
+            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = map(float, q)
         now = self._clock() if log_ns is None else log_ns
         self._write_locked(TF_TOPIC, TRANSFORMS_SCHEMA, msg, now, stamp_ns, flush)
 

@@ -58,7 +58,6 @@ class CellScene:
     def __init__(self, cell: Cell):
         self.cell = cell
         self.robot = cell.robot
-        self.root = "WAIST"
         self._data = self.robot.new_data()
         tree = ET.parse(self.robot.urdf_path).getroot()
         self.joint_tree = [(j.find("parent").get("link"), j.find("child").get("link")) for j in tree.iter("joint")]
@@ -85,10 +84,15 @@ class CellScene:
     def transforms(self, q: np.ndarray) -> list[tuple[str, str, np.ndarray]]:
         """(parent, child, X_parent_child) for every URDF joint and every hand at q: the robot's TF tree."""
         X_W = self.link_poses(q)
-        out = [(p, c, np.linalg.inv(X_W[p]) @ X_W[c]) for p, c in self.joint_tree]
-        for arm, spec in self.robot.arms.items():
-            out.append((spec.tip_link, hand_frame(arm), np.linalg.inv(X_W[spec.tip_link]) @ X_W[hand_frame(arm)]))
-        return out
+        pairs = self.joint_tree + [(spec.tip_link, hand_frame(arm)) for arm, spec in self.robot.arms.items()]
+        parents = np.array([X_W[p] for p, _ in pairs])
+        children = np.array([X_W[c] for _, c in pairs])
+        # X_parent_child = X_W_parent^-1 X_W_child, with the rigid inverse (R^T, -R^T p) for all pairs at once
+        R_T = np.transpose(parents[:, :3, :3], (0, 2, 1))
+        rel = np.repeat(np.eye(4)[None], len(pairs), axis=0)
+        rel[:, :3, :3] = R_T @ children[:, :3, :3]
+        rel[:, :3, 3] = np.einsum("nij,nj->ni", R_T, children[:, :3, 3] - parents[:, :3, 3])
+        return [(p, c, X) for (p, c), X in zip(pairs, rel)]
 
     def q_from_joint_state(self, names: list[str], positions, base: np.ndarray | None = None) -> np.ndarray:
         """The full configuration from named joint positions; joints not named keep `base` (rest pose)."""
@@ -108,9 +112,9 @@ class CellScene:
                 raise CellError(f"3-D scene shows URDF collision boxes only; {obj.name} is a "
                                 f"{type(obj.geometry).__name__}")
             link = self.robot.model.frames[obj.parentFrame].name
-            X_WL = self.robot.model.frames[obj.parentFrame].placement
+            X_JL = self.robot.model.frames[obj.parentFrame].placement
             # the placement is relative to the parent joint; express it in the link's own frame
-            X_LB = (X_WL.inverse() * obj.placement).homogeneous
+            X_LB = (X_JL.inverse() * obj.placement).homogeneous
             boxes.append(Box(obj.name, link, X_LB, 2.0 * np.asarray(obj.geometry.halfSide), ROBOT_RGBA))
         gripper = self.robot.gripper
         for arm in self.robot.arms:

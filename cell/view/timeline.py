@@ -120,7 +120,7 @@ def plan_timeline(scene: CellScene, plan, timed=None, rate_hz: float = SAMPLE_RA
     events = sorted(timed.gripper_events, key=lambda g: g.t_start_s)
     if len(events) != len(holds):
         raise CellError(f"plan has {len(holds)} gripper actions on parts but its timed plan {len(events)}")
-    segments = [s for s in plan.segments]
+    segments = list(plan.segments)
     gripper_segments = [s for s in segments if s.gripper_after is not None and s.part is not None]
     for ev, hold in zip(events, holds):
         k = int(np.searchsorted(t, ev.t_start_s))
@@ -151,7 +151,11 @@ def plan_timeline(scene: CellScene, plan, timed=None, rate_hz: float = SAMPLE_RA
 
 def run_timeline(scene: CellScene, path: str | Path) -> Timeline:
     """A run log's joint states and TF part poses, with the executed trajectories and gripper actions as steps."""
+    import struct
+
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+    from google.protobuf.message import DecodeError
+    from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
     from scipy.spatial.transform import Rotation
 
@@ -169,12 +173,14 @@ def run_timeline(scene: CellScene, path: str | Path) -> Timeline:
     names = list(scene.part_meshes)
     parts = {n: np.tile(np.eye(4), (len(t), 1, 1)) for n in names}
     seen = {n: False for n in names}
+    tf_rows = []
     with open(path, "rb") as f:
         try:
-            tf_rows = [(m.publish_time, FrameTransforms.FromString(m.data)) for _, c, m in
-                       NonSeekingReader(f).iter_messages(log_time_order=False) if c.topic == TF_TOPIC]
-        except Exception:  # noqa: BLE001 - a log cut by a crash: use the transforms read so far
-            tf_rows = []
+            for _, channel, m in NonSeekingReader(f).iter_messages(log_time_order=False):
+                if channel.topic == TF_TOPIC:
+                    tf_rows.append((m.publish_time, FrameTransforms.FromString(m.data)))
+        except (McapError, struct.error, ValueError, DecodeError):   # a log cut by a crash: the part read so far
+            pass
     for stamp, msg in tf_rows:
         k = int(np.clip(np.searchsorted(t, (stamp - t0) * 1e-9), 0, len(t) - 1))
         frames = {tr.child_frame_id: tr for tr in msg.transforms}
