@@ -46,4 +46,4 @@ def open_viewer(scene, timeline, port: int = 8080):
     """Start the viewer's web server on 127.0.0.1:`port` (0: any free port); returns the running Viewer."""
     from cell.view.server import Viewer
 
-    return Viewer(scene, timeline, port=port)
+    return Viewer(scene, timeline, port=port).open()

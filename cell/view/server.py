@@ -38,23 +38,37 @@ def _rgb(rgba) -> tuple[int, int, int]:
 
 
 class Viewer:
-    """A running viewer of one timeline; `close()` stops its server and its playback thread."""
+    """The viewer of one timeline: `open()` starts its web server on 127.0.0.1 and its playback thread, `close()`
+    stops both; use as a context manager."""
 
     def __init__(self, scene: CellScene, timeline: Timeline, port: int = 8080):
-        self.scene, self.timeline = scene, timeline
-        try:
-            self.server = viser.ViserServer(host=HOST, port=port, verbose=False)
-        except OSError as exc:
-            raise CellError(f"viewer: cannot listen on {HOST}:{port} ({exc}); pass a free --port") from exc
-        self.port = self.server.get_port()
+        self.scene, self.timeline, self.requested_port = scene, timeline, int(port)
+        self.server = None
+        self.port: int | None = None
         self._playing = threading.Event()
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._shown_step: int | None = -1
-        self._build()
-        self.show(0.0)
         self._thread = threading.Thread(target=self._play_loop, name="viewer-playback", daemon=True)
+
+    def open(self) -> "Viewer":
+        """Serve the page (prints nothing; `url` says where)."""
+        if self.server is not None:
+            return self
+        try:
+            self.server = viser.ViserServer(host=HOST, port=self.requested_port, verbose=False)
+        except OSError as exc:
+            raise CellError(f"viewer: cannot listen on {HOST}:{self.requested_port} ({exc}); pass a free "
+                            f"--port") from exc
+        try:
+            self.port = self.server.get_port()
+            self._build()
+            self.show(0.0)
+        except BaseException:
+            self.server.stop()
+            raise
         self._thread.start()
+        return self
 
     @property
     def url(self) -> str:
@@ -230,11 +244,14 @@ class Viewer:
     def close(self) -> None:
         """Stop playback and the web server."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
-        self.server.stop()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
 
     def __enter__(self) -> "Viewer":
-        return self
+        return self.open()
 
     def __exit__(self, *exc) -> None:
         self.close()
