@@ -249,3 +249,57 @@ def test_closing_the_log_while_the_state_recorder_writes_loses_nothing_and_raise
     assert errors == []
     contents = read_runlog(tmp_path / "run.mcap")
     assert contents.complete and contents.topics[JOINT_STATES_TOPIC] >= 5
+
+
+_KILLED_3D_WRITER = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from cell.build import Cell
+    from cell.runlog import RunLog
+    from cell.scene3d import CellScene
+    from planner.robot import Arm
+    cell = Cell.load(sys.argv[2])
+    scene = CellScene(cell)
+    names = list(cell.robot.joint_names)
+    with RunLog(sys.argv[1], metadata={"cell": sys.argv[2]}) as log:
+        log.event("start", "run started")
+        log.scene(scene, cell.q_rest)
+        for name, X in cell.initial_poses().items():
+            log.place_part(name, X)
+        X_GP = np.eye(4)
+        log.attach_part("peg", Arm.LEFT, X_GP)
+        log.event("execute", "executing")
+        print("ready", flush=True)
+        for k in range(100000):   # bounded; the test kills the process long before the end
+            q = np.array(cell.q_rest) + 0.0005 * k
+            log.joint_state(time.time_ns(), names, q)
+            time.sleep(0.002)
+""")
+
+
+@pytest.mark.slow
+def test_sigkilled_writer_of_the_3d_view_leaves_a_log_the_viewer_plays(tmp_path):
+    from cell.demo import write_demo_cell
+    from cell.view import load_timeline
+
+    cell_path = write_demo_cell(tmp_path)
+    path = tmp_path / "run.mcap"
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_3D_WRITER, str(path), str(cell_path)], cwd=REPO,
+                            stdout=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout.readline().strip() == b"ready"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    log = read_runlog(path)
+    assert not log.complete and log.topics["/tf"] >= log.topics[JOINT_STATES_TOPIC] > 20
+    scene, timeline = load_timeline(path)
+    assert len(timeline.t_s) == log.topics[JOINT_STATES_TOPIC]
+    # the held peg followed the left hand up to the cut: at the last state it sits at the hand (X_GP = I)
+    X_hand = scene.link_poses(timeline.q[-1])["left_hand"]
+    assert np.allclose(timeline.parts["peg"][-1], X_hand, atol=1e-6)
+    assert not np.allclose(timeline.parts["peg"][-1], timeline.parts["peg"][0], atol=1e-3)
