@@ -99,7 +99,8 @@ def cmd_plan(args) -> int:
             raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
         poses = {n: p.X_WP for n, p in found.items()}
     with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
-        plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+        plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
+                         handover=False if args.no_handover else None)
     progress.say("plan", f"{plan.status.value}: {plan.reason}")
     report = timed = None
     if plan.solved:
@@ -265,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="viewer port on 127.0.0.1 (0: any free port)")
     p.add_argument("--view-seconds", type=float, default=None, help="stop the viewer after this long (default: Ctrl-C)")
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
+    p.add_argument("--no-handover", action="store_true",
+                   help="never pass a part between the hands (overrides planning.handover of the cell file)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)
 

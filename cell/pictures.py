@@ -14,8 +14,9 @@ from planner.plan import PlanResult
 
 
 def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
-    """One frame per key moment: the start, every grasp (gripper closes), every release, and the end; titled in
-    plain words, with the time on the plan clock and the executor step when the plan is timed."""
+    """One frame per key moment: the start, every grasp (gripper closes; a hand-over's take, the part in the other
+    hand), every release, and the end; titled in plain words, with the time on the plan clock and the executor
+    step when the plan is timed."""
     from cell.steps import gripper_words
 
     poses = {k: np.asarray(v) for k, v in plan.initial_poses.items()}
@@ -38,7 +39,9 @@ def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:
         q = np.asarray(seg.path[-1])
         X = poses.get(seg.part)
         if seg.gripper_after == "close":
-            title = gripper_words("close", seg.part, seg.label, X, plan.base)
+            if seg.X_GP is not None:   # where the part is as the hand closes (in the other hand at a hand-over)
+                poses[seg.part] = robot.fk_tcp(seg.arm, q) @ np.asarray(seg.X_GP)
+            title = gripper_words("close", seg.part, seg.label, X, plan.base, handover=seg.kind.value == "take")
             frames.append(KeyFrame(title, q, dict(poses), held={seg.part: seg.arm}, moving_arm=seg.arm,
                                    caption=caption(k)))
         else:

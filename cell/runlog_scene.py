@@ -57,6 +57,7 @@ class HoldFollower:
         self.runlog = runlog
         self.holds: list[Hold] = plan_holds(plan)
         self._next = 0
+        self._holder: dict[str, object] = {}     # part -> the arm holding it
 
     def on_gripper(self, arm: str, command: str) -> None:
         """The executor is about to run gripper action `command` on `arm` (the robot is at rest)."""
@@ -71,5 +72,7 @@ class HoldFollower:
         self._next += 1
         if command == "close":
             self.runlog.attach_part(hold.part, hold.arm, hold.X_GP)
-        else:
+            self._holder[hold.part] = hold.arm
+        elif self._holder.get(hold.part) == hold.arm:    # a giver opening after a hand-over holds nothing
             self.runlog.release_part(hold.part)
+            del self._holder[hold.part]

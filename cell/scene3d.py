@@ -180,16 +180,26 @@ def part_outline_px(vertices_P: np.ndarray, X_CP: np.ndarray, camera) -> np.ndar
 
 @dataclass(frozen=True)
 class Hold:
-    """What a gripper action does to a part: `close` attaches `part` to `arm`'s hand at X_GP, `open` releases it."""
+    """What a gripper action does to a part: `close` attaches `part` to `arm`'s hand at X_GP, `open` releases it
+    (when that hand holds it: at a hand-over the giver opens after the taker closed)."""
 
     arm: Arm
     command: str
     part: str
-    X_GP: np.ndarray
+    X_GP: np.ndarray | None
+    label: str = ""
+    kind: str = ""                     # the segment's kind (`take` / `give` at a hand-over)
 
 
 def plan_holds(plan) -> list[Hold]:
-    """The plan's gripper actions in order (one per segment that ends with one), with the part and grasp."""
-    return [Hold(seg.arm, seg.gripper_after, seg.part, np.asarray(seg.X_GP, float))
-            for seg in plan.segments if seg.gripper_after is not None and seg.part is not None
-            and seg.X_GP is not None]
+    """The plan's gripper actions on parts in execution order: a segment's `gripper_before` ahead of its motion,
+    its `gripper_after` behind it."""
+    out = []
+    for seg in plan.segments:
+        if seg.part is None:
+            continue
+        X = None if seg.X_GP is None else np.asarray(seg.X_GP, float)
+        for command in (getattr(seg, "gripper_before", None), seg.gripper_after):
+            if command is not None and (command == "open" or X is not None):
+                out.append(Hold(seg.arm, command, seg.part, X, seg.label, seg.kind.value))
+    return out

@@ -65,6 +65,8 @@ def segment_words(kind: str, part: str | None, label: str = "", X_WP: np.ndarray
         "descend": f"put {thing} down" + (f" {where}" if where else ""),
         "insert": f"insert {thing}" + (f" into {base}" if base and base != part else ""),
         "retract": f"pull the hand back from {thing}" if part else "pull the hand back",
+        "take": f"take {thing} from the other hand",
+        "give": f"let go of {thing} and back off",
     }.get(kind, f"{kind.replace('_', ' ')} {thing}".strip())
     if regrasp and kind in ("descend", "carry"):
         words += " to regrasp"
@@ -72,11 +74,13 @@ def segment_words(kind: str, part: str | None, label: str = "", X_WP: np.ndarray
 
 
 def gripper_words(command: str, part: str | None, label: str = "", X_WP: np.ndarray | None = None,
-                  base: str | None = None) -> str:
+                  base: str | None = None, handover: bool = False) -> str:
     """A gripper action in words: `grasp peg on the left spot (regrasp)`, `release block at the assembly`."""
     placement = placement_of(label)
     where = where_words(placement, X_WP, base if part != base else None)
     regrasp = placement is not None and placement.startswith("int")
+    if handover:
+        return f"{'take' if command == 'close' else 'let go of'} {part} at the hand-over"
     if command == "close":
         text = f"grasp {part}" + (f" {where}" if where else "")
         return text + (" (regrasp)" if regrasp else "")

@@ -121,13 +121,15 @@ def plan_timeline(scene: CellScene, plan, timed=None, rate_hz: float = SAMPLE_RA
     if len(events) != len(holds):
         raise CellError(f"plan has {len(holds)} gripper actions on parts but its timed plan {len(events)}")
     segments = list(plan.segments)
-    gripper_segments = [s for s in segments if s.gripper_after is not None and s.part is not None]
+    holder = {}
     for ev, hold in zip(events, holds):
         k = int(np.searchsorted(t, ev.t_start_s))
         if hold.command == "close":
             parts[hold.part][k:] = hands[hold.arm][k:] @ hold.X_GP
-        else:
+            holder[hold.part] = hold.arm
+        elif holder.get(hold.part) == hold.arm:       # a giver opening after a hand-over holds nothing
             parts[hold.part][k:] = parts[hold.part][max(k - 1, 0)]
+            del holder[hold.part]
     steps = []
     motions = sorted(timed.motions, key=lambda m: m.t_start_s)
     for k, m in enumerate(motions):
@@ -139,10 +141,11 @@ def plan_timeline(scene: CellScene, plan, timed=None, rate_hz: float = SAMPLE_RA
         words = segment_words(kind, part, seg.label if seg else m.trajectory.name, X, plan.base)
         steps.append(Step(kind, words, seg.arm.value if seg else "", part, m.t_start_s, m.t_end_s,
                           None if seg is None or seg.X_GP is None else np.asarray(seg.X_GP)))
-    for ev, hold, seg in zip(events, holds, gripper_segments):
+    for ev, hold in zip(events, holds):
         X = parts[hold.part][int(np.searchsorted(t, ev.t_start_s).clip(0, len(t) - 1))]
         steps.append(Step("grasp" if hold.command == "close" else "release",
-                          gripper_words(hold.command, hold.part, seg.label, X, plan.base), hold.arm.value,
+                          gripper_words(hold.command, hold.part, hold.label, X, plan.base,
+                                        handover=hold.kind in ("take", "give")), hold.arm.value,
                           hold.part, ev.t_start_s, ev.t_start_s + ev.duration_s, hold.X_GP))
     steps.sort(key=lambda s: (s.t_start_s, s.kind not in ("grasp", "release")))
     return Timeline(f"plan: base {plan.base}, cycle {timed.cycle_time_s:.1f} s", t, q, qd, parts, steps,

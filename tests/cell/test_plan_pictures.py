@@ -94,3 +94,23 @@ def test_plan_view_opens_the_viewer_on_the_fresh_plan(capsys):
     assert main(["plan", DEMO, "--view", "--port", "0", "--view-seconds", "0.3"]) == 0
     out = capsys.readouterr().out
     assert "viewer: http://127.0.0.1:" in out and "plan: base block" in out
+
+
+@pytest.mark.slow
+def test_hand_over_plan_plays_with_the_part_passed_between_the_hands():
+    from cell.scene3d import CellScene
+    from cell.view.timeline import plan_timeline
+
+    cell = Cell.load(Path(DEMO).parent / "demo_cell_handover.yaml")
+    plan = plan_cell(cell)
+    assert plan.solved, plan.reason
+    time_and_check(cell, plan)
+    scene = CellScene(cell)
+    timeline = plan_timeline(scene, plan)
+    kinds = [s.kind for s in timeline.steps]
+    assert "take" in kinds and "give" in kinds
+    assert any("at the hand-over" in s.words for s in timeline.steps)
+    for part, X in plan.final_poses.items():   # after the hand-over the part still reaches its goal
+        assert np.linalg.norm(timeline.parts[part][-1][:3, 3] - np.asarray(X)[:3, 3]) < 1e-3, part
+    titles = [f.title for f in plan_keyframes(plan, cell.robot)]
+    assert any("hand-over" in t for t in titles), titles
