@@ -174,8 +174,6 @@ def run_timeline(scene: CellScene, path: str | Path) -> Timeline:
     q = np.array([scene.q_from_joint_state(list(js), list(js.values())) for _, js in log.joint_states])
     qd = np.vstack([np.zeros((1, q.shape[1])), np.diff(q, axis=0) / np.maximum(np.diff(t), 1e-6)[:, None]])
     names = list(scene.part_meshes)
-    parts = {n: np.tile(np.eye(4), (len(t), 1, 1)) for n in names}
-    seen = {n: False for n in names}
     tf_rows = []
     with open(path, "rb") as f:
         try:
@@ -184,22 +182,31 @@ def run_timeline(scene: CellScene, path: str | Path) -> Timeline:
                     tf_rows.append((m.publish_time, FrameTransforms.FromString(m.data)))
         except (McapError, struct.error, ValueError, DecodeError):   # a log cut by a crash: the part read so far
             pass
+    # where each part hangs from sample k on: (parent frame, X_parent_P); a held part follows its hand in between
+    hangs: dict[str, list[tuple[int, str, np.ndarray]]] = {n: [] for n in names}
     for stamp, msg in tf_rows:
         k = int(np.clip(np.searchsorted(t, (stamp - t0) * 1e-9), 0, len(t) - 1))
-        frames = {tr.child_frame_id: tr for tr in msg.transforms}
-        for n in names:
-            if n not in frames:
-                continue
-            tr = frames[n]
-            X = np.eye(4)
-            X[:3, :3] = Rotation.from_quat([tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w]).as_matrix()
-            X[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
-            if tr.parent_frame_id != scene.root:
-                X = scene.link_poses(q[k])[tr.parent_frame_id] @ X
-            parts[n][k:] = X
-            if not seen[n]:
-                parts[n][:k] = X
-                seen[n] = True
+        for tr in msg.transforms:
+            if tr.child_frame_id in hangs:
+                X = np.eye(4)
+                X[:3, :3] = Rotation.from_quat([tr.rotation.x, tr.rotation.y, tr.rotation.z,
+                                                tr.rotation.w]).as_matrix()
+                X[:3, 3] = [tr.translation.x, tr.translation.y, tr.translation.z]
+                hangs[tr.child_frame_id].append((k, tr.parent_frame_id, X))
+    parts = {n: np.tile(np.eye(4), (len(t), 1, 1)) for n in names}
+    link_poses = {}
+    for n, rows in hangs.items():
+        if not rows:
+            continue
+        starts = [k for k, _, _ in rows]
+        for i in range(len(t)):
+            _, parent, X = rows[max(int(np.searchsorted(starts, i, side="right")) - 1, 0)]
+            if parent == scene.root:
+                parts[n][i] = X
+            else:
+                if i not in link_poses:
+                    link_poses[i] = scene.link_poses(q[i])
+                parts[n][i] = link_poses[i][parent] @ X
     steps = []
     sent = log.documents.get(TRAJECTORY_TOPIC, [])
     replies = {obj.get("step"): (ns, obj) for ns, obj in log.documents.get(TRAJECTORY_REPLY_TOPIC, [])}
