@@ -57,6 +57,12 @@ def cmd_candidates(args) -> int:
 
     progress = StageLog(enabled=False if args.json else None)
     cell = Cell.load(args.cell)
+    if len(cell.part_names) > 2:     # three or more parts: the sequence level's orders
+        from cell.sequence_report import format_sequence_report, sequence_report
+        with progress.working("candidates", "assembly orders of the parts"):
+            report = sequence_report(cell)
+        _print_json(report) if args.json else print(format_sequence_report(report))
+        return 0
     with progress.working("candidates", "placements and grasps of the parts"):
         problem = build_problem(cell)
     opts = planner_options(cell)
