@@ -334,12 +334,13 @@ def _frames(vision: Vision, source: FrameSource, max_frames: int, use_recorded_c
         raise CellError("the source gave no frames; check the recording, folder or camera")
 
 
-def perceive(cell: Cell, source: FrameSource, max_frames: int = 20,
-             use_recorded_camera: bool = False) -> dict[str, PerceivedPart]:
+def perceive(cell: Cell, source: FrameSource, max_frames: int = 20, use_recorded_camera: bool = False,
+             on_frame=None) -> dict[str, PerceivedPart]:
     """Poses X_WP of the parts lying on the table, fused over up to max_frames frames; per-part reason if not found.
 
     A part is found when at least perception.min_frames of the frames read (all of them, if fewer were read)
     agree on its pose; the spread is reported only when two or more frames were fused.
+    `on_frame(vision, frame, detections, poses)`, if given, sees each frame with its markers and the parts' X_CP.
     """
     vision = Vision.of(cell)
     detector = vision.detector()
@@ -354,7 +355,10 @@ def perceive(cell: Cell, source: FrameSource, max_frames: int = 20,
             vision, estimator = vis, vis.estimator()
         detections = detector.detect(frame.image, estimator.wanted_ids())
         unknown.update(estimator.unknown_ids(detections))
-        for part, pose in estimator.estimate(detections).items():
+        estimates = estimator.estimate(detections)
+        if on_frame is not None:
+            on_frame(vision, frame, detections, estimates)
+        for part, pose in estimates.items():
             tp = snap_to_table(pose, vision.camera, vision.X_WC, X_WT, vision.placements[part])
             if tp.found:
                 hits[part].append((n_frames, tp, pose.marker_ids))
