@@ -28,7 +28,7 @@ def gripper_spec(cfg: CellConfig) -> GripperSpec:
         max_opening_m=g.max_opening_m, finger_length_m=g.finger_length_m, finger_width_m=g.finger_width_m,
         finger_thickness_m=g.finger_thickness_m, pad_length_m=g.pad_length_m, palm_depth_m=g.palm_depth_m,
         palm_width_m=g.palm_width_m, palm_height_m=g.palm_height_m, mount_offset_m=g.mount_offset_m,
-        open_margin_m=g.open_margin_m,
+        open_margin_m=g.open_margin_m, opening=g.opening,
     )
 
 

@@ -74,6 +74,8 @@ class GripperConfig(_Strict):
     palm_height_m: float = Field(0.088, gt=0)
     mount_offset_m: float = Field(0.065, ge=0)
     open_margin_m: float = Field(0.010, ge=0)
+    # how the hand opens to approach and let go: to the grasp width + open_margin_m, or always fully
+    opening: Literal["grasp_width", "full_stroke"] = "grasp_width"
     open_time_s: float = Field(0.5, ge=0)
     close_time_s: float = Field(0.5, ge=0)
 

@@ -24,6 +24,7 @@ def planner_options(cell: Cell, time_limit_s: float | None = None) -> PlannerOpt
         regrasp_positions_xy_m=tuple(tuple(p) for p in c.regrasp.positions_xy_m), yaw_count=c.regrasp.yaw_count,
         motion=MotionOptions(time_limit_s=c.planning.motion_time_limit_s, clearance_m=c.planning.clearance_m,
                              seed=c.planning.seed),
+        timing=timing_caps(cell),
     )
 
 

@@ -1,8 +1,9 @@
 """Accessible grasps (paper eqs. 11–14): a part's free grasps at a pose in the cell, filtered cheapest test first.
 
 For a part pose X_WP the free grasps become X_WG = X_WP @ X_PG (eq. 12/14). A grasp is accessible for an arm when
-  1. the gripper boxes (jaws opened to the approach width) stay above the table plane (analytic, all grasps at once),
-  2. the gripper boxes miss the other parts' exact meshes (coal, with a bounding-sphere cull),
+  1. the gripper boxes (jaws at the hand's approach opening, and at the grasp at every opening the fingers sweep
+     through while closing or letting go) stay above the table plane (analytic, all grasps at once),
+  2. those gripper boxes miss the other parts' exact meshes (coal, with a bounding-sphere cull),
   3. the arm reaches it (batched IK, other joints at the rest pose),
   4. the whole robot, holding the part, is collision-free there (`CollisionWorkspace.in_collision`),
   5. optionally, the pre-grasp pose backed off along −z_G by the approach distance passes 1–4 too, with the
@@ -206,21 +207,26 @@ class GraspAccessibility:
         n = len(grasps)
         X_WG = X_WP @ grasps.X_PG
         widths = np.asarray(grasps.widths, float)
-        opening = np.minimum(widths + gripper.open_margin_m, gripper.max_opening_m)
+        opening = gripper.approach_opening_m(widths)
         back = np.eye(4)
         back[2, 3] = -s.approach_distance_m
         X_WG_app = X_WG @ back
-        poses = [X_WG, X_WG_app] if approach else [X_WG]
+        # at the grasp the fingers sweep from the opening down to the part (and back when letting go): boxes at
+        # openings a finger thickness apart cover that; on the approach line the hand is open
+        steps = gripper.closing_openings_m(widths, opening)
+        poses = [(X_WG, steps)] + ([(X_WG_app, opening[None])] if approach else [])
         removed: dict[str, int] = {}
         keep = np.ones(n, bool)
-        for X in poses:
-            boxes_W, sizes = self._gripper_boxes(X, opening)
-            keep &= self._above_table(boxes_W, sizes)
+        for X, openings in poses:
+            for o in openings:
+                boxes_W, sizes = self._gripper_boxes(X, o)
+                keep &= self._above_table(boxes_W, sizes)
         removed["gripper_table"] = int(n - keep.sum())
         before = int(keep.sum())
-        for X in poses:
-            boxes_W, sizes = self._gripper_boxes(X[keep], opening[keep])
-            keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
+        for X, openings in poses:
+            for o in openings:
+                boxes_W, sizes = self._gripper_boxes(X[keep], o[keep])
+                keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
         removed["gripper_parts"] = int(before - keep.sum())
         idx = np.flatnonzero(keep)
         # the part and its neighbours stay put for every grasp: check their contacts once, then skip them

@@ -20,7 +20,7 @@ from planner.parts import PartModel
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1  # bump when the grasp algorithm changes what it returns for the same inputs
+CACHE_VERSION = 2  # bump when the grasp algorithm changes what it returns for the same inputs
 DEFAULT_CACHE_DIR = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "assembly-cell"
 _FIELDS = ("ids", "X_PG", "p0", "p1", "widths", "scores")
 

@@ -10,7 +10,8 @@ never needs rebuilding (technotes pitfall 9). Parts are exact BVH meshes: they a
 (a pocket) matters. Contacts that are part of the task (a part resting on the table or on the other part) are
 allowed up to `contact_tolerance_m` of penetration between the parts and half of it into the table (each part has
 a copy eroded by half the tolerance for those pairs); everything the robot touches counts, inflated by the
-clearance margin.
+clearance margin. A held part meets the table and the other part with its exact mesh and the clearance margin
+too, except in motions meant to touch (lift off, set down, insert: `CollisionWorkspace.set_touching(True)`).
 """
 
 from __future__ import annotations
@@ -119,6 +120,17 @@ def eroded(mesh: trimesh.Trimesh, depth_m: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices, mesh.faces, process=False)
 
 
+def _held_pair(held: _Geom, other: _Geom) -> bool:
+    """Whether this is a held part's exact mesh against the table or another part's exact mesh (not the eroded
+    copies): such a pair keeps the full clearance except during motions meant to touch."""
+    if held.group != Group.PART or held.arm is None or held.contact:
+        return False
+    if other.group == Group.TABLE:
+        return True
+    return (other.group == Group.PART and not other.contact and other.part != held.part
+            and other.arm != held.arm)
+
+
 class CollisionWorld:
     """Immutable geometry of the cell; make one `workspace()` per caller."""
 
@@ -181,7 +193,9 @@ class CollisionWorld:
                         pin.SE3.Identity(), bvh))
                     self.geoms.append(_Geom(gid, gname, Group.PART, arm=arm, part=pname, contact=contact))
                     self.part_gid.setdefault((pname, arm), []).append(gid)
-        self.pair_kind: list[str] = []   # "robot" (margin applies) or "contact" (tolerance applies)
+        # "robot" (margin applies), "contact" (tolerance applies) or "held" (a held part's exact mesh against the
+        # table and the other part: margin applies, switched off in touching motions)
+        self.pair_kind: list[str] = []
         for a in self.geoms:
             for b in self.geoms:
                 if a.gid < b.gid:
@@ -191,6 +205,7 @@ class CollisionWorld:
                         self.pair_kind.append(kind)
         self.gmodel = gm
         self._pair_geoms = [(cp.first, cp.second) for cp in gm.collisionPairs]
+        self._drop_pairs_always_overlapping()
         self._drop_pairs_colliding_at_rest(np.zeros(robot.nq) if q_rest is None else np.asarray(q_rest, float))
 
     @staticmethod
@@ -202,14 +217,17 @@ class CollisionWorld:
             if a.group == Group.TORSO and b.group == Group.TORSO:
                 return None
             if Group.TORSO in ga:
-                link = a if a.group != Group.TORSO else b
-                return "robot" if link.chain_index >= 2 else None
+                # J0/J1 pairs too: the ones that overlap in every configuration are dropped afterwards
+                return "robot"
             if a.arm != b.arm:
                 return "robot" if min(a.chain_index, b.chain_index) >= 2 else None
             return "robot" if abs(a.chain_index - b.chain_index) >= 3 else None
         if Group.PART in ga:
             part = a if a.group == Group.PART else b
             other = b if part is a else a
+            held_pair = _held_pair(part, other) if part.arm is not None else _held_pair(other, part)
+            if held_pair:
+                return "held"
             if other.group in (Group.PART, Group.TABLE):
                 # task contacts: the eroded hull meets the table, the eroded meshes meet each other
                 wanted = "hull" if other.group == Group.TABLE else "mesh"
@@ -233,6 +251,45 @@ class CollisionWorld:
             return None
         return None
 
+    def _drop_pairs_always_overlapping(self, samples: int = 64) -> None:
+        """Torso pairs of the arms' first links that overlap in every sampled configuration (a link and the body it
+        is mounted in, e.g. J0 in the chest) can never tell a collision; every other such pair is checked."""
+        robot, gm = self.robot, self.gmodel
+        group = {g.gid: g for g in self.geoms}
+        cand = [i for i, (a, b) in enumerate(self._pair_geoms)
+                if {group[a].group, group[b].group} == {Group.TORSO, Group.ARM}
+                and max(group[a].chain_index, group[b].chain_index) < 2]   # the torso's index is -1
+        if not cand:
+            return
+        rng = np.random.default_rng(0)
+        lo, hi = robot.lower, robot.upper
+        data, gdata = robot.new_data(), pin.GeometryData(gm)
+        hits = np.zeros(len(cand), dtype=int)
+        req = coal.CollisionRequest()
+        for q in rng.uniform(lo, hi, (samples, robot.nq)):
+            pin.forwardKinematics(robot.model, data, q)
+            pin.updateGeometryPlacements(robot.model, data, gm, gdata)
+            for k, i in enumerate(cand):
+                a, b = self._pair_geoms[i]
+                Ta, Tb = gdata.oMg[a], gdata.oMg[b]
+                hits[k] += coal.collide(gm.geometryObjects[a].geometry, coal.Transform3s(Ta.rotation, Ta.translation),
+                                        gm.geometryObjects[b].geometry, coal.Transform3s(Tb.rotation, Tb.translation),
+                                        req, coal.CollisionResult())
+        drop = {cand[k] for k in np.flatnonzero(hits == samples)}
+        self._keep_pairs([i for i in range(len(self._pair_geoms)) if i not in drop])
+
+    def _keep_pairs(self, keep: list[int]) -> None:
+        """Rebuild the collision pairs with only the given indices."""
+        if len(keep) == len(self._pair_geoms):
+            return
+        gm = self.gmodel
+        pairs = [gm.collisionPairs[i] for i in keep]
+        gm.removeAllCollisionPairs()
+        for cp in pairs:
+            gm.addCollisionPair(pin.CollisionPair(cp.first, cp.second))
+        self.pair_kind = [self.pair_kind[i] for i in keep]
+        self._pair_geoms = [self._pair_geoms[i] for i in keep]
+
     def _drop_pairs_colliding_at_rest(self, q_rest: np.ndarray) -> None:
         """Robot self pairs that overlap at the rest pose are overlaps of the box model, not collisions."""
         ws = self.workspace()
@@ -244,15 +301,7 @@ class CollisionWorld:
             log.warning("robot self pairs overlapping at the rest pose are not checked (box-model overlaps): %s",
                         sorted(drop))
         names = {g.gid: g.name for g in self.geoms}
-        keep = [i for i, (a, b) in enumerate(self._pair_geoms) if (names[a], names[b]) not in drop]
-        if len(keep) != len(self._pair_geoms):
-            gm = self.gmodel
-            pairs = [gm.collisionPairs[i] for i in keep]
-            gm.removeAllCollisionPairs()
-            for cp in pairs:
-                gm.addCollisionPair(pin.CollisionPair(cp.first, cp.second))
-            self.pair_kind = [self.pair_kind[i] for i in keep]
-            self._pair_geoms = [self._pair_geoms[i] for i in keep]
+        self._keep_pairs([i for i, (a, b) in enumerate(self._pair_geoms) if (names[a], names[b]) not in drop])
         self.dropped_pairs = sorted(drop)
 
     def workspace(self, clearance_m: float = 0.0) -> "CollisionWorkspace":
@@ -281,6 +330,7 @@ class CollisionWorkspace:
         self._slot_active: dict[int, bool] = {}   # part slots only; every other geometry is always there
         self._finger_placements: dict[tuple, list] = {}
         self._ignore_contacts = False
+        self.touching = True          # task contacts allowed for the held part (see set_touching)
         for gids in world.part_gid.values():
             for gid in gids:
                 self._set_slot(gid, None)
@@ -296,7 +346,7 @@ class CollisionWorkspace:
             raise PlannerError(f"clearance {clearance_m!r} m must be finite and >= 0")
         self.clearance_m = clearance_m
         for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
-            req.security_margin = clearance_m if kind == "robot" else 0.0
+            req.security_margin = clearance_m if kind in ("robot", "held") else 0.0
 
     def _set_slot(self, gid: int, placement: np.ndarray | None) -> None:
         obj = self.gmodel.geometryObjects[gid]
@@ -309,9 +359,21 @@ class CollisionWorkspace:
     def _refresh_pair(self, i: int) -> None:
         a, b = self.world._pair_geoms[i]
         on = self._slot_active.get(a, True) and self._slot_active.get(b, True)
-        if self._ignore_contacts and self.world.pair_kind[i] == "contact":
+        kind = self.world.pair_kind[i]
+        if (self._ignore_contacts and kind == "contact") or (self.touching and kind == "held"):
             on = False
         self.gdata.activeCollisionPairs[i] = on
+
+    def set_touching(self, touching: bool) -> None:
+        """Whether the held part may touch the table and the other part (within the contact tolerance).
+
+        True for the motions meant to touch (lift off, set down, insert) and for grasp tests at a resting pose;
+        False for every other motion with a part in the hand (a carry), which then keeps the full clearance.
+        """
+        self.touching = bool(touching)
+        for i, kind in enumerate(self.world.pair_kind):
+            if kind == "held":
+                self._refresh_pair(i)
 
     def ignore_task_contacts(self, ignore: bool) -> None:
         """Skip (or check again) the part–part and part–table pairs.

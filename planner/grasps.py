@@ -1,8 +1,8 @@
 """Free-space antipodal grasps of a parallel gripper on a part, as a batch in the part frame P.
 
 Pipeline (cheap to expensive): seeded surface samples → thinning to an even spacing → edge-margin filter →
-inward ray cast (embree) → friction cone and stroke → hand rotations about the closing axis → gripper boxes vs
-the part's exact BVH mesh (coal) → near-duplicate pruning → sort by score (grasp-axis distance from the COM).
+inward ray cast (embree) → friction cone and stroke → hand rotations about the closing axis → palm and the
+volume each finger sweeps from the open width to its contact vs the part's exact BVH mesh (coal) → near-duplicate pruning → sort by score (grasp-axis distance from the COM).
 TCP frame G as in `planner.gripper`: y_G along p1 − p0, z_G the approach, origin at (p0 + p1) / 2.
 """
 
@@ -25,6 +25,7 @@ from planner.parts import PartModel
 log = logging.getLogger(__name__)
 
 _RAY_OFFSET_M = 1e-5  # embree is float32: start rays just inside the surface (technotes §9)
+_CONTACT_GAP_M = 2.5e-4  # a closing finger's swept box stops this short of its contact point
 
 
 class GraspError(PlannerError):
@@ -227,30 +228,34 @@ def _hand_poses(p0: np.ndarray, p1: np.ndarray, n_rotations: int) -> np.ndarray:
 
 
 def _collision_free(mesh: trimesh.Trimesh, gripper: GripperSpec, X_PG: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """Mask of poses whose palm and fingers, opened to min(width + open_margin, max), miss the part mesh."""
+    """Mask of poses whose palm and fingers miss the part mesh: the palm at the grasp, and each finger over the
+    whole volume it sweeps from the hand's approach opening down to its contact (a flat finger in a round hole
+    meets the wall before its pad reaches the contact)."""
     bvh, identity = mesh_to_bvh(mesh), coal.Transform3s()
-    openings = np.minimum(widths + gripper.open_margin_m, gripper.max_opening_m)
+    openings = gripper.approach_opening_m(widths)
     (_, X_G_palm, palm_size), (_, X_G_finger, finger_size), _ = gripper.boxes(0.0)
     # the functors keep raw pointers: hold the shapes in locals for the whole loop (a temporary segfaults)
-    palm_box, finger_box = coal.Box(*palm_size), coal.Box(*finger_size)
+    palm_box = coal.Box(*palm_size)
     palm = coal.ComputeCollision(palm_box, bvh)
-    finger = coal.ComputeCollision(finger_box, bvh)
     req, res = coal.CollisionRequest(), coal.CollisionResult()
-    # batch the box poses in P: palm fixed in G, fingers at ±(opening + thickness)/2 along y_G
     X_P_palm = X_PG @ X_G_palm
     finger_z = X_G_finger[2, 3]
-    offset = openings / 2.0 + gripper.finger_thickness_m / 2.0
+    # swept finger: from _CONTACT_GAP_M short of the contact (|y_G| = width/2) out to its back at the opening
+    inner = widths / 2.0 + _CONTACT_GAP_M
+    outer = openings / 2.0 + gripper.finger_thickness_m
     centres = X_PG[:, :3, 3] + finger_z * X_PG[:, :3, 2]
     free = np.ones(len(X_PG), dtype=bool)
     for i in range(len(X_PG)):
         R = X_PG[i, :3, :3]
-        for centre, fn in (
-            (centres[i] - offset[i] * R[:, 1], finger),
-            (centres[i] + offset[i] * R[:, 1], finger),
-            (X_P_palm[i, :3, 3], palm),
-        ):
+        res.clear()
+        if palm(coal.Transform3s(R, X_P_palm[i, :3, 3]), identity, req, res):
+            free[i] = False
+            continue
+        sweep = coal.Box(finger_size[0], max(outer[i] - inner[i], 1e-6), finger_size[2])
+        mid = (inner[i] + outer[i]) / 2.0
+        for sign in (-1.0, 1.0):
             res.clear()
-            if fn(coal.Transform3s(R, centre), identity, req, res):
+            if coal.collide(sweep, coal.Transform3s(R, centres[i] + sign * mid * R[:, 1]), bvh, identity, req, res):
                 free[i] = False
                 break
     return free

@@ -13,11 +13,19 @@ rotation R. The real NXO hand's stroke is not published; every size here is a ce
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner.errors import PlannerError
+
+
+class HandOpening(str, enum.Enum):
+    """How far the hand opens to approach and to let go of a grasp."""
+
+    GRASP_WIDTH = "grasp_width"    # to the grasp width plus `open_margin_m` (capped by the stroke)
+    FULL_STROKE = "full_stroke"    # always to `max_opening_m` (a hand without position control)
 
 
 @dataclass(frozen=True)
@@ -35,9 +43,17 @@ class GripperSpec:
     palm_height_m: float = 0.088        # along x_G
     mount_offset_m: float = 0.065       # hand mount distance from the J5 origin along the approach axis
     open_margin_m: float = 0.010        # extra opening beyond the object width when approaching
+    opening: HandOpening = HandOpening.GRASP_WIDTH
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "opening", HandOpening(self.opening))
+        except ValueError:
+            raise PlannerError(f"gripper.opening = {self.opening!r}: must be one of "
+                               f"{[m.value for m in HandOpening]}") from None
         for name, value in self.__dict__.items():
+            if name == "opening":
+                continue
             if not np.isfinite(value) or value < 0:
                 raise PlannerError(f"gripper.{name} = {value!r}: must be a finite length >= 0 m")
         if self.max_opening_m <= self.min_opening_m:
@@ -48,6 +64,23 @@ class GripperSpec:
             raise PlannerError(
                 f"gripper.pad_length_m = {self.pad_length_m} must not exceed finger_length_m = {self.finger_length_m}"
             )
+
+    def approach_opening_m(self, width_m):
+        """Jaw opening (m) to approach and to let go of grasp width(s) `width_m`, per `opening`."""
+        width = np.asarray(width_m, dtype=float)
+        if self.opening is HandOpening.FULL_STROKE:
+            out = np.full_like(width, self.max_opening_m)
+        else:
+            out = np.minimum(width + self.open_margin_m, self.max_opening_m)
+        return float(out) if out.ndim == 0 else out
+
+    def closing_openings_m(self, width_m: np.ndarray, opening_m: np.ndarray) -> np.ndarray:
+        """(K, N) jaw openings from `opening_m` down to `width_m`, at most 1.8 finger thicknesses apart: finger
+        boxes at these openings cover the volume each finger sweeps while closing onto (or opening from) a grasp."""
+        width, opening = np.asarray(width_m, float), np.asarray(opening_m, float)
+        k = int(np.ceil(np.max(opening - width, initial=0.0) / (1.8 * self.finger_thickness_m))) + 1
+        s = np.linspace(0.0, 1.0, max(k, 2))[:, None]
+        return opening[None, :] + s * (width - opening)[None, :]
 
     @property
     def tcp_depth_m(self) -> float:

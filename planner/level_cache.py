@@ -26,7 +26,7 @@ from planner.parts import PartModel
 
 log = logging.getLogger(__name__)
 
-LEVEL_CACHE_VERSION = 1
+LEVEL_CACHE_VERSION = 2
 
 
 def _jsonable(obj):

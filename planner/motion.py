@@ -111,13 +111,21 @@ class PathViolation:
         return f"segment {self.segment} at {self.fraction:.3f}: {self.reason}"
 
 
+def ompl_rng_seed(seed: int) -> int:
+    """The OMPL RNG seed for a planner seed >= 0: seed + 1, because OMPL silently replaces a seed of 0 by 1."""
+    if int(seed) != seed or seed < 0:
+        raise PlannerError(f"planner seed {seed!r} must be an integer >= 0")
+    return int(seed) + 1
+
+
 def configure_ompl(seed: int = 0) -> int:
-    """Silence OMPL and seed its process-wide RNG once; returns the seed in effect (idempotent)."""
+    """Silence OMPL and seed its process-wide RNG once (with `ompl_rng_seed(seed)`); returns the planner seed in
+    effect (idempotent)."""
     global _OMPL_SEED
     if _OMPL_SEED is None:
         from ompl import util as ou
         ou.setLogLevel(ou.LogLevel.LOG_NONE)
-        ou.RNG.setSeed(int(seed))
+        ou.RNG.setSeed(ompl_rng_seed(seed))
         _OMPL_SEED = int(seed)
     elif int(seed) != _OMPL_SEED and int(seed) not in _IGNORED_SEEDS:
         _IGNORED_SEEDS.add(int(seed))

@@ -42,6 +42,12 @@ class SegmentKind(str, enum.Enum):
     def linear(self) -> bool:
         return self not in (SegmentKind.TRANSIT, SegmentKind.CARRY)
 
+    @property
+    def touching(self) -> bool:
+        """Motions meant to touch: the held part may meet the table or the other part within the contact
+        tolerance (everywhere else it keeps the full clearance)."""
+        return self in (SegmentKind.LIFT, SegmentKind.DESCEND, SegmentKind.INSERT)
+
 
 @dataclass
 class MotionSegment:

@@ -2,8 +2,11 @@
 
 Free motions (transit, carry) are time-optimal under the joint caps; linear ones (approach, lift, descend,
 insert, retract) also under a TCP speed cap (the insertion has its own, slower one). Every segment starts and
-ends at rest; the gripper acts between them. `plan_checker` re-checks the timed samples for collisions with the
-scene each segment was planned in (the spline may leave the checked polyline).
+ends at rest; the gripper acts between them. A free motion's few waypoints are first densified to at most
+`waypoint_step_rad` per joint, so the spline through them stays close to the collision-checked polyline (with
+3 waypoints it strayed 0.34 rad; with 0.05 rad steps it stays within about 0.01 rad). The integrated search
+times every motion it plans and checks the timed samples (`first_collision`), so a solved plan's trajectories
+are the checked ones; `plan_checker` re-checks a whole timed plan the same way.
 """
 
 from __future__ import annotations
@@ -13,11 +16,12 @@ from typing import Callable
 
 import numpy as np
 
-from planner.collision import CollisionWorld
+from planner.collision import CollisionWorkspace, CollisionWorld
+from planner.motion import interpolate_path
 from planner.plan import MotionSegment, PlanResult, SegmentKind
 from planner.robot import RobotModel
-from planner.timing import GripperAction, Segment, TimingOptions, time_segments
-from planner.trajectory import GripperCommand, JointLimits, JointState, PathKind, TimedPlan
+from planner.timing import GripperAction, Segment, TimingOptions, time_segment, time_segments
+from planner.trajectory import GripperCommand, JointLimits, JointState, PathKind, TimedPlan, TimedTrajectory
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,7 @@ class TimingCaps:
     open_time_s: float = 0.5
     close_time_s: float = 0.5
     control_rate_hz: float = 200.0
+    waypoint_step_rad: float = 0.05   # free motions' waypoints densified to this joint step before the spline
 
 
 def robot_limits(robot: RobotModel, caps: TimingCaps) -> JointLimits:
@@ -48,19 +53,41 @@ def segment_name(i: int, seg: MotionSegment) -> str:
     return f"{i:02d}-{seg.kind.value}-{seg.arm.value}"
 
 
+def timing_segment(name: str, seg: MotionSegment, robot: RobotModel, caps: TimingCaps) -> Segment:
+    """One plan segment as a timing segment of the moving arm's joints (free motions densified)."""
+    idx = robot.arm_indices[seg.arm]
+    names = tuple(robot.joint_names[j] for j in idx)
+    if seg.kind.linear:
+        tcp = np.array([robot.fk_tcp(seg.arm, q)[:3, 3] for q in seg.path])
+        speed = caps.insertion_speed_m_s if seg.kind is SegmentKind.INSERT else caps.cartesian_speed_m_s
+        return Segment(name, names, np.asarray(seg.path)[:, idx], PathKind.CARTESIAN, tcp, speed)
+    path = interpolate_path(np.asarray(seg.path)[:, idx], caps.waypoint_step_rad)[0]
+    return Segment(name, names, path, PathKind.JOINT)
+
+
+def time_motion(seg: MotionSegment, robot: RobotModel, caps: TimingCaps, name: str = "motion") -> TimedTrajectory:
+    """The timed trajectory of one plan segment, exactly as `time_plan` times it (rest to rest)."""
+    return time_segment(timing_segment(name, seg, robot, caps), robot_limits(robot, caps),
+                        TimingOptions(control_rate_hz=caps.control_rate_hz))
+
+
+def first_collision(ws: CollisionWorkspace, seg: MotionSegment, traj: TimedTrajectory,
+                    robot: RobotModel) -> tuple[float, str] | None:
+    """(time s, colliding pairs) of the first timed sample of `seg` that collides in `ws` as set up, or None."""
+    idx = robot.arm_indices[seg.arm]
+    q = np.asarray(seg.path[0], dtype=float).copy()
+    for t, q_arm in zip(traj.t, traj.q):
+        q[idx] = q_arm
+        if ws.in_collision(q):
+            return float(t), str(ws.check(q))
+    return None
+
+
 def timing_items(plan: PlanResult, robot: RobotModel, caps: TimingCaps) -> list[Segment | GripperAction]:
     """The plan's segments as timing segments (moving arm's joints only) and gripper actions, in order."""
     items: list[Segment | GripperAction] = []
     for i, seg in enumerate(plan.segments):
-        idx = robot.arm_indices[seg.arm]
-        names = tuple(robot.joint_names[j] for j in idx)
-        path = np.asarray(seg.path)[:, idx]
-        if seg.kind.linear:
-            tcp = np.array([robot.fk_tcp(seg.arm, q)[:3, 3] for q in seg.path])
-            speed = caps.insertion_speed_m_s if seg.kind is SegmentKind.INSERT else caps.cartesian_speed_m_s
-            items.append(Segment(segment_name(i, seg), names, path, PathKind.CARTESIAN, tcp, speed))
-        else:
-            items.append(Segment(segment_name(i, seg), names, path, PathKind.JOINT))
+        items.append(timing_segment(segment_name(i, seg), seg, robot, caps))
         if seg.gripper_after == "close":
             items.append(GripperAction(seg.arm.value, GripperCommand.CLOSE, caps.close_time_s))
         elif seg.gripper_after == "open":
@@ -92,12 +119,14 @@ def plan_checker(plan: PlanResult, robot: RobotModel, world: CollisionWorld) -> 
         idx = robot.arm_indices[seg.arm]
         opening = seg.opening_m
 
-        def check(q_arm, scene=scene, held=held, base_q=base_q, idx=idx, arm=seg.arm, opening=opening):
+        def check(q_arm, scene=scene, held=held, base_q=base_q, idx=idx, arm=seg.arm, opening=opening,
+                  touching=seg.kind.touching):
             for name, X in scene.items():
                 ws.place_part(name, X)
             if held is not None:
                 ws.attach_part(held[0], held[1], held[2])
             ws.set_opening(arm, opening)
+            ws.set_touching(touching)
             q = base_q.copy()
             q[idx] = q_arm
             report = ws.check(q) if ws.in_collision(q) else None

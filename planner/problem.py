@@ -12,6 +12,7 @@ from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.motion import MotionOptions
 from planner.parts import PartModel
+from planner.plan_timing import TimingCaps
 from planner.robot import Arm, RobotModel
 
 
@@ -48,6 +49,8 @@ class PlannerOptions:
     layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
     motion: MotionOptions = field(default_factory=MotionOptions)
     linear: LinearOptions = field(default_factory=LinearOptions)
+    # every planned motion is timed with these caps and its timed samples checked inside the search (None: not)
+    timing: TimingCaps | None = field(default_factory=TimingCaps)
 
     def __post_init__(self) -> None:
         positive = ("time_limit_s", "retract_distance_m", "approach_distance_m", "lift_distance_m")

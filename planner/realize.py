@@ -21,9 +21,11 @@ from planner.grasps import GraspSet
 from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
+from planner.plan_timing import first_collision, time_motion
 from planner.problem import PlannerOptions
 from planner.regrasp import SINK, SOURCE, RegraspGraph
 from planner.robot import Arm, RobotModel
+from planner.trajectory import TimingError
 
 log = logging.getLogger(__name__)
 
@@ -69,9 +71,12 @@ class PathRealizer:
 
     # -- one motion --------------------------------------------------------------------------------------------
     def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
-              X_WP: np.ndarray | None = None, held: tuple[Arm, np.ndarray] | None = None) -> None:
+              X_WP: np.ndarray | None = None, held: tuple[Arm, np.ndarray] | None = None,
+              touching: bool = True) -> None:
         """Place the other parts, the part (resting at X_WP or held), and set every arm's jaws explicitly: `arm`'s
-        to `opening`, the idle arms' to `jaws` (what they were left at), so no earlier query's opening leaks."""
+        to `opening`, the idle arms' to `jaws` (what they were left at), so no earlier query's opening leaks.
+        `touching`: whether a held part may touch the table and the other part (lift, set down, insert)."""
+        self.ws.set_touching(touching)
         for name, X in others.items():
             self.ws.place_part(name, X)
         if held is not None:
@@ -96,6 +101,29 @@ class PathRealizer:
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
+
+    def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove, what: str) -> None:
+        """Append a segment after timing it and checking its timed samples (no clearance) in the scene as set up,
+        else MotionFailed(fail_remove): the executed trajectory, not only the polyline, must be collision-free."""
+        if np.ptp(np.asarray(seg.path), axis=0).max() <= 1e-9 and seg.gripper_after is None:
+            return        # nothing moves (e.g. a transit to where the arm already is): no motion to execute
+        caps = self.o.timing
+        if caps is not None:
+            try:
+                traj = time_motion(seg, self.robot, caps, name=what)
+            except TimingError as exc:
+                raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
+            self.ws.set_touching(seg.kind.touching)
+            clearance = self.ws.clearance_m
+            self.ws.set_clearance(0.0)
+            try:
+                hit = first_collision(self.ws, seg, traj, self.robot)
+            finally:
+                self.ws.set_clearance(clearance)
+            if hit is not None:
+                raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
+                                                f"({hit[1]})")
+        segments.append(seg)
 
     def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
@@ -128,8 +156,8 @@ class PathRealizer:
         gripper = robot.gripper
         last_open = jaws[arm]
         width_of = lambda hold: float(grasps.widths[grasp_row(grasps, hold)])  # noqa: E731
-        # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
-        open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
+        # the jaws open as the hand does (grasp width + margin, or the full stroke) to approach and to let go
+        open_of = lambda hold: gripper.approach_opening_m(width_of(hold))  # noqa: E731
         scene = lambda opening, **kw: self.scene(others, part, arm, jaws, opening, **kw)  # noqa: E731
 
         def pick(node, came_by):
@@ -142,17 +170,19 @@ class PathRealizer:
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_grasp)[:3, 2]
             back = self.linear(arm, q_grasp, -o.approach_distance_m * z, node, "approach")
-            segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
-                                          "transit to pre-grasp"), part, False, opening_m=open_of(hold),
-                                          label=f"to pre-grasp of {part} at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
+                                             "transit to pre-grasp"), part, False, opening_m=open_of(hold),
+                                             label=f"to pre-grasp of {part} at {layer_key}"),
+                     came_by, "transit to pre-grasp")
             X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
-            segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                          open_of(hold), gripper_after="close",
-                                          label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                             open_of(hold), gripper_after="close",
+                                             label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"),
+                     node, "approach")
             scene(width_of(hold), held=(arm, X_GP))
             lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], node, "lift")
-            segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                          label=f"lift {part}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
+                                             label=f"lift {part}"), node, "lift")
             q, held = lift[-1], (X_GP, hold)
             holds_used.append(hold)
             placements.append(layer_key)
@@ -169,24 +199,27 @@ class PathRealizer:
                 q_ret = self.refine(arm, layer.extra["q_retracted"][row],
                                     layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
                 down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
+                self.ws.set_touching(False)      # the carry keeps the full clearance to the table and the base
                 carry = self.joint(arm, q, q_ret, came_by, "carry to the retracted pose")
                 place_kind, descend = SegmentKind.INSERT, down
             else:
                 q_place = self.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
                 up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], node, "descend")
+                self.ws.set_touching(False)
                 carry = self.joint(arm, q, up[-1], came_by, "carry")
                 place_kind, descend = SegmentKind.DESCEND, up[::-1]
-            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                          label=f"carry {part} to {layer_key}"))
-            segments.append(MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
-                                          gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                             label=f"carry {part} to {layer_key}"), came_by, "carry")
+            self.add(segments, MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
+                                             gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"),
+                     node, place_kind.value)
             q_release = descend[-1]
             X_part = robot.fk_tcp(arm, q_release) @ X_GP
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_release)[:3, 2]
             retract = self.linear(arm, q_release, -o.approach_distance_m * z, node, "retract")
-            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
-                                          label=f"retract from {part}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
+                                             label=f"retract from {part}"), node, "retract")
             q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
 
@@ -207,7 +240,7 @@ class PathRealizer:
             raise PlannerError(f"path {path} ends with {part} still in the hand")
         scene(last_open, X_WP=X_part)
         home = self.joint(arm, q, q0, (prev, SINK), "return to rest")
-        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
-                                      label="back to rest"))
+        self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, home, None, False, opening_m=last_open,
+                                         label="back to rest"), (prev, SINK), "return to rest")
         grasp_seq = [int(grasp_of(h)) for h in holds_used]
         return segments, PartPlan(part, arm, grasp_seq, placements), X_part
