@@ -78,27 +78,39 @@ def cmd_candidates(args) -> int:
 
 
 def cmd_plan(args) -> int:
+    """Plan; every outcome prints a result (JSON with --json): exit 0 solved, 1 infeasible/timeout, 2 bad input."""
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
-    cell = Cell.load(args.cell)
-    poses = None
-    if args.scene:
-        from cell.vision import open_source, perceive
-        found = perceive(cell, open_source(cell, args.scene))
-        missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
-        if missing:
-            raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
-        poses = {n: p.X_WP for n, p in found.items()}
-    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+    try:
+        cell = Cell.load(args.cell)
+        poses = None
+        if args.scene:
+            from cell.vision import open_source, perceive
+            found = perceive(cell, open_source(cell, args.scene))
+            missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
+            if missing:
+                raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
+            poses = {n: p.X_WP for n, p in found.items()}
+        plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit)
+    except _library_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        if args.json:
+            _print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
+        return 2
     report = None
     if plan.solved:
         _, report = time_and_check(cell, plan, check=args.check)
     if args.out:
         plan.save(args.out)
-    if args.png and plan.solved:
-        from cell.pictures import plan_storyboard
-        plan_storyboard(cell, plan, args.png)
+    if args.png:
+        if plan.solved:
+            from cell.pictures import plan_storyboard
+            plan_storyboard(cell, plan, args.png)
+        else:
+            from cell.failure_picture import render_failure
+            from cell.planning import build_problem
+            render_failure(cell, plan, args.png, grasps=build_problem(cell, poses).grasps)
     summary = plan_summary(plan)
     if report is not None:
         summary["check"] = "passed" if report.ok else [str(v) for v in report.violations]
@@ -118,8 +130,10 @@ def cmd_plan(args) -> int:
                                  "FAILED\n    " + "\n    ".join(str(v) for v in report.violations[:10])))
         if args.out:
             print(f"  plan written to {args.out}")
-        if args.png and plan.solved:
-            print(f"  storyboard: {args.png}")
+        if args.png:
+            print(f"  {'storyboard' if plan.solved else 'failure picture'}: {args.png}")
+    if plan.status.value == "invalid_input":
+        return 2
     return 0 if plan.solved and (report is None or report.ok) else 1
 
 
@@ -210,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of images, a camera index or URL, or `synthetic`")
     p.add_argument("--out", help="write the plan JSON here")
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
-    p.add_argument("--png", help="write a storyboard PNG of the plan")
+    p.add_argument("--png", help="write a storyboard PNG of the plan (of a failure: the blocking part and grasps)")
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_plan)

@@ -7,6 +7,7 @@ import numpy as np
 from cell.build import Cell
 from cell.info import grasp_cache, grasp_settings
 from planner.cache import cached_grasps
+from planner.grasps import GraspError, empty_grasp_set
 from planner.integrated import AssemblyProblem, PlannerOptions, plan_assembly
 from planner.level_cache import AssemblyLevelCache
 from planner.motion import MotionOptions
@@ -32,14 +33,18 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
                   X_AB: np.ndarray | None = None) -> AssemblyProblem:
     """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration."""
     cache = grasp_cache(cell)
-    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
-              for name, part in cell.parts.items()}
+    grasps, notes = {}, {}
+    for name, part in cell.parts.items():
+        try:
+            grasps[name] = cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
+        except GraspError as exc:      # e.g. a part wider than the stroke: the plan is infeasible, not bad input
+            grasps[name], notes[name] = empty_grasp_set(), str(exc)
     return AssemblyProblem(
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
         q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
-        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
+        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None, grasp_notes=notes)
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,
@@ -92,6 +97,7 @@ def plan_summary(plan: PlanResult) -> dict:
         "candidates_rejected": len(rejected), "motion_failures": len(failed),
         "planning_time_s": round(plan.timings_s.get("total", 0.0), 3),
         "cycle_time_s": None if plan.stats.get("cycle_time_s") is None else round(plan.stats["cycle_time_s"], 2),
+        "blocker": plan.blocker,
     }
 
 

@@ -30,7 +30,7 @@ from planner.collision import CollisionWorld, Group, eroded, mesh_to_bvh
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.parts import PartModel
-from planner.placements import Placement, stable_placements
+from planner.placements import Placement, PlacementError, stable_placements
 from planner.robot import RobotModel
 
 
@@ -204,7 +204,10 @@ def phase_one(base: PartModel, other: PartModel, X_AB: np.ndarray, world: Collis
     X_AB = _rigid(X_AB, f"relative pose X_AB of {other.name!r} in {base.name!r}")
     check_relative_pose(base, other, X_AB, tol)
     h_t = world.table.height_m
-    placements = stable_placements(base, ratio=settings.stability_ratio)
+    try:
+        placements = stable_placements(base, ratio=settings.stability_ratio)
+    except PlacementError:
+        return []          # a part with no stable placement is just not a base
     bvh_base = mesh_to_bvh(base.mesh)
     bvh_other, bvh_other_contact = mesh_to_bvh(other.mesh), mesh_to_bvh(eroded(other.mesh, tol))
     env = _obstacles(world)

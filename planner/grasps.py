@@ -103,6 +103,12 @@ class GraspSet:
                 "widths": self.widths, "scores": self.scores}
 
 
+def empty_grasp_set() -> GraspSet:
+    """A grasp set with no grasps (a part the gripper cannot hold)."""
+    return GraspSet(np.zeros(0, np.int64), np.zeros((0, 4, 4)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0),
+                    np.zeros(0))
+
+
 def smallest_width(part: PartModel) -> float:
     """Smallest hull width over its face normals (m): an upper bound of the minimum (3-D: maybe edge–edge)."""
     projections = part.hull.vertices @ part.hull.face_normals.T

@@ -25,9 +25,12 @@ import numpy as np
 from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
 from planner.assembly import AssemblySettings, Candidate, plan_assembly_level
 from planner.errors import PlannerError
+from planner.feasibility import (
+    Blocker, arm_reach, candidate_links, intermediate_in_reach, level_blocker, summarize_failures, unreachable_start,
+)
 from planner.grasps import GraspSet
 from planner.motion import MotionOptions, configure_ompl
-from planner.placements import intermediate_placements, stable_placements
+from planner.placements import PlacementError, intermediate_placements, stable_placements
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
@@ -87,9 +90,15 @@ class _Planner:
         return hit
 
     def _stable_placements(self, part: str) -> list:
+        """The part's stable placements; none (a part that cannot rest on any face) means it is not a base and
+        gets no intermediate placements."""
         key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)
         if key not in self.session.placements:
-            self.session.placements[key] = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            try:
+                found = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            except PlacementError:
+                found = []
+            self.session.placements[key] = found
         return self.session.placements[key]
 
     def _assembly_level(self):
@@ -147,6 +156,11 @@ class _Planner:
             return result
         configure_ompl(self.o.seed)
         self.access = self._access()
+        notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
+                 for n in p.parts if not self._stable_placements(n)]
+        blocker = self._grasp_and_reach_blocker()
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             level = self._assembly_level()
@@ -158,6 +172,11 @@ class _Planner:
         for c in level.candidates:
             if not c.accepted:
                 self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
+        if not level.accepted:
+            return self._infeasible(result, level_blocker(level, list(p.parts)), notes)
+        blocker = self._graph_blocker(level.accepted)
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             for c in level.accepted:
@@ -170,13 +189,15 @@ class _Planner:
                     break
             else:
                 accepted = len(level.accepted)
-                failures = [t.reason for t in self.trace if t.outcome in ("rejected", "failed")]
+                why = summarize_failures(self.trace)
                 result.reason = (f"no plan: {len(level.candidates)} candidates, {accepted} passed the assembly level"
-                                 + (f"; last failure: {failures[-1]}" if failures else ""))
+                                 + (f"; every one failed in the search: {why}" if why else ""))
         except _Timeout:
             result.status = PlanStatus.TIMEOUT
-            last = next((t.reason for t in reversed(self.trace) if t.reason), "")
-            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; last failure: {last}" if last else "")
+            why = summarize_failures(self.trace)
+            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; failures so far: {why}" if why else "")
+        if notes:
+            result.reason += "; " + "; ".join(notes)
         self.timings["search_and_motion"] = time.perf_counter() - t
         self.timings["motion"] = self.stats["motion_time_s"]
         self.timings["total"] = time.perf_counter() - self.t0
@@ -186,14 +207,90 @@ class _Planner:
                             motion_p95_s=float(np.percentile(times, 95)))
         return result
 
+    # -- fast infeasibility (before any motion) --------------------------------------------------------------
+    def _infeasible(self, result: PlanResult, blocker: Blocker, notes: list[str]) -> PlanResult:
+        result.status, result.reason, result.blocker = PlanStatus.INFEASIBLE, blocker.text, blocker.to_dict()
+        if notes:
+            result.reason += "; " + "; ".join(notes)
+        self._note(None, None, blocker.part, None, "infeasible", blocker.text)
+        self.timings["total"] = time.perf_counter() - self.t0
+        result.trace, result.timings_s = self.trace, self.timings
+        return result
+
+    def _reach(self) -> dict:
+        key = id(self.robot)
+        if key not in self.session.reach:
+            self.session.reach[key] = arm_reach(self.robot)
+        return self.session.reach[key]
+
+    def _grasp_and_reach_blocker(self) -> Blocker | None:
+        """A part with no grasp at all, or one no arm can grasp at its start pose (the other part at its start)."""
+        p = self.p
+        for name, g in p.grasps.items():
+            if len(g) == 0:
+                note = p.grasp_notes.get(name, "its grasp set is empty")
+                return Blocker(name, "any", "stroke", f"{name}: no grasp fits the gripper: {note}")
+        for name in p.parts:
+            others = {k: v for k, v in p.initial_poses.items() if k != name}
+            acc = self._accessible(name, p.initial_poses[name], p.grasps[name], others, self._grasp_keys[name])
+            if not any(len(acc.ids(a)) for a in self.o.arms):
+                return unreachable_start(name, p.initial_poses[name], acc, p.grasps[name].X_PG, list(self.o.arms),
+                                         self._reach())
+        return None
+
+    def _can_regrasp(self, part: str) -> dict[Arm, bool]:
+        """Per arm: the part has a stable placement and some regrasp spot is within the arm's reach."""
+        spots = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
+        ok = bool(self._stable_placements(part))
+        return {a: ok and intermediate_in_reach(spots, self.p.table_height_m, a, self._reach()) for a in self.o.arms}
+
+    def _graph_blocker(self, accepted: list[Candidate]) -> Blocker | None:
+        """None when the optimistic regrasp graphs (every motion assumed possible) link start and goal for both
+        parts of some candidate; else the blocker of the part that fails most often."""
+        p = self.p
+        ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
+        failed: list[tuple[str, str, dict]] = []
+        for c in accepted:
+            base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
+                                          {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
+            # the second part's start with the base gone: a superset of what the search can use
+            other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
+                                           self._grasp_keys[c.other])
+            checks = ((c.base, "goal", base_start, c.base_goal), (c.other, "assembled", other_start, c.insertion))
+            bad = None
+            for part, pose, start, goal in checks:
+                s_ids = {a: ids(start, a) for a in self.o.arms}
+                g_ids = {a: ids(goal, a) for a in self.o.arms}
+                regrasp = self._can_regrasp(part)
+                if not candidate_links(s_ids, g_ids, regrasp):
+                    counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
+                                        "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
+                    bad = (part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}})
+                    break
+            if bad is None:
+                return None
+            failed.append(bad)
+        (part, pose), n = max(((f[0], f[1]), sum(1 for g in failed if g[:2] == f[:2])) for f in failed)
+        info = next(f[2] for f in failed if f[:2] == (part, pose))
+        arms = ", ".join(f"{a}: {v['start']} start / {v['goal']} {pose} grasps, {v['shared']} shared"
+                         for a, v in info["grasps"].items())
+        stable = bool(self._stable_placements(part))
+        why = ("it has no stable placement to regrasp on" if not stable else
+               "no regrasp spot is within reach" if not any(info["regrasp_in_reach"].values()) else
+               "no arm has both a start and a goal grasp")
+        text = (f"{part}: no regrasp path from its start to its {pose} pose in {n}/{len(accepted)} candidates: "
+                f"no grasp of one arm works at both ({arms}) and {why}")
+        return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
+                       np.asarray(p.initial_poses[part]).tolist(), info)
+
     def _validate(self) -> None:
         p = self.p
         if list(p.parts) != list(p.grasps) or len(p.parts) != 2:
             raise PlannerError(f"need two parts with grasps in assembly order; parts {list(p.parts)}, "
                                f"grasps {list(p.grasps)}")
-        empty = [name for name, g in p.grasps.items() if g is None or len(g) == 0]
-        if empty:
-            raise PlannerError(f"part(s) {empty} have no free grasps; plan grasps for every part first "
+        missing = [name for name, g in p.grasps.items() if g is None]
+        if missing:
+            raise PlannerError(f"part(s) {missing} have no grasp set; plan grasps for every part first "
                                f"(planner.grasps.plan_grasps)")
         for name in p.parts:
             X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)

@@ -134,6 +134,7 @@ class PlanResult:
     seed: int = 0
     stats: dict = field(default_factory=dict)
     timed: dict | None = None          # the timed plan (planner.trajectory.TimedPlan.to_dict()), when timed
+    blocker: dict | None = None        # an infeasible answer's decisive reason (planner.feasibility.Blocker)
 
     @property
     def solved(self) -> bool:
@@ -152,7 +153,7 @@ class PlanResult:
             "initial_poses": poses(self.initial_poses), "final_poses": poses(self.final_poses),
             "X_AB": None if self.X_AB is None else np.asarray(self.X_AB).tolist(),
             "q_start": None if self.q_start is None else np.asarray(self.q_start).tolist(),
-            "seed": self.seed, "stats": self.stats, "timed": self.timed,
+            "seed": self.seed, "stats": self.stats, "timed": self.timed, "blocker": self.blocker,
         }
 
     @classmethod
@@ -170,7 +171,7 @@ class PlanResult:
             initial_poses={k: arr(v) for k, v in d["initial_poses"].items()},
             final_poses={k: arr(v) for k, v in d["final_poses"].items()},
             X_AB=arr(d["X_AB"]), q_start=arr(d["q_start"]), seed=d["seed"], stats=d.get("stats", {}),
-            timed=d.get("timed"),
+            timed=d.get("timed"), blocker=d.get("blocker"),
         )
 
     def to_json(self) -> str:

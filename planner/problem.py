@@ -29,6 +29,7 @@ class AssemblyProblem:
     q_start: np.ndarray
     table_height_m: float
     level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+    grasp_notes: dict[str, str] = field(default_factory=dict)   # why a part's grasp set is empty
 
 
 @dataclass(frozen=True)

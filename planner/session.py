@@ -26,6 +26,7 @@ class PlannerSession:
         self.levels: dict[tuple, object] = {}
         self.accessible: dict[tuple, AccessibleGrasps] = {}
         self.placements: dict[tuple, list] = {}
+        self.reach: dict[int, dict] = {}     # robot id -> planner.feasibility.arm_reach
         self.hits = {"assembly_level": 0, "accessible": 0}
         self.misses = {"assembly_level": 0, "accessible": 0}
 
