@@ -195,7 +195,12 @@ class _Planner:
         except _Timeout:
             result.status = PlanStatus.TIMEOUT
             why = summarize_failures(self.trace)
-            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; failures so far: {why}" if why else "")
+            last = next((t for t in reversed(self.trace) if t.part is not None), None)
+            result.reason = (f"time limit {self.o.time_limit_s:g} s reached after {self.stats['motion_queries']} "
+                             f"motion queries and {self.stats['graph_searches']} graph searches"
+                             + (f"; failures so far: {why}" if why else "")
+                             + (f"; last step: {last.part} ({last.arm} arm) {last.outcome} {last.reason}".rstrip()
+                                if last is not None else ""))
         if notes:
             result.reason += "; " + "; ".join(notes)
         self.timings["search_and_motion"] = time.perf_counter() - t

@@ -69,6 +69,7 @@ class Case:
     min_regrasps: int = 0                        # a solved plan regrasps at least this often in total
     regrasp_xy: list = field(default_factory=lambda: [[0.40, -0.16], [0.40, 0.16]])
     names: tuple[str, str] = ("a", "b")
+    time_limit_s: float = 60.0
     cell: Path | None = None
 
 
@@ -111,8 +112,9 @@ def cases() -> list[Case]:
              names=("block", "peg")),
         Case("one_regrasp", "the demo pair, peg lying on its side: one regrasp", demo_block, demo_peg, (0, 0, 25),
              start_b=((0.42, 0.22), (14.3239, -90, 0)), min_regrasps=1, names=("block", "peg")),
-        Case("two_regrasps", "the demo pair, peg upside down on its cap", demo_block, demo_peg, (0, 0, 25),
-             start_b=((0.42, 0.22), (180, 0, 30)), min_regrasps=1, names=("block", "peg")),
+        Case("two_regrasps", "the demo pair, peg upside down on its cap: two regrasps", demo_block, demo_peg,
+             (0, 0, 25), start_b=((0.42, 0.22), (180, 0, 30)), min_regrasps=2, names=("block", "peg"),
+             time_limit_s=150.0),
         Case("no_regrasp_spot", "peg on its side and no regrasp spot in reach", demo_block, demo_peg, (0, 0, 25),
              start_b=((0.42, 0.22), (14.3239, -90, 0)), regrasp_xy=[[0.84, -0.58]], expect="infeasible",
              blocker="regrasp", names=("block", "peg")),
@@ -145,15 +147,18 @@ def cell_yaml(case: Case, a_file: str, b_file: str) -> dict:
         "assembly": {"position_xy_m": [0.45, 0.0], "retract_distance_m": 0.05,
                      "relative_pose": {"xyz_m": [v / 1000.0 for v in case.X_AB_mm], "rpy_deg": [0, 0, 0]}},
         "regrasp": {"positions_xy_m": case.regrasp_xy, "yaw_count": 8},
-        "planning": {"seed": 0, "time_limit_s": 60, "clearance_m": 0.01},
+        "planning": {"seed": 0, "time_limit_s": case.time_limit_s, "clearance_m": 0.01},
     }
 
 
-def write_catalogue(out_dir: str | Path) -> list[Case]:
-    """Write every case's meshes and cell file under out_dir/<case>/; returns the cases with `cell` set."""
+def write_catalogue(out_dir: str | Path, names: list[str] | None = None) -> list[Case]:
+    """Write every case's (or the named cases') meshes and cell file under out_dir/<case>/; returns the cases
+    with `cell` set."""
     out_dir = Path(out_dir)
     written = []
     for case in cases():
+        if names is not None and case.name not in names:
+            continue
         d = out_dir / case.name
         d.mkdir(parents=True, exist_ok=True)
         for mesh, fname in ((case.a, "a.stl"), (case.b, "b.stl")):

@@ -186,6 +186,45 @@ def _bounds_of_box(size) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(3), np.asarray(size, float) / 2
 
 
+def closing(mesh: trimesh.Trimesh, X_PG: np.ndarray, opening: float, gripper) -> tuple[float, bool]:
+    """Close the jaws from `opening` on a part (mesh in P, TCP at X_PG): the width between the pads where they
+    meet it (rays along the closing axis y_G from each pad), and whether each finger's sweep from the opening down
+    to its contact is free of the part. Raises ValueError (with the reason) when no material is between the pads
+    or the part is wider than the stroke."""
+    centre, x, y, z = X_PG[:3, 3], X_PG[:3, 0], X_PG[:3, 1], X_PG[:3, 2]
+    half = opening / 2 + 1e-4
+    travel = []
+    for sign in (1.0, -1.0):
+        origin = centre + sign * half * y
+        locs, _, _ = mesh.ray.intersects_location([origin], [-sign * y])
+        d = np.linalg.norm(locs - origin, axis=1) if len(locs) else np.zeros(0)
+        d = d[d <= 2 * half]
+        if not len(d):
+            raise ValueError(f"but no part surface lies between the pads (opening {opening * 1e3:.1f} mm)")
+        travel.append(float(d.min()))
+    width = 2 * half - sum(travel)
+    if width <= 0:
+        raise ValueError("with the pads outside the part")
+    if width > gripper.max_opening_m:
+        raise ValueError(f"{width * 1e3:.1f} mm wide between the pads, beyond the stroke")
+    g = gripper
+    tcp_depth = g.finger_length_m - g.pad_length_m / 2
+    part = fcl.CollisionObject(_bvh(mesh))
+    for sign, d in zip((1.0, -1.0), travel):
+        inner = half - d + 2e-4                  # 0.2 mm short of the contact
+        outer = opening / 2 + g.finger_thickness_m
+        if outer <= inner:
+            continue
+        X = np.eye(4)
+        X[:3, :3] = np.c_[x, y, z]
+        X[:3, 3] = centre + sign * (inner + outer) / 2 * y + (-tcp_depth + g.finger_length_m / 2) * z
+        box = fcl.CollisionObject(fcl.Box(g.finger_width_m, outer - inner, g.finger_length_m),
+                                  fcl.Transform(X[:3, :3], X[:3, 3]))
+        if fcl.collide(box, part, fcl.CollisionRequest(), fcl.CollisionResult()):
+            return width, False
+    return width, True
+
+
 class PlanChecker:
     """Replays a plan on its own geometry; `check(plan)` / `check_timed(plan, timed, ...)` return a `CheckReport`.
 
@@ -366,43 +405,14 @@ class PlanChecker:
         free = [p for p in self.meshes if p not in held]
         if seg.part not in free:
             raise _Fail(f"{tag}: closes on {seg.part!r}, which is not a free part ({free})")
-        mesh = self.meshes[seg.part]
         X_PG = np.linalg.inv(poses[seg.part]) @ X_WG
-        centre, x, y, z = X_PG[:3, 3], X_PG[:3, 0], X_PG[:3, 1], X_PG[:3, 2]
-        opening = openings[seg.arm.value]
-        half = opening / 2 + 1e-4
-        travel = []
-        for sign in (1.0, -1.0):
-            origin = centre + sign * half * y
-            locs, _, _ = mesh.ray.intersects_location([origin], [-sign * y])
-            d = np.linalg.norm(locs - origin, axis=1) if len(locs) else np.zeros(0)
-            d = d[d <= 2 * half]
-            if not len(d):
-                raise _Fail(f"{tag}: gripper closes on {seg.part} but no part surface lies between the pads "
-                            f"(opening {opening * 1e3:.1f} mm)")
-            travel.append(float(d.min()))
-        width = 2 * half - sum(travel)
-        if width <= 0:
-            raise _Fail(f"{tag}: gripper closes on {seg.part} with the pads outside the part")
-        if width > self.gripper.max_opening_m:
-            raise _Fail(f"{tag}: {seg.part} is {width * 1e3:.1f} mm wide between the pads, beyond the stroke")
-        # each finger sweeps from the open width to its contact: that box must be free of the part
-        g = self.gripper
-        tcp_depth = g.finger_length_m - g.pad_length_m / 2
-        bvh = fcl.CollisionObject(_bvh(mesh))
-        for sign, d in zip((1.0, -1.0), travel):
-            inner = half - d + 2e-4                  # 0.2 mm short of the contact
-            outer = opening / 2 + g.finger_thickness_m
-            if outer <= inner:
-                continue
-            X = np.eye(4)
-            X[:3, :3] = np.c_[x, y, z]
-            X[:3, 3] = centre + sign * (inner + outer) / 2 * y + (-tcp_depth + g.finger_length_m / 2) * z
-            box = fcl.CollisionObject(fcl.Box(g.finger_width_m, outer - inner, g.finger_length_m),
-                                      fcl.Transform(X[:3, :3], X[:3, 3]))
-            if fcl.collide(box, bvh, fcl.CollisionRequest(), fcl.CollisionResult()):
-                self._err(f"{tag}: a finger closing on {seg.part} meets the part before its contact "
-                          f"(it would stop early)")
+        try:
+            width, sweep_free = closing(self.meshes[seg.part], X_PG, openings[seg.arm.value], self.gripper)
+        except ValueError as exc:
+            raise _Fail(f"{tag}: gripper closes on {seg.part} {exc}") from None
+        if not sweep_free:
+            self._err(f"{tag}: a finger closing on {seg.part} meets the part before its contact (it would stop "
+                      f"early)")
         X_GP = np.linalg.inv(X_WG) @ poses[seg.part]
         if seg.X_GP is not None and np.abs(np.asarray(seg.X_GP) - X_GP).max() > max(self.pose_tol, 1e-6):
             self._err(f"{tag}: the plan's X_GP differs from forward kinematics by "

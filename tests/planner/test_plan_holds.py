@@ -117,3 +117,56 @@ def test_j0_j1_against_the_waist_column_are_checked(robot, world):
     assert ("WAIST_1", "RARM_JOINT1_Link_0") in pairs and ("WAIST_1", "LARM_JOINT0_Link_0") in pairs
     assert not any("CHEST_JOINT0_Link_0" in p and "JOINT1_Link" in "".join(p) for p in pairs)
 
+
+
+def test_a_part_with_no_stable_placement_is_just_not_a_base(world):
+    """A thin pin stable on no face (d/h < 0.1 everywhere): no candidates with it as the base, no error."""
+    import trimesh
+
+    from planner.assembly import AssemblySettings, phase_one
+    from planner.parts import PartModel
+    from planner.placements import PlacementError, stable_placements
+
+    pin = PartModel.from_mesh("peg", trimesh.creation.cylinder(radius=0.0035, height=0.08, sections=64)
+                              .apply_translation((0, 0, 0.04)))
+    with pytest.raises(PlacementError):
+        stable_placements(pin, ratio=0.1)
+    block = PartModel.from_mesh("block", world.part_meshes["block"])
+    X_BA = np.eye(4)
+    X_BA[2, 3] = -0.2          # any pose: with no placement there is nothing to test
+    assert phase_one(pin, block, X_BA, world, AssemblySettings()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("opening", ["grasp_width", "full_stroke"])
+def test_demo_solves_and_passes_the_timed_check_in_both_hand_opening_modes(tmp_path, opening):
+    import yaml
+
+    from cell.build import Cell
+    from cell.planning import plan_cell, time_and_check, timing_caps
+    from tests.conftest import ASSETS
+    from tests.planner.plan_checker import PlanChecker
+
+    raw = yaml.safe_load((ASSETS / "demo_cell.yaml").read_text())
+    raw["robot"]["urdf"] = str(ASSETS / raw["robot"]["urdf"])
+    for part in raw["parts"].values():
+        part["mesh"] = str(ASSETS / part["mesh"])
+    raw.pop("perception")
+    raw["assembly"]["teach_file"] = None
+    raw["gripper"]["opening"] = opening
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    cell = Cell.load(path)
+    plan = plan_cell(cell)
+    assert plan.solved, plan.reason
+    hand = {SegmentKind.APPROACH, SegmentKind.RETRACT}
+    widths = [s.opening_m for s in plan.segments if s.kind in hand]
+    if opening == "full_stroke":
+        assert widths and all(w == cell.gripper.max_opening_m for w in widths)
+    else:
+        assert widths and all(w < cell.gripper.max_opening_m for w in widths)
+    timed, _ = time_and_check(cell, plan)
+    caps = timing_caps(cell)
+    report = PlanChecker(cell.robot, cell.world, tuple(cell.part_names), cell.relative_pose()).check_timed(
+        plan, timed, caps.velocity_rad_s, caps.acceleration_rad_s2, caps.control_rate_hz)
+    assert report.ok, str(report)
