@@ -275,18 +275,23 @@ class _Planner:
             if bad is None:
                 return None
             failed.append(bad)
-        (part, pose), n = max(((f[0], f[1]), sum(1 for g in failed if g[:2] == f[:2])) for f in failed)
-        info = next(f[2] for f in failed if f[:2] == (part, pose))
-        arms = ", ".join(f"{a}: {v['start']} start / {v['goal']} {pose} grasps, {v['shared']} shared"
-                         for a, v in info["grasps"].items())
-        stable = bool(self._stable_placements(part))
-        why = ("it has no stable placement to regrasp on" if not stable else
-               "no regrasp spot is within reach" if not any(info["regrasp_in_reach"].values()) else
-               "no arm has both a start and a goal grasp")
-        text = (f"{part}: no regrasp path from its start to its {pose} pose in {n}/{len(accepted)} candidates: "
-                f"no grasp of one arm works at both ({arms}) and {why}")
+        groups: dict[tuple[str, str], list[dict]] = {}
+        for part, pose, info in failed:
+            groups.setdefault((part, pose), []).append(info)
+        bits = []
+        for (part, pose), infos in groups.items():
+            info = infos[0]
+            arms = ", ".join(f"{a}: {v['start']} start / {v['goal']} {pose} grasps, {v['shared']} shared"
+                             for a, v in info["grasps"].items())
+            why = ("it has no stable placement to regrasp on" if not self._stable_placements(part) else
+                   "no regrasp spot is within reach" if not any(info["regrasp_in_reach"].values()) else
+                   "no arm has both a start and a goal grasp")
+            bits.append(f"{part} from its start to its {pose} pose ({len(infos)} candidate(s)): no grasp of one arm "
+                        f"works at both ({arms}) and {why}")
+        (part, pose), infos = max(groups.items(), key=lambda kv: len(kv[1]))
+        text = f"{part}: no regrasp path in any of {len(accepted)} candidate(s): " + "; ".join(bits)
         return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
-                       np.asarray(p.initial_poses[part]).tolist(), info)
+                       np.asarray(p.initial_poses[part]).tolist(), infos[0])
 
     def _validate(self) -> None:
         p = self.p

@@ -117,7 +117,7 @@ def cases() -> list[Case]:
              time_limit_s=150.0),
         Case("no_regrasp_spot", "peg on its side and no regrasp spot in reach", demo_block, demo_peg, (0, 0, 25),
              start_b=((0.42, 0.22), (14.3239, -90, 0)), regrasp_xy=[[0.84, -0.58]], expect="infeasible",
-             blocker="regrasp", names=("block", "peg")),
+             blocker="no regrasp path", names=("block", "peg")),
     ]
     return out
 

@@ -172,10 +172,11 @@ def test_part_out_of_reach_is_infeasible_within_the_time_limit(demo):
     elapsed = time.perf_counter() - t
     assert plan.status is PlanStatus.INFEASIBLE, plan.reason
     assert elapsed < options.time_limit_s
-    assert "no plan" in plan.reason and "no accessible grasp at the start" in plan.reason
-    peg_failures = [t for t in plan.trace if t.part == "peg" and t.outcome == "failed"]
-    assert {t.arm for t in peg_failures} == {"right", "left"}
-    assert not plan.segments
+    # decided before any motion (issue 12): the part, the pose, both arms and the counts are named
+    assert plan.reason.startswith("peg: at its start pose no grasp is reachable by either arm"), plan.reason
+    assert "beyond the" in plan.reason and "/377 grasps" in plan.reason
+    assert plan.blocker["part"] == "peg" and set(plan.blocker["arms"]) == {"right", "left"}
+    assert not plan.segments and not plan.stats.get("motion_queries")
 
 
 def test_tiny_time_limit_times_out_with_a_reason(demo):

@@ -170,3 +170,25 @@ def test_demo_solves_and_passes_the_timed_check_in_both_hand_opening_modes(tmp_p
     report = PlanChecker(cell.robot, cell.world, tuple(cell.part_names), cell.relative_pose()).check_timed(
         plan, timed, caps.velocity_rad_s, caps.acceleration_rad_s2, caps.control_rate_hz)
     assert report.ok, str(report)
+
+
+@pytest.mark.slow
+def test_no_candidate_names_the_decisive_assembly_level_reason_with_counts():
+    """Assembly position out of reach: every base goal has no grasp. The reason must say that, with counts per
+    base, not the last trace entry."""
+    import dataclasses
+
+    from cell.build import Cell
+    from cell.planning import build_problem, planner_options
+    from planner.integrated import plan_assembly
+    from tests.conftest import ASSETS
+
+    cell = Cell.load(ASSETS / "demo_cell.yaml")
+    options = dataclasses.replace(planner_options(cell), assembly_xy_m=(0.84, 0.58))
+    plan = plan_assembly(build_problem(cell), options)
+    assert plan.status is PlanStatus.INFEASIBLE
+    assert plan.reason.startswith("no assembly candidate passed: block as the base: "), plan.reason
+    assert "no grasp at base goal x" in plan.reason and "peg as the base" in plan.reason
+    assert "last failure" not in plan.reason
+    assert plan.blocker["test"] in {"no_grasp_at_base_goal", "collides_with_table", "unstable"}
+    assert plan.segments == [] and plan.stats.get("motion_queries", 0) == 0
