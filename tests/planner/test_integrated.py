@@ -258,7 +258,8 @@ def test_invalid_input_is_reported_not_raised(demo):
     empty = dataclasses.replace(problem.grasps["peg"], **{f.name: getattr(problem.grasps["peg"], f.name)[:0]
                                                           for f in dataclasses.fields(problem.grasps["peg"])})
     plan = plan_assembly(dataclasses.replace(problem, grasps={**problem.grasps, "peg": empty}), options, session)
-    assert plan.status is PlanStatus.INVALID_INPUT and "no free grasps" in plan.reason
+    # a part with no grasp at all (e.g. wider than the stroke) makes the plan infeasible, naming the part (issue 12)
+    assert plan.status is PlanStatus.INFEASIBLE and plan.reason.startswith("peg: no grasp fits the gripper")
 
     X_AB = problem.X_AB.copy()
     X_AB[2, 3] = 0.0   # the peg sunk into the block
