@@ -49,7 +49,36 @@ def run_case(case, full_stroke: bool = False) -> dict:
         row.update(regrasps=sum(p.regrasps for p in plan.parts.values()), cycle_s=timed.cycle_time_s,
                    check="ok" if report.ok else report.errors[0], report=report,
                    summary=plan_summary(plan))
+        # the same plan timed the old way (spline through the few planner waypoints), checked the same way
+        import dataclasses
+
+        from planner.plan_timing import time_plan
+        old = time_plan(plan, cell.robot, dataclasses.replace(caps, waypoint_step_rad=1e9))
+        old_report = checker.check_timed(plan, old, caps.velocity_rad_s, caps.acceleration_rad_s2,
+                                         caps.control_rate_hz)
+        row["old_timing"] = "ok" if old_report.ok else f"{len(old_report.errors)} collision(s)"
+        row["deviation"] = (_deviation(plan, timed, cell.robot), _deviation(plan, old, cell.robot))
     return row
+
+
+def _deviation(plan, timed, robot) -> float:
+    """Largest distance (rad) of a timed free motion's samples from its planned polyline."""
+    import numpy as np
+
+    worst = 0.0
+    by_index = {int(m.trajectory.name.split("-")[0]): m.trajectory for m in timed.motions}
+    for i, seg in enumerate(plan.segments):
+        if seg.kind.linear or i not in by_index:
+            continue
+        W = np.asarray(seg.path)[:, robot.arm_indices[seg.arm]]
+        Q = by_index[i].q
+        best = np.full(len(Q), np.inf)
+        for a, b in zip(W[:-1], W[1:]):
+            d = b - a
+            t = np.clip(((Q - a) @ d) / max(d @ d, 1e-18), 0.0, 1.0)
+            best = np.minimum(best, np.linalg.norm(Q - (a + t[:, None] * d), axis=1))
+        worst = max(worst, float(best.max()))
+    return worst
 
 
 def main() -> None:
@@ -67,13 +96,15 @@ def main() -> None:
                   f"{row['reason'][:150]}", flush=True)
     print(f"\nload: {os.getloadavg()[0]:.2f} (1-min average), {os.cpu_count()} cores; "
           f"opening {'full_stroke' if args.full_stroke else 'grasp_width'}")
-    print("| case | expected | outcome | reason | planning time (s) | regrasps | cycle time (s) | independent check |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | expected | outcome | reason | planning time (s) | regrasps | cycle time (s) | independent check "
+          "(timed, 200 Hz) | spline deviation now / old (rad) | old timing checked |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         regrasps = "" if r["regrasps"] is None else str(r["regrasps"])
         cycle = "" if r["cycle_s"] is None else f"{r['cycle_s']:.1f}"
-        print(f"| {r['case']} | {r['expected']} | {r['outcome']} | {r['reason'][:160]} | {r['planning_s']:.2f} | "
-              f"{regrasps} | {cycle} | {r['check'][:80]} |")
+        dev = "" if "deviation" not in r else f"{r['deviation'][0]:.3f} / {r['deviation'][1]:.3f}"
+        print(f"| {r['case']} | {r['expected']} | {r['outcome']} | {r['reason'][:200]} | {r['planning_s']:.2f} | "
+              f"{regrasps} | {cycle} | {r['check'][:80]} | {dev} | {r.get('old_timing', '')} |")
 
 if __name__ == "__main__":
     main()

@@ -5,7 +5,8 @@ from __future__ import annotations
 from cell.build import Cell
 from planner.cache import cached_grasps, GraspCache
 from planner.grasps import GraspSettings
-from planner.placements import stable_placements
+from planner.grasps import GraspError
+from planner.placements import PlacementError, stable_placements
 
 
 def grasp_settings(cell: Cell) -> GraspSettings:
@@ -25,8 +26,14 @@ def cell_info(cell: Cell) -> dict:
     robot = cell.robot
     parts = {}
     for name, part in cell.parts.items():
-        placements = stable_placements(part, ratio=cfg.planning.stability_ratio)
-        grasps = cached_grasps(part, cell.gripper, grasp_settings(cell), cache=grasp_cache(cell))
+        try:
+            placements = stable_placements(part, ratio=cfg.planning.stability_ratio)
+        except PlacementError:     # stable on no face: a part that is never a base
+            placements = []
+        try:
+            grasps = cached_grasps(part, cell.gripper, grasp_settings(cell), cache=grasp_cache(cell))
+        except GraspError:         # e.g. wider than the stroke
+            grasps = ()
         parts[name] = {
             "mesh": str(cfg.parts[name].mesh),
             "extent_m": [round(float(v), 4) for v in part.mesh.extents],
