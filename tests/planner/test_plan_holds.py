@@ -110,7 +110,9 @@ def test_j0_j1_against_the_waist_column_are_checked(robot, world):
                               fcl.CollisionRequest(), fcl.CollisionResult())
             if hit:
                 overlapping += 1
-                assert ws.in_collision(Q[k]), f"{arm} J1 inside the waist column at sample {k} is not detected"
+                pairs = {tuple(sorted(p)) for p in ws.check(Q[k]).pairs}
+                assert tuple(sorted(("WAIST_1", f"{arm}_JOINT1_Link_0"))) in pairs, \
+                    f"{arm} J1 inside the waist column at sample {k} is not detected"
     assert overlapping >= 10, "test setup: some samples must put J1 into the column"
     names = {g.gid: g.name for g in world.geoms}
     pairs = {(names[a], names[b]) for a, b in world._pair_geoms}
