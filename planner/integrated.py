@@ -229,15 +229,15 @@ class _Planner:
         return self.session.reach[key]
 
     def _grasp_and_reach_blocker(self) -> Blocker | None:
-        """A part with no grasp at all, or one no arm can grasp at its start pose (the other part at its start)."""
+        """A part with no grasp at all, or one no arm can grasp at its start pose even with the other part gone
+        (optimistic: the other part may have moved away by then)."""
         p = self.p
         for name, g in p.grasps.items():
             if len(g) == 0:
                 note = p.grasp_notes.get(name, "its grasp set is empty")
                 return Blocker(name, "any", "stroke", f"{name}: no grasp fits the gripper: {note}")
         for name in p.parts:
-            others = {k: v for k, v in p.initial_poses.items() if k != name}
-            acc = self._accessible(name, p.initial_poses[name], p.grasps[name], others, self._grasp_keys[name])
+            acc = self._accessible(name, p.initial_poses[name], p.grasps[name], {}, self._grasp_keys[name])
             if not any(len(acc.ids(a)) for a in self.o.arms):
                 return unreachable_start(name, p.initial_poses[name], acc, p.grasps[name].X_PG, list(self.o.arms),
                                          self._reach())
