@@ -27,6 +27,7 @@ class PlannerSession:
         self.accessible: dict[tuple, AccessibleGrasps] = {}
         self.placements: dict[tuple, list] = {}
         self.reach: dict[int, dict] = {}     # robot id -> planner.feasibility.arm_reach
+        self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
         self.hits = {"assembly_level": 0, "accessible": 0}
         self.misses = {"assembly_level": 0, "accessible": 0}
 

@@ -17,6 +17,8 @@ part is, which hand holds what) and check:
   - the gripper closes only with part material between the pads (rays along the closing axis), each finger's
     sweep from the open width down to its contact is free of the part, and the part then follows the hand
     rigidly with X_GP from forward kinematics at the closing configuration;
+  - a hand-over: a hand may close on a part the other hand holds; nothing moves while both hold it; the first
+    hand then opens (a segment's `gripper_before`) and the part stays with the second;
   - a released part rests on the table or is the second part assembled; the final poses match the base composed
     with the relative pose, and the plan's `final_poses`, within 1 mm / 0.5 deg (1e-6 for the geometric replay).
 """
@@ -43,6 +45,7 @@ class CheckReport:
     states_checked: int = 0
     grasps_closed: int = 0
     releases: int = 0
+    handovers: int = 0
     final_poses: dict[str, np.ndarray] = field(default_factory=dict)
     max_joint_step_rad: float = 0.0
     max_tcp_step_m: float = 0.0
@@ -401,11 +404,20 @@ class PlanChecker:
                 return
 
     # -- the gripper -------------------------------------------------------------------------------------------
-    def _close(self, tag, seg, X_WG, poses, held, openings) -> None:
-        free = [p for p in self.meshes if p not in held]
-        if seg.part not in free:
-            raise _Fail(f"{tag}: closes on {seg.part!r}, which is not a free part ({free})")
-        X_PG = np.linalg.inv(poses[seg.part]) @ X_WG
+    def _where(self, part: str, q: np.ndarray, poses, held) -> np.ndarray:
+        """The part's pose now: where it rests, or where the hand holding it carries it."""
+        if held.get(part):
+            arm, X_GP = next(iter(held[part].items()))
+            return self._tcp(arm, q[None])[0] @ X_GP
+        return poses[part]
+
+    def _close(self, tag, seg, X_WG, poses, held, openings, q) -> None:
+        if seg.part not in self.meshes:
+            raise _Fail(f"{tag}: closes on {seg.part!r}, which is not a part ({list(self.meshes)})")
+        if any(seg.arm.value in hands for hands in held.values()):
+            raise _Fail(f"{tag}: closes on {seg.part!r} with a hand that already holds a part")
+        X_WP = self._where(seg.part, q, poses, held)
+        X_PG = np.linalg.inv(X_WP) @ X_WG
         try:
             width, sweep_free = closing(self.meshes[seg.part], X_PG, openings[seg.arm.value], self.gripper)
         except ValueError as exc:
@@ -413,13 +425,31 @@ class PlanChecker:
         if not sweep_free:
             self._err(f"{tag}: a finger closing on {seg.part} meets the part before its contact (it would stop "
                       f"early)")
-        X_GP = np.linalg.inv(X_WG) @ poses[seg.part]
+        X_GP = np.linalg.inv(X_WG) @ X_WP
         if seg.X_GP is not None and np.abs(np.asarray(seg.X_GP) - X_GP).max() > max(self.pose_tol, 1e-6):
             self._err(f"{tag}: the plan's X_GP differs from forward kinematics by "
                       f"{np.abs(np.asarray(seg.X_GP) - X_GP).max():.2e}")
-        held[seg.part] = (seg.arm.value, X_GP)
+        held.setdefault(seg.part, {})[seg.arm.value] = X_GP
         openings[seg.arm.value] = width
         self.report.grasps_closed += 1
+
+    def _open(self, tag, arm: str, q: np.ndarray, poses, held) -> None:
+        """`arm` lets go: the part stays in the other hand if one holds it, else it must rest."""
+        mine = [p for p, hands in held.items() if arm in hands]
+        if not mine:
+            raise _Fail(f"{tag}: opens the {arm} gripper while holding nothing")
+        part = mine[0]
+        X_WP = self._tcp(arm, q[None])[0] @ held[part].pop(arm)
+        if held[part]:              # a hand-over: the part rides on in the other hand
+            other, X_GP = next(iter(held[part].items()))
+            if np.abs(self._tcp(other, q[None])[0] @ X_GP - X_WP).max() > 1e-6:
+                self._err(f"{tag}: the two hands disagree on where {part} is")
+            self.report.handovers += 1
+            return
+        del held[part]
+        poses[part] = X_WP
+        self._resting(part, poses[part], poses)
+        self.report.releases += 1
 
     def _resting(self, part: str, X_WP: np.ndarray, poses: dict[str, np.ndarray]) -> str:
         z = (self.meshes[part].vertices @ X_WP[:3, :3].T + X_WP[:3, 3])[:, 2].min()
@@ -519,6 +549,7 @@ class PlanChecker:
     def _run(self, plan, states_of, final_tol=None) -> CheckReport:
         self.report = CheckReport()
         self.names = list(plan.joint_names)
+        self._n_event = 0
         try:
             self._replay(plan, states_of, final_tol)
         except _Fail as exc:
@@ -530,7 +561,7 @@ class PlanChecker:
         lo, hi = self.kin.limits(names)
         lo, hi = lo - 1e-9, hi + 1e-9
         poses = {k: np.asarray(v, float).copy() for k, v in plan.initial_poses.items()}
-        held: dict[str, tuple[str, np.ndarray]] = {}
+        held: dict[str, dict[str, np.ndarray]] = {}   # part -> {arm: X_GP from FK at closing}, closing order
         q = np.asarray(plan.q_start, float).copy()
         if not np.all((q >= lo) & (q <= hi)):
             raise _Fail("q_start is outside the joint limits")
@@ -541,6 +572,15 @@ class PlanChecker:
         for i, seg in enumerate(plan.segments):
             arm = seg.arm.value
             tag = f"segment {i} ({seg.kind.value}, {arm}, {seg.label!r})"
+            if seg.gripper_before == "open":
+                n_events += 1
+                self._event(tag, seg, "open")
+                self._open(tag, arm, q, poses, held)
+            elif seg.gripper_before is not None:
+                self._err(f"{tag}: unknown gripper action before it {seg.gripper_before!r}")
+            both = [p for p, hands in held.items() if len(hands) > 1]
+            if both:
+                self._err(f"{tag}: moves while both hands hold {both}")
             path = np.asarray(seg.path, float)
             if path.ndim != 2 or path.shape[1] != len(names) or not np.all(np.isfinite(path)):
                 raise _Fail(f"{tag}: path is not a finite (M, {len(names)}) array")
@@ -553,7 +593,7 @@ class PlanChecker:
                 self._err(f"{tag}: joints outside the {arm} arm move")
             if np.any((Q < lo) | (Q > hi)):
                 self._err(f"{tag}: a state outside the joint limits")
-            mine = [p for p, (a, _) in held.items() if a == arm]
+            mine = [p for p, hands in held.items() if arm in hands]
             if seg.held != bool(mine) or (mine and seg.part not in mine):
                 self._err(f"{tag}: plan says held={seg.held} for {seg.part}, replay holds {mine}")
             if mine:
@@ -564,45 +604,41 @@ class PlanChecker:
                 if not (0.0 < seg.opening_m <= self.gripper.max_opening_m + 1e-12):
                     self._err(f"{tag}: jaw opening {seg.opening_m} m outside the stroke")
                 openings[arm] = min(seg.opening_m, self.gripper.max_opening_m)
-            resting = {p: X for p, X in poses.items() if p not in held}
-            self._check_states(tag, Q, names, held, resting, openings, seg.kind.value in TOUCHING_KINDS)
+            resting = {p: X for p, X in poses.items() if not held.get(p)}
+            carried = {p: list(hands.items())[-1] for p, hands in held.items() if hands}
+            self._check_states(tag, Q, names, carried, resting, openings, seg.kind.value in TOUCHING_KINDS)
             q = Q[-1].copy()
             X_WG = self._tcp(arm, q[None])[0]
             if seg.gripper_after in ("close", "open"):
                 n_events += 1
-                self._event(tag, seg)
+                self._event(tag, seg, seg.gripper_after)
             if seg.gripper_after == "close":
-                self._close(tag, seg, X_WG, poses, held, openings)
+                self._close(tag, seg, X_WG, poses, held, openings, q)
             elif seg.gripper_after == "open":
-                if not mine:
-                    raise _Fail(f"{tag}: opens the gripper while holding nothing")
-                part = mine[0]
-                _, X_GP = held.pop(part)
-                poses[part] = X_WG @ X_GP
-                self._resting(part, poses[part], poses)
-                self.report.releases += 1
+                self._open(tag, arm, q, poses, held)
             elif seg.gripper_after is not None:
                 self._err(f"{tag}: unknown gripper action {seg.gripper_after!r}")
         if self._events is not None and n_events != len(self._events):
             self._err(f"the timed plan has {len(self._events)} gripper events, the plan {n_events}")
-        if held:
-            self._err(f"the plan ends with {sorted(held)} still held")
+        if any(held.values()):
+            self._err(f"the plan ends with {sorted(p for p, h in held.items() if h)} still held")
         self.report.final_poses = poses
         self._final(plan, poses, final_tol or (self.pose_tol, self.pose_tol))
 
-    def _event(self, tag, seg) -> None:
+    def _event(self, tag, seg, command: str) -> None:
         if self._events is None:      # the geometric replay has no gripper events
             return
-        k = self.report.grasps_closed + self.report.releases
+        k = self._n_event
+        self._n_event += 1
         if k >= len(self._events):
             raise _Fail(f"{tag}: no gripper event for its {seg.gripper_after}")
         e = self._events[k]
         if e.t_start_s < self._clock - 1e-9:
             self._err(f"{tag}: the gripper acts at {e.t_start_s:.3f} s, while the arm still moves")
         self._clock = max(self._clock, e.t_end_s)
-        if e.arm != seg.arm.value or e.command.value != seg.gripper_after:
+        if e.arm != seg.arm.value or e.command.value != command:
             self._err(f"{tag}: gripper event {k} is {e.command.value} on {e.arm}, the plan says "
-                      f"{seg.gripper_after} on {seg.arm.value}")
+                      f"{command} on {seg.arm.value}")
 
     def _final(self, plan, poses, tol) -> None:
         a, b = self.order
