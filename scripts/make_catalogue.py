@@ -70,6 +70,7 @@ class Case:
     regrasp_xy: list = field(default_factory=lambda: [[0.40, -0.16], [0.40, 0.16]])
     names: tuple[str, str] = ("a", "b")
     time_limit_s: float = 60.0
+    handover: bool = True                        # planning.handover: pass a part between the hands if needed
     cell: Path | None = None
 
 
@@ -115,9 +116,12 @@ def cases() -> list[Case]:
         Case("two_regrasps", "the demo pair, peg upside down on its cap: two regrasps", demo_block, demo_peg,
              (0, 0, 25), start_b=((0.42, 0.22), (180, 0, 30)), min_regrasps=2, names=("block", "peg"),
              time_limit_s=150.0),
-        Case("no_regrasp_spot", "peg on its side and no regrasp spot in reach", demo_block, demo_peg, (0, 0, 25),
-             start_b=((0.42, 0.22), (14.3239, -90, 0)), regrasp_xy=[[0.84, -0.58]], expect="infeasible",
-             blocker="no regrasp path", names=("block", "peg")),
+        Case("no_regrasp_spot", "peg on its side, no regrasp spot in reach, hand-overs off", demo_block, demo_peg,
+             (0, 0, 25), start_b=((0.42, 0.22), (14.3239, -90, 0)), regrasp_xy=[[0.84, -0.58]], expect="infeasible",
+             blocker="no regrasp path", names=("block", "peg"), handover=False),
+        Case("handover_instead", "peg on its side, no regrasp spot in reach: a hand-over turns it", demo_block,
+             demo_peg, (0, 0, 25), start_b=((0.42, 0.22), (14.3239, -90, 0)), regrasp_xy=[[0.84, -0.58]],
+             names=("block", "peg"), time_limit_s=120.0),
     ]
     return out
 
@@ -147,7 +151,8 @@ def cell_yaml(case: Case, a_file: str, b_file: str) -> dict:
         "assembly": {"position_xy_m": [0.45, 0.0], "retract_distance_m": 0.05,
                      "relative_pose": {"xyz_m": [v / 1000.0 for v in case.X_AB_mm], "rpy_deg": [0, 0, 0]}},
         "regrasp": {"positions_xy_m": case.regrasp_xy, "yaw_count": 8},
-        "planning": {"seed": 0, "time_limit_s": case.time_limit_s, "clearance_m": 0.01},
+        "planning": {"seed": 0, "time_limit_s": case.time_limit_s, "clearance_m": 0.01,
+                     "handover": case.handover},
     }
 
 
