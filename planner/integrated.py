@@ -265,6 +265,7 @@ class _Planner:
         p = self.p
         ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
         failed: list[tuple[str, str, dict]] = []
+        handover_parts: set[str] = set()    # parts a hand-over would link (hand-overs are off)
         for c in accepted:
             base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
                                           {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
@@ -278,8 +279,10 @@ class _Planner:
                 g_ids = {a: ids(goal, a) for a in self.o.arms}
                 regrasp = self._can_regrasp(part)
                 # a hand-over joins any arm's start grasps to any arm's goal grasps (optimistic)
-                handover = self.o.handover and any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
-                if not handover and not candidate_links(s_ids, g_ids, regrasp):
+                joinable = any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
+                if joinable and not self.o.handover:
+                    handover_parts.add(part)
+                if not (self.o.handover and joinable) and not candidate_links(s_ids, g_ids, regrasp):
                     counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
                                         "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
                     bad = (part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}})
@@ -302,6 +305,10 @@ class _Planner:
                         f"works at both ({arms}) and {why}")
         (part, pose), infos = max(groups.items(), key=lambda kv: len(kv[1]))
         text = f"{part}: no regrasp path in any of {len(accepted)} candidate(s): " + "; ".join(bits)
+        if handover_parts:
+            text += (f"; a hand-over between the arms would connect the regrasp graph of "
+                     f"{', '.join(sorted(handover_parts))} (hand-overs are off: planning.handover / "
+                     f"PlannerOptions.handover)")
         return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
                        np.asarray(p.initial_poses[part]).tolist(), infos[0])
 
