@@ -255,10 +255,9 @@ def _synthetic_source(cell: Cell, scene: str, max_frames: int | None) -> Synthet
     sim = synthetic_camera(cell)
     if scene == "teach":
         n = max_frames or 12
-        X_AB = cell.relative_pose()
-        a, b = cell.part_names
-        return SyntheticSource(sim, lambda i: synthetic_scene(cell, {a: synthetic_teach_pose(i, n),
-                                                                     b: synthetic_teach_pose(i, n) @ X_AB}), n)
+        X_1P = cell.assembled_poses()    # two parts: the first at the identity, the second at X_AB
+        return SyntheticSource(sim, lambda i: synthetic_scene(cell, {p: synthetic_teach_pose(i, n) @ X
+                                                                     for p, X in X_1P.items()}), n)
     table = synthetic_scene(cell, cell.initial_poses())
     return SyntheticSource(sim, lambda i: table, max_frames or 4)
 
@@ -429,6 +428,9 @@ def teach(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact:
     """Teach X_AB from frames showing both parts assembled and write the teach file (atomic, backup kept)."""
     from cell.teachfile import write_teach_file
 
+    if len(cell.part_names) != 2:
+        raise CellError(f"teach() teaches the two parts' X_AB; this cell has {len(cell.part_names)} parts: use "
+                        f"cell.teach_parts.teach_parts (every part's pose relative to the first)")
     vision = Vision.of(cell)
     detector, estimator = vision.detector(), None
     a, b = cell.part_names

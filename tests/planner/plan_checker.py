@@ -102,7 +102,8 @@ class UrdfKinematics:
                 "child": j.find("child").get("link"), "origin": _origin(j.find("origin")),
                 "axis": np.array([float(v) for v in (axis.get("xyz") if axis is not None else "1 0 0").split()]),
                 "lower": float(lim.get("lower", "-inf")) if lim is not None else -np.inf,
-                "upper": float(lim.get("upper", "inf")) if lim is not None else np.inf})
+                "upper": float(lim.get("upper", "inf")) if lim is not None else np.inf,
+                "velocity": float(lim.get("velocity", "inf")) if lim is not None else np.inf})
         children = {j["child"] for j in self.joints}
         self.root = next(j["parent"] for j in self.joints if j["parent"] not in children)
         order, known = [], {self.root}
@@ -113,6 +114,7 @@ class UrdfKinematics:
                     known.add(j["child"])
         self.joints = order
         self.parent_link = {j["child"]: j["parent"] for j in self.joints}
+        self.velocity = {j["name"]: j["velocity"] for j in self.joints}
         self.joint_of_link = {j["child"]: j["name"] for j in self.joints}
 
     def limits(self, names) -> tuple[np.ndarray, np.ndarray]:
@@ -237,7 +239,8 @@ class PlanChecker:
 
     def __init__(self, robot, world, order: tuple[str, str], X_AB: np.ndarray,
                  max_step_rad: float = 0.01, max_tcp_step_m: float = 0.005, pose_tol_m: float = 1e-6,
-                 rest_tol_m: float = 1.5e-3, width_tol_m: float = 2e-3):
+                 rest_tol_m: float = 1.5e-3, width_tol_m: float = 2e-3,
+                 assembled_poses: dict[str, np.ndarray] | None = None):
         self.kin = UrdfKinematics(Path(robot.urdf_path))
         self.arms = {a.value: (tuple(spec.joint_names), spec.tip_link) for a, spec in robot.arms.items()}
         self.gripper = robot.gripper
@@ -246,7 +249,10 @@ class PlanChecker:
         self.tolerance = float(world.contact_tolerance_m)
         self.meshes: dict[str, trimesh.Trimesh] = dict(world.part_meshes)
         self.order = tuple(order)
-        self.X_AB = np.asarray(X_AB, float)
+        self.X_AB = None if X_AB is None else np.asarray(X_AB, float)
+        # N parts: every part's assembled pose in the first part's frame (then X_AB is None)
+        self.assembled = None if assembled_poses is None else {k: np.asarray(v, float)
+                                                               for k, v in assembled_poses.items()}
         self.max_step, self.max_tcp = max_step_rad, max_tcp_step_m
         self.pose_tol, self.rest_tol, self.width_tol = pose_tol_m, rest_tol_m, width_tol_m
         self.samples = {n: np.vstack([m.vertices, trimesh.sample.sample_surface(m, 400, seed=1)[0]])
@@ -455,6 +461,14 @@ class PlanChecker:
         z = (self.meshes[part].vertices @ X_WP[:3, :3].T + X_WP[:3, 3])[:, 2].min()
         if abs(z - self.table.height_m) <= self.rest_tol:
             return "table"
+        if self.assembled is not None:
+            for o, X_WO in poses.items():
+                if o != part and o in self.assembled and part in self.assembled:
+                    X_expect = X_WO @ np.linalg.inv(self.assembled[o]) @ self.assembled[part]
+                    if _pose_error(X_expect, X_WP)[0] <= max(self.pose_tol, 1e-4):
+                        return "assembled"
+            raise _Fail(f"{part} released at a pose that is neither on the table (lowest point {z:.4f} m) nor "
+                        f"assembled on another part")
         a, b = self.order
         X_expect = None
         if part == b and a in poses:
@@ -467,8 +481,11 @@ class PlanChecker:
                     f"{self.table.height_m} m) nor assembled on the other part")
 
     # -- replays ------------------------------------------------------------------------------------------------
-    def check(self, plan) -> CheckReport:
-        """Replay the plan's geometric segments, densely interpolated here."""
+    def check(self, plan, timed: bool = False) -> CheckReport:
+        """Replay the plan's geometric segments, densely interpolated here; with `timed`, replay `plan.timed` at
+        its samples instead (velocity caps: the URDF's limits)."""
+        if timed:
+            return self.check_timed(plan, plan.timed, self.kin.velocity, np.inf, plan.timed["control_rate_hz"])
         self._events = None
         return self._run(plan, lambda i, seg, q: self._dense(seg, q))
 
@@ -641,6 +658,16 @@ class PlanChecker:
                       f"{command} on {seg.arm.value}")
 
     def _final(self, plan, poses, tol) -> None:
+        if self.assembled is not None:
+            if plan.base not in self.assembled:
+                raise _Fail(f"plan base {plan.base!r} is not one of {list(self.assembled)}")
+            X_W1 = poses[plan.base] @ np.linalg.inv(self.assembled[plan.base])
+            for name, X_1P in self.assembled.items():
+                dp, dR = _pose_error(X_W1 @ X_1P, poses[name])
+                if dp > tol[0] or dR > tol[1]:
+                    self._err(f"{name} ends {dp * 1e3:.3f} mm / {math.degrees(dR):.3f} deg away from its assembled "
+                              f"pose on {plan.base}")
+            return
         a, b = self.order
         if plan.base not in (a, b):
             raise _Fail(f"plan base {plan.base!r} is not one of {self.order}")
