@@ -169,7 +169,9 @@ class _Planner:
         self.access = self._access()
         notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
                  for n in p.parts if not self._stable_placements(n)]
-        blocker = self._grasp_and_reach_blocker()
+        # the fast pre-checks are for a plain two-part problem; a sequence step (fixed parts) goes to the search
+        step = bool(getattr(p, "fixed_parts", None))
+        blocker = None if step else self._grasp_and_reach_blocker()
         if blocker is not None:
             return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
@@ -186,7 +188,7 @@ class _Planner:
                 self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
         if not level.accepted:
             return self._infeasible(result, level_blocker(level, list(p.parts)), notes)
-        blocker = self._graph_blocker(level.accepted)
+        blocker = None if step else self._graph_blocker(level.accepted)
         if blocker is not None:
             return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
@@ -280,6 +282,8 @@ class _Planner:
             other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
                                            self._grasp_keys[c.other])
             checks = ((c.base, "goal", base_start, c.base_goal), (c.other, "assembled", other_start, c.insertion))
+            if c.base_goal is None or c.insertion is None:
+                return None           # not decidable here: leave it to the search
             bad = None
             for part, pose, start, goal in checks:
                 s_ids = {a: ids(start, a) for a in self.o.arms}

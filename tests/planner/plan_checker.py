@@ -46,6 +46,7 @@ class CheckReport:
     grasps_closed: int = 0
     releases: int = 0
     handovers: int = 0
+    timed_samples_checked: int = 0
     final_poses: dict[str, np.ndarray] = field(default_factory=dict)
     max_joint_step_rad: float = 0.0
     max_tcp_step_m: float = 0.0
@@ -543,6 +544,7 @@ class PlanChecker:
             self._err(f"{tag}: starts at {m.t_start_s:.3f} s, before the last motion or gripper action ended")
         self._clock = m.t_end_s
         cols = [self.names.index(n) for n in tr.joint_names]
+        self.report.timed_samples_checked += len(tr.t)
         Q = np.tile(q, (len(tr.t), 1))
         Q[:, cols] = tr.q
         dt = np.diff(tr.t)
