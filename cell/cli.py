@@ -101,25 +101,32 @@ def _check_output_file(flag: str, value: str | None) -> None:
 
 
 def cmd_plan(args) -> int:
+    """Plan; every outcome prints a result (JSON with --json): exit 0 solved, 1 infeasible/timeout, 2 bad input."""
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
-    for flag, value in (("--out", args.out), ("--png", args.png)):
-        _check_output_file(flag, value)          # before minutes of planning, not after
     progress = StageLog(enabled=False if args.json else None)
-    cell = Cell.load(args.cell)
-    poses = None
-    if args.scene:
-        from cell.vision import open_source, perceive
-        with progress.working("perceive", f"finding the parts in {args.scene}"):
-            found = perceive(cell, open_source(cell, args.scene))
-        missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
-        if missing:
-            raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
-        poses = {n: p.X_WP for n, p in found.items()}
-    with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
-        plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
-                         handover=False if args.no_handover else None)
+    try:
+        for flag, value in (("--out", args.out), ("--png", args.png)):
+            _check_output_file(flag, value)          # before minutes of planning, not after
+        cell = Cell.load(args.cell)
+        poses = None
+        if args.scene:
+            from cell.vision import open_source, perceive
+            with progress.working("perceive", f"finding the parts in {args.scene}"):
+                found = perceive(cell, open_source(cell, args.scene))
+            missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
+            if missing:
+                raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
+            poses = {n: p.X_WP for n, p in found.items()}
+        with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
+            plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
+                             handover=False if args.no_handover else None)
+    except _library_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        if args.json:
+            _print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
+        return 2
     progress.say("plan", f"{plan.status.value}: {plan.reason}")
     report = timed = None
     if plan.solved:
@@ -127,10 +134,16 @@ def cmd_plan(args) -> int:
             timed, report = time_and_check(cell, plan, check=args.check)
     if args.out:
         plan.save(args.out)
-    if args.png and plan.solved:
-        from cell.pictures import plan_storyboard
-        with progress.working("picture", f"drawing the storyboard {args.png}"):
-            plan_storyboard(cell, plan, args.png)
+    if args.png:
+        if plan.solved:
+            from cell.pictures import plan_storyboard
+            with progress.working("picture", f"drawing the storyboard {args.png}"):
+                plan_storyboard(cell, plan, args.png)
+        else:
+            from cell.failure_picture import render_failure
+            from cell.planning import build_problem
+            with progress.working("picture", f"drawing the failure picture {args.png}"):
+                render_failure(cell, plan, args.png, grasps=build_problem(cell, poses).grasps)
     if args.plot and plan.solved:
         from cell.timing_plot import timing_plot
         with progress.working("picture", f"drawing the timing plot {args.plot}"):
@@ -154,8 +167,8 @@ def cmd_plan(args) -> int:
                                  "FAILED\n    " + "\n    ".join(str(v) for v in report.violations[:10])))
         if args.out:
             print(f"  plan written to {args.out}")
-        if args.png and plan.solved:
-            print(f"  storyboard: {args.png}")
+        if args.png:
+            print(f"  {'storyboard' if plan.solved else 'failure picture'}: {args.png}")
         if args.plot and plan.solved:
             print(f"  timing plot: {args.plot}")
     if args.view and plan.solved:
@@ -164,6 +177,8 @@ def cmd_plan(args) -> int:
 
         scene = CellScene(cell)
         _serve_view(scene, plan_timeline(scene, plan, timed), args.port, args.view_seconds)
+    if plan.status.value == "invalid_input":
+        return 2
     return 0 if plan.solved and (report is None or report.ok) else 1
 
 
@@ -292,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of images, a camera index or URL, or `synthetic`")
     p.add_argument("--out", help="write the plan JSON here")
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
-    p.add_argument("--png", help="write a storyboard PNG of the plan")
+    p.add_argument("--png", help="write a storyboard PNG of the plan (of a failure: the blocking part and grasps)")
     p.add_argument("--plot", help="write a timing plot PNG: joint positions, velocities, accelerations vs limits")
     p.add_argument("--view", action="store_true", help="open the plan in the 3-D viewer (prints its URL)")
     p.add_argument("--port", type=int, default=8080, help="viewer port on 127.0.0.1 (0: any free port)")

@@ -9,6 +9,7 @@ import numpy as np
 from cell.build import Cell
 from cell.info import grasp_cache, grasp_settings
 from planner.cache import cached_grasps
+from planner.grasps import GraspError, empty_grasp_set
 from planner.integrated import AssemblyProblem, PlannerOptions, plan_assembly
 from planner.level_cache import AssemblyLevelCache
 from planner.motion import MotionOptions
@@ -28,6 +29,7 @@ def planner_options(cell: Cell, time_limit_s: float | None = None, handover: boo
         regrasp_positions_xy_m=tuple(tuple(p) for p in c.regrasp.positions_xy_m), yaw_count=c.regrasp.yaw_count,
         motion=MotionOptions(time_limit_s=c.planning.motion_time_limit_s, clearance_m=c.planning.clearance_m,
                              seed=c.planning.seed),
+        timing=timing_caps(cell),
     )
 
 
@@ -35,15 +37,19 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
                   X_AB: np.ndarray | None = None) -> AssemblyProblem:
     """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration."""
     cache = grasp_cache(cell)
-    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
-              for name, part in cell.parts.items()}
+    grasps, notes = {}, {}
+    for name, part in cell.parts.items():
+        try:
+            grasps[name] = cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
+        except GraspError as exc:      # e.g. a part wider than the stroke: the plan is infeasible, not bad input
+            grasps[name], notes[name] = empty_grasp_set(), str(exc)
     return AssemblyProblem(
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
         q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
         level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None,
-        reach_cache=ReachCache(cache.directory) if cache is not None else None)
+        reach_cache=ReachCache(cache.directory) if cache is not None else None, grasp_notes=notes)
 
 
 def build_sequence_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
@@ -145,6 +151,7 @@ def plan_summary(plan: PlanResult) -> dict:
         "candidates_rejected": len(rejected), "motion_failures": len(failed),
         "planning_time_s": round(plan.timings_s.get("total", 0.0), 3),
         "cycle_time_s": None if plan.stats.get("cycle_time_s") is None else round(plan.stats["cycle_time_s"], 2),
+        "blocker": plan.blocker,
         **({} if plan.sequence is None else {"sequence": sequence_summary(plan.sequence)}),
     }
 

@@ -1,8 +1,9 @@
 """Accessible grasps (paper eqs. 11–14): a part's free grasps at a pose in the cell, filtered cheapest test first.
 
 For a part pose X_WP the free grasps become X_WG = X_WP @ X_PG (eq. 12/14). A grasp is accessible for an arm when
-  1. the gripper boxes (jaws opened to the approach width) stay above the table plane (analytic, all grasps at once),
-  2. the gripper boxes miss the other parts' exact meshes (coal, with a bounding-sphere cull),
+  1. the gripper boxes (jaws at the hand's approach opening, and at the grasp at every opening the fingers sweep
+     through while closing or letting go) stay above the table plane (analytic, all grasps at once),
+  2. those gripper boxes miss the other parts' exact meshes (coal, with a bounding-sphere cull),
   3. the arm reaches it (batched IK, other joints at the rest pose),
   4. the whole robot, holding the part, is collision-free there (`CollisionWorkspace.in_collision`),
   5. optionally, the pre-grasp pose backed off along −z_G by the approach distance passes 1–4 too, with the
@@ -248,9 +249,10 @@ class GraspAccessibility:
         n, nq = len(grasps), self.robot.nq
         X_WG, X_WG_app, opening = self._grasp_poses(X_WP, grasps)
         table_ok = np.ones(n, bool)
-        for X in ([X_WG, X_WG_app] if approach else [X_WG]):
-            boxes_W, sizes = self._gripper_boxes(X, opening)
-            table_ok &= self._above_table(boxes_W, sizes)
+        for X, openings in self._gripper_checks(X_WG, X_WG_app, np.asarray(grasps.widths, float), opening, approach):
+            for o in openings:
+                boxes_W, sizes = self._gripper_boxes(X, o)
+                table_ok &= self._above_table(boxes_W, sizes)
         arms = self.settings.arms
         return ReachTable(part, X_WP, approach, table_ok, {a: np.full(n, UNTRIED, np.int8) for a in arms},
                           {a: np.zeros((n, nq)) for a in arms}, {a: np.zeros((n, nq)) for a in arms},
@@ -260,10 +262,18 @@ class GraspAccessibility:
         """Grasp poses X_WG (N,4,4), pre-grasp poses backed off along −z_G, and the approach jaw openings (N,)."""
         gripper = self.robot.gripper
         X_WG = X_WP @ grasps.X_PG
-        opening = np.minimum(np.asarray(grasps.widths, float) + gripper.open_margin_m, gripper.max_opening_m)
+        opening = gripper.approach_opening_m(np.asarray(grasps.widths, float))
         back = np.eye(4)
         back[2, 3] = -self.settings.approach_distance_m
         return X_WG, X_WG @ back, opening
+
+    def _gripper_checks(self, X_WG: np.ndarray, X_WG_app: np.ndarray, widths: np.ndarray, opening: np.ndarray,
+                        approach: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(hand poses, jaw openings (K, N)) to test: at the grasp the fingers sweep from the opening down to the
+        part (and back when letting go), boxes a finger thickness apart cover that; on the approach line the hand
+        is open."""
+        steps = self.robot.gripper.closing_openings_m(widths, opening)
+        return [(X_WG, steps)] + ([(X_WG_app, opening[None])] if approach else [])
 
     # -- the full filter ------------------------------------------------------------------------------------
     def accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
@@ -294,14 +304,15 @@ class GraspAccessibility:
         n = int(offered.sum())
         X_WG, X_WG_app, opening = self._grasp_poses(X_WP, grasps)
         widths = np.asarray(grasps.widths, float)
-        poses = [X_WG, X_WG_app] if approach else [X_WG]
+        poses = self._gripper_checks(X_WG, X_WG_app, widths, opening, approach)
         removed: dict[str, int] = {}
         keep = offered & reach.table_ok
         removed["gripper_table"] = int(n - keep.sum())
         before = int(keep.sum())
-        for X in poses:
-            boxes_W, sizes = self._gripper_boxes(X[keep], opening[keep])
-            keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
+        for X, openings in poses:
+            for o in openings:
+                boxes_W, sizes = self._gripper_boxes(X[keep], o[keep])
+                keep[np.flatnonzero(keep)] = self._miss_parts(boxes_W, sizes, others)
         removed["gripper_parts"] = int(before - keep.sum())
         idx = np.flatnonzero(keep)
         # the part and its neighbours stay put for every grasp: check their contacts once, then skip them

@@ -30,10 +30,13 @@ from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibil
 from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
 from planner.assembly_report import build_report
 from planner.errors import PlannerError
+from planner.feasibility import (
+    Blocker, arm_reach, candidate_links, intermediate_in_reach, level_blocker, summarize_failures, unreachable_start,
+)
 from planner.grasps import GraspSet
 from planner.handover_search import HandoverSearch, describe_arms
 from planner.motion import MotionOptions, configure_ompl
-from planner.placements import intermediate_placements, stable_placements
+from planner.placements import PlacementError, intermediate_placements, stable_placements
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
@@ -148,9 +151,15 @@ class _Planner:
         return roadmap
 
     def _stable_placements(self, part: str) -> list:
+        """The part's stable placements; none (a part that cannot rest on any face) means it is not a base and
+        gets no intermediate placements."""
         key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)
         if key not in self.session.placements:
-            self.session.placements[key] = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            try:
+                found = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            except PlacementError:
+                found = []
+            self.session.placements[key] = found
         return self.session.placements[key]
 
     def _assembly_level(self):
@@ -208,6 +217,13 @@ class _Planner:
             return result
         configure_ompl(self.o.seed)
         self.access = self._access()
+        notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
+                 for n in p.parts if not self._stable_placements(n)]
+        # the fast pre-checks are for a plain two-part problem; a sequence step (fixed parts) goes to the search
+        step = bool(getattr(p, "fixed_parts", None))
+        blocker = None if step else self._grasp_and_reach_blocker()
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             level = (self._assembly_level() if self.candidates is None
@@ -220,6 +236,11 @@ class _Planner:
         for c in level.candidates:
             if not c.accepted:
                 self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
+        if not level.accepted:
+            return self._infeasible(result, level_blocker(level, list(p.parts)), notes)
+        blocker = None if step else self._graph_blocker(level.accepted)
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             # every candidate with each part moved by one arm first (so plans that need no hand-over stay as they
@@ -236,14 +257,21 @@ class _Planner:
                     break
             else:
                 accepted = len(level.accepted)
-                failures = [t.reason for t in self.trace if t.outcome in ("rejected", "failed")]
+                why = summarize_failures(self.trace)
                 result.reason = (f"no plan: {len(level.candidates)} candidates, {accepted} passed the assembly level"
-                                 + (f"; last failure: {failures[-1]}" if failures else "")
+                                 + (f"; every one failed in the search: {why}" if why else "")
                                  + self._handovers.needed_reason())
         except _Timeout:
             result.status = PlanStatus.TIMEOUT
-            last = next((t.reason for t in reversed(self.trace) if t.reason), "")
-            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; last failure: {last}" if last else "")
+            why = summarize_failures(self.trace)
+            last = next((t for t in reversed(self.trace) if t.part is not None), None)
+            result.reason = (f"time limit {self.o.time_limit_s:g} s reached after {self.stats['motion_queries']} "
+                             f"motion queries and {self.stats['graph_searches']} graph searches"
+                             + (f"; failures so far: {why}" if why else "")
+                             + (f"; last step: {last.part} ({last.arm} arm) {last.outcome} {last.reason}".rstrip()
+                                if last is not None else ""))
+        if notes:
+            result.reason += "; " + "; ".join(notes)
         self.timings["search_and_motion"] = time.perf_counter() - t
         self.timings["motion"] = self.stats["motion_time_s"]
         self.timings["total"] = time.perf_counter() - self.t0
@@ -253,14 +281,106 @@ class _Planner:
                             motion_p95_s=float(np.percentile(times, 95)))
         return result
 
+    # -- fast infeasibility (before any motion) --------------------------------------------------------------
+    def _infeasible(self, result: PlanResult, blocker: Blocker, notes: list[str]) -> PlanResult:
+        result.status, result.reason, result.blocker = PlanStatus.INFEASIBLE, blocker.text, blocker.to_dict()
+        if notes:
+            result.reason += "; " + "; ".join(notes)
+        self._note(None, None, blocker.part, None, "infeasible", blocker.text)
+        self.timings["total"] = time.perf_counter() - self.t0
+        result.trace, result.timings_s = self.trace, self.timings
+        return result
+
+    def _reach(self) -> dict:
+        key = id(self.robot)
+        if key not in self.session.arm_reach:
+            self.session.arm_reach[key] = arm_reach(self.robot)
+        return self.session.arm_reach[key]
+
+    def _grasp_and_reach_blocker(self) -> Blocker | None:
+        """A part with no grasp at all, or one no arm can grasp at its start pose even with the other part gone
+        (optimistic: the other part may have moved away by then)."""
+        p = self.p
+        for name, g in p.grasps.items():
+            if len(g) == 0:
+                note = p.grasp_notes.get(name, "its grasp set is empty")
+                return Blocker(name, "any", "stroke", f"{name}: no grasp fits the gripper: {note}")
+        for name in p.parts:
+            acc = self._accessible(name, p.initial_poses[name], p.grasps[name], {}, self._grasp_keys[name])
+            if not any(len(acc.ids(a)) for a in self.o.arms):
+                return unreachable_start(name, p.initial_poses[name], acc, p.grasps[name].X_PG, list(self.o.arms),
+                                         self._reach())
+        return None
+
+    def _can_regrasp(self, part: str) -> dict[Arm, bool]:
+        """Per arm: the part has a stable placement and some regrasp spot is within the arm's reach."""
+        spots = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
+        ok = bool(self._stable_placements(part))
+        return {a: ok and intermediate_in_reach(spots, self.p.table_height_m, a, self._reach()) for a in self.o.arms}
+
+    def _graph_blocker(self, accepted: list[Candidate]) -> Blocker | None:
+        """None when the optimistic regrasp graphs (every motion assumed possible) link start and goal for both
+        parts of some candidate; else the blocker of the part that fails most often."""
+        p = self.p
+        ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
+        failed: list[tuple[str, str, dict]] = []
+        handover_parts: set[str] = set()    # parts a hand-over would link (hand-overs are off)
+        for c in accepted:
+            base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
+                                          {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
+            # the second part's start with the base gone: a superset of what the search can use
+            other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
+                                           self._grasp_keys[c.other])
+            checks = ((c.base, "goal", base_start, c.base_goal), (c.other, "assembled", other_start, c.insertion))
+            if c.base_goal is None or c.insertion is None:
+                return None           # not decidable here: leave it to the search
+            bad = None
+            for part, pose, start, goal in checks:
+                s_ids = {a: ids(start, a) for a in self.o.arms}
+                g_ids = {a: ids(goal, a) for a in self.o.arms}
+                regrasp = self._can_regrasp(part)
+                # a hand-over joins any arm's start grasps to any arm's goal grasps (optimistic)
+                joinable = any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
+                if joinable and not self.o.handover:
+                    handover_parts.add(part)
+                if not (self.o.handover and joinable) and not candidate_links(s_ids, g_ids, regrasp):
+                    counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
+                                        "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
+                    bad = (part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}})
+                    break
+            if bad is None:
+                return None
+            failed.append(bad)
+        groups: dict[tuple[str, str], list[dict]] = {}
+        for part, pose, info in failed:
+            groups.setdefault((part, pose), []).append(info)
+        bits = []
+        for (part, pose), infos in groups.items():
+            info = infos[0]
+            arms = ", ".join(f"{a}: {v['start']} start / {v['goal']} {pose} grasps, {v['shared']} shared"
+                             for a, v in info["grasps"].items())
+            why = ("it has no stable placement to regrasp on" if not self._stable_placements(part) else
+                   "no regrasp spot is within reach" if not any(info["regrasp_in_reach"].values()) else
+                   "no arm has both a start and a goal grasp")
+            bits.append(f"{part} from its start to its {pose} pose ({len(infos)} candidate(s)): no grasp of one arm "
+                        f"works at both ({arms}) and {why}")
+        (part, pose), infos = max(groups.items(), key=lambda kv: len(kv[1]))
+        text = f"{part}: no regrasp path in any of {len(accepted)} candidate(s): " + "; ".join(bits)
+        if handover_parts:
+            text += (f"; a hand-over between the arms would connect the regrasp graph of "
+                     f"{', '.join(sorted(handover_parts))} (hand-overs are off: planning.handover / "
+                     f"PlannerOptions.handover)")
+        return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
+                       np.asarray(p.initial_poses[part]).tolist(), infos[0])
+
     def _validate(self) -> None:
         p = self.p
         if list(p.parts) != list(p.grasps) or len(p.parts) != 2:
             raise PlannerError(f"need two parts with grasps in assembly order; parts {list(p.parts)}, "
                                f"grasps {list(p.grasps)}")
-        empty = [name for name, g in p.grasps.items() if g is None or len(g) == 0]
-        if empty:
-            raise PlannerError(f"part(s) {empty} have no free grasps; plan grasps for every part first "
+        missing = [name for name, g in p.grasps.items() if g is None]
+        if missing:
+            raise PlannerError(f"part(s) {missing} have no grasp set; plan grasps for every part first "
                                f"(planner.grasps.plan_grasps)")
         for name in p.parts:
             X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)

@@ -33,7 +33,7 @@ from planner.robot import Arm
 
 log = logging.getLogger(__name__)
 
-LEVEL_CACHE_VERSION = 2       # 2: data-only npz entries (1 was pickle)
+LEVEL_CACHE_VERSION = 3       # 2: data-only npz entries (1 was pickle); 3: grasps that can close, hand opening
 _TYPES = {t.__name__: t for t in (AssemblyLevelResult, Candidate, AccessibleGrasps, InsertionGrasps)}
 _ENUMS = {t.__name__: t for t in (Reason, Arm)}
 

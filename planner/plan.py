@@ -45,6 +45,12 @@ class SegmentKind(str, enum.Enum):
     def linear(self) -> bool:
         return self not in (SegmentKind.TRANSIT, SegmentKind.CARRY)
 
+    @property
+    def touching(self) -> bool:
+        """Motions meant to touch: the held part may meet the table or the other part within the contact
+        tolerance (everywhere else it keeps the full clearance)."""
+        return self in (SegmentKind.LIFT, SegmentKind.DESCEND, SegmentKind.INSERT)
+
 
 @dataclass
 class MotionSegment:
@@ -142,6 +148,7 @@ class PlanResult:
     seed: int = 0
     stats: dict = field(default_factory=dict)
     timed: dict | None = None          # the timed plan (planner.trajectory.TimedPlan.to_dict()), when timed
+    blocker: dict | None = None        # an infeasible answer's decisive reason (planner.feasibility.Blocker)
     sequence: dict | None = None       # N parts (planner.sequence): the order, its steps, the orders tried
 
     @property
@@ -162,7 +169,7 @@ class PlanResult:
             "initial_poses": poses(self.initial_poses), "final_poses": poses(self.final_poses),
             "X_AB": None if self.X_AB is None else np.asarray(self.X_AB).tolist(),
             "q_start": None if self.q_start is None else np.asarray(self.q_start).tolist(),
-            "seed": self.seed, "stats": self.stats, "timed": self.timed, **extra,
+            "seed": self.seed, "stats": self.stats, "timed": self.timed, "blocker": self.blocker, **extra,
         }
 
     @classmethod
@@ -183,7 +190,7 @@ class PlanResult:
             initial_poses={k: arr(v) for k, v in d["initial_poses"].items()},
             final_poses={k: arr(v) for k, v in d["final_poses"].items()},
             X_AB=arr(d["X_AB"]), q_start=arr(d["q_start"]), seed=d["seed"], stats=d.get("stats", {}),
-            timed=d.get("timed"), sequence=d.get("sequence"),
+            timed=d.get("timed"), blocker=d.get("blocker"), sequence=d.get("sequence"),
         )
 
     def to_json(self) -> str:

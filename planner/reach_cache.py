@@ -31,7 +31,7 @@ from planner.roadmap import ROADMAP_VERSION, Roadmap
 
 log = logging.getLogger(__name__)
 
-REACH_CACHE_VERSION = 1
+REACH_CACHE_VERSION = 2       # 2: the table test covers the fingers closing and the cell's hand opening
 
 
 def reach_context_key(access: GraspAccessibility) -> str:
