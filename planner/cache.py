@@ -7,8 +7,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,7 @@ import numpy as np
 from planner.errors import PlannerError
 from planner.grasps import GraspSet, GraspSettings, plan_grasps
 from planner.gripper import GripperSpec
+from planner.npz_store import read_npz, write_npz
 from planner.parts import PartModel
 
 log = logging.getLogger(__name__)
@@ -49,33 +48,17 @@ class GraspCache:
 
     def load(self, key: str) -> GraspSet | None:
         """The cached grasp set, or None on a miss or a corrupt file (logged)."""
-        path = self.path(key)
-        if not path.is_file():
-            log.info("grasp cache miss: %s", path)
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {name: np.array(data[name]) for name in _FIELDS}
-            grasps = GraspSet(**arrays)
-            _check_shapes(grasps)
-        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, PlannerError) as exc:
-            log.warning("grasp cache file %s is unreadable (%s); recomputing", path, exc)
-            return None
-        log.info("grasp cache hit: %s (%d grasps)", path, len(grasps))
-        return grasps
+        return read_npz(self.path(key), _decode_grasps, "grasp cache", log)
 
     def store(self, key: str, grasps: GraspSet) -> Path:
         """Write the entry atomically (temp file + rename) so a crash never leaves a half-written file."""
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.directory, suffix=".npz.tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **grasps.arrays())
-            os.replace(tmp, self.path(key))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return self.path(key)
+        return write_npz(self.path(key), grasps.arrays())
+
+
+def _decode_grasps(arrays: dict[str, np.ndarray]) -> GraspSet:
+    grasps = GraspSet(**{name: arrays[name] for name in _FIELDS})
+    _check_shapes(grasps)
+    return grasps
 
 
 def _check_shapes(g: GraspSet) -> None:

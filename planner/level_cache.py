@@ -17,9 +17,6 @@ import hashlib
 import json
 import logging
 import enum
-import os
-import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +25,7 @@ from planner.accessible import AccessibleGrasps, InsertionGrasps
 from planner.assembly import AssemblyLevelResult, Candidate, Reason
 from planner.collision import CollisionWorld
 from planner.grasps import GraspSet
+from planner.npz_store import read_npz, write_npz
 from planner.parts import PartModel
 from planner.robot import Arm
 
@@ -138,35 +136,20 @@ class AssemblyLevelCache:
         return self.directory / f"level-{key}.npz"
 
     def load(self, key: str):
-        path = self.path(key)
-        if not path.is_file():
-            log.info("assembly-level cache miss: %s", path)
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-            tree = json.loads(arrays.pop("__tree__").tobytes().decode())
-            level = _decode(tree, arrays)
-            if not isinstance(level, AssemblyLevelResult):
-                raise ValueError("not an assembly-level result")
-        except (OSError, KeyError, ValueError, TypeError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
-            log.warning("assembly-level cache entry %s is unreadable (%s); recomputing", path, exc)
-            return None
-        log.info("assembly-level cache hit: %s", path)
-        return level
+        """The cached assembly level, or None on a miss or an unreadable entry (logged)."""
+        return read_npz(self.path(key), _decode_level, "assembly-level cache", log)
 
     def store(self, key: str, level) -> Path:
+        """Write the entry atomically."""
         arrays: dict[str, np.ndarray] = {}
         tree = _encode(level, arrays)
         arrays["__tree__"] = np.frombuffer(json.dumps(tree).encode(), dtype=np.uint8)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        path = self.path(key)
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_npz(self.path(key), arrays)
+
+
+def _decode_level(arrays: dict[str, np.ndarray]) -> AssemblyLevelResult:
+    tree = json.loads(arrays.pop("__tree__").tobytes().decode())
+    level = _decode(tree, arrays)
+    if not isinstance(level, AssemblyLevelResult):
+        raise ValueError("not an assembly-level result")
+    return level

@@ -16,15 +16,12 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
-import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from planner.accessible import GraspAccessibility, ReachTable
-from planner.errors import PlannerError
+from planner.npz_store import read_npz, write_npz
 from planner.grasps import GraspSet
 from planner.level_cache import _jsonable, grasp_set_digest, world_payload
 from planner.roadmap import ROADMAP_VERSION, Roadmap
@@ -73,47 +70,19 @@ class ReachCache:
 
     def load(self, key: str, part: str, arms: tuple, n_grasps: int, nq: int) -> ReachTable | None:
         """The cached table, or None on a miss or an unreadable entry (logged)."""
-        path = self.path(key)
-        if not path.is_file():
-            log.debug("reach cache miss: %s", path)
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                return ReachTable.from_arrays(part, data, tuple(arms), n_grasps, nq)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, PlannerError) as exc:
-            log.warning("reach cache file %s is unreadable (%s); recomputing", path, exc)
-            return None
+        return read_npz(self.path(key), lambda a: ReachTable.from_arrays(part, a, tuple(arms), n_grasps, nq),
+                        "reach cache", log)
 
     def store(self, key: str, table: ReachTable) -> Path:
         """Write the entry atomically (temp file + rename)."""
-        path = self._write(self.path(key), table.arrays())
+        path = write_npz(self.path(key), table.arrays())
         table.dirty = False
         return path
 
     def load_roadmap(self, key: str) -> Roadmap | None:
         """The cached roadmap, or None on a miss or an unreadable entry (logged)."""
-        path = self.directory / f"roadmap-{key}.npz"
-        if not path.is_file():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                return Roadmap.from_arrays(data)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, PlannerError) as exc:
-            log.warning("roadmap cache file %s is unreadable (%s); rebuilding", path, exc)
-            return None
+        return read_npz(self.directory / f"roadmap-{key}.npz", Roadmap.from_arrays, "roadmap cache", log)
 
     def store_roadmap(self, key: str, roadmap: Roadmap) -> Path:
         """Write a roadmap atomically."""
-        return self._write(self.directory / f"roadmap-{key}.npz", roadmap.arrays())
-
-    def _write(self, path: Path, arrays: dict) -> Path:
-        self.directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.directory, suffix=".npz.tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_npz(self.directory / f"roadmap-{key}.npz", roadmap.arrays())
