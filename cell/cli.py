@@ -44,7 +44,7 @@ def cmd_info(args) -> int:
 def cmd_demo(args) -> int:
     from cell.demo import run_demo
 
-    return run_demo(out_dir=Path(args.out) if args.out else None, as_json=args.json)
+    return run_demo(out_dir=Path(args.out) if args.out else None, as_json=args.json, backend=args.backend)
 
 
 def cmd_candidates(args) -> int:
@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="teach-then-run on the bundled demo cell")
     p.add_argument("--out", help="folder for the run log and pictures (default: a new folder under ./demo-out)")
+    p.add_argument("--backend", choices=["mock", "sim"], default="mock",
+                   help="mock: recorded camera data, kinematic robot; sim: MuJoCo physics, camera rendering the sim, "
+                        "closed loop")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demo)
 
@@ -228,10 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("bridge", help="the robot-side bridge process (mock or the real Nextage)")
+    p = sub.add_parser("bridge", help="the robot-side bridge process (mock, MuJoCo sim or the real Nextage)")
     p.add_argument("cell")
-    p.add_argument("--backend", choices=["mock", "nextage"], default=None)
-    p.add_argument("--time-factor", type=float, default=None, help="mock: simulated seconds per wall second")
+    p.add_argument("--backend", choices=["mock", "sim", "nextage"], default=None)
+    p.add_argument("--time-factor", type=float, default=None, help="mock, sim: simulated seconds per wall second "
+                                                                      "(sim default: as fast as possible)")
     p.set_defaults(func=cmd_bridge)
 
     p = sub.add_parser("replay", help="print the story of a run log")

@@ -222,10 +222,12 @@ class ZenohConfig(_Strict):
 
 
 class DriverConfig(_Strict):
-    backend: Literal["mock", "nextage"] = "mock"
+    backend: Literal["mock", "sim", "nextage"] = "mock"
     nextage_robot: str = "RobotHardware0"              # hrpsys robot name for NextageClient.init
     nextage_url: str = ""                              # hrpsys name server, e.g. "nextage:15005"
-    time_factor: float = Field(1.0, gt=0)               # mock: simulated seconds per wall second
+    time_factor: float = Field(1.0, gt=0)               # mock: simulated seconds per wall second (sim: as fast as
+                                                        # possible unless a --time-factor is given)
+    sim_friction: float = Field(0.5, gt=0)              # sim: Coulomb mu of pads, parts, table (planner: 0.3)
     hard_acceleration_rad_s2: float = Field(3.0, gt=0)  # the bridge's acceleration limit (none is published)
     start_tolerance_rad: float = Field(0.01, gt=0)
     zenoh: ZenohConfig = ZenohConfig()

@@ -34,11 +34,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def write_demo_cell(out_dir: Path, port: int | None = None) -> Path:
+def write_demo_cell(out_dir: Path, port: int | None = None, lease_ms: int | None = None) -> Path:
     """A copy of the demo cell with absolute asset paths, its teach file in `out_dir`, the bridge on `port`."""
     doc = _resolve(yaml.safe_load(DEMO_CELL.read_text()), ASSETS)
     doc["assembly"]["teach_file"] = str(out_dir / "teach.yaml")
     doc.setdefault("driver", {}).setdefault("zenoh", {})["bridge_endpoint"] = f"tcp/127.0.0.1:{port or free_port()}"
+    if lease_ms is not None:
+        doc["driver"]["zenoh"]["lease_ms"] = lease_ms
     path = out_dir / "demo_cell.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -85,8 +87,13 @@ def format_demo_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out_dir: Path | None = None, as_json: bool = False) -> int:
-    """Teach from the teach recording, perceive a scene that needs a regrasp, plan, time and run on the mock."""
+def run_demo(out_dir: Path | None = None, as_json: bool = False, backend: str = "mock") -> int:
+    """Teach from the teach recording, perceive a scene that needs a regrasp, plan, time and run on the mock
+    (recorded scene) or in the MuJoCo sim (the camera renders the simulated parts; closed loop)."""
+    if backend == "sim":
+        from cell.demo_sim import run_sim_demo
+
+        return run_sim_demo(out_dir, as_json)
     from cell.pictures import plan_storyboard
     from cell.robot_link import bridge_process, connect_driver
     from cell.runlog import TEACH_TOPIC, RunLog

@@ -124,6 +124,7 @@ class PlanExecutor:
         self._lock = threading.Lock()      # guards _stop and _handle together: a stop is never lost between them
         self._stop = threading.Event()
         self._handle = None
+        self.open_widths: dict[int, float] = {}   # step index -> jaw opening (m) for that step's gripper open
 
     def stop(self) -> None:
         """Abort the run: the current trajectory stops safely (ruckig on the robot side), nothing else starts."""
@@ -227,8 +228,10 @@ class PlanExecutor:
                     self.on_event("gripper", f"step {i + 1}/{len(steps)}: {event.arm} {event.command.value}",
                                   {"step": i, "arm": event.arm, "command": event.command.value})
                     factor = self.time_factor or 1.0 / UNKNOWN_FACTOR_SLACK
+                    width = self.open_widths.get(i)
                     result = self.driver.gripper(event.arm, event.command.value,
-                                                 timeout_s=event.duration_s / factor + self.margin)
+                                                 timeout_s=event.duration_s / factor + self.margin,
+                                                 **({} if width is None else {"opening_m": width}))
                     self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": event.command.value,
                                               "state": str(result), "joint_state": report.states_at_gripper[-1]})
                     report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", "done", str(result),

@@ -28,8 +28,9 @@ def planner_options(cell: Cell, time_limit_s: float | None = None) -> PlannerOpt
 
 
 def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
-                  X_AB: np.ndarray | None = None) -> AssemblyProblem:
-    """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration."""
+                  X_AB: np.ndarray | None = None, q_start: np.ndarray | None = None) -> AssemblyProblem:
+    """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration
+    (`q_start`, planner order; default the cell's rest pose)."""
     cache = grasp_cache(cell)
     grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
               for name, part in cell.parts.items()}
@@ -37,14 +38,14 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
-        q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
+        q_start=cell.q_rest if q_start is None else q_start, table_height_m=cell.config.table.height_m,
         level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,
-              time_limit_s: float | None = None) -> PlanResult:
-    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses."""
-    return plan_assembly(build_problem(cell, initial_poses, X_AB), planner_options(cell, time_limit_s))
+              time_limit_s: float | None = None, q_start: np.ndarray | None = None) -> PlanResult:
+    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses and start q."""
+    return plan_assembly(build_problem(cell, initial_poses, X_AB, q_start), planner_options(cell, time_limit_s))
 
 
 def timing_caps(cell: Cell):

@@ -28,17 +28,34 @@ def rest_in_controller_order(cell: Cell) -> np.ndarray:
     return np.array([cell.q_rest[cell.robot.q_index(n)] for n in CONTROLLER_ORDER])
 
 
+def sim_world_file(cell: Cell) -> Path:
+    """Write the cell's sim world file (into the sim cache folder) and return its path."""
+    from cell.sim_cell import write_sim_world
+    from drivers.backends.sim.decompose import cache_dir
+
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_sim_world(cell, folder / f"world-{cell.config.cell_id}-{os.getpid()}.json",
+                           friction=cell.config.driver.sim_friction)
+
+
 def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,
                 faults: tuple[str, ...] = (), enable_fault_key: bool = False) -> list[str]:
-    """Arguments of `python -m drivers.bridge` for this cell."""
+    """Arguments of `python -m drivers.bridge` for this cell (sim: writes its world file; as fast as possible
+    unless time_factor is given)."""
     d = cell.config.driver
     z = d.zenoh
+    backend = backend or d.backend
+    if time_factor is None:
+        time_factor = 0.0 if backend == "sim" else d.time_factor
     argv = ["--cell-id", cell.config.cell_id, "--limits", str(cell.config.robot.urdf),
-            "--acceleration", str(d.hard_acceleration_rad_s2), "--backend", backend or d.backend,
-            "--time-factor", str(time_factor or d.time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
+            "--acceleration", str(d.hard_acceleration_rad_s2), "--backend", backend,
+            "--time-factor", str(time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
             "--lease-ms", str(z.lease_ms), "--nextage-robot", d.nextage_robot, "--nextage-url", d.nextage_url,
             "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
     argv += ["--zenoh-config", str(z.config_file)] if z.config_file else ["--listen", z.bridge_endpoint]
+    if backend == "sim":
+        argv += ["--sim-world", str(sim_world_file(cell))]
     for f in faults:
         argv += ["--fault", f]
     if enable_fault_key:

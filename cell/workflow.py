@@ -40,7 +40,7 @@ class RunOutcome:
 
     @property
     def ok(self) -> bool:
-        return self.status in ("done", "planned")
+        return self.status in ("done", "planned", "assembled")
 
     def to_dict(self) -> dict:
         return {"status": self.status, "stage": self.stage, "message": self.message, "summary": self.summary,
@@ -110,11 +110,13 @@ class _StateRecorder:
 def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=None, plan_file: str | Path | None = None,
              X_AB: np.ndarray | None = None, dry_run: bool = False, on_event: EventSink | None = None,
              executor_box: list | None = None, time_factor: float | None = None,
-             time_limit_s: float | None = None) -> RunOutcome:
+             time_limit_s: float | None = None, look=None, loop_tolerances=None) -> RunOutcome:
     """Perceive (if `scene` is a frame source), plan (or load `plan_file`), time, check, then execute on `driver`.
 
     `executor_box`, if given, receives the PlanExecutor so another thread can stop the run. `time_factor` is the
     bridge's (simulated s per wall s) when the caller knows it; None lets the executor wait generously.
+    `look(n)`, if given, is a camera on the cell now (a FrameSource of n frames): execution is then closed-loop
+    (cell.closed_loop) and the outcome `assembled`, `assembled_out_of_tolerance` or the failing stage.
     """
     timings: dict[str, float] = {}
 
@@ -192,6 +194,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if executor_box is not None:
         executor_box.append(executor)
     emit("execute", f"executing {len(timed.motions)} trajectories and {len(timed.gripper_events)} gripper actions")
+    if look is not None:
+        return _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings, t, emit, runlog,
+                                X_AB if X_AB is not None else cell.relative_pose(), loop_tolerances, time_limit_s)
     with _StateRecorder(driver, runlog):
         report = executor.run(timed)
     timings["execute"] = time.perf_counter() - t
@@ -201,3 +206,25 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         return fail("execute", report.status.value, report.message, plan=plan, report=report, summary=summary)
     emit("done", f"assembled: {report.message}")
     return RunOutcome("done", "execute", report.message, plan, report, summary, timings)
+
+
+def _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings, t0, emit, runlog, X_AB, tol,
+                     time_limit_s) -> RunOutcome:
+    """Execute with re-perception, re-planning and the final X_AB check (cell.closed_loop)."""
+    from cell.closed_loop import ClosedLoop, LoopTolerances
+
+    loop = ClosedLoop(cell, driver, executor, look, X_AB, emit, runlog, tol or LoopTolerances(), time_limit_s)
+    with _StateRecorder(driver, runlog):
+        out = loop.run(plan, timed)
+    timings["execute"] = time.perf_counter() - t0
+    if runlog is not None:
+        runlog.json("/cell/execution", out.report.to_dict(), schema_name="assembly_cell.ExecutionReport")
+    summary = {**plan_summary(out.plan), "closed_loop": {
+        "replans": out.replans, "looks": len(out.looks),
+        "assembled_error_mm": None if out.error_m is None else round(1000 * out.error_m, 3),
+        "assembled_error_deg": None if out.error_deg is None else round(out.error_deg, 3)}}
+    if out.status == "assembled":
+        emit("done", out.message)
+    elif out.status == "assembled_out_of_tolerance":
+        emit("abort", out.message, failed_stage="verify", status=out.status)
+    return RunOutcome(out.status, out.stage, out.message, out.plan, out.report, summary, timings)

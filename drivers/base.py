@@ -148,8 +148,9 @@ class RobotDriver(abc.ABC):
         return handle.wait(trajectory.duration_s + 5.0 if timeout_s is None else timeout_s)
 
     @abc.abstractmethod
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0) -> str:
-        """Open or close one gripper; returns its new state ('open'/'closed') once done."""
+    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+                opening_m: float | None = None) -> str:
+        """Open or close one gripper (open to opening_m m where the hand can); its new state once done."""
 
     @abc.abstractmethod
     def stop(self, timeout_s: float = 2.0) -> None:

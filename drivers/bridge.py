@@ -1,4 +1,4 @@
-"""The robot-side bridge process: serves the zenoh robot protocol for one backend (mock or Nextage)."""
+"""The robot-side bridge process: serves the zenoh robot protocol for one backend (mock, sim or Nextage)."""
 
 from __future__ import annotations
 
@@ -67,6 +67,7 @@ class Bridge:
         self._running = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._sim_pubs = None
         self._thread: threading.Thread | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------------------------
@@ -102,6 +103,10 @@ class Bridge:
         ]
         if self.config.enable_fault_key:
             self._entities.append(s.declare_queryable(k.fault, self._on_fault))
+        self._sim_pubs = None
+        if hasattr(self.backend, "part_poses"):          # the physics backend: the sim-only keys
+            self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
+            self._entities += [*self._sim_pubs, s.declare_queryable(k.sim_parts, self._on_sim_parts)]
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
@@ -176,12 +181,29 @@ class Bridge:
                                   velocities=st.v.tolist(), grippers=st.grippers,
                                   executing=None if end is not None or active is None else active.id)
             self._state_pub.put(m.encode(msg), encoding=JSON)
+        if self._sim_pubs is not None:
+            self._publish_sim(with_progress)
         if active is None:
             return
         if end is not None:
             self._event(end.kind, active.id, self.backend.progress_s(), active.duration_s, end.message)
         elif with_progress:
             self._event("progress", active.id, self.backend.progress_s(), active.duration_s)
+
+    def _sim_parts_msg(self) -> m.SimPartsMsg:
+        poses = self.backend.part_poses()
+        return m.SimPartsMsg(stamp_ns=time.time_ns(), sim_time_s=self.backend.sim_time_s,
+                             poses={n: X.tolist() for n, X in poses.items()})
+
+    def _publish_sim(self, with_parts: bool) -> None:
+        parts_pub, contacts_pub = self._sim_pubs
+        for ev in self.backend.take_contact_events():
+            contacts_pub.put(m.encode(m.SimContactMsg(**ev, stamp_ns=time.time_ns())), encoding=JSON)
+        if with_parts:
+            parts_pub.put(m.encode(self._sim_parts_msg()), encoding=JSON)
+
+    def _on_sim_parts(self, query: zenoh.Query) -> None:
+        self._reply(query, self._sim_parts_msg())
 
     # ---- queries ---------------------------------------------------------------------------------------------
     def _reply(self, query: zenoh.Query, msg: BaseModel) -> None:
@@ -335,7 +357,7 @@ class Bridge:
         def work() -> None:
             try:
                 msg = m.decode(m.GripperMsg, payload)
-                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0)
+                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0, opening_m=msg.opening_m)
                 reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
             except DriverError as exc:
                 reply = m.GripperReply(ok=False, message=str(exc))
@@ -348,7 +370,7 @@ class Bridge:
         try:
             msg = m.decode(m.FaultMsg, query.payload.to_bytes() if query.payload is not None else b"")
             if not hasattr(self.backend, "set_faults"):
-                raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock only)")
+                raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock and sim only)")
             reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
         except DriverError as exc:
             reply = m.FaultReply(ok=False, message=str(exc))
@@ -357,7 +379,8 @@ class Bridge:
 
 # ---- process entry -----------------------------------------------------------------------------------------------
 def parse_fault(text: str) -> m.FaultMsg:
-    """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F."""
+    """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F | friction=MU (sim) |
+    nudge=PART@DX,DY[@K] (sim: m, at the K-th next trajectory) | topple=PART (sim)."""
     key, _, val = text.partition("=")
     try:
         if key == "drop_state":
@@ -371,19 +394,39 @@ def parse_fault(text: str) -> m.FaultMsg:
         if key == "joint":
             name, _, frac = val.partition("@")
             return m.FaultMsg(joint_fault=m.JointFaultSpec(joint=name, at_fraction=float(frac)))
+        if key == "friction":
+            return m.FaultMsg(friction=float(val))
+        if key == "topple":
+            return m.FaultMsg(topple=val)
+        if key == "nudge":
+            part, _, rest = val.partition("@")
+            dxy, _, k = rest.partition("@")
+            dx, dy = (float(x) for x in dxy.split(","))
+            return m.FaultMsg(nudge=m.NudgeSpec(part=part, xyz_m=(dx, dy, 0.0), at_trajectory=int(k or 0)))
     except (ValueError, ValidationError) as exc:
         raise DriverError(f"--fault {text!r}: {exc}") from exc
-    raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F")
+    raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F, "
+                      "friction=MU, nudge=PART@DX,DY[@K], topple=PART")
 
 
 def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
                  gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
-                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "") -> Backend:
-    """A 'mock' or 'nextage' backend for these limits."""
+                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "",
+                 sim_world: str | None = None) -> Backend:
+    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible)."""
     if kind == "mock":
         from drivers.backends.mock import MockBackend
         backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
                               gripper_time_s=gripper_time_s)
+        for f in faults:
+            backend.set_faults(f)
+        return backend
+    if kind == "sim":
+        if not sim_world:
+            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: `cell bridge CELL --backend sim`)")
+        from drivers.backends.sim.backend import SimBackend
+        from drivers.backends.sim.world import SimWorld
+        backend = SimBackend(limits, SimWorld.from_file(sim_world), initial_q=initial_q, time_factor=time_factor)
         for f in faults:
             backend.set_faults(f)
         return backend
@@ -392,7 +435,7 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
             raise DriverError("--fault switches exist only for --backend mock")
         from drivers.backends.nextage import NextageBackend
         return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_time_s=gripper_time_s)
-    raise DriverError(f"backend {kind!r} is unknown; valid: mock, nextage")
+    raise DriverError(f"backend {kind!r} is unknown; valid: mock, sim, nextage")
 
 
 def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None) -> None:
@@ -437,8 +480,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zenoh-config", help="deployment zenoh config file (JSON5); replaces the loopback default")
     ap.add_argument("--limits", required=True, help="limits JSON/YAML, or a URDF")
     ap.add_argument("--acceleration", type=float, help="acceleration limit (rad/s^2) when --limits is a URDF")
-    ap.add_argument("--backend", choices=["mock", "nextage"], default="mock")
-    ap.add_argument("--time-factor", type=float, default=1.0, help="mock: sim seconds per wall second")
+    ap.add_argument("--backend", choices=["mock", "sim", "nextage"], default="mock")
+    ap.add_argument("--time-factor", type=float, default=1.0, help="mock, sim: sim seconds per wall second "
+                                                                    "(sim: 0 = as fast as possible)")
+    ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes")
     ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
     ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
@@ -458,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
         limits = _load_limits(a.limits, a.acceleration)
         initial = None if a.initial is None else parse_initial(a.initial, limits.names)
         backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
-                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url)
+                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))

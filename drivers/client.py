@@ -249,11 +249,13 @@ class ZenohRobotDriver(RobotDriver):
             return f"{text}; the bridge is not running it"
         return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0) -> str:
+    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+                opening_m: float | None = None) -> str:
         try:
-            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value)
+            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, opening_m=opening_m)
         except ValueError as exc:
-            raise DriverError(f"gripper({arm!r}, {command!r}): arm must be left/right, command open/close") from exc
+            raise DriverError(f"gripper({arm!r}, {command!r}, opening_m={opening_m!r}): arm must be left/right, "
+                              "command open/close, opening_m None or in (0, 0.5] m") from exc
         reply = self._query(self.keys.gripper, msg, m.GripperReply, timeout_s)
         if not reply.ok:
             raise DriverError(f"gripper {msg.arm} {msg.command} failed: {reply.message}")

@@ -60,6 +60,16 @@ class RobotKeys:
         """Queryable, test-only: fault switches of the mock backend."""
         return f"{self.root}/fault"
 
+    @property
+    def sim_parts(self) -> str:
+        """Sim only: the parts' true poses (published and queryable)."""
+        return f"{self.root}/sim/parts"
+
+    @property
+    def sim_contacts(self) -> str:
+        """Sim only: contact begin/end events."""
+        return f"{self.root}/sim/contacts"
+
     def client(self, client_id: str) -> str:
         """Liveliness token a commanding client declares so the bridge can stop if it disappears."""
         if not _CELL_ID.match(client_id):

@@ -85,6 +85,7 @@ class GripperMsg(_Msg):
 
     arm: Literal["left", "right"]
     command: Literal["open", "close"]
+    opening_m: float | None = Field(default=None, gt=0.0, le=0.5)   # open to this jaw width (backends that can)
 
 
 class GripperReply(_Msg):
@@ -141,15 +142,46 @@ class JointFaultSpec(BaseModel):
     at_fraction: float = Field(ge=0.0, le=1.0)
 
 
+class NudgeSpec(BaseModel):
+    """Sim fault: move a part by xyz_m (W) and yaw_deg as the at_trajectory-th next trajectory starts (0: the next)."""
+
+    model_config = ConfigDict(extra="forbid")
+    part: str
+    xyz_m: tuple[float, float, float]
+    yaw_deg: float = 0.0
+    at_trajectory: int = Field(default=0, ge=0)
+
+
 class FaultMsg(_Msg):
-    """Test-only fault switches of the mock backend; unset fields keep their current value."""
+    """Test-only fault switches of the mock and sim backends; unset fields keep their current value."""
 
     drop_state: bool | None = None
     reject_next: bool | None = None
     delay_s: float | None = Field(default=None, ge=0.0, le=10.0)
     die_at_fraction: float | None = Field(default=None, ge=0.0, le=1.0)
     joint_fault: JointFaultSpec | None = None
+    friction: float | None = Field(default=None, gt=0.0, le=2.0)    # sim: mu of pads and parts (a slipping grasp)
+    nudge: NudgeSpec | None = None                                  # sim: a part moved before its pick
+    topple: str | None = None                                       # sim: this part falls over when next let go
     clear: bool = False                 # reset every switch before applying the others
+
+
+class SimPartsMsg(_Msg):
+    """Sim only: the parts' true poses X_WP (4x4 row-major, m) and the sim time (s)."""
+
+    stamp_ns: int
+    sim_time_s: float
+    poses: dict[str, list[list[float]]]
+
+
+class SimContactMsg(_Msg):
+    """Sim only: a contact between bodies a and b (parts, `left_hand`, `right_hand`, `table`, `robot`) began or ended."""
+
+    kind: Literal["begin", "end"]
+    a: str
+    b: str
+    t_s: float
+    stamp_ns: int
 
 
 class FaultReply(_Msg):

@@ -74,8 +74,9 @@ class Backend(abc.ABC):
         """Begin a safe stop of the running trajectory; returns the predicted stop duration (s), 0 when idle."""
 
     @abc.abstractmethod
-    def gripper(self, arm: str, command: str, timeout_s: float) -> str:
-        """Open/close gripper 'left'|'right'; blocks until done; returns 'open'|'closed'."""
+    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
+        """Open/close gripper 'left'|'right' (open to opening_m where the hand can); blocks until done; returns
+        'open'|'closed'."""
 
     def consume_rejection(self) -> str | None:
         """A reason to refuse the next command (fault injection), or None."""

@@ -71,6 +71,9 @@ class MockBackend(Backend):
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def set_faults(self, msg: FaultMsg) -> dict:
         """Apply fault switches; returns the active set."""
+        sim_only = [k for k in ("friction", "nudge", "topple") if getattr(msg, k) is not None]
+        if sim_only:
+            raise DriverError(f"fault switches {sim_only} need parts and physics: use --backend sim")
         with self._lock:
             cur = FaultMsg() if msg.clear else self._faults
             upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
@@ -131,7 +134,7 @@ class MockBackend(Backend):
         self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
         return self._stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float) -> str:
+    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
         if arm not in self._grippers or command not in ("open", "close"):
             raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
         target = "open" if command == "open" else "closed"

@@ -141,7 +141,7 @@ class NextageBackend(Backend):
             self._traj, self._stop, self._stop_t0, self._stop_reason = None, stop, time.monotonic(), reason
             return stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float) -> str:
+    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
         if arm not in ("left", "right") or command not in ("open", "close"):
             raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
         method = f"gripper_{arm[0]}_{command}"          # NextageClient.gripper_l_open() etc. (hand DIO)

@@ -1,0 +1,74 @@
+"""The cell's side of the physics simulation: the world file the sim backend is generated from, and a camera
+that renders the simulated parts with the project's synthetic renderer (no GPU or GL).
+
+The camera is the only way the workflow learns where the simulated parts are: true poses go into the renderer,
+images come out, perception estimates poses from them like from a real camera.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cell.build import Cell
+from cell.vision import synthetic_camera, synthetic_scene
+from drivers.backends.sim.observer import SimObserver
+from drivers.backends.sim.world import SimGripper, SimPart, SimTable, SimWorld
+from perception.sources import SyntheticSource
+
+SIM_FRICTION = 0.5          # the sim's default Coulomb mu (the planner keeps its own, more cautious 0.3)
+
+
+def sim_world(cell: Cell, friction: float = SIM_FRICTION, seed: int = 0) -> SimWorld:
+    """The sim's plain inputs from the cell: URDF, table, parts at their initial poses with mass and inertia."""
+    c = cell.config
+    parts = []
+    poses = cell.initial_poses()
+    for name, model in cell.parts.items():
+        mesh = model.mesh
+        inertia = np.asarray(mesh.moment_inertia) * (model.mass_kg / mesh.volume)  # trimesh: density 1, about COM
+        pc = c.parts[name]
+        parts.append(SimPart(name=name, mesh=pc.mesh, scale=pc.scale, mass_kg=model.mass_kg,
+                             com_m=tuple(float(v) for v in model.com),
+                             inertia_kg_m2=tuple(tuple(float(v) for v in row) for row in inertia),
+                             X_WP=poses[name].tolist()))
+    g = cell.gripper
+    t = c.table
+    return SimWorld(
+        urdf=c.robot.urdf, hands={arm: a.tip_link for arm, a in c.robot.arms.items()},
+        table=SimTable(height_m=t.height_m, x_range_m=t.x_range_m, y_range_m=t.y_range_m, thickness_m=t.thickness_m),
+        parts=tuple(parts),
+        gripper=SimGripper(X_LG=g.X_J5G.tolist(), max_opening_m=g.max_opening_m, finger_length_m=g.finger_length_m,
+                           finger_width_m=g.finger_width_m, finger_thickness_m=g.finger_thickness_m,
+                           pad_length_m=g.pad_length_m, palm_depth_m=g.palm_depth_m, palm_width_m=g.palm_width_m,
+                           palm_height_m=g.palm_height_m, close_time_s=max(c.gripper.close_time_s, 1e-3)),
+        friction=friction, seed=seed)
+
+
+def write_sim_world(cell: Cell, path: Path, friction: float = SIM_FRICTION) -> Path:
+    """Write the cell's sim world file to `path`."""
+    return sim_world(cell, friction).save(path)
+
+
+def observer(cell: Cell) -> SimObserver:
+    """A (not yet opened) observer of the cell's sim-only keys."""
+    z = cell.config.driver.zenoh
+    return SimObserver(cell.config.cell_id, connect=[] if z.config_file else [z.bridge_endpoint],
+                       zenoh_config_file=str(z.config_file) if z.config_file else None, lease_ms=z.lease_ms)
+
+
+class SimCamera:
+    """The cell's synthetic camera looking at the simulated cell: `source(n)` renders n frames of it now."""
+
+    def __init__(self, cell: Cell, obs: SimObserver, seed: int = 0) -> None:
+        self.cell, self.obs, self.seed = cell, obs, seed
+        self._shots = 0
+
+    def source(self, n_frames: int = 3) -> SyntheticSource:
+        """A frame source of the parts where the physics has them at this moment (new noise per call)."""
+        poses, _ = self.obs.part_poses()
+        self._shots += 1
+        cam = synthetic_camera(self.cell, seed=self.seed + self._shots)
+        scene = synthetic_scene(self.cell, poses)
+        return SyntheticSource(cam, lambda i: scene, n_frames)

@@ -1,0 +1,1 @@
+"""The physics-simulated cell: a MuJoCo model generated from plain inputs (`world`), and the bridge backend."""

@@ -1,0 +1,393 @@
+"""The physics backend: MuJoCo steps the generated cell while the bridge feeds it validated trajectories.
+
+Sim time advances in steps of the model's timestep (<= 2 ms). With time_factor > 0 sim time runs that many times
+faster than wall time; time_factor 0 runs as fast as the CPU allows while something moves (a trajectory, a
+gripper, a part still settling) and in real time when the cell is idle, so an idle bridge costs little CPU.
+A trajectory ends (`done`) once its last sample's time has passed and the joints have settled on its last
+sample. Everything is deterministic for a seed and a command sequence (the physics has no noise).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from drivers.backends.base import Backend, BackendState
+from drivers.backends.sim.model import SimModel, build_model
+from drivers.backends.sim.world import SimWorld
+from drivers.base import JointTrajectory
+from drivers.errors import DriverError
+from drivers.limits import RobotLimits
+from drivers.messages import FaultMsg
+from drivers.motion import StopProfile, plan_stop, sample
+
+log = logging.getLogger(__name__)
+CHUNK_STEPS = 10              # physics steps per lock hold (20 ms of sim time at 2 ms)
+SETTLE_RAD = 0.002            # a trajectory is done when every joint is this close to its last sample ...
+SETTLE_RAD_S = 0.01           # ... and slower than this
+MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
+FINGER_REST_M_S = 0.002       # a gripper action is done when both fingers move slower than this
+YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
+PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
+
+
+@dataclass
+class _Gripper:
+    target: str = "open"           # open | closed
+    state: str = "open"
+    since_s: float = 0.0           # sim time of the last command
+
+
+class SimBackend(Backend):
+    """The cell in MuJoCo: robot joints tracking trajectories, grippers, free parts; fault switches included."""
+
+    def __init__(self, limits: RobotLimits, world: SimWorld, initial_q: np.ndarray | None = None,
+                 time_factor: float = 0.0) -> None:
+        super().__init__(limits)
+        if not np.isfinite(time_factor) or time_factor < 0:
+            raise DriverError(f"sim: time_factor {time_factor} must be >= 0 (0: as fast as possible)")
+        self.world, self.time_factor = world, time_factor
+        j = len(limits.names)
+        q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
+        if q0.shape != (j,) or not np.all(np.isfinite(q0)):
+            raise DriverError(f"sim: initial_q has shape {q0.shape}; expected ({j},) finite radians for "
+                              f"joints {list(limits.names)}")
+        self._q0 = np.clip(q0, limits.lower, limits.upper)
+        self.sm: SimModel | None = None
+        self.data: mujoco.MjData | None = None
+        self._ref = [self._q0.copy(), np.zeros(j), np.zeros(j)]
+        self._traj: JointTrajectory | None = None
+        self._t = 0.0
+        self._settle_t = 0.0
+        self._stop: StopProfile | None = None
+        self._stop_t = 0.0
+        self._stop_end = ("stopped", "")
+        self._grippers = {arm: _Gripper() for arm in world.hands}
+        self._openings = {arm: world.gripper.max_opening_m for arm in world.hands}
+        self._faults = FaultMsg()
+        self._traj_count = 0
+        self._contacts: set[tuple[str, str]] = set()
+        self._contact_events: list[dict] = []
+        self._thread: threading.Thread | None = None
+        self._running = threading.Event()
+        self.wall_busy_s = 0.0        # wall time spent stepping while busy, and the sim time it covered
+        self.sim_busy_s = 0.0
+
+    # ---- lifecycle -------------------------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._thread is not None:
+            return
+        t = time.perf_counter()
+        self.sm = build_model(self.world, self.limits.names)
+        self.data = mujoco.MjData(self.sm.model)
+        self._reset()
+        log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
+                 self.sm.model.ngeom)
+        self._running.set()
+        self._thread = threading.Thread(target=self._loop, name="sim-physics", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def _reset(self) -> None:
+        m, d, sm = self.sm.model, self.data, self.sm
+        mujoco.mj_resetData(m, d)
+        d.qpos[sm.qpos_adr] = self._q0
+        for arm in self.world.hands:
+            d.qpos[sm.finger_joints[arm]] = self.world.gripper.max_opening_m / 2
+        self._set_ctrl()
+        mujoco.mj_forward(m, d)
+
+    # ---- state and commands ----------------------------------------------------------------------------------
+    def state(self) -> BackendState:
+        with self._lock:
+            d, sm = self.data, self.sm
+            if d is None:
+                return BackendState(self._q0.copy(), np.zeros(len(self._q0)), np.zeros(len(self._q0)),
+                                    {a: "open" for a in self._grippers}, time.time_ns())
+            return BackendState(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
+                                {a: g.state for a, g in self._grippers.items()}, time.time_ns())
+
+    @property
+    def feedback_ok(self) -> bool:
+        return not self._faults.drop_state
+
+    def start(self, traj: JointTrajectory) -> None:
+        with self._lock:
+            if self._traj is not None or self._stop is not None:
+                raise DriverError("sim: a trajectory is already running; stop it first")
+            if traj.joint_names != self.names:
+                raise DriverError(f"sim: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
+            self._traj, self._t, self._settle_t = traj, 0.0, 0.0
+            self._apply_nudge()
+            self._traj_count += 1
+
+    def progress_s(self) -> float:
+        with self._lock:
+            return self._t
+
+    def stop(self, reason: str) -> float:
+        with self._lock:
+            if self._stop is not None:
+                return max(self._stop.duration_s - self._stop_t, 0.0)
+            if self._traj is None:
+                return 0.0
+            q, v, a = self._ref
+            lim = self.limits
+            self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
+            self._stop_t, self._stop_end, self._traj = 0.0, ("stopped", reason), None
+            return self._stop.duration_s
+
+    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
+        if arm not in self._grippers or command not in ("open", "close"):
+            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms {sorted(self._grippers)}, "
+                              "commands open/close")
+        gmax = self.world.gripper.max_opening_m
+        if opening_m is not None and not 0.0 < opening_m <= gmax + 1e-9:
+            raise DriverError(f"gripper {arm}: opening_m {opening_m} is outside (0, {gmax}] m")
+        target = "open" if command == "open" else "closed"
+        with self._lock:
+            g = self._grippers[arm]
+            if command == "open":
+                self._openings[arm] = gmax if opening_m is None else float(opening_m)
+                self._maybe_topple(arm)
+            g.target, g.state, g.since_s = target, "opening" if command == "open" else "closing", self.data.time
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if g.state == target:
+                    return target
+            time.sleep(0.002)
+        raise DriverError(f"gripper {arm} did not reach {target} within {timeout_s} s")
+
+    # ---- fault switches (test-only) --------------------------------------------------------------------------
+    def set_faults(self, msg: FaultMsg) -> dict:
+        """Apply fault switches (sim: drop_state, reject_next, delay_s, friction, nudge, topple); the active set."""
+        unsupported = [k for k in ("die_at_fraction", "joint_fault") if getattr(msg, k) is not None]
+        if unsupported:
+            raise DriverError(f"sim: fault switches {unsupported} exist only on the mock; the sim has drop_state, "
+                              "reject_next, delay_s, friction, nudge, topple")
+        with self._lock:
+            if msg.nudge is not None and msg.nudge.part not in {p.name for p in self.world.parts}:
+                raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {[p.name for p in self.world.parts]}")
+            if msg.topple is not None and msg.topple not in {p.name for p in self.world.parts}:
+                raise DriverError(f"topple part {msg.topple!r} is unknown; valid: {[p.name for p in self.world.parts]}")
+            cur = FaultMsg() if msg.clear else self._faults
+            upd = {k: getattr(msg, k) for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
+            self._faults = cur.model_copy(update=upd)
+            if msg.nudge is not None:
+                self._nudge_at = self._traj_count + msg.nudge.at_trajectory
+            if self.sm is not None:
+                self._apply_friction()
+            return self.active_faults()
+
+    def active_faults(self) -> dict:
+        """The fault switches in force, without unset ones."""
+        with self._lock:
+            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items()
+                    if v not in (None, False)}
+
+    def consume_rejection(self) -> str | None:
+        with self._lock:
+            if self._faults.reject_next:
+                self._faults = self._faults.model_copy(update={"reject_next": None})
+                return "fault injection: the simulated robot refuses this command (reject_next)"
+        return None
+
+    @property
+    def command_delay_s(self) -> float:
+        return float(self._faults.delay_s or 0.0)
+
+    def _apply_friction(self) -> None:
+        mu = self._faults.friction if self._faults.friction is not None else self.world.friction
+        m = self.sm.model
+        for arm in self.world.hands:
+            for i in (0, 1):
+                gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{arm}_finger_{i}_geom")
+                m.geom_friction[gid, 0] = mu
+        for g in range(m.ngeom):          # parts too: MuJoCo takes the larger mu of a contact pair
+            if m.body_jntnum[m.geom_bodyid[g]] and m.jnt_type[m.body_jntadr[m.geom_bodyid[g]]] == mujoco.mjtJoint.mjJNT_FREE:
+                m.geom_friction[g, 0] = mu
+
+    def _apply_nudge(self) -> None:
+        nudge = self._faults.nudge
+        if nudge is None or self._traj_count != getattr(self, "_nudge_at", -1):
+            return
+        adr = self.sm.part_qpos[nudge.part]
+        self.data.qpos[adr:adr + 3] += np.asarray(nudge.xyz_m)
+        if nudge.yaw_deg:
+            w, x, y, z = self.data.qpos[adr + 3:adr + 7]
+            R = Rotation.from_euler("z", nudge.yaw_deg, degrees=True) * Rotation.from_quat([x, y, z, w])
+            x, y, z, w = R.as_quat()
+            self.data.qpos[adr + 3:adr + 7] = [w, x, y, z]
+        mujoco.mj_forward(self.sm.model, self.data)
+        self._faults = self._faults.model_copy(update={"nudge": None})
+        log.warning("fault injection: part %s nudged by %s m, %s deg", nudge.part, nudge.xyz_m, nudge.yaw_deg)
+
+    def _maybe_topple(self, arm: str) -> None:
+        """Fault `topple`: the named part, if this hand holds it, is tipped over as it is let go."""
+        part = self._faults.topple
+        if part is None or part not in self._held_by(arm):
+            return
+        dof = self.sm.part_dof[part]
+        self.data.qvel[dof + 3:dof + 6] = [6.0, 0.0, 0.0]        # rad/s about x_W: it falls on its side
+        self._faults = self._faults.model_copy(update={"topple": None})
+        log.warning("fault injection: part %s topples as the %s hand lets go", part, arm)
+
+    # ---- what only a simulation can tell ---------------------------------------------------------------------
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time since open (s)."""
+        with self._lock:
+            return 0.0 if self.data is None else float(self.data.time)
+
+    def part_poses(self) -> dict[str, np.ndarray]:
+        """True X_WP of every part (4x4, W)."""
+        with self._lock:
+            out = {}
+            for name, b in self.sm.part_bodies.items():
+                X = np.eye(4)
+                X[:3, :3] = self.data.xmat[b].reshape(3, 3)
+                X[:3, 3] = self.data.xpos[b]
+                out[name] = X
+            return out
+
+    def take_contact_events(self) -> list[dict]:
+        """Contacts that began or ended since the last call: {kind: begin|end, a, b, t_s}."""
+        with self._lock:
+            out, self._contact_events = self._contact_events, []
+            return out
+
+    def _body_label(self, body: int) -> str:
+        for name, b in self.sm.part_bodies.items():
+            if b == body:
+                return name
+        for arm, bodies in self.sm.hand_bodies.items():
+            if body in bodies:
+                return f"{arm}_hand"
+        return "table" if body == 0 else "robot"
+
+    def _held_by(self, arm: str) -> set[str]:
+        hand = self.sm.hand_bodies[arm]
+        held = set()
+        d = self.data
+        for c in d.contact[:d.ncon]:
+            b1, b2 = self.sm.model.geom_bodyid[c.geom1], self.sm.model.geom_bodyid[c.geom2]
+            if b1 in hand:
+                held.add(self._body_label(b2))
+            if b2 in hand:
+                held.add(self._body_label(b1))
+        return held
+
+    def _update_contacts(self) -> None:
+        d, m = self.data, self.sm.model
+        now = set()
+        for c in d.contact[:d.ncon]:
+            a, b = sorted((self._body_label(m.geom_bodyid[c.geom1]), self._body_label(m.geom_bodyid[c.geom2])))
+            if a != b and (a in self.sm.part_bodies or b in self.sm.part_bodies):
+                now.add((a, b))
+        for kind, pairs in (("begin", now - self._contacts), ("end", self._contacts - now)):
+            for a, b in sorted(pairs):
+                self._contact_events.append({"kind": kind, "a": a, "b": b, "t_s": float(d.time)})
+        self._contacts = now
+        del self._contact_events[:-1000]      # nobody listening: keep memory bounded
+
+    # ---- the loop --------------------------------------------------------------------------------------------
+    def _busy(self) -> bool:
+        if self._traj is not None or self._stop is not None:
+            return True
+        if any(g.state != g.target for g in self._grippers.values()):
+            return True
+        v = np.array([np.linalg.norm(self.data.qvel[dof:dof + 3]) for dof in self.sm.part_dof.values()])
+        return bool(np.any(v > PART_REST_M_S))
+
+    def _loop(self) -> None:
+        dt = self.sm.model.opt.timestep
+        wall0, sim0 = time.perf_counter(), 0.0
+        while self._running.is_set():
+            t = time.perf_counter()
+            with self._lock:
+                busy = self._busy()
+                for _ in range(CHUNK_STEPS):
+                    self._step(dt)
+                self._update_contacts()
+            elapsed = time.perf_counter() - t
+            if busy:
+                self.wall_busy_s += elapsed
+                self.sim_busy_s += CHUNK_STEPS * dt
+            factor = self.time_factor if self.time_factor > 0 else (0.0 if busy else 1.0)
+            if factor > 0:
+                sim0 += CHUNK_STEPS * dt
+                delay = wall0 + sim0 / factor - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -0.1:
+                    wall0, sim0 = time.perf_counter(), 0.0       # fell behind: don't burst to catch up
+            else:
+                wall0, sim0 = time.perf_counter(), 0.0
+                time.sleep(YIELD_S)             # sleep(0) keeps the GIL from zenoh's callbacks: really yield
+
+    def _set_ctrl(self) -> None:
+        d, sm = self.data, self.sm
+        d.ctrl[sm.act_pos] = self._ref[0]
+        d.ctrl[sm.act_vel] = self._ref[1]
+        for arm, g in self._grippers.items():
+            half = self._openings[arm] / 2 if g.target == "open" else -0.01    # closing pushes at the force limit
+            d.ctrl[sm.finger_acts[arm]] = half
+
+    def _step(self, dt: float) -> None:
+        if self._traj is not None:
+            self._advance(dt)
+        elif self._stop is not None:
+            self._stop_t += dt
+            self._ref = list(self._stop.at(self._stop_t))
+            if self._stop_t >= self._stop.duration_s:
+                kind, msg = self._stop_end
+                self._stop = None
+                self._notify_end(kind, msg)
+        self._set_ctrl()
+        mujoco.mj_step(self.sm.model, self.data)
+        self._update_grippers()
+
+    def _advance(self, dt: float) -> None:
+        traj = self._traj
+        self._t += dt
+        self._ref = list(sample(traj, self._t))
+        if self._t < traj.duration_s:
+            return
+        self._ref[1][:], self._ref[2][:] = 0.0, 0.0
+        self._settle_t += dt
+        d, sm = self.data, self.sm
+        err = np.abs(d.qpos[sm.qpos_adr] - self._ref[0])
+        speed = np.abs(d.qvel[sm.dof_adr])
+        settled = bool(np.all(err < SETTLE_RAD) and np.all(speed < SETTLE_RAD_S))
+        if settled or self._settle_t >= MAX_SETTLE_S:
+            self._traj = None
+            how = "settled" if settled else f"not settled after {MAX_SETTLE_S} s (max error {err.max():.4f} rad)"
+            self._notify_end("done", f"reached the last sample after {traj.duration_s:.3f} s, {how}")
+
+    def _update_grippers(self) -> None:
+        d, sm = self.data, self.sm
+        for arm, g in self._grippers.items():
+            if g.state == g.target:
+                continue
+            adr = sm.finger_joints[arm]
+            slow = bool(np.all(np.abs(d.qvel[sm.finger_dofs[arm]]) < FINGER_REST_M_S))
+            elapsed = d.time - g.since_s
+            if g.target == "open":
+                at = bool(np.all(np.abs(d.qpos[adr] - self._openings[arm] / 2) < 5e-4))
+                done = (at and slow) or elapsed > 3 * self.world.gripper.close_time_s
+            else:
+                done = (slow and elapsed > 0.05) or elapsed > 3 * self.world.gripper.close_time_s
+            if done:
+                g.state = g.target

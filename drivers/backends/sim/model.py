@@ -1,0 +1,183 @@
+"""Generate the MuJoCo model of the cell from a `SimWorld`: robot (URDF), table, free parts, two-finger grippers.
+
+Contact groups (MuJoCo contype/conaffinity bits): parts touch everything; fingers and palms touch parts and the
+table; the arm links touch parts only (the planner keeps them clear of the table and of each other, and their
+boxes are coarse). Robot joints are position-servoed (PD on the commanded q and qd, gravity compensated) with the
+URDF's effort limit; fingers are force-limited position servos along the closing axis y_G.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from drivers.backends.sim.decompose import convex_pieces
+from drivers.backends.sim.world import SimWorld
+from drivers.errors import DriverError
+
+PART, TABLE, HAND, ARM = 1, 2, 4, 8
+ARMATURE = 0.05              # kg m^2 reflected rotor inertia per joint (stabilises the stiff servo)
+FINGER_MASS_KG = 0.05
+FINGER_KP = 2000.0           # N/m; saturates at the grip force
+PAD_SOLREF = [0.004, 1.0]    # stiff pad contact (time constant 2 x the 2 ms step): a grasp barely yields
+NOSLIP_ITERATIONS = 0        # post-solve that removes the soft contacts' slow creep in a static grasp
+PAD_TORSION = 0.01           # torsional friction (m) of a pad patch: holds a part against turning in the grasp
+
+
+@dataclass
+class SimModel:
+    """The compiled model and where things are in it."""
+
+    model: mujoco.MjModel
+    joint_names: tuple[str, ...]
+    qpos_adr: np.ndarray         # per robot joint
+    dof_adr: np.ndarray
+    act_pos: np.ndarray          # position actuator per robot joint
+    act_vel: np.ndarray          # velocity actuator per robot joint
+    finger_joints: dict[str, list[int]]          # arm -> qpos address of each finger's slide
+    finger_dofs: dict[str, list[int]]
+    finger_acts: dict[str, list[int]]
+    part_bodies: dict[str, int]
+    part_qpos: dict[str, int]
+    part_dof: dict[str, int]
+    hand_bodies: dict[str, set[int]]
+
+
+def _quat(R: np.ndarray) -> list[float]:
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return [w, x, y, z]
+
+
+def build_model(world: SimWorld, joint_names: tuple[str, ...]) -> SimModel:
+    """Compile the cell's MuJoCo model; `joint_names` (controller order) must all be URDF joints."""
+    try:
+        spec = mujoco.MjSpec.from_file(str(world.urdf))
+    except Exception as exc:  # mujoco raises ValueError with its parser message
+        raise DriverError(f"sim: MuJoCo cannot read the URDF {world.urdf}: {exc}") from exc
+    spec.option.timestep = world.timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS
+    spec.compiler.fusestatic = False         # keep the hand bodies: contacts are reported per hand
+    mu = world.friction
+    for g in spec.geoms:
+        g.contype, g.conaffinity = ARM, PART
+    known = {j.name: j for j in spec.joints}
+    unknown = [n for n in joint_names if n not in known]
+    if unknown:
+        raise DriverError(f"sim: joints {unknown} are not in {world.urdf}; it has {sorted(known)}")
+    for b in spec.bodies:
+        if b.name != "world":
+            b.gravcomp = 1.0
+    for name in joint_names:
+        j = known[name]
+        j.armature = ARMATURE
+        effort = float(j.actfrcrange[1]) if j.actfrclimited == mujoco.mjtLimited.mjLIMITED_TRUE else 0.0
+        a = spec.add_actuator(name=f"{name}_pos", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=world.joint_kp)
+        b = spec.add_actuator(name=f"{name}_vel", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        b.set_to_velocity(kv=world.joint_kv)
+        if effort <= 0:
+            j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    _add_table(spec, world, mu)
+    for arm, link in world.hands.items():
+        _add_hand(spec, world, arm, link, mu)
+    for part in world.parts:
+        _add_part(spec, part, mu)
+    try:
+        model = spec.compile()
+    except Exception as exc:
+        raise DriverError(f"sim: the generated MuJoCo model does not compile: {exc}") from exc
+    jid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in joint_names]
+    act = lambda n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)  # noqa: E731
+    fj = {arm: [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{arm}_finger_{i}") for i in (0, 1)]
+          for arm in world.hands}
+    bodies = {p.name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, p.name) for p in world.parts}
+    hand_bodies = {}
+    for arm in world.hands:
+        root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{arm}_hand")
+        hand_bodies[arm] = {root, *(int(model.jnt_bodyid[j]) for j in fj[arm])}
+    return SimModel(
+        model=model, joint_names=tuple(joint_names),
+        qpos_adr=np.array([model.jnt_qposadr[j] for j in jid]), dof_adr=np.array([model.jnt_dofadr[j] for j in jid]),
+        act_pos=np.array([act(f"{n}_pos") for n in joint_names]),
+        act_vel=np.array([act(f"{n}_vel") for n in joint_names]),
+        finger_joints={a: [int(model.jnt_qposadr[j]) for j in js] for a, js in fj.items()},
+        finger_dofs={a: [int(model.jnt_dofadr[j]) for j in js] for a, js in fj.items()},
+        finger_acts={a: [act(f"{a}_finger_{i}") for i in (0, 1)] for a in world.hands},
+        part_bodies=bodies,
+        part_qpos={n: int(model.jnt_qposadr[model.body_jntadr[b]]) for n, b in bodies.items()},
+        part_dof={n: int(model.jnt_dofadr[model.body_jntadr[b]]) for n, b in bodies.items()},
+        hand_bodies=hand_bodies)
+
+
+def _add_table(spec: mujoco.MjSpec, world: SimWorld, mu: float) -> None:
+    t = world.table
+    cx, cy = np.mean(t.x_range_m), np.mean(t.y_range_m)
+    hx, hy = (t.x_range_m[1] - t.x_range_m[0]) / 2, (t.y_range_m[1] - t.y_range_m[0]) / 2
+    g = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, t.thickness_m / 2],
+                                pos=[cx, cy, t.height_m - t.thickness_m / 2])
+    g.contype, g.conaffinity, g.friction = TABLE, PART | HAND, [mu, 0.005, 0.0001]
+
+
+def _add_hand(spec: mujoco.MjSpec, world: SimWorld, arm: str, link: str, mu: float) -> None:
+    gr = world.gripper
+    parent = spec.body(link)
+    if parent is None:
+        raise DriverError(f"sim: hands.{arm} = {link!r} is not a link of {world.urdf}")
+    X = np.asarray(gr.X_LG)
+    hand = parent.add_body(name=f"{arm}_hand", pos=X[:3, 3], quat=_quat(X[:3, :3]))
+    hand.gravcomp = 1.0
+    palm_z = -gr.tcp_depth_m - gr.palm_depth_m / 2
+    g = hand.add_geom(name=f"{arm}_palm", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, palm_z],
+                      size=[gr.palm_height_m / 2, gr.palm_width_m / 2, gr.palm_depth_m / 2], mass=0.5)
+    g.contype, g.conaffinity = HAND, PART | TABLE
+    finger_z = -gr.tcp_depth_m + gr.finger_length_m / 2
+    for i, sign in enumerate((-1.0, 1.0)):
+        # slide coordinate s = half the jaw opening: the pad face is at y = sign * s
+        f = hand.add_body(name=f"{arm}_finger_{i}_body", pos=[0, 0, 0])
+        f.gravcomp = 1.0
+        j = f.add_joint(name=f"{arm}_finger_{i}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, sign, 0],
+                        range=[0.0, gr.max_opening_m / 2], damping=0.0, armature=0.01)
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        g = f.add_geom(name=f"{arm}_finger_{i}_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
+                       pos=[0, sign * gr.finger_thickness_m / 2, finger_z],
+                       size=[gr.finger_width_m / 2, gr.finger_thickness_m / 2, gr.finger_length_m / 2],
+                       mass=FINGER_MASS_KG)
+        g.contype, g.conaffinity, g.condim = HAND, PART | TABLE, 4
+        g.friction = [mu, PAD_TORSION, 0.0001]
+        g.solref = PAD_SOLREF
+        a = spec.add_actuator(name=f"{arm}_finger_{i}", target=f"{arm}_finger_{i}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=FINGER_KP, kv=FINGER_KP * 0.1)
+        a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        a.forcerange = [-gr.grip_force_n, gr.grip_force_n]
+    # the jaws are geared together (a parallel gripper): a grasp centres the part between the pads
+    eq = spec.add_equality(name=f"{arm}_jaws", type=mujoco.mjtEq.mjEQ_JOINT)
+    eq.name1, eq.name2 = f"{arm}_finger_0", f"{arm}_finger_1"
+    eq.objtype = mujoco.mjtObj.mjOBJ_JOINT
+    eq.data[:5] = [0.0, 1.0, 0.0, 0.0, 0.0]
+
+
+def _add_part(spec: mujoco.MjSpec, part, mu: float) -> None:
+    mesh = trimesh.load(part.mesh, force="mesh")
+    mesh.apply_scale(part.scale)
+    X = np.asarray(part.X_WP)
+    body = spec.worldbody.add_body(name=part.name, pos=X[:3, 3], quat=_quat(X[:3, :3]))
+    body.add_freejoint(name=f"{part.name}_free")
+    body.explicitinertial = True
+    body.mass = part.mass_kg
+    body.ipos = list(part.com_m)
+    I = np.asarray(part.inertia_kg_m2)
+    body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    for k, (v, f) in enumerate(convex_pieces(mesh)):
+        name = f"{part.name}_hull{k}"
+        spec.add_mesh(name=name, uservert=np.asarray(v, float).ravel().tolist(),
+                      userface=np.asarray(f, int).ravel().tolist())
+        g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, mass=0.0)
+        g.contype, g.conaffinity, g.condim = PART, PART | TABLE | HAND | ARM, 4
+        g.friction = [mu, PAD_TORSION, 0.0001]

@@ -1,0 +1,71 @@
+"""A zenoh client of the sim-only keys: the parts' true poses and contact events (for the camera, tests, logs)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import zenoh
+
+from drivers import messages as m
+from drivers.errors import DriverError
+from drivers.keys import RobotKeys
+from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+
+
+class SimObserver:
+    """Reads robot/sim/parts (query) and collects robot/sim/contacts; a context manager owning one session."""
+
+    def __init__(self, cell_id: str, connect: list[str] | None = None, zenoh_config_file: str | None = None,
+                 lease_ms: int = DEFAULT_LEASE_MS, max_contacts: int = 10_000) -> None:
+        self.keys = RobotKeys(cell_id)
+        self.connect_to, self.zenoh_config_file, self.lease_ms = list(connect or []), zenoh_config_file, lease_ms
+        self.max_contacts = max_contacts
+        self.contacts: list[m.SimContactMsg] = []
+        self._lock = threading.Lock()
+        self._session: zenoh.Session | None = None
+        self._sub = None
+
+    def open(self) -> "SimObserver":
+        """Open the session and subscribe to contact events."""
+        if self.zenoh_config_file:
+            self._session = open_session(load_config(self.zenoh_config_file), require_loopback=False)
+        else:
+            self._session = open_session(loopback_config([], self.connect_to, self.lease_ms))
+        self._sub = self._session.declare_subscriber(self.keys.sim_contacts, self._on_contact)
+        return self
+
+    def close(self) -> None:
+        """Undeclare and close; idempotent."""
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:  # a vanished peer can make close time out; nothing left to release
+                pass
+            self._session = None
+
+    def __enter__(self) -> "SimObserver":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _on_contact(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = m.decode(m.SimContactMsg, sample.payload.to_bytes())
+        except DriverError:
+            return
+        with self._lock:
+            if len(self.contacts) < self.max_contacts:
+                self.contacts.append(msg)
+
+    def part_poses(self, timeout_s: float = 5.0) -> tuple[dict[str, np.ndarray], float]:
+        """The parts' true X_WP (4x4, W) and the sim time (s); DriverError when the sim does not answer."""
+        if self._session is None:
+            raise DriverError("SimObserver is not open; use it as a context manager")
+        for reply in self._session.get(self.keys.sim_parts, timeout=timeout_s):
+            if reply.ok is not None:
+                msg = m.decode(m.SimPartsMsg, reply.ok.payload.to_bytes())
+                return {n: np.asarray(X, dtype=float) for n, X in msg.poses.items()}, msg.sim_time_s
+        raise DriverError(f"no reply on {self.keys.sim_parts} within {timeout_s} s: is the bridge running with "
+                          "--backend sim?")
