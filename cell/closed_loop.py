@@ -29,6 +29,7 @@ from planner.trajectory import TimedPlan
 
 log = logging.getLogger(__name__)
 LOOK_FRAMES = 3
+VERIFY_FRAMES = 8              # the final X_AB measurement averages more frames: its tolerance is tight
 CLOSED_LOOP_TOPIC = "/cell/closed_loop"
 
 
@@ -206,14 +207,14 @@ class ClosedLoop:
         found = perceive(self.cell, self.look(LOOK_FRAMES), max_frames=LOOK_FRAMES)
         return {n: None if p.X_WP is None else np.asarray(p.X_WP) for n, p in found.items()}
 
-    def _look_raw(self) -> tuple[list[dict], np.ndarray]:
-        """Per frame, each part's pose estimate X_WP (not snapped to the table)."""
+    def _look_raw(self, n: int = LOOK_FRAMES) -> tuple[list[dict], np.ndarray]:
+        """Per frame, each part's pose estimate X_CP (not snapped to the table), and X_WC."""
         from cell.vision import Vision
 
         vision = Vision.of(self.cell)
         det, est = vision.detector(), vision.estimator()
         out = []
-        with self.look(LOOK_FRAMES) as src:
+        with self.look(n) as src:
             for frame in src.frames():
                 out.append(est.estimate(det.detect(frame.image)))
         return out, vision.X_WC
@@ -310,7 +311,7 @@ class ClosedLoop:
         from perception.teach import teach_relative_pose
 
         a, b = self.cell.part_names
-        per_frame, _ = self._look_raw()
+        per_frame, _ = self._look_raw(VERIFY_FRAMES)
         try:
             res = teach_relative_pose(per_frame, a, b, min_frames=1)
         except PerceptionError as exc:

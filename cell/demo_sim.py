@@ -68,7 +68,8 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
             outcome = run_cell(cell, driver, runlog=log, scene=camera.source(4), X_AB=taught.X_AB,
                                time_factor=None, on_event=say, look=camera.source)
             wall = time.perf_counter() - wall0
-            true_poses, sim_t1 = obs.part_poses()
+            final = obs.parts_msg()
+            true_poses, sim_t1 = {n: np.asarray(X) for n, X in final.poses.items()}, final.sim_time_s
             contacts = len(obs.contacts)
     a, b = cell.part_names
     dt, dr = pose_error(taught.X_AB, np.linalg.inv(true_poses[a]) @ true_poses[b])
@@ -79,6 +80,7 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
         physics_relative_pose_error_mm=round(1000 * dt, 3), physics_relative_pose_error_deg=round(dr, 3),
         physics_true_poses={n: np.round(X, 5).tolist() for n, X in true_poses.items()},
         sim_time_s=round(sim_t1 - sim_t0, 2), run_wall_time_s=round(wall, 2),
+        sim_real_time_factor=round(final.busy_sim_s / max(final.busy_wall_s, 1e-9), 2),
         sim_contact_events=contacts, faults=list(faults))
     return summary
 
@@ -92,6 +94,6 @@ def format_sim_summary(s: dict) -> str:
              f"  physics X_AB error:         {s['physics_relative_pose_error_mm']} mm / "
              f"{s['physics_relative_pose_error_deg']} deg",
              f"  sim time {s['sim_time_s']} s in {s['run_wall_time_s']} s of wall time (perceive, plan, execute); "
-             f"demo wall time {s['wall_time_s']} s",
+             f"demo wall time {s['wall_time_s']} s; physics {s['sim_real_time_factor']}x real time while moving",
              f"  run log: {s['run_log']}"]
     return "\n".join(lines)

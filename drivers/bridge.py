@@ -193,7 +193,8 @@ class Bridge:
     def _sim_parts_msg(self) -> m.SimPartsMsg:
         poses = self.backend.part_poses()
         return m.SimPartsMsg(stamp_ns=time.time_ns(), sim_time_s=self.backend.sim_time_s,
-                             poses={n: X.tolist() for n, X in poses.items()})
+                             poses={n: X.tolist() for n, X in poses.items()}, busy_sim_s=self.backend.sim_busy_s,
+                             busy_wall_s=self.backend.wall_busy_s)
 
     def _publish_sim(self, with_parts: bool) -> None:
         parts_pub, contacts_pub = self._sim_pubs

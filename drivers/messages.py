@@ -172,6 +172,8 @@ class SimPartsMsg(_Msg):
     stamp_ns: int
     sim_time_s: float
     poses: dict[str, list[list[float]]]
+    busy_sim_s: float = 0.0              # sim time stepped while something moved ...
+    busy_wall_s: float = 0.0             # ... and the wall time that took (their ratio: the real-time factor)
 
 
 class SimContactMsg(_Msg):

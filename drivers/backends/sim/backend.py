@@ -86,6 +86,7 @@ class SimBackend(Backend):
         t = time.perf_counter()
         self.sm = build_model(self.world, self.limits.names)
         self.data = mujoco.MjData(self.sm.model)
+        self._apply_friction()            # a friction switch given before open
         self._reset()
         log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
                  self.sm.model.ngeom)

@@ -61,11 +61,15 @@ class SimObserver:
 
     def part_poses(self, timeout_s: float = 5.0) -> tuple[dict[str, np.ndarray], float]:
         """The parts' true X_WP (4x4, W) and the sim time (s); DriverError when the sim does not answer."""
+        msg = self.parts_msg(timeout_s)
+        return {n: np.asarray(X, dtype=float) for n, X in msg.poses.items()}, msg.sim_time_s
+
+    def parts_msg(self, timeout_s: float = 5.0) -> m.SimPartsMsg:
+        """The latest SimPartsMsg (poses, sim time, busy sim/wall seconds)."""
         if self._session is None:
             raise DriverError("SimObserver is not open; use it as a context manager")
         for reply in self._session.get(self.keys.sim_parts, timeout=timeout_s):
             if reply.ok is not None:
-                msg = m.decode(m.SimPartsMsg, reply.ok.payload.to_bytes())
-                return {n: np.asarray(X, dtype=float) for n, X in msg.poses.items()}, msg.sim_time_s
+                return m.decode(m.SimPartsMsg, reply.ok.payload.to_bytes())
         raise DriverError(f"no reply on {self.keys.sim_parts} within {timeout_s} s: is the bridge running with "
                           "--backend sim?")
