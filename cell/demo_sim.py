@@ -70,7 +70,7 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
             wall = time.perf_counter() - wall0
             final = obs.parts_msg()
             true_poses, sim_t1 = {n: np.asarray(X) for n, X in final.poses.items()}, final.sim_time_s
-            contacts = len(obs.contacts)
+            contacts = sorted({f"{c.a}-{c.b}" for c in obs.contacts if c.kind == "begin"})
     a, b = cell.part_names
     dt, dr = pose_error(taught.X_AB, np.linalg.inv(true_poses[a]) @ true_poses[b])
     summary = demo_summary(outcome, taught, cell, time.perf_counter() - t0, out_dir)
@@ -81,7 +81,7 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
         physics_true_poses={n: np.round(X, 5).tolist() for n, X in true_poses.items()},
         sim_time_s=round(sim_t1 - sim_t0, 2), run_wall_time_s=round(wall, 2),
         sim_real_time_factor=round(final.busy_sim_s / max(final.busy_wall_s, 1e-9), 2),
-        sim_contact_events=contacts, faults=list(faults))
+        sim_contacts_begun=contacts, faults=list(faults))
     return summary
 
 

@@ -12,7 +12,7 @@ import trimesh
 
 log = logging.getLogger(__name__)
 # CoACD settings: fast, and tight enough that the demo block's 28 mm pocket stays open (tests/sim checks it)
-COACD_SETTINGS = {"threshold": 0.05, "mcts_iterations": 30, "mcts_nodes": 10, "mcts_max_depth": 2,
+COACD_SETTINGS = {"threshold": 0.02, "mcts_iterations": 30, "mcts_nodes": 10, "mcts_max_depth": 2,
                   "resolution": 500, "preprocess_mode": "off", "seed": 0}
 CONVEX_TOL = 1e-3      # hull volume / mesh volume - 1 below this: the mesh is convex, one piece
 

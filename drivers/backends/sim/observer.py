@@ -73,3 +73,13 @@ class SimObserver:
                 return m.decode(m.SimPartsMsg, reply.ok.payload.to_bytes())
         raise DriverError(f"no reply on {self.keys.sim_parts} within {timeout_s} s: is the bridge running with "
                           "--backend sim?")
+
+    def fault(self, msg: m.FaultMsg, timeout_s: float = 5.0) -> m.FaultReply:
+        """Test-only: set fault switches on robot/fault (the bridge must serve it)."""
+        if self._session is None:
+            raise DriverError("SimObserver is not open; use it as a context manager")
+        for reply in self._session.get(self.keys.fault, payload=m.encode(msg), timeout=timeout_s):
+            if reply.ok is not None:
+                return m.decode(m.FaultReply, reply.ok.payload.to_bytes())
+        raise DriverError(f"no reply on {self.keys.fault} within {timeout_s} s: was the bridge started with "
+                          "--enable-fault-key?")

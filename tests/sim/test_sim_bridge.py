@@ -1,0 +1,90 @@
+"""The sim backend behind the real protocol: a bridge process over zenoh on loopback, the same validation as the
+mock, the sim-only keys (true part poses, contact events) and the physical fault switches."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from cell.build import Cell
+from cell.demo import write_demo_cell
+from cell.robot_link import bridge_process, connect_driver, rest_in_controller_order
+from cell.sim_cell import observer
+from drivers.base import JointTrajectory
+from drivers.errors import DriverError, TrajectoryRejected
+from drivers.limits import CONTROLLER_ORDER
+from drivers.messages import FaultMsg, NudgeSpec
+
+
+def min_jerk(q0, q1, duration_s, rate_hz=200.0) -> JointTrajectory:
+    t = np.linspace(0.0, duration_s, int(round(duration_s * rate_hz)) + 1)
+    s = t / duration_s
+    d = q1 - q0
+    pos, vel = 10 * s**3 - 15 * s**4 + 6 * s**5, (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s
+    acc = (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2
+    return JointTrajectory(CONTROLLER_ORDER, t, q0 + pos[:, None] * d, vel[:, None] * d, acc[:, None] * d)
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim-bridge")
+    cell = Cell.load(write_demo_cell(out, lease_ms=3000))
+    with bridge_process(cell, "sim", log_path=out / "bridge.log", enable_fault_key=True) as proc:
+        driver = connect_driver(cell, timeout_s=60.0, proc=proc)
+        with driver, observer(cell) as obs:
+            yield cell, driver, obs
+
+
+def test_true_part_poses_on_the_sim_key(sim):
+    cell, _, obs = sim
+    poses, t_sim = obs.part_poses()
+    assert set(poses) == set(cell.part_names) and t_sim > 0
+    for name, X0 in cell.initial_poses().items():
+        assert np.linalg.norm(poses[name][:3, 3] - X0[:3, 3]) < 1e-3, name
+
+
+def test_trajectory_runs_in_physics_and_limits_are_enforced(sim):
+    cell, driver, _ = sim
+    q0 = driver.state().position_of(list(CONTROLLER_ORDER))
+    assert np.abs(q0 - rest_in_controller_order(cell)).max() < 0.01
+    q1 = q0.copy()
+    q1[CONTROLLER_ORDER.index("RARM_JOINT0")] += 0.2
+    result = driver.execute(min_jerk(q0, q1, 1.0), timeout_s=30.0)
+    assert result.status.value == "done", result.message
+    q = driver.state().position_of(list(CONTROLLER_ORDER))
+    assert np.abs(q - q1).max() < 0.005          # the servo settled on the last sample
+    fast = q.copy()
+    fast[CONTROLLER_ORDER.index("RARM_JOINT0")] += 2.0
+    with pytest.raises(TrajectoryRejected, match="velocity"):
+        driver.execute(min_jerk(q, fast, 0.2), timeout_s=10.0)
+    result = driver.execute(min_jerk(q, q0, 1.0), timeout_s=30.0)
+    assert result.status.value == "done"
+
+
+def test_gripper_opening_and_validation(sim):
+    _, driver, _ = sim
+    assert driver.gripper("left", "open", timeout_s=20.0, opening_m=0.05) == "open"
+    assert driver.gripper("left", "close", timeout_s=20.0) == "closed"
+    with pytest.raises(DriverError, match=r"opening_m 0.2 is outside"):
+        driver.gripper("left", "open", timeout_s=20.0, opening_m=0.2)
+    assert driver.gripper("left", "open", timeout_s=20.0) == "open"
+
+
+def test_nudge_fault_moves_a_part_when_the_next_trajectory_starts(sim):
+    cell, driver, obs = sim
+    before, _ = obs.part_poses()
+    reply = obs.fault(FaultMsg(nudge=NudgeSpec(part="peg", xyz_m=(0.02, 0.0, 0.0))))
+    assert reply.ok and reply.active["nudge"]["part"] == "peg"
+    time.sleep(0.3)
+    assert np.allclose(obs.part_poses()[0]["peg"][:3, 3], before["peg"][:3, 3], atol=1e-3)   # not yet
+    q0 = driver.state().position_of(list(CONTROLLER_ORDER))
+    q1 = q0.copy()
+    q1[CONTROLLER_ORDER.index("HEAD_JOINT0")] += 0.05
+    assert driver.execute(min_jerk(q0, q1, 0.5), timeout_s=30.0).status.value == "done"
+    after, _ = obs.part_poses()
+    assert np.linalg.norm(after["peg"][:3, 3] - before["peg"][:3, 3] - [0.02, 0, 0]) < 2e-3
+    assert np.allclose(after["block"][:3, 3], before["block"][:3, 3], atol=1e-3)
+    bad = obs.fault(FaultMsg(topple="bolt"))
+    assert not bad.ok and "topple part 'bolt' is unknown" in bad.message

@@ -1,0 +1,144 @@
+"""The generated MuJoCo cell: world-file validation, geometry against the planner's kinematics, the pocket kept
+open by the convex decomposition, parts resting on the table, and a grasp that holds in physics."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from cell.build import Cell
+from cell.robot_link import rest_in_controller_order
+from cell.sim_cell import sim_world
+from drivers.backends.sim.backend import SimBackend
+from drivers.backends.sim.decompose import convex_pieces
+from drivers.backends.sim.model import build_model
+from drivers.backends.sim.world import SimWorld
+from drivers.errors import DriverError
+from drivers.limits import CONTROLLER_ORDER, RobotLimits
+from planner.robot import Arm
+from tests.conftest import ASSETS
+
+
+@pytest.fixture(scope="module")
+def cell() -> Cell:
+    return Cell.load(ASSETS / "demo_cell.yaml")
+
+
+@pytest.fixture(scope="module")
+def world(cell) -> SimWorld:
+    return sim_world(cell)
+
+
+def _pose(model, data, body: str) -> np.ndarray:
+    b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = data.xmat[b].reshape(3, 3), data.xpos[b]
+    return X
+
+
+def test_world_file_errors_name_the_key(tmp_path, world):
+    good = json.loads(world.model_dump_json())
+    bad = dict(good, friction=-1)
+    (tmp_path / "w.json").write_text(json.dumps(bad))
+    with pytest.raises(DriverError, match=r"w.json: friction: .*greater than 0"):
+        SimWorld.from_file(tmp_path / "w.json")
+    bad = dict(good, hands={"middle": "RARM_JOINT5_Link"})
+    (tmp_path / "w.json").write_text(json.dumps(bad))
+    with pytest.raises(DriverError, match=r"hands: .*middle.*valid: left, right"):
+        SimWorld.from_file(tmp_path / "w.json")
+    bad = dict(good, parts=[dict(good["parts"][0], mesh=str(tmp_path / "nope.stl"))])
+    (tmp_path / "w.json").write_text(json.dumps(bad))
+    with pytest.raises(DriverError, match="missing files.*nope.stl"):
+        SimWorld.from_file(tmp_path / "w.json")
+    with pytest.raises(DriverError, match="does not exist"):
+        SimWorld.from_file(tmp_path / "absent.json")
+
+
+def test_unknown_hand_link_is_refused(world):
+    w = world.model_copy(update={"hands": {"right": "NO_SUCH_LINK"}})
+    with pytest.raises(DriverError, match="hands.right = 'NO_SUCH_LINK' is not a link"):
+        build_model(w, CONTROLLER_ORDER)
+
+
+def test_tcp_and_parts_where_the_planner_has_them(cell, world):
+    """The generated hands sit at the planner's TCP (pinocchio FK) and the parts at their initial poses."""
+    sm = build_model(world, CONTROLLER_ORDER)
+    d = mujoco.MjData(sm.model)
+    d.qpos[sm.qpos_adr] = rest_in_controller_order(cell)
+    mujoco.mj_forward(sm.model, d)
+    for arm in ("left", "right"):
+        X_mj = _pose(sm.model, d, f"{arm}_hand")
+        X_pin = cell.robot.fk_tcp(Arm(arm), cell.q_rest)
+        assert np.allclose(X_mj, X_pin, atol=1e-6), arm
+    for name, X in cell.initial_poses().items():
+        assert np.allclose(_pose(sm.model, d, name), X, atol=1e-9)
+    # one actuator pair per controller joint, one per finger
+    assert sm.model.nu == 2 * len(CONTROLLER_ORDER) + 4
+
+
+def test_decomposition_keeps_the_pocket_open_and_covers_the_block(cell, tmp_path):
+    """CoACD pieces of the block: nothing fills the 28 x 28 mm pocket; together they hold the whole solid."""
+    mesh = cell.parts["block"].mesh
+    pieces = convex_pieces(mesh, cache=tmp_path)
+    assert len(pieces) > 1
+    hulls = [trimesh.Trimesh(v, f).convex_hull for v, f in pieces]
+    # the pocket (hand-measured from scripts/make_demo_parts.py: 28 x 28 mm, 30 mm deep from the 50 mm top),
+    # less 0.5 mm at its walls
+    g = np.linspace(-0.0135, 0.0135, 8)
+    pocket = np.array([[x, y, z] for x in g for y in g for z in np.linspace(0.0205, 0.0495, 6)])
+    assert not any(h.contains(pocket).any() for h in hulls)
+    solid = trimesh.sample.volume_mesh(mesh, 2000)
+    covered = np.zeros(len(solid), bool)
+    for h in hulls:
+        covered |= h.contains(solid)
+    assert covered.mean() > 0.99
+    # the cache gives the same pieces back without CoACD
+    again = convex_pieces(mesh, cache=tmp_path)
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(pieces, again))
+    assert list(tmp_path.glob("coacd-*.npz"))
+
+
+def test_convex_part_is_one_piece():
+    box = trimesh.creation.box((0.05, 0.04, 0.03))
+    assert len(convex_pieces(box)) == 1
+
+
+@pytest.fixture
+def backend(cell, world):
+    limits = RobotLimits.from_urdf(cell.config.robot.urdf, joint_names=CONTROLLER_ORDER)
+    b = SimBackend(limits, world, initial_q=rest_in_controller_order(cell), time_factor=0.0)
+    b.open()
+    yield b
+    b.close()
+
+
+def test_parts_rest_on_the_table_and_robot_holds_its_pose(cell, backend):
+    time.sleep(0.5)
+    assert backend.sim_time_s > 0.4
+    for name, X in backend.part_poses().items():
+        X0 = cell.initial_poses()[name]
+        assert np.linalg.norm(X[:3, 3] - X0[:3, 3]) < 1e-3, name
+    st = backend.state()
+    assert np.abs(st.q - rest_in_controller_order(cell)).max() < 2e-3       # gravity compensated servo
+
+
+def test_sim_faults_are_checked(backend):
+    from drivers.messages import FaultMsg, NudgeSpec
+
+    with pytest.raises(DriverError, match="nudge part 'bolt' is unknown; valid: \\['block', 'peg'\\]"):
+        backend.set_faults(FaultMsg(nudge=NudgeSpec(part="bolt", xyz_m=(0.02, 0, 0))))
+    with pytest.raises(DriverError, match="exist only on the mock"):
+        backend.set_faults(FaultMsg(die_at_fraction=0.5))
+    assert backend.set_faults(FaultMsg(friction=0.2)) == {"friction": 0.2}
+
+
+def test_gripper_width_is_checked(backend):
+    with pytest.raises(DriverError, match=r"opening_m 0.2 is outside \(0, 0.085\] m"):
+        backend.gripper("left", "open", 1.0, opening_m=0.2)
+    with pytest.raises(DriverError, match="valid arms"):
+        backend.gripper("middle", "open", 1.0)
