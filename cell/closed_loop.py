@@ -39,8 +39,8 @@ class LoopTolerances:
 
     pick_m: float = 0.003
     pick_deg: float = 2.0
-    hand_m: float = 0.010
-    hand_deg: float = 10.0
+    hand_m: float = 0.015          # well above the camera's error on a part held in the air (up to ~7 mm seen)
+    hand_deg: float = 15.0
     assembled_m: float = 0.002
     assembled_deg: float = 2.0
     max_replans: int = 3
@@ -65,6 +65,13 @@ class LoopOutcome:
     @property
     def ok(self) -> bool:
         return self.status == "assembled"
+
+
+def loop_tolerances(cell: Cell) -> LoopTolerances:
+    """The closed loop's tolerances from the cell file's assembly section."""
+    a = cell.config.assembly
+    return LoopTolerances(pick_m=a.pick_tolerance_m, pick_deg=a.pick_tolerance_deg,
+                          assembled_m=a.assembled_tolerance_m, assembled_deg=a.assembled_tolerance_deg)
 
 
 def pose_error(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
@@ -308,7 +315,7 @@ class ClosedLoop:
     def _verify(self, plan: PlanResult, report: RunReport) -> LoopOutcome:
         """Measure the assembled pair's relative pose with the camera against X_AB."""
         from perception.errors import PerceptionError
-        from perception.teach import teach_relative_pose
+        from perception.teach import refine_to_contact, teach_relative_pose
 
         a, b = self.cell.part_names
         per_frame, _ = self._look_raw(VERIFY_FRAMES)
@@ -316,12 +323,19 @@ class ClosedLoop:
             res = teach_relative_pose(per_frame, a, b, min_frames=1)
         except PerceptionError as exc:
             return self._end("failed", "verify", f"assembled pair not measured: {exc}", plan, report)
-        dt, dr = pose_error(self.X_AB, res.X_AB)
+        X_AB_seen = res.X_AB
+        try:     # as in teaching: the parts touch along the insertion axis
+            X_AB_seen, _ = refine_to_contact(self.cell.parts[a].mesh, self.cell.parts[b].mesh, res.X_AB)
+        except PerceptionError:
+            pass       # no contact within reach: the raw measurement stands (and will likely be out of tolerance)
+        dt, dr = pose_error(self.X_AB, X_AB_seen)
+        d_A = X_AB_seen[:3, 3] - self.X_AB[:3, 3]
         ok = dt <= self.tol.assembled_m and dr <= self.tol.assembled_deg
         status = "assembled" if ok else "assembled_out_of_tolerance"
         message = (f"{status}: {b} in {a} {1000 * dt:.2f} mm / {dr:.2f} deg from X_AB (tolerance "
                    f"{1000 * self.tol.assembled_m:.0f} mm / {self.tol.assembled_deg:.0f} deg); {report.message}")
         self._log({"checkpoint": "assembled", "error_mm": round(1000 * dt, 3), "error_deg": round(dr, 3),
-                   "status": status, "X_AB_seen": res.X_AB.tolist()})
-        self.emit("perceive", message)
-        return LoopOutcome(status, "verify", message, plan, report, self.replans, self.looks, res.X_AB, dt, dr)
+                   "error_xyz_A_mm": np.round(1000 * d_A, 3).tolist(), "status": status,
+                   "X_AB_seen": X_AB_seen.tolist()})
+        self.emit("perceive", message, error_xyz_A_mm=np.round(1000 * d_A, 3).tolist())
+        return LoopOutcome(status, "verify", message, plan, report, self.replans, self.looks, X_AB_seen, dt, dr)

@@ -120,6 +120,12 @@ class AssemblyConfig(_Strict):
     retract_distance_m: float = Field(0.05, gt=0)
     relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
     teach_file: Path | None = None
+    # closed loop: re-plan when a part is farther than this from where the plan expects it before a pick; the
+    # assembled pair's measured X_AB must be within the assembled tolerance
+    pick_tolerance_m: float = Field(0.003, gt=0)
+    pick_tolerance_deg: float = Field(2.0, gt=0)
+    assembled_tolerance_m: float = Field(0.002, gt=0)
+    assembled_tolerance_deg: float = Field(2.0, gt=0)
 
 
 class RegraspConfig(_Strict):

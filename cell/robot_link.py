@@ -40,9 +40,9 @@ def sim_world_file(cell: Cell) -> Path:
 
 
 def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,
-                faults: tuple[str, ...] = (), enable_fault_key: bool = False) -> list[str]:
+                faults: tuple[str, ...] = (), enable_fault_key: bool = False, parts: bool = False) -> list[str]:
     """Arguments of `python -m drivers.bridge` for this cell (sim: writes its world file; as fast as possible
-    unless time_factor is given)."""
+    unless time_factor is given; mock with `parts`: kinematic parts from the same world file)."""
     d = cell.config.driver
     z = d.zenoh
     backend = backend or d.backend
@@ -54,7 +54,7 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
             "--lease-ms", str(z.lease_ms), "--nextage-robot", d.nextage_robot, "--nextage-url", d.nextage_url,
             "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
     argv += ["--zenoh-config", str(z.config_file)] if z.config_file else ["--listen", z.bridge_endpoint]
-    if backend == "sim":
+    if backend == "sim" or parts:
         argv += ["--sim-world", str(sim_world_file(cell))]
     for f in faults:
         argv += ["--fault", f]
@@ -65,9 +65,10 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
 
 @contextlib.contextmanager
 def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None = None, log_path: Path | None = None,
-                   faults: tuple[str, ...] = (), enable_fault_key: bool = False):
+                   faults: tuple[str, ...] = (), enable_fault_key: bool = False, parts: bool = False):
     """Run the robot bridge as a separate process for the duration of the block; it is always ended after."""
-    cmd = [sys.executable, "-m", "drivers.bridge", *bridge_argv(cell, backend, time_factor, faults, enable_fault_key)]
+    cmd = [sys.executable, "-m", "drivers.bridge",
+           *bridge_argv(cell, backend, time_factor, faults, enable_fault_key, parts)]
     with contextlib.ExitStack() as stack:
         out = stack.enter_context(open(log_path, "w")) if log_path else subprocess.DEVNULL
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,

@@ -211,9 +211,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
 def _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings, t0, emit, runlog, X_AB, tol,
                      time_limit_s) -> RunOutcome:
     """Execute with re-perception, re-planning and the final X_AB check (cell.closed_loop)."""
-    from cell.closed_loop import ClosedLoop, LoopTolerances
+    from cell.closed_loop import ClosedLoop, loop_tolerances
 
-    loop = ClosedLoop(cell, driver, executor, look, X_AB, emit, runlog, tol or LoopTolerances(), time_limit_s)
+    loop = ClosedLoop(cell, driver, executor, look, X_AB, emit, runlog, tol or loop_tolerances(cell), time_limit_s)
     with _StateRecorder(driver, runlog):
         out = loop.run(plan, timed)
     timings["execute"] = time.perf_counter() - t0

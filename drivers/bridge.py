@@ -104,7 +104,7 @@ class Bridge:
         if self.config.enable_fault_key:
             self._entities.append(s.declare_queryable(k.fault, self._on_fault))
         self._sim_pubs = None
-        if hasattr(self.backend, "part_poses"):          # the physics backend: the sim-only keys
+        if getattr(self.backend, "has_parts", False):    # sim (or a mock with parts): the sim-only keys
             self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
             self._entities += [*self._sim_pubs, s.declare_queryable(k.sim_parts, self._on_sim_parts)]
         self._running.set()
@@ -417,8 +417,13 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
     """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible)."""
     if kind == "mock":
         from drivers.backends.mock import MockBackend
+        parts = None
+        if sim_world:
+            from drivers.backends.kinematic_parts import KinematicParts
+            from drivers.backends.sim.world import SimWorld
+            parts = KinematicParts(SimWorld.from_file(sim_world), limits.names)
         backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
-                              gripper_time_s=gripper_time_s)
+                              gripper_time_s=gripper_time_s, parts=parts)
         for f in faults:
             backend.set_faults(f)
         return backend
@@ -484,7 +489,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", choices=["mock", "sim", "nextage"], default="mock")
     ap.add_argument("--time-factor", type=float, default=1.0, help="mock, sim: sim seconds per wall second "
                                                                     "(sim: 0 = as fast as possible)")
-    ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes")
+    ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes; "
+                                        "mock: kinematic parts from it (sim keys, nudge fault)")
     ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
     ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")

@@ -26,8 +26,10 @@ class MockBackend(Backend):
 
     def __init__(self, limits: RobotLimits, initial_q: np.ndarray | None = None, time_factor: float = 1.0,
                  lag_tau_s: float = 0.0, gripper_time_s: float = 0.5, step_s: float = 0.002,
-                 faults: FaultMsg | None = None) -> None:
+                 faults: FaultMsg | None = None, parts=None) -> None:
         super().__init__(limits)
+        self.parts = parts                 # a KinematicParts, or None: no parts (and no nudge fault)
+        self._traj_count, self._nudge_at = 0, -1
         if time_factor <= 0 or lag_tau_s < 0 or gripper_time_s < 0 or step_s <= 0:
             raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s} and gripper_time_s "
                               f"{gripper_time_s} >= 0, step_s {step_s} > 0")
@@ -71,10 +73,16 @@ class MockBackend(Backend):
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def set_faults(self, msg: FaultMsg) -> dict:
         """Apply fault switches; returns the active set."""
-        sim_only = [k for k in ("friction", "nudge", "topple") if getattr(msg, k) is not None]
+        sim_only = [k for k in ("friction", "topple") if getattr(msg, k) is not None]
+        if msg.nudge is not None and self.parts is None:
+            sim_only.append("nudge (the mock has parts only with --sim-world)")
         if sim_only:
             raise DriverError(f"fault switches {sim_only} need parts and physics: use --backend sim")
+        if msg.nudge is not None and msg.nudge.part not in self.parts.poses:
+            raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {sorted(self.parts.poses)}")
         with self._lock:
+            if msg.nudge is not None:
+                self._nudge_at = self._traj_count + msg.nudge.at_trajectory
             cur = FaultMsg() if msg.clear else self._faults
             upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
             if "joint_fault" in upd and upd["joint_fault"]["joint"] not in self.names:
@@ -114,6 +122,33 @@ class MockBackend(Backend):
             if traj.joint_names != self.names:
                 raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
             self._traj, self._t = traj, 0.0
+            nudge = self._faults.nudge
+            if nudge is not None and self._traj_count == self._nudge_at:
+                self.parts.nudge(nudge.part, nudge.xyz_m, nudge.yaw_deg)
+                self._faults = self._faults.model_copy(update={"nudge": None})
+                log.warning("fault injection: part %s nudged by %s m", nudge.part, nudge.xyz_m)
+            self._traj_count += 1
+
+    # ---- the parts (with --sim-world): what the sim-only keys report -------------------------------------------
+    @property
+    def has_parts(self) -> bool:
+        """True when the mock carries kinematic parts."""
+        return self.parts is not None
+
+    def part_poses(self) -> dict[str, np.ndarray]:
+        """X_WP of every part (4x4, W)."""
+        with self._lock:
+            return {n: X.copy() for n, X in self.parts.poses.items()}
+
+    @property
+    def sim_time_s(self) -> float:
+        return self._t_sim_now()
+
+    sim_busy_s = wall_busy_s = 0.0
+
+    def take_contact_events(self) -> list[dict]:
+        """The mock computes no contacts."""
+        return []
 
     def progress_s(self) -> float:
         with self._lock:
@@ -189,6 +224,13 @@ class MockBackend(Backend):
                 if t_sim >= until:
                     self._grippers[arm] = "open" if self._grippers[arm] == "opening" else "closed"
                     del self._gripper_until[arm]
+                    if self.parts is not None:
+                        if self._grippers[arm] == "closed":
+                            self.parts.grip(arm, self._q)
+                        else:
+                            self.parts.release(arm)
+            if self.parts is not None and self.parts.held:
+                self.parts.follow(self._q)
 
     def _advance_trajectory(self, dt: float) -> None:
         traj = self._traj

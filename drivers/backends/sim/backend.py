@@ -47,6 +47,8 @@ class _Gripper:
 class SimBackend(Backend):
     """The cell in MuJoCo: robot joints tracking trajectories, grippers, free parts; fault switches included."""
 
+    has_parts = True
+
     def __init__(self, limits: RobotLimits, world: SimWorld, initial_q: np.ndarray | None = None,
                  time_factor: float = 0.0) -> None:
         super().__init__(limits)
