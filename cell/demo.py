@@ -34,9 +34,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def write_demo_cell(out_dir: Path, port: int | None = None, lease_ms: int | None = None) -> Path:
-    """A copy of the demo cell with absolute asset paths, its teach file in `out_dir`, the bridge on `port`."""
-    doc = _resolve(yaml.safe_load(DEMO_CELL.read_text()), ASSETS)
+def write_demo_cell(out_dir: Path, port: int | None = None, lease_ms: int | None = None, source: Path = DEMO_CELL,
+                    initial_poses: dict[str, dict] | None = None) -> Path:
+    """A copy of a bundled cell (default the demo cell) with absolute asset paths, its teach file in `out_dir`,
+    the bridge on `port`; `initial_poses` ({part: {xyz_m, rpy_deg}}) replaces parts' initial poses."""
+    doc = _resolve(yaml.safe_load(Path(source).read_text()), ASSETS)
+    for name, pose in (initial_poses or {}).items():
+        doc["parts"][name]["initial_pose"] = pose
     doc["assembly"]["teach_file"] = str(out_dir / "teach.yaml")
     doc.setdefault("driver", {}).setdefault("zenoh", {})["bridge_endpoint"] = f"tcp/127.0.0.1:{port or free_port()}"
     if lease_ms is not None:

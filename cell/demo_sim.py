@@ -33,6 +33,7 @@ def run_sim_demo(out_dir: Path | None = None, as_json: bool = False, faults: tup
 
 def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str, ...] = (),
              cell_path: Path | None = None) -> dict:
+    # cell_path: a cell file whose teach file may be written (default: a copy of the demo cell in out_dir)
     """Run the sim demo and return its summary (also what the tests and the benchmark read)."""
     from cell.robot_link import bridge_process, connect_driver
     from cell.runlog import TEACH_TOPIC, RunLog
