@@ -30,13 +30,19 @@ def rest_in_controller_order(cell: Cell) -> np.ndarray:
 
 def sim_world_file(cell: Cell) -> Path:
     """Write the cell's sim world file (into the sim cache folder) and return its path."""
-    from cell.sim_cell import write_sim_world
+    import hashlib
+
+    from cell.sim_cell import sim_world
     from drivers.backends.sim.decompose import cache_dir
 
-    folder = cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    return write_sim_world(cell, folder / f"world-{cell.config.cell_id}-{os.getpid()}.json",
-                           friction=cell.config.driver.sim_friction)
+    text = sim_world(cell, friction=cell.config.driver.sim_friction).model_dump_json(indent=1)
+    path = cache_dir() / f"world-{cell.config.cell_id}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.json"
+    if not path.is_file():          # named by content: the same cell reuses its file, nothing piles up
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+    return path
 
 
 def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,

@@ -7,8 +7,6 @@ images come out, perception estimates poses from them like from a real camera.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from cell.build import Cell
@@ -44,11 +42,6 @@ def sim_world(cell: Cell, friction: float = SIM_FRICTION, seed: int = 0) -> SimW
                            pad_length_m=g.pad_length_m, palm_depth_m=g.palm_depth_m, palm_width_m=g.palm_width_m,
                            palm_height_m=g.palm_height_m, close_time_s=max(c.gripper.close_time_s, 1e-3)),
         friction=friction, seed=seed)
-
-
-def write_sim_world(cell: Cell, path: Path, friction: float = SIM_FRICTION) -> Path:
-    """Write the cell's sim world file to `path`."""
-    return sim_world(cell, friction).save(path)
 
 
 def observer(cell: Cell) -> SimObserver:

@@ -142,3 +142,50 @@ def test_gripper_width_is_checked(backend):
         backend.gripper("left", "open", 1.0, opening_m=0.2)
     with pytest.raises(DriverError, match="valid arms"):
         backend.gripper("middle", "open", 1.0)
+
+
+def test_physical_fault_switches_on_the_command_line():
+    from drivers.bridge import parse_fault
+
+    n = parse_fault("nudge=peg@0.02,-0.01@2").nudge
+    assert (n.part, n.xyz_m, n.at_trajectory) == ("peg", (0.02, -0.01, 0.0), 2)
+    assert parse_fault("friction=0.1").friction == 0.1 and parse_fault("topple=block").topple == "block"
+    with pytest.raises(DriverError, match="--fault 'nudge=peg@0.02'"):
+        parse_fault("nudge=peg@0.02")
+    with pytest.raises(DriverError, match="valid: .*friction=MU, nudge=PART@DX,DY\\[@K\\], topple=PART"):
+        parse_fault("slip")
+
+
+def test_mock_refuses_physical_faults_and_nudges_only_with_parts():
+    from drivers.backends.mock import MockBackend
+    from drivers.messages import FaultMsg, NudgeSpec
+
+    limits = RobotLimits.from_urdf(ASSETS / "nextage_open.urdf", joint_names=CONTROLLER_ORDER)
+    mock = MockBackend(limits)
+    with pytest.raises(DriverError, match=r"\['friction'\] need parts and physics: use --backend sim"):
+        mock.set_faults(FaultMsg(friction=0.1))
+    with pytest.raises(DriverError, match="nudge .*only with --sim-world"):
+        mock.set_faults(FaultMsg(nudge=NudgeSpec(part="peg", xyz_m=(0.02, 0, 0))))
+
+
+def test_kinematic_parts_follow_the_hand_that_closed_on_them(cell, world):
+    """The mock's parts: a hand closed around a part carries it rigidly; opening leaves it in place."""
+    from drivers.backends.kinematic_parts import KinematicParts
+
+    kp = KinematicParts(world, CONTROLLER_ORDER)
+    q = rest_in_controller_order(cell)
+    assert np.allclose(kp.tcp("right", q), cell.robot.fk_tcp(Arm.RIGHT, cell.q_rest), atol=1e-9)
+    assert kp.grip("right", q) is None                       # nothing between the jaws at rest
+    # put the block around the right TCP, close, move the arm: the block keeps its pose in the hand
+    X_WG = kp.tcp("right", q)
+    kp.poses["block"] = X_WG.copy()
+    kp.poses["block"][:3, 3] = X_WG[:3, 3] - X_WG[:3, :3] @ np.array([0.0, 0.0, 0.01])
+    X_GP = np.linalg.inv(X_WG) @ kp.poses["block"]
+    assert kp.grip("right", q) == "block"
+    q2 = q.copy()
+    q2[CONTROLLER_ORDER.index("RARM_JOINT0")] += 0.3
+    kp.follow(q2)
+    assert np.allclose(kp.poses["block"], kp.tcp("right", q2) @ X_GP, atol=1e-12)
+    kp.release("right")
+    kp.follow(q)
+    assert np.allclose(kp.poses["block"], kp.tcp("right", q2) @ X_GP, atol=1e-12)   # stays where let go
