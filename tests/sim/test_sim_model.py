@@ -189,3 +189,51 @@ def test_kinematic_parts_follow_the_hand_that_closed_on_them(cell, world):
     kp.release("right")
     kp.follow(q)
     assert np.allclose(kp.poses["block"], kp.tcp("right", q2) @ X_GP, atol=1e-12)   # stays where let go
+
+
+def _pick_block(cell, world, plan, timed):
+    """Transit, approach, close and lift the block on a fresh sim; the block's pose and the joint state after."""
+    from cell.closed_loop import chunks
+    from cell.execute import plan_steps, to_driver_trajectory
+    from drivers.motion import expand
+
+    limits = RobotLimits.from_urdf(cell.config.robot.urdf, joint_names=CONTROLLER_ORDER)
+    b = SimBackend(limits, world, initial_q=rest_in_controller_order(cell), time_factor=0.0)
+    b.open()
+    try:
+        steps = plan_steps(timed)
+        end = next(c.end for c in chunks(plan, timed) if c.before == "lift")
+        k = 0
+        for kind, obj in steps[:end]:
+            if kind == "trajectory":
+                seg = plan.segments[k]
+                if seg.gripper_after == "close":
+                    b.gripper(seg.arm.value, "open", 10.0, opening_m=seg.opening_m)
+                b.start(expand(to_driver_trajectory(obj), limits.names, b.state().q))
+                deadline = time.monotonic() + 60
+                while b.take_end() is None and time.monotonic() < deadline:
+                    time.sleep(0.002)
+                k += 1
+            else:
+                b.gripper(obj.arm, obj.command.value, 10.0)
+        time.sleep(0.05)
+        return b.part_poses()["block"], b.state().q, plan.segments[k - 1]
+    finally:
+        b.close()
+
+
+@pytest.mark.slow
+def test_grasp_holds_in_physics_and_runs_are_repeatable(cell, world):
+    """The demo's first pick in physics: the block rises with the hand where the grasp puts it, and a second
+    run of the same commands gives the same poses (the physics pauses at rest, so wall timing does not matter)."""
+    from cell.planning import plan_cell, time_and_check
+
+    plan = plan_cell(cell)
+    timed, _ = time_and_check(cell, plan)
+    X1, q1, lift = _pick_block(cell, world, plan, timed)
+    X2, q2, _ = _pick_block(cell, world, plan, timed)
+    q_plan = cell.robot.q_from_named(dict(zip(CONTROLLER_ORDER, q1)), base=cell.q_rest)
+    X_expected = cell.robot.fk_tcp(lift.arm, q_plan) @ lift.X_GP
+    assert X1[2, 3] > cell.initial_poses()["block"][2, 3] + 0.05          # lifted off the table
+    assert np.linalg.norm(X1[:3, 3] - X_expected[:3, 3]) < 0.003            # in the hand where the grasp puts it
+    assert np.allclose(X1, X2, atol=1e-6) and np.allclose(q1, q2, atol=1e-6)

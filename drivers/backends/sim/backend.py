@@ -2,9 +2,10 @@
 
 Sim time advances in steps of the model's timestep (<= 2 ms). With time_factor > 0 sim time runs that many times
 faster than wall time; time_factor 0 runs as fast as the CPU allows while something moves (a trajectory, a
-gripper, a part still settling) and in real time when the cell is idle, so an idle bridge costs little CPU.
-A trajectory ends (`done`) once its last sample's time has passed and the joints have settled on its last
-sample. Everything is deterministic for a seed and a command sequence (the physics has no noise).
+gripper, a part still settling) and pauses while everything is at rest, so an idle bridge costs no CPU and the
+physics does not depend on how long the cell thinks between commands. A trajectory ends (`done`) once its last
+sample's time has passed and the joints have settled on its last sample. The physics has no noise: commands
+given at rest give the same motion every time.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ SETTLE_RAD = 0.002            # a trajectory is done when every joint is this cl
 SETTLE_RAD_S = 0.01           # ... and slower than this
 MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
 FINGER_REST_M_S = 0.002       # a gripper action is done when both fingers move slower than this
+IDLE_POLL_S = 0.002          # as fast as possible, at rest: how often to look for a command
 YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
 
@@ -321,14 +323,20 @@ class SimBackend(Backend):
             t = time.perf_counter()
             with self._lock:
                 busy = self._busy()
-                for _ in range(CHUNK_STEPS):
-                    self._step(dt)
-                self._update_contacts()
+                paused = not busy and self.time_factor == 0
+                if not paused:
+                    for _ in range(CHUNK_STEPS):
+                        self._step(dt)
+                    self._update_contacts()
+            if paused:             # as fast as possible and nothing moves: the world waits for the next command
+                wall0, sim0 = time.perf_counter(), 0.0
+                time.sleep(IDLE_POLL_S)
+                continue
             elapsed = time.perf_counter() - t
             if busy:
                 self.wall_busy_s += elapsed
                 self.sim_busy_s += CHUNK_STEPS * dt
-            factor = self.time_factor if self.time_factor > 0 else (0.0 if busy else 1.0)
+            factor = self.time_factor
             if factor > 0:
                 sim0 += CHUNK_STEPS * dt
                 delay = wall0 + sim0 / factor - time.perf_counter()
