@@ -24,10 +24,11 @@ sys.path.insert(0, str(REPO))
 from cell.demo import ASSETS, write_demo_cell  # noqa: E402
 from cell.demo_sim import SIM_LEASE_MS, sim_demo  # noqa: E402
 
-# (name, cell source, initial pose overrides, fault switches)
+# (name, cell source, initial pose overrides, fault switches); the peg-first cell runs on its CAD X_AB (teaching
+# it from the recording fails: perception's contact refinement assumes B sits on A)
 CASES = [
     ("demo", ASSETS / "demo_cell.yaml", None, ()),
-    ("demo peg-first", ASSETS / "demo_cell_peg_first.yaml", None, ()),
+    ("demo peg-first (CAD X_AB)", ASSETS / "demo_cell_peg_first.yaml", None, ()),
     ("demo, peg nudged 2 cm", ASSETS / "demo_cell.yaml", None, ("nudge=peg@0.02,0@0",)),
     ("demo, block nudged 2 cm", ASSETS / "demo_cell.yaml", None, ("nudge=block@0,-0.02@0",)),
     ("demo, block yawed 0 deg", ASSETS / "demo_cell.yaml",
@@ -54,7 +55,8 @@ def main() -> int:
             t = time.perf_counter()
             try:
                 cell = write_demo_cell(out, lease_ms=SIM_LEASE_MS, source=source, initial_poses=poses)
-                s = sim_demo(out, quiet=True, faults=faults, cell_path=cell)
+                s = sim_demo(out, quiet=True, faults=faults, cell_path=cell,
+                             teach_recording="peg_first" not in source.name)
             except Exception as exc:  # a case that cannot run is a row, not the end of the benchmark
                 rows.append((name, "-", f"error: {exc}"[:60], "-", "-", "-", "-", f"{time.perf_counter() - t:.0f}"))
                 continue

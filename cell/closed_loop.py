@@ -208,10 +208,11 @@ class ClosedLoop:
         return LoopOutcome(status, stage, message, plan, report, self.replans, self.looks)
 
     # ---- looks -------------------------------------------------------------------------------------------------
-    def _look_on_table(self) -> dict[str, np.ndarray | None]:
+    def _look_on_table(self, n: int = LOOK_FRAMES) -> dict[str, np.ndarray | None]:
+        """Each part's pose X_WP lying on the table (snapped to a stable placement), None where not found."""
         from cell.vision import perceive
 
-        found = perceive(self.cell, self.look(LOOK_FRAMES), max_frames=LOOK_FRAMES)
+        found = perceive(self.cell, self.look(n), max_frames=n)
         return {n: None if p.X_WP is None else np.asarray(p.X_WP) for n, p in found.items()}
 
     def _look_raw(self, n: int = LOOK_FRAMES) -> tuple[list[dict], np.ndarray]:
@@ -313,19 +314,35 @@ class ClosedLoop:
         return plan, timed
 
     def _verify(self, plan: PlanResult, report: RunReport) -> LoopOutcome:
-        """Measure the assembled pair's relative pose with the camera against X_AB."""
+        """Measure the assembled pair's relative pose with the camera against X_AB: the base as it lies on the
+        table (snapped to its placement, like every look before a pick), the other part from its markers, then
+        both brought into contact along the insertion axis, as in teaching."""
         from perception.errors import PerceptionError
-        from perception.teach import refine_to_contact, teach_relative_pose
+        from perception.parts import fuse_poses
+        from perception.teach import refine_to_contact
 
         a, b = self.cell.part_names
-        per_frame, _ = self._look_raw(VERIFY_FRAMES)
+        base, other = plan.base, b if plan.base == a else a
+        X_W_base = self._look_on_table(VERIFY_FRAMES).get(base)
+        per_frame, X_WC = self._look_raw(VERIFY_FRAMES)
+        raw = [X_WC @ f[other].X_CP for f in per_frame if other in f and f[other].found]
+        if X_W_base is None or not raw:
+            missing = [n for n, ok in ((base, X_W_base is not None), (other, bool(raw))) if not ok]
+            return self._end("failed", "verify", f"assembled pair not measured: {missing} not seen", plan, report)
         try:
-            res = teach_relative_pose(per_frame, a, b, min_frames=1)
+            X_W_other = fuse_poses(np.array(raw)).X
         except PerceptionError as exc:
             return self._end("failed", "verify", f"assembled pair not measured: {exc}", plan, report)
-        X_AB_seen = res.X_AB
-        try:     # as in teaching: the parts touch along the insertion axis
-            X_AB_seen, _ = refine_to_contact(self.cell.parts[a].mesh, self.cell.parts[b].mesh, res.X_AB)
+        X_WA, X_WB = (X_W_base, X_W_other) if base == a else (X_W_other, X_W_base)
+        X_AB_seen = np.linalg.inv(X_WA) @ X_WB
+        # a marker pose is least certain along the camera's line of sight: slide the part seen by its markers
+        # along that line until the two touch (the base lies snapped on the table, its pose is the firm one)
+        ray_W = X_W_other[:3, 3] - X_WC[:3, 3]
+        ray_W /= np.linalg.norm(ray_W)
+        away_W = -ray_W if base == a else ray_W       # B away from A: towards the camera when B sits on A
+        try:
+            X_AB_seen, _ = refine_to_contact(self.cell.parts[a].mesh, self.cell.parts[b].mesh, X_AB_seen,
+                                             direction_A=tuple(X_WA[:3, :3].T @ away_W))
         except PerceptionError:
             pass       # no contact within reach: the raw measurement stands (and will likely be out of tolerance)
         dt, dr = pose_error(self.X_AB, X_AB_seen)

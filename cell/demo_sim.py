@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
+from types import SimpleNamespace
 import time
 from datetime import datetime
 from pathlib import Path
@@ -32,8 +33,9 @@ def run_sim_demo(out_dir: Path | None = None, as_json: bool = False, faults: tup
 
 
 def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str, ...] = (),
-             cell_path: Path | None = None) -> dict:
-    # cell_path: a cell file whose teach file may be written (default: a copy of the demo cell in out_dir)
+             cell_path: Path | None = None, teach_recording: bool = True) -> dict:
+    """The sim demo's summary. `cell_path`: a cell file whose teach file may be written (default: a copy of the
+    demo cell in out_dir); `teach_recording` False uses the cell's own X_AB instead of teaching it."""
     """Run the sim demo and return its summary (also what the tests and the benchmark read)."""
     from cell.robot_link import bridge_process, connect_driver
     from cell.runlog import TEACH_TOPIC, RunLog
@@ -57,10 +59,13 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
             bridge_process(cell, "sim", log_path=out_dir / "bridge.log", faults=faults,
                            enable_fault_key=True) as proc:
         log.event("start", f"sim demo in {out_dir}")
-        say("teach", f"teaching X_AB from {TEACH_RECORDING}")
-        taught = teach(cell, open_source(cell, RECORDINGS / TEACH_RECORDING), source_name=TEACH_RECORDING)
-        log.json(TEACH_TOPIC, {"X_AB": taught.X_AB, "info": taught.info, "path": str(taught.path)})
-        log.event("teach", f"taught X_AB from {taught.n_used} of {taught.n_frames} frames", **taught.info)
+        if teach_recording:
+            say("teach", f"teaching X_AB from {TEACH_RECORDING}")
+            taught = teach(cell, open_source(cell, RECORDINGS / TEACH_RECORDING), source_name=TEACH_RECORDING)
+            log.json(TEACH_TOPIC, {"X_AB": taught.X_AB, "info": taught.info, "path": str(taught.path)})
+            log.event("teach", f"taught X_AB from {taught.n_used} of {taught.n_frames} frames", **taught.info)
+        else:
+            taught = SimpleNamespace(X_AB=cell.relative_pose(), n_used=0)
         driver = connect_driver(cell, timeout_s=60.0, proc=proc)      # the model is generated at bridge start
         with driver, observer(cell) as obs:
             camera = SimCamera(cell, obs)

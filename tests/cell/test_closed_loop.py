@@ -79,9 +79,8 @@ def test_nudged_part_is_replanned_on_the_mock(cell, tmp_path):
     dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(truth[a]) @ truth[b])
     # a kinematic world assembles to within the error of the perception the re-plan started from
     assert dt < 1e-3 and dr < 0.5
-    # the camera's measurement of the pair (the peg's cap hides the block's top markers) is off by 1-2.5 mm
-    assert out.status in ("assembled", "assembled_out_of_tolerance"), out.message
-    assert loop["assembled_error_mm"] < 3.0 and loop["assembled_error_deg"] < 2.0
+    assert out.status == "assembled", out.message
+    assert loop["assembled_error_mm"] < 1.5 and loop["assembled_error_deg"] < 1.0    # the camera agrees
 
 
 @pytest.mark.slow

@@ -24,12 +24,11 @@ def _physics_ok(s: dict) -> bool:
 def test_cell_demo_backend_sim_assembles(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cell.cli", "demo", "--backend", "sim", "--json",
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)
-    assert proc.returncode == (0 if s["status"] == "assembled" else 1), proc.stderr[-3000:]
+    assert s["status"] == "assembled", s["message"]
     assert _physics_ok(s), s
-    # the camera's measurement of the pair carries its own 1-2.5 mm error (tests/cell/test_closed_loop.py)
-    assert s["status"] in ("assembled", "assembled_out_of_tolerance"), s["message"]
-    assert s["closed_loop"]["assembled_error_mm"] <= 3.0
+    assert s["closed_loop"]["assembled_error_mm"] <= 2.0
     assert s["closed_loop"]["looks"] >= 6                      # 3 picks and 3 lifts were looked at
     assert {"left_hand-peg", "block-right_hand"} <= set(s["sim_contacts_begun"])
     assert (tmp_path / "run.mcap").is_file()
@@ -42,7 +41,7 @@ def test_nudged_part_is_replanned_and_still_assembles(tmp_path):
     assert replans[0]["reason"].startswith("peg is 20.")       # 20 mm from where the plan expects it
     seen = np.asarray(replans[0]["initial_poses"]["peg"])
     assert abs(seen[0, 3] - 0.44) < 0.002                      # the peg seen where the nudge put it (0.42 + 0.02)
-    assert s["status"] in ("assembled", "assembled_out_of_tolerance"), s["message"]
+    assert s["status"] == "assembled", s["message"]
     assert _physics_ok(s), s
 
 
