@@ -62,7 +62,7 @@ def test_expected_poses_follow_the_placements(cell, planned):
 def _run(cell, tmp_path, fault: str):
     with bridge_process(cell, "mock", time_factor=MOCK_TIME_FACTOR, log_path=tmp_path / "bridge.log",
                         faults=(fault,), parts=True) as proc:
-        driver = connect_driver(cell, proc=proc)
+        driver = connect_driver(cell, timeout_s=60.0, proc=proc)      # a loaded CI machine starts slowly
         with driver, observer(cell) as obs:
             camera = SimCamera(cell, obs)
             out = run_cell(cell, driver, scene=camera.source(3), time_factor=MOCK_TIME_FACTOR, look=camera.source)

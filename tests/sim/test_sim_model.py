@@ -118,8 +118,7 @@ def backend(cell, world):
 
 
 def test_parts_rest_on_the_table_and_robot_holds_its_pose(cell, backend):
-    time.sleep(0.5)
-    assert backend.sim_time_s > 0.4
+    assert backend.sim_time_s >= 0.5          # settled at open
     for name, X in backend.part_poses().items():
         X0 = cell.initial_poses()[name]
         assert np.linalg.norm(X[:3, 3] - X0[:3, 3]) < 1e-3, name

@@ -34,6 +34,7 @@ SETTLE_RAD = 0.002            # a trajectory is done when every joint is this cl
 SETTLE_RAD_S = 0.01           # ... and slower than this
 MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
 FINGER_REST_M_S = 0.002       # a gripper action is done when both fingers move slower than this
+SETTLE_AT_OPEN_S = 0.5       # sim time stepped at open, before anything is commanded
 IDLE_POLL_S = 0.002          # as fast as possible, at rest: how often to look for a command
 YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
@@ -92,6 +93,8 @@ class SimBackend(Backend):
         self.data = mujoco.MjData(self.sm.model)
         self._apply_friction()            # a friction switch given before open
         self._reset()
+        for _ in range(int(round(SETTLE_AT_OPEN_S / self.sm.model.opt.timestep))):    # parts settle on the table
+            self._step(self.sm.model.opt.timestep)
         log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
                  self.sm.model.ngeom)
         self._running.set()
