@@ -59,12 +59,12 @@ class SimObserver:
             if len(self.contacts) < self.max_contacts:
                 self.contacts.append(msg)
 
-    def part_poses(self, timeout_s: float = 5.0) -> tuple[dict[str, np.ndarray], float]:
+    def part_poses(self, timeout_s: float = 10.0) -> tuple[dict[str, np.ndarray], float]:
         """The parts' true X_WP (4x4, W) and the sim time (s); DriverError when the sim does not answer."""
         msg = self.parts_msg(timeout_s)
         return {n: np.asarray(X, dtype=float) for n, X in msg.poses.items()}, msg.sim_time_s
 
-    def parts_msg(self, timeout_s: float = 5.0) -> m.SimPartsMsg:
+    def parts_msg(self, timeout_s: float = 10.0) -> m.SimPartsMsg:
         """The latest SimPartsMsg (poses, sim time, busy sim/wall seconds)."""
         if self._session is None:
             raise DriverError("SimObserver is not open; use it as a context manager")
