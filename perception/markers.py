@@ -21,6 +21,15 @@ REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
                "edge": cv2.aruco.CORNER_REFINE_NONE}
 _APRILTAG_SHIFT_PX = 0.5
+# Smallest marker side (px, facing the camera at the working distance) found in >= 95 % of frames under 6 px motion
+# blur on the generated images; 26-32 px markers were found in 69 % there (92-100 % under the other conditions
+# except glare), 16-20 px ones in 3 % (benchmarks/bench_perception.py, docs/perception.md).
+MIN_MARKER_SIDE_PX = 32.0
+
+
+def marker_side_px(size_m: float, f_px: float, distance_m: float) -> float:
+    """Side (px) of a marker of black-square side size_m facing the camera from distance_m, focal length f_px."""
+    return f_px * size_m / distance_m
 
 
 @dataclass(frozen=True)
@@ -38,10 +47,43 @@ class Detection:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge)."""
+    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge).
+
+    `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
+    contrast-normalised (CLAHE) image, keeping only ids the earlier passes missed.
+    `image_gamma`: the camera's encoding gamma (1.0 linear, about 2.2 for sRGB output); the edge refinement finds
+    the 50 % crossing in linear light, so a gamma-encoded image is linearised for it (otherwise corners move
+    towards the dark side, about 0.5 px inward on a blurred 20 px marker at gamma 2.2).
+    """
 
     dictionary: str = "DICT_4X4_50"
     corner_refinement: str = "edge"
+    second_pass: bool = True
+    image_gamma: float = 1.0
+
+
+def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
+    """OpenCV detector parameters tuned for small, blurred markers (measured on tests/perception/imagegen.py).
+
+    Bits are sampled on an 8 px grid per cell with a quarter-cell margin (OpenCV: 4 px, 0.13), which reads the bits
+    of 15-25 px markers under blur more often; a looser polygon fit keeps the rounded corners of blurred squares.
+    """
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = refinement
+    params.perspectiveRemovePixelPerCell = 8
+    params.perspectiveRemoveIgnoredMarginPerCell = 0.25
+    params.polygonalApproxAccuracyRate = 0.05
+    return params
+
+
+def sharpened(gray: np.ndarray) -> np.ndarray:
+    """Unsharp mask (sigma 2 px, amount 1): steepens blurred marker edges before thresholding."""
+    return cv2.addWeighted(gray, 2.0, cv2.GaussianBlur(gray, (0, 0), 2.0), -1.0, 0)
+
+
+def contrast_normalised(gray: np.ndarray) -> np.ndarray:
+    """CLAHE (clip 2, 8x8 tiles): lifts markers in dark, glared or gamma-compressed regions."""
+    return cv2.createCLAHE(2.0, (8, 8)).apply(gray)
 
 
 class MarkerDetector:
@@ -51,29 +93,46 @@ class MarkerDetector:
         if config.dictionary not in DICTIONARIES:
             raise PerceptionError(f"unknown marker dictionary {config.dictionary!r}; valid: "
                                   f"{', '.join(sorted(DICTIONARIES))}")
+        if not (np.isfinite(config.image_gamma) and 0.2 <= config.image_gamma <= 5.0):
+            raise PerceptionError(f"image_gamma {config.image_gamma!r} is not a camera gamma; give 1.0 (linear) "
+                                  f"to 5.0, e.g. 2.2 for sRGB")
         if config.corner_refinement not in REFINEMENTS:
             raise PerceptionError(f"unknown corner refinement {config.corner_refinement!r}; valid: "
                                   f"{', '.join(REFINEMENTS)}")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
-        params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = REFINEMENTS[config.corner_refinement]
-        self._detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+        self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """All markers in `image` (uint8 HxW or HxWx3 BGR), corners refined as configured."""
+    def _raw(self, gray: np.ndarray) -> list[Detection]:
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+            return []
+        return [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
+
+    def detect(self, image: np.ndarray, wanted: list[set[int]] | None = None) -> list[Detection]:
+        """All markers in `image` (uint8 HxW or HxWx3 BGR), corners refined as configured.
+
+        `wanted`: groups of ids (one per part); a group with no detection triggers the second pass (config).
+        """
         image = np.asarray(image)
         if image.dtype != np.uint8 or image.ndim not in (2, 3):
             raise PerceptionError(f"image must be uint8 HxW or HxWx3, got {image.dtype} with shape {image.shape}")
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+        out = self._raw(gray)
+        if self.config.second_pass and wanted:
+            for prepare in (sharpened, contrast_normalised):
+                seen = {d.marker_id for d in out}
+                if all(group & seen for group in wanted if group):
+                    break
+                out += [d for d in self._raw(prepare(gray)) if d.marker_id not in seen]
+        if not out:
             return []
-        out = [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
             g = gray.astype(np.float32)
+            if self.config.image_gamma != 1.0:
+                g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
             out = [Detection(d.marker_id, refine_corners_edges(g, d.corners_px)) for d in out]
         return out
 
