@@ -72,9 +72,9 @@ def _run(cell, tmp_path, fault: str):
 
 @pytest.mark.slow
 def test_nudged_part_is_replanned_on_the_mock(cell, tmp_path):
-    out, truth = _run(cell, tmp_path, "nudge=peg@0.02,0@0")      # as the first trajectory starts
+    out, truth = _run(cell, tmp_path, "nudge=block@0,-0.02@0")   # as the first trajectory starts
     loop = out.summary["closed_loop"]
-    assert len(loop["replans"]) == 1 and loop["replans"][0]["reason"].startswith("peg is 20.")
+    assert len(loop["replans"]) == 1 and loop["replans"][0]["reason"].startswith("block is 20.")
     a, b = cell.part_names
     dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(truth[a]) @ truth[b])
     # a kinematic world assembles to within the error of the perception the re-plan started from

@@ -35,12 +35,12 @@ def test_cell_demo_backend_sim_assembles(tmp_path):
 
 
 def test_nudged_part_is_replanned_and_still_assembles(tmp_path):
-    s = sim_demo(tmp_path, quiet=True, faults=("nudge=peg@0.02,0@0",))
+    s = sim_demo(tmp_path, quiet=True, faults=("nudge=block@0,-0.02@0",))
     replans = s["closed_loop"]["replans"]
     assert replans and replans[0]["status"] == "solved"
-    assert replans[0]["reason"].startswith("peg is 20.")       # 20 mm from where the plan expects it
-    seen = np.asarray(replans[0]["initial_poses"]["peg"])
-    assert abs(seen[0, 3] - 0.44) < 0.002                      # the peg seen where the nudge put it (0.42 + 0.02)
+    assert replans[0]["reason"].startswith("block is 20.")     # 20 mm from where the plan expects it
+    seen = np.asarray(replans[0]["initial_poses"]["block"])
+    assert abs(seen[1, 3] - (-0.27)) < 0.002                   # seen where the nudge put it (-0.25 - 0.02)
     assert _physics_ok(s), s                                   # physically assembled
     # the camera's measurement of the pair was once 3.5 mm off (physics 0.3 mm) in ~10 runs: either verdict
     assert s["status"] in ("assembled", "assembled_out_of_tolerance"), s["message"]
