@@ -126,6 +126,9 @@ class AssemblyConfig(_Strict):
     pick_tolerance_deg: float = Field(2.0, gt=0)
     assembled_tolerance_m: float = Field(0.002, gt=0)
     assembled_tolerance_deg: float = Field(2.0, gt=0)
+    # three or more parts: every part's assembled pose relative to the first part (CAD values; the first's own
+    # entry, if given, is the identity); the teach file, when present, wins
+    poses: dict[str, PoseSpec] | None = None
 
 
 class RegraspConfig(_Strict):
@@ -268,8 +271,26 @@ class CellConfig(_Strict):
     @field_validator("parts")
     @classmethod
     def _two_parts(cls, v):
-        if len(v) != 2:
-            raise ValueError(f"a cell assembles exactly two parts; got {len(v)}: {list(v)}")
+        if len(v) < 2:
+            raise ValueError(f"a cell assembles two or more parts; got {len(v)}: {list(v)}")
+        return v
+
+    @field_validator("assembly")
+    @classmethod
+    def _assembly_poses(cls, v, info):
+        names = list(info.data.get("parts") or {})
+        if not names:
+            return v
+        if v.poses is not None:
+            unknown = [n for n in v.poses if n not in names]
+            if unknown:
+                raise ValueError(f"assembly.poses names unknown part(s) {unknown}; the parts are {names}")
+            if names[0] in v.poses and not np.allclose(v.poses[names[0]].matrix(), np.eye(4), atol=1e-9):
+                raise ValueError(f"assembly.poses.{names[0]}: the first part defines the assembly frame; its pose "
+                                 f"must be the identity (or left out)")
+        if len(names) > 2 and v.relative_pose is not None:
+            raise ValueError(f"assembly.relative_pose is for two parts; with {len(names)} parts give assembly.poses "
+                             f"(each part's pose relative to {names[0]!r})")
         return v
 
     @property
