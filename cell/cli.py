@@ -11,9 +11,8 @@ import logging
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from cell.errors import CellError
+from cell.progress import StageLog
 
 DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
 
@@ -23,6 +22,8 @@ def _print_json(obj) -> None:
 
 
 def _json_default(o):
+    import numpy as np  # imported here: `cell --help` stays fast
+
     if isinstance(o, np.ndarray):
         return o.tolist()
     if isinstance(o, (np.floating, np.integer, np.bool_)):
@@ -54,25 +55,31 @@ def cmd_candidates(args) -> int:
     from planner.assembly import AssemblySettings, plan_assembly_level
     from planner.assembly_report import format_table
 
+    progress = StageLog(enabled=False if args.json else None)
     cell = Cell.load(args.cell)
     if len(cell.part_names) > 2:     # three or more parts: the sequence level's orders
         from cell.sequence_report import format_sequence_report, sequence_report
-        report = sequence_report(cell)
+        with progress.working("candidates", "assembly orders of the parts"):
+            report = sequence_report(cell)
         _print_json(report) if args.json else print(format_sequence_report(report))
         return 0
-    problem = build_problem(cell)
+    with progress.working("candidates", "placements and grasps of the parts"):
+        problem = build_problem(cell)
     opts = planner_options(cell)
     access = GraspAccessibility(cell.robot, cell.world, cell.q_rest,
                                 AccessSettings(approach_distance_m=opts.approach_distance_m))
-    level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
-                                AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
-                                                 retract_distance_m=opts.retract_distance_m,
-                                                 stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
-                                                 access=access.settings), access=access,
-                                cache=problem.level_cache)
+    with progress.working("candidates", "assembly candidates and their accessible grasps"):
+        level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
+                                    AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
+                                                     retract_distance_m=opts.retract_distance_m,
+                                                     stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
+                                                     access=access.settings), access=access,
+                                    cache=problem.level_cache)
+    progress.say("candidates", f"{len(level.candidates)} candidates")
     if args.png:
         from cell.pictures import candidates_picture
-        candidates_picture(cell, level, args.png)
+        with progress.working("picture", f"drawing {args.png}"):
+            candidates_picture(cell, level, args.png)
     if args.json:
         _print_json(level.report)
     else:
@@ -82,29 +89,65 @@ def cmd_candidates(args) -> int:
     return 0
 
 
+def _check_output_file(flag: str, value: str | None) -> None:
+    """Refuse an output path that is a folder or lies in a folder that does not exist."""
+    if value is None:
+        return
+    path = Path(value)
+    if path.is_dir():
+        raise CellError(f"{flag} {path} is a folder; give a file name, e.g. {path / ('plan.json' if flag == '--out' else 'plan.png')}")
+    if not path.parent.is_dir():
+        raise CellError(f"{flag} {path}: the folder {path.parent} does not exist")
+
+
 def cmd_plan(args) -> int:
+    """Plan; every outcome prints a result (JSON with --json): exit 0 solved, 1 infeasible/timeout, 2 bad input."""
     from cell.build import Cell
     from cell.planning import format_plan_summary, plan_cell, plan_summary, time_and_check
 
-    cell = Cell.load(args.cell)
-    poses = None
-    if args.scene:
-        from cell.vision import open_source, perceive
-        found = perceive(cell, open_source(cell, args.scene))
-        missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
-        if missing:
-            raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
-        poses = {n: p.X_WP for n, p in found.items()}
-    plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
-                     handover=False if args.no_handover else None)
-    report = None
+    progress = StageLog(enabled=False if args.json else None)
+    try:
+        for flag, value in (("--out", args.out), ("--png", args.png)):
+            _check_output_file(flag, value)          # before minutes of planning, not after
+        cell = Cell.load(args.cell)
+        poses = None
+        if args.scene:
+            from cell.vision import open_source, perceive
+            with progress.working("perceive", f"finding the parts in {args.scene}"):
+                found = perceive(cell, open_source(cell, args.scene))
+            missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
+            if missing:
+                raise CellError("parts not found in the scene: " + "; ".join(f"{n}: {r}" for n, r in missing.items()))
+            poses = {n: p.X_WP for n, p in found.items()}
+        with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
+            plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
+                             handover=False if args.no_handover else None)
+    except _library_errors() as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        if args.json:
+            _print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
+        return 2
+    progress.say("plan", f"{plan.status.value}: {plan.reason}")
+    report = timed = None
     if plan.solved:
-        _, report = time_and_check(cell, plan, check=args.check)
+        with progress.working("time", "timing" + (" and checking every sample" if args.check else "")):
+            timed, report = time_and_check(cell, plan, check=args.check)
     if args.out:
         plan.save(args.out)
-    if args.png and plan.solved:
-        from cell.pictures import plan_storyboard
-        plan_storyboard(cell, plan, args.png)
+    if args.png:
+        if plan.solved:
+            from cell.pictures import plan_storyboard
+            with progress.working("picture", f"drawing the storyboard {args.png}"):
+                plan_storyboard(cell, plan, args.png)
+        else:
+            from cell.failure_picture import render_failure
+            from cell.planning import build_problem
+            with progress.working("picture", f"drawing the failure picture {args.png}"):
+                render_failure(cell, plan, args.png, grasps=build_problem(cell, poses).grasps)
+    if args.plot and plan.solved:
+        from cell.timing_plot import timing_plot
+        with progress.working("picture", f"drawing the timing plot {args.plot}"):
+            timing_plot(cell, plan, args.plot, timed)
     summary = plan_summary(plan)
     if report is not None:
         summary["check"] = "passed" if report.ok else [str(v) for v in report.violations]
@@ -124,8 +167,18 @@ def cmd_plan(args) -> int:
                                  "FAILED\n    " + "\n    ".join(str(v) for v in report.violations[:10])))
         if args.out:
             print(f"  plan written to {args.out}")
-        if args.png and plan.solved:
-            print(f"  storyboard: {args.png}")
+        if args.png:
+            print(f"  {'storyboard' if plan.solved else 'failure picture'}: {args.png}")
+        if args.plot and plan.solved:
+            print(f"  timing plot: {args.plot}")
+    if args.view and plan.solved:
+        from cell.scene3d import CellScene
+        from cell.view.timeline import plan_timeline
+
+        scene = CellScene(cell)
+        _serve_view(scene, plan_timeline(scene, plan, timed), args.port, args.view_seconds)
+    if plan.status.value == "invalid_input":
+        return 2
     return 0 if plan.solved and (report is None or report.ok) else 1
 
 
@@ -172,13 +225,51 @@ def cmd_bridge(args) -> int:
     from drivers.bridge import main as bridge_main
 
     cell = Cell.load(args.cell)
-    return bridge_main(bridge_argv(cell, args.backend, args.time_factor))
+    return bridge_main(bridge_argv(cell, args.backend, args.time_factor, listen=args.listen,
+                                   zenoh_config=args.zenoh_config))
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"    # the first 8 bytes of every MCAP file
+
+
+def cmd_view(args) -> int:
+    from cell.view import load_timeline
+
+    if args.live and Path(args.target).suffix.lower() not in (".yaml", ".yml"):
+        raise CellError(f"view --live shows the robot of a cell file; {args.target} is not a .yaml cell file")
+    scene, timeline = load_timeline(args.target, args.cell)
+    return _serve_view(scene, timeline, args.port, args.seconds, live=args.live)
+
+
+def _serve_view(scene, timeline, port: int, seconds: float | None, live: bool = False) -> int:
+    from cell.view import open_viewer
+    from cell.view.server import LiveFeed, serve_until
+
+    with open_viewer(scene, timeline, port=port) as viewer:
+        feed = LiveFeed(viewer).start() if live else None
+        what = "live robot state from the bridge" if live else timeline.title
+        print(f"viewer: {viewer.url}  ({what}; Ctrl-C to stop)", flush=True)
+        try:
+            serve_until(viewer, seconds)
+        finally:
+            if feed is not None:
+                feed.stop()
+    return 0
 
 
 def cmd_replay(args) -> int:
     from cell.replay import format_story, replay_story
 
-    story = replay_story(args.log)
+    path = Path(args.log)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise CellError(f"run log {path} cannot be read: {exc.strerror or exc}") from exc
+    if head != MCAP_MAGIC:
+        raise CellError(f"{path} is not an MCAP file ({'empty' if not head else 'no MCAP magic at its start'}); "
+                        "give a run log written by cell run/demo/serve")
+    story = replay_story(path)
     _print_json(story) if args.json else print(format_story(story))
     return 0
 
@@ -219,7 +310,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "of images, a camera index or URL, or `synthetic`")
     p.add_argument("--out", help="write the plan JSON here")
     p.add_argument("--check", action="store_true", help="validate the timed plan densely (limits, collisions)")
-    p.add_argument("--png", help="write a storyboard PNG of the plan")
+    p.add_argument("--png", help="write a storyboard PNG of the plan (of a failure: the blocking part and grasps)")
+    p.add_argument("--plot", help="write a timing plot PNG: joint positions, velocities, accelerations vs limits")
+    p.add_argument("--view", action="store_true", help="open the plan in the 3-D viewer (prints its URL)")
+    p.add_argument("--port", type=int, default=8080, help="viewer port on 127.0.0.1 (0: any free port)")
+    p.add_argument("--view-seconds", type=float, default=None, help="stop the viewer after this long (default: Ctrl-C)")
     p.add_argument("--time-limit", type=float, default=None, help="planning time limit [s]")
     p.add_argument("--no-handover", action="store_true",
                    help="never pass a part between the hands (overrides planning.handover of the cell file)")
@@ -244,7 +339,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["mock", "sim", "nextage"], default=None)
     p.add_argument("--time-factor", type=float, default=None, help="mock, sim: simulated seconds per wall second "
                                                                       "(sim default: as fast as possible)")
+    p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.bridge_endpoint of the cell file)")
+    p.add_argument("--zenoh-config", help="deployment zenoh config (JSON5), merged onto the loopback defaults "
+                                          "(default: driver.zenoh.bridge_config_file)")
     p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("view", help="3-D viewer in the browser: a cell, a saved plan or a run log")
+    p.add_argument("target", help="a cell YAML, a plan JSON (`cell plan --out`) or a run log MCAP")
+    p.add_argument("--cell", help="the cell the plan or run log belongs to (default: the demo cell / the log's)")
+    p.add_argument("--port", type=int, default=8080, help="port on 127.0.0.1 (0: any free port)")
+    p.add_argument("--seconds", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    p.add_argument("--live", action="store_true", help="a cell file: stream the robot's state from its bridge")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("replay", help="print the story of a run log")
     p.add_argument("log")

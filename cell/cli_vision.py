@@ -9,10 +9,9 @@ from __future__ import annotations
 import argparse
 import warnings
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
 from cell.errors import CellError
+
+# numpy/scipy are imported inside the commands: `cell --help` imports this module
 
 
 def _out(args, obj: dict, text: str) -> None:
@@ -22,6 +21,8 @@ def _out(args, obj: dict, text: str) -> None:
 
 
 def _rpy_deg(X: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
     with warnings.catch_warnings():  # a part on its side is at pitch -90 deg: gimbal lock is expected, not news
         warnings.simplefilter("ignore", UserWarning)
         return Rotation.from_matrix(X[:3, :3]).as_euler("xyz", degrees=True)
@@ -39,6 +40,8 @@ def _pose_text(X: np.ndarray) -> str:
 
 def _board_pose(text: str | None) -> np.ndarray | None:
     """X_WM from "x,y,z,roll,pitch,yaw" (m, deg)."""
+    import numpy as np
+
     if text is None:
         return None
     try:
@@ -53,6 +56,8 @@ def _board_pose(text: str | None) -> np.ndarray | None:
 
 
 def cmd_perceive(args) -> int:
+    import numpy as np
+
     from cell.build import Cell
     from cell.vision import open_source, perceive
 
@@ -82,10 +87,14 @@ def cmd_perceive(args) -> int:
 
 def _measured(value: float) -> float | None:
     """A spread for JSON: None when it was not measured (NaN)."""
+    import numpy as np
+
     return float(value) if np.isfinite(value) else None
 
 
 def cmd_teach(args) -> int:
+    import numpy as np
+
     from cell.build import Cell
     from cell.vision import open_source, teach
 
@@ -132,6 +141,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def cmd_intrinsics(args) -> int:
+    import numpy as np
+
     from calibration.camera import CameraModel
     from cell.build import Cell
     from cell.calibrate import board_spec, intrinsics
@@ -168,6 +179,8 @@ def cmd_intrinsics(args) -> int:
 def _working_distance(cell, given: float | None) -> tuple[float, str]:
     """(metres, where from): --working-distance, else the cell's working distance (camera to the assembly position;
     extrinsics file, else the inline perception.X_WC), else 1 m."""
+    import numpy as np
+
     if given is not None:
         if not (np.isfinite(given) and given > 0):
             raise CellError(f"--working-distance {given}: give a distance in metres > 0")

@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from cell.build import Cell
 from cell.info import grasp_cache, grasp_settings
 from planner.cache import cached_grasps
+from planner.grasps import GraspError, empty_grasp_set
 from planner.integrated import AssemblyProblem, PlannerOptions, plan_assembly
 from planner.level_cache import AssemblyLevelCache
 from planner.motion import MotionOptions
 from planner.plan import PlanResult
+from planner.reach_cache import ReachCache
 
 
 def planner_options(cell: Cell, time_limit_s: float | None = None, handover: bool | None = None) -> PlannerOptions:
@@ -25,6 +29,7 @@ def planner_options(cell: Cell, time_limit_s: float | None = None, handover: boo
         regrasp_positions_xy_m=tuple(tuple(p) for p in c.regrasp.positions_xy_m), yaw_count=c.regrasp.yaw_count,
         motion=MotionOptions(time_limit_s=c.planning.motion_time_limit_s, clearance_m=c.planning.clearance_m,
                              seed=c.planning.seed),
+        timing=timing_caps(cell),
     )
 
 
@@ -33,14 +38,19 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
     """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration
     (`q_start`, planner order; default the cell's rest pose)."""
     cache = grasp_cache(cell)
-    grasps = {name: cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
-              for name, part in cell.parts.items()}
+    grasps, notes = {}, {}
+    for name, part in cell.parts.items():
+        try:
+            grasps[name] = cached_grasps(part, cell.gripper, grasp_settings(cell), cache=cache)
+        except GraspError as exc:      # e.g. a part wider than the stroke: the plan is infeasible, not bad input
+            grasps[name], notes[name] = empty_grasp_set(), str(exc)
     return AssemblyProblem(
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
         q_start=cell.q_rest if q_start is None else q_start, table_height_m=cell.config.table.height_m,
-        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None)
+        level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None,
+        reach_cache=ReachCache(cache.directory) if cache is not None else None, grasp_notes=notes)
 
 
 def build_sequence_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
@@ -97,7 +107,35 @@ def time_and_check(cell: Cell, plan: PlanResult, check: bool = False):
     report = validate_plan(timed, robot_limits(cell.robot, caps),
                            start=JointState(tuple(cell.robot.joint_names), np.asarray(plan.q_start)),
                            check_jerk=False, in_collision=plan_checker(plan, cell.robot, cell.world))
+    # the bridge's own admission rules too: a plan that passes the check is one the robot side accepts
+    bridge = bridge_violations(cell, timed, np.asarray(plan.q_start))
+    if bridge:
+        report = replace(report, violations=tuple(report.violations) + tuple(bridge))
     return timed, report
+
+
+def bridge_violations(cell: Cell, timed, q_start: np.ndarray) -> list:
+    """Every reason the cell's bridge would refuse a trajectory of the timed plan (drivers.validation's rules)."""
+    from cell.execute import to_driver_trajectory
+    from drivers.limits import CONTROLLER_ORDER, RobotLimits
+    from drivers.messages import trajectory_to_msg
+    from drivers.validation import Tolerances, validate_trajectory
+    from planner.validate import Violation
+
+    d = cell.config.driver
+    limits = RobotLimits.from_urdf(cell.config.robot.urdf, acceleration=d.hard_acceleration_rad_s2,
+                                   joint_names=CONTROLLER_ORDER)
+    q = {n: float(v) for n, v in zip(cell.robot.joint_names, q_start)}
+    out = []
+    for motion in timed.motions:
+        traj = motion.trajectory
+        now = np.array([q.get(n, 0.0) for n in limits.names])
+        msg = trajectory_to_msg(to_driver_trajectory(traj), "check")
+        for v in validate_trajectory(msg, limits, now, np.zeros(len(limits.names)), Tolerances()):
+            out.append(Violation(f"bridge:{v.kind}", traj.name, v.joint, v.time_s, float(v.value or 0.0),
+                                 float(v.limit or 0.0), v.message))
+        q.update({n: float(x) for n, x in zip(traj.joint_names, traj.q[-1])})
+    return out
 
 
 def plan_summary(plan: PlanResult) -> dict:
@@ -115,6 +153,7 @@ def plan_summary(plan: PlanResult) -> dict:
         "candidates_rejected": len(rejected), "motion_failures": len(failed),
         "planning_time_s": round(plan.timings_s.get("total", 0.0), 3),
         "cycle_time_s": None if plan.stats.get("cycle_time_s") is None else round(plan.stats["cycle_time_s"], 2),
+        "blocker": plan.blocker,
         **({} if plan.sequence is None else {"sequence": sequence_summary(plan.sequence)}),
     }
 

@@ -7,21 +7,21 @@ once the job is accepted.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import yaml
-import zenoh
-
-from cell import control as c
 from cell.errors import CellError
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
 
-JSON = zenoh.Encoding.APPLICATION_JSON
+if TYPE_CHECKING:
+    import zenoh
+
+# zenoh, pydantic (cell.control) and yaml are imported where used: `cell --help` imports this module
 DEFAULT_SERVICE = "tcp/127.0.0.1:7448"
 
 
@@ -30,6 +30,8 @@ class RemoteCell:
 
     def __init__(self, cell_id: str, endpoint: str = DEFAULT_SERVICE, zenoh_config_file: str | None = None,
                  timeout_s: float = 3.0) -> None:
+        from cell import control as c
+
         self.keys = c.ControlKeys(cell_id)
         self.endpoint, self.config_file, self.timeout_s = endpoint, zenoh_config_file, timeout_s
         self._session: zenoh.Session | None = None
@@ -38,10 +40,10 @@ class RemoteCell:
         self._cond = threading.Condition()
 
     def __enter__(self) -> "RemoteCell":
-        if self.config_file:
-            self._session = open_session(load_config(self.config_file), require_loopback=False)
-        else:
-            self._session = open_session(loopback_config([], [self.endpoint], DEFAULT_LEASE_MS))
+        from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config
+
+        conf = session_config([], [self.endpoint], DEFAULT_LEASE_MS, self.config_file)
+        self._session = open_session(conf, require_loopback=not self.config_file)
         # subscribed before any command is sent: the command's events travel after this declaration
         self._sub = self._session.declare_subscriber(self.keys.events, self._on_event)
         return self
@@ -50,7 +52,9 @@ class RemoteCell:
         if self._sub is not None:
             self._sub.undeclare()
         if self._session is not None:
-            self._session.close()
+            from drivers.zenoh_config import close_session
+
+            close_session(self._session)
         self._session = self._sub = None
 
     def _on_event(self, sample: zenoh.Sample) -> None:
@@ -59,11 +63,13 @@ class RemoteCell:
             self._cond.notify_all()
 
     def _ask(self, name: str, body: dict | None = None) -> dict:
+        import zenoh
+
         key = self.keys.command(name)
         deadline = time.monotonic() + self.timeout_s
         while True:                               # right after opening, the link may still be coming up
             replies = list(self._session.get(key, payload=json.dumps({"version": 1, **(body or {})}).encode(),
-                                             encoding=JSON, timeout=self.timeout_s))
+                                             encoding=zenoh.Encoding.APPLICATION_JSON, timeout=self.timeout_s))
             for r in replies:
                 if r.ok is None:
                     raise CellError(f"{key}: the service replied with an error: {r.err.payload.to_bytes()!r}")
@@ -121,13 +127,15 @@ def _client(args) -> RemoteCell:
 def _cell_identity(path: Path) -> tuple[str, str, str | None]:
     """Cell id, service endpoint and zenoh config file from a cell file, read without its assets (the robot's
     URDF and meshes need not exist on the client's machine)."""
+    import yaml
+
     try:
         raw = yaml.safe_load(path.read_text())
         z = (raw.get("driver") or {}).get("zenoh") or {}
         cell_id = raw["cell_id"]
     except (OSError, yaml.YAMLError, AttributeError, KeyError, TypeError) as exc:
         raise CellError(f"cannot read cell_id from cell file {path}: {exc}; give --cell-id instead") from exc
-    config_file = z.get("config_file")
+    config_file = z.get("client_config_file")
     if config_file and not Path(config_file).is_absolute():
         config_file = str((path.parent / config_file).resolve())
     return str(cell_id), z.get("service_endpoint", DEFAULT_SERVICE), config_file
@@ -225,8 +233,10 @@ def register(subparsers) -> None:
 # -- serve --------------------------------------------------------------------------------------------------------
 def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path | None = None,
           time_factor: float | None = None, ready: threading.Event | None = None,
-          quit_event: threading.Event | None = None) -> int:
-    """Run the control service for a cell until SIGINT/SIGTERM (or `quit_event`); a running job is stopped."""
+          quit_event: threading.Event | None = None, data_dirs: tuple[str, ...] = (),
+          view_port: int | None = None) -> int:
+    """Run the control service for a cell until SIGINT/SIGTERM (or `quit_event`); a running job is stopped.
+    With `view_port`, the 3-D viewer runs beside it on 127.0.0.1 with the robot's state streamed live."""
     from cell.build import Cell
     from cell.service import CellService
 
@@ -235,9 +245,12 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: quit_event.set())
-    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor) as svc:
+    with CellService(cell, listen=listen, log_dir=log_dir, time_factor=time_factor, data_dirs=data_dirs) as svc, \
+            _live_viewer(cell, view_port) as viewer:
         print(f"serving cell {cell.config.cell_id} on {svc.listen} (robot bridge {svc.bridge}); "
               f"run logs in {svc.log_dir}; Ctrl-C to quit", file=sys.stderr, flush=True)
+        if viewer is not None:
+            print(f"viewer: {viewer.url} (live robot state)", file=sys.stderr, flush=True)
         if ready is not None:
             ready.set()
         while not quit_event.wait(0.5):
@@ -246,8 +259,30 @@ def serve(cell_path: str | Path, listen: str | None = None, log_dir: str | Path 
     return 0
 
 
+@contextlib.contextmanager
+def _live_viewer(cell, port: int | None):
+    """The viewer of `cell` with the live robot state on 127.0.0.1:port, or nothing when port is None."""
+    if port is None:
+        yield None
+        return
+    from cell.scene3d import CellScene
+    from cell.view import open_viewer
+    from cell.view.server import LiveFeed
+    from cell.view.timeline import static_timeline
+
+    scene = CellScene(cell)
+    with open_viewer(scene, static_timeline(scene, cell.initial_poses(), f"cell {cell.path.name}, live"),
+                     port=port) as viewer:
+        feed = LiveFeed(viewer).start()
+        try:
+            yield viewer
+        finally:
+            feed.stop()
+
+
 def cmd_serve(args) -> int:
-    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor)
+    return serve(args.cell, listen=args.listen, log_dir=args.log_dir, time_factor=args.time_factor,
+                 data_dirs=tuple(args.data_dir), view_port=args.view_port)
 
 
 def register_serve(subparsers) -> None:
@@ -257,4 +292,8 @@ def register_serve(subparsers) -> None:
     p.add_argument("--listen", help="endpoint to listen on (default: driver.zenoh.service_endpoint)")
     p.add_argument("--log-dir", help="folder for the run logs (default: runs/ beside the cell file)")
     p.add_argument("--time-factor", type=float, help="mock bridge's time factor (scales step timeouts)")
+    p.add_argument("--data-dir", action="append", default=[], help="a folder whose files requests may name "
+                   "(repeatable; the cell file's folder and the log folder always are)")
+    p.add_argument("--view-port", type=int, default=None,
+                   help="also serve the 3-D viewer with the live robot state on 127.0.0.1 at this port")
     p.set_defaults(func=cmd_serve)

@@ -1,7 +1,7 @@
 """The cell's link to its robot: start the bridge process, connect the zenoh driver, name the joints.
 
-All zenoh traffic goes through `drivers.zenoh_config` (loopback, multicast scouting and gossip off) unless the
-cell file names a deployment's own zenoh config file.
+All zenoh traffic goes through `drivers.zenoh_config` (loopback, multicast scouting and gossip off); a deployment's
+own zenoh config files (one for the bridge, one for the clients) are merged onto those defaults.
 """
 
 from __future__ import annotations
@@ -46,9 +46,11 @@ def sim_world_file(cell: Cell) -> Path:
 
 
 def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | None = None,
-                faults: tuple[str, ...] = (), enable_fault_key: bool = False, parts: bool = False) -> list[str]:
+                faults: tuple[str, ...] = (), enable_fault_key: bool = False, parts: bool = False,
+                listen: str | None = None, zenoh_config: str | None = None) -> list[str]:
     """Arguments of `python -m drivers.bridge` for this cell (sim: writes its world file; as fast as possible
-    unless time_factor is given; mock with `parts`: kinematic parts from the same world file)."""
+    unless time_factor is given; mock with `parts`: kinematic parts from the same world file; listen/zenoh_config
+    override the cell file's)."""
     d = cell.config.driver
     z = d.zenoh
     backend = backend or d.backend
@@ -59,7 +61,9 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
             "--time-factor", str(time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
             "--lease-ms", str(z.lease_ms), "--nextage-robot", d.nextage_robot, "--nextage-url", d.nextage_url,
             "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
-    argv += ["--zenoh-config", str(z.config_file)] if z.config_file else ["--listen", z.bridge_endpoint]
+    argv += ["--listen", listen or z.bridge_endpoint]
+    zenoh_config = zenoh_config or z.bridge_config_file
+    argv += ["--zenoh-config", str(zenoh_config)] if zenoh_config else []
     if backend == "sim" or parts:
         argv += ["--sim-world", str(sim_world_file(cell))]
     for f in faults:
@@ -74,7 +78,8 @@ def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None 
                    faults: tuple[str, ...] = (), enable_fault_key: bool = False, parts: bool = False):
     """Run the robot bridge as a separate process for the duration of the block; it is always ended after."""
     cmd = [sys.executable, "-m", "drivers.bridge",
-           *bridge_argv(cell, backend, time_factor, faults, enable_fault_key, parts)]
+           *bridge_argv(cell, backend, time_factor, faults, enable_fault_key, parts),
+           "--parent-pid", str(os.getpid())]          # it exits when we die, however we die
     with contextlib.ExitStack() as stack:
         out = stack.enter_context(open(log_path, "w")) if log_path else subprocess.DEVNULL
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
@@ -88,8 +93,9 @@ def bridge_process(cell: Cell, backend: str = "mock", time_factor: float | None 
 def make_driver(cell: Cell) -> ZenohRobotDriver:
     """The zenoh robot driver for this cell (not yet connected)."""
     z = cell.config.driver.zenoh
-    return ZenohRobotDriver(cell.config.cell_id, connect=[] if z.config_file else [z.bridge_endpoint],
-                            zenoh_config_file=str(z.config_file) if z.config_file else None, lease_ms=z.lease_ms)
+    return ZenohRobotDriver(cell.config.cell_id, connect=[z.bridge_endpoint],
+                            zenoh_config_file=str(z.client_config_file) if z.client_config_file else None,
+                            lease_ms=z.lease_ms)
 
 
 def connect_driver(cell: Cell, timeout_s: float = 10.0, proc: subprocess.Popen | None = None) -> ZenohRobotDriver:

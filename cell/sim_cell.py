@@ -47,8 +47,9 @@ def sim_world(cell: Cell, friction: float = SIM_FRICTION, seed: int = 0) -> SimW
 def observer(cell: Cell) -> SimObserver:
     """A (not yet opened) observer of the cell's sim-only keys."""
     z = cell.config.driver.zenoh
-    return SimObserver(cell.config.cell_id, connect=[] if z.config_file else [z.bridge_endpoint],
-                       zenoh_config_file=str(z.config_file) if z.config_file else None, lease_ms=z.lease_ms)
+    return SimObserver(cell.config.cell_id, connect=[z.bridge_endpoint],
+                       zenoh_config_file=str(z.client_config_file) if z.client_config_file else None,
+                       lease_ms=z.lease_ms)
 
 
 class SimCamera:

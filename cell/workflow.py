@@ -19,8 +19,11 @@ import numpy as np
 from cell.build import Cell
 from cell.errors import CellError
 from cell.execute import PlanExecutor, RunReport
+from cell.plan_meaning import check_plan_meaning
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
+from cell.runlog_scene import HoldFollower, frame_logger, start_scene
+from planner.errors import PlannerError
 from planner.plan import PlanResult
 
 EventSink = Callable[[str, str, dict], None]
@@ -119,10 +122,17 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     (cell.closed_loop) and the outcome `assembled`, `assembled_out_of_tolerance` or the failing stage.
     """
     timings: dict[str, float] = {}
+    scene3d = start_scene(runlog, cell) if runlog is not None else None
+    holds: list[HoldFollower] = []      # set once the plan is known; follows the parts through gripper actions
 
     def emit(event_stage: str, message: str, **data):
         if runlog is not None:
             runlog.event(event_stage, message, **data)
+            if event_stage == "gripper" and holds:
+                if driver is not None:   # the robot's state right now (at rest): the part is released there
+                    state = driver.state()
+                    runlog.joint_state(state.stamp_ns, list(state.names), state.positions, state.velocities)
+                holds[0].on_gripper(data["arm"], data["command"])
         if on_event is not None:
             on_event(event_stage, message, data)
 
@@ -137,7 +147,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
 
         t = time.perf_counter()
         emit("perceive", "finding the parts")
-        found = perceive(cell, scene)
+        found = perceive(cell, scene, on_frame=None if runlog is None else frame_logger(runlog, scene3d))
         timings["perceive"] = time.perf_counter() - t
         if runlog is not None:
             runlog.json(POSES_TOPIC, {n: {"found": p.X_WP is not None, "reason": p.reason,
@@ -147,11 +157,20 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         if missing:
             return fail("perceive", "failed", "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
         poses = {n: np.asarray(p.X_WP) for n, p in found.items()}
+        for name, X_WP in poses.items():
+            if runlog is not None:
+                runlog.place_part(name, X_WP)
         emit("perceive", "found " + ", ".join(f"{n} at ({X[0, 3]:.3f}, {X[1, 3]:.3f})" for n, X in poses.items()))
     # -- plan ----------------------------------------------------------------------------------------------------
     t = time.perf_counter()
     if plan_file is not None:
-        plan = PlanResult.load(plan_file)
+        try:
+            plan = PlanResult.load(plan_file)
+            two = len(cell.config.part_names) == 2
+            check_plan_meaning(plan, cell.robot, cell.config.part_names, X_AB if X_AB is not None or not two else
+                               cell.relative_pose(), cell.config.assembly.position_xy_m)
+        except (PlannerError, CellError) as exc:
+            return fail("plan", "refused", f"plan file {plan_file}: {exc}")
         emit("plan", f"loaded plan {plan_file}")
         q_robot = None
         if driver is not None and not dry_run:
@@ -180,6 +199,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     summary = plan_summary(plan)
     if runlog is not None:
         runlog.json(PLAN_TOPIC, plan.to_dict())
+        for name, X_WP in plan.initial_poses.items():
+            runlog.place_part(name, X_WP)
+        holds.append(HoldFollower(runlog, plan))
     emit("plan", f"planned: {plan.reason}; robot cycle time {timed.cycle_time_s:.1f} s", summary=summary)
     if not check.ok:
         return fail("check", "refused", "the timed plan failed validation: " +

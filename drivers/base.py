@@ -149,8 +149,10 @@ class RobotDriver(abc.ABC):
 
     @abc.abstractmethod
     def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
-                opening_m: float | None = None) -> str:
-        """Open or close one gripper (open to opening_m m where the hand can); its new state once done."""
+                opening_m: float | None = None, while_moving: bool = False) -> str:
+        """Open or close one gripper (open to opening_m m where the hand can); its new state ('open'/'closed') once done.
+
+        Refused while an arm moves unless while_moving (then only the owner of the running trajectory may)."""
 
     @abc.abstractmethod
     def stop(self, timeout_s: float = 2.0) -> None:

@@ -15,7 +15,7 @@ from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus
                           JointTrajectory, RobotDriver)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -85,13 +85,10 @@ class ZenohRobotDriver(RobotDriver):
     def connect(self, timeout_s: float = 5.0) -> None:
         if self._session is not None:
             return
-        if self._config_file:
-            conf, loopback = load_config(self._config_file), False
-        else:
-            if not self._connect:
-                raise DriverError("ZenohRobotDriver needs connect endpoints, e.g. ['tcp/127.0.0.1:7447'], or a config file")
-            conf, loopback = loopback_config(self._listen, self._connect, self._lease_ms), True
-        self._session = s = open_session(conf, require_loopback=loopback)
+        if not self._connect and not self._config_file:
+            raise DriverError("ZenohRobotDriver needs connect endpoints, e.g. ['tcp/127.0.0.1:7447'], or a config file")
+        conf = session_config(self._listen, self._connect, self._lease_ms, self._config_file)
+        self._session = s = open_session(conf, require_loopback=self._config_file is None)
         k = self.keys
         try:
             self._entities = [
@@ -121,10 +118,7 @@ class ZenohRobotDriver(RobotDriver):
                 pass
         self._entities = []
         if self._session is not None:
-            try:
-                self._session.close()
-            except Exception as exc:  # zenoh times out closing links to a frozen peer; the session is gone anyway
-                log.warning("zenoh session close: %s", exc)
+            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
             self._session = None
         self._bridge_alive.clear()
 
@@ -195,7 +189,8 @@ class ZenohRobotDriver(RobotDriver):
 
     def _query(self, key: str, msg: m.BaseModel, reply_type: type, timeout_s: float):
         s = self._require()
-        replies = list(s.get(key, payload=m.encode(msg), encoding=JSON, timeout=timeout_s))
+        urgent = {"priority": zenoh.Priority.REAL_TIME, "express": True} if key == self.keys.stop else {}
+        replies = list(s.get(key, payload=m.encode(msg), encoding=JSON, timeout=timeout_s, **urgent))
         for r in replies:
             if r.ok is not None:
                 return m.decode(reply_type, r.ok.payload.to_bytes())
@@ -250,9 +245,10 @@ class ZenohRobotDriver(RobotDriver):
         return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
     def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
-                opening_m: float | None = None) -> str:
+                opening_m: float | None = None, while_moving: bool = False) -> str:
         try:
-            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, opening_m=opening_m)
+            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, opening_m=opening_m,
+                               client_token=self.client_token, while_moving=bool(while_moving))
         except ValueError as exc:
             raise DriverError(f"gripper({arm!r}, {command!r}, opening_m={opening_m!r}): arm must be left/right, "
                               "command open/close, opening_m None or in (0, 0.5] m") from exc

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -12,13 +12,18 @@ from drivers.errors import DriverError
 
 SCHEMA_VERSION = 1
 ENCODING = "application/json"
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024     # a larger trajectory payload is refused unread
+MAX_SMALL_PAYLOAD_BYTES = 16 * 1024     # the same for stop, gripper and fault commands
+MAX_SAMPLES = 60_000                    # samples of one trajectory (5 min at 200 Hz)
+MAX_JOINTS = 64                         # joint names of one trajectory
+MAX_VIOLATIONS = 50                     # violations listed in one reply (the message gives the total)
 
 
 class VersionedMessage(BaseModel):
     """Common base of every wire message (robot and control keys): unknown fields are errors, every message
     carries the schema version."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)     # strict: no "1" -> 1 or "yes" -> True
     version: int = SCHEMA_VERSION
 
     @field_validator("version")
@@ -50,12 +55,12 @@ class TrajectoryMsg(_Msg):
     """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s), accelerations (rad/s^2)."""
 
     id: str = Field(min_length=1, max_length=64)
-    joint_names: list[str] = Field(min_length=1)
-    times: list[float] = Field(min_length=2)
-    positions: list[list[float]]
-    velocities: list[list[float]]
-    accelerations: list[list[float]]
-    client_token: str | None = None      # liveliness key of the commander; the bridge stops if it disappears
+    joint_names: list[Annotated[str, Field(max_length=64)]] = Field(min_length=1, max_length=MAX_JOINTS)
+    times: list[float] = Field(min_length=2, max_length=MAX_SAMPLES)
+    positions: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    velocities: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    accelerations: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    client_token: str | None = Field(None, max_length=256)   # liveliness key of the commander; stop if it vanishes
 
     @model_validator(mode="after")
     def _shapes(self) -> "TrajectoryMsg":
@@ -81,11 +86,13 @@ class TrajectoryReply(_Msg):
 
 
 class GripperMsg(_Msg):
-    """Open or close one gripper."""
+    """Open or close one gripper; while a trajectory runs only its owner may, and only with while_moving."""
 
     arm: Literal["left", "right"]
     command: Literal["open", "close"]
-    opening_m: float | None = Field(default=None, gt=0.0, le=0.5)   # open to this jaw width (backends that can)
+    opening_m: float | None = Field(default=None, gt=0.0, le=0.5)   # open to this jaw width, m (backends that can)
+    client_token: str | None = Field(None, max_length=256)    # the sender's liveliness key (robot/clients/<id>)
+    while_moving: bool = False           # the plan actuates the gripper while an arm moves (refused otherwise)
 
 
 class GripperReply(_Msg):
@@ -100,7 +107,7 @@ class GripperReply(_Msg):
 class StopMsg(_Msg):
     """Safe stop of the running trajectory (no-op when idle)."""
 
-    reason: str = ""
+    reason: str = Field("", max_length=1000)
 
 
 class StopReply(_Msg):
@@ -142,14 +149,17 @@ class JointFaultSpec(BaseModel):
     at_fraction: float = Field(ge=0.0, le=1.0)
 
 
+_NudgeM = Annotated[float, Field(ge=-1.0, le=1.0)]     # m: a nudge moves a part at most 1 m per axis
+
+
 class NudgeSpec(BaseModel):
     """Sim fault: move a part by xyz_m (W) and yaw_deg as the at_trajectory-th next trajectory starts (0: the next)."""
 
-    model_config = ConfigDict(extra="forbid")
-    part: str
-    xyz_m: tuple[float, float, float]
-    yaw_deg: float = 0.0
-    at_trajectory: int = Field(default=0, ge=0)
+    model_config = ConfigDict(extra="forbid", strict=True)
+    part: str = Field(min_length=1, max_length=64)
+    xyz_m: tuple[_NudgeM, _NudgeM, _NudgeM]
+    yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
+    at_trajectory: int = Field(default=0, ge=0, le=10_000)
 
 
 class FaultMsg(_Msg):
@@ -162,7 +172,7 @@ class FaultMsg(_Msg):
     joint_fault: JointFaultSpec | None = None
     friction: float | None = Field(default=None, gt=0.0, le=2.0)    # sim: mu of pads and parts (a slipping grasp)
     nudge: NudgeSpec | None = None                                  # sim: a part moved before its pick
-    topple: str | None = None                                       # sim: this part falls over when next let go
+    topple: str | None = Field(default=None, min_length=1, max_length=64)   # sim: this part falls over when next let go
     clear: bool = False                 # reset every switch before applying the others
 
 
@@ -202,21 +212,24 @@ def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
 
 
-def schema_violations(exc: ValidationError) -> list[Violation]:
-    """One 'schema' violation per pydantic error, naming the field path."""
+def schema_violations(exc: ValidationError, limit: int = MAX_VIOLATIONS) -> list[Violation]:
+    """One 'schema' violation per pydantic error (at most `limit`), naming the field path."""
     return [Violation(kind="schema", message=f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}")
-            for e in exc.errors()]
+            for e in exc.errors(include_url=False, include_input=False)[:limit]]
 
 
 def decode(model: type[M], payload: bytes | None) -> M:
     """Parse and validate a payload; DriverError listing every schema problem otherwise."""
     if not payload:
         raise DriverError(f"empty payload; expected a JSON {model.__name__} (see docs/protocol.md)")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise DriverError(f"payload of {len(payload)} bytes is over the limit of {MAX_PAYLOAD_BYTES} bytes")
     try:
         return model.model_validate_json(payload)
     except ValidationError as exc:
-        problems = "; ".join(v.message for v in schema_violations(exc))
-        raise DriverError(f"invalid {model.__name__}: {problems}") from exc
+        problems = "; ".join(v.message for v in schema_violations(exc, 10))
+        more = f" (+{exc.error_count() - 10} more)" if exc.error_count() > 10 else ""
+        raise DriverError(f"invalid {model.__name__}: {problems}{more}") from exc
 
 
 def trajectory_to_msg(traj: JointTrajectory, traj_id: str, client_token: str | None = None) -> TrajectoryMsg:

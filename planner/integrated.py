@@ -20,6 +20,7 @@ in `planner.realize`; the names the cell and the tests use are re-exported here.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -29,10 +30,13 @@ from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibil
 from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
 from planner.assembly_report import build_report
 from planner.errors import PlannerError
+from planner.feasibility import (
+    Blocker, arm_reach, candidate_links, intermediate_in_reach, level_blocker, summarize_failures, unreachable_start,
+)
 from planner.grasps import GraspSet
 from planner.handover_search import HandoverSearch, describe_arms
 from planner.motion import MotionOptions, configure_ompl
-from planner.placements import intermediate_placements, stable_placements
+from planner.placements import PlacementError, intermediate_placements, stable_placements
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
@@ -70,7 +74,10 @@ class _Planner:
         self.ws = problem.world.workspace()
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
-        self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed)
+        self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed,
+                                     self._roadmap if options.roadmap is not None else None,
+                                     self.session.kinematics)
+        self._reach_context: str | None = None
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
         self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers, reused by the hand-over pass
         self._handover_pass = False
@@ -85,22 +92,74 @@ class _Planner:
         return self.session.accessibility[key]
 
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
-                    grasps_key: str) -> AccessibleGrasps:
-        """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others)."""
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m,
+                    grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
+        """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others), from the
+        part's reach table at X_WP (session, then disk) so that only the other parts are checked again."""
+        only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
+        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
                tuple(sorted((k, digest(v)) for k, v in others.items())))
         hit = self.session.accessible.get(key)
         if hit is None:
             self.stats["accessible_cache_misses"] += 1
-            hit = self.session.remember(key, self.access.accessible(part, X_WP, grasps, others))
+            reach = self._reach_table(part, X_WP, grasps, grasps_key)
+            hit = self.session.remember(key, self.access.accessible(part, X_WP, grasps, others, reach=reach,
+                                                                    only_ids=only_ids))
+            if reach.dirty and self.p.reach_cache is not None:
+                self.p.reach_cache.store(self._reach_disk_key(part, X_WP, grasps), reach)
         else:
             self.stats["accessible_cache_hits"] += 1
         return hit
 
+    def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
+        """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
+        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
+        table = self.session.reach.get(key)
+        if table is None and self.p.reach_cache is not None:
+            table = self.p.reach_cache.load(self._reach_disk_key(part, X_WP, grasps), part, self.access.settings.arms,
+                                            len(grasps), self.robot.nq)
+        if table is None:
+            table = self.access.reach_table(part, X_WP, grasps)
+        return self.session.remember_reach(key, table)
+
+    def _reach_disk_key(self, part: str, X_WP: np.ndarray, grasps: GraspSet) -> str:
+        from planner.reach_cache import reach_context_key, reach_key
+
+        if self._reach_context is None:
+            self._reach_context = reach_context_key(self.access)
+        return reach_key(self._reach_context, part, self.p.parts[part].content_hash, X_WP, grasps, True)
+
+    def _roadmap(self, arm: Arm):
+        """The arm's roadmap of the static cell (the other arm at the start configuration): session, disk, or new."""
+        from planner.reach_cache import roadmap_key
+        from planner.roadmap import build_roadmap
+
+        settings = dataclasses.replace(self.o.roadmap, seed=self.o.seed)
+        key = (id(self.p.world), arm, digest(self.p.q_start), settings)
+        roadmap = self.session.roadmaps.get(key)
+        if roadmap is None:
+            t = time.perf_counter()
+            cache, disk_key = self.p.reach_cache, None
+            if cache is not None:
+                disk_key = roadmap_key(self.p.world, arm, self.p.q_start, settings)
+                roadmap = cache.load_roadmap(disk_key)
+            if roadmap is None:
+                roadmap = build_roadmap(self.p.world.workspace(), arm, self.p.q_start, settings)
+                if cache is not None:
+                    cache.store_roadmap(disk_key, roadmap)
+            self.session.roadmaps[key] = roadmap
+            self.timings["roadmaps"] = self.timings.get("roadmaps", 0.0) + time.perf_counter() - t
+        return roadmap
+
     def _stable_placements(self, part: str) -> list:
+        """The part's stable placements; none (a part that cannot rest on any face) means it is not a base and
+        gets no intermediate placements."""
         key = (part, part_digest(self.p.parts[part]), self.o.stability_ratio)
         if key not in self.session.placements:
-            self.session.placements[key] = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            try:
+                found = stable_placements(self.p.parts[part], ratio=self.o.stability_ratio)
+            except PlacementError:
+                found = []
+            self.session.placements[key] = found
         return self.session.placements[key]
 
     def _assembly_level(self):
@@ -136,7 +195,7 @@ class _Planner:
         m = self.o.motion
         return MotionOptions(time_limit_s=min(m.time_limit_s, remaining), clearance_m=m.clearance_m,
                              resolution=m.resolution, dense_step_rad=m.dense_step_rad,
-                             simplify_time_s=m.simplify_time_s, range_rad=m.range_rad, replans=m.replans,
+                             range_rad=m.range_rad, replans=m.replans,
                              try_straight=m.try_straight, seed=self.o.seed)
 
     def _timed(self, result):
@@ -158,6 +217,13 @@ class _Planner:
             return result
         configure_ompl(self.o.seed)
         self.access = self._access()
+        notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
+                 for n in p.parts if not self._stable_placements(n)]
+        # the fast pre-checks are for a plain two-part problem; a sequence step (fixed parts) goes to the search
+        step = bool(getattr(p, "fixed_parts", None))
+        blocker = None if step else self._grasp_and_reach_blocker()
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             level = (self._assembly_level() if self.candidates is None
@@ -170,6 +236,11 @@ class _Planner:
         for c in level.candidates:
             if not c.accepted:
                 self._note(c.base, c.index, None, None, "rejected", f"{c.reason.value} {c.detail}".strip())
+        if not level.accepted:
+            return self._infeasible(result, level_blocker(level, list(p.parts)), notes)
+        blocker = None if step else self._graph_blocker(level.accepted)
+        if blocker is not None:
+            return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
             # every candidate with each part moved by one arm first (so plans that need no hand-over stay as they
@@ -186,14 +257,21 @@ class _Planner:
                     break
             else:
                 accepted = len(level.accepted)
-                failures = [t.reason for t in self.trace if t.outcome in ("rejected", "failed")]
+                why = summarize_failures(self.trace)
                 result.reason = (f"no plan: {len(level.candidates)} candidates, {accepted} passed the assembly level"
-                                 + (f"; last failure: {failures[-1]}" if failures else "")
+                                 + (f"; every one failed in the search: {why}" if why else "")
                                  + self._handovers.needed_reason())
         except _Timeout:
             result.status = PlanStatus.TIMEOUT
-            last = next((t.reason for t in reversed(self.trace) if t.reason), "")
-            result.reason = f"time limit {self.o.time_limit_s:g} s reached" + (f"; last failure: {last}" if last else "")
+            why = summarize_failures(self.trace)
+            last = next((t for t in reversed(self.trace) if t.part is not None), None)
+            result.reason = (f"time limit {self.o.time_limit_s:g} s reached after {self.stats['motion_queries']} "
+                             f"motion queries and {self.stats['graph_searches']} graph searches"
+                             + (f"; failures so far: {why}" if why else "")
+                             + (f"; last step: {last.part} ({last.arm} arm) {last.outcome} {last.reason}".rstrip()
+                                if last is not None else ""))
+        if notes:
+            result.reason += "; " + "; ".join(notes)
         self.timings["search_and_motion"] = time.perf_counter() - t
         self.timings["motion"] = self.stats["motion_time_s"]
         self.timings["total"] = time.perf_counter() - self.t0
@@ -203,14 +281,106 @@ class _Planner:
                             motion_p95_s=float(np.percentile(times, 95)))
         return result
 
+    # -- fast infeasibility (before any motion) --------------------------------------------------------------
+    def _infeasible(self, result: PlanResult, blocker: Blocker, notes: list[str]) -> PlanResult:
+        result.status, result.reason, result.blocker = PlanStatus.INFEASIBLE, blocker.text, blocker.to_dict()
+        if notes:
+            result.reason += "; " + "; ".join(notes)
+        self._note(None, None, blocker.part, None, "infeasible", blocker.text)
+        self.timings["total"] = time.perf_counter() - self.t0
+        result.trace, result.timings_s = self.trace, self.timings
+        return result
+
+    def _reach(self) -> dict:
+        key = id(self.robot)
+        if key not in self.session.arm_reach:
+            self.session.arm_reach[key] = arm_reach(self.robot)
+        return self.session.arm_reach[key]
+
+    def _grasp_and_reach_blocker(self) -> Blocker | None:
+        """A part with no grasp at all, or one no arm can grasp at its start pose even with the other part gone
+        (optimistic: the other part may have moved away by then)."""
+        p = self.p
+        for name, g in p.grasps.items():
+            if len(g) == 0:
+                note = p.grasp_notes.get(name, "its grasp set is empty")
+                return Blocker(name, "any", "stroke", f"{name}: no grasp fits the gripper: {note}")
+        for name in p.parts:
+            acc = self._accessible(name, p.initial_poses[name], p.grasps[name], {}, self._grasp_keys[name])
+            if not any(len(acc.ids(a)) for a in self.o.arms):
+                return unreachable_start(name, p.initial_poses[name], acc, p.grasps[name].X_PG, list(self.o.arms),
+                                         self._reach())
+        return None
+
+    def _can_regrasp(self, part: str) -> dict[Arm, bool]:
+        """Per arm: the part has a stable placement and some regrasp spot is within the arm's reach."""
+        spots = np.asarray(self.o.regrasp_positions_xy_m, dtype=float).reshape(-1, 2)
+        ok = bool(self._stable_placements(part))
+        return {a: ok and intermediate_in_reach(spots, self.p.table_height_m, a, self._reach()) for a in self.o.arms}
+
+    def _graph_blocker(self, accepted: list[Candidate]) -> Blocker | None:
+        """None when the optimistic regrasp graphs (every motion assumed possible) link start and goal for both
+        parts of some candidate; else the blocker of the part that fails most often."""
+        p = self.p
+        ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
+        failed: list[tuple[str, str, dict]] = []
+        handover_parts: set[str] = set()    # parts a hand-over would link (hand-overs are off)
+        for c in accepted:
+            base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
+                                          {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
+            # the second part's start with the base gone: a superset of what the search can use
+            other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
+                                           self._grasp_keys[c.other])
+            checks = ((c.base, "goal", base_start, c.base_goal), (c.other, "assembled", other_start, c.insertion))
+            if c.base_goal is None or c.insertion is None:
+                return None           # not decidable here: leave it to the search
+            bad = None
+            for part, pose, start, goal in checks:
+                s_ids = {a: ids(start, a) for a in self.o.arms}
+                g_ids = {a: ids(goal, a) for a in self.o.arms}
+                regrasp = self._can_regrasp(part)
+                # a hand-over joins any arm's start grasps to any arm's goal grasps (optimistic)
+                joinable = any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
+                if joinable and not self.o.handover:
+                    handover_parts.add(part)
+                if not (self.o.handover and joinable) and not candidate_links(s_ids, g_ids, regrasp):
+                    counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
+                                        "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
+                    bad = (part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}})
+                    break
+            if bad is None:
+                return None
+            failed.append(bad)
+        groups: dict[tuple[str, str], list[dict]] = {}
+        for part, pose, info in failed:
+            groups.setdefault((part, pose), []).append(info)
+        bits = []
+        for (part, pose), infos in groups.items():
+            info = infos[0]
+            arms = ", ".join(f"{a}: {v['start']} start / {v['goal']} {pose} grasps, {v['shared']} shared"
+                             for a, v in info["grasps"].items())
+            why = ("it has no stable placement to regrasp on" if not self._stable_placements(part) else
+                   "no regrasp spot is within reach" if not any(info["regrasp_in_reach"].values()) else
+                   "no arm has both a start and a goal grasp")
+            bits.append(f"{part} from its start to its {pose} pose ({len(infos)} candidate(s)): no grasp of one arm "
+                        f"works at both ({arms}) and {why}")
+        (part, pose), infos = max(groups.items(), key=lambda kv: len(kv[1]))
+        text = f"{part}: no regrasp path in any of {len(accepted)} candidate(s): " + "; ".join(bits)
+        if handover_parts:
+            text += (f"; a hand-over between the arms would connect the regrasp graph of "
+                     f"{', '.join(sorted(handover_parts))} (hand-overs are off: planning.handover / "
+                     f"PlannerOptions.handover)")
+        return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
+                       np.asarray(p.initial_poses[part]).tolist(), infos[0])
+
     def _validate(self) -> None:
         p = self.p
         if list(p.parts) != list(p.grasps) or len(p.parts) != 2:
             raise PlannerError(f"need two parts with grasps in assembly order; parts {list(p.parts)}, "
                                f"grasps {list(p.grasps)}")
-        empty = [name for name, g in p.grasps.items() if g is None or len(g) == 0]
-        if empty:
-            raise PlannerError(f"part(s) {empty} have no free grasps; plan grasps for every part first "
+        missing = [name for name, g in p.grasps.items() if g is None]
+        if missing:
+            raise PlannerError(f"part(s) {missing} have no grasp set; plan grasps for every part first "
                                f"(planner.grasps.plan_grasps)")
         for name in p.parts:
             X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
@@ -398,14 +568,12 @@ class _Planner:
                              poses: list) -> list[Layer]:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
-        if restrict:
-            useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids))
-            grasps = subset(grasps, useful)
-            grasps_key = grasps_digest(grasps)
+        # first only the grasps a single regrasp can use (the start's or the goal's)
+        useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)) if restrict else None
         layers = []
         for ip in poses:
             self._check_time()
-            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key)
+            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
             layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
                                 yaw_rad=ip.yaw_rad)
             if len(layer.grasp_ids):

@@ -1,16 +1,21 @@
-"""Joint-space motions of one arm: straight segment first, else OMPL RRTConnect, then a dense re-check.
+"""Joint-space motions of one arm: straight segment first, then the arm's roadmap if one is given, else OMPL
+RRTConnect, then a dense re-check.
 
 `plan_joint_motion` moves the 6 joints of one arm between two full configurations (the other arm and the torso
-stay where they are; the workspace carries part poses, attachments and jaw openings). The planning checker
+stay where they are; the workspace carries part poses, attachments and jaw openings). A `planner.roadmap.Roadmap`
+of the static cell answers most queries that the straight segment does not, checking only the edges it uses in
+the current scene (deterministic: no OMPL random state involved). The planning checker
 inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
-space extent); the simplified path is then re-checked without the margin at ≤ `dense_step_rad` per joint
-(technotes §3, pitfall 1). `check_path` is that dense check, reusable by an independent plan checker.
+space extent); the path, shortcut by a fixed amount of simplification (no time bound, so the load cannot change
+it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (technotes §3, pitfall 1).
+`check_path` is that dense check, reusable by an independent plan checker.
 
 Determinism: OMPL draws every planner/simplifier RNG seed from one process-wide generator seeded once by
 `configure_ompl(seed)` (a second seed cannot be applied; per-instance seeds of the planner's sampler are not
 exposed by the 2.0.1 bindings, and Python subclasses of the state space are not called back). So a given seed and
 the same sequence of queries in a fresh process give the same paths; a query's path may depend on how many OMPL
-queries ran before it in that process. Straight-segment answers never touch OMPL and are fully deterministic.
+queries ran before it in that process. Straight-segment and roadmap answers never touch OMPL and are fully
+deterministic.
 No OMPL object outlives a call (technotes §3.3); `solve()` holds the GIL, so call this from a worker process
 when an event loop shares the process (pitfall 4).
 """
@@ -26,6 +31,7 @@ import numpy as np
 
 from planner.collision import CollisionWorkspace, Group
 from planner.errors import PlannerError
+from planner.roadmap import Roadmap, bisection_order, search
 from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
@@ -56,14 +62,13 @@ class MotionOptions:
     clearance_m: float = 0.015           # planning margin on robot pairs; halved down to 0 if an endpoint violates it
     resolution: float = 0.003            # OMPL longestValidSegmentFraction of the joint-space extent
     dense_step_rad: float = 0.01         # re-check step: max joint change between checked configurations
-    simplify_time_s: float = 0.2
     range_rad: float = 0.0               # RRTConnect extension length; 0 = OMPL default (0.2 × extent)
     replans: int = 2                     # new RRTConnect attempts when a path fails the dense re-check
     try_straight: bool = True
     seed: int = 0                        # OMPL process seed (applied by the first query in a process)
 
     def __post_init__(self) -> None:
-        for name in ("time_limit_s", "resolution", "dense_step_rad", "simplify_time_s"):
+        for name in ("time_limit_s", "resolution", "dense_step_rad"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise PlannerError(f"MotionOptions.{name} = {value!r}: must be finite and > 0")
@@ -84,7 +89,7 @@ class MotionResult:
     arm: Arm
     path: np.ndarray                     # (M, nq) full configurations, rad
     reason: str = ""
-    method: str = ""                     # "straight", "rrtconnect" or "linear"
+    method: str = ""                     # "straight", "roadmap", "rrtconnect" or "linear"
     planning_time_s: float = 0.0
     validity_calls: int = 0
     clearance_m: float = 0.0             # the planning margin actually used
@@ -111,13 +116,21 @@ class PathViolation:
         return f"segment {self.segment} at {self.fraction:.3f}: {self.reason}"
 
 
+def ompl_rng_seed(seed: int) -> int:
+    """The OMPL RNG seed for a planner seed >= 0: seed + 1, because OMPL silently replaces a seed of 0 by 1."""
+    if int(seed) != seed or seed < 0:
+        raise PlannerError(f"planner seed {seed!r} must be an integer >= 0")
+    return int(seed) + 1
+
+
 def configure_ompl(seed: int = 0) -> int:
-    """Silence OMPL and seed its process-wide RNG once; returns the seed in effect (idempotent)."""
+    """Silence OMPL and seed its process-wide RNG once (with `ompl_rng_seed(seed)`); returns the planner seed in
+    effect (idempotent)."""
     global _OMPL_SEED
     if _OMPL_SEED is None:
         from ompl import util as ou
         ou.setLogLevel(ou.LogLevel.LOG_NONE)
-        ou.RNG.setSeed(int(seed))
+        ou.RNG.setSeed(ompl_rng_seed(seed))
         _OMPL_SEED = int(seed)
     elif int(seed) != _OMPL_SEED and int(seed) not in _IGNORED_SEEDS:
         _IGNORED_SEEDS.add(int(seed))
@@ -148,8 +161,9 @@ def check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: fl
 
 
 def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: float = 0.01,
-                check_limits: bool = True) -> tuple[PathViolation | None, int]:
-    """`check_path` plus the number of collision queries it made (for the planners' validity-call counts)."""
+                check_limits: bool = True, waypoints_checked: bool = False) -> tuple[PathViolation | None, int]:
+    """`check_path` plus the number of collision queries it made (for the planners' validity-call counts);
+    `waypoints_checked` skips the path's own rows (the caller checked them in this scene already)."""
     robot = workspace.robot
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
@@ -167,11 +181,14 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
                                  f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
                                  f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]"), 0
     dense, seg, frac = interpolate_path(path, max_step_rad)
-    for k in range(len(dense)):
+    rows = np.flatnonzero(frac < 1.0)[1:] if waypoints_checked else range(len(dense))
+    calls = 0
+    for k in rows:
+        calls += 1
         if workspace.in_collision(dense[k]):
             report = workspace.check(dense[k])
-            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report)), k + 1
-    return None, len(dense)
+            return PathViolation(int(seg[k]), float(frac[k]), dense[k].copy(), tuple(report.pairs), str(report)), calls
+    return None, calls
 
 
 def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
@@ -180,18 +197,22 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     Pairs between bodies that do not move cannot change along the motion; a margin on them would only reject
     endpoints (the Nextage init pose has the idle arm within 2 cm of the waist).
     """
-    workspace.set_clearance(clearance_m)
-    if clearance_m == 0.0:
+    if clearance_m == 0.0 or not (np.isfinite(clearance_m) and clearance_m > 0):
+        workspace.set_clearance(clearance_m)    # (validates the value)
         return
     moving = {g.gid for g in workspace.world.geoms
               if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
-    for cp, req in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests):
-        if cp.first not in moving and cp.second not in moving:
-            req.security_margin = 0.0
+    # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
+    for cp, req, kind in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests,
+                             workspace.world.pair_kind):
+        req.security_margin = clearance_m if kind == "robot" and (cp.first in moving or cp.second in moving) else 0.0
+    workspace.clearance_m = clearance_m
 
 
 def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:
     workspace.set_clearance(clearance_m)
+    if not workspace.in_collision(q):      # the early-exit test first: the full report only to say what collides
+        return ()
     return tuple(workspace.check(q).pairs)
 
 
@@ -211,21 +232,22 @@ def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                      options: MotionOptions = MotionOptions()) -> MotionResult:
+                      options: MotionOptions = MotionOptions(), roadmap: Roadmap | None = None) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
 
     The joints outside the arm must be equal in both; the workspace's clearance is restored on return, also
-    when an error escapes.
+    when an error escapes. `roadmap` (of this arm, built with the other joints as they are here) is tried after
+    the straight segment, within half the time limit.
     """
     caller_clearance = workspace.clearance_m
     try:
-        return _plan_joint_motion(workspace, arm, q_start, q_goal, options)
+        return _plan_joint_motion(workspace, arm, q_start, q_goal, options, roadmap)
     finally:
         workspace.set_clearance(caller_clearance)
 
 
 def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                       options: MotionOptions) -> MotionResult:
+                       options: MotionOptions, roadmap: Roadmap | None = None) -> MotionResult:
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
@@ -236,11 +258,9 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
     if moved.size:
         raise PlannerError(f"plan_joint_motion moves only the {arm.value} arm; joints "
                            f"{[robot.joint_names[j] for j in moved]} differ between start and goal")
-    caller_clearance = workspace.clearance_m
     calls = [0]
 
-    def result(status: MotionStatus, path=None, **kw) -> MotionResult:
-        workspace.set_clearance(caller_clearance)
+    def result(status: MotionStatus, path=None, **kw) -> MotionResult:   # plan_joint_motion restores the clearance
         return MotionResult(status, arm, np.empty((0, robot.nq)) if path is None else path,
                             planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
 
@@ -260,19 +280,27 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         if not workspace.in_collision(qs) and not workspace.in_collision(qg):
             break
         clearance = clearance / 2 if clearance > 0.002 else 0.0
-    set_motion_clearance(workspace, arm, clearance)
+    else:   # no margin both endpoints satisfy (the loop set the last one it tried)
+        set_motion_clearance(workspace, arm, 0.0)
 
     if options.try_straight:
         straight = np.stack([qs, qg])
         dense, _, _ = interpolate_path(straight, options.dense_step_rad)
         free = True
-        for q in dense[1:-1]:
+        for k in bisection_order(len(dense) - 2):   # coarse to fine: a blocked line fails after a few checks
             calls[0] += 1
-            if workspace.in_collision(q):
+            if workspace.in_collision(dense[k + 1]):
                 free = False
                 break
         if free:  # free with the margin at the dense step implies free without it
             return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
+
+    if roadmap is not None and roadmap.arm == arm and roadmap.applies_to(robot, qs):
+        # every state of the answer is checked here with the margin at the dense step, as the straight segment
+        path, n_calls = search(roadmap, workspace, qs, qg, options.dense_step_rad, t0 + 0.5 * options.time_limit_s)
+        calls[0] += n_calls
+        if path is not None:
+            return result(MotionStatus.EXACT, path, method="roadmap", clearance_m=clearance)
 
     seed = configure_ompl(options.seed)
     status, path, reason = _plan_rrtconnect(workspace, robot, arm, qs, qg, clearance, options, t0, calls)
@@ -338,9 +366,10 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
                         f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
                         f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
             raw = to_full(ss.getSolutionPath().getStates())
-            remaining = options.time_limit_s - (time.perf_counter() - t0)
-            if remaining > 0:
-                ss.simplifySolution(min(options.simplify_time_s, remaining))
+            # a fixed amount of shortcutting (no time bound): the same seed gives the same path under any load
+            simplifier = ss.getPathSimplifier()
+            simplifier.simplifyMax(ss.getSolutionPath())
+            del simplifier
             simplified = to_full(ss.getSolutionPath().getStates())
             workspace.set_clearance(0.0)
             for candidate in (simplified, raw):   # shortcutting pulls paths tight: fall back to the raw path

@@ -45,6 +45,12 @@ class SegmentKind(str, enum.Enum):
     def linear(self) -> bool:
         return self not in (SegmentKind.TRANSIT, SegmentKind.CARRY)
 
+    @property
+    def touching(self) -> bool:
+        """Motions meant to touch: the held part may meet the table or the other part within the contact
+        tolerance (everywhere else it keeps the full clearance)."""
+        return self in (SegmentKind.LIFT, SegmentKind.DESCEND, SegmentKind.INSERT)
+
 
 @dataclass
 class MotionSegment:
@@ -142,6 +148,7 @@ class PlanResult:
     seed: int = 0
     stats: dict = field(default_factory=dict)
     timed: dict | None = None          # the timed plan (planner.trajectory.TimedPlan.to_dict()), when timed
+    blocker: dict | None = None        # an infeasible answer's decisive reason (planner.feasibility.Blocker)
     sequence: dict | None = None       # N parts (planner.sequence): the order, its steps, the orders tried
 
     @property
@@ -162,11 +169,14 @@ class PlanResult:
             "initial_poses": poses(self.initial_poses), "final_poses": poses(self.final_poses),
             "X_AB": None if self.X_AB is None else np.asarray(self.X_AB).tolist(),
             "q_start": None if self.q_start is None else np.asarray(self.q_start).tolist(),
-            "seed": self.seed, "stats": self.stats, "timed": self.timed, **extra,
+            "seed": self.seed, "stats": self.stats, "timed": self.timed, "blocker": self.blocker, **extra,
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlanResult":
+        if not isinstance(d, dict):
+            raise PlannerError(f"a plan is a JSON object with schema_version {PLAN_SCHEMA_VERSION}; got "
+                               f"{type(d).__name__}")
         if d.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
             raise PlannerError(f"plan schema version {d.get('schema_version')!r} is not supported; "
                                f"this planner reads versions {list(READABLE_SCHEMA_VERSIONS)}")
@@ -180,7 +190,7 @@ class PlanResult:
             initial_poses={k: arr(v) for k, v in d["initial_poses"].items()},
             final_poses={k: arr(v) for k, v in d["final_poses"].items()},
             X_AB=arr(d["X_AB"]), q_start=arr(d["q_start"]), seed=d["seed"], stats=d.get("stats", {}),
-            timed=d.get("timed"), sequence=d.get("sequence"),
+            timed=d.get("timed"), blocker=d.get("blocker"), sequence=d.get("sequence"),
         )
 
     def to_json(self) -> str:
@@ -195,5 +205,5 @@ class PlanResult:
     def load(cls, path: str | Path) -> "PlanResult":
         try:
             return cls.from_dict(json.loads(Path(path).read_text()))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise PlannerError(f"{path}: not a readable plan file: {exc}") from exc
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+            raise PlannerError(f"{path}: not a readable plan file: {exc!r}"[:500]) from exc

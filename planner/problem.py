@@ -13,6 +13,8 @@ from planner.grasps import GraspSet
 from planner.handover import HandoverSettings
 from planner.motion import MotionOptions
 from planner.parts import PartModel
+from planner.plan_timing import TimingCaps
+from planner.roadmap import RoadmapSettings
 from planner.robot import Arm, RobotModel
 
 
@@ -29,6 +31,8 @@ class AssemblyProblem:
     q_start: np.ndarray
     table_height_m: float
     level_cache: object | None = None    # a planner.level_cache.AssemblyLevelCache, to reuse the assembly level
+    reach_cache: object | None = None    # a planner.reach_cache.ReachCache, to reuse grasps' IK across processes
+    grasp_notes: dict[str, str] = field(default_factory=dict)   # why a part's grasp set is empty
     # parts that do not move in this search (name -> X_WP), obstacles for every motion: in a sequence step the
     # placed subassembly (the base among them stays at its goal) and the parts still waiting on the table
     fixed_parts: dict[str, np.ndarray] = field(default_factory=dict)
@@ -57,7 +61,10 @@ class PlannerOptions:
     handover_height_m: float = 0.25  # the part's origin above the table top at a hand-over
     handover_chunk: int = 3          # hand-over poses evaluated per lazy expansion of a two-arm graph
     motion: MotionOptions = field(default_factory=MotionOptions)
+    roadmap: RoadmapSettings | None = field(default_factory=RoadmapSettings)   # None: straight line, else RRT
     linear: LinearOptions = field(default_factory=LinearOptions)
+    # every planned motion is timed with these caps and its timed samples checked inside the search (None: not)
+    timing: TimingCaps | None = field(default_factory=TimingCaps)
 
     def __post_init__(self) -> None:
         positive = ("time_limit_s", "retract_distance_m", "approach_distance_m", "lift_distance_m")

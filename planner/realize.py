@@ -21,9 +21,11 @@ from planner.grasps import GraspSet
 from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
+from planner.plan_timing import first_collision, time_motion
 from planner.problem import PlannerOptions
 from planner.regrasp import CARRY_EDGE, SINK, SOURCE, RegraspGraph
 from planner.robot import Arm, RobotModel
+from planner.trajectory import TimingError
 
 log = logging.getLogger(__name__)
 
@@ -63,15 +65,21 @@ class PathRealizer:
     (e.g. capped by the time left) and `record(result)` sees every motion result (e.g. for statistics)."""
 
     def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
-                 motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult]):
+                 motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult],
+                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None):
         self.robot, self.ws, self.o = robot, ws, options
         self.motion_options, self.record = motion_options, record
+        self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
+        self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
 
     # -- one motion --------------------------------------------------------------------------------------------
     def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
-              X_WP: np.ndarray | None = None, held: tuple[Arm, np.ndarray] | None = None) -> None:
+              X_WP: np.ndarray | None = None, held: tuple[Arm, np.ndarray] | None = None,
+              touching: bool = True) -> None:
         """Place the other parts, the part (resting at X_WP or held), and set every arm's jaws explicitly: `arm`'s
-        to `opening`, the idle arms' to `jaws` (what they were left at), so no earlier query's opening leaks."""
+        to `opening`, the idle arms' to `jaws` (what they were left at), so no earlier query's opening leaks.
+        `touching`: whether a held part may touch the table and the other part (lift, set down, insert)."""
+        self.ws.set_touching(touching)
         for name, X in others.items():
             self.ws.place_part(name, X)
         if held is not None:
@@ -84,7 +92,8 @@ class PathRealizer:
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
-        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options()))
+        roadmap = self.roadmap_of(arm) if self.roadmap_of is not None else None
+        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
@@ -92,19 +101,47 @@ class PathRealizer:
     def linear(self, arm: Arm, q_from, displacement, fail_remove, what: str) -> np.ndarray:
         """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
         res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
-                                             self.o.linear))
+                                             self.o.linear, self.kinematics))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
 
+    def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove, what: str) -> None:
+        """Append a segment after timing it and checking its timed samples (no clearance) in the scene as set up,
+        else MotionFailed(fail_remove): the executed trajectory, not only the polyline, must be collision-free."""
+        if np.ptp(np.asarray(seg.path), axis=0).max() <= 1e-9 and seg.gripper_after is None:
+            return        # nothing moves (e.g. a transit to where the arm already is): no motion to execute
+        caps = self.o.timing
+        if caps is not None:
+            try:
+                traj = time_motion(seg, self.robot, caps, name=what)
+            except TimingError as exc:
+                raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
+            self.ws.set_touching(seg.kind.touching)
+            clearance = self.ws.clearance_m
+            self.ws.set_clearance(0.0)
+            try:
+                hit = first_collision(self.ws, seg, traj, self.robot)
+            finally:
+                self.ws.set_clearance(clearance)
+            if hit is not None:
+                raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
+                                                f"({hit[1]})")
+        segments.append(seg)
+
     def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""
-        r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+        key = ("refine", arm.value, np.asarray(q, float).tobytes(), np.asarray(X_WG, float).tobytes())
+        r = self.kinematics.get(key) if self.kinematics is not None else None
+        if r is None:
+            r = solve_ik(self.robot, arm, X_WG, q_seed=q, options=FINE_IK)
+            if self.kinematics is not None:
+                self.kinematics[key] = r
         if not r.success[0]:
             log.warning("grasp configuration not polished (residual %.2e m, %.2e rad): kept the IK answer",
                         r.position_error[0], r.rotation_error[0])
             return q
-        return r.q[0]
+        return r.q[0].copy()
 
     @staticmethod
     def X_PG(grasps: GraspSet, hold: int) -> np.ndarray:
@@ -132,8 +169,8 @@ class PathRealizer:
         gripper = robot.gripper
         last_open = jaws[arm]
         width_of = lambda hold: float(grasps.widths[grasp_row(grasps, hold)])  # noqa: E731
-        # the jaws open to the grasp width plus a margin to approach and to let go, as the accessibility test does
-        open_of = lambda hold: min(width_of(hold) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
+        # the jaws open as the hand does (grasp width + margin, or the full stroke) to approach and to let go
+        open_of = lambda hold: gripper.approach_opening_m(width_of(hold))  # noqa: E731
         scene = lambda opening, **kw: self.scene(others, part, arm, jaws, opening, **kw)  # noqa: E731
 
         def pick(node, came_by):
@@ -146,17 +183,19 @@ class PathRealizer:
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_grasp)[:3, 2]
             back = self.linear(arm, q_grasp, -o.approach_distance_m * z, node, "approach")
-            segments.append(MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
-                                          "transit to pre-grasp"), part, False, opening_m=open_of(hold),
-                                          label=f"to pre-grasp of {part} at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
+                                             "transit to pre-grasp"), part, False, opening_m=open_of(hold),
+                                             label=f"to pre-grasp of {part} at {layer_key}"),
+                     came_by, "transit to pre-grasp")
             X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
-            segments.append(MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                          open_of(hold), gripper_after="close",
-                                          label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                             open_of(hold), gripper_after="close",
+                                             label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"),
+                     node, "approach")
             scene(width_of(hold), held=(arm, X_GP))
             lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], node, "lift")
-            segments.append(MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                          label=f"lift {part}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
+                                             label=f"lift {part}"), node, "lift")
             q, held = lift[-1], (X_GP, hold)
             holds_used.append(hold)
             placements.append(layer_key)
@@ -173,24 +212,27 @@ class PathRealizer:
                 q_ret = self.refine(arm, layer.extra["q_retracted"][row],
                                     layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
                 down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
+                self.ws.set_touching(False)      # the carry keeps the full clearance to the table and the base
                 carry = self.joint(arm, q, q_ret, came_by, "carry to the retracted pose")
                 place_kind, descend = SegmentKind.INSERT, down
             else:
                 q_place = self.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
                 up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], node, "descend")
+                self.ws.set_touching(False)
                 carry = self.joint(arm, q, up[-1], came_by, "carry")
                 place_kind, descend = SegmentKind.DESCEND, up[::-1]
-            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                          label=f"carry {part} to {layer_key}"))
-            segments.append(MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
-                                          gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                             label=f"carry {part} to {layer_key}"), came_by, "carry")
+            self.add(segments, MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
+                                             gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"),
+                     node, place_kind.value)
             q_release = descend[-1]
             X_part = robot.fk_tcp(arm, q_release) @ X_GP
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_release)[:3, 2]
             retract = self.linear(arm, q_release, -o.approach_distance_m * z, node, "retract")
-            segments.append(MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
-                                          label=f"retract from {part}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
+                                             label=f"retract from {part}"), node, "retract")
             q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
 
@@ -201,10 +243,10 @@ class PathRealizer:
             layer = graph.layers[layer_key]
             X_GP, _ = held
             q_to = self.refine(arm, layer.q[layer.row(hold)], layer.X_WP @ np.linalg.inv(X_GP))
-            scene(width_of(hold), held=(arm, X_GP))
+            scene(width_of(hold), held=(arm, X_GP), touching=False)
             carry = self.joint(arm, q, q_to, came_by, f"carry to {layer_key}")
-            segments.append(MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                          label=f"carry {part} to {layer_key}"))
+            self.add(segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
+                                             label=f"carry {part} to {layer_key}"), came_by, "carry")
             q = carry[-1]
             placements.append(layer_key)
 
@@ -230,7 +272,7 @@ class PathRealizer:
             raise PlannerError(f"path {path} ends with {part} still in the hand")
         scene(last_open, X_WP=X_part)
         back = self.joint(arm, q, q0 if q_home is None else q_home, (prev, SINK), "return to rest")
-        segments.append(MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=last_open,
-                                      label="back to rest"))
+        self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=last_open,
+                                         label="back to rest"), (prev, SINK), "return to rest")
         grasp_seq = [int(grasp_of(h)) for h in holds_used]
         return segments, PartPlan(part, arm, grasp_seq, placements), X_part

@@ -79,7 +79,8 @@ def served(tmp_path_factory):
     cell = Cell.load(write_demo_cell(out, free_port()))
     service_ep = f"tcp/127.0.0.1:{free_port()}"
     with bridge_process(cell, "mock", time_factor=10.0, log_path=out / "bridge.log"), \
-            CellService(cell, listen=service_ep, log_dir=out / "runs", time_factor=10.0) as service:
+            CellService(cell, listen=service_ep, log_dir=out / "runs", time_factor=10.0,
+                        data_dirs=(RECORDINGS,)) as service:
         client = PlainClient(service_ep, cell.config.driver.zenoh.bridge_endpoint)
         try:
             deadline = time.monotonic() + 10.0
@@ -178,7 +179,9 @@ def test_stop_during_planning_ends_the_job_and_the_service_takes_the_next(served
     result = pc.result(plan["job_id"], timeout_s=5.0)
     assert result["status"] == "stopped" and result["stage"] == "plan"
     assert time.perf_counter() - t < 5.0
-    nxt = pc.ask("plan", {"version": 1, "scene": "/no/such/scene.mcap"})
+    nxt = pc.ask("plan", {"version": 1, "scene": "/no/such/scene.mcap"})       # outside the allowed folders:
+    assert nxt["status"] == "rejected" and "not allowed" in nxt["message"]       # refused before looking at it
+    nxt = pc.ask("plan", {"version": 1, "scene": str(RECORDINGS / "no_such_scene.mcap")})
     assert nxt["status"] == "rejected" and "does not exist" in nxt["message"]
     assert pc.ask("stop", {"version": 1})["stopped"] is None          # idle: stop is still accepted
 

@@ -3,19 +3,24 @@ mock, the sim-only keys (true part poses, contact events) and the physical fault
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from cell.build import Cell
 from cell.demo import write_demo_cell
 from cell.robot_link import bridge_process, connect_driver, rest_in_controller_order
 from cell.sim_cell import observer
+from drivers import messages as m
 from drivers.base import JointTrajectory
 from drivers.errors import DriverError, TrajectoryRejected
+from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER
 from drivers.messages import FaultMsg, NudgeSpec
+from drivers.zenoh_config import loopback_config
 
 
 def min_jerk(q0, q1, duration_s, rate_hz=200.0) -> JointTrajectory:
@@ -88,3 +93,32 @@ def test_nudge_fault_moves_a_part_when_the_next_trajectory_starts(sim):
     assert np.allclose(after["block"][:3, 3], before["block"][:3, 3], atol=1e-3)
     bad = obs.fault(FaultMsg(topple="bolt"))
     assert not bad.ok and "topple part 'bolt' is unknown" in bad.message
+
+
+def test_gripper_gating_and_strict_opening_are_the_same_as_the_mock(sim):
+    """The sim goes through the bridge's one rule set: gating by owner and while_moving, strict typed fields."""
+    cell, driver, _ = sim
+    q0 = driver.state().position_of(list(CONTROLLER_ORDER))
+    q1 = q0.copy()
+    q1[CONTROLLER_ORDER.index("HEAD_JOINT0")] += 0.1
+    handle = driver.execute_async(min_jerk(q0, q1, 1.5))
+    with pytest.raises(DriverError, match="while_moving"):
+        driver.gripper("right", "close", timeout_s=20.0)
+    assert handle.wait(30.0).status.value == "done"
+    keys = RobotKeys(cell.config.cell_id)
+    with zenoh.open(loopback_config([], [cell.config.driver.zenoh.bridge_endpoint])) as s:
+        for bad, why in (({"opening_m": "0.03"}, "opening_m"), ({"opening_m": 0.0}, "opening_m"),
+                         ({"opening_m": True}, "opening_m")):
+            doc = {"version": 1, "arm": "left", "command": "open", **bad}
+            replies = list(s.get(keys.gripper, payload=json.dumps(doc).encode(), timeout=10.0))
+            reply = m.decode(m.GripperReply, replies[0].ok.payload.to_bytes())
+            assert not reply.ok and why in reply.message, (bad, reply.message)
+    assert driver.gripper("left", "open", timeout_s=20.0, opening_m=0.04) == "open"
+
+
+@pytest.mark.parametrize("nudge", [{"part": "peg", "xyz_m": ["0.02", 0, 0]}, {"part": "peg", "xyz_m": [5.0, 0, 0]},
+                                   {"part": "peg", "xyz_m": [0.02, 0, 0], "at_trajectory": "1"},
+                                   {"part": "", "xyz_m": [0.02, 0, 0]}])
+def test_sim_fault_fields_are_strict_and_bounded(nudge):
+    with pytest.raises(DriverError, match="nudge"):
+        m.decode(m.FaultMsg, json.dumps({"version": 1, "nudge": nudge}).encode())

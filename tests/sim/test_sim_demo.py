@@ -8,8 +8,10 @@ import json
 import subprocess
 import sys
 
+import jsonschema
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from cell.demo_sim import sim_demo
 from tests.conftest import REPO
@@ -19,6 +21,17 @@ pytestmark = pytest.mark.slow
 
 def _physics_ok(s: dict) -> bool:
     return s["physics_relative_pose_error_mm"] <= 2.0 and s["physics_relative_pose_error_deg"] <= 2.0
+
+
+def _closed_loop_records(log) -> list[dict]:
+    """The /cell/closed_loop messages of a run log, each checked against the JSON schema stored in the file."""
+    out = []
+    with open(log, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/cell/closed_loop"]):
+            value = json.loads(message.data)
+            jsonschema.Draft202012Validator(json.loads(schema.data)).validate(value)
+            out.append(value)
+    return out
 
 
 def test_cell_demo_backend_sim_assembles(tmp_path):
@@ -31,7 +44,9 @@ def test_cell_demo_backend_sim_assembles(tmp_path):
     assert s["closed_loop"]["assembled_error_mm"] <= 2.0
     assert s["closed_loop"]["looks"] >= 6                      # 3 picks and 3 lifts were looked at
     assert {"left_hand-peg", "block-right_hand"} <= set(s["sim_contacts_begun"])
-    assert (tmp_path / "run.mcap").is_file()
+    records = _closed_loop_records(tmp_path / "run.mcap")
+    assert [r["checkpoint"] for r in records if "checkpoint" in r].count("pick") >= 3
+    assert records[-1]["checkpoint"] == "assembled" and records[-1]["status"] == "assembled"
 
 
 def test_nudged_part_is_replanned_and_still_assembles(tmp_path):

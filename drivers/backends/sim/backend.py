@@ -36,6 +36,7 @@ MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it 
 FINGER_REST_M_S = 0.002       # a gripper action is done when both fingers move slower than this
 SETTLE_AT_OPEN_S = 0.5       # sim time stepped at open, before anything is commanded
 IDLE_POLL_S = 0.002          # as fast as possible, at rest: how often to look for a command
+FD_STEP_S = 1e-3                      # sim s: the finite difference that gives the commanded path's speed
 YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
 
@@ -63,6 +64,9 @@ class SimBackend(Backend):
         if q0.shape != (j,) or not np.all(np.isfinite(q0)):
             raise DriverError(f"sim: initial_q has shape {q0.shape}; expected ({j},) finite radians for "
                               f"joints {list(limits.names)}")
+        out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
+        if out.size:      # the physics' joint ranges cannot hold a start beyond them: it starts at the nearest limit
+            log.warning("sim starts outside the position limits of %s: clipped to them", [limits.names[i] for i in out])
         self._q0 = np.clip(q0, limits.lower, limits.upper)
         self.sm: SimModel | None = None
         self.data: mujoco.MjData | None = None
@@ -150,9 +154,12 @@ class SimBackend(Backend):
                 return max(self._stop.duration_s - self._stop_t, 0.0)
             if self._traj is None:
                 return 0.0
-            q, v, a = self._ref
+            q, _, a = self._ref
             lim = self.limits
-            self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk)
+            # from how the reference really moves (the commanded path's rate of change), not the velocity the
+            # trajectory claims; inside the position limits where it can (the mock's rule)
+            v = (q - sample(self._traj, self._t - FD_STEP_S)[0]) / FD_STEP_S if self._t > 0 else np.zeros_like(q)
+            self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
             self._stop_t, self._stop_end, self._traj = 0.0, ("stopped", reason), None
             return self._stop.duration_s
 

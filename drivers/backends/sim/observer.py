@@ -10,7 +10,7 @@ import zenoh
 from drivers import messages as m
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, load_config, loopback_config, open_session
+from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config
 
 
 class SimObserver:
@@ -28,10 +28,8 @@ class SimObserver:
 
     def open(self) -> "SimObserver":
         """Open the session and subscribe to contact events."""
-        if self.zenoh_config_file:
-            self._session = open_session(load_config(self.zenoh_config_file), require_loopback=False)
-        else:
-            self._session = open_session(loopback_config([], self.connect_to, self.lease_ms))
+        conf = session_config([], self.connect_to, self.lease_ms, self.zenoh_config_file)   # the client's rule
+        self._session = open_session(conf, require_loopback=self.zenoh_config_file is None)
         self._sub = self._session.declare_subscriber(self.keys.sim_contacts, self._on_contact)
         return self
 
