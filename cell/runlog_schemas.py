@@ -87,12 +87,12 @@ SCHEMAS: dict[str, dict] = {
     "assembly_cell.RecordingReference": _obj(
         "assembly_cell.RecordingReference", "A recording used by the run but not copied into the log",
         {"path": _STR, "size_bytes": _INT, "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}),
-    "assembly_cell.ClosedLoopEvent": _obj(
+    "assembly_cell.ClosedLoopEvent": {**_obj(
         "assembly_cell.ClosedLoopEvent", "A closed-loop look (checkpoint pick, lift or assembled) or a re-plan",
         {"checkpoint": {"enum": ["pick", "lift", "assembled"]}, "part": {"type": ["string", "null"]}, "arm": _ARM,
          "segment": _INT, "parts": {"type": "object"}, "error_mm": _NUM, "error_deg": _NUM, "slipped": {"type": "boolean"},
          "status": _STR, "X_AB_seen": _POSE,
-         "replan": {"anyOf": [{"type": "boolean"}, {"type": "object", "required": ["reason", "status"]}]}},
-        required=[]),
+         "replan": {"anyOf": [{"type": "boolean"}, {"type": "object", "required": ["reason", "status"]}]}}),
+        "required": [], "minProperties": 1},      # a look (checkpoint ...) or a re-plan ({"replan": {...}})
     "std_msgs/msg/String": _obj("std_msgs/msg/String", "A string (here: the robot's URDF)", {"data": _STR}),
 }
