@@ -135,6 +135,12 @@ class AssemblyConfig(_Strict):
     retract_distance_m: float = Field(0.05, gt=0, le=0.5)
     relative_pose: PoseSpec | None = None      # X_AB from CAD; else the teach file
     teach_file: Path | None = None
+    # closed loop: re-plan when a part is farther than this from where the plan expects it before a pick; the
+    # assembled pair's measured X_AB must be within the assembled tolerance
+    pick_tolerance_m: float = Field(0.003, gt=0, le=0.1)
+    pick_tolerance_deg: float = Field(2.0, gt=0, le=45)
+    assembled_tolerance_m: float = Field(0.002, gt=0, le=0.1)
+    assembled_tolerance_deg: float = Field(2.0, gt=0, le=45)
     # three or more parts: every part's assembled pose relative to the first part (CAD values; the first's own
     # entry, if given, is the identity); the teach file, when present, wins
     poses: dict[str, PoseSpec] | None = None
@@ -254,10 +260,12 @@ class ZenohConfig(_Strict):
 
 
 class DriverConfig(_Strict):
-    backend: Literal["mock", "nextage"] = "mock"
+    backend: Literal["mock", "sim", "nextage"] = "mock"
     nextage_robot: str = "RobotHardware0"              # hrpsys robot name for NextageClient.init
     nextage_url: str = ""                              # hrpsys name server, e.g. "nextage:15005"
-    time_factor: float = Field(1.0, gt=0, le=100)       # mock: simulated seconds per wall second
+    time_factor: float = Field(1.0, gt=0, le=100)       # mock: simulated seconds per wall second (sim: as fast as
+                                                        # possible unless a --time-factor is given)
+    sim_friction: float = Field(0.5, gt=0, le=5)        # sim: Coulomb mu of pads, parts, table (planner: 0.3)
     hard_acceleration_rad_s2: float = Field(3.0, gt=0, le=50)  # the bridge's acceleration limit (none is published)
     start_tolerance_rad: float = Field(0.01, gt=0, le=0.5)
     zenoh: ZenohConfig = ZenohConfig()

@@ -34,8 +34,9 @@ def planner_options(cell: Cell, time_limit_s: float | None = None, handover: boo
 
 
 def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None,
-                  X_AB: np.ndarray | None = None) -> AssemblyProblem:
-    """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration."""
+                  X_AB: np.ndarray | None = None, q_start: np.ndarray | None = None) -> AssemblyProblem:
+    """The planner's plain inputs: parts, their grasps (cached on disk), poses and the start configuration
+    (`q_start`, planner order; default the cell's rest pose)."""
     cache = grasp_cache(cell)
     grasps, notes = {}, {}
     for name, part in cell.parts.items():
@@ -47,7 +48,7 @@ def build_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None
         robot=cell.robot, world=cell.world, parts=cell.parts, grasps=grasps,
         X_AB=cell.relative_pose() if X_AB is None else X_AB,
         initial_poses=cell.initial_poses() if initial_poses is None else initial_poses,
-        q_start=cell.q_rest, table_height_m=cell.config.table.height_m,
+        q_start=cell.q_rest if q_start is None else q_start, table_height_m=cell.config.table.height_m,
         level_cache=AssemblyLevelCache(cache.directory) if cache is not None else None,
         reach_cache=ReachCache(cache.directory) if cache is not None else None, grasp_notes=notes)
 
@@ -68,14 +69,15 @@ def build_sequence_problem(cell: Cell, initial_poses: dict[str, np.ndarray] | No
 
 
 def plan_cell(cell: Cell, initial_poses: dict[str, np.ndarray] | None = None, X_AB: np.ndarray | None = None,
-              time_limit_s: float | None = None, handover: bool | None = None) -> PlanResult:
-    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses; with three or more
-    parts the sequence search chooses the order too."""
+              time_limit_s: float | None = None, handover: bool | None = None,
+              q_start: np.ndarray | None = None) -> PlanResult:
+    """Integrated plan for the cell's parts from the given (or the cell file's) initial poses and start q (two
+    parts); with three or more parts the sequence search chooses the order too (from the rest pose)."""
     options = planner_options(cell, time_limit_s, handover)
     if len(cell.part_names) > 2:
         from planner.sequence import plan_sequence
         return plan_sequence(build_sequence_problem(cell, initial_poses), options)
-    return plan_assembly(build_problem(cell, initial_poses, X_AB), options)
+    return plan_assembly(build_problem(cell, initial_poses, X_AB, q_start), options)
 
 
 def timing_caps(cell: Cell):

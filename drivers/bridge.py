@@ -1,4 +1,4 @@
-"""The robot-side bridge process: serves the zenoh robot protocol for one backend (mock or Nextage)."""
+"""The robot-side bridge process: serves the zenoh robot protocol for one backend (mock, sim or Nextage)."""
 
 from __future__ import annotations
 
@@ -74,6 +74,7 @@ class Bridge:
         self._running = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._sim_pubs = None
         self._thread: threading.Thread | None = None
 
     # ---- lifecycle -------------------------------------------------------------------------------------------
@@ -107,6 +108,10 @@ class Bridge:
         ]
         if self.config.enable_fault_key:
             self._entities.append(s.declare_queryable(k.fault, self._on_fault))
+        self._sim_pubs = None
+        if getattr(self.backend, "has_parts", False):    # sim (or a mock with parts): the sim-only keys
+            self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
+            self._entities += [*self._sim_pubs, s.declare_queryable(k.sim_parts, self._on_sim_parts)]
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
@@ -179,12 +184,30 @@ class Bridge:
                                   velocities=st.v.tolist(), grippers=st.grippers,
                                   executing=None if end is not None or active is None else active.id)
             self._state_pub.put(m.encode(msg), encoding=JSON)
+        if self._sim_pubs is not None:
+            self._publish_sim(with_progress)
         if active is None:
             return
         if end is not None:
             self._event(end.kind, active.id, self.backend.progress_s(), active.duration_s, end.message)
         elif with_progress:
             self._event("progress", active.id, self.backend.progress_s(), active.duration_s)
+
+    def _sim_parts_msg(self) -> m.SimPartsMsg:
+        poses = self.backend.part_poses()
+        return m.SimPartsMsg(stamp_ns=time.time_ns(), sim_time_s=self.backend.sim_time_s,
+                             poses={n: X.tolist() for n, X in poses.items()}, busy_sim_s=self.backend.sim_busy_s,
+                             busy_wall_s=self.backend.wall_busy_s)
+
+    def _publish_sim(self, with_parts: bool) -> None:
+        parts_pub, contacts_pub = self._sim_pubs
+        for ev in self.backend.take_contact_events():
+            contacts_pub.put(m.encode(m.SimContactMsg(**ev, stamp_ns=time.time_ns())), encoding=JSON)
+        if with_parts:
+            parts_pub.put(m.encode(self._sim_parts_msg()), encoding=JSON)
+
+    def _on_sim_parts(self, query: zenoh.Query) -> None:
+        self._reply(query, self._sim_parts_msg(), self.keys.sim_parts)
 
     # ---- queries ---------------------------------------------------------------------------------------------
     def _reply(self, query: zenoh.Query, msg: BaseModel, key: str) -> None:
@@ -393,7 +416,7 @@ class Bridge:
         # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
         def work() -> None:
             try:
-                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0)
+                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0, opening_m=msg.opening_m)
                 reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
                 log.info("gripper %s %s from %s: %s", msg.arm, msg.command, msg.client_token or "unknown client", state)
             except DriverError as exc:
@@ -433,7 +456,7 @@ class Bridge:
                 raise DriverError(why)
             msg = m.decode(m.FaultMsg, raw)
             if not hasattr(self.backend, "set_faults"):
-                raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock only)")
+                raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock and sim only)")
             reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
         except DriverError as exc:
             reply = m.FaultReply(ok=False, message=str(exc))
@@ -442,7 +465,8 @@ class Bridge:
 
 # ---- process entry -----------------------------------------------------------------------------------------------
 def parse_fault(text: str) -> m.FaultMsg:
-    """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F."""
+    """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F | friction=MU (sim) |
+    nudge=PART@DX,DY[@K] (sim: m, at the K-th next trajectory) | topple=PART (sim)."""
     key, _, val = text.partition("=")
     try:
         if key == "drop_state":
@@ -456,28 +480,53 @@ def parse_fault(text: str) -> m.FaultMsg:
         if key == "joint":
             name, _, frac = val.partition("@")
             return m.FaultMsg(joint_fault=m.JointFaultSpec(joint=name, at_fraction=float(frac)))
+        if key == "friction":
+            return m.FaultMsg(friction=float(val))
+        if key == "topple":
+            return m.FaultMsg(topple=val)
+        if key == "nudge":
+            part, _, rest = val.partition("@")
+            dxy, _, k = rest.partition("@")
+            dx, dy = (float(x) for x in dxy.split(","))
+            return m.FaultMsg(nudge=m.NudgeSpec(part=part, xyz_m=(dx, dy, 0.0), at_trajectory=int(k or 0)))
     except (ValueError, ValidationError) as exc:
         raise DriverError(f"--fault {text!r}: {exc}") from exc
-    raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F")
+    raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F, "
+                      "friction=MU, nudge=PART@DX,DY[@K], topple=PART")
 
 
 def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
                  gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
-                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "") -> Backend:
-    """A 'mock' or 'nextage' backend for these limits."""
+                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "",
+                 sim_world: str | None = None) -> Backend:
+    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible)."""
     if kind == "mock":
         from drivers.backends.mock import MockBackend
+        parts = None
+        if sim_world:
+            from drivers.backends.kinematic_parts import KinematicParts
+            from drivers.backends.sim.world import SimWorld
+            parts = KinematicParts(SimWorld.from_file(sim_world), limits.names)
         backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
-                              gripper_time_s=gripper_time_s)
+                              gripper_time_s=gripper_time_s, parts=parts)
+        for f in faults:
+            backend.set_faults(f)
+        return backend
+    if kind == "sim":
+        if not sim_world:
+            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: `cell bridge CELL --backend sim`)")
+        from drivers.backends.sim.backend import SimBackend
+        from drivers.backends.sim.world import SimWorld
+        backend = SimBackend(limits, SimWorld.from_file(sim_world), initial_q=initial_q, time_factor=time_factor)
         for f in faults:
             backend.set_faults(f)
         return backend
     if kind == "nextage":
         if faults:
-            raise DriverError("--fault switches exist only for --backend mock")
+            raise DriverError("--fault switches exist only for --backend mock and sim")
         from drivers.backends.nextage import NextageBackend
         return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_time_s=gripper_time_s)
-    raise DriverError(f"backend {kind!r} is unknown; valid: mock, nextage")
+    raise DriverError(f"backend {kind!r} is unknown; valid: mock, sim, nextage")
 
 
 def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None,
@@ -527,8 +576,11 @@ def main(argv: list[str] | None = None) -> int:
                                            "loopback defaults")
     ap.add_argument("--limits", required=True, help="limits JSON/YAML, or a URDF")
     ap.add_argument("--acceleration", type=float, help="acceleration limit (rad/s^2) when --limits is a URDF")
-    ap.add_argument("--backend", choices=["mock", "nextage"], default="mock")
-    ap.add_argument("--time-factor", type=float, default=1.0, help="mock: sim seconds per wall second")
+    ap.add_argument("--backend", choices=["mock", "sim", "nextage"], default="mock")
+    ap.add_argument("--time-factor", type=float, default=1.0, help="mock, sim: sim seconds per wall second "
+                                                                    "(sim: 0 = as fast as possible)")
+    ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes; "
+                                        "mock: kinematic parts from it (sim keys, nudge fault)")
     ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
     ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
@@ -549,7 +601,7 @@ def main(argv: list[str] | None = None) -> int:
         limits = _load_limits(a.limits, a.acceleration)
         initial = None if a.initial is None else parse_initial(a.initial, limits.names)
         backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
-                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url)
+                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))

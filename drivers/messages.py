@@ -90,6 +90,7 @@ class GripperMsg(_Msg):
 
     arm: Literal["left", "right"]
     command: Literal["open", "close"]
+    opening_m: float | None = Field(default=None, gt=0.0, le=0.5)   # open to this jaw width, m (backends that can)
     client_token: str | None = Field(None, max_length=256)    # the sender's liveliness key (robot/clients/<id>)
     while_moving: bool = False           # the plan actuates the gripper while an arm moves (refused otherwise)
 
@@ -148,15 +149,51 @@ class JointFaultSpec(BaseModel):
     at_fraction: float = Field(ge=0.0, le=1.0)
 
 
+_NudgeM = Annotated[float, Field(ge=-1.0, le=1.0)]     # m: a nudge moves a part at most 1 m per axis
+
+
+class NudgeSpec(BaseModel):
+    """Sim fault: move a part by xyz_m (W) and yaw_deg as the at_trajectory-th next trajectory starts (0: the next)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    part: str = Field(min_length=1, max_length=64)
+    xyz_m: tuple[_NudgeM, _NudgeM, _NudgeM]
+    yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
+    at_trajectory: int = Field(default=0, ge=0, le=10_000)
+
+
 class FaultMsg(_Msg):
-    """Test-only fault switches of the mock backend; unset fields keep their current value."""
+    """Test-only fault switches of the mock and sim backends; unset fields keep their current value."""
 
     drop_state: bool | None = None
     reject_next: bool | None = None
     delay_s: float | None = Field(default=None, ge=0.0, le=10.0)
     die_at_fraction: float | None = Field(default=None, ge=0.0, le=1.0)
     joint_fault: JointFaultSpec | None = None
+    friction: float | None = Field(default=None, gt=0.0, le=2.0)    # sim: mu of pads and parts (a slipping grasp)
+    nudge: NudgeSpec | None = None                                  # sim: a part moved before its pick
+    topple: str | None = Field(default=None, min_length=1, max_length=64)   # sim: this part falls over when next let go
     clear: bool = False                 # reset every switch before applying the others
+
+
+class SimPartsMsg(_Msg):
+    """Sim only: the parts' true poses X_WP (4x4 row-major, m) and the sim time (s)."""
+
+    stamp_ns: int
+    sim_time_s: float
+    poses: dict[str, list[list[float]]]
+    busy_sim_s: float = 0.0              # sim time stepped while something moved ...
+    busy_wall_s: float = 0.0             # ... and the wall time that took (their ratio: the real-time factor)
+
+
+class SimContactMsg(_Msg):
+    """Sim only: a contact between bodies a and b (parts, `left_hand`, `right_hand`, `table`, `robot`) began or ended."""
+
+    kind: Literal["begin", "end"]
+    a: str
+    b: str
+    t_s: float
+    stamp_ns: int
 
 
 class FaultReply(_Msg):

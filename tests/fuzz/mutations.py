@@ -126,7 +126,7 @@ def trajectory_payload(rng: random.Random) -> bytes:
 
 SMALL_DOCS = {
     "StopMsg": {"version": 1, "reason": "fuzz"},
-    "GripperMsg": {"version": 1, "arm": "left", "command": "open", "while_moving": False},
+    "GripperMsg": {"version": 1, "arm": "left", "command": "open", "opening_m": 0.03, "while_moving": False},
     "FaultMsg": {"version": 1, "drop_state": False},
 }
 
