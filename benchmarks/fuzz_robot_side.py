@@ -30,7 +30,6 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests" / "fuzz"))
 
-import zenoh  # noqa: E402
 from mutations import (CONTROL_DOCS, SMALL_DOCS, INIT_Q, NAMES, Oracles, damage_bytes, damaged_mcap,  # noqa: E402
                        mcap_seed_bytes, mutate_json, new_workdir, small_payload, trajectory_payload)
 
@@ -38,7 +37,7 @@ from cell.processes import end_process  # noqa: E402
 from drivers import messages as m  # noqa: E402
 from drivers.base import JointTrajectory  # noqa: E402
 from drivers.client import ZenohRobotDriver  # noqa: E402
-from drivers.zenoh_config import loopback_config  # noqa: E402
+from drivers.zenoh_config import loopback_config, open_session  # noqa: E402
 
 # share of the cases per kind (sums to 1)
 MIX = {"trajectory": 0.22, "stop/gripper/fault": 0.12, "control": 0.12, "cell file": 0.16, "plan file": 0.14,
@@ -91,7 +90,7 @@ def fuzz(n_cases: int, seed: int, case_timeout_s: float) -> tuple[dict, list]:
     oracles = Oracles(new_workdir())
     mcap = mcap_seed_bytes()
     endpoint, proc = start_bridge("fuzz")
-    session = zenoh.open(loopback_config([], [endpoint]))
+    session = open_session(loopback_config([], [endpoint]))
     root = "cell/fuzz/robot"
 
     def wire(rng: random.Random) -> str:
@@ -177,7 +176,7 @@ def flood_latency(rounds: int) -> None:
         try:
             with ZenohRobotDriver("flood", connect=[endpoint]) as drv:
                 for _ in range(rounds):
-                    flooder = zenoh.open(loopback_config([], [endpoint]))
+                    flooder = open_session(loopback_config([], [endpoint]))
                     done = threading.Event()
 
                     def spam() -> None:
