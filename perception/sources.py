@@ -200,7 +200,14 @@ class McapSource(FrameSource):
         _, summary = self._reader()
         if summary is None:
             raise PerceptionError(f"{self.path} has no summary section (truncated MCAP?); re-record or recover it")
-        return {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        topics = {}
+        for c in summary.channels.values():
+            schema = summary.schemas.get(c.schema_id)
+            if schema is None:
+                raise PerceptionError(f"{self.path} is not a readable MCAP file: channel {c.topic!r} names schema "
+                                      f"{c.schema_id}, which the file does not hold; re-record or recover it")
+            topics[c.topic] = schema.name
+        return topics
 
     def frames(self) -> Iterator[Frame]:
 

@@ -12,7 +12,7 @@ import random
 import time
 
 import zenoh
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 from mutations import (CONTROL_DOCS, SMALL_DOCS, damage_bytes, damaged_mcap, mcap_seed_bytes, mutate_json,
                        small_payload, trajectory_payload)
 
@@ -60,6 +60,7 @@ def test_plan_file_mutations(oracles, seed):
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=SEEDS)
+@example(seed=7953)   # a channel naming a schema the file lacks: once a KeyError out of the reader
 def test_damaged_recordings(oracles, seed):
     assert oracles.mcap(damaged_mcap(_MCAP, random.Random(seed))) in ("ok", "typed")
 
