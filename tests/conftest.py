@@ -2,15 +2,23 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from planner.collision import CollisionWorld, TableSpec
 from planner.gripper import GripperSpec
 from planner.parts import load_part
 from planner.robot import NEXTAGE_GO_INITIAL_DEG, RobotModel
+
+# Property and fuzz tests draw the same examples on every run, so CI is repeatable; set HYPOTHESIS_PROFILE=explore
+# (or run benchmarks/fuzz_robot_side.py) to search new ones.
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 REPO = Path(__file__).resolve().parents[1]
 ASSETS = REPO / "cell" / "assets"
