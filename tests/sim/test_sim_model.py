@@ -236,3 +236,26 @@ def test_grasp_holds_in_physics_and_runs_are_repeatable(cell, world):
     assert X1[2, 3] > cell.initial_poses()["block"][2, 3] + 0.05          # lifted off the table
     assert np.linalg.norm(X1[:3, 3] - X_expected[:3, 3]) < 0.003            # in the hand where the grasp puts it
     assert np.allclose(X1, X2, atol=1e-6) and np.allclose(q1, q2, atol=1e-6)
+
+
+def test_urdf_effort_and_velocity_limits_drive_the_joint_servos(world):
+    """The URDF's <limit effort velocity> (read here from the file's text) bound each servo's torque and speed."""
+    import xml.etree.ElementTree as ET
+
+    sm = build_model(world, CONTROLLER_ORDER)
+    m = sm.model
+    urdf = {j.get("name"): j.find("limit") for j in ET.parse(world.urdf).getroot().iter("joint")}
+    for k, name in enumerate(CONTROLLER_ORDER):
+        jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+        effort, velocity = float(urdf[name].get("effort")), float(urdf[name].get("velocity"))
+        assert m.jnt_actfrclimited[jid] and np.allclose(m.jnt_actfrcrange[jid], [-effort, effort]), name
+        assert m.actuator_ctrllimited[sm.act_vel[k]] and np.allclose(m.actuator_ctrlrange[sm.act_vel[k]],
+                                                                     [-velocity, velocity]), name
+    assert float(urdf["RARM_JOINT0"].get("effort")) == 150.0      # hand-read from the URDF: the test sees a value
+    # a 1 rad step asks the 2000 N m/rad servo for 2000 N m: the joint gets no more than the URDF's effort
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    k = CONTROLLER_ORDER.index("RARM_JOINT0")
+    d.ctrl[sm.act_pos[k]] = d.qpos[sm.qpos_adr[k]] + 1.0
+    mujoco.mj_step(m, d)
+    assert abs(d.qfrc_actuator[sm.dof_adr[k]]) == pytest.approx(150.0, rel=1e-6)

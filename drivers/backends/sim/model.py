@@ -2,13 +2,16 @@
 
 Contact groups (MuJoCo contype/conaffinity bits): parts touch everything; fingers and palms touch parts and the
 table; the arm links touch parts only (the planner keeps them clear of the table and of each other, and their
-boxes are coarse). Robot joints are position-servoed (PD on the commanded q and qd, gravity compensated) with the
-URDF's effort limit; fingers are force-limited position servos along the closing axis y_G.
+boxes are coarse). Robot joints are position-servoed (PD on the commanded q and qd, gravity compensated); the
+URDF's effort limit bounds each joint's total actuator torque and its velocity limit bounds the commanded qd
+(MuJoCo's URDF import drops velocity limits). Fingers are force-limited position servos along the closing axis y_G.
 """
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -52,6 +55,24 @@ def _quat(R: np.ndarray) -> list[float]:
     return [w, x, y, z]
 
 
+def urdf_limits(urdf: Path) -> dict[str, tuple[float, float]]:
+    """Each URDF joint's (effort N m or N, velocity rad/s or m/s) from its <limit>; 0 where not given."""
+    try:
+        root = ET.parse(urdf).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise DriverError(f"sim: cannot read the joint limits of {urdf}: {exc}") from None
+    out = {}
+    for j in root.iter("joint"):
+        lim = j.find("limit")
+        if lim is not None:
+            try:
+                out[j.get("name")] = (float(lim.get("effort", 0)), float(lim.get("velocity", 0)))
+            except ValueError:
+                raise DriverError(f"sim: {urdf}: joint {j.get('name')!r} has a non-numeric effort or velocity "
+                                  f"limit") from None
+    return out
+
+
 def build_model(world: SimWorld, joint_names: tuple[str, ...]) -> SimModel:
     """Compile the cell's MuJoCo model; `joint_names` (controller order) must all be URDF joints."""
     try:
@@ -74,16 +95,21 @@ def build_model(world: SimWorld, joint_names: tuple[str, ...]) -> SimModel:
     for b in spec.bodies:
         if b.name != "world":
             b.gravcomp = 1.0
+    limits = urdf_limits(world.urdf)
     for name in joint_names:
         j = known[name]
         j.armature = ARMATURE
-        effort = float(j.actfrcrange[1]) if j.actfrclimited == mujoco.mjtLimited.mjLIMITED_TRUE else 0.0
+        effort, velocity = limits.get(name, (0.0, 0.0))
+        if effort > 0:       # the PD pair's summed torque saturates at the URDF's effort
+            j.actfrclimited, j.actfrcrange = mujoco.mjtLimited.mjLIMITED_TRUE, [-effort, effort]
+        else:
+            j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
         a = spec.add_actuator(name=f"{name}_pos", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=world.joint_kp)
         b = spec.add_actuator(name=f"{name}_vel", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         b.set_to_velocity(kv=world.joint_kv)
-        if effort <= 0:
-            j.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        if velocity > 0:     # the commanded joint speed is clipped to the URDF's velocity limit
+            b.ctrllimited, b.ctrlrange = mujoco.mjtLimited.mjLIMITED_TRUE, [-velocity, velocity]
     _add_table(spec, world, mu)
     for arm, link in world.hands.items():
         _add_hand(spec, world, arm, link, mu)
