@@ -15,7 +15,7 @@ from cell.build import Cell
 from cell.robot_link import rest_in_controller_order
 from cell.sim_cell import sim_world
 from drivers.backends.sim.backend import SimBackend
-from drivers.backends.sim.decompose import convex_pieces
+from drivers.backends.sim.decompose import box_pieces, convex_pieces
 from drivers.backends.sim.model import build_model
 from drivers.backends.sim.world import SimWorld
 from drivers.errors import DriverError
@@ -81,26 +81,90 @@ def test_tcp_and_parts_where_the_planner_has_them(cell, world):
     assert sm.model.nu == 2 * len(CONTROLLER_ORDER) + 4
 
 
-def test_decomposition_keeps_the_pocket_open_and_covers_the_block(cell, tmp_path):
-    """CoACD pieces of the block: nothing fills the 28 x 28 mm pocket; together they hold the whole solid."""
-    mesh = cell.parts["block"].mesh
-    pieces = convex_pieces(mesh, cache=tmp_path)
-    assert len(pieces) > 1
+def _round_hole_block() -> trimesh.Trimesh:
+    """A 70 x 70 x 40 mm block with a 26 mm bore 30 mm deep (m): concave and not a union of boxes."""
+    block = trimesh.creation.box(extents=(0.07, 0.07, 0.04))
+    block.apply_translation((0, 0, 0.02))
+    bore = trimesh.creation.cylinder(radius=0.013, height=0.031, sections=32)
+    bore.apply_translation((0, 0, 0.0255))
+    return trimesh.boolean.difference([block, bore], engine="manifold")
+
+
+def _pocket_open_and_solid_covered(mesh, pieces, pocket) -> None:
     hulls = [trimesh.Trimesh(v, f).convex_hull for v, f in pieces]
-    # the pocket (hand-measured from scripts/make_demo_parts.py: 28 x 28 mm, 30 mm deep from the 50 mm top),
-    # less 0.5 mm at its walls
-    g = np.linspace(-0.0135, 0.0135, 8)
-    pocket = np.array([[x, y, z] for x in g for y in g for z in np.linspace(0.0205, 0.0495, 6)])
+    assert len(pieces) > 1
     assert not any(h.contains(pocket).any() for h in hulls)
     solid = trimesh.sample.volume_mesh(mesh, 2000)
     covered = np.zeros(len(solid), bool)
     for h in hulls:
         covered |= h.contains(solid)
     assert covered.mean() > 0.99
-    # the cache gives the same pieces back without CoACD
+
+
+def test_demo_block_is_cut_into_exact_boxes(cell, tmp_path):
+    """The demo block (faces all axis-aligned) becomes disjoint boxes with exactly its volume; no CoACD."""
+    mesh = cell.parts["block"].mesh
+    pieces = convex_pieces(mesh, cache=tmp_path)
+    assert all(len(v) == 8 for v, _ in pieces)
+    # hand-computed from scripts/make_demo_parts.py: 90 x 70 x 50 mm less the 28 x 28 x 30 mm pocket
+    volumes = [trimesh.Trimesh(v, f).volume for v, f in pieces]
+    assert sum(volumes) == pytest.approx((90 * 70 * 50 - 28 * 28 * 30) * 1e-9, rel=1e-9)
+    # the pocket (28 x 28 mm, 30 mm deep from the 50 mm top), less 0.5 mm at its walls
+    g = np.linspace(-0.0135, 0.0135, 8)
+    pocket = np.array([[x, y, z] for x in g for y in g for z in np.linspace(0.0205, 0.0495, 6)])
+    _pocket_open_and_solid_covered(mesh, pieces, pocket)
+    pts = trimesh.sample.volume_mesh(mesh, 2000)
+    inside = sum(trimesh.Trimesh(v, f).contains(pts).astype(int) for v, f in pieces)
+    assert inside.max() == 1                 # disjoint: no point of the solid is in two boxes
+    assert not list(tmp_path.glob("coacd-*.npz"))
+
+
+def test_tilted_faces_are_not_boxes():
+    """A part with a face off the axes is not a union of axis-aligned boxes."""
+    wedge = trimesh.creation.box(extents=(0.04, 0.04, 0.04))
+    wedge = trimesh.Trimesh(wedge.vertices * [1, 1, 1] + np.outer(wedge.vertices[:, 0] > 0, [0, 0, 0.01]),
+                            wedge.faces)
+    assert box_pieces(wedge) is None
+    assert box_pieces(_round_hole_block()) is None
+
+
+@pytest.mark.slow
+def test_coacd_keeps_a_round_bore_open_and_is_cached(tmp_path):
+    """CoACD pieces of a bored block: nothing fills the bore; together they hold the solid; cached by content."""
+    mesh = _round_hole_block()
+    pieces = convex_pieces(mesh, cache=tmp_path)
+    # the bore (r 13 mm from z 10 mm up), less 1 mm at its wall
+    r, a = np.meshgrid(np.linspace(0, 0.012, 5), np.linspace(0, 2 * np.pi, 12, endpoint=False))
+    bore = np.array([[ri * np.cos(ai), ri * np.sin(ai), z] for ri, ai in zip(r.ravel(), a.ravel())
+                     for z in np.linspace(0.0115, 0.0395, 5)])
+    _pocket_open_and_solid_covered(mesh, pieces, bore)
     again = convex_pieces(mesh, cache=tmp_path)
-    assert all(np.array_equal(a[0], b[0]) for a, b in zip(pieces, again))
+    assert all(np.array_equal(x[0], y[0]) for x, y in zip(pieces, again))
     assert list(tmp_path.glob("coacd-*.npz"))
+
+
+def test_peg_drops_into_the_pocket_and_stays(cell, world):
+    """In physics the peg, let go 5 mm above the pocket and 1 mm off its axis, falls in and rests on its cap at
+    the CAD X_AB (the pocket is a pocket, not a filled hull)."""
+    X_AB = cell.relative_pose()
+    by_name = {p.name: p for p in world.parts}
+    X_WA = np.asarray(by_name["block"].X_WP)
+    X_WB = X_WA @ X_AB
+    X_WB[:3, 3] += X_WA[:3, :3] @ [0.001, 0.0, 0.005]
+    parts = (by_name["block"], by_name["peg"].model_copy(update={"X_WP": X_WB.tolist()}))
+    sm = build_model(world.model_copy(update={"parts": parts}), CONTROLLER_ORDER)
+    m, d = sm.model, mujoco.MjData(sm.model)
+    d.qpos[sm.qpos_adr] = rest_in_controller_order(Cell.load(ASSETS / "demo_cell.yaml"))
+    d.ctrl[sm.act_pos] = d.qpos[sm.qpos_adr]
+    mujoco.mj_forward(m, d)
+    for _ in range(int(1.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    rel = np.linalg.inv(_pose(m, d, "block")) @ _pose(m, d, "peg")
+    # the stem's 2 mm clearance lets it settle anywhere within 2 mm of the axis; the cap rests on the block top
+    assert abs(rel[2, 3] - X_AB[2, 3]) < 5e-4
+    assert np.linalg.norm(rel[:2, 3] - X_AB[:2, 3]) < 2.5e-3
+    assert np.degrees(np.arccos(np.clip(rel[2, 2], -1, 1))) < 1.0
+    assert np.linalg.norm(d.qvel[sm.part_dof["peg"]:sm.part_dof["peg"] + 3]) < 1e-3     # at rest
 
 
 def test_convex_part_is_one_piece():
