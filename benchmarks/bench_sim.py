@@ -3,9 +3,13 @@
 Per case: planned (first plan solved), outcome, physically assembled (the physics' own X_AB error, judged
 against the 2 mm / 2 deg tolerance), the camera's measurement of it, re-plans, sim real-time factor while the
 physics moved (sim s per wall s of stepping; 0 pacing = as fast as possible), and the wall time of the run.
-There is no parts catalogue in the repository yet; its rows would go here.
 
-Run: .venv/bin/python benchmarks/bench_sim.py [--quick]
+Then the parts catalogue (scripts/make_catalogue.py, the cases expected solvable): each is planned from its cell
+file and executed in the sim open loop (its parts carry no markers, so there is nothing to re-perceive), and
+judged by the physics' own X_AB against the cell's CAD X_AB (2 mm / 2 deg). Last, the cold and cached model
+generation time of every cell.
+
+Run: .venv/bin/python benchmarks/bench_sim.py [--quick] [--demo-only | --catalogue-only] [CASE ...]
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+sys.path[:0] = [str(REPO), str(REPO / "scripts")]
 
 from cell.demo import ASSETS, write_demo_cell  # noqa: E402
 from cell.demo_sim import SIM_LEASE_MS, sim_demo  # noqa: E402
@@ -40,15 +44,9 @@ CASES = [
 ]
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="the first three cases only")
-    args = ap.parse_args()
-    logging.basicConfig(level=logging.WARNING)
-    os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="bench-sim-cache-"))
-    print(f"load before: {os.getloadavg()}  (2-core machine shared with other jobs)")
+def demo_rows(cases) -> list[tuple]:
+    """One row per demo variant, closed loop."""
     rows = []
-    cases = CASES[:3] if args.quick else CASES
     for name, source, poses, faults in cases:
         with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
             out = Path(tmp)
@@ -62,17 +60,151 @@ def main() -> int:
                 continue
             loop = s.get("closed_loop") or {}
             planned = s["base"] is not None
-            phys = (f"{'yes' if s['physics_relative_pose_error_mm'] <= 2 and s['physics_relative_pose_error_deg'] <= 2 else 'no'} "
-                    f"({s['physics_relative_pose_error_mm']:.2f} mm / {s['physics_relative_pose_error_deg']:.2f} deg)")
+            phys = _judged(s["physics_relative_pose_error_mm"], s["physics_relative_pose_error_deg"])
             cam = ("-" if loop.get("assembled_error_mm") is None
                    else f"{loop['assembled_error_mm']:.2f} mm / {loop['assembled_error_deg']:.2f} deg")
             rows.append((name, "yes" if planned else "no", s["status"], phys, cam, str(len(loop.get("replans", []))),
                          f"{s['sim_real_time_factor']:.1f}x", f"{time.perf_counter() - t:.0f}"))
-    head = ("case", "planned", "outcome", "physically assembled (X_AB error)", "camera X_AB error", "re-plans",
-            "sim RTF", "wall s")
+    return rows
+
+
+def _judged(mm: float, deg: float) -> str:
+    return f"{'yes' if mm <= 2 and deg <= 2 else 'no'} ({mm:.2f} mm / {deg:.2f} deg)"
+
+
+def catalogue_cell(case, out: Path) -> Path:
+    """The case's cell file with a free bridge port and the sim's lease, beside its meshes."""
+    import yaml
+
+    from cell.demo import free_port
+
+    doc = yaml.safe_load(case.cell.read_text())
+    doc.setdefault("driver", {})["zenoh"] = {"bridge_endpoint": f"tcp/127.0.0.1:{free_port()}",
+                                             "lease_ms": SIM_LEASE_MS}
+    path = out / case.name / "cell_sim.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def run_catalogue_case(case, out: Path) -> dict:
+    """Plan one catalogue case, execute it in the sim (open loop) and measure the physics' X_AB."""
+    import numpy as np
+
+    from cell.build import Cell
+    from cell.closed_loop import pose_error
+    from cell.robot_link import bridge_process, connect_driver
+    from cell.sim_cell import observer
+    from cell.workflow import run_cell
+
+    cell = Cell.load(catalogue_cell(case, out))
+    row = {"case": case.name, "planned": False, "outcome": "-", "error": None, "rtf": None, "plan_s": None}
+    with bridge_process(cell, "sim", log_path=out / case.name / "bridge.log") as proc:
+        driver = connect_driver(cell, timeout_s=120.0, proc=proc)    # CoACD may run at bridge start (then cached)
+        with driver, observer(cell) as obs:
+            outcome = run_cell(cell, driver, time_factor=None)
+            final = obs.parts_msg()
+    row["plan_s"] = outcome.timings_s.get("plan")
+    row["planned"] = outcome.plan is not None and outcome.plan.solved
+    row["outcome"] = outcome.status if outcome.ok else f"{outcome.status} at {outcome.stage}: {outcome.message}"[:70]
+    a, b = cell.part_names
+    X = {n: np.asarray(v) for n, v in final.poses.items()}
+    dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(X[a]) @ X[b])
+    row["error"] = (1000 * dt, dr)
+    row["rtf"] = final.busy_sim_s / max(final.busy_wall_s, 1e-9)
+    return row
+
+
+def catalogue_rows(names: list[str] | None) -> tuple[list[tuple], int, int]:
+    """One row per solvable catalogue case; (rows, solved plans, of them physically assembled)."""
+    from make_catalogue import write_catalogue
+
+    rows, solved, assembled = [], 0, 0
+    with tempfile.TemporaryDirectory(prefix="bench-sim-cat-") as tmp:
+        out = Path(tmp)
+        for case in write_catalogue(out, names):
+            if case.expect != "solved":
+                continue
+            t = time.perf_counter()
+            try:
+                r = run_catalogue_case(case, out)
+            except Exception as exc:  # a case that cannot run is a row, not the end of the benchmark
+                rows.append((case.name, "-", f"error: {exc}"[:70], "-", "0", "-", f"{time.perf_counter() - t:.0f}"))
+                continue
+            ok = r["error"] is not None and r["error"][0] <= 2 and r["error"][1] <= 2
+            solved += r["planned"]
+            assembled += r["planned"] and ok
+            rows.append((case.name, "yes" if r["planned"] else "no", r["outcome"],
+                         _judged(*r["error"]) if r["planned"] else "-", "0 (open loop)",
+                         f"{r['rtf']:.1f}x" if r["rtf"] else "-", f"{time.perf_counter() - t:.0f}"))
+            print("  " + " | ".join(rows[-1]), flush=True)
+    return rows, solved, assembled
+
+
+def generation_rows(names: list[str] | None, demo: bool, catalogue: bool) -> list[tuple]:
+    """Model generation (sim world + decomposition + compile) per cell, with an empty cache, then cached."""
+    from cell.build import Cell
+    from cell.demo import ASSETS
+    from cell.sim_cell import sim_world
+    from drivers.backends.sim.model import build_model
+    from drivers.limits import CONTROLLER_ORDER
+    from make_catalogue import write_catalogue
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-sim-gen-") as tmp:
+        cells = [("demo", ASSETS / "demo_cell.yaml")] if demo else []
+        if catalogue:
+            cells += [(c.name, c.cell) for c in write_catalogue(Path(tmp), names) if c.expect == "solved"]
+        for name, path in cells:
+            cell = Cell.load(path)
+            world = sim_world(cell)
+            old = os.environ.get("XDG_CACHE_HOME")
+            os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="gen-", dir=tmp)
+            try:
+                t = time.perf_counter()
+                sm = build_model(world, CONTROLLER_ORDER)
+                cold = time.perf_counter() - t
+                t = time.perf_counter()
+                build_model(world, CONTROLLER_ORDER)
+                warm = time.perf_counter() - t
+            finally:
+                os.environ["XDG_CACHE_HOME"] = old or ""
+            pieces = {p.name: sum(1 for g in range(sm.model.ngeom) if sm.model.geom_bodyid[g] == b)
+                      for p, b in zip(world.parts, sm.part_bodies.values())}
+            rows.append((name, f"{cold:.2f}", f"{warm:.2f}", ", ".join(f"{n} {k}" for n, k in pieces.items())))
+    return rows
+
+
+def _table(head: tuple, rows: list[tuple]) -> None:
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
     for r in [head, tuple("-" * w for w in widths)] + rows:
         print(" | ".join(str(c).ljust(w) for c, w in zip(r, widths)))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the first three demo cases only")
+    ap.add_argument("--demo-only", action="store_true")
+    ap.add_argument("--catalogue-only", action="store_true")
+    ap.add_argument("cases", nargs="*", help="catalogue cases to run (default: every solvable one)")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="bench-sim-cache-"))
+    names = args.cases or None
+    print(f"load before: {os.getloadavg()}  (2-core machine shared with other jobs)")
+    if not args.catalogue_only:
+        rows = demo_rows(CASES[:3] if args.quick else CASES)
+        _table(("case", "planned", "outcome", "physically assembled (X_AB error)", "camera X_AB error", "re-plans",
+                "sim RTF", "wall s"), rows)
+        print(f"load: {os.getloadavg()}")
+    if not args.demo_only:
+        rows, solved, assembled = catalogue_rows(names)
+        _table(("catalogue case", "planned", "outcome", "physically assembled (X_AB error)", "re-plans", "sim RTF",
+                "wall s"), rows)
+        print(f"solved catalogue plans assembled in physics: {assembled} of {solved}"
+              + (f" ({100 * assembled / solved:.0f} %)" if solved else ""))
+        print(f"load: {os.getloadavg()}")
+    _table(("cell", "model generation cold s", "cached s", "convex pieces"),
+           generation_rows(names, not args.catalogue_only, not args.demo_only))
     print(f"load after: {os.getloadavg()}")
     return 0
 

@@ -153,6 +153,21 @@ def open_widths(plan: PlanResult, steps, start: int, end: int) -> dict[int, floa
     return out
 
 
+def set_jaw_openings(cell: Cell, driver, executor: PlanExecutor, plan: PlanResult, timed: TimedPlan) -> None:
+    """Open-loop execution with the plan's jaw openings: every gripper open goes to the width the next segment
+    was planned with, and each arm's jaws are set to its first approach's width before anything moves (a full
+    opening can put a finger onto a pocket wall the plan grasps beside)."""
+    steps = plan_steps(timed)
+    executor.open_widths = open_widths(plan, steps, 0, len(steps))
+    factor = executor.time_factor or 0.1
+    first: dict[Arm, float] = {}
+    for seg in plan.segments:
+        if seg.kind is SegmentKind.APPROACH and seg.arm not in first:
+            first[seg.arm] = float(seg.opening_m)
+    for arm, width in first.items():
+        driver.gripper(arm.value, "open", timeout_s=cell.config.gripper.open_time_s / factor + 5.0, opening_m=width)
+
+
 class ClosedLoop:
     """Runs a timed plan chunk by chunk with looks at the checkpoints; `look(n)` gives a FrameSource of now."""
 

@@ -219,7 +219,10 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if look is not None:
         return _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings, t, emit, runlog,
                                 X_AB if X_AB is not None else cell.relative_pose(), loop_tolerances, time_limit_s)
+    from cell.closed_loop import set_jaw_openings
+
     with _StateRecorder(driver, runlog):
+        set_jaw_openings(cell, driver, executor, plan, timed)
         report = executor.run(timed)
     timings["execute"] = time.perf_counter() - t
     if runlog is not None:
