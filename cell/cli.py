@@ -196,12 +196,15 @@ def cmd_run(args) -> int:
     # beside the cell file, like `cell serve`: a run's log does not depend on where the command was typed
     log_path = Path(args.log) if args.log else cell.path.parent / "runs" / f"{cell.config.cell_id}-{_stamp()}.mcap"
     say = None if args.json else (lambda stage, message, data: print(f"{stage:<8} {message}", file=sys.stderr))
+    from cell.closed_loop import loop_camera
+
+    look = loop_camera(cell, args.source)      # assembly.closed_loop: look again before each pick
     with RunLog(log_path, {"cell": str(cell.path)}) as log:
         driver = None if args.dry_run else connect_driver(cell)
         try:
             # the bridge runs elsewhere (`cell bridge`, maybe with its own --time-factor): unknown unless given
             outcome = run_cell(cell, driver, runlog=log, scene=scene, plan_file=args.plan, dry_run=args.dry_run,
-                               on_event=say, time_factor=args.time_factor)
+                               on_event=say, time_factor=args.time_factor, look=look)
         finally:
             if driver is not None:
                 driver.disconnect()

@@ -153,6 +153,29 @@ def open_widths(plan: PlanResult, steps, start: int, end: int) -> dict[int, floa
     return out
 
 
+def loop_camera(cell: Cell, spec=None) -> Callable[[int], FrameSource] | None:
+    """What the closed loop looks through (`look(n)`: n frames of now) when the cell's assembly.closed_loop is on,
+    else None: the run's source (`spec`, else perception.source) if it sees the cell now - a live camera or the
+    sim camera; a CellError for a recording, a folder or the static `synthetic` scene."""
+    if not cell.config.assembly.closed_loop:
+        return None
+    from cell.config import CameraSourceConfig
+    from cell.vision import open_source
+
+    pc = cell.config.perception
+    if spec is None and pc is not None:
+        spec = pc.source
+    if isinstance(spec, CameraSourceConfig):
+        live = spec.type in ("camera", "sim")
+    else:
+        text = "" if spec is None else str(spec).strip()
+        live = text == "sim" or text.isdigit() or "://" in text
+    if not live:
+        raise CellError(f"assembly.closed_loop is on but the source {spec!r} does not see the cell now; give a camera "
+                        "index or URL, or `sim` (perception.source type camera or sim)")
+    return lambda n: open_source(cell, spec, max_frames=n)
+
+
 def set_jaw_openings(cell: Cell, driver, executor: PlanExecutor, plan: PlanResult, timed: TimedPlan) -> None:
     """Open-loop execution with the plan's jaw openings: every gripper open goes to the width the next segment
     was planned with, and each arm's jaws are set to its first approach's width before anything moves (a full

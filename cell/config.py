@@ -141,6 +141,7 @@ class AssemblyConfig(_Strict):
     pick_tolerance_deg: float = Field(2.0, gt=0, le=45)
     assembled_tolerance_m: float = Field(0.002, gt=0, le=0.1)
     assembled_tolerance_deg: float = Field(2.0, gt=0, le=45)
+    closed_loop: bool = False      # `cell run` and the service look again (needs a live camera or the sim camera)
     # three or more parts: every part's assembled pose relative to the first part (CAD values; the first's own
     # entry, if given, is the identity); the teach file, when present, wins
     poses: dict[str, PoseSpec] | None = None
@@ -177,9 +178,10 @@ class TimingConfig(_Strict):
 
 
 class CameraSourceConfig(_Strict):
-    """A default frame source: an MCAP file, a folder of images, a live camera (device index or URL) or synthetic."""
+    """A default frame source: an MCAP file, a folder of images, a live camera (device index or URL), synthetic, or
+    sim (the synthetic camera rendering the parts where the bridge's sim-only key has them: sim, or mock with parts)."""
 
-    type: Literal["mcap", "synthetic", "camera", "folder"]
+    type: Literal["mcap", "synthetic", "camera", "folder", "sim"]
     path: Path | None = None
     topic: str | None = None
     device: str | int | None = None

@@ -64,7 +64,8 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
     argv += ["--listen", listen or z.bridge_endpoint]
     zenoh_config = zenoh_config or z.bridge_config_file
     argv += ["--zenoh-config", str(zenoh_config)] if zenoh_config else []
-    if backend == "sim" or parts:
+    src = cell.config.perception.source if cell.config.perception is not None else None
+    if backend == "sim" or parts or (src is not None and src.type == "sim"):   # the sim camera needs the parts
         argv += ["--sim-world", str(sim_world_file(cell))]
     for f in faults:
         argv += ["--fault", f]

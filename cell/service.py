@@ -246,14 +246,14 @@ class CellService:
         cell_sources = {str(x) for x in (cam.path, cam.device) if x is not None} if cam else set()
         for name in ("scene", "source", "plan"):
             value = getattr(request, name, None)
-            if value is None or (name != "plan" and (value == "synthetic" or value in cell_sources)):
+            if value is None or (name != "plan" and (value in ("synthetic", "sim") or value in cell_sources)):
                 continue
             path = Path(value)
             allowed = path.is_absolute() and "://" not in value and any(
                 path.resolve().is_relative_to(d) for d in self.data_dirs)
             if not allowed:
                 raise CellError(f"{name} {value[:200]!r} is not allowed: a request may name the cell file's camera "
-                                f"source, 'synthetic', or an absolute path under "
+                                f"source, 'synthetic', 'sim', or an absolute path under "
                                 f"{', '.join(str(d) for d in self.data_dirs)}")
             if (name == "plan" or value.lower().endswith(".mcap")) and not path.is_file():
                 raise CellError(f"{name} file {value} does not exist on the service's machine; give a path there")

@@ -115,6 +115,7 @@ def _teach_parts(cell, src, req: dict, source, log, t: float) -> dict:
 
 
 def _plan_or_run(cell, job: dict, log, reporter: _Reporter, executor_box: list) -> dict:
+    from cell.closed_loop import loop_camera
     from cell.robot_link import connect_driver
     from cell.vision import open_source
     from cell.workflow import run_cell
@@ -127,7 +128,7 @@ def _plan_or_run(cell, job: dict, log, reporter: _Reporter, executor_box: list) 
     source = open_source(cell, scene) if scene else None
     kwargs = dict(runlog=log, scene=source, plan_file=req.get("plan"), dry_run=dry_run,
                   on_event=reporter.workflow_event, executor_box=executor_box, time_factor=job["time_factor"],
-                  time_limit_s=req.get("time_limit_s"))
+                  time_limit_s=req.get("time_limit_s"), look=None if dry_run else loop_camera(cell, scene or None))
     if dry_run:
         outcome = run_cell(cell, None, **kwargs)
     else:

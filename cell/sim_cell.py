@@ -7,13 +7,15 @@ images come out, perception estimates poses from them like from a real camera.
 
 from __future__ import annotations
 
+from typing import Iterator
+
 import numpy as np
 
 from cell.build import Cell
 from cell.vision import synthetic_camera, synthetic_scene
 from drivers.backends.sim.observer import SimObserver
 from drivers.backends.sim.world import SimGripper, SimPart, SimTable, SimWorld
-from perception.sources import SyntheticSource
+from perception.sources import Frame, FrameSource, SyntheticSource
 
 SIM_FRICTION = 0.5          # the sim's default Coulomb mu (the planner keeps its own, more cautious 0.3)
 
@@ -66,3 +68,21 @@ class SimCamera:
         cam = synthetic_camera(self.cell, seed=self.seed + self._shots)
         scene = synthetic_scene(self.cell, poses)
         return SyntheticSource(cam, lambda i: scene, n_frames)
+
+
+class SimCameraSource(FrameSource):
+    """`--source sim`: n frames of the parts where the bridge's sim-only key has them when the frames are first
+    read (a short zenoh session of its own); the sim backend, or the mock started with parts."""
+
+    _shots = 0          # each source of the process renders with new noise, repeatably
+
+    def __init__(self, cell: Cell, n_frames: int = 4) -> None:
+        self.cell, self.n_frames = cell, n_frames
+        self._source: SyntheticSource | None = None
+
+    def frames(self) -> Iterator[Frame]:
+        if self._source is None:
+            with observer(self.cell) as obs:
+                SimCameraSource._shots += 1
+                self._source = SimCamera(self.cell, obs, seed=1000 + SimCameraSource._shots).source(self.n_frames)
+        yield from self._source.frames()

@@ -205,7 +205,8 @@ def synthetic_teach_pose(i: int, n: int) -> np.ndarray:
     return pose_from_xyz_rpy(xyz, rpy)
 
 
-SOURCE_FORMS = "an MCAP file (*.mcap), a folder of images, a camera index (0) or URL (rtsp://...), or `synthetic`"
+SOURCE_FORMS = ("an MCAP file (*.mcap), a folder of images, a camera index (0) or URL (rtsp://...), `synthetic`, "
+                "or `sim` (the parts where the bridge's sim-only key has them)")
 
 
 def open_source(cell: Cell | None, spec, *, topic: str | None = None, scene: str = "table",
@@ -224,7 +225,8 @@ def open_source(cell: Cell | None, spec, *, topic: str | None = None, scene: str
         spec = pc.source
     if isinstance(spec, CameraSourceConfig):
         topic = topic or spec.topic
-        spec = {"mcap": spec.path, "folder": spec.path, "camera": spec.device, "synthetic": "synthetic"}[spec.type]
+        spec = {"mcap": spec.path, "folder": spec.path, "camera": spec.device, "synthetic": "synthetic",
+                "sim": "sim"}[spec.type]
         if spec is None:
             raise CellError(f"perception.source: type needs a path or device; give {SOURCE_FORMS}")
     text = str(spec).strip()
@@ -232,6 +234,12 @@ def open_source(cell: Cell | None, spec, *, topic: str | None = None, scene: str
         if cell is None:
             raise CellError("`synthetic` needs a cell file (its perception.synthetic camera and parts)")
         return _synthetic_source(cell, scene, max_frames)
+    if text == "sim":
+        if cell is None:
+            raise CellError("`sim` needs a cell file (its bridge endpoint, perception.synthetic camera and parts)")
+        from cell.sim_cell import SimCameraSource
+
+        return SimCameraSource(cell, max_frames or 4)
     if camera is None and cell is not None and pc is not None:  # after `synthetic`: it needs no camera file
         camera = cell_camera(cell)
     if isinstance(spec, int) or text.isdigit() or "://" in text:
