@@ -5,9 +5,11 @@ against the 2 mm / 2 deg tolerance), the camera's measurement of it, re-plans, s
 physics moved (sim s per wall s of stepping; 0 pacing = as fast as possible), and the wall time of the run.
 
 Then the parts catalogue (scripts/make_catalogue.py, the cases expected solvable): each is planned from its cell
-file and executed in the sim open loop (its parts carry no markers, so there is nothing to re-perceive), and
-judged by the physics' own X_AB against the cell's CAD X_AB (2 mm / 2 deg). Last, the cold and cached model
-generation time of every cell.
+file and executed in the sim open loop (their parts carry no markers, so there is nothing to re-perceive), and
+judged by the physics' own X_AB against the cell's CAD X_AB (2 mm / 2 deg), and by how far B's surface lies from
+where X_AB puts it (a turn about B's own axis of symmetry moves no surface). Cases made of the demo's block and
+peg get the demo's markers and camera and run closed loop. Last, the cold and cached model
+generation time of the demo cell (and, with --generation-catalogue, of every catalogue cell).
 
 Run: .venv/bin/python benchmarks/bench_sim.py [--quick] [--demo-only | --catalogue-only] [CASE ...]
 """
@@ -28,8 +30,8 @@ sys.path[:0] = [str(REPO), str(REPO / "scripts")]
 from cell.demo import ASSETS, write_demo_cell  # noqa: E402
 from cell.demo_sim import SIM_LEASE_MS, sim_demo  # noqa: E402
 
-# (name, cell source, initial pose overrides, fault switches); the peg-first cell runs on its CAD X_AB (teaching
-# it from the recording fails: perception's contact refinement assumes B sits on A)
+# (name, cell source, initial pose overrides, fault switches); the peg-first cell runs on its CAD X_AB (the sim
+# teaches by letting the second part settle onto the first, the block cannot settle onto the peg)
 CASES = [
     ("demo", ASSETS / "demo_cell.yaml", None, ()),
     ("demo peg-first (CAD X_AB)", ASSETS / "demo_cell_peg_first.yaml", None, ()),
@@ -54,7 +56,7 @@ def demo_rows(cases) -> list[tuple]:
             try:
                 cell = write_demo_cell(out, lease_ms=SIM_LEASE_MS, source=source, initial_poses=poses)
                 s = sim_demo(out, quiet=True, faults=faults, cell_path=cell,
-                             teach_recording="peg_first" not in source.name)
+                             teach_in_sim="peg_first" not in source.name)
             except Exception as exc:  # a case that cannot run is a row, not the end of the benchmark
                 rows.append((name, "-", f"error: {exc}"[:60], "-", "-", "-", "-", f"{time.perf_counter() - t:.0f}"))
                 continue
@@ -73,7 +75,8 @@ def _judged(mm: float, deg: float) -> str:
 
 
 def catalogue_cell(case, out: Path) -> Path:
-    """The case's cell file with a free bridge port and the sim's lease, beside its meshes."""
+    """The case's cell file with a free bridge port and the sim's lease, beside its meshes; a case made of the
+    demo's block and peg gets the demo's markers and camera (so it runs closed loop)."""
     import yaml
 
     from cell.demo import free_port
@@ -81,44 +84,73 @@ def catalogue_cell(case, out: Path) -> Path:
     doc = yaml.safe_load(case.cell.read_text())
     doc.setdefault("driver", {})["zenoh"] = {"bridge_endpoint": f"tcp/127.0.0.1:{free_port()}",
                                              "lease_ms": SIM_LEASE_MS}
+    if tuple(case.names) == ("block", "peg"):
+        demo = yaml.safe_load(write_demo_cell(out / case.name, lease_ms=SIM_LEASE_MS).read_text())
+        doc["perception"] = demo["perception"]
+        for name in case.names:
+            doc["parts"][name]["markers"] = demo["parts"][name]["markers"]
     path = out / case.name / "cell_sim.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
 
 def run_catalogue_case(case, out: Path) -> dict:
-    """Plan one catalogue case, execute it in the sim (open loop) and measure the physics' X_AB."""
+    """Plan one catalogue case, execute it in the sim (closed loop if its parts carry markers, else open loop)
+    and measure the physics' X_AB."""
     import numpy as np
 
     from cell.build import Cell
     from cell.closed_loop import pose_error
     from cell.robot_link import bridge_process, connect_driver
-    from cell.sim_cell import observer
+    from cell.sim_cell import SimCamera, observer
     from cell.workflow import run_cell
 
     cell = Cell.load(catalogue_cell(case, out))
-    row = {"case": case.name, "planned": False, "outcome": "-", "error": None, "rtf": None, "plan_s": None}
+    row = {"case": case.name, "planned": False, "outcome": "-", "error": None, "rtf": None, "replans": "0 (open loop)"}
     with bridge_process(cell, "sim", log_path=out / case.name / "bridge.log") as proc:
-        driver = connect_driver(cell, timeout_s=120.0, proc=proc)    # CoACD may run at bridge start (then cached)
+        driver = connect_driver(cell, timeout_s=400.0, proc=proc)    # CoACD may run at bridge start (then cached)
         with driver, observer(cell) as obs:
-            outcome = run_cell(cell, driver, time_factor=None)
+            if cell.config.perception is not None:
+                camera = SimCamera(cell, obs)
+                outcome = run_cell(cell, driver, scene=camera.source(4), time_factor=None, look=camera.source)
+            else:
+                outcome = run_cell(cell, driver, time_factor=None)
             final = obs.parts_msg()
-    row["plan_s"] = outcome.timings_s.get("plan")
+    loop = outcome.summary.get("closed_loop")
+    if loop is not None:
+        row["replans"] = str(len(loop["replans"]))
     row["planned"] = outcome.plan is not None and outcome.plan.solved
     row["outcome"] = outcome.status if outcome.ok else f"{outcome.status} at {outcome.stage}: {outcome.message}"[:70]
     a, b = cell.part_names
     X = {n: np.asarray(v) for n, v in final.poses.items()}
-    dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(X[a]) @ X[b])
+    X_AB = np.linalg.inv(X[a]) @ X[b]
+    dt, dr = pose_error(cell.relative_pose(), X_AB)
     row["error"] = (1000 * dt, dr)
+    row["shape_mm"] = 1000 * shape_error(cell.parts[b].mesh, cell.relative_pose(), X_AB)
     row["rtf"] = final.busy_sim_s / max(final.busy_wall_s, 1e-9)
     return row
 
 
-def catalogue_rows(names: list[str] | None) -> tuple[list[tuple], int, int]:
-    """One row per solvable catalogue case; (rows, solved plans, of them physically assembled)."""
+def shape_error(mesh, X_AB_goal, X_AB_seen, n: int = 2000) -> float:
+    """How far (m) B's surface at X_AB_seen lies from B's surface at X_AB_goal at worst (both ways, sampled):
+    zero for a turn of a part about its own axis of symmetry, which the pose error counts."""
+    import numpy as np
+    import trimesh
+
+    pts = trimesh.sample.sample_surface_even(mesh, n, seed=0)[0]
+    worst = 0.0
+    for X_from, X_to in ((X_AB_seen, X_AB_goal), (X_AB_goal, X_AB_seen)):
+        T = np.linalg.inv(X_to) @ X_from          # B's points placed by X_from, seen in B's frame placed by X_to
+        moved = pts @ T[:3, :3].T + T[:3, 3]
+        worst = max(worst, float(np.abs(trimesh.proximity.signed_distance(mesh, moved)).max()))
+    return worst
+
+
+def catalogue_rows(names: list[str] | None) -> tuple[list[tuple], int, int, int]:
+    """One row per solvable catalogue case; (rows, solved plans, of them assembled by the pose, by the shape)."""
     from make_catalogue import write_catalogue
 
-    rows, solved, assembled = [], 0, 0
+    rows, solved, assembled, shape_ok = [], 0, 0, 0
     with tempfile.TemporaryDirectory(prefix="bench-sim-cat-") as tmp:
         out = Path(tmp)
         for case in write_catalogue(out, names):
@@ -128,16 +160,17 @@ def catalogue_rows(names: list[str] | None) -> tuple[list[tuple], int, int]:
             try:
                 r = run_catalogue_case(case, out)
             except Exception as exc:  # a case that cannot run is a row, not the end of the benchmark
-                rows.append((case.name, "-", f"error: {exc}"[:70], "-", "0", "-", f"{time.perf_counter() - t:.0f}"))
+                rows.append((case.name, "-", f"error: {exc}"[:70], "-", "-", "-", "-", f"{time.perf_counter() - t:.0f}"))
                 continue
             ok = r["error"] is not None and r["error"][0] <= 2 and r["error"][1] <= 2
             solved += r["planned"]
             assembled += r["planned"] and ok
+            shape_ok += r["planned"] and r["shape_mm"] <= 2
             rows.append((case.name, "yes" if r["planned"] else "no", r["outcome"],
-                         _judged(*r["error"]) if r["planned"] else "-", "0 (open loop)",
+                         _judged(*r["error"]) if r["planned"] else "-", f"{r['shape_mm']:.2f}", r["replans"],
                          f"{r['rtf']:.1f}x" if r["rtf"] else "-", f"{time.perf_counter() - t:.0f}"))
             print("  " + " | ".join(rows[-1]), flush=True)
-    return rows, solved, assembled
+    return rows, solved, assembled, shape_ok
 
 
 def generation_rows(names: list[str] | None, demo: bool, catalogue: bool) -> list[tuple]:
@@ -185,6 +218,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="the first three demo cases only")
     ap.add_argument("--demo-only", action="store_true")
     ap.add_argument("--catalogue-only", action="store_true")
+    ap.add_argument("--generation-catalogue", action="store_true",
+                    help="also time every catalogue cell's cold model generation (minutes of CoACD)")
     ap.add_argument("cases", nargs="*", help="catalogue cases to run (default: every solvable one)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -197,14 +232,15 @@ def main() -> int:
                 "sim RTF", "wall s"), rows)
         print(f"load: {os.getloadavg()}")
     if not args.demo_only:
-        rows, solved, assembled = catalogue_rows(names)
-        _table(("catalogue case", "planned", "outcome", "physically assembled (X_AB error)", "re-plans", "sim RTF",
-                "wall s"), rows)
-        print(f"solved catalogue plans assembled in physics: {assembled} of {solved}"
-              + (f" ({100 * assembled / solved:.0f} %)" if solved else ""))
+        rows, solved, assembled, shape_ok = catalogue_rows(names)
+        _table(("catalogue case", "planned", "outcome", "physically assembled (X_AB error)", "B shape error mm",
+                "re-plans", "sim RTF", "wall s"), rows)
+        pct = (lambda k: f" ({100 * k / solved:.0f} %)" if solved else "")  # noqa: E731
+        print(f"solved catalogue plans assembled in physics (X_AB within 2 mm / 2 deg): {assembled} of {solved}"
+              f"{pct(assembled)}; B's shape within 2 mm of its assembled place: {shape_ok} of {solved}{pct(shape_ok)}")
         print(f"load: {os.getloadavg()}")
     _table(("cell", "model generation cold s", "cached s", "convex pieces"),
-           generation_rows(names, not args.catalogue_only, not args.demo_only))
+           generation_rows(names, not args.catalogue_only, args.generation_catalogue))
     print(f"load after: {os.getloadavg()}")
     return 0
 

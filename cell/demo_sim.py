@@ -1,6 +1,9 @@
-"""`cell demo --backend sim`: teach from the teach recording, then run closed-loop in the MuJoCo cell.
+"""`cell demo --backend sim`: teach on images of the pair as the physics assembles it, then run closed-loop in
+the MuJoCo cell.
 
-The sim bridge runs as a separate process (as fast as possible); the camera renders the simulated parts with the
+Teaching: the peg is let go just above the block's pocket in the physics and settles there; the settled pair,
+swept in front of the camera, is rendered with the synthetic renderer and `teach` estimates X_AB from those
+images (not from the pre-recorded MCAP). The sim bridge runs as a separate process (as fast as possible); the camera renders the simulated parts with the
 synthetic renderer; the workflow perceives, plans, executes in physics, re-perceives before each pick and after
 each lift, and measures the assembled pair. The physics' own relative pose (sim-only key) is reported beside it.
 """
@@ -18,10 +21,10 @@ import numpy as np
 
 from cell.build import Cell
 from cell.closed_loop import pose_error
-from cell.demo import RECORDINGS, TEACH_RECORDING, demo_summary, write_demo_cell
-from cell.errors import CellError
+from cell.demo import demo_summary, write_demo_cell
 
 SIM_LEASE_MS = 3000     # the physics bridge shares a small machine's CPU with perception and planning
+TEACH_SOURCE = "sim: the pair as the physics settles it, rendered"
 
 
 def run_sim_demo(out_dir: Path | None = None, as_json: bool = False, faults: tuple[str, ...] = (),
@@ -33,22 +36,19 @@ def run_sim_demo(out_dir: Path | None = None, as_json: bool = False, faults: tup
 
 
 def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str, ...] = (),
-             cell_path: Path | None = None, teach_recording: bool = True) -> dict:
-    """The sim demo's summary. `cell_path`: a cell file whose teach file may be written (default: a copy of the
-    demo cell in out_dir); `teach_recording` False uses the cell's own X_AB instead of teaching it."""
-    """Run the sim demo and return its summary (also what the tests and the benchmark read)."""
+             cell_path: Path | None = None, teach_in_sim: bool = True) -> dict:
+    """Run the sim demo and return its summary (also what the tests and the benchmark read). `cell_path`: a cell
+    file whose teach file may be written (default: a copy of the demo cell in out_dir); `teach_in_sim` False uses
+    the cell's own X_AB instead of teaching it."""
     from cell.robot_link import bridge_process, connect_driver
     from cell.runlog import TEACH_TOPIC, RunLog
-    from cell.sim_cell import SimCamera, observer
-    from cell.vision import open_source, teach
+    from cell.sim_cell import SimCamera, observer, settled_X_AB, sim_teach_source, sim_world
+    from cell.vision import teach
     from cell.workflow import run_cell
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir or Path("demo-out") / datetime.now().strftime("sim-%Y%m%d-%H%M%S")).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    if not (RECORDINGS / TEACH_RECORDING).is_file():
-        raise CellError(f"demo recording {RECORDINGS / TEACH_RECORDING} is missing; regenerate it with "
-                        f"`python scripts/make_test_data.py` from a clone of the repository")
     cell = Cell.load(write_demo_cell(out_dir, lease_ms=SIM_LEASE_MS) if cell_path is None else cell_path)
 
     def say(stage: str, message: str, data: dict | None = None) -> None:
@@ -59,9 +59,11 @@ def sim_demo(out_dir: Path | None = None, quiet: bool = False, faults: tuple[str
             bridge_process(cell, "sim", log_path=out_dir / "bridge.log", faults=faults,
                            enable_fault_key=True) as proc:
         log.event("start", f"sim demo in {out_dir}")
-        if teach_recording:
-            say("teach", f"teaching X_AB from {TEACH_RECORDING}")
-            taught = teach(cell, open_source(cell, RECORDINGS / TEACH_RECORDING), source_name=TEACH_RECORDING)
+        if teach_in_sim:
+            say("teach", "letting the peg settle into the pocket in physics; teaching X_AB from images of it")
+            X_AB_physics = settled_X_AB(cell, sim_world(cell, friction=cell.config.driver.sim_friction),
+                                        cell.relative_pose())
+            taught = teach(cell, sim_teach_source(cell, X_AB_physics), source_name=TEACH_SOURCE)
             log.json(TEACH_TOPIC, {"X_AB": taught.X_AB, "info": taught.info, "path": str(taught.path)})
             log.event("teach", f"taught X_AB from {taught.n_used} of {taught.n_frames} frames", **taught.info)
         else:

@@ -86,3 +86,46 @@ class SimCameraSource(FrameSource):
                 SimCameraSource._shots += 1
                 self._source = SimCamera(self.cell, obs, seed=1000 + SimCameraSource._shots).source(self.n_frames)
         yield from self._source.frames()
+
+
+def settled_X_AB(cell: Cell, world: SimWorld, X_AB: np.ndarray, drop_m: float = 0.005,
+                 settle_s: float = 1.0) -> np.ndarray:
+    """The pair's relative pose as the physics assembles it: the first part at its initial pose on the table, the
+    second let go `drop_m` above X_AB on it, stepped `settle_s` (the robot holding its rest pose)."""
+    import mujoco
+
+    from cell.robot_link import rest_in_controller_order
+    from drivers.backends.sim.model import build_model
+    from drivers.limits import CONTROLLER_ORDER
+
+    a, b = cell.part_names
+    by_name = {p.name: p for p in world.parts}
+    X_WA = np.asarray(by_name[a].X_WP)
+    X_WB = X_WA @ X_AB
+    X_WB[:3, 3] += [0.0, 0.0, drop_m]
+    parts = (by_name[a], by_name[b].model_copy(update={"X_WP": X_WB.tolist()}))
+    sm = build_model(world.model_copy(update={"parts": parts}), CONTROLLER_ORDER)
+    m, d = sm.model, mujoco.MjData(sm.model)
+    d.qpos[sm.qpos_adr] = d.ctrl[sm.act_pos] = rest_in_controller_order(cell)
+    mujoco.mj_forward(m, d)
+    for _ in range(int(round(settle_s / m.opt.timestep))):
+        mujoco.mj_step(m, d)
+
+    def pose(name: str) -> np.ndarray:
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = d.xmat[sm.part_bodies[name]].reshape(3, 3), d.xpos[sm.part_bodies[name]]
+        return X
+
+    return np.linalg.inv(pose(a)) @ pose(b)
+
+
+def sim_teach_source(cell: Cell, X_AB: np.ndarray, n_frames: int = 12, seed: int = 0) -> SyntheticSource:
+    """Teach frames of the pair assembled at X_AB (as the physics settled it), swept in the air in front of the
+    camera as a person teaching would hold it, rendered with the synthetic renderer."""
+    from cell.vision import synthetic_teach_pose
+
+    a, b = cell.part_names
+    X_1P = {a: np.eye(4), b: np.asarray(X_AB)}
+    cam = synthetic_camera(cell, seed=seed)
+    return SyntheticSource(cam, lambda i: synthetic_scene(cell, {p: synthetic_teach_pose(i, n_frames) @ X
+                                                                 for p, X in X_1P.items()}), n_frames)

@@ -44,6 +44,9 @@ def test_cell_demo_backend_sim_assembles(tmp_path):
     assert s["closed_loop"]["assembled_error_mm"] <= 2.0
     assert s["closed_loop"]["looks"] >= 6                      # 3 picks and 3 lifts were looked at
     assert {"left_hand-peg", "block-right_hand"} <= set(s["sim_contacts_begun"])
+    with open(tmp_path / "run.mcap", "rb") as f:     # taught on images of the sim, not the recording
+        teach = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/cell/teach"])]
+    assert teach and teach[0]["info"]["source"].startswith("sim:"), teach
     records = _closed_loop_records(tmp_path / "run.mcap")
     assert [r["checkpoint"] for r in records if "checkpoint" in r].count("pick") >= 3
     assert records[-1]["checkpoint"] == "assembled" and records[-1]["status"] == "assembled"

@@ -323,3 +323,22 @@ def test_urdf_effort_and_velocity_limits_drive_the_joint_servos(world):
     d.ctrl[sm.act_pos[k]] = d.qpos[sm.qpos_adr[k]] + 1.0
     mujoco.mj_step(m, d)
     assert abs(d.qfrc_actuator[sm.dof_adr[k]]) == pytest.approx(150.0, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_teach_on_images_of_the_pair_the_physics_assembled(cell, world, tmp_path):
+    """The sim teaches on rendered images of the pair as the physics settles it; perception's X_AB agrees with the
+    physics' (the settled pose is its own truth: the peg rests on its cap, within the stem's 2 mm clearance)."""
+    from cell.closed_loop import pose_error
+    from cell.demo import write_demo_cell
+    from cell.sim_cell import settled_X_AB, sim_teach_source
+    from cell.vision import teach
+
+    X_AB = cell.relative_pose()
+    settled = settled_X_AB(cell, world, X_AB)
+    assert abs(settled[2, 3] - X_AB[2, 3]) < 5e-4 and np.linalg.norm(settled[:2, 3] - X_AB[:2, 3]) < 2.5e-3
+    tcell = Cell.load(write_demo_cell(tmp_path))
+    taught = teach(tcell, sim_teach_source(tcell, settled), source_name="sim")
+    dt, dr = pose_error(settled, taught.X_AB)
+    assert dt < 1e-3 and dr < 0.5, (dt, dr)
+    assert taught.path.is_file() and taught.info["source"] == "sim"
