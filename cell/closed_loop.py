@@ -303,8 +303,12 @@ class ClosedLoop:
         per_frame, X_WC = self._look_raw()
         poses = [X_WC @ f[seg.part].X_CP for f in per_frame if seg.part in f and f[seg.part].found]
         record = {"checkpoint": "lift", "part": seg.part, "arm": seg.arm.value, "segment": segment}
-        if not poses:
-            why = f"{seg.part} not seen after the lift by the {seg.arm.value} arm"
+        if not poses:       # the hand may hide its markers: the part still on the table means the grasp failed
+            on_table = self._look_on_table().get(seg.part)
+            record["seen_in_hand"] = False
+            why = None if on_table is None else (
+                f"grasp slipped: after the lift by the {seg.arm.value} arm {seg.part} is still on the table at "
+                f"({on_table[0, 3]:.3f}, {on_table[1, 3]:.3f})")
         else:
             errs = [pose_error(X_exp, X) for X in poses]
             dt, dr = float(np.median([e[0] for e in errs])), float(np.median([e[1] for e in errs]))
@@ -317,8 +321,10 @@ class ClosedLoop:
         record["slipped"] = why is not None
         self.looks.append(record)
         self._log(record)
-        self.emit("perceive", why or f"{seg.part} is in the {seg.arm.value} hand "
-                  f"({record.get('error_mm')} mm / {record.get('error_deg')} deg)", look=record)
+        held = (f"{seg.part} is in the {seg.arm.value} hand ({record.get('error_mm')} mm / "
+                f"{record.get('error_deg')} deg)" if poses else
+                f"{seg.part} not seen in the {seg.arm.value} hand (markers hidden) nor on the table: taken as held")
+        self.emit("perceive", why or held, look=record)
         return why
 
     def _q_now(self) -> np.ndarray:
