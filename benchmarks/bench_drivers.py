@@ -40,7 +40,8 @@ def free_port() -> int:
 def min_jerk(q0: np.ndarray, joint: int, dq: float, duration_s: float, names) -> JointTrajectory:
     t = np.linspace(0.0, duration_s, int(round(duration_s * 200)) + 1)
     s = t / duration_s
-    d = np.zeros(len(q0)); d[joint] = dq
+    d = np.zeros(len(q0))
+    d[joint] = dq
     return JointTrajectory(tuple(names), t, q0 + (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None] * d,
                            ((30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s)[:, None] * d,
                            ((60 * s - 180 * s**2 + 120 * s**3) / duration_s**2)[:, None] * d)

@@ -69,14 +69,18 @@ def main() -> None:
             for a, b in zip(qs[:-1], qs[1:]):
                 r = plan_joint_motion(ws, arm, a, b, MotionOptions(time_limit_s=1.0, seed=1))
                 good = r.ok and check_path(world.workspace(), r.path, 0.005) is None
-                times.append(r.planning_time_s); ok.append(good); calls.append(r.validity_calls)
+                times.append(r.planning_time_s)
+                ok.append(good)
+                calls.append(r.validity_calls)
                 methods.append(r.method)
             row(f"transit {wname} {arm.value} (straight {methods.count('straight')})", times, ok, calls)
         qs = grasp_like(robot, ws, q0, Arm.RIGHT, rng, N_QUERIES)
         times, ok, calls = [], [], []
         for q in qs:
             r = plan_linear_motion(robot, ws, Arm.RIGHT, q, 0.06 * approach_axis(robot.fk_tcp(Arm.RIGHT, q)))
-            times.append(r.planning_time_s); ok.append(r.ok); calls.append(r.validity_calls)
+            times.append(r.planning_time_s)
+            ok.append(r.ok)
+            calls.append(r.validity_calls)
         row(f"linear 6 cm approach {wname}", times, ok, calls)
 
 

@@ -426,7 +426,7 @@ def main() -> int:
               f"| {m[side]['rejected']} |")
     print(f"(ours: the right arm's roadmap of the static cell built once before the queries in "
           f"{m['roadmap_s']:.2f} s, not counted above; `cell plan` keeps it on disk)")
-    print(f"\nIK: right arm, 1 mm / 1° and inside the limits, alternating batches of 100")
+    print("\nIK: right arm, 1 mm / 1° and inside the limits, alternating batches of 100")
     print("| targets | ours success | ours µs/target | pybullet success | pybullet µs/target | ratio |")
     print("|---|---|---|---|---|---|")
     for name, v in r["ik"].items():

@@ -24,11 +24,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cell.build import Cell
-from cell.planning import build_problem, build_sequence_problem, planner_options
-from planner.disassembly import assembly_sequences
-from planner.integrated import PlannerSession, plan_assembly
-from planner.sequence import StepOutcome, plan_step, search_orders, sequence_settings
+from cell.build import Cell  # noqa: E402
+from cell.planning import build_problem, build_sequence_problem, planner_options  # noqa: E402
+from planner.disassembly import assembly_sequences  # noqa: E402
+from planner.integrated import PlannerSession, plan_assembly  # noqa: E402
+from planner.sequence import StepOutcome, plan_step, search_orders, sequence_settings  # noqa: E402
 
 ASSETS = REPO / "cell" / "assets"
 

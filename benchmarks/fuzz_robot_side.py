@@ -138,7 +138,9 @@ def fuzz(n_cases: int, seed: int, case_timeout_s: float) -> tuple[dict, list]:
 def min_jerk(q0, joint: int, dq: float, duration_s: float) -> JointTrajectory:
     t = np.linspace(0.0, duration_s, int(round(duration_s * 200)) + 1)
     s = t / duration_s
-    q = np.tile(q0, (len(t), 1)); v = np.zeros_like(q); a = np.zeros_like(q)
+    q = np.tile(q0, (len(t), 1))
+    v = np.zeros_like(q)
+    a = np.zeros_like(q)
     q[:, joint] += dq * (10 * s**3 - 15 * s**4 + 6 * s**5)
     v[:, joint] = dq * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s
     a[:, joint] = dq * (60 * s - 180 * s**2 + 120 * s**3) / duration_s**2

@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import argparse
 import warnings
+from typing import TYPE_CHECKING
 
 from cell.errors import CellError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 # numpy/scipy are imported inside the commands: `cell --help` imports this module
 

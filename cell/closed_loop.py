@@ -25,7 +25,6 @@ from cell.planning import plan_cell, time_and_check
 from perception.sources import FrameSource
 from planner.errors import PlannerError
 from planner.plan import PlanResult, SegmentKind
-from planner.robot import Arm
 from planner.trajectory import TimedPlan
 
 log = logging.getLogger(__name__)

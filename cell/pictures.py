@@ -8,9 +8,9 @@ import numpy as np
 
 from cell.build import Cell
 from cell.storyboard import VERDICT_COLOURS, VERDICT_WORDS, KeyFrame, render_candidates, render_storyboard
+from planner.plan import PlanResult
 
 BASE_COLOUR = "#d9c36a"
-from planner.plan import PlanResult
 
 
 def plan_keyframes(plan: PlanResult, robot) -> list[KeyFrame]:

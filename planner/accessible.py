@@ -356,7 +356,7 @@ class GraspAccessibility:
                     widths, opening) -> None:
         """Fill `rows` of the reach table for one arm: IK, the robot holding the part (no other part in the
         scene), and the pre-grasp (IK keeping the hand turn, open hand, the part resting at X_WP)."""
-        nq, gripper, ws = self.robot.nq, self.robot.gripper, self.workspace
+        gripper, ws = self.robot.gripper, self.workspace
         status = reach.status[arm]
         ik = self.ik(arm)
         res = ik.solve(X_WG[rows], q_seed=seed, q_base=self.q_rest)

@@ -136,14 +136,14 @@ def _collide(g1, X1: np.ndarray, g2, X2: np.ndarray) -> bool:
 def check_relative_pose(part_a: PartModel, part_b: PartModel, X_AB: np.ndarray, tolerance_m: float) -> None:
     """Raise `AssemblyError` naming the depth when B at X_AB sinks into A by more than the contact tolerance."""
     X_AB = _rigid(X_AB, f"relative pose X_AB of {part_b.name!r} in {part_a.name!r}")
-    bvh_a, I = mesh_to_bvh(part_a.mesh), np.eye(4)
-    if not _collide(bvh_a, I, mesh_to_bvh(eroded(part_b.mesh, tolerance_m)), X_AB):
+    bvh_a, eye = mesh_to_bvh(part_a.mesh), np.eye(4)
+    if not _collide(bvh_a, eye, mesh_to_bvh(eroded(part_b.mesh, tolerance_m)), X_AB):
         return
     # depth ~ how far B must shrink before it clears A: bisection on the erosion depth
     lo, hi = tolerance_m, 0.5 * float(np.min(part_b.mesh.extents))
     for _ in range(14):
         mid = 0.5 * (lo + hi)
-        if _collide(bvh_a, I, mesh_to_bvh(eroded(part_b.mesh, mid)), X_AB):
+        if _collide(bvh_a, eye, mesh_to_bvh(eroded(part_b.mesh, mid)), X_AB):
             lo = mid
         else:
             hi = mid

@@ -117,8 +117,8 @@ def _candidate_pairs(holds: dict[Arm, np.ndarray], useful: dict[Arm, tuple[set, 
     and the other take its own. None: every pair.
     """
     n_r, n_l = len(holds[Arm.RIGHT]), len(holds[Arm.LEFT])
-    r, l = np.meshgrid(np.arange(n_r), np.arange(n_l), indexing="ij")
-    pairs = np.stack([r.ravel(), l.ravel()], axis=1)
+    ri, li = np.meshgrid(np.arange(n_r), np.arange(n_l), indexing="ij")
+    pairs = np.stack([ri.ravel(), li.ravel()], axis=1)
     if useful is not None:
         role = {arm: [np.isin(holds[arm], list(useful[arm][k])) for k in (0, 1)] for arm in (Arm.RIGHT, Arm.LEFT)}
         ok = ((role[Arm.RIGHT][0][pairs[:, 0]] & role[Arm.LEFT][1][pairs[:, 1]])
@@ -162,9 +162,9 @@ def handover_pose(access: GraspAccessibility, world: CollisionWorld, part: str, 
     X_GP = {a: np.linalg.inv(np.stack([robot.fk_tcp(a, qq) for qq in q[a]])) @ X_WP for a in (Arm.RIGHT, Arm.LEFT)}
     q_rest = access.q_rest
     kept = []
-    for r, l in candidates:
-        if _pair_free(ws, robot, part, pose, q_rest, r, l, X_WP, X_GP, widths):
-            kept.append((r, l))
+    for ri, li in candidates:
+        if _pair_free(ws, robot, part, pose, q_rest, ri, li, X_WP, X_GP, widths):
+            kept.append((ri, li))
             if len(kept) >= settings.max_pairs:
                 break
     ws.remove_part(part)
@@ -173,21 +173,21 @@ def handover_pose(access: GraspAccessibility, world: CollisionWorld, part: str, 
     return pose
 
 
-def _pair_free(ws, robot: RobotModel, part: str, pose: HandoverPose, q_rest, r: int, l: int, X_WP, X_GP,
+def _pair_free(ws, robot: RobotModel, part: str, pose: HandoverPose, q_rest, ri: int, li: int, X_WP, X_GP,
                widths) -> bool:
-    """The three hand-over states of the pair (right row r, left row l) are collision-free (module docstring)."""
+    """The three hand-over states of the pair (right row ri, left row li) are collision-free (module docstring)."""
     margin, top = robot.gripper.open_margin_m, robot.gripper.max_opening_m
-    open_r, open_l = min(widths[Arm.RIGHT][r] + margin, top), min(widths[Arm.LEFT][l] + margin, top)
+    open_r, open_l = min(widths[Arm.RIGHT][ri] + margin, top), min(widths[Arm.LEFT][li] + margin, top)
     ws.place_part(part, X_WP)
     ws.set_opening(Arm.RIGHT, open_r)
     ws.set_opening(Arm.LEFT, open_l)
-    if ws.in_collision(pair_configuration(robot, pose, q_rest, r, l)):
+    if ws.in_collision(pair_configuration(robot, pose, q_rest, ri, li)):
         return False
-    for holder, row, backer in ((Arm.LEFT, l, Arm.RIGHT), (Arm.RIGHT, r, Arm.LEFT)):
+    for holder, row, backer in ((Arm.LEFT, li, Arm.RIGHT), (Arm.RIGHT, ri, Arm.LEFT)):
         ws.attach_part(part, holder, X_GP[holder][row])
         ws.set_opening(holder, widths[holder][row])
         ws.set_opening(backer, open_r if backer == Arm.RIGHT else open_l)
-        if ws.in_collision(pair_configuration(robot, pose, q_rest, r, l, backed_off=backer)):
+        if ws.in_collision(pair_configuration(robot, pose, q_rest, ri, li, backed_off=backer)):
             return False
     return True
 

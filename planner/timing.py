@@ -14,22 +14,21 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-
-from planner.deferred_import import defer_module
-
-defer_module("matplotlib.pyplot")  # toppra imports it for its plots only: 1 s of a `cell plan`
-import toppra as ta
-import toppra.algorithm as ta_algo
-import toppra.constraint as ta_constraint
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 from scipy.interpolate import CubicSpline
-from toppra.algorithm.algorithm import ParameterizationReturnCode
 
+from planner.deferred_import import defer_module
 from planner.trajectory import (
     GripperCommand, GripperEvent, JointLimits, JointState, PathKind, PlannedTrajectory, TimedPlan,
     TimedTrajectory, TimingError,
 )
 from planner.validate import validate_trajectory
+
+defer_module("matplotlib.pyplot")  # toppra imports it for its plots only: 1 s of a `cell plan`
+import toppra as ta  # noqa: E402
+import toppra.algorithm as ta_algo  # noqa: E402
+import toppra.constraint as ta_constraint  # noqa: E402
+from toppra.algorithm.algorithm import ParameterizationReturnCode  # noqa: E402
 
 __all__ = [
     "GripperAction", "Segment", "TimingError", "TimingOptions", "join", "min_time_velocity_only", "safe_stop",

@@ -12,12 +12,10 @@ bottom face, z up) with manifold3d booleans; every cell uses the repo's Nextage 
 
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import trimesh
 import yaml
 from scipy.spatial.transform import Rotation

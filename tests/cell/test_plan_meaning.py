@@ -6,7 +6,6 @@ import copy
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from cell.build import Cell
@@ -49,27 +48,35 @@ def _first(d: dict, pred) -> int:
 def mutations(d: dict) -> dict[str, tuple[dict, str]]:
     """Broken copies of a plan and the phrase their refusal must contain."""
     out = {}
-    m = copy.deepcopy(d); m["segments"] = []
+    m = copy.deepcopy(d)
+    m["segments"] = []
     out["no segments"] = (m, "no segments")
-    m = copy.deepcopy(d); m["segments"][_first(m, lambda s: s["gripper_after"] == "close")]["gripper_after"] = None
+    m = copy.deepcopy(d)
+    m["segments"][_first(m, lambda s: s["gripper_after"] == "close")]["gripper_after"] = None
     out["close removed"] = (m, "never closed on it")
-    m = copy.deepcopy(d); m["segments"][_first(m, lambda s: s["gripper_after"] == "open")]["gripper_after"] = None
+    m = copy.deepcopy(d)
+    m["segments"][_first(m, lambda s: s["gripper_after"] == "open")]["gripper_after"] = None
     out["open removed"] = (m, "but does not carry it")
     m = copy.deepcopy(d)
     k = _first(m, lambda s: s["kind"] == "insert")
     m["segments"] = m["segments"][:k]
     out["stops before inserting"] = (m, "still in hand")
-    m = copy.deepcopy(d); m["final_poses"]["peg"][0][3] += 0.01
+    m = copy.deepcopy(d)
+    m["final_poses"]["peg"][0][3] += 0.01
     out["final pose edited"] = (m, "away from its final pose")
     m = copy.deepcopy(d)
     k = _first(m, lambda s: s["kind"] == "carry")
     m["segments"][k]["path"][-1][m["joint_names"].index("RARM_JOINT0")] += 0.05
     out["jump between segments"] = (m, "starts")
-    m = copy.deepcopy(d); m["segments"][0]["path"] = [[0.0, 1.0]]
+    m = copy.deepcopy(d)
+    m["segments"][0]["path"] = [[0.0, 1.0]]
     out["wrong path shape"] = (m, "path has shape")
-    m = copy.deepcopy(d); m["status"] = "infeasible"
+    m = copy.deepcopy(d)
+    m["status"] = "infeasible"
     out["not solved"] = (m, "not solved")
-    m = copy.deepcopy(d); k = _first(m, lambda s: s["held"]); m["segments"][k]["X_GP"] = [[1, 0], [0, 1]]
+    m = copy.deepcopy(d)
+    k = _first(m, lambda s: s["held"])
+    m["segments"][k]["X_GP"] = [[1, 0], [0, 1]]
     out["bad X_GP"] = (m, "4x4")
     return out
 

@@ -8,7 +8,6 @@ import re
 import shutil
 import tempfile
 import time
-from pathlib import Path
 from urllib.parse import urlparse
 
 import numpy as np

@@ -18,7 +18,8 @@ from drivers.messages import trajectory_to_msg
 
 def _plan(drv, h, joint: str, delta: float, duration_s: float):
     st = drv.state()
-    q1 = st.positions.copy(); q1[h.NAMES.index(joint)] += delta
+    q1 = st.positions.copy()
+    q1[h.NAMES.index(joint)] += delta
     return h.min_jerk(st.positions, q1, duration_s)
 
 
@@ -145,7 +146,8 @@ def test_bridge_stops_by_itself_when_the_commanding_client_is_killed(start_bridg
             if child.poll() is None:
                 child.kill()
                 child.wait(timeout=5)
-            child.stdout.close(); child.stderr.close()
+            child.stdout.close()
+            child.stderr.close()
         ev_sub.undeclare()
         stopped = next(e for _, e in events if e["kind"] == "stopped")
         assert "disappeared" in stopped["message"] and stopped["t_s"] < 1.2

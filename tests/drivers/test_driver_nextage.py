@@ -66,7 +66,9 @@ def test_trajectory_goes_to_the_moving_groups_in_radians_with_per_pose_durations
     be = NextageBackend(limits, client_factory=lambda: fake)
     be.open()
     try:
-        q1 = h.INIT_Q.copy(); q1[h.NAMES.index("RARM_JOINT2")] += 0.2; q1[h.NAMES.index("LARM_JOINT5")] -= 0.1
+        q1 = h.INIT_Q.copy()
+        q1[h.NAMES.index("RARM_JOINT2")] += 0.2
+        q1[h.NAMES.index("LARM_JOINT5")] -= 0.1
         traj = h.min_jerk(h.INIT_Q, q1, 0.5)
         be.start(traj)
         plays = [c for c in fake.calls if c[0] == "playPatternOfGroup"]
@@ -87,7 +89,8 @@ def test_stop_clears_the_group_and_plays_the_ruckig_braking_profile(limits, fake
     be.open()
     try:
         j = h.NAMES.index("RARM_JOINT0")
-        q1 = h.INIT_Q.copy(); q1[j] += 0.8
+        q1 = h.INIT_Q.copy()
+        q1[j] += 0.8
         be.start(h.min_jerk(h.INIT_Q, q1, 2.0))
         time.sleep(0.8)
         duration = be.stop("test")
@@ -126,7 +129,8 @@ def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
         with ZenohRobotDriver("nxo", connect=[f"tcp/127.0.0.1:{port}"]) as drv:
             st = drv.state()
             assert np.allclose(st.positions, h.INIT_Q)
-            q1 = st.positions.copy(); q1[h.NAMES.index("HEAD_JOINT0")] += 0.2
+            q1 = st.positions.copy()
+            q1[h.NAMES.index("HEAD_JOINT0")] += 0.2
             report = drv.execute(h.min_jerk(st.positions, q1, 0.8), timeout_s=3.0)
             assert report.status is ExecutionStatus.DONE
             assert [c[1] for c in fake.calls if c[0] == "playPatternOfGroup"] == ["head"]
@@ -137,10 +141,12 @@ def test_stop_also_holds_a_resting_group_whose_motion_comes_later(limits, fake, 
     be = NextageBackend(limits, client_factory=lambda: fake)
     be.open()
     try:
-        r, l = h.NAMES.index("RARM_JOINT0"), h.NAMES.index("LARM_JOINT0")
+        ri, li = h.NAMES.index("RARM_JOINT0"), h.NAMES.index("LARM_JOINT0")
         first = h.min_jerk(h.INIT_Q, h.INIT_Q, 0.5)              # right arm moves in 0-0.5 s, left arm in 0.5-1 s
-        q_mid = h.INIT_Q.copy(); q_mid[r] += 0.2
-        q_end = q_mid.copy(); q_end[l] += 0.2
+        q_mid = h.INIT_Q.copy()
+        q_mid[ri] += 0.2
+        q_end = q_mid.copy()
+        q_end[li] += 0.2
         a, b = h.min_jerk(h.INIT_Q, q_mid, 0.5), h.min_jerk(q_mid, q_end, 0.5)
         from drivers.base import JointTrajectory
         traj = JointTrajectory(first.joint_names, np.concatenate([a.times_s, b.times_s[1:] + 0.5]),
@@ -155,10 +161,10 @@ def test_stop_also_holds_a_resting_group_whose_motion_comes_later(limits, fake, 
         assert h.wait_until(lambda: (e := be.take_end()) is not None and e.kind == "stopped", 2.0)
         while time.monotonic() - t0 < 1.1:                        # past the end of the original left-arm motion
             time.sleep(0.02)
-            assert be.state().q[l] == pytest.approx(h.INIT_Q[l], abs=1e-9)
+            assert be.state().q[li] == pytest.approx(h.INIT_Q[li], abs=1e-9)
         rarm_stop = [c for c in fake.calls if c[:2] == ("playPatternOfGroup", "rarm")][-1][2]
-        assert be.state().q[r] == pytest.approx(rarm_stop[-1, 0], abs=1e-9)     # the right arm braked and rests
-        assert be.state().q[r] != pytest.approx(q_mid[r], abs=1e-3)
+        assert be.state().q[ri] == pytest.approx(rarm_stop[-1, 0], abs=1e-9)     # the right arm braked and rests
+        assert be.state().q[ri] != pytest.approx(q_mid[ri], abs=1e-3)
     finally:
         be.close()
 

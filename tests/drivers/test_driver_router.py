@@ -74,7 +74,8 @@ def test_two_cells_through_one_router_and_an_acl_that_confines_a_client(tmp_path
             handles = {}
             for c, d in drivers.items():
                 st = d.state()
-                q1 = st.positions.copy(); q1[3] += 0.1 if c == "a" else -0.1
+                q1 = st.positions.copy()
+                q1[3] += 0.1 if c == "a" else -0.1
                 handles[c] = d.execute_async(h.min_jerk(st.positions, q1, 0.8))
             for c, hd in handles.items():
                 assert hd.wait(5.0).status is ExecutionStatus.DONE

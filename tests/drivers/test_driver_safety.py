@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -38,7 +37,9 @@ def bang_bang(q0: np.ndarray, j: int, q_end: float, acc: float, names, rate_hz: 
     vj = np.where(first, a_s * t, a_s * (T - t))
     aj = np.where(first, a_s, -a_s)
     aj[-1] = 0.0
-    q = np.tile(q0, (len(t), 1)); v = np.zeros_like(q); a = np.zeros_like(q)
+    q = np.tile(q0, (len(t), 1))
+    v = np.zeros_like(q)
+    a = np.zeros_like(q)
     q[:, j], v[:, j], a[:, j] = qj, vj, aj
     assert s != 0
     return JointTrajectory(tuple(names), t, q, v, a)
@@ -80,7 +81,8 @@ def test_trajectory_whose_stop_would_pass_a_limit_is_refused_at_admission(h, lim
 
 def test_a_gentler_trajectory_near_the_limit_is_admitted_and_every_stop_from_it_stays_inside(h, limits):
     j = h.NAMES.index("HEAD_JOINT0")
-    q1 = h.INIT_Q.copy(); q1[j] = limits.upper[j] - 5e-4
+    q1 = h.INIT_Q.copy()
+    q1[j] = limits.upper[j] - 5e-4
     traj = h.min_jerk(h.INIT_Q, q1, 2.5)
     assert validate_trajectory(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15)) == []
     for i in range(0, len(traj.times_s), 25):
@@ -107,30 +109,37 @@ def test_stop_that_the_straight_line_sync_would_push_past_a_limit_uses_per_joint
 
 def test_a_joint_outside_its_limits_may_only_come_back_slowly(h, limits):
     j = h.NAMES.index("HEAD_JOINT0")
-    q_out = h.INIT_Q.copy(); q_out[j] = limits.upper[j] + 0.05
-    back = q_out.copy(); back[j] = limits.upper[j] - 0.05
+    q_out = h.INIT_Q.copy()
+    q_out[j] = limits.upper[j] + 0.05
+    back = q_out.copy()
+    back[j] = limits.upper[j] - 0.05
     slow = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, back, 3.0), "x"), limits, q_out)
     assert slow == []                                                   # 0.1 rad in 3 s: peak 0.06 rad/s
     fast = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, back, 0.5), "x"), limits, q_out)
     assert "recovery_too_fast" in _kinds(fast)
-    further = q_out.copy(); further[j] += 0.01
+    further = q_out.copy()
+    further[j] += 0.01
     out = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, further, 3.0), "x"), limits, q_out)
     assert "position_high" in _kinds(out)
-    elsewhere = q_out.copy(); elsewhere[3] += 0.1                        # another joint moves, this one holds
+    elsewhere = q_out.copy()
+    elsewhere[3] += 0.1                        # another joint moves, this one holds
     assert validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, elsewhere, 2.0), "x"), limits, q_out) == []
 
 
 def test_recovery_move_runs_on_a_bridge_whose_robot_starts_outside(start_bridge, limits, h):
     j = h.NAMES.index("HEAD_JOINT0")
-    q_out = h.INIT_Q.copy(); q_out[j] = limits.upper[j] + 0.05
+    q_out = h.INIT_Q.copy()
+    q_out[j] = limits.upper[j] + 0.05
     b = start_bridge("--initial", ",".join(str(x) for x in q_out))
     with b.client() as drv:
         assert drv.state().positions[j] == pytest.approx(q_out[j])          # the mock does not hide it
-        ordinary = q_out.copy(); ordinary[j] = limits.upper[j] - 0.3
+        ordinary = q_out.copy()
+        ordinary[j] = limits.upper[j] - 0.3
         with pytest.raises(TrajectoryRejected) as exc:
             drv.execute_async(h.min_jerk(q_out, ordinary, 1.0))
         assert "recovery_too_fast" in _kinds(exc.value.violations)
-        back = q_out.copy(); back[j] = limits.upper[j] - 0.02
+        back = q_out.copy()
+        back[j] = limits.upper[j] - 0.02
         report = drv.execute(h.min_jerk(q_out, back, 2.0), timeout_s=6.0)
         assert report.status is ExecutionStatus.DONE, report.message
         assert limits.lower[j] < drv.state().positions[j] < limits.upper[j]
@@ -139,7 +148,8 @@ def test_recovery_move_runs_on_a_bridge_whose_robot_starts_outside(start_bridge,
 # ---- 3: claimed velocities must be the real ones -----------------------------------------------------------------
 def _ramp_claiming_rest(q0: np.ndarray, j: int, speed: float, duration_s: float, names) -> JointTrajectory:
     t = np.linspace(0.0, duration_s, int(duration_s * 200) + 1)
-    q = np.tile(q0, (len(t), 1)); q[:, j] += speed * t
+    q = np.tile(q0, (len(t), 1))
+    q[:, j] += speed * t
     return JointTrajectory(tuple(names), t, q, np.zeros_like(q), np.zeros_like(q))
 
 
@@ -171,7 +181,8 @@ def test_client_gives_up_on_a_sigstopped_bridge_within_1_5_s(start_bridge, h, tm
     b = start_bridge()
     with b.client() as drv:
         st = drv.state()
-        q1 = st.positions.copy(); q1[3] += 0.5
+        q1 = st.positions.copy()
+        q1[3] += 0.5
         path = tmp_path / "traj.json"
         path.write_text(m.trajectory_to_msg(h.min_jerk(st.positions, q1, 5.0), "x").model_dump_json())
     child = subprocess.Popen([sys.executable, str(h.REPO / "tests/drivers/client_proc.py"), b.cell_id, b.endpoint,
@@ -188,8 +199,10 @@ def test_client_gives_up_on_a_sigstopped_bridge_within_1_5_s(start_bridge, h, tm
     finally:
         b.kill(signal.SIGCONT)
         if child.poll() is None:
-            child.kill(); child.wait(5)
-        child.stdout.close(); child.stderr.close()
+            child.kill()
+            child.wait(5)
+        child.stdout.close()
+        child.stderr.close()
     assert [text for _, text in lines] == ["lost", "disconnected"], lines
     assert lines[-1][0] < 1.5, lines                   # detected (1 s lease) and let go of the session
     assert exited < 2.5, exited                        # the interpreter's exit adds zenoh's runtime teardown
@@ -200,7 +213,8 @@ def test_mock_never_jumps_after_its_process_was_frozen(start_bridge, h):
     with b.client() as drv:
         j = h.NAMES.index("RARM_JOINT0")
         st = drv.state()
-        q1 = st.positions.copy(); q1[j] += 0.6
+        q1 = st.positions.copy()
+        q1[j] += 0.6
         seen: list = []
         sub = drv._session.declare_subscriber(drv.keys.state, h.record(seen))
         handle = drv.execute_async(h.min_jerk(st.positions, q1, 3.0))
@@ -229,7 +243,8 @@ def test_a_trajectory_orphaned_by_a_long_freeze_is_stopped_without_a_jump(start_
         with b.client() as drv:
             j = h.NAMES.index("RARM_JOINT0")
             st = drv.state()
-            q1 = st.positions.copy(); q1[j] += 0.6
+            q1 = st.positions.copy()
+            q1[j] += 0.6
             drv.execute_async(h.min_jerk(st.positions, q1, 3.0))
             time.sleep(1.2)
             b.kill(signal.SIGSTOP)

@@ -23,7 +23,8 @@ def _raw_session(endpoint: str) -> zenoh.Session:
 
 def _plan(drv, h, joint: str, delta: float, duration_s: float):
     st = drv.state()
-    q1 = st.positions.copy(); q1[h.NAMES.index(joint)] += delta
+    q1 = st.positions.copy()
+    q1[h.NAMES.index(joint)] += delta
     return h.min_jerk(st.positions, q1, duration_s)
 
 

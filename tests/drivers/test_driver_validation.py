@@ -22,13 +22,16 @@ def _kinds(violations) -> set[str]:
 
 
 def test_smooth_trajectory_from_the_current_state_passes(h, limits):
-    q1 = h.INIT_Q.copy(); q1[3] += 0.4; q1[10] -= 0.3
+    q1 = h.INIT_Q.copy()
+    q1[3] += 0.4
+    q1[10] -= 0.3
     assert validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 1.2)), limits, h.INIT_Q, np.zeros(15)) == []
 
 
 def test_position_limit_names_joint_sample_value_and_limit(h, limits):
     i = limits.names.index("RARM_JOINT2")            # upper limit 0
-    q1 = h.INIT_Q.copy(); q1[i] = 0.2
+    q1 = h.INIT_Q.copy()
+    q1[i] = 0.2
     v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 3.0)), limits, h.INIT_Q)
     pos = [x for x in v if x.kind == "position_high"]
     assert len(pos) == 1 and pos[0].joint == "RARM_JOINT2"
@@ -37,7 +40,9 @@ def test_position_limit_names_joint_sample_value_and_limit(h, limits):
 
 
 def test_velocity_and_acceleration_limits_are_reported_per_joint(h, limits):
-    q1 = h.INIT_Q.copy(); q1[0] += 1.5; q1[4] += 0.2             # chest: 1.5 rad in 0.5 s is far too fast
+    q1 = h.INIT_Q.copy()
+    q1[0] += 1.5
+    q1[4] += 0.2             # chest: 1.5 rad in 0.5 s is far too fast
     v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 0.5)), limits, h.INIT_Q)
     assert {(x.kind, x.joint) for x in v} >= {("velocity", "CHEST_JOINT0"), ("acceleration", "CHEST_JOINT0"),
                                                ("acceleration", "RARM_JOINT1")}
@@ -86,7 +91,8 @@ def test_unknown_and_duplicate_joints_list_the_valid_names(limits):
 
 
 def test_start_must_match_the_current_state(h, limits):
-    q_now = h.INIT_Q.copy(); q_now[5] += 0.05
+    q_now = h.INIT_Q.copy()
+    q_now[5] += 0.05
     v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, h.INIT_Q, 0.5)), limits, q_now)
     assert [(x.kind, x.joint) for x in v] == [("start_mismatch", "RARM_JOINT2")]
     assert v[0].value == pytest.approx(h.INIT_Q[5]) and v[0].limit == pytest.approx(q_now[5])

@@ -81,9 +81,9 @@ def test_hand_over_pairs_have_valid_iks_and_grippers_that_never_collide(cell, pe
     for pose in poses:
         assert len(pose.pairs), f"no hand-over pair at pose {pose.id}"
         part = [fcl.CollisionObject(bvh, fcl.Transform(pose.X_WP[:3, :3], pose.X_WP[:3, 3]))]
-        for r, l in pose.pairs:
+        for ri, li in pose.pairs:
             state = {}
-            for arm, row in ((Arm.RIGHT, r), (Arm.LEFT, l)):
+            for arm, row in ((Arm.RIGHT, ri), (Arm.LEFT, li)):
                 hold = int(pose.holds[arm][row])
                 g = int(np.flatnonzero(grasps.ids == hold // 2)[0])
                 X_WG = pose.X_WP @ grasps.X_PG[g] @ (TURN if hold % 2 else np.eye(4))

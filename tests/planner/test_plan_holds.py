@@ -47,7 +47,6 @@ def test_a_segment_whose_timed_trajectory_collides_is_a_failed_motion(robot, wor
     what to remove from the graph, instead of ending in a 'solved' plan that fails the check."""
     ws = world.workspace()
     realizer = PathRealizer(robot, ws, PlannerOptions(), lambda: None, lambda r: r)
-    idx = robot.arm_indices[Arm.RIGHT]
     q_down = solve(robot, Arm.RIGHT, hand_down(0.40, -0.2, TABLE_HEIGHT_M - 0.01), q_init)
     assert ws.in_collision(q_down), "test setup: the hand must be in the table"
     seg = MotionSegment(Arm.RIGHT, SegmentKind.TRANSIT, np.stack([q_init, q_down, q_init]), None, False,

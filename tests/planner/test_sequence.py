@@ -51,7 +51,10 @@ def test_removal_directions_of_the_plate_spacer_pin_stack(cell3):
     the spacer is caught between the pin's head and the plate; without the pin it slides off up or sideways."""
     dis = Disassembly(cell3.parts, cell3.assembled_poses(), cell3.world)
     full = frozenset(cell3.parts)
-    as_set = lambda dirs: {tuple(np.round(d, 6)) for d in dirs}
+
+    def as_set(dirs):
+        return {tuple(np.round(d, 6)) for d in dirs}
+
     assert as_set(dis.free_directions("pin", full)) == {(0.0, 0.0, 1.0)}
     assert as_set(dis.free_directions("plate", full)) == {(0.0, 0.0, -1.0)}
     assert dis.free_directions("spacer", full) == []

@@ -172,8 +172,8 @@ def _add_part(spec: mujoco.MjSpec, part, mu: float) -> None:
     body.explicitinertial = True
     body.mass = part.mass_kg
     body.ipos = list(part.com_m)
-    I = np.asarray(part.inertia_kg_m2)
-    body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    inertia = np.asarray(part.inertia_kg_m2)
+    body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
     for k, (v, f) in enumerate(convex_pieces(mesh)):
         name = f"{part.name}_hull{k}"
         spec.add_mesh(name=name, uservert=np.asarray(v, float).ravel().tolist(),
