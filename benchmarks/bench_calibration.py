@@ -2,7 +2,8 @@
 
 Run: .venv/bin/python benchmarks/bench_calibration.py [--seeds 3]
 Images come from perception.synthetic (blur 0.7 px, noise 3 DN). Cameras: a VGA camera with k1 = -0.12, k2 = 0.08
-and an off-centre principal point, and the demo camera of cell/assets/demo_cell.yaml perception.synthetic (1280x720, f = 1000 px).
+and an off-centre principal point, and the demo camera of cell/assets/demo_cell.yaml perception.synthetic
+(1280x720, f = 1000 px).
 Extrinsics use the demo camera; the calibrated intrinsics (not the truth) feed the table and hand-eye steps.
 """
 
@@ -66,7 +67,8 @@ def bench_intrinsics(seeds: list[int]) -> dict:
             cal.append(1000 * r.timings_s["calibrate"])
             if truth is demo:
                 calibrated[s] = r.camera
-        print(row(name, n, f"{med(rms):.3f}", f"{med(fx):.3f} (max {max(fx):.3f})", f"{med(fy):.3f} (max {max(fy):.3f})",
+        print(row(name, n, f"{med(rms):.3f}", f"{med(fx):.3f} (max {max(fx):.3f})",
+                  f"{med(fy):.3f} (max {max(fy):.3f})",
                   f"{med(cx):.2f} (max {max(cx):.2f})", f"{med(cy):.2f} (max {max(cy):.2f})", f"{med(det):.1f}",
                   f"{med(cal):.0f}"))
     return calibrated
@@ -140,8 +142,10 @@ def bench_check(calibrated: dict) -> None:
         ("calibrated (seed 0)", calibrated[min(calibrated)], X_WC),
         ("X_WC shifted 1 mm", truth, X_WC @ pose(np.eye(3), [0.001, 0, 0])),
         ("X_WC shifted 3 mm", truth, X_WC @ pose(np.eye(3), [0.003, 0, 0])),
-        ("X_WC rotated 0.1 deg", truth, X_WC @ pose(Rotation.from_euler("y", 0.1, degrees=True).as_matrix(), [0, 0, 0])),
-        ("X_WC rotated 0.3 deg", truth, X_WC @ pose(Rotation.from_euler("y", 0.3, degrees=True).as_matrix(), [0, 0, 0])),
+        ("X_WC rotated 0.1 deg", truth,
+         X_WC @ pose(Rotation.from_euler("y", 0.1, degrees=True).as_matrix(), [0, 0, 0])),
+        ("X_WC rotated 0.3 deg", truth,
+         X_WC @ pose(Rotation.from_euler("y", 0.3, degrees=True).as_matrix(), [0, 0, 0])),
         ("fx +1 %", CameraModel(K, truth.dist, truth.width, truth.height, truth.frame_id), X_WC),
     ]
     print("\n### Reprojection check (board on the table, limit 1.0 px)\n")

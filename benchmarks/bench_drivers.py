@@ -113,7 +113,8 @@ def main() -> None:
             time.sleep(3.0)
             sub.undeclare()
             gaps = np.diff(arrivals)
-            rows.append(("state rate (Hz, 3 s window, 200 Hz nominal)", f"{len(gaps) / (arrivals[-1] - arrivals[0]):.1f}"))
+            rows.append(("state rate (Hz, 3 s window, 200 Hz nominal)",
+                         f"{len(gaps) / (arrivals[-1] - arrivals[0]):.1f}"))
             rows.append(("state inter-arrival (ms)", stats(gaps) + f"  std {np.std(gaps) * 1e3:.2f}"))
             drv.disconnect()
 
@@ -125,7 +126,8 @@ def main() -> None:
                 q0 = drv.state().positions
                 vs: list = []
                 sub = drv._session.declare_subscriber(drv.keys.state, lambda s: vs.append(
-                    (time.perf_counter(), *(json.loads(s.payload.to_bytes())[k][j] for k in ("positions", "velocities")))))
+                    (time.perf_counter(),
+                     *(json.loads(s.payload.to_bytes())[k][j] for k in ("positions", "velocities")))))
                 sign = (-1) ** i
                 traj = min_jerk(q0, j, 0.4 * sign, 1.0, names)
                 handle = drv.execute_async(traj)

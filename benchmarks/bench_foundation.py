@@ -53,7 +53,8 @@ def main() -> None:
         ik = BatchIK(robot, arm)
         ik.solve(random_targets(robot, arm, 10, 0), q_base=cell.q_rest)  # builds the seed library once
         for label, targets in (("random reachable", random_targets(robot, arm, 1000, 1)),
-                               ("hand-down over table", grasp_like_targets(robot, arm, 1000, 2, cell.config.table.height_m))):
+                               ("hand-down over table",
+                                grasp_like_targets(robot, arm, 1000, 2, cell.config.table.height_m))):
             t, res = timed(lambda: ik.solve(targets, q_base=cell.q_rest), 3)
             rows.append((f"batched IK, 1000 {label}, {arm.value}", f"{1000 / t:,.0f} targets/s",
                          f"solved {res.success.mean() * 100:.1f} %"))
@@ -78,7 +79,8 @@ def main() -> None:
         ws.in_collision(cell.q_rest)
     dt_free = (time.perf_counter() - t0) / 5000
     active = int(sum(ws.gdata.activeCollisionPairs))
-    rows.append(("collision check, random configs near rest", f"{dt * 1e6:.1f} us/check", f"{hits / len(Q) * 100:.0f} % colliding"))
+    rows.append(("collision check, random configs near rest", f"{dt * 1e6:.1f} us/check",
+                 f"{hits / len(Q) * 100:.0f} % colliding"))
     rows.append(("collision check, free rest pose (all pairs)", f"{dt_free * 1e6:.1f} us/check",
                  f"{1 / dt_free:,.0f} checks/s, {active} active pairs"))
     width = max(len(r[0]) for r in rows)

@@ -1,7 +1,8 @@
 """Motion queries on the demo cell: transit/carry between random grasp-like configurations over the table.
 
 Prints median/p95 planning time, success rate and validity calls, for free transits (no obstacle) and for the
-same queries with a pillar on the table, and for 6 cm linear approaches. Run: .venv/bin/python benchmarks/bench_motion.py
+same queries with a pillar on the table, and for 6 cm linear approaches.
+Run: .venv/bin/python benchmarks/bench_motion.py
 """
 
 from __future__ import annotations
@@ -44,8 +45,8 @@ def grasp_like(robot, ws, q0, arm, rng, n):
 
 def row(name, times, ok, calls):
     t = np.array(times) * 1000
-    print(f"| {name:<32} | {len(t):3d} | {np.mean(ok) * 100:5.1f} % | {np.median(t):7.1f} | {np.percentile(t, 95):7.1f} "
-          f"| {np.median(calls):7.0f} |")
+    print(f"| {name:<32} | {len(t):3d} | {np.mean(ok) * 100:5.1f} % | {np.median(t):7.1f} "
+          f"| {np.percentile(t, 95):7.1f} | {np.median(calls):7.0f} |")
 
 
 def main() -> None:
@@ -56,8 +57,8 @@ def main() -> None:
     X_WO = np.eye(4)
     X_WO[:3, 3] = [0.45, -0.15, 0.0]
     worlds = {"free": CollisionWorld(robot, TableSpec(-0.15), parts, q_rest=q0),
-              "pillar": CollisionWorld(robot, TableSpec(-0.15), parts, (BoxObstacle("pillar", (0.05, 0.05, 0.3), X_WO),),
-                                       q_rest=q0)}
+              "pillar": CollisionWorld(robot, TableSpec(-0.15), parts,
+                                       (BoxObstacle("pillar", (0.05, 0.05, 0.3), X_WO),), q_rest=q0)}
     print("| query set                        |   N | success | median ms | p95 ms | val. calls |")
     print("|---|---|---|---|---|---|")
     rng = np.random.default_rng(0)

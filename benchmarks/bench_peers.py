@@ -361,7 +361,8 @@ def measure(peer_dir: Path, queries: int, ik_targets: int, seed: int = 0) -> dic
     """Everything above; raises ImportError when pybullet or the peer checkout is missing."""
     import pybullet  # noqa: F401  (fail early with a clear message)
 
-    if not (peer_dir / "pybullet_tools" / "utils.py").is_file() or not (peer_dir / "motion" / "motion_planners").is_dir():
+    if (not (peer_dir / "pybullet_tools" / "utils.py").is_file()
+            or not (peer_dir / "motion" / "motion_planners").is_dir()):
         raise ImportError(f"no pybullet-planning checkout (with motion/motion_planners) in {peer_dir}")
     from planner.collision import BoxObstacle, CollisionWorld, TableSpec
     from planner.gripper import GripperSpec

@@ -113,7 +113,8 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     lins = [gen.render_linear(sc) for sc in scenes]
     print(f"\nrobustness: {n_scenes} scenes x {n_frames} frames per condition, 1280x720 JPEG (q92 unless the condition "
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
-    runs = [(c, DetectorConfig()) for c in CONDITIONS] + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))]
+    runs = ([(c, DetectorConfig()) for c in CONDITIONS]
+            + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
     rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": []}, {}
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
@@ -143,7 +144,8 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
                             continue
-                        b = int(np.digitize(np.sqrt(cv2.contourArea(sc.marker_corners_px[m].astype(np.float32))), bins)) - 1
+                        area = cv2.contourArea(sc.marker_corners_px[m].astype(np.float32))
+                        b = int(np.digitize(np.sqrt(area), bins)) - 1
                         hit = by_size.setdefault(cond, [[0, 0] for _ in bins[:-1]])
                         hit[b][0] += m in seen
                         hit[b][1] += 1
@@ -171,13 +173,15 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     ms = {k: 1000 * np.array(v) for k, v in times.items()}
     total = ms["detect"] + ms["estimate"]
     print(f"\ntime per frame (ms, median / p95 over {len(total)} frames, load {os.getloadavg()[0]:.1f}): decode "
-          f"{np.median(ms['decode']):.1f} / {np.percentile(ms['decode'], 95):.1f}, detect {np.median(ms['detect']):.1f} / "
+          f"{np.median(ms['decode']):.1f} / {np.percentile(ms['decode'], 95):.1f}, "
+          f"detect {np.median(ms['detect']):.1f} / "
           f"{np.percentile(ms['detect'], 95):.1f}, estimate {np.median(ms['estimate']):.1f} / "
           f"{np.percentile(ms['estimate'], 95):.1f}; detect + estimate {np.median(total):.1f} / "
           f"{np.percentile(total, 95):.1f}; OpenCV's plain detectMarkers (default parameters, no refinement) on the "
           f"same frames, interleaved: {np.median(ms['opencv']):.1f} ms median, so detect + estimate = "
           f"{np.median(total) / np.median(ms['opencv']):.1f}x that")
-    print("\nmarker detection rate by projected size (px, square root of the imaged area), markers facing the camera and not occluded")
+    print("\nmarker detection rate by projected size (px, square root of the imaged area), "
+          "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
     print("| condition | " + " | ".join(labels) + " |")
     print("|---|" + "---|" * len(labels))

@@ -51,7 +51,8 @@ def main() -> None:
         session.declare_subscriber(f"cell/{cid}/control/events",
                                    lambda s: events.append((time.perf_counter(), json.loads(s.payload.to_bytes()))))
         session.declare_subscriber(f"cell/{cid}/robot/events",
-                                   lambda s: robot_events.append((time.perf_counter(), json.loads(s.payload.to_bytes()))))
+                                   lambda s: robot_events.append(
+                                       (time.perf_counter(), json.loads(s.payload.to_bytes()))))
 
         def ask(name: str, body: dict | None = None) -> dict:
             replies = list(session.get(f"cell/{cid}/control/{name}",

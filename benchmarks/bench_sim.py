@@ -62,7 +62,8 @@ def main() -> int:
                 continue
             loop = s.get("closed_loop") or {}
             planned = s["base"] is not None
-            phys = (f"{'yes' if s['physics_relative_pose_error_mm'] <= 2 and s['physics_relative_pose_error_deg'] <= 2 else 'no'} "
+            phys_ok = s['physics_relative_pose_error_mm'] <= 2 and s['physics_relative_pose_error_deg'] <= 2
+            phys = (f"{'yes' if phys_ok else 'no'} "
                     f"({s['physics_relative_pose_error_mm']:.2f} mm / {s['physics_relative_pose_error_deg']:.2f} deg)")
             cam = ("-" if loop.get("assembled_error_mm") is None
                    else f"{loop['assembled_error_mm']:.2f} mm / {loop['assembled_error_deg']:.2f} deg")

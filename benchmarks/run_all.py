@@ -31,7 +31,8 @@ def row(name: str, value: float | None, target: float, unit: str, below: bool = 
         note: str = "") -> None:
     """Add a row; `below` = the target is an upper bound."""
     if value is None:
-        ROWS.append((name, "skipped" + (f" ({note})" if note else ""), f"{'<' if below else '≥'} {target:g} {unit}", "-"))
+        ROWS.append((name, "skipped" + (f" ({note})" if note else ""), f"{'<' if below else '≥'} {target:g} {unit}",
+                     "-"))
         return
     ok = value < target if below else value >= target
     ROWS.append((name, fmt.format(value) + f" {unit}" + (f" ({note})" if note else ""),
@@ -75,7 +76,8 @@ def planner_rows() -> None:
     t = bench_planner.TARGETS
     row("integrated planner, demo, cold in-process", r["cold_s"], t["cold_s"], "s")
     row("integrated planner, demo, warm (same inputs, same session)", r["warm_s"], t["warm_s"], "s")
-    row("motion query median in the demo plan", 1e3 * float(np.median(r["motion_times_s"])), t["motion_median_ms"], "ms")
+    row("motion query median in the demo plan", 1e3 * float(np.median(r["motion_times_s"])), t["motion_median_ms"],
+        "ms")
     row("planner peak RSS", r["peak_rss_mb"], t["peak_rss_mb"], "MB")
 
 

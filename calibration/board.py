@@ -113,6 +113,7 @@ def parse_board(spec: str) -> BoardSpec:
     if not (np.isfinite(square_m) and np.isfinite(marker_m)):
         raise CalibrationError(f"board spec {spec!r}: square and marker sizes must be finite metres")
     if square_m > 1.0:
-        raise CalibrationError(f"board spec {spec!r}: square size {square_m} m looks like millimetres; sizes are metres")
+        raise CalibrationError(f"board spec {spec!r}: square size {square_m} m looks like millimetres; "
+                               "sizes are metres")
     dictionary = parts[4].upper()
     return BoardSpec(sx, sy, square_m, marker_m, dictionary, legacy=len(parts) == 6)

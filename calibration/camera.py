@@ -37,7 +37,8 @@ class CameraModel:
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise CalibrationError(f"camera K must be a finite 3x3 matrix with fx, fy > 0; got {K.tolist()}")
         if dist.size not in (0, 4, 5, 8, 12, 14) or not np.all(np.isfinite(dist)):
-            raise CalibrationError(f"camera distortion must have 0, 4, 5, 8, 12 or 14 finite values; got {dist.tolist()}")
+            raise CalibrationError("camera distortion must have 0, 4, 5, 8, 12 or 14 finite values; "
+                                   f"got {dist.tolist()}")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise CalibrationError(f"camera image size must be positive; got {self.width}x{self.height}")
         object.__setattr__(self, "K", K)
@@ -89,7 +90,8 @@ class CameraModel:
 
     @property
     def P(self) -> np.ndarray:
-        """3x4 projection matrix of the rectified image; [K | 0] for a monocular camera unless the file said otherwise."""
+        """3x4 projection matrix of the rectified image; [K | 0] for a monocular camera unless the file said
+        otherwise."""
         if "P" in self.extra:
             return np.asarray(self.extra["P"], dtype=np.float64).reshape(3, 4)
         return np.hstack([self.K, np.zeros((3, 1))])
@@ -111,7 +113,8 @@ def _ros_dist(cam: CameraModel) -> tuple[str, list[float]]:
 def _ros_dist_in(model: str, d: Any, where: str) -> np.ndarray:
     """Validate a ROS distortion model + coefficients and return OpenCV coefficients."""
     if model not in _COUNT_BY_ROS_MODEL:
-        raise CalibrationError(f"{where}: distortion_model {model!r} is not supported; valid: {list(_COUNT_BY_ROS_MODEL)}")
+        raise CalibrationError(f"{where}: distortion_model {model!r} is not supported; "
+                               f"valid: {list(_COUNT_BY_ROS_MODEL)}")
     d = np.asarray(d if d is not None else [], dtype=np.float64).reshape(-1)
     if d.size == 0:
         return np.zeros(5)

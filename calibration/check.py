@@ -35,7 +35,8 @@ class ReprojectionCheck:
         if not self.ok:
             du, dv = self.mean_offset_px
             raise CalibrationError(
-                f"calibration check failed: board corners reproject with RMS {self.rms_px:.2f} px (max {self.max_px:.2f} px) "
+                f"calibration check failed: board corners reproject with RMS {self.rms_px:.2f} px "
+                f"(max {self.max_px:.2f} px) "
                 f"> {self.limit_px:.2f} px over {self.n_corners} corners in {self.n_images} images, mean offset "
                 f"({du:+.2f}, {dv:+.2f}) px; the camera or the board moved, or the camera file is stale: recalibrate"
             )
@@ -70,7 +71,8 @@ def check_reprojection(
             raise CalibrationError(f"frame {stamp!r}: the calibration puts the detected board behind the camera")
         errs.append(det.img_pts - camera.project(p_C))
     if not errs:
-        raise CalibrationError(f"calibration check: the board {board.to_string()} was not found in any of {len(frames)} frames")
+        raise CalibrationError(f"calibration check: the board {board.to_string()} was not found in any of "
+                               f"{len(frames)} frames")
     e = np.concatenate(errs)
     d = np.linalg.norm(e, axis=1)
     return ReprojectionCheck(rms_px=float(np.sqrt(np.mean(d**2))), max_px=float(d.max()), n_corners=len(d),

@@ -50,7 +50,8 @@ class BoardDetector:
         self._cv_board = board.cv_board()
         ch_params = cv2.aruco.CharucoParameters()
         if camera is not None:
-            # With known intrinsics OpenCV interpolates corners by pose instead of local homographies (better under distortion).
+            # With known intrinsics OpenCV interpolates corners by pose instead of local homographies
+            # (better under distortion).
             ch_params.cameraMatrix, ch_params.distCoeffs = camera.K, camera.dist
         det_params = cv2.aruco.DetectorParameters()
         self._detector = cv2.aruco.CharucoDetector(self._cv_board, ch_params, det_params)
@@ -108,13 +109,14 @@ def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> tuple
         n_flip = max(BoardDetector(flipped).detect(g).n_corners for g in grays)
         if n_flip > max(d.n_corners for d in dets):
             if flipped.legacy:
-                return True, (f"the images show the legacy ChArUco pattern (OpenCV < 4.6 / calib.io boards with an even "
-                        f"row count) but the spec is not legacy; use --board {flipped.to_string()}")
-            return True, f"the images show the current (non-legacy) ChArUco pattern but the spec says legacy; use --board {flipped.to_string()}"
+                return True, ("the images show the legacy ChArUco pattern (OpenCV < 4.6 / calib.io boards with an "
+                              f"even row count) but the spec is not legacy; use --board {flipped.to_string()}")
+            return True, ("the images show the current (non-legacy) ChArUco pattern but the spec says legacy; "
+                          f"use --board {flipped.to_string()}")
         max_id = max((int(d.marker_ids.max()) for d in dets if d.marker_ids.size), default=-1)
         if max_id >= board.n_markers:
-            return True, (f"markers with ids up to {max_id} are visible but a {board.squares_x}x{board.squares_y} board has ids "
-                    f"0..{board.n_markers - 1}; the squares count in the spec is wrong")
+            return True, (f"markers with ids up to {max_id} are visible but a {board.squares_x}x{board.squares_y} "
+                          f"board has ids 0..{board.n_markers - 1}; the squares count in the spec is wrong")
         return False, (f"{n_own} {board.dictionary} markers are visible but they do not form ChArUco corners of a "
                 f"{board.squares_x}x{board.squares_y} board; check the squares count and the square/marker ratio")
     counts = {name: max(_count_markers(g, name) for g in grays) for name in DICTIONARIES if name != board.dictionary}
@@ -127,5 +129,7 @@ def diagnose_board_mismatch(images: list[np.ndarray], board: BoardSpec) -> tuple
             hint = f"use --board {replace(board, dictionary=name).to_string()}"
         except CalibrationError as exc:
             hint = str(exc)
-        return True, f"the images show markers of dictionary {name} ({best} in one image), not {board.dictionary}; {hint}"
-    return False, f"no ArUco markers of any dictionary were found: the board {board.to_string()} is not visible in the images"
+        return True, (f"the images show markers of dictionary {name} ({best} in one image), not {board.dictionary}; "
+                      f"{hint}")
+    return False, (f"no ArUco markers of any dictionary were found: the board {board.to_string()} is not visible in "
+                   "the images")

@@ -75,7 +75,8 @@ def check_motion(X_WG: np.ndarray) -> None:
     if spread_deg < MIN_AXIS_SPREAD_DEG:
         raise CalibrationError(
             f"degenerate hand-eye motion: all relative rotations are about one axis "
-            f"({(np.round(axis, 3) + 0.0).tolist()} in the hand frame; spread {spread_deg:.1f} deg < {MIN_AXIS_SPREAD_DEG:g} deg); "
+            f"({(np.round(axis, 3) + 0.0).tolist()} in the hand frame; "
+            f"spread {spread_deg:.1f} deg < {MIN_AXIS_SPREAD_DEG:g} deg); "
             "the camera pose along that axis is unobservable, add poses tilted about a second, non-parallel axis"
         )
 
@@ -173,7 +174,8 @@ def refine_hand_eye(X_WG: np.ndarray, dets: Sequence[BoardDetection], camera: Ca
 
 
 def hand_eye_from_detections(X_WG: np.ndarray, dets: Sequence[BoardDetection], camera: CameraModel,
-                             method: str = "park", refine: bool = True, stamps: Sequence[Any] | None = None) -> ExtrinsicsResult:
+                             method: str = "park", refine: bool = True,
+                             stamps: Sequence[Any] | None = None) -> ExtrinsicsResult:
     """X_WC and X_GM from hand poses X_WG (robot FK) and the board detections made at them, with residuals per pose."""
     t0 = time.perf_counter()
     X_WG = np.asarray(X_WG, dtype=np.float64).reshape(-1, 4, 4)
@@ -231,7 +233,8 @@ def run_hand_eye(
     t_capture = time.perf_counter() - t0
     if len(dets) < MIN_POSES:
         detail = "; ".join(f"pose {i}: {r}" for i, r in skipped[:4])
-        raise CalibrationError(f"only {len(dets)} of {len(targets_X_WG)} poses saw the board (need {MIN_POSES}): {detail}")
+        raise CalibrationError(f"only {len(dets)} of {len(targets_X_WG)} poses saw the board (need {MIN_POSES}): "
+                               f"{detail}")
     result = hand_eye_from_detections(np.array(reached), dets, camera, method, refine, stamps=idx)
     result.skipped = skipped
     result.timings_s["capture"] = t_capture

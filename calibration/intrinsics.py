@@ -143,7 +143,8 @@ def check_view(det: BoardDetection, gray: np.ndarray, quality: ViewQuality) -> V
     if det.n_corners < quality.min_corners:
         reasons.append(f"{det.n_corners} ChArUco corners < {quality.min_corners} needed")
     elif area < quality.min_area_frac:
-        reasons.append(f"corners span {100 * area:.1f}% of the image < {100 * quality.min_area_frac:.1f}% (board too small or edge-on)")
+        reasons.append(f"corners span {100 * area:.1f}% of the image < {100 * quality.min_area_frac:.1f}% "
+                       "(board too small or edge-on)")
     if blur is not None and blur > quality.max_blur_px:
         reasons.append(f"blurred: edge sigma {blur:.2f} px > {quality.max_blur_px:.2f} px")
     return ViewReport(stamp=None, n_corners=det.n_corners, area_frac=area, blur_px=blur, reasons=reasons)
@@ -256,7 +257,8 @@ def calibrate_intrinsics(
     camera = CameraModel(K=K, dist=np.asarray(dist).reshape(-1), width=size[0], height=size[1], frame_id=frame_id)
     if not (0 <= K[0, 2] < size[0] and 0 <= K[1, 2] < size[1]):
         raise CalibrationError(f"calibration diverged: principal point ({K[0, 2]:.1f}, {K[1, 2]:.1f}) px is outside "
-                               f"the {size[0]}x{size[1]} image; add views with the board tilted in different directions")
+                               f"the {size[0]}x{size[1]} image; add views with the board tilted in different "
+                               "directions")
     coverage = _coverage([accepted[i][1] for i in keep], *size)
     if coverage < quality.min_coverage:
         raise CalibrationError(

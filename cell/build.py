@@ -194,5 +194,6 @@ class Cell:
         missing = [n for n in names[1:] if n not in given]
         if missing:
             raise CellError(f"{self.path}: assembly.poses gives no pose for part(s) {missing} and there is no teach "
-                            f"file ({a.teach_file}); give each part's pose relative to {names[0]!r} or run `cell teach`")
+                            f"file ({a.teach_file}); give each part's pose relative to {names[0]!r} "
+                            "or run `cell teach`")
         return {n: (np.eye(4) if n == names[0] else given[n].matrix()) for n in names}

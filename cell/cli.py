@@ -95,7 +95,8 @@ def _check_output_file(flag: str, value: str | None) -> None:
         return
     path = Path(value)
     if path.is_dir():
-        raise CellError(f"{flag} {path} is a folder; give a file name, e.g. {path / ('plan.json' if flag == '--out' else 'plan.png')}")
+        example = path / ("plan.json" if flag == "--out" else "plan.png")
+        raise CellError(f"{flag} {path} is a folder; give a file name, e.g. {example}")
     if not path.parent.is_dir():
         raise CellError(f"{flag} {path}: the folder {path.parent} does not exist")
 
@@ -373,7 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
     except _library_errors() as exc:   # ours and the libraries' typed errors (subclasses too), in one line

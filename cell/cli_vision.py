@@ -165,7 +165,8 @@ def cmd_intrinsics(args) -> int:
     K, std = res.camera.K, res.std_K
     distance, where = _working_distance(cell, args.working_distance)
     centre, worst = res.position_error_m(distance)
-    obj = {"camera_file": str(path), "rms_px": res.rms_px, "views_used": len(res.used), "views_rejected": len(res.rejected),
+    obj = {"camera_file": str(path), "rms_px": res.rms_px, "views_used": len(res.used),
+           "views_rejected": len(res.rejected),
            "K": K.tolist(), "dist": res.camera.dist.tolist(), "width": res.camera.width, "height": res.camera.height,
            "std_fx_fy_cx_cy_px": std.tolist(), "working_distance_m": distance,
            "position_error_mm": {"centre": 1000 * centre, "worst": 1000 * worst},
@@ -234,7 +235,8 @@ def _handeye_source(cell, args, hb) -> str:
     text = "" if source is None else str(source)
     if text != "synthetic" and not (text.isdigit() or "://" in text):
         raise CellError(f"--method handeye --source {source or '(none given)'}: needs an image taken at each robot "
-                        f"pose; give `synthetic` (rendered at the robot's reported pose) or a live camera (index or URL)")
+                        "pose; give `synthetic` (rendered at the robot's reported pose) or a live camera "
+                        "(index or URL)")
     if text == "synthetic" and hb.mount is None:
         raise CellError(f"{cell.path}: `--source synthetic` renders the board at perception.hand_board.mount; give it")
     return text
@@ -326,7 +328,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="camera.yaml", help="camera file to write (default camera.yaml)")
     p.add_argument("--frame-id", default="camera", help="camera frame id written to the file")
     p.add_argument("--size", default="1280x720", help="WIDTHxHEIGHT of a live camera")
-    p.add_argument("--cell", help="a cell file (for `--source synthetic`, and the working distance of the error report)")
+    p.add_argument("--cell",
+                   help="a cell file (for `--source synthetic`, and the working distance of the error report)")
     p.add_argument("--working-distance", type=float,
                    help="distance (m) for the expected position error (default: the cell camera to the assembly "
                         "position, with --cell; else 1 m)")

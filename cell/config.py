@@ -334,7 +334,8 @@ def _resolve(raw: dict, base: Path) -> dict:
             out[key] = _resolve(value, base)
         elif key in path_keys and isinstance(value, str):
             if len(value) > MAX_PATH_CHARS or "\0" in value:
-                raise CellError(f"{key}: a path of {len(value)} characters{' with a NUL byte' if chr(0) in value else ''}"
+                nul = " with a NUL byte" if "\0" in value else ""
+                raise CellError(f"{key}: a path of {len(value)} characters{nul}"
                                 f" is not a file name (at most {MAX_PATH_CHARS} characters)")
             out[key] = str((base / value).resolve()) if not Path(value).is_absolute() else value
         else:

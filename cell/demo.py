@@ -53,7 +53,8 @@ def write_demo_cell(out_dir: Path, port: int | None = None, lease_ms: int | None
 def demo_summary(outcome, teach, cell: Cell, wall_s: float, out_dir: Path) -> dict:
     plan = outcome.plan
     tried = [{"base": t.base, "candidate": t.candidate, "part": t.part, "arm": t.arm, "outcome": t.outcome,
-              "reason": t.reason} for t in (plan.trace if plan else []) if t.outcome in ("rejected", "failed", "repair")]
+              "reason": t.reason}
+             for t in (plan.trace if plan else []) if t.outcome in ("rejected", "failed", "repair")]
     return {
         "status": outcome.status, "message": outcome.message,
         "taught_X_AB_mm": [round(float(1000 * v), 2) for v in teach.X_AB[:3, 3]],

@@ -96,7 +96,8 @@ def format_sim_summary(s: dict) -> str:
     lines = [f"sim demo {s['status']}: {s['message']}",
              f"  taught X_AB = {s['taught_X_AB_mm']} mm from {s['teach_frames_used']} frames; base {s['base']}",
              f"  re-plans: {len(loop.get('replans', []))}, looks: {loop.get('looks')}",
-             f"  camera-measured X_AB error: {loop.get('assembled_error_mm')} mm / {loop.get('assembled_error_deg')} deg",
+             f"  camera-measured X_AB error: {loop.get('assembled_error_mm')} mm / "
+             f"{loop.get('assembled_error_deg')} deg",
              f"  physics X_AB error:         {s['physics_relative_pose_error_mm']} mm / "
              f"{s['physics_relative_pose_error_deg']} deg",
              f"  sim time {s['sim_time_s']} s in {s['run_wall_time_s']} s of wall time (perceive, plan, execute); "

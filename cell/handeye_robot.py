@@ -221,7 +221,8 @@ def handeye_on_robot(cell: Cell, driver: RobotDriver, capture: Callable[[], np.n
 
 
 def _home_after_failure(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray, enabled: bool) -> None:
-    """Try to bring the arm back after a failed run; a failure here is logged so the first error stays the one raised."""
+    """Try to bring the arm back after a failed run; a failure here is logged so the first error stays the one
+    raised."""
     if not enabled:
         return
     try:

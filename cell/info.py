@@ -91,7 +91,8 @@ def format_info(info: dict) -> str:
              f"(planning caps {info['robot']['planning_velocity_rad_s']} rad/s, "
              f"{info['robot']['planning_acceleration_rad_s2']} rad/s^2)",
              f"  gripper stroke 0-{info['gripper']['max_opening_m'] * 1000:.0f} mm",
-             f"  table   top at z = {info['table']['height_m']} m, x {info['table']['x_range_m']}, y {info['table']['y_range_m']}",
+             f"  table   top at z = {info['table']['height_m']} m, x {info['table']['x_range_m']}, "
+             f"y {info['table']['y_range_m']}",
              f"  assembly at {info['assembly_position_xy_m']}, regrasp at {info['regrasp_positions_xy_m']} "
              f"x {info['regrasp_yaws']} yaws",
              f"  X_AB    {info['relative_pose']['source']}"

@@ -6,8 +6,8 @@ import time
 from pathlib import Path
 
 from cell.runlog import (
-    ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
-    read_runlog,
+    ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC,
+    TRAJECTORY_TOPIC, LogLevel, RunLogContents, read_runlog,
 )
 
 FINISH_STAGES = ("done", "abort")
@@ -28,8 +28,8 @@ def _ending(log: RunLogContents, t0: int) -> dict:
     """Where the run stopped and why: the finish event, the first error, or the last event before a crash."""
     planned = _planned_steps(log.last_plan)
     executed = _executed(log)
-    summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
-               "stages": log.stages}
+    summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed,
+               "topics": dict(log.topics), "complete_file": log.complete, "stages": log.stages}
     errors = [e for e in log.events if e.level >= LogLevel.ERROR]
     finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
     if finish is not None and finish.stage == "done" and not errors:
@@ -85,7 +85,8 @@ def format_story(story: list[dict]) -> str:
     topics = d["topics"]
     if topics.get(TF_TOPIC) or topics.get(IMAGE_TOPIC):
         lines.append(f"  3-D: {topics.get(TF_TOPIC, 0)} transform sets, {topics.get(IMAGE_TOPIC, 0)} camera frames "
-                     f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` or Foxglove shows them")
+                     f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` "
+                     "or Foxglove shows them")
     if not d["complete_file"]:
         lines.append("  the file has no footer: it was read up to its last complete chunk")
     return "\n".join(lines)

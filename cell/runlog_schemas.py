@@ -90,8 +90,8 @@ SCHEMAS: dict[str, dict] = {
     "assembly_cell.ClosedLoopEvent": {**_obj(
         "assembly_cell.ClosedLoopEvent", "A closed-loop look (checkpoint pick, lift or assembled) or a re-plan",
         {"checkpoint": {"enum": ["pick", "lift", "assembled"]}, "part": {"type": ["string", "null"]}, "arm": _ARM,
-         "segment": _INT, "parts": {"type": "object"}, "error_mm": _NUM, "error_deg": _NUM, "slipped": {"type": "boolean"},
-         "status": _STR, "X_AB_seen": _POSE,
+         "segment": _INT, "parts": {"type": "object"}, "error_mm": _NUM, "error_deg": _NUM,
+         "slipped": {"type": "boolean"}, "status": _STR, "X_AB_seen": _POSE,
          "replan": {"anyOf": [{"type": "boolean"}, {"type": "object", "required": ["reason", "status"]}]}}),
         "required": [], "minProperties": 1},      # a look (checkpoint ...) or a re-plan ({"replan": {...}})
     "std_msgs/msg/String": _obj("std_msgs/msg/String", "A string (here: the robot's URDF)", {"data": _STR}),

@@ -60,7 +60,8 @@ def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.
     try:
         doc = yaml.safe_load(path.read_text())
         if doc.get("version") != TEACH_VERSION:
-            raise CellError(f"{path}: teach file version {doc.get('version')!r}; this tool reads version {TEACH_VERSION}")
+            raise CellError(f"{path}: teach file version {doc.get('version')!r}; "
+                            f"this tool reads version {TEACH_VERSION}")
         X = np.eye(4)
         X[:3, :3] = Rotation.from_quat(doc["X_AB"]["quat_xyzw"]).as_matrix()
         X[:3, 3] = doc["X_AB"]["xyz_m"]

@@ -111,7 +111,8 @@ class Vision:
 
         ratio = self.cell.config.planning.stability_ratio
         try:
-            return {n: np.array([pl.X_TP for pl in stable_placements(p, ratio=ratio)]) for n, p in self.cell.parts.items()}
+            return {n: np.array([pl.X_TP for pl in stable_placements(p, ratio=ratio)])
+                    for n, p in self.cell.parts.items()}
         except PlannerError as exc:
             raise CellError(f"stable placements: {exc}") from exc
 

@@ -69,7 +69,8 @@ def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None
             dt, dr = pose_difference(plan.initial_poses[name], X)
             if dt > tol_m or dr > tol_deg:
                 raise CellError(f"part {name} ({poses_from}) is {dt * 1000:.1f} mm / {dr:.1f} deg away from where "
-                                f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")
+                                f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): "
+                                "plan again")
     if q_robot is not None:
         for i, name in enumerate(plan.joint_names):
             if name in q_robot and abs(q_robot[name] - plan.q_start[i]) > tol_rad:

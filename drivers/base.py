@@ -37,7 +37,8 @@ class ExecutionStatus(str, enum.Enum):
 
 @dataclass(frozen=True)
 class JointTrajectory:
-    """A timed joint trajectory: times (N,) s from start, positions/velocities/accelerations (N, J) in rad, rad/s, rad/s^2."""
+    """A timed joint trajectory: times (N,) s from start, positions/velocities/accelerations (N, J) in rad, rad/s,
+    rad/s^2."""
 
     joint_names: tuple[str, ...]
     times_s: np.ndarray
@@ -65,7 +66,8 @@ class JointTrajectory:
 
 @dataclass(frozen=True)
 class JointState:
-    """Measured robot state: positions (rad) and velocities (rad/s) per joint, gripper states, stamp in ns (time.time_ns)."""
+    """Measured robot state: positions (rad) and velocities (rad/s) per joint, gripper states, stamp in ns
+    (time.time_ns)."""
 
     names: tuple[str, ...]
     positions: np.ndarray
@@ -150,7 +152,8 @@ class RobotDriver(abc.ABC):
     @abc.abstractmethod
     def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
                 opening_m: float | None = None, while_moving: bool = False) -> str:
-        """Open or close one gripper (open to opening_m m where the hand can); its new state ('open'/'closed') once done.
+        """Open or close one gripper (open to opening_m m where the hand can); its new state ('open'/'closed')
+        once done.
 
         Refused while an arm moves unless while_moving (then only the owner of the running trajectory may)."""
 

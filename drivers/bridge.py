@@ -149,7 +149,8 @@ class Bridge:
         self.close()
 
     # ---- publishing loop -------------------------------------------------------------------------------------
-    def _event(self, kind: str, traj_id: str | None, t_s: float = 0.0, duration_s: float = 0.0, message: str = "") -> None:
+    def _event(self, kind: str, traj_id: str | None, t_s: float = 0.0, duration_s: float = 0.0,
+               message: str = "") -> None:
         ev = m.EventMsg(kind=kind, id=traj_id, t_s=t_s, duration_s=duration_s, message=message, stamp_ns=time.time_ns())
         self._event_pub.put(m.encode(ev), encoding=JSON)
 
@@ -322,8 +323,8 @@ class Bridge:
                 raise
             active.started = True
         self._event("accepted", active.id, 0.0, traj.duration_s)
-        log.info("admitted trajectory %s from %s: %.3f s, %d samples", active.id, active.client_token or "unknown client",
-                 traj.duration_s, len(traj.times_s))
+        log.info("admitted trajectory %s from %s: %.3f s, %d samples", active.id,
+                 active.client_token or "unknown client", traj.duration_s, len(traj.times_s))
         return m.TrajectoryReply(id=active.id, status="accepted", duration_s=traj.duration_s)
 
     def _token_violations(self, token: str | None) -> list[m.Violation]:
@@ -514,7 +515,8 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
         return backend
     if kind == "sim":
         if not sim_world:
-            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: `cell bridge CELL --backend sim`)")
+            raise DriverError("--backend sim needs --sim-world FILE "
+                              "(the cell writes it: `cell bridge CELL --backend sim`)")
         from drivers.backends.sim.backend import SimBackend
         from drivers.backends.sim.world import SimWorld
         backend = SimBackend(limits, SimWorld.from_file(sim_world), initial_q=initial_q, time_factor=time_factor)

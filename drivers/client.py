@@ -63,9 +63,11 @@ class _Handle(ExecutionHandle):
 
 
 class ZenohRobotDriver(RobotDriver):
-    """Client of the robot bridge of cell `cell_id`, reached at the `connect` endpoints (or a deployment config file)."""
+    """Client of the robot bridge of cell `cell_id`, reached at the `connect` endpoints (or a deployment config
+    file)."""
 
-    def __init__(self, cell_id: str, connect: list[str] | tuple[str, ...] = (), listen: list[str] | tuple[str, ...] = (),
+    def __init__(self, cell_id: str, connect: list[str] | tuple[str, ...] = (),
+                 listen: list[str] | tuple[str, ...] = (),
                  zenoh_config_file: str | None = None, lease_ms: int = DEFAULT_LEASE_MS,
                  state_max_age_s: float = 0.5, query_timeout_s: float = 3.0) -> None:
         self.keys = RobotKeys(cell_id)

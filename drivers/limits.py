@@ -1,4 +1,5 @@
-"""Joint limits the bridge enforces: names, position/velocity/acceleration/jerk per joint, from URDF or a JSON/YAML file."""
+"""Joint limits the bridge enforces: names, position/velocity/acceleration/jerk per joint, from URDF or a
+JSON/YAML file."""
 
 from __future__ import annotations
 
@@ -96,7 +97,8 @@ class RobotLimits:
     @classmethod
     def from_urdf(cls, path: str | Path, acceleration: float | dict[str, float] = HARD_ACCELERATION,
                   jerk: float = DEFAULT_JERK, joint_names: list[str] | tuple[str, ...] | None = None) -> "RobotLimits":
-        """Revolute/prismatic joints of a URDF, in file order (or joint_names order); acceleration is given explicitly."""
+        """Revolute/prismatic joints of a URDF, in file order (or joint_names order); acceleration is given
+        explicitly."""
         p = Path(path)
         try:
             root = ET.parse(p).getroot()
@@ -108,7 +110,8 @@ class RobotLimits:
                 continue
             name, lim = j.get("name"), j.find("limit")
             if lim is None or lim.get("velocity") is None:
-                raise DriverError(f"URDF {p}: joint {name} has no <limit ... velocity=...>; every moving joint needs one")
+                raise DriverError(f"URDF {p}: joint {name} has no <limit ... velocity=...>; "
+                                  "every moving joint needs one")
             acc = acceleration.get(name, HARD_ACCELERATION) if isinstance(acceleration, dict) else acceleration
             found[name] = JointLimits(name, float(lim.get("lower", "nan")), float(lim.get("upper", "nan")),
                                       float(lim.get("velocity")), float(acc), float(jerk))
@@ -120,7 +123,8 @@ class RobotLimits:
 
     @classmethod
     def from_file(cls, path: str | Path) -> "RobotLimits":
-        """Limits from JSON or YAML: {"joints": [{"name", "lower", "upper", "velocity", "acceleration", "jerk"}, ...]}."""
+        """Limits from JSON or YAML:
+        {"joints": [{"name", "lower", "upper", "velocity", "acceleration", "jerk"}, ...]}."""
         p = Path(path)
         try:
             text = p.read_text()
@@ -145,7 +149,8 @@ class RobotLimits:
         joints = []
         for i, j in enumerate(data["joints"]):
             if not isinstance(j, dict) or not {"name", "lower", "upper", "velocity"} <= set(j):
-                raise DriverError(f"{source}: joints[{i}] needs name, lower, upper, velocity (optional acceleration, jerk)")
+                raise DriverError(f"{source}: joints[{i}] needs name, lower, upper, velocity "
+                                  "(optional acceleration, jerk)")
             extra = set(j) - allowed
             if extra:
                 raise DriverError(f"{source}: joints[{i}] has unknown keys {sorted(extra)}; allowed {sorted(allowed)}")

@@ -52,7 +52,8 @@ class Violation(BaseModel):
 
 
 class TrajectoryMsg(_Msg):
-    """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s), accelerations (rad/s^2)."""
+    """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s),
+    accelerations (rad/s^2)."""
 
     id: str = Field(min_length=1, max_length=64)
     joint_names: list[Annotated[str, Field(max_length=64)]] = Field(min_length=1, max_length=MAX_JOINTS)
@@ -131,7 +132,8 @@ class EventMsg(_Msg):
 
 
 class JointStateMsg(_Msg):
-    """Joint state: positions (rad), velocities (rad/s), gripper states, stamp (ns, UNIX time), running trajectory id."""
+    """Joint state: positions (rad), velocities (rad/s), gripper states, stamp (ns, UNIX time), running
+    trajectory id."""
 
     stamp_ns: int
     names: list[str]
@@ -187,7 +189,8 @@ class SimPartsMsg(_Msg):
 
 
 class SimContactMsg(_Msg):
-    """Sim only: a contact between bodies a and b (parts, `left_hand`, `right_hand`, `table`, `robot`) began or ended."""
+    """Sim only: a contact between bodies a and b (parts, `left_hand`, `right_hand`, `table`, `robot`) began or
+    ended."""
 
     kind: Literal["begin", "end"]
     a: str
@@ -237,7 +240,8 @@ def trajectory_to_msg(traj: JointTrajectory, traj_id: str, client_token: str | N
     for name in ("times_s", "positions", "velocities", "accelerations"):
         if not np.all(np.isfinite(getattr(traj, name))):
             raise DriverError(f"trajectory {name} contains NaN or inf; every value must be finite")
-    return TrajectoryMsg(id=traj_id, joint_names=list(traj.joint_names), times=(traj.times_s - traj.times_s[0]).tolist(),
+    return TrajectoryMsg(id=traj_id, joint_names=list(traj.joint_names),
+                         times=(traj.times_s - traj.times_s[0]).tolist(),
                          positions=traj.positions.tolist(), velocities=traj.velocities.tolist(),
                          accelerations=traj.accelerations.tolist(), client_token=client_token)
 

@@ -56,7 +56,10 @@ class StopProfile:
 
     def samples(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Times (K,) and positions (K, J) every dt_s up to and including the end of the stop."""
-        ts = np.append(np.arange(dt_s, self.duration_s, dt_s), self.duration_s) if self.duration_s > 0 else np.array([0.0])
+        if self.duration_s > 0:
+            ts = np.append(np.arange(dt_s, self.duration_s, dt_s), self.duration_s)
+        else:
+            ts = np.array([0.0])
         return ts, np.array([self.at(float(t))[0] for t in ts])
 
 

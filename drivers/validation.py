@@ -69,11 +69,13 @@ def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.n
     dt = np.diff(t)
     for i in np.flatnonzero(dt <= 0):
         out.append(Violation(kind="time_not_increasing", index=int(i + 1), time_s=float(t[i + 1]),
-                             message=f"times[{i + 1}]={t[i + 1]} is not after times[{i}]={t[i]}; times must increase strictly"))
+                             message=f"times[{i + 1}]={t[i + 1]} is not after times[{i}]={t[i]}; "
+                                     "times must increase strictly"))
     for i in np.flatnonzero(dt > tol.max_interval_s):
         out.append(Violation(kind="time_gap", index=int(i + 1), time_s=float(t[i + 1]), value=float(dt[i]),
                              limit=tol.max_interval_s,
-                             message=f"gap of {dt[i]:.3f} s before sample {i + 1}; samples must be <= {tol.max_interval_s} s apart"))
+                             message=f"gap of {dt[i]:.3f} s before sample {i + 1}; "
+                                     f"samples must be <= {tol.max_interval_s} s apart"))
     if out:
         return out
     idx = limits.index(names)

@@ -100,7 +100,8 @@ def session_config(listen: list[str] | tuple[str, ...] = (), connect: list[str] 
 
 
 def exposure(conf: zenoh.Config) -> list[str]:
-    """How a config reaches beyond loopback: non-loopback listen endpoints, scouting or gossip on (empty: it does not)."""
+    """How a config reaches beyond loopback: non-loopback listen endpoints, scouting or gossip on (empty: it
+    does not)."""
     out = []
     listen = [e for e in _endpoints_of(conf, "listen/endpoints") if not e.startswith(LOOPBACK_PREFIX)]
     if listen or json.loads(conf.get_json("listen/endpoints")) is None:

@@ -330,7 +330,8 @@ class GraspAccessibility:
         self._scene({})
         nq = self.robot.nq
         return AccessibleGrasps(
-            part=part, X_WP=X_WP, n_input=n, grasp_ids=grasps.ids[np.concatenate([r[0] for r in rows])].astype(np.int64),
+            part=part, X_WP=X_WP, n_input=n,
+            grasp_ids=grasps.ids[np.concatenate([r[0] for r in rows])].astype(np.int64),
             arms=[a for arm, r in zip(self.settings.arms, rows) for a in [arm] * len(r[0])],
             q=np.concatenate([r[1] for r in rows]).reshape(-1, nq),
             q_approach=np.concatenate([r[2] for r in rows]).reshape(-1, nq) if approach else None,
@@ -345,7 +346,8 @@ class GraspAccessibility:
             arm_idx, seed = idx, None
             if within is not None:  # only the pairs accessible there, seeded by their solutions
                 mine = [i for i, a in enumerate(within.arms) if a == arm]
-                pairs = [(row_of[int(within.grasp_ids[i])], i) for i in mine if row_of[int(within.grasp_ids[i])] in allowed]
+                pairs = [(row_of[int(within.grasp_ids[i])], i) for i in mine
+                         if row_of[int(within.grasp_ids[i])] in allowed]
                 arm_idx = np.array([r for r, _ in pairs], dtype=np.int64)
                 seed = within.q[[i for _, i in pairs]] if pairs else None
             rows.append(self._arm_filter(arm, part, X_WP, X_WG, X_WG_app, arm_idx, seed, widths, opening, others,

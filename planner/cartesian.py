@@ -94,7 +94,8 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
     elif target.shape == (4, 4) and np.all(np.isfinite(target)):
         X_goal = target
     else:
-        raise PlannerError(f"linear-motion target must be a finite pose (4, 4) or displacement (3,); got {target.shape}")
+        raise PlannerError("linear-motion target must be a finite pose (4, 4) or displacement (3,); "
+                           f"got {target.shape}")
     caller_clearance = workspace.clearance_m
     calls = [0]
 
@@ -137,7 +138,8 @@ def _track_line(robot: RobotModel, arm: Arm, q0: np.ndarray, X_start: np.ndarray
                 options: LinearOptions) -> tuple[np.ndarray, np.ndarray, tuple | None, int]:
     """IK along the line: the step index and configuration of every tracked state (M,), (M, nq), the first
     failure (step, status, reason) or None, and the number of steps of the line. No collision checks."""
-    ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5), rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
+    ik_opt = IKOptions(position_tol_m=min(options.position_tol_m, 2e-5),
+                       rotation_tol_rad=min(options.rotation_tol_rad, 2e-4),
                        max_iterations=30, restarts=0, symmetric_hand=False)  # stay on the hand turn it starts with
     data = robot.new_data()
     idx = robot.arm_indices[arm]

@@ -173,7 +173,8 @@ class CollisionWorld:
             "table", 0, 0, pin.SE3(X_WT), coal.Box(x1 - x0, y1 - y0, table.thickness_m)))
         self.geoms.append(_Geom(gid, "table", Group.TABLE))
         for ob in obstacles:
-            gid = gm.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, pin.SE3(np.asarray(ob.X_WO)), coal.Box(*ob.size_m)))
+            gid = gm.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, pin.SE3(np.asarray(ob.X_WO)),
+                                                          coal.Box(*ob.size_m)))
             self.geoms.append(_Geom(gid, ob.name, Group.OBSTACLE))
         # part slots: world + one per hand, parked far away until used
         self.part_gid: dict[tuple[str, Arm | None], list[int]] = {}
@@ -460,9 +461,11 @@ class CollisionWorkspace:
 
     def check(self, q: np.ndarray) -> CollisionReport:
         """All colliding pairs at configuration q, by geometry name."""
-        pin.computeCollisions(self.robot.model, self.data, self.gmodel, self.gdata, np.asarray(q, dtype=np.float64), False)
+        pin.computeCollisions(self.robot.model, self.data, self.gmodel, self.gdata, np.asarray(q, dtype=np.float64),
+                              False)
         pairs = []
-        for (a, b), res, active in zip(self.world._pair_geoms, self.gdata.collisionResults, self.gdata.activeCollisionPairs):
+        for (a, b), res, active in zip(self.world._pair_geoms, self.gdata.collisionResults,
+                                       self.gdata.activeCollisionPairs):
             if active and res.isCollision():
                 pairs.append((self.names[a], self.names[b]))
         return CollisionReport(pairs)

@@ -2,7 +2,8 @@
 
 Pipeline (cheap to expensive): seeded surface samples → thinning to an even spacing → edge-margin filter →
 inward ray cast (embree) → friction cone and stroke → hand rotations about the closing axis → palm and the
-volume each finger sweeps from the open width to its contact vs the part's exact BVH mesh (coal) → near-duplicate pruning → sort by score (grasp-axis distance from the COM).
+volume each finger sweeps from the open width to its contact vs the part's exact BVH mesh (coal) → near-duplicate
+pruning → sort by score (grasp-axis distance from the COM).
 TCP frame G as in `planner.gripper`: y_G along p1 − p0, z_G the approach, origin at (p0 + p1) / 2.
 """
 

@@ -65,7 +65,8 @@ def _check_targets(X_WG: np.ndarray) -> np.ndarray:
     return X
 
 
-def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str, n: int | None = None) -> np.ndarray | None:
+def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str,
+                            n: int | None = None) -> np.ndarray | None:
     """A finite (nq,) configuration, or (n, nq) when n is given; PlannerError naming the expected shape."""
     if q is None:
         return None
@@ -73,7 +74,8 @@ def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str, 
     shapes = [(robot.nq,)] + ([(n, robot.nq)] if n is not None else [])
     if q.shape not in shapes or not np.all(np.isfinite(q)):
         raise PlannerError(f"{what} must be finite with shape {' or '.join(map(str, shapes))} (rad, joints in order "
-                           f"{robot.joint_names}); got shape {q.shape}" + ("" if np.all(np.isfinite(q)) else " with NaN/inf"))
+                           f"{robot.joint_names}); got shape {q.shape}"
+                           + ("" if np.all(np.isfinite(q)) else " with NaN/inf"))
     return q
 
 

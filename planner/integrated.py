@@ -513,7 +513,8 @@ class _Planner:
                 path = graph.shortest_path()
                 if path is None:
                     if not tiers or not poses:
-                        self._note(c.base, c.index, part, arm, "failed", self._disconnected(graph, start, goal, repairs))
+                        self._note(c.base, c.index, part, arm, "failed",
+                                   self._disconnected(graph, start, goal, repairs))
                         break
                     restrict, batch = tiers.pop(0)
                     if not restrict:

@@ -361,7 +361,8 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             if not ss.haveExactSolutionPath():
                 elapsed = time.perf_counter() - t0
                 if ss.haveSolutionPath() and elapsed < 0.95 * options.time_limit_s:
-                    return MotionStatus.APPROXIMATE, None, f"RRTConnect reached only near the goal ({status.asString()})"
+                    return (MotionStatus.APPROXIMATE, None,
+                            f"RRTConnect reached only near the goal ({status.asString()})")
                 return (MotionStatus.TIMEOUT, None,
                         f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
                         f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")

@@ -393,7 +393,8 @@ def time_segments(items: Sequence[Segment | GripperAction], limits: JointLimits,
             if not options.bridge_gaps:
                 raise TimingError(
                     f"segment {item.name!r} starts {gap[j]:.2e} rad away from where "
-                    f"{left_by[traj.joint_names[known[j]]]!r} left joint {traj.joint_names[known[j]]} (tolerance {options.join_tol_rad:.0e} rad, or that joint is "
+                    f"{left_by[traj.joint_names[known[j]]]!r} left joint {traj.joint_names[known[j]]} "
+                    f"(tolerance {options.join_tol_rad:.0e} rad, or that joint is "
                     f"moving); fix the path or set TimingOptions(bridge_gaps=True)"
                 )
             names = tuple(traj.joint_names[j] for j in known)

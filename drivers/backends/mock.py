@@ -45,7 +45,8 @@ class MockBackend(Backend):
         out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
         if out.size:      # a real robot can be there too; only recovery moves back inside are admitted
             log.warning("mock starts outside the position limits of %s", [limits.names[i] for i in out])
-        self.time_factor, self.lag_tau_s, self.gripper_time_s, self.step_s = time_factor, lag_tau_s, gripper_time_s, step_s
+        self.time_factor, self.lag_tau_s = time_factor, lag_tau_s
+        self.gripper_time_s, self.step_s = gripper_time_s, step_s
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
         self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
         self._ref_v = np.zeros(j)                               # the reference's real rate of change
@@ -92,14 +93,16 @@ class MockBackend(Backend):
             cur = FaultMsg() if msg.clear else self._faults
             upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
             if "joint_fault" in upd and upd["joint_fault"]["joint"] not in self.names:
-                raise DriverError(f"joint_fault joint {upd['joint_fault']['joint']!r} is unknown; valid: {list(self.names)}")
+                raise DriverError(f"joint_fault joint {upd['joint_fault']['joint']!r} is unknown; "
+                                  f"valid: {list(self.names)}")
             self._faults = cur.model_copy(update={k: getattr(msg, k) for k in upd})
             return self.active_faults()
 
     def active_faults(self) -> dict:
         """The fault switches in force, without unset ones."""
         with self._lock:
-            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items() if v not in (None, False)}
+            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items()
+                    if v not in (None, False)}
 
     @property
     def feedback_ok(self) -> bool:
@@ -119,14 +122,16 @@ class MockBackend(Backend):
     # ---- commands ---------------------------------------------------------------------------------------------
     def state(self) -> BackendState:
         with self._lock:
-            return BackendState(self._q.copy(), self._v.copy(), self._ref[2].copy(), dict(self._grippers), time.time_ns())
+            return BackendState(self._q.copy(), self._v.copy(), self._ref[2].copy(), dict(self._grippers),
+                                time.time_ns())
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
             if self._traj is not None or self._stop is not None:
                 raise DriverError("mock: a trajectory is already running; stop it first")
             if traj.joint_names != self.names:
-                raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
+                raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} "
+                                  "in order")
             self._traj, self._t = traj, 0.0
             nudge = self._faults.nudge
             if nudge is not None and self._traj_count == self._nudge_at:

@@ -94,7 +94,10 @@ class NextageBackend(Backend):
                               "expected 15 (torso, head x2, rarm x6, larm x6)")
         q, now = np.radians(deg), time.monotonic()
         with self._lock:
-            v = np.zeros(15) if self._last is None or now - self._last[0] <= 0 else (q - self._last[1]) / (now - self._last[0])
+            if self._last is None or now - self._last[0] <= 0:
+                v = np.zeros(15)
+            else:
+                v = (q - self._last[1]) / (now - self._last[0])
             self._last = (now, q)
             return BackendState(q, v, np.zeros(15), dict(self._grippers), time.time_ns())
 

@@ -59,7 +59,8 @@ def intrinsic_view_poses(camera: CameraModel, board: BoardSpec, n: int, seed: in
         axis = rng.normal(size=3)
         axis[2] = 0.0
         tilt = np.deg2rad(rng.uniform(15.0, max_tilt_deg))
-        R = (Rotation.from_rotvec(tilt * axis / np.linalg.norm(axis)) * Rotation.from_euler("z", rng.uniform(-30, 30), degrees=True)).as_matrix()
+        R = (Rotation.from_rotvec(tilt * axis / np.linalg.norm(axis))
+             * Rotation.from_euler("z", rng.uniform(-30, 30), degrees=True)).as_matrix()
         poses.append(pose(R, p_C - R @ c_M))
     return poses
 

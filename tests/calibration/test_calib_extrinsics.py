@@ -1,4 +1,5 @@
-"""Camera-to-robot extrinsics on the demo camera: board on the table, hand-eye, degenerate motion, reprojection check."""
+"""Camera-to-robot extrinsics on the demo camera: board on the table, hand-eye, degenerate motion, reprojection
+check."""
 
 from __future__ import annotations
 

@@ -168,7 +168,8 @@ CAMERA_INFO_DEF = (
     "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\nfloat64[9] k\n"
     "float64[9] r\nfloat64[12] p\nuint32 binning_x\nuint32 binning_y\nsensor_msgs/RegionOfInterest roi\n"
     + _HEADER_DEF
-    + "\n================================================================================\nMSG: sensor_msgs/RegionOfInterest\n"
+    + "\n================================================================================\n"
+    "MSG: sensor_msgs/RegionOfInterest\n"
     "uint32 x_offset\nuint32 y_offset\nuint32 height\nuint32 width\nbool do_rectify"
 )
 

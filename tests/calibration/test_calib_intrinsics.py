@@ -69,7 +69,8 @@ def test_blurred_empty_and_duplicate_views_are_rejected_with_reasons(frames):
 
 
 def test_too_few_usable_views_is_an_error_listing_the_rejections(frames):
-    with pytest.raises(CalibrationError, match=r"only 3 usable views of 5 frames; need at least 8. Rejections: 2x too few corners"):
+    with pytest.raises(CalibrationError,
+                       match=r"only 3 usable views of 5 frames; need at least 8. Rejections: 2x too few corners"):
         calibrate_intrinsics(frames[:3] + [(np.zeros((480, 640), np.uint8), i) for i in range(2)], BOARD)
 
 
@@ -81,7 +82,8 @@ def test_mixed_resolutions_are_refused(frames):
 def test_wrong_dictionary_is_named():
     printed = parse_board("charuco:7x5:0.04:0.03:DICT_5X5_100")
     feed = intrinsic_frames(TRUE, BOARD, 3, seed=2, render_board_spec=printed)
-    with pytest.raises(CalibrationError, match=r"markers of dictionary DICT_5X5_50 .* not DICT_4X4_50.*--board charuco:7x5:0.04:0.03:DICT_5X5_50"):
+    with pytest.raises(CalibrationError, match=r"markers of dictionary DICT_5X5_50 .* not DICT_4X4_50.*"
+                                               r"--board charuco:7x5:0.04:0.03:DICT_5X5_50"):
         calibrate_intrinsics(feed, BOARD)
 
 

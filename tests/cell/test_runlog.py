@@ -1,4 +1,5 @@
-"""Run logs: every message kind reads back in order, with Foxglove schemas; a SIGKILLed writer leaves a readable file."""
+"""Run logs: every message kind reads back in order, with Foxglove schemas; a SIGKILLed writer leaves a readable
+file."""
 
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ from cell.errors import CellError
 from cell.progress import Progress
 from cell.replay import format_story, replay_story
 from cell.runlog import (
-    DETECTIONS_TOPIC, EVENT_DATA_TOPIC, EVENTS_TOPIC, GRIPPER_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, POSES_TOPIC, TEACH_TOPIC,
-    TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLog, read_runlog,
+    DETECTIONS_TOPIC, EVENT_DATA_TOPIC, EVENTS_TOPIC, GRIPPER_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, POSES_TOPIC,
+    TEACH_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLog, read_runlog,
 )
 
 REPO = Path(__file__).resolve().parents[2]

@@ -1,4 +1,5 @@
-"""Storyboard and candidates PNGs: right size and panel count, not blank, robot/part/highlight colours where expected."""
+"""Storyboard and candidates PNGs: right size and panel count, not blank, robot/part/highlight colours where
+expected."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ from matplotlib.colors import to_rgb
 
 from cell.errors import CellError
 from cell.storyboard import (
-    HELD_EDGE_COLOUR, LEGEND_PX, MOVING_ARM_COLOUR, PANEL_PX, PART_COLOURS, VERDICT_COLOURS, KeyFrame, render_candidates, render_storyboard,
-    storyboard_layout,
+    HELD_EDGE_COLOUR, LEGEND_PX, MOVING_ARM_COLOUR, PANEL_PX, PART_COLOURS, VERDICT_COLOURS, KeyFrame,
+    render_candidates, render_storyboard, storyboard_layout,
 )
 from planner.collision import TableSpec
 from planner.robot import Arm

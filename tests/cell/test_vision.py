@@ -1,4 +1,5 @@
-"""The vision commands on the committed recordings and synthetic boards: perceive, teach, calibrate (through the CLI)."""
+"""The vision commands on the committed recordings and synthetic boards: perceive, teach, calibrate (through the
+CLI)."""
 
 from __future__ import annotations
 

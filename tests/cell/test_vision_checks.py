@@ -41,7 +41,8 @@ def record(path: Path, frames, camera: CameraModel | None = None) -> Path:
             t = (i + 1) * 100_000_000
             if camera is not None and (camera.width, camera.height) != (f.camera.width, f.camera.height):
                 # a CameraInfo that disagrees with its own images: the recorder refuses it, so it goes in directly
-                rec._w.write_message(rec.info_topic, rec._s_info, camera_info_msg(camera, t), log_time=t, publish_time=t)
+                rec._w.write_message(rec.info_topic, rec._s_info, camera_info_msg(camera, t), log_time=t,
+                                     publish_time=t)
                 rec.info_topic, saved = "/unused_info", rec.info_topic
                 rec.write(f.image, t, f.camera)
                 rec.info_topic = saved

@@ -151,11 +151,13 @@ def test_bridge_with_an_acl_only_file_opens_no_udp_socket_and_obeys_the_acl(star
 def test_bridge_and_clients_use_their_own_config_files_on_one_host(limits_file, tmp_path, h):
     port = h.free_port()
     robot = tmp_path / "robot.json5"
-    robot.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }}, transport: {{ link: {{ tx: {{ lease: 2000 }} }} }} }}')
+    robot.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }}, '
+                     'transport: { link: { tx: { lease: 2000 } } } }')
     client = tmp_path / "client.json5"
     client.write_text('{ transport: { link: { tx: { lease: 2000 } } } }')
-    bridge = subprocess.Popen([sys.executable, "-m", "drivers.bridge", "--cell-id", "split", "--zenoh-config", str(robot),
-                               "--limits", str(limits_file), "--log-level", "WARNING", "--parent-pid", str(os.getpid())],
+    bridge = subprocess.Popen([sys.executable, "-m", "drivers.bridge", "--cell-id", "split",
+                               "--zenoh-config", str(robot), "--limits", str(limits_file), "--log-level", "WARNING",
+                               "--parent-pid", str(os.getpid())],
                               cwd=h.REPO, env={**os.environ, "PYTHONPATH": str(h.REPO)})
     drivers = [ZenohRobotDriver("split", connect=[f"tcp/127.0.0.1:{port}"], zenoh_config_file=str(client))
                for _ in range(2)]                                       # two clients, one host, no port clash

@@ -99,7 +99,8 @@ def test_stop_clears_the_group_and_plays_the_ruckig_braking_profile(limits, fake
         poses, dts = fake.calls[-1][2], fake.calls[-1][3]
         assert dts.sum() == pytest.approx(duration)
         v = np.diff(poses[:, 0]) / dts[1:]
-        assert np.all(v >= -1e-9) and v[-1] < 0.05 and np.all(np.abs(np.diff(v) / dts[2:]) <= limits.acceleration[j] * 1.01)
+        assert (np.all(v >= -1e-9) and v[-1] < 0.05
+                and np.all(np.abs(np.diff(v) / dts[2:]) <= limits.acceleration[j] * 1.01))
         assert h.wait_until(lambda: (e := be.take_end()) is not None and e.kind == "stopped", 2.0)
     finally:
         be.close()

@@ -67,7 +67,8 @@ def test_plain_zenoh_client_moves_grips_and_stops_the_robot(shared_bridge):
         assert g == {"version": 1, "ok": True, "arm": "left", "state": "closed", "message": "left gripper closed"}
 
         back = dict(traj, id="plain-2", positions=[[q0 + dq - (p[0] - q0)] for p in traj["positions"]],
-                    velocities=[[-v[0]] for v in traj["velocities"]], accelerations=[[-a[0]] for a in traj["accelerations"]])
+                    velocities=[[-v[0]] for v in traj["velocities"]],
+                    accelerations=[[-a[0]] for a in traj["accelerations"]])
         assert _ask(s, f"{root}/trajectory", back)["status"] == "accepted"
         time.sleep(0.4)
         stop = _ask(s, f"{root}/stop", {"version": 1, "reason": "plain client says stop"})

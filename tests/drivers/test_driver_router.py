@@ -30,7 +30,8 @@ def _router_config(port: int, users: str) -> str:
              {{ id: "cell-a", permission: "allow", flows: ["ingress", "egress"], messages: {MESSAGES},
                key_exprs: ["cell/a/**"] }} ],
     subjects: [ {{ id: "cell-side", usernames: ["robot"] }}, {{ id: "operator-a", usernames: ["alice"] }} ],
-    policies: [ {{ rules: ["every-cell"], subjects: ["cell-side"] }}, {{ rules: ["cell-a"], subjects: ["operator-a"] }} ] }} }}"""
+    policies: [ {{ rules: ["every-cell"], subjects: ["cell-side"] }},
+                {{ rules: ["cell-a"], subjects: ["operator-a"] }} ] }} }}"""
 
 
 def _client_config(path, user: str, password: str):

@@ -14,7 +14,9 @@ from drivers.validation import validate_trajectory
 
 
 def _msg(traj, **kw) -> m.TrajectoryMsg:
-    return m.trajectory_to_msg(traj, "t1") if not kw else m.TrajectoryMsg(**{**m.trajectory_to_msg(traj, "t1").model_dump(), **kw})
+    if not kw:
+        return m.trajectory_to_msg(traj, "t1")
+    return m.TrajectoryMsg(**{**m.trajectory_to_msg(traj, "t1").model_dump(), **kw})
 
 
 def _kinds(violations) -> set[str]:
@@ -132,7 +134,8 @@ def test_limits_load_from_the_project_urdf_in_controller_order(h):
     lim = RobotLimits.from_urdf(h.URDF, acceleration=2.5)
     assert lim.names == h.NAMES
     i = lim.names.index("LARM_JOINT3")
-    assert lim.lower[i] == pytest.approx(np.radians(-105), abs=1e-4) and lim.upper[i] == pytest.approx(np.radians(165), abs=1e-4)
+    assert lim.lower[i] == pytest.approx(np.radians(-105), abs=1e-4)
+    assert lim.upper[i] == pytest.approx(np.radians(165), abs=1e-4)
     assert np.all(lim.acceleration == 2.5) and np.all(lim.velocity > 1.0)
 
 

@@ -68,8 +68,8 @@ class DemoSetup:
             markers[name] = [Marker(int(k["id"]), float(k["size_m"]), pose(k["xyz_m"], np.radians(k["rpy_deg"])))
                              for k in part["markers"]]
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, pc["dictionary"]))
-        return cls(np.array(sc["K"], float), int(sc["width"]), int(sc["height"]), X_WC, float(data["table"]["height_m"]),
-                   meshes, markers, d, float(pc.get("quiet_zone_frac", 1 / 6)))
+        return cls(np.array(sc["K"], float), int(sc["width"]), int(sc["height"]), X_WC,
+                   float(data["table"]["height_m"]), meshes, markers, d, float(pc.get("quiet_zone_frac", 1 / 6)))
 
 
 @dataclass
@@ -120,7 +120,8 @@ class ImageGenerator:
         s = self.setup
         while True:
             X_WP = {}
-            spots = [(rng.uniform(0.32, 0.52), rng.uniform(-0.25, -0.06)), (rng.uniform(0.32, 0.52), rng.uniform(0.06, 0.25))]
+            spots = [(rng.uniform(0.32, 0.52), rng.uniform(-0.25, -0.06)),
+                     (rng.uniform(0.32, 0.52), rng.uniform(0.06, 0.25))]
             rng.shuffle(spots)
             for name, (x, y) in zip(("block", "peg"), spots):
                 X_TP = self.stable[name][rng.integers(len(self.stable[name]))]
@@ -300,7 +301,8 @@ def specular(img: np.ndarray, rng: np.random.Generator, scene: Scene | None, gen
     centres.append(np.array([rng.uniform(0, w), rng.uniform(0, h)]))
     for c in centres:
         s = rng.uniform(6, 14)
-        x0, x1, y0, y1 = int(max(c[0] - 4 * s, 0)), int(min(c[0] + 4 * s, w)), int(max(c[1] - 4 * s, 0)), int(min(c[1] + 4 * s, h))
+        x0, x1 = int(max(c[0] - 4 * s, 0)), int(min(c[0] + 4 * s, w))
+        y0, y1 = int(max(c[1] - 4 * s, 0)), int(min(c[1] + 4 * s, h))
         if x1 <= x0 or y1 <= y0:
             continue
         g = np.exp(-((xx[y0:y1, x0:x1] - c[0]) ** 2 + (yy[y0:y1, x0:x1] - c[1]) ** 2) / (2 * s * s))

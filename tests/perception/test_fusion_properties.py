@@ -31,7 +31,8 @@ def test_identical_poses_fuse_to_themselves_with_zero_spread(w, t, n):
 @settings(max_examples=100, deadline=None)
 @given(arrays(np.float64, 3, elements=unit), arrays(np.float64, 3, elements=unit), st.integers(0, 2**32 - 1))
 def test_one_far_outlier_is_rejected_and_the_rest_average(w, t, seed):
-    """Nine poses within 0.5 mm / 0.2 deg of a truth plus one 5 cm away: the fused pose stays within 0.5 mm / 0.2 deg."""
+    """Nine poses within 0.5 mm / 0.2 deg of a truth plus one 5 cm away: the fused pose stays within 0.5 mm /
+    0.2 deg."""
     rng = np.random.default_rng(seed)
     truth = pose(w * 3.0, t)
     X = []

@@ -43,7 +43,8 @@ def _frames(n: int, noise_m: float, rng: np.random.Generator, drop: dict[int, st
             E[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.002, 3)).as_matrix()
             E[:3, 3] = rng.normal(0, noise_m, 3)
             found = not (drop and drop.get(i) == name)
-            poses[name] = PartPose(name, found, "" if found else "markers too small", X_C1 @ X_1P @ E if found else None)
+            poses[name] = PartPose(name, found, "" if found else "markers too small",
+                                   X_C1 @ X_1P @ E if found else None)
         frames.append(poses)
     return frames
 

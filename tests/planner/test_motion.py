@@ -168,14 +168,16 @@ def test_same_seed_same_path_in_fresh_processes():
         robot = RobotModel(URDF, GripperSpec())
         q0 = robot.q_from_named({{k: np.deg2rad(v) for k, v in INIT_POSE_DEG.items()}})
         X = np.eye(4); X[:3, 3] = [{PILLAR_XY[0]}, {PILLAR_XY[1]}, 0.0]
-        world = CollisionWorld(robot, TableSpec(TABLE_HEIGHT_M), {{}}, (BoxObstacle("pillar", (0.05, 0.05, 0.3), X),), q_rest=q0)
+        world = CollisionWorld(robot, TableSpec(TABLE_HEIGHT_M), {{}}, (BoxObstacle("pillar", (0.05, 0.05, 0.3), X),),
+                               q_rest=q0)
         def ik(p):
             T = robot.fk_tcp(Arm.RIGHT, q0); T[:3, 3] = p
             return solve_ik(robot, Arm.RIGHT, T, q0).q[0]
         qa, qb = ik([0.40, -0.25, -0.05]), ik([0.45, 0.0, -0.05])
         h = hashlib.sha1()
         for _ in range(2):
-            r = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(seed=int(sys.argv[1]), time_limit_s=5.0))
+            r = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb,
+                                  MotionOptions(seed=int(sys.argv[1]), time_limit_s=5.0))
             assert r.ok, r.reason
             h.update(r.path.tobytes())
         print(h.hexdigest())

@@ -63,7 +63,8 @@ def test_a_part_placed_after_the_roadmap_was_built_is_avoided(robot, scene):
     ws = world.workspace()
     ws.place_part("peg", X_WP)
     assert not _free_densely(robot, ws, first.path), "the peg must block the first answer"
-    # the roadmap (checked in this scene) or, when its edges are blocked, RRTConnect; a generous limit for loaded machines
+    # the roadmap (checked in this scene) or, when its edges are blocked, RRTConnect; a generous limit for loaded
+    # machines
     res = plan_joint_motion(ws, Arm.RIGHT, qa, qb, MotionOptions(time_limit_s=20.0), roadmap)
     assert res.ok, res.reason
     check = world.workspace()

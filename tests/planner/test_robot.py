@@ -90,7 +90,8 @@ def test_batched_agrees_with_single(robot, q_init):
     targets = random_reachable_targets(robot, Arm.RIGHT, 20, seed=11)
     batch = BatchIK(robot, Arm.RIGHT, IKOptions(symmetric_hand=False)).solve(targets, q_base=q_init)
     for i, X in enumerate(targets):
-        single = solve_ik(robot, Arm.RIGHT, X, q_seed=q_init, options=IKOptions(max_iterations=60, restarts=20, symmetric_hand=False))
+        single = solve_ik(robot, Arm.RIGHT, X, q_seed=q_init,
+                          options=IKOptions(max_iterations=60, restarts=20, symmetric_hand=False))
         assert batch.success[i] == single.success[0] or not single.success[0]
         if batch.success[i] and single.success[0]:
             assert np.allclose(robot.fk_tcp(Arm.RIGHT, batch.q[i]), robot.fk_tcp(Arm.RIGHT, single.q[0]), atol=1e-4)

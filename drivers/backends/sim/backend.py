@@ -194,7 +194,8 @@ class SimBackend(Backend):
                               "reject_next, delay_s, friction, nudge, topple")
         with self._lock:
             if msg.nudge is not None and msg.nudge.part not in {p.name for p in self.world.parts}:
-                raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {[p.name for p in self.world.parts]}")
+                raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; "
+                                  f"valid: {[p.name for p in self.world.parts]}")
             if msg.topple is not None and msg.topple not in {p.name for p in self.world.parts}:
                 raise DriverError(f"topple part {msg.topple!r} is unknown; valid: {[p.name for p in self.world.parts]}")
             cur = FaultMsg() if msg.clear else self._faults
@@ -231,7 +232,8 @@ class SimBackend(Backend):
                 gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{arm}_finger_{i}_geom")
                 m.geom_friction[gid, 0] = mu
         for g in range(m.ngeom):          # parts too: MuJoCo takes the larger mu of a contact pair
-            if m.body_jntnum[m.geom_bodyid[g]] and m.jnt_type[m.body_jntadr[m.geom_bodyid[g]]] == mujoco.mjtJoint.mjJNT_FREE:
+            body = m.geom_bodyid[g]
+            if m.body_jntnum[body] and m.jnt_type[m.body_jntadr[body]] == mujoco.mjtJoint.mjJNT_FREE:
                 m.geom_friction[g, 0] = mu
 
     def _apply_nudge(self) -> None:
