@@ -40,7 +40,8 @@ def free_port() -> int:
 def min_jerk(q0: np.ndarray, joint: int, dq: float, duration_s: float, names) -> JointTrajectory:
     t = np.linspace(0.0, duration_s, int(round(duration_s * 200)) + 1)
     s = t / duration_s
-    d = np.zeros(len(q0)); d[joint] = dq
+    d = np.zeros(len(q0))
+    d[joint] = dq
     return JointTrajectory(tuple(names), t, q0 + (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None] * d,
                            ((30 * s**2 - 60 * s**3 + 30 * s**4) / duration_s)[:, None] * d,
                            ((60 * s - 180 * s**2 + 120 * s**3) / duration_s**2)[:, None] * d)
@@ -112,7 +113,8 @@ def main() -> None:
             time.sleep(3.0)
             sub.undeclare()
             gaps = np.diff(arrivals)
-            rows.append(("state rate (Hz, 3 s window, 200 Hz nominal)", f"{len(gaps) / (arrivals[-1] - arrivals[0]):.1f}"))
+            rows.append(("state rate (Hz, 3 s window, 200 Hz nominal)",
+                         f"{len(gaps) / (arrivals[-1] - arrivals[0]):.1f}"))
             rows.append(("state inter-arrival (ms)", stats(gaps) + f"  std {np.std(gaps) * 1e3:.2f}"))
             drv.disconnect()
 
@@ -124,7 +126,8 @@ def main() -> None:
                 q0 = drv.state().positions
                 vs: list = []
                 sub = drv._session.declare_subscriber(drv.keys.state, lambda s: vs.append(
-                    (time.perf_counter(), *(json.loads(s.payload.to_bytes())[k][j] for k in ("positions", "velocities")))))
+                    (time.perf_counter(),
+                     *(json.loads(s.payload.to_bytes())[k][j] for k in ("positions", "velocities")))))
                 sign = (-1) ** i
                 traj = min_jerk(q0, j, 0.4 * sign, 1.0, names)
                 handle = drv.execute_async(traj)

@@ -160,7 +160,8 @@ def catalogue_rows(names: list[str] | None) -> tuple[list[tuple], int, int, int]
             try:
                 r = run_catalogue_case(case, out)
             except Exception as exc:  # a case that cannot run is a row, not the end of the benchmark
-                rows.append((case.name, "-", f"error: {exc}"[:70], "-", "-", "-", "-", f"{time.perf_counter() - t:.0f}"))
+                rows.append((case.name, "-", f"error: {exc}"[:70], "-", "-", "-", "-",
+                             f"{time.perf_counter() - t:.0f}"))
                 continue
             ok = r["error"] is not None and r["error"][0] <= 2 and r["error"][1] <= 2
             solved += r["planned"]

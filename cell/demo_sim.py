@@ -3,8 +3,8 @@ the MuJoCo cell.
 
 Teaching: the peg is let go just above the block's pocket in the physics and settles there; the settled pair,
 swept in front of the camera, is rendered with the synthetic renderer and `teach` estimates X_AB from those
-images (not from the pre-recorded MCAP). The sim bridge runs as a separate process (as fast as possible); the camera renders the simulated parts with the
-synthetic renderer; the workflow perceives, plans, executes in physics, re-perceives before each pick and after
+images (not from the pre-recorded MCAP). The sim bridge runs as a separate process (as fast as possible); the
+camera renders the simulated parts with the synthetic renderer; the workflow perceives, plans, executes in physics, re-perceives before each pick and after
 each lift, and measures the assembled pair. The physics' own relative pose (sim-only key) is reported beside it.
 """
 
@@ -98,7 +98,8 @@ def format_sim_summary(s: dict) -> str:
     lines = [f"sim demo {s['status']}: {s['message']}",
              f"  taught X_AB = {s['taught_X_AB_mm']} mm from {s['teach_frames_used']} frames; base {s['base']}",
              f"  re-plans: {len(loop.get('replans', []))}, looks: {loop.get('looks')}",
-             f"  camera-measured X_AB error: {loop.get('assembled_error_mm')} mm / {loop.get('assembled_error_deg')} deg",
+             f"  camera-measured X_AB error: {loop.get('assembled_error_mm')} mm / "
+             f"{loop.get('assembled_error_deg')} deg",
              f"  physics X_AB error:         {s['physics_relative_pose_error_mm']} mm / "
              f"{s['physics_relative_pose_error_deg']} deg",
              f"  sim time {s['sim_time_s']} s in {s['run_wall_time_s']} s of wall time (perceive, plan, execute); "
