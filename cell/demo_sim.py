@@ -4,8 +4,9 @@ the MuJoCo cell.
 Teaching: the peg is let go just above the block's pocket in the physics and settles there; the settled pair,
 swept in front of the camera, is rendered with the synthetic renderer and `teach` estimates X_AB from those
 images (not from the pre-recorded MCAP). The sim bridge runs as a separate process (as fast as possible); the
-camera renders the simulated parts with the synthetic renderer; the workflow perceives, plans, executes in physics, re-perceives before each pick and after
-each lift, and measures the assembled pair. The physics' own relative pose (sim-only key) is reported beside it.
+camera renders the simulated parts with the synthetic renderer; the workflow perceives, plans, executes in
+physics, re-perceives before each pick and after each lift, and measures the assembled pair. The physics' own
+relative pose (sim-only key) is reported beside it.
 """
 
 from __future__ import annotations
