@@ -88,3 +88,47 @@ def test_part_shifted_in_the_hand_is_a_slipped_grasp(cell, tmp_path):
     out, _ = _run(cell, tmp_path, "nudge=block@0,0.02@2")       # as the lift (3rd trajectory) starts
     assert out.status == "slipped" and out.stage == "lift", out.message
     assert "block is 20." in out.message and "right hand" in out.message
+
+
+class _StandingRobot:
+    """A robot that stands at one joint state (all `_check_hand` asks of the driver)."""
+
+    def __init__(self, cell, q):
+        from drivers.base import JointState
+
+        names = tuple(cell.robot.joint_names)
+        self._state = JointState(names, np.array([q[cell.robot.q_index(n)] for n in names]), np.zeros(len(names)))
+
+    def state(self):
+        return self._state
+
+
+@pytest.mark.slow
+def test_part_hidden_in_the_hand_is_looked_for_on_the_table(cell, planned):
+    """After a lift the hand may hide every marker of the part: seen on the table it slipped, seen nowhere it is
+    taken as held (both decided on rendered images through the real perception)."""
+    from cell.closed_loop import ClosedLoop
+    from cell.vision import synthetic_camera, synthetic_scene
+    from perception.sources import SyntheticSource
+
+    plan, _ = planned
+    lift = next(i for i, s in enumerate(plan.segments) if s.kind is SegmentKind.LIFT)
+    seg = plan.segments[lift]
+    others = {n: X for n, X in cell.initial_poses().items() if n != seg.part}
+    views = {"nowhere": others, "on the table": cell.initial_poses()}
+    for where, poses in views.items():
+        hidden_first = iter([others, poses])       # the look in the hand sees nothing of the part
+
+        def look(n, it=hidden_first):
+            scene = synthetic_scene(cell, next(it))
+            return SyntheticSource(synthetic_camera(cell, seed=3), lambda i: scene, n)
+
+        loop = ClosedLoop(cell, _StandingRobot(cell, np.asarray(seg.path[-1])), None, look, cell.relative_pose(),
+                          lambda *a, **k: None)
+        why = loop._check_hand(plan, lift)
+        assert loop.looks[-1]["seen_in_hand"] is False
+        if where == "nowhere":
+            assert why is None
+        else:
+            assert why is not None and why.startswith(f"grasp slipped: after the lift by the {seg.arm.value} arm "
+                                                      f"{seg.part} is still on the table"), why
