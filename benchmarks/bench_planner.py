@@ -5,9 +5,12 @@ Each run is a fresh child process with `XDG_CACHE_HOME` pointing at an empty tem
 number includes grasp planning, the assembly level and every accessibility test; the warm number is a second
 `plan_assembly` call in the same process with the same `PlannerSession`. Cold also excludes the Python imports and
 the cell loading (URDF, meshes, collision world), reported separately.
-The cells' runs are interleaved (run 1 of every cell, then run 2, ...) so that load changes hit them alike; the
-hand-over variant's cold and warm times are also printed as ratios to the demo's (target < 2).
-Run: .venv/bin/python benchmarks/bench_planner.py [--runs 3]
+The cells' runs are interleaved (run 1 of every cell, then run 2, ..., the order turned round every run) so that
+load changes hit them alike. The warm comparison is like-for-like in one more fresh process that holds every cell
+and its own session: each cell is planned once (filling its session), then `--rounds` rounds re-plan every cell once
+(the order turned round every round); the hand-over variant's cold and warm times are printed as ratios to the
+demo's (target < 2), the load (`os.getloadavg`) before and after.
+Run: .venv/bin/python benchmarks/bench_planner.py [--runs 3] [--rounds 5]
 """
 
 from __future__ import annotations
@@ -69,11 +72,36 @@ def child(cell_path: str) -> dict:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
-def run_fresh(cell_path: Path) -> dict:
+def warm_child(rounds: int) -> dict:
+    """Every cell in this one process: a first plan fills its session, then `rounds` interleaved warm re-plans."""
+    import time
+    sys.path.insert(0, str(REPO))
+    from cell.build import Cell
+    from cell.planning import build_problem, planner_options
+    from planner.integrated import PlannerSession, plan_assembly
+    setups = {}
+    for name, path in CELLS.items():
+        cell = Cell.load(path)
+        setups[name] = (build_problem(cell), planner_options(cell), PlannerSession())
+        plan_assembly(*setups[name])
+    out = {name: [] for name in CELLS}
+    plans = {name: [] for name in CELLS}
+    for k in range(rounds):
+        for name in (list(CELLS) if k % 2 == 0 else list(CELLS)[::-1]):
+            t = time.perf_counter()
+            r = plan_assembly(*setups[name])
+            out[name].append(time.perf_counter() - t)
+            plans[name].append((r.status.value, r.stats["motion_queries"], r.timings_s.get("handover_layers", 0.0)))
+    return {"warm_s": out, "plans": plans}
+
+
+def run_fresh(cell_path: Path | None, rounds: int = 0) -> dict:
+    """One fresh child process with an empty cache: one cell (cold + warm), or every cell's warm rounds."""
+    args = ["--child", str(cell_path)] if cell_path is not None else ["--warm-child", str(rounds)]
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "XDG_CACHE_HOME": cache}
-        out = subprocess.run([sys.executable, __file__, "--child", str(cell_path)], env=env, cwd=REPO,
-                             capture_output=True, text=True, timeout=300)
+        out = subprocess.run([sys.executable, __file__, *args], env=env, cwd=REPO,
+                             capture_output=True, text=True, timeout=900)
     if out.returncode != 0:
         raise RuntimeError(out.stderr)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -82,11 +110,17 @@ def run_fresh(cell_path: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--child")
+    ap.add_argument("--warm-child", type=int)
     args = ap.parse_args()
     if args.child:
         print(json.dumps(child(args.child)))
         return
+    if args.warm_child is not None:
+        print(json.dumps(warm_child(args.warm_child)))
+        return
+    load_before = os.getloadavg()
     print(f"integrated planner, {args.runs} fresh processes per cell (median over runs; motion stats over all "
           f"cold queries)\n")
     header = ("| cell | status | base | regrasps | hand-overs | load s | grasps s | cold s | warm s | assembly s "
@@ -96,9 +130,9 @@ def main() -> None:
     print("|" + "---|" * (header.count("|") - 1))
     summary = {}
     all_runs = {name: [] for name in CELLS}
-    for _ in range(args.runs):
-        for name, path in CELLS.items():
-            all_runs[name].append(run_fresh(path))
+    for k in range(args.runs):
+        for name in (list(CELLS) if k % 2 == 0 else list(CELLS)[::-1]):
+            all_runs[name].append(run_fresh(CELLS[name]))
     for name in CELLS:
         runs = all_runs[name]
         med = lambda key: float(np.median([r[key] for r in runs]))  # noqa: E731
@@ -125,9 +159,22 @@ def main() -> None:
     # per-run ratios of interleaved runs (run i of both cells ran back to back), then their median
     ratios = {key: float(np.median([h[key] / d[key] for h, d in zip(all_runs["demo_handover"], all_runs["demo"])]))
               for key in ("cold_s", "warm_s")}
-    print("hand-over variant / demo (median of per-run ratios): " + ", ".join(
+    warm = run_fresh(None, args.rounds)
+    print(f"\nwarm, like-for-like: one process, every cell's session filled, {args.rounds} interleaved rounds\n")
+    print("| cell | warm median s | warm min s | warm max s | motion queries | hand-over layers s (max) |")
+    print("|---|---|---|---|---|---|")
+    for name in CELLS:
+        w, p = warm["warm_s"][name], warm["plans"][name]
+        print(f"| {name} | {np.median(w):.2f} | {min(w):.2f} | {max(w):.2f} | {p[0][1]} "
+              f"| {max(x[2] for x in p):.3f} |")
+    ratios["warm_interleaved_s"] = float(np.median([h / d for h, d in zip(warm["warm_s"]["demo_handover"],
+                                                                          warm["warm_s"]["demo"])]))
+    print("\nhand-over variant / demo (median of per-run / per-round ratios): " + ", ".join(
         f"{k} {v:.2f} ({'ok' if v < HANDOVER_RATIO_TARGET else 'MISSED'}, target < {HANDOVER_RATIO_TARGET:g})"
         for k, v in ratios.items()))
+    load_after = os.getloadavg()
+    print(f"load average (1, 5, 15 min): before {', '.join(f'{x:.1f}' for x in load_before)}; "
+          f"after {', '.join(f'{x:.1f}' for x in load_after)}; {os.cpu_count()} CPUs")
 
 
 if __name__ == "__main__":

@@ -109,8 +109,11 @@ class HandoverSearch:
 
     # -- the search -------------------------------------------------------------------------------------------
     def search(self, c, part: str, X_start: np.ndarray, start_acc, goals: dict, others: dict, q: np.ndarray,
-               insertion: bool, jaws: dict[Arm, float]):
-        """(segments, PartPlan, final X_WP) through hand-overs, or None (noted in the trace)."""
+               insertion: bool, jaws: dict[Arm, float], bound: float | None = None):
+        """(segments, PartPlan, final X_WP) through hand-overs, or None (noted in the trace).
+
+        `bound`: the cost of a one-arm path already planned; then only a path with a hand-over that costs less
+        on the two-arm graph is planned, and None means the one-arm path stays."""
         pl = self.pl
         if len([a for a in (Arm.RIGHT, Arm.LEFT) if a in pl.o.arms]) < 2:
             return None
@@ -119,8 +122,12 @@ class HandoverSearch:
         useful = self._useful(graphs)
         if not any(g for g, _ in useful.values()) or not any(t_ for _, t_ in useful.values()):
             return None
-        n = len(self._sampled())
+        if bound is not None and DualRegraspGraph.handover_floor(graphs, pl.o.handover_cost) >= bound:
+            pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
+            return None      # no hand-over can beat the one-arm path: no hand-over pose is computed
         chunk = pl.o.handover_chunk
+        # beside a one-arm plan only the first chunk of poses is looked at: a bounded price for the comparison
+        n = len(self._sampled()) if bound is None else min(chunk, len(self._sampled()))
         poses: list[HandoverPose] = []
         next_k, repairs = 0, 0
         dual = None
@@ -131,13 +138,23 @@ class HandoverSearch:
                     dual = DualRegraspGraph(part, graphs, poses, q, pl.o.handover_cost)
                     for item in removed:
                         pl._remove(dual, item)
-                path = dual.shortest_path() if pl.o.handover else None
+                if not pl.o.handover:
+                    path = None
+                elif bound is None:
+                    path = dual.shortest_path()
+                else:
+                    path = dual.shortest_handover_path()
+                    if path is not None and dual.path_cost(path) >= bound:
+                        pl._note(c.base, c.index, part, None, "kept",
+                                 f"the one-arm path (cost {bound:.2f}) is no dearer than a hand-over "
+                                 f"(cost {dual.path_cost(path):.2f})")
+                        return None
                 if not pl.o.handover and _connected_without_handover(dual):
                     return None      # one arm alone still has paths: it is not a hand-over that is missing
                 connected = path is not None or (not pl.o.handover and dual.connected())
                 if not connected:
                     if next_k >= n:
-                        pl._note(c.base, c.index, part, None, "failed",
+                        pl._note(c.base, c.index, part, None, "failed" if bound is None else "kept",
                                  f"no hand-over connects the two arms' regrasp graphs ({len(poses)} of {n} hand-over "
                                  f"poses with grasp pairs, {repairs} motion failures removed)")
                         return None
@@ -157,7 +174,7 @@ class HandoverSearch:
                              "hand-overs are off; one would connect the two arms' regrasp graphs")
                     return None
                 if repairs >= pl.o.max_repairs_per_graph:
-                    pl._note(c.base, c.index, part, None, "failed",
+                    pl._note(c.base, c.index, part, None, "failed" if bound is None else "kept",
                              f"hand-over search gave up after {repairs} motion repairs")
                     return None
                 pl.stats["graph_searches"] += 1

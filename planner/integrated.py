@@ -79,7 +79,8 @@ class _Planner:
                                      self.session.kinematics)
         self._reach_context: str | None = None
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
-        self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers, reused by the hand-over pass
+        self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers (+ path cost), reused by pass 2
+        self._handover_results: dict[tuple, tuple | None] = {}   # two-arm answers by the same key
         self._handover_pass = False
         self._handovers = HandoverSearch(self)
 
@@ -243,8 +244,8 @@ class _Planner:
             return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
         try:
-            # every candidate with each part moved by one arm first (so plans that need no hand-over stay as they
-            # were), then again with hand-overs for the parts no arm could move alone
+            # every candidate with each part moved by one arm (or by a hand-over when that is cheaper on the part's
+            # two-arm graph) first, then again with hand-overs for the parts no arm could move alone
             for handover_pass in (False, True):
                 self._handover_pass = handover_pass
                 solved = next((c for c in level.accepted if self._try_candidate(c, result)), None)
@@ -322,32 +323,12 @@ class _Planner:
         """None when the optimistic regrasp graphs (every motion assumed possible) link start and goal for both
         parts of some candidate; else the blocker of the part that fails most often."""
         p = self.p
-        ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
         failed: list[tuple[str, str, dict]] = []
         handover_parts: set[str] = set()    # parts a hand-over would link (hand-overs are off)
         for c in accepted:
-            base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
-                                          {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
-            # the second part's start with the base gone: a superset of what the search can use
-            other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
-                                           self._grasp_keys[c.other])
-            checks = ((c.base, "goal", base_start, c.base_goal), (c.other, "assembled", other_start, c.insertion))
             if c.base_goal is None or c.insertion is None:
                 return None           # not decidable here: leave it to the search
-            bad = None
-            for part, pose, start, goal in checks:
-                s_ids = {a: ids(start, a) for a in self.o.arms}
-                g_ids = {a: ids(goal, a) for a in self.o.arms}
-                regrasp = self._can_regrasp(part)
-                # a hand-over joins any arm's start grasps to any arm's goal grasps (optimistic)
-                joinable = any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
-                if joinable and not self.o.handover:
-                    handover_parts.add(part)
-                if not (self.o.handover and joinable) and not candidate_links(s_ids, g_ids, regrasp):
-                    counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
-                                        "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
-                    bad = (part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}})
-                    break
+            bad = self._unlinked(c, self.o.handover, handover_parts)
             if bad is None:
                 return None
             failed.append(bad)
@@ -372,6 +353,31 @@ class _Planner:
                      f"PlannerOptions.handover)")
         return Blocker(part, pose, "regrasp_graph", text, [a.value for a in self.o.arms],
                        np.asarray(p.initial_poses[part]).tolist(), infos[0])
+
+    def _unlinked(self, c: Candidate, handover: bool, handover_parts: set[str] | None = None) -> tuple | None:
+        """(part, pose name, info) of the first part of `c` whose optimistic regrasp graph does not link its start
+        and goal (every motion assumed possible; with `handover`, a hand-over joins any arm's start grasp to any
+        arm's goal grasp), else None. Parts a hand-over would join go to `handover_parts` when `handover` is off."""
+        p = self.p
+        ids = lambda acc, arm: np.unique(acc.grasp_ids[[i for i, a in enumerate(acc.arms) if a == arm]])  # noqa: E731
+        base_start = self._accessible(c.base, p.initial_poses[c.base], p.grasps[c.base],
+                                      {c.other: p.initial_poses[c.other]}, self._grasp_keys[c.base])
+        # the second part's start with the base gone: a superset of what the search can use
+        other_start = self._accessible(c.other, p.initial_poses[c.other], p.grasps[c.other], {},
+                                       self._grasp_keys[c.other])
+        for part, pose, start, goal in ((c.base, "goal", base_start, c.base_goal),
+                                        (c.other, "assembled", other_start, c.insertion)):
+            s_ids = {a: ids(start, a) for a in self.o.arms}
+            g_ids = {a: ids(goal, a) for a in self.o.arms}
+            regrasp = self._can_regrasp(part)
+            joinable = any(map(len, s_ids.values())) and any(map(len, g_ids.values()))
+            if joinable and not handover and handover_parts is not None:
+                handover_parts.add(part)
+            if not (handover and joinable) and not candidate_links(s_ids, g_ids, regrasp):
+                counts = {a.value: {"start": len(s_ids[a]), "goal": len(g_ids[a]),
+                                    "shared": len(np.intersect1d(s_ids[a], g_ids[a]))} for a in self.o.arms}
+                return part, pose, {"grasps": counts, "regrasp_in_reach": {a.value: v for a, v in regrasp.items()}}
+        return None
 
     def _validate(self) -> None:
         p = self.p
@@ -408,6 +414,17 @@ class _Planner:
     def _try_candidate(self, c: Candidate, result: PlanResult) -> bool:
         p = self.p
         self._check_time()
+        if (not self._handover_pass and not p.fixed_parts and c.base_goal is not None and c.insertion is not None
+                and (bad := self._unlinked(c, handover=False)) is not None):
+            # no motion is planned for a candidate one arm per part cannot solve even optimistically
+            part, pose, info = bad
+            arms = ", ".join(f"{a}: {v['start']} at the start, {v['goal']} at the {pose} pose, {v['shared']} shared"
+                             for a, v in info["grasps"].items())
+            spots = [a for a, ok in info["regrasp_in_reach"].items() if ok]
+            self._note(c.base, c.index, part, None, "failed",
+                       f"regrasp graph disconnected before any motion, for every arm alone ({arms} grasps; "
+                       f"intermediate placements {'in reach of ' + ' and '.join(spots) if spots else 'none'})")
+            return False
         q = p.q_start.copy()
         jaws = {arm: self.robot.gripper.max_opening_m for arm in Arm}   # both hands start open
         fixed = {k: np.asarray(v) for k, v in p.fixed_parts.items() if k not in (c.base, c.other)}
@@ -471,16 +488,25 @@ class _Planner:
 
     def _plan_part(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
                    others: dict[str, np.ndarray], q: np.ndarray, insertion: bool, jaws: dict[Arm, float]):
-        """One arm alone first; in the hand-over pass, a part no arm could move alone goes to the two-arm search."""
+        """One arm alone first, replaced by a hand-over only when that is cheaper on the part's two-arm graph; in the
+        hand-over pass, a part no arm could move alone goes to the two-arm search."""
         key = (c.base, c.index, part, digest(q, X_start), tuple(sorted((k, digest(v)) for k, v in others.items())),
                tuple(sorted((a.value, float(w)) for a, w in jaws.items())))
         if key not in self._one_arm_results:
             self._one_arm_results[key] = self._plan_part_one_arm(c, part, X_start, goals, others, q, insertion, jaws)
         found = self._one_arm_results[key]
-        if found is not None or not self._handover_pass:
-            return found
-        start_acc = self._accessible(part, X_start, self.p.grasps[part], others, self._grasp_keys[part])
-        return self._handovers.search(c, part, X_start, start_acc, goals, others, q, insertion, jaws)
+        if found is None and not self._handover_pass:
+            return None
+        if found is not None and not self.o.handover:
+            return found[:3]
+        if key not in self._handover_results:
+            # no one-arm plan: any hand-over; else only a hand-over cheaper than the one-arm path on the graph
+            start_acc = self._accessible(part, X_start, self.p.grasps[part], others, self._grasp_keys[part])
+            bound = None if found is None else found[3]
+            self._handover_results[key] = self._handovers.search(c, part, X_start, start_acc, goals, others, q,
+                                                                 insertion, jaws, bound=bound)
+        cheaper = self._handover_results[key]
+        return cheaper if cheaper is not None or found is None else found[:3]
 
     def _plan_part_one_arm(self, c: Candidate, part: str, X_start: np.ndarray, goals: dict[Arm, Layer],
                            others: dict[str, np.ndarray], q: np.ndarray, insertion: bool, jaws: dict[Arm, float]):
@@ -532,8 +558,9 @@ class _Planner:
                     removed.append(fail.remove)
                     self._remove(graph, fail.remove)
                     continue
-                self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s)")
-                return segments, plan, X_final
+                cost = graph.path_cost(path)
+                self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s) (cost {cost:.2f})")
+                return segments, plan, X_final, cost
             else:
                 self._note(c.base, c.index, part, arm, "failed", f"gave up after {repairs} motion repairs")
         return None

@@ -103,6 +103,10 @@ class RegraspGraph:
             return None
         return path[1:-1]
 
+    def path_cost(self, path: list[tuple[str, int]]) -> float:
+        """The summed edge weights of a path from the source through `path` to the sink."""
+        return _path_cost(self.graph, path)
+
     def remove_edge(self, a: tuple[str, int], b: tuple[str, int]) -> None:
         if self.graph.has_edge(a, b):
             self.graph.remove_edge(a, b)
@@ -116,6 +120,11 @@ class RegraspGraph:
         kinds = nx.get_edge_attributes(self.graph, "kind").values()
         return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
                 "transfer": sum(k == "transfer" for k in kinds), "layers": len(self.layers)}
+
+
+def _path_cost(g: nx.DiGraph, path: list[tuple]) -> float:
+    nodes = [SOURCE, *path, SINK]
+    return float(sum(g.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
 
 
 HANDOVER_EDGE = "handover"    # the giving arm's hold -> the taking arm's hold at one hand-over pose
@@ -204,8 +213,39 @@ class DualRegraspGraph:
 
     def path_cost(self, path: list[tuple]) -> float:
         """The summed edge weights of a path from the source through `path` to the sink."""
-        nodes = [SOURCE, *path, SINK]
-        return float(sum(self.graph.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
+        return _path_cost(self.graph, path)
+
+    def shortest_handover_path(self) -> list[tuple] | None:
+        """The cheapest path (as `shortest_path`) that passes the part between the hands at least once, or None.
+
+        Its first hand-over edge (u, v) minimises d(source, u) + w(u, v) + d(v, sink); an edge whose two halves
+        share a node (a walk, not a path) is skipped. Ties go to the edge first in the graph's edge order.
+        """
+        g = self.graph
+        if not (g.has_node(SOURCE) and g.has_node(SINK)):
+            return None
+        d_from, p_from = nx.single_source_dijkstra(g, SOURCE, weight="weight")
+        d_to, p_to = nx.single_source_dijkstra(g.reverse(copy=False), SINK, weight="weight")
+        best = None
+        for u, v, data in g.edges(data=True):
+            if data["kind"] != HANDOVER_EDGE or u not in d_from or v not in d_to:
+                continue
+            cost = d_from[u] + data["weight"] + d_to[v]
+            if best is not None and cost >= best[0]:
+                continue
+            nodes = p_from[u] + p_to[v][::-1]
+            if len(set(nodes)) == len(nodes):
+                best = (cost, nodes)
+        return None if best is None else best[1][1:-1]
+
+    @staticmethod
+    def handover_floor(graphs: dict[Arm, RegraspGraph], handover_cost: float) -> float:
+        """A lower bound on the cost of any path with a hand-over, known before any hand-over pose is computed:
+        the cheapest pick, a carry into the hand-over layer, the hand-over and a transfer out of it."""
+        picks = [w for rg in graphs.values() for _, _, w in rg.graph.out_edges(SOURCE, data="weight")]
+        if not picks:
+            return float("inf")
+        return min(picks) + handover_cost + 2 * min(rg.transfer_cost for rg in graphs.values())
 
     def connected(self) -> bool:
         """Whether any path joins the source to the sink (no motion checked)."""

@@ -165,6 +165,31 @@ def test_the_cheaper_of_a_table_regrasp_and_a_hand_over_is_chosen():
                                                     ("right", "int0", 4), ("right", "goal", 4)])
 
 
+def test_the_cheapest_path_with_a_hand_over_and_its_cost_by_hand():
+    # right: start (2) -> int0 -> regrasp to 4 -> goal, every joint at 0: 0 + 0.5 + 5 + 0.5 = 6.0
+    # hand-over: the left hand takes at q = 1 on each of its 6 joints (distance sqrt 6 from rest), goal at 1 too:
+    #   pick 0 + carry 0.5 + (cost + sqrt 6 + 0) + transfer 0.5 = cost + 1 + sqrt 6
+    graphs = _graphs([_layer("int0", [2, 4])])
+    graphs[Arm.LEFT] = RegraspGraph("peg", Arm.LEFT, IDX[Arm.LEFT], _layer("start", []), _layer("goal", [10], 1.0),
+                                    (), np.zeros(NQ))
+    pose = _Pose([2], [10], [(0, 0)])
+    pose.q[Arm.LEFT][:] = 1.0
+    table_path = [("right", "start", 2), ("right", "int0", 2), ("right", "int0", -1), ("right", "int0", 4),
+                  ("right", "goal", 4)]
+    hand_path = [("right", "start", 2), ("right", "give0", 2), ("left", "take0", 10), ("left", "goal", 10)]
+    for cost in (1.0, 8.0):
+        dual = DualRegraspGraph("peg", graphs, [pose], np.zeros(NQ), handover_cost=cost)
+        assert dual.path_cost(table_path) == pytest.approx(6.0)
+        assert dual.shortest_handover_path() == hand_path
+        assert dual.path_cost(hand_path) == pytest.approx(cost + 1 + np.sqrt(6))
+        assert dual.shortest_path() == (hand_path if cost + 1 + np.sqrt(6) < 6.0 else table_path)
+        # the bound known before any hand-over pose: cheapest pick 0 + cost + two transfers of 0.5
+        assert DualRegraspGraph.handover_floor(graphs, cost) == pytest.approx(cost + 1.0)
+        assert DualRegraspGraph.handover_floor(graphs, cost) <= dual.path_cost(hand_path)
+    assert graphs[Arm.RIGHT].path_cost([n[1:] for n in table_path]) == pytest.approx(6.0)
+    assert DualRegraspGraph("peg", graphs, [], np.zeros(NQ)).shortest_handover_path() is None
+
+
 @pytest.mark.parametrize("bad", [{"handover_cost": -1.0}, {"handover_cost": float("nan")}, {"handover_chunk": 0},
                                  {"handover_height_m": 0.0}, {"handover_positions_xy_m": ()},
                                  {"handover_positions_xy_m": ((0.4, float("inf")),)}])

@@ -1,9 +1,11 @@
 """The upside-down peg (issue 19): planned with a hand-over, re-validated independently and timed; forbidden, it is
-infeasible with a reason naming the hand-over; with a regrasp spot the table regrasp (the cheaper) is kept."""
+infeasible with a reason naming the hand-over; with regrasp spots the cheaper of a table regrasp and a hand-over
+by the graph's cost is chosen."""
 
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -123,15 +125,56 @@ def test_forbidding_hand_overs_makes_the_upside_down_peg_infeasible_and_says_why
     assert not any(s.kind in (SegmentKind.TAKE, SegmentKind.GIVE) for s in plan.segments)
 
 
-def test_with_a_regrasp_spot_the_cheaper_table_regrasp_is_kept(planned):
+def _cost_by_hand(plan: PlanResult, part: str, idx: dict, q_rest: np.ndarray, handover_cost: float) -> float:
+    """The part's path cost on the regrasp graph, re-derived from the plan's motions with the graph's edge rules:
+    the pick (rest to the first pre-grasp), per held stretch the joint distance from grasping to letting go + 0.5,
+    5 per table regrasp, and per hand-over its cost plus both arms' joint distances from rest to the hand-over."""
+    dist = lambda arm, a, b: float(np.linalg.norm(np.asarray(a)[idx[arm]] - np.asarray(b)[idx[arm]]))  # noqa: E731
+    segs = [s for s in plan.segments if s.part == part]
+    cost = dist(segs[0].arm, segs[0].path[-1], q_rest)          # source -> start: rest to the pre-grasp
+    grasped, given = {}, {}
+    for s in segs:
+        end = s.path[-1]
+        if s.kind in (SegmentKind.APPROACH, SegmentKind.TAKE):
+            if s.kind is SegmentKind.TAKE:
+                giver = next(a for a in given)
+                cost += handover_cost + dist(s.arm, end, q_rest) + dist(giver, given.pop(giver), q_rest)
+            grasped[s.arm] = end
+        elif s.kind in (SegmentKind.DESCEND, SegmentKind.INSERT):
+            cost += dist(s.arm, end, grasped[s.arm]) + 0.5
+            cost += 5.0 if "int" in s.label else 0.0              # set down on the table to regrasp
+        elif s.kind is SegmentKind.CARRY and "give" in s.label:   # carried into the hand-over
+            cost += dist(s.arm, end, grasped[s.arm]) + 0.5
+            given[s.arm] = end
+    return cost
+
+
+def _trace_costs(plan: PlanResult, part: str) -> list[float]:
+    return [float(x) for t in plan.trace if t.part == part for x in re.findall(r"cost (\d+\.\d+)", t.reason)]
+
+
+def test_when_both_solve_the_cheaper_by_the_graph_cost_is_chosen(planned):
+    """With the demo's regrasp spots the upside-down peg can be set on its side or passed between the hands: the
+    default hand-over cost (8) makes the table regrasp cheaper, a free hand-over (0) makes the hand-over cheaper."""
     cell, problem, options, _ = planned
     spots = planner_options(Cell.load(DEMO)).regrasp_positions_xy_m
-    plan = plan_assembly(problem, dataclasses.replace(options, regrasp_positions_xy_m=spots))
-    assert plan.status is PlanStatus.SOLVED, plan.reason
-    peg = plan.parts["peg"]
-    assert peg.handovers == 0 and peg.regrasps == 1 and any(p.startswith("int") for p in peg.placements)
-    assert {s.arm for s in plan.segments if s.part == "peg"} == {peg.arm}
-    assert peg.arm in (Arm.RIGHT, Arm.LEFT)
+    idx, q_rest = cell.robot.arm_indices, problem.q_start
+    table = plan_assembly(problem, dataclasses.replace(options, regrasp_positions_xy_m=spots))
+    free = plan_assembly(problem, dataclasses.replace(options, regrasp_positions_xy_m=spots, handover_cost=0.0))
+    assert table.status is PlanStatus.SOLVED and free.status is PlanStatus.SOLVED, (table.reason, free.reason)
+    peg_t, peg_h = table.parts["peg"], free.parts["peg"]
+    assert peg_t.handovers == 0 and any(p.startswith("int") for p in peg_t.placements)   # the table regrasp
+    assert {s.arm for s in table.segments if s.part == "peg"} == {peg_t.arm}
+    assert peg_h.handovers == 1 and len(set(peg_h.arms)) == 2                             # the hand-over
+    # the costs, by hand from the motions
+    c_table = _cost_by_hand(table, "peg", idx, q_rest, 8.0)
+    c_hand0 = _cost_by_hand(free, "peg", idx, q_rest, 0.0)
+    c_hand8 = c_hand0 + 8.0                   # the same hand-over path at the default cost
+    assert c_hand0 < c_table < c_hand8        # so the choice flips between the two runs
+    # the search saw the same numbers: the one-arm path, then the hand-over it compared against
+    t_costs, h_costs = _trace_costs(table, "peg"), _trace_costs(free, "peg")
+    assert t_costs[0] == pytest.approx(c_table, abs=0.02) and t_costs[-1] == pytest.approx(c_hand8, abs=0.02)
+    assert h_costs[0] == pytest.approx(c_table, abs=0.02) and h_costs[-1] == pytest.approx(c_hand0, abs=0.02)
 
 
 def test_the_timed_checker_sees_the_part_in_the_giving_hand_while_the_taker_comes(planned):
