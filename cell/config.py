@@ -165,7 +165,7 @@ class PlanningConfig(_Strict):
     stability_ratio: float = Field(0.1, ge=0, le=1)
     approach_distance_m: float = Field(0.06, gt=0, le=0.5)
     lift_distance_m: float = Field(0.08, gt=0, le=0.5)
-    handover: bool = True          # pass a part between the hands when neither arm alone can move it
+    handover: bool = True          # pass a part between the hands (when no arm alone can, or it is cheaper)
     grasp: GraspConfig = GraspConfig()
     cache_dir: Path | None = None
 

@@ -1,4 +1,5 @@
-"""The integrated search's hand-over stage: one part's two-arm regrasp graph, searched when neither arm alone can.
+"""The integrated search's hand-over stage: one part's two-arm regrasp graph, searched when neither arm alone can
+move the part, or when a hand-over may be cheaper than the one-arm path found.
 
 When both arms' own graphs (direct transfers and table regrasps) fail for a part, `HandoverSearch.search` joins
 them into a `DualRegraspGraph` with the intermediate layers and the motion failures they already found, adds
@@ -7,6 +8,10 @@ intermediate placement, and a hold the taker has at the goal or an intermediate 
 connects, and plans the cheapest path's motions, removing what fails, as the one-arm search does. With hand-overs
 forbidden (`PlannerOptions.handover = False`) it only checks whether a hand-over would connect the graph, so an
 infeasible result can say so.
+
+Beside a one-arm path of cost C (`bound`), nothing is computed when no path with a hand-over can cost less than C
+(`DualRegraspGraph.handover_floor`); else the first chunk of hand-over poses is added and the cheapest path with a
+hand-over is planned only when it costs less than C (a failed motion is removed and the comparison repeated).
 """
 
 from __future__ import annotations

@@ -11,6 +11,11 @@ start or the goal (the ones a single regrasp can use); motion failures already f
 is rebuilt with more layers. A `PlannerSession` passed in keeps the assembly level and the accessible-grasp sets
 between calls (nothing is cached at module scope).
 
+A part one arm can move is still compared with the cheapest path through a hand-over between the arms on the
+part's two-arm graph (`planner.handover_search`), and the cheaper is planned; a part no arm can move alone goes to
+the hand-over search after every candidate was tried with one arm per part (candidates that cannot work that way
+even with every motion assumed possible are skipped in that first pass).
+
 For the N-part sequence search (`planner.sequence`) one step is this search on given candidates, with the parts
 that do not move (`AssemblyProblem.fixed_parts`) as obstacles; a base among them already stands at its goal.
 

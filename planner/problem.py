@@ -54,7 +54,7 @@ class PlannerOptions:
     arms: tuple[Arm, ...] = (Arm.RIGHT, Arm.LEFT)
     max_repairs_per_graph: int = 40
     layer_chunk: int = 16            # intermediate poses evaluated per lazy expansion of a regrasp graph
-    # hand-overs between the arms (planner.handover), tried when neither arm alone can move a part
+    # hand-overs between the arms (planner.handover): when no arm alone can move a part, or they are cheaper
     handover: bool = True
     handover_cost: float = 8.0       # graph weight of one hand-over on top of both arms' joint distances
     handover_positions_xy_m: tuple[tuple[float, float], ...] = ((0.40, 0.0),)
