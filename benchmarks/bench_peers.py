@@ -361,7 +361,8 @@ def measure(peer_dir: Path, queries: int, ik_targets: int, seed: int = 0) -> dic
     """Everything above; raises ImportError when pybullet or the peer checkout is missing."""
     import pybullet  # noqa: F401  (fail early with a clear message)
 
-    if not (peer_dir / "pybullet_tools" / "utils.py").is_file() or not (peer_dir / "motion" / "motion_planners").is_dir():
+    if (not (peer_dir / "pybullet_tools" / "utils.py").is_file()
+            or not (peer_dir / "motion" / "motion_planners").is_dir()):
         raise ImportError(f"no pybullet-planning checkout (with motion/motion_planners) in {peer_dir}")
     from planner.collision import BoxObstacle, CollisionWorld, TableSpec
     from planner.gripper import GripperSpec
@@ -426,7 +427,7 @@ def main() -> int:
               f"| {m[side]['rejected']} |")
     print(f"(ours: the right arm's roadmap of the static cell built once before the queries in "
           f"{m['roadmap_s']:.2f} s, not counted above; `cell plan` keeps it on disk)")
-    print(f"\nIK: right arm, 1 mm / 1° and inside the limits, alternating batches of 100")
+    print("\nIK: right arm, 1 mm / 1° and inside the limits, alternating batches of 100")
     print("| targets | ours success | ours µs/target | pybullet success | pybullet µs/target | ratio |")
     print("|---|---|---|---|---|---|")
     for name, v in r["ik"].items():
