@@ -16,7 +16,6 @@ from cell.planning import build_problem, planner_options, time_and_check
 from planner.integrated import plan_assembly
 from planner.plan import PlanResult, PlanStatus, SegmentKind
 from planner.plan_timing import plan_checker, segment_name, time_plan
-from planner.robot import Arm
 from tests.conftest import ASSETS
 from tests.planner.plan_checker import PlanChecker
 
