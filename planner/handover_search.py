@@ -127,9 +127,12 @@ class HandoverSearch:
         useful = self._useful(graphs)
         if not any(g for g, _ in useful.values()) or not any(t_ for _, t_ in useful.values()):
             return None
-        if bound is not None and DualRegraspGraph.handover_floor(graphs, pl.o.handover_cost) >= bound:
+        floor = None if bound is None else DualRegraspGraph.handover_floor(graphs, pl.o.handover_cost, q)
+        if floor is not None and floor >= bound:     # no hand-over can beat the one-arm path: no pose is computed
+            pl._note(c.base, c.index, part, None, "kept",
+                     f"the one-arm path (cost {bound:.2f}) is no dearer than any hand-over (cost >= {floor:.2f})")
             pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
-            return None      # no hand-over can beat the one-arm path: no hand-over pose is computed
+            return None
         chunk = pl.o.handover_chunk
         # beside a one-arm plan only the first chunk of poses is looked at: a bounded price for the comparison
         n = len(self._sampled()) if bound is None else min(chunk, len(self._sampled()))

@@ -239,13 +239,31 @@ class DualRegraspGraph:
         return None if best is None else best[1][1:-1]
 
     @staticmethod
-    def handover_floor(graphs: dict[Arm, RegraspGraph], handover_cost: float) -> float:
-        """A lower bound on the cost of any path with a hand-over, known before any hand-over pose is computed:
-        the cheapest pick, a carry into the hand-over layer, the hand-over and a transfer out of it."""
-        picks = [w for rg in graphs.values() for _, _, w in rg.graph.out_edges(SOURCE, data="weight")]
-        if not picks:
-            return float("inf")
-        return min(picks) + handover_cost + 2 * min(rg.transfer_cost for rg in graphs.values())
+    def handover_floor(graphs: dict[Arm, RegraspGraph], handover_cost: float, q_current: np.ndarray) -> float:
+        """A lower bound on the cost of any path with a hand-over, known before any hand-over pose is computed.
+
+        The first hand-over's giver picks at its start (pick weight w), maybe regrasps on the table, carries the
+        part to the hand-over and is counted back to `q_current` in the hand-over's weight: by the triangle
+        inequality at least w + min(|q_start - q_current|, transfer + regrasp) + transfer. The taker is counted
+        from `q_current` and then goes on to its goal (at least |q_goal - q_current|), a table regrasp or another
+        hand-over: at least handover_cost + transfer + min(|q_goal - q_current|, regrasp, handover_cost).
+        """
+        q_current = np.asarray(q_current, float)
+
+        def gap(rg: RegraspGraph, layer: Layer) -> float:
+            if not len(layer.grasp_ids):
+                return float("inf")
+            return float(np.min(np.linalg.norm(layer.q[:, rg.idx] - q_current[rg.idx], axis=1)))
+
+        give, take = {}, {}
+        for arm, rg in graphs.items():
+            start, goal = rg.layers["start"], rg.layers["goal"]
+            picks = [w + min(float(np.linalg.norm(start.q[start.row(v[1])][rg.idx] - q_current[rg.idx])),
+                             rg.transfer_cost + rg.regrasp_cost)
+                     for _, v, w in rg.graph.out_edges(SOURCE, data="weight")]
+            give[arm] = min(picks, default=float("inf")) + rg.transfer_cost
+            take[arm] = handover_cost + rg.transfer_cost + min(gap(rg, goal), rg.regrasp_cost, handover_cost)
+        return min((give[g] + take[t] for g in graphs for t in graphs if g != t), default=float("inf"))
 
     def connected(self) -> bool:
         """Whether any path joins the source to the sink (no motion checked)."""

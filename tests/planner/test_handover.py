@@ -183,9 +183,11 @@ def test_the_cheapest_path_with_a_hand_over_and_its_cost_by_hand():
         assert dual.shortest_handover_path() == hand_path
         assert dual.path_cost(hand_path) == pytest.approx(cost + 1 + np.sqrt(6))
         assert dual.shortest_path() == (hand_path if cost + 1 + np.sqrt(6) < 6.0 else table_path)
-        # the bound known before any hand-over pose: cheapest pick 0 + cost + two transfers of 0.5
-        assert DualRegraspGraph.handover_floor(graphs, cost) == pytest.approx(cost + 1.0)
-        assert DualRegraspGraph.handover_floor(graphs, cost) <= dual.path_cost(hand_path)
+        # the bound known before any hand-over pose: the right hand gives (pick 0, start at rest: 0, carry 0.5),
+        # the left takes (cost + 0.5 + min(its goal sqrt 6 from rest, regrasp 5, cost)); the left cannot give
+        floor = DualRegraspGraph.handover_floor(graphs, cost, np.zeros(NQ))
+        assert floor == pytest.approx(0.5 + cost + 0.5 + min(np.sqrt(6), 5.0, cost))
+        assert floor <= dual.path_cost(hand_path) + 1e-12
     assert graphs[Arm.RIGHT].path_cost([n[1:] for n in table_path]) == pytest.approx(6.0)
     assert DualRegraspGraph("peg", graphs, [], np.zeros(NQ)).shortest_handover_path() is None
 
