@@ -103,6 +103,10 @@ class RegraspGraph:
             return None
         return path[1:-1]
 
+    def path_cost(self, path: list[tuple[str, int]]) -> float:
+        """The summed edge weights of a path from the source through `path` to the sink."""
+        return _path_cost(self.graph, path)
+
     def remove_edge(self, a: tuple[str, int], b: tuple[str, int]) -> None:
         if self.graph.has_edge(a, b):
             self.graph.remove_edge(a, b)
@@ -116,6 +120,11 @@ class RegraspGraph:
         kinds = nx.get_edge_attributes(self.graph, "kind").values()
         return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
                 "transfer": sum(k == "transfer" for k in kinds), "layers": len(self.layers)}
+
+
+def _path_cost(g: nx.DiGraph, path: list[tuple]) -> float:
+    nodes = [SOURCE, *path, SINK]
+    return float(sum(g.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
 
 
 HANDOVER_EDGE = "handover"    # the giving arm's hold -> the taking arm's hold at one hand-over pose
@@ -204,8 +213,57 @@ class DualRegraspGraph:
 
     def path_cost(self, path: list[tuple]) -> float:
         """The summed edge weights of a path from the source through `path` to the sink."""
-        nodes = [SOURCE, *path, SINK]
-        return float(sum(self.graph.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
+        return _path_cost(self.graph, path)
+
+    def shortest_handover_path(self) -> list[tuple] | None:
+        """The cheapest path (as `shortest_path`) that passes the part between the hands at least once, or None.
+
+        Its first hand-over edge (u, v) minimises d(source, u) + w(u, v) + d(v, sink); an edge whose two halves
+        share a node (a walk, not a path) is skipped. Ties go to the edge first in the graph's edge order.
+        """
+        g = self.graph
+        if not (g.has_node(SOURCE) and g.has_node(SINK)):
+            return None
+        d_from, p_from = nx.single_source_dijkstra(g, SOURCE, weight="weight")
+        d_to, p_to = nx.single_source_dijkstra(g.reverse(copy=False), SINK, weight="weight")
+        best = None
+        for u, v, data in g.edges(data=True):
+            if data["kind"] != HANDOVER_EDGE or u not in d_from or v not in d_to:
+                continue
+            cost = d_from[u] + data["weight"] + d_to[v]
+            if best is not None and cost >= best[0]:
+                continue
+            nodes = p_from[u] + p_to[v][::-1]
+            if len(set(nodes)) == len(nodes):
+                best = (cost, nodes)
+        return None if best is None else best[1][1:-1]
+
+    @staticmethod
+    def handover_floor(graphs: dict[Arm, RegraspGraph], handover_cost: float, q_current: np.ndarray) -> float:
+        """A lower bound on the cost of any path with a hand-over, known before any hand-over pose is computed.
+
+        The first hand-over's giver picks at its start (pick weight w), maybe regrasps on the table, carries the
+        part to the hand-over and is counted back to `q_current` in the hand-over's weight: by the triangle
+        inequality at least w + min(|q_start - q_current|, transfer + regrasp) + transfer. The taker is counted
+        from `q_current` and then goes on to its goal (at least |q_goal - q_current|), a table regrasp or another
+        hand-over: at least handover_cost + transfer + min(|q_goal - q_current|, regrasp, handover_cost).
+        """
+        q_current = np.asarray(q_current, float)
+
+        def gap(rg: RegraspGraph, layer: Layer) -> float:
+            if not len(layer.grasp_ids):
+                return float("inf")
+            return float(np.min(np.linalg.norm(layer.q[:, rg.idx] - q_current[rg.idx], axis=1)))
+
+        give, take = {}, {}
+        for arm, rg in graphs.items():
+            start, goal = rg.layers["start"], rg.layers["goal"]
+            picks = [w + min(float(np.linalg.norm(start.q[start.row(v[1])][rg.idx] - q_current[rg.idx])),
+                             rg.transfer_cost + rg.regrasp_cost)
+                     for _, v, w in rg.graph.out_edges(SOURCE, data="weight")]
+            give[arm] = min(picks, default=float("inf")) + rg.transfer_cost
+            take[arm] = handover_cost + rg.transfer_cost + min(gap(rg, goal), rg.regrasp_cost, handover_cost)
+        return min((give[g] + take[t] for g in graphs for t in graphs if g != t), default=float("inf"))
 
     def connected(self) -> bool:
         """Whether any path joins the source to the sink (no motion checked)."""
