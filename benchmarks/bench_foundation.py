@@ -6,6 +6,7 @@ check of robot + table + two parts <= 20 us.
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
@@ -46,38 +47,42 @@ def timed(fn, repeat):
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a tenth of the targets and collision checks")
+    scale = 10 if ap.parse_args().quick else 1
+    n_ik, n_single, n_check = 1000 // scale, 50 // scale, 5000 // scale
     cell = Cell.load(DEMO_CELL)
     robot = cell.robot
     rows = []
     for arm in Arm:
         ik = BatchIK(robot, arm)
         ik.solve(random_targets(robot, arm, 10, 0), q_base=cell.q_rest)  # builds the seed library once
-        for label, targets in (("random reachable", random_targets(robot, arm, 1000, 1)),
+        for label, targets in (("random reachable", random_targets(robot, arm, n_ik, 1)),
                                ("hand-down over table",
-                                grasp_like_targets(robot, arm, 1000, 2, cell.config.table.height_m))):
+                                grasp_like_targets(robot, arm, n_ik, 2, cell.config.table.height_m))):
             t, res = timed(lambda: ik.solve(targets, q_base=cell.q_rest), 3)
-            rows.append((f"batched IK, 1000 {label}, {arm.value}", f"{1000 / t:,.0f} targets/s",
+            rows.append((f"batched IK, {n_ik} {label}, {arm.value}", f"{n_ik / t:,.0f} targets/s",
                          f"solved {res.success.mean() * 100:.1f} %"))
-        targets = random_targets(robot, arm, 50, 3)
+        targets = random_targets(robot, arm, n_single, 3)
         t0 = time.perf_counter()
         ok = sum(solve_ik(robot, arm, X).success[0] for X in targets)
-        rows.append((f"single IK (pinocchio), {arm.value}", f"{(time.perf_counter() - t0) / 50 * 1e3:.2f} ms/solve",
-                     f"solved {ok}/50"))
+        ms = (time.perf_counter() - t0) / n_single * 1e3
+        rows.append((f"single IK (pinocchio), {arm.value}", f"{ms:.2f} ms/solve", f"solved {ok}/{n_single}"))
     ws = cell.world.workspace()
     for name, X in cell.initial_poses().items():
         ws.place_part(name, X)
     rng = np.random.default_rng(0)
-    Q = np.tile(cell.q_rest, (5000, 1))
+    Q = np.tile(cell.q_rest, (n_check, 1))
     for arm in Arm:
         idx = robot.arm_indices[arm]
-        Q[:, idx] = np.clip(cell.q_rest[idx] + rng.normal(0, 0.3, (5000, 6)), robot.lower[idx], robot.upper[idx])
+        Q[:, idx] = np.clip(cell.q_rest[idx] + rng.normal(0, 0.3, (n_check, 6)), robot.lower[idx], robot.upper[idx])
     t0 = time.perf_counter()
     hits = sum(ws.in_collision(q) for q in Q)
     dt = (time.perf_counter() - t0) / len(Q)
     t0 = time.perf_counter()
-    for _ in range(5000):
+    for _ in range(n_check):
         ws.in_collision(cell.q_rest)
-    dt_free = (time.perf_counter() - t0) / 5000
+    dt_free = (time.perf_counter() - t0) / n_check
     active = int(sum(ws.gdata.activeCollisionPairs))
     rows.append(("collision check, random configs near rest", f"{dt * 1e6:.1f} us/check",
                  f"{hits / len(Q) * 100:.0f} % colliding"))

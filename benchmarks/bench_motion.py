@@ -7,6 +7,7 @@ Run: .venv/bin/python benchmarks/bench_motion.py
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -50,6 +51,9 @@ def row(name, times, ok, calls):
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=N_QUERIES, help="queries per query set")
+    n_queries = max(1, ap.parse_args().queries)
     configure_ompl(1)
     robot = RobotModel(ASSETS / "nextage_open.urdf", GripperSpec())
     q0 = robot.q_from_named({k: np.deg2rad(v) for k, v in NEXTAGE_GO_INITIAL_DEG.items()})
@@ -65,7 +69,7 @@ def main() -> None:
     for wname, world in worlds.items():
         ws = world.workspace()
         for arm in Arm:
-            qs = grasp_like(robot, ws, q0, arm, rng, N_QUERIES + 1)
+            qs = grasp_like(robot, ws, q0, arm, rng, n_queries + 1)
             times, ok, calls, methods = [], [], [], []
             for a, b in zip(qs[:-1], qs[1:]):
                 r = plan_joint_motion(ws, arm, a, b, MotionOptions(time_limit_s=1.0, seed=1))
@@ -75,7 +79,7 @@ def main() -> None:
                 calls.append(r.validity_calls)
                 methods.append(r.method)
             row(f"transit {wname} {arm.value} (straight {methods.count('straight')})", times, ok, calls)
-        qs = grasp_like(robot, ws, q0, Arm.RIGHT, rng, N_QUERIES)
+        qs = grasp_like(robot, ws, q0, Arm.RIGHT, rng, n_queries)
         times, ok, calls = [], [], []
         for q in qs:
             r = plan_linear_motion(robot, ws, Arm.RIGHT, q, 0.06 * approach_axis(robot.fk_tcp(Arm.RIGHT, q)))

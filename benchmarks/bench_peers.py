@@ -408,10 +408,11 @@ def main() -> int:
     try:
         r = measure(Path(args.peer_dir), min(max(args.queries, 2), 200), min(max(args.ik_targets, 100), 5000))
     except ImportError as exc:
-        print(f"bench_peers: skipped: {exc}. Install the peer with `pip install pybullet==3.2.7` (not a project "
+        what = "pybullet not installed" if exc.name == "pybullet" else f"peer not importable: {exc}"
+        print(f"bench_peers: skipped: {what}. Install the peer with `pip install pybullet==3.2.7` (not a project "
               f"dependency) and check out caelan/pybullet-planning d536384 with caelan/motion-planners 5632ff7 in "
               f"its motion/ folder, then pass --peer-dir or set PYBULLET_PLANNING_DIR.")
-        return 2
+        return 0
     print(f"load: {os.getloadavg()[0]:.2f} (1-min average) on {os.cpu_count()} cores; pybullet vs pinocchio TCP "
           f"agree to {r['fk_gap_m']:.1e} m\n")
     m = r["motion"]

@@ -8,6 +8,7 @@ differential IK along straight TCP lines, so their TCP positions are real FK. Li
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 from pathlib import Path
@@ -97,6 +98,9 @@ def median_ms(fn, repeats: int) -> float:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs per measurement (median reported)")
+    repeats = max(1, ap.parse_args().repeats)
     robot = RobotModel(URDF, GripperSpec())
     limits = robot_limits(robot)
     items = demo_like_items(robot)
@@ -109,7 +113,7 @@ def main() -> None:
     dense = TimingOptions(control_rate_hz=2000.0)
     per_segment = []
     for seg in segments:
-        ms = median_ms(lambda: time_segment(seg, limits), 5)
+        ms = median_ms(lambda: time_segment(seg, limits), repeats)
         per_segment.append(ms)
         traj = time_segment(seg, limits, dense)  # 2 kHz samples for the overshoot columns
         sub = limits.subset(seg.joint_names)
@@ -124,9 +128,9 @@ def main() -> None:
     print(f"per segment: median {statistics.median(per_segment):.2f} ms, max {max(per_segment):.2f} ms "
           f"(target < 10 ms)\n")
 
-    plan_ms = median_ms(lambda: time_segments(items, limits), 5)
+    plan_ms = median_ms(lambda: time_segments(items, limits), repeats)
     plan = time_segments(items, limits)
-    check_ms = median_ms(lambda: validate_plan(plan, limits), 5)
+    check_ms = median_ms(lambda: validate_plan(plan, limits), repeats)
     report = validate_plan(plan, limits)
     print(f"whole plan: {len(segments)} segments + {len(items) - len(segments)} gripper actions timed in "
           f"{plan_ms:.1f} ms (target < 100 ms); validate_plan {check_ms:.1f} ms, ok = {report.ok}")

@@ -10,6 +10,7 @@ Booleans go through manifold3d (a concatenation of overlapping boxes counts the 
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import trimesh
@@ -36,10 +37,13 @@ def peg() -> trimesh.Trimesh:
 
 
 def main() -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=OUT, help="output folder (default: cell/assets/parts)")
+    out = ap.parse_args().out
+    out.mkdir(parents=True, exist_ok=True)
     for name, mesh in (("block", block()), ("peg", peg())):
         assert mesh.is_watertight and mesh.is_volume, name
-        mesh.export(OUT / f"{name}.stl")
+        mesh.export(out / f"{name}.stl")
         print(f"{name}: {len(mesh.faces)} faces, volume {mesh.volume / 1e3:.1f} cm^3, watertight {mesh.is_watertight}")
 
 

@@ -3,6 +3,11 @@
 The variant lists the peg first (so the planner tries it as the base and fails: it stands upright and the cell has
 no regrasp area) and inverts X_AB; every other key must stay equal to the demo, which a test checks.
 """
+import argparse
+
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("--out", default="cell/assets/demo_cell_peg_first.yaml", help="output file (default: the repo's)")
+out = ap.parse_args().out
 src = open("cell/assets/demo_cell.yaml").read()
 head, rest = src.split("parts:\n", 1)
 parts, tail = rest.split("\nassembly:\n", 1)
@@ -32,5 +37,5 @@ banner = """# Variant of demo_cell.yaml (keep the two in sync: same keys and val
 # regrasp area: as a base the peg would have to be turned over onto its cap, which needs intermediate placements,
 # so every peg-base candidate fails and the planner falls back to the block as the base (issue 4).
 """
-open("cell/assets/demo_cell_peg_first.yaml", "w").write(
+open(out, "w").write(
     banner + head + "parts:\n" + peg.rstrip("\n") + "\n" + block.rstrip("\n") + "\n" + "\nassembly:\n" + tail)

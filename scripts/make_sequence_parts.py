@@ -19,6 +19,7 @@ Booleans go through manifold3d.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import trimesh
@@ -64,10 +65,13 @@ def peg() -> trimesh.Trimesh:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ASSETS, help="folder for parts3/, parts4/ (default: cell/assets)")
+    root = ap.parse_args().out
     sets = {"parts3": (("plate", plate()), ("spacer", spacer()), ("pin", pin())),
             "parts4": (("bar", bar()), ("spacer", spacer()), ("pin", pin()), ("peg", peg()))}
     for folder, meshes in sets.items():
-        out = ASSETS / folder
+        out = root / folder
         out.mkdir(parents=True, exist_ok=True)
         for name, mesh in meshes:
             assert mesh.is_watertight and mesh.is_volume, name

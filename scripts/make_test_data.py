@@ -12,6 +12,7 @@ demo cell file cell/assets/demo_cell.yaml. Run: .venv/bin/python scripts/make_te
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -72,8 +73,11 @@ def record(path: Path, sim: SyntheticCamera, scenes: list[tuple[Scene, dict]]) -
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=OUT, help="output folder (default: tests/data)")
+    out = ap.parse_args().out
     camera, X_WC, layouts, dictionary, quiet, meshes = load_demo()
-    OUT.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
 
     def body(name, X_WP):
         return body_with_markers(name, meshes[name], X_WP, layouts[name], dictionary, quiet)
@@ -97,7 +101,7 @@ def main() -> None:
     total = 0
     for name, (scenes, seed) in jobs.items():
         sim = SyntheticCamera(camera, X_WC, blur_px=0.7, noise_dn=3.0, seed=seed, supersample=2)
-        size = record(OUT / name, sim, scenes)
+        size = record(out / name, sim, scenes)
         total += size
         print(f"{name}: {len(scenes)} frames, {size / 1e6:.2f} MB")
     print(f"total {total / 1e6:.2f} MB")

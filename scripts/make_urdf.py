@@ -7,11 +7,12 @@ changer, each box also a coloured `<visual>` so RViz, Foxglove and MoveIt show t
 fingers) is NOT in this file: its size is a cell-file parameter (planner/gripper.py), added to the collision model
 at load time and, as visuals of one `<arm>_hand` link per arm, to the URDF written into run logs (cell/scene3d.py).
 
-Usage: python scripts/make_urdf.py [path/to/kinematics.yaml]
+Usage: python scripts/make_urdf.py [path/to/kinematics.yaml] [--out FILE]
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -100,11 +101,16 @@ def make_urdf(facts: dict) -> str:
 
 
 def main() -> None:
-    facts_path = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_FACTS
-    facts = yaml.safe_load(facts_path.read_text())
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(make_urdf(facts))
-    print(f"wrote {OUT} ({len(facts['joints'])} joints, {len(facts['links'])} links)")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("facts", nargs="?", type=Path, default=DEFAULT_FACTS, help="kinematics.yaml of the robot facts")
+    ap.add_argument("--out", type=Path, default=OUT, help="output URDF (default: cell/assets/nextage_open.urdf)")
+    args = ap.parse_args()
+    if not args.facts.is_file():
+        sys.exit(f"make_urdf: facts file {args.facts} not found; pass the path of shared/nextage/kinematics.yaml")
+    facts = yaml.safe_load(args.facts.read_text())
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(make_urdf(facts))
+    print(f"wrote {args.out} ({len(facts['joints'])} joints, {len(facts['links'])} links)")
 
 
 if __name__ == "__main__":
