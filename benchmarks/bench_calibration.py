@@ -44,7 +44,7 @@ def row(*cells) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
-def bench_intrinsics(seeds: list[int]) -> dict:
+def bench_intrinsics(seeds: list[int], views: tuple[int, int] = (24, 30)) -> dict:
     """Intrinsics errors and timings for both cameras; returns the demo camera's calibrated models per seed."""
     print("\n### Intrinsics (calibrateCamera, CALIB_FIX_K3)\n")
     print(row("camera", "views", "RMS px", "fx err %", "fy err %", "cx err px", "cy err px", "detect+checks ms/frame",
@@ -52,7 +52,8 @@ def bench_intrinsics(seeds: list[int]) -> dict:
     print(row(*["---"] * 9))
     calibrated = {}
     demo, _ = demo_camera()
-    for name, truth, board, n in (("VGA k1=-0.12", VGA, VGA_BOARD, 24), ("demo 1280x720", demo, TABLE_BOARD, 30)):
+    for name, truth, board, n in (("VGA k1=-0.12", VGA, VGA_BOARD, views[0]),
+                                  ("demo 1280x720", demo, TABLE_BOARD, views[1])):
         rms, fx, fy, cx, cy, det, cal = [], [], [], [], [], [], []
         for s in seeds:
             frames = intrinsic_frames(truth, board, n, seed=s)
@@ -161,11 +162,13 @@ def bench_check(calibrated: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3)
-    seeds = list(range(ap.parse_args().seeds))
+    ap.add_argument("--quick", action="store_true", help="10 and 12 intrinsics views, 6 hand-eye poses")
+    args = ap.parse_args()
+    seeds = list(range(args.seeds))
     t0 = time.perf_counter()
-    calibrated = bench_intrinsics(seeds)
+    calibrated = bench_intrinsics(seeds, (10, 12) if args.quick else (24, 30))
     bench_table(seeds, calibrated)
-    bench_handeye(seeds, calibrated)
+    bench_handeye(seeds, calibrated, 6 if args.quick else 14)
     bench_check(calibrated)
     print(f"\ntotal {time.perf_counter() - t0:.1f} s")
 

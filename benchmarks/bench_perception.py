@@ -53,7 +53,7 @@ def err(X, X_true):
     return np.linalg.norm(X[:3, 3] - X_true[:3, 3]) * 1000, np.degrees(np.arccos(np.clip(c, -1, 1)))
 
 
-def run(w, h, f, dist_m, demo, rng):
+def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES):
     cam = CameraModel.ideal(w, h, f)
     target = np.array([0.45, 0.0, mtd.TABLE_Z])
     X_WC = look_at(target + dist_m * np.array([-0.5547, 0.0, 0.8321]), target)
@@ -63,7 +63,7 @@ def run(w, h, f, dist_m, demo, rng):
     X_WT[2, 3] = mtd.TABLE_Z
     placements = {n: trimesh.poses.compute_stable_poses(m)[0] for n, m in meshes.items()}
     times, single, fused, missed = [], [], [], 0
-    for k in range(N_SCENES):
+    for k in range(n_scenes):
         truth = {"block": pose_from_xyz_rpy([rng.uniform(0.3, 0.5), rng.uniform(-0.3, -0.15), mtd.TABLE_Z],
                                             [0, 0, rng.uniform(-0.8, 0.8)]),
                  "peg": pose_from_xyz_rpy([rng.uniform(0.3, 0.5), rng.uniform(0.15, 0.3), mtd.TABLE_Z],
@@ -72,7 +72,7 @@ def run(w, h, f, dist_m, demo, rng):
                              for n, X in truth.items()], table=Table(z_m=mtd.TABLE_Z))
         sim = SyntheticCamera(cam, X_WC, seed=k)
         per = {n: [] for n in truth}
-        for i in range(N_FRAMES):
+        for i in range(n_frames):
             img = sim.render(scene).image
             t0 = time.perf_counter()
             poses = est.estimate(det.detect(img, est.wanted_ids()))
@@ -194,19 +194,21 @@ def main() -> None:
     ap.add_argument("--robustness-only", action="store_true")
     ap.add_argument("--scenes", type=int, default=30)
     ap.add_argument("--frames", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="1 scene x 2 frames per camera row")
     args = ap.parse_args()
     if args.robustness_only:
         robustness(args.scenes, args.frames)
         return
     demo = mtd.load_demo()
     rng = np.random.default_rng(0)
-    print(f"{N_SCENES} scenes x {N_FRAMES} frames x 2 parts per row; errors of table-snapped poses vs truth")
+    n_scenes, n_frames = (1, 2) if args.quick else (N_SCENES, N_FRAMES)
+    print(f"{n_scenes} scenes x {n_frames} frames x 2 parts per row; errors of table-snapped poses vs truth")
     print("| camera | dist | time/frame median (p95) | single t med/p95 | single rot med/p95 | 20-frame fused t "
           "med/max | fused rot med/max | not found |")
     print("|---|---|---|---|---|---|---|---|")
     for w, h, f in ((640, 480, 500.0), (1280, 720, 1000.0)):
         for d in (0.6, 0.9):
-            times, s, fu, missed = run(w, h, f, d, demo, rng)
+            times, s, fu, missed = run(w, h, f, d, demo, rng, n_scenes, n_frames)
             t = np.array(times) * 1000
             print(f"| {w}x{h} f{f:.0f} | {d} m | {np.median(t):.1f} ms ({np.percentile(t, 95):.1f}) | "
                   f"{np.median(s[:, 0]):.2f} / {np.percentile(s[:, 0], 95):.2f} mm | "

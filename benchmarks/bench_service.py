@@ -6,6 +6,7 @@ talks to it with a plain zenoh session, and prints a table. Every wait is bounde
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
 import tempfile
@@ -39,6 +40,9 @@ def wait_for(predicate, timeout_s: float = WAIT_S, poll_s: float = 0.001) -> flo
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="20 idle status round trips instead of 200")
+    n_idle = 20 if ap.parse_args().quick else 200
     out = Path(tempfile.mkdtemp())
     cell = Cell.load(write_demo_cell(out))
     cid = cell.config.cell_id
@@ -64,7 +68,7 @@ def main() -> None:
 
         time.sleep(4.0)  # the spare worker finishes its imports
         idle = []
-        for _ in range(200):
+        for _ in range(n_idle):
             t = time.perf_counter()
             ask("status")
             idle.append(time.perf_counter() - t)

@@ -43,12 +43,13 @@ CASES = [
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the first three cases only")
+    ap.add_argument("--cases", type=int, default=None, help="the first N cases only")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="bench-sim-cache-"))
     print(f"load before: {os.getloadavg()}  (2-core machine shared with other jobs)")
     rows = []
-    cases = CASES[:3] if args.quick else CASES
+    cases = CASES[:args.cases] if args.cases else CASES[:3] if args.quick else CASES
     for name, source, poses, faults in cases:
         with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
             out = Path(tmp)
