@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,14 @@ from tests.smoke_run import REPO, rows, run_script, script_env
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 NUM = r"-?[\d,]+(\.\d+)?"
+
+
+def test_benchmarks_and_scripts_open_zenoh_only_through_the_config_helper_on_loopback():
+    for path in sorted([*(REPO / "benchmarks").glob("*.py"), *(REPO / "scripts").glob("*.py")]):
+        text = path.read_text()
+        assert not re.search(r"zenoh\.(open|Config)\(", text), f"{path.name}: use drivers/zenoh_config.py"
+        for endpoint in re.findall(r"(?:tcp|udp|quic|tls)/[^\s\"':]+", text):
+            assert endpoint in ("tcp/127.0.0.1", "tcp/cap"), f"{path.name}: endpoint {endpoint}"
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +81,8 @@ def test_bench_peers_with_the_peer_prints_both_tables(env):
 def test_bench_motion(env):
     out = run_script("benchmarks/bench_motion.py", "--queries", "2", env=env)
     assert rows(out, r"\| query set +\| +N \| success \| median ms \| p95 ms \| val\. calls \|$"), out
-    table = rows(out, rf"\| (transit (free|pillar) (right|left) \(straight [0-2]\)|linear 6 cm approach (free|pillar)) *"
-                      rf"\| +2 \| +{NUM} % \| +{NUM} \| +{NUM} \| +\d+ \|$")
+    table = rows(out, rf"\| (transit (free|pillar) (right|left) \(straight [0-2]\)|linear 6 cm approach (free|pillar))"
+                      rf" *\| +2 \| +{NUM} % \| +{NUM} \| +{NUM} \| +\d+ \|$")
     assert len(table) == 6, out
 
 
@@ -100,4 +109,93 @@ def test_bench_service(env):
     assert rows(out, rf"status round trip, idle +median {NUM} ms, p95 {NUM} ms, max {NUM} ms \(n=20\)$"), out
     assert rows(out, rf"status round trip, while planning +median {NUM} ms, .*\(n=\d+\)$"), out
     assert rows(out, r"plan job \(perceive \+ plan \+ time \+ check\) +planned, \{'perceive': "), out
-    assert rows(out, rf"stop: reply / robot 'stopped' event / job result +{NUM} ms / {NUM} ms / {NUM} ms -> stopped$"), out
+    stop = rf"{NUM} ms / {NUM} ms / {NUM} ms -> stopped$"
+    assert rows(out, rf"stop: reply / robot 'stopped' event / job result +{stop}"), out
+
+
+def test_bench_drivers(env):
+    out = run_script("benchmarks/bench_drivers.py", "--quick", env=env)
+    assert rows(out, r"measurement +value \(ms unless noted\)$"), out
+    stat = rf"median +{NUM} +p95 +{NUM} +max +{NUM} +\(n=\d+\)"
+    for name in (r"execute -> accepted reply", r"stop query round trip \(idle\)", r"state inter-arrival \(ms\)",
+                 r"stop command -> state leaves the plan", r"stop command -> velocity peak",
+                 r"dead bridge detected: SIGKILL", r"dead bridge detected: SIGSTOP"):
+        assert rows(out, rf"{name}.* +{stat}"), (name, out)
+    assert rows(out, rf"state rate \(Hz, 3 s window, 200 Hz nominal\) +{NUM}$"), out
+
+
+def test_bench_grasps(env):
+    out = run_script("benchmarks/bench_grasps.py", "--repeats", "1", env=env)
+    assert rows(out, r"part +faces +placements +place ms +grasps +width mm +cold ms +cached ms$"), out
+    assert len(rows(out, rf"(block|peg) +\d+ +[1-9]\d* +{NUM} +[1-9]\d* +{NUM}-{NUM} +{NUM} +{NUM}$")) == 2, out
+    assert rows(out, r"settings: mu=.*; median of 1$"), out
+
+
+def test_bench_perception(env):
+    out = run_script("benchmarks/bench_perception.py", "--quick", "--scenes", "1", "--frames", "1", env=env)
+    assert rows(out, r"1 scenes x 2 frames x 2 parts per row"), out
+    assert rows(out, r"\| camera \| dist \| time/frame median \(p95\) \|"), out
+    assert len(rows(out, rf"\| (640x480 f500|1280x720 f1000) \| 0\.[69] m \| {NUM} ms \({NUM}\) \| ")) == 4, out
+    assert rows(out, rf"teach \(tests/data/teach\.mcap, 1280x720\): X_AB error {NUM} mm / {NUM} deg"), out
+    assert rows(out, r"robustness: 1 scenes x 1 frames per condition"), out
+    assert rows(out, r"\| condition \| part \| found \|"), out
+
+
+def test_bench_replan(env):
+    out = run_script("benchmarks/bench_replan.py", "--queries", "1", env=env)
+    assert rows(out, rf"first plan \(fills the session\): {NUM} s, solved$"), out
+    assert rows(out, r"\| # \| moved \| status \| planner s \| CPU s \|"), out
+    assert len(rows(out, rf"\| 0 \| (block|peg) \| \w+ \|( {NUM} \|){{5}} \d+ \|$")) == 1, out
+    assert rows(out, rf"warm re-plan: median {NUM} s"), out
+
+
+def test_bench_runlog_storyboard(env):
+    out = run_script("benchmarks/bench_runlog_storyboard.py", "--repeats", "1", env=env)
+    assert rows(out, r"\| measure +\| +value \|$"), out
+    table = rows(out, rf"\| .+ +\| +{NUM} \|$")
+    assert len(table) >= 8 and any("storyboard" in line for line in table), out
+    assert any("runlog write" in line for line in table), out
+
+
+def test_bench_sim_one_case(env):
+    out = run_script("benchmarks/bench_sim.py", "--cases", "1", env=env)
+    assert rows(out, r"case +\| planned \| outcome +\| physically assembled"), out
+    (demo,) = rows(out, r"demo +\|")
+    assert " | error:" not in demo and demo.split("|")[1].strip() == "yes", out
+
+
+def test_fuzz_robot_side(env):
+    out = run_script("benchmarks/fuzz_robot_side.py", "--cases", "5", "--flood-rounds", "1", env=env)
+    assert rows(out, r"fuzz: 5 cases in \d+ s \(seed 0\)$"), out
+    assert rows(out, r"kind +cases +accepted +typed +traceback +hang$"), out
+    assert rows(out, r"total +5 +\d+ +\d+ +0 +0$"), out
+    assert rows(out, r"flood +stops +median ms +p95 ms +max ms +failed$"), out
+    assert rows(out, rf".+ +1 +{NUM} +{NUM} +{NUM} +0$"), out
+
+
+def test_bench_sequence(env):
+    out = run_script("benchmarks/bench_sequence.py", "--runs", "1", env=env)
+    assert rows(out, r"case +parts +orders tried +steps +planning s +s/step +level s +step times s; order$"), out
+    table = rows(out, rf"(two-part search|sequence, [234] parts|4 parts, 1st fails step [13]) +[234] +\d+ +\d+ +{NUM}")
+    assert len(table) == 6, out
+
+
+def test_bench_planner(env):
+    out = run_script("benchmarks/bench_planner.py", "--runs", "1", env=env)
+    assert rows(out, r"\| cell \| status \| base \| regrasps \| hand-overs \| load s \|"), out
+    assert len(rows(out, r"\| (demo|demo_peg_first|demo_handover) \| \w+ \| ")) == 3, out
+    assert rows(out, r"targets \(demo\): cold_s < 3: (ok|MISSED)"), out
+    assert rows(out, rf"hand-over variant / demo \(median of per-run ratios\): cold_s {NUM}"), out
+
+
+def test_run_all_cheap_groups(env):
+    """run_all's table with the groups that do not re-run another benchmark's long measurement."""
+    out = run_script("benchmarks/run_all.py", "--quick", "--skip", "startup,planner,replan,perception,peers", env=env)
+    assert rows(out, rf"load: {NUM} at the start, {NUM} at the end \(1-min average\), \d+ cores$"), out
+    assert rows(out, r"\| figure +\| measured \| target \| status \|$"), out
+    table = rows(out, r"\| (?!figure)(?!-)")
+    assert all(line.rstrip().endswith(("| ok |", "| MISSED |")) for line in table), out
+    names = [line.split("|")[1].strip() for line in table]
+    for start in ("collision check", "batched IK", "toppra per segment", "timing a whole demo-like plan", "storyboard"):
+        assert sum(n.startswith(start) for n in names) == 1, (start, out)
+    assert len(table) == 5, out
