@@ -72,6 +72,7 @@ def run_two_part(cell: Cell) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--cases", type=int, default=None, help="the first N cases only")
     args = ap.parse_args()
     cells = {n: Cell.load(ASSETS / f) for n, f in (("2", "demo_cell.yaml"), ("3", "demo_cell_3parts.yaml"),
                                                     ("4", "demo_cell_4parts.yaml"))}
@@ -87,7 +88,7 @@ def main() -> None:
           f"{os.cpu_count()} cores")
     rows = []
     for _ in range(args.runs):
-        for name, fn in cases:
+        for name, fn in cases[:args.cases]:
             rows.append((name, fn()))
     print(f"{'case':<26} {'parts':>5} {'orders tried':>12} {'steps':>6} {'planning s':>11} {'s/step':>7} "
           f"{'level s':>8}  step times s; order")
