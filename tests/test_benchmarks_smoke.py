@@ -166,10 +166,12 @@ def test_bench_sim_one_case(env):
 
 
 def test_fuzz_robot_side(env):
-    out = run_script("benchmarks/fuzz_robot_side.py", "--cases", "5", "--flood-rounds", "1", env=env)
-    assert rows(out, r"fuzz: 5 cases in \d+ s \(seed 0\)$"), out
+    out = run_script("benchmarks/fuzz_robot_side.py", "--cases", "7", "--flood-rounds", "1", env=env)
+    assert rows(out, r"fuzz: [7-9] cases in \d+ s \(seed 0\)$"), out
     assert rows(out, r"kind +cases +accepted +typed +traceback +hang$"), out
-    assert rows(out, r"total +5 +\d+ +\d+ +0 +0$"), out
+    kinds = rows(out, r"(trajectory|stop/gripper/fault|control|cell file|plan file|mcap|bridge wire) +[1-9]\d* ")
+    assert len(kinds) == 7, out   # every kind of hostile input got at least one case
+    assert rows(out, r"total +[7-9] +\d+ +\d+ +0 +0$"), out
     assert rows(out, r"flood +stops +median ms +p95 ms +max ms +failed$"), out
     assert rows(out, rf".+ +1 +{NUM} +{NUM} +{NUM} +0$"), out
 
