@@ -104,6 +104,8 @@ def main() -> None:
         med = lambda key: float(np.median([r[key] for r in runs]))  # noqa: E731
         phase = lambda key: float(np.median([r["cold_phases"].get(key, 0.0) for r in runs]))  # noqa: E731
         times = np.concatenate([r["motion_times_s"] for r in runs]) * 1e3
+        if not len(times):   # no motion query ran (the plan ended first, e.g. timed out): nan in those columns
+            times = np.array([np.nan])
         r0 = runs[0]
         row = {"cold_s": med("cold_s"), "warm_s": med("warm_s"), "motion_median_ms": float(np.median(times)),
                "peak_rss_mb": max(r["peak_rss_mb"] for r in runs)}
