@@ -1,4 +1,5 @@
-"""The integrated search's hand-over stage: one part's two-arm regrasp graph, searched when neither arm alone can.
+"""The integrated search's hand-over stage: one part's two-arm regrasp graph, searched when neither arm alone can
+move the part, or when a hand-over may be cheaper than the one-arm path found.
 
 When both arms' own graphs (direct transfers and table regrasps) fail for a part, `HandoverSearch.search` joins
 them into a `DualRegraspGraph` with the intermediate layers and the motion failures they already found, adds
@@ -7,6 +8,10 @@ intermediate placement, and a hold the taker has at the goal or an intermediate 
 connects, and plans the cheapest path's motions, removing what fails, as the one-arm search does. With hand-overs
 forbidden (`PlannerOptions.handover = False`) it only checks whether a hand-over would connect the graph, so an
 infeasible result can say so.
+
+Beside a one-arm path of cost C (`bound`), nothing is computed when no path with a hand-over can cost less than C
+(`DualRegraspGraph.handover_floor`); else the first chunk of hand-over poses is added and the cheapest path with a
+hand-over is planned only when it costs less than C (a failed motion is removed and the comparison repeated).
 """
 
 from __future__ import annotations
@@ -109,8 +114,11 @@ class HandoverSearch:
 
     # -- the search -------------------------------------------------------------------------------------------
     def search(self, c, part: str, X_start: np.ndarray, start_acc, goals: dict, others: dict, q: np.ndarray,
-               insertion: bool, jaws: dict[Arm, float]):
-        """(segments, PartPlan, final X_WP) through hand-overs, or None (noted in the trace)."""
+               insertion: bool, jaws: dict[Arm, float], bound: float | None = None):
+        """(segments, PartPlan, final X_WP) through hand-overs, or None (noted in the trace).
+
+        `bound`: the cost of a one-arm path already planned; then only a path with a hand-over that costs less
+        on the two-arm graph is planned, and None means the one-arm path stays."""
         pl = self.pl
         if len([a for a in (Arm.RIGHT, Arm.LEFT) if a in pl.o.arms]) < 2:
             return None
@@ -119,8 +127,15 @@ class HandoverSearch:
         useful = self._useful(graphs)
         if not any(g for g, _ in useful.values()) or not any(t_ for _, t_ in useful.values()):
             return None
-        n = len(self._sampled())
+        floor = None if bound is None else DualRegraspGraph.handover_floor(graphs, pl.o.handover_cost, q)
+        if floor is not None and floor >= bound:     # no hand-over can beat the one-arm path: no pose is computed
+            pl._note(c.base, c.index, part, None, "kept",
+                     f"the one-arm path (cost {bound:.2f}) is no dearer than any hand-over (cost >= {floor:.2f})")
+            pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
+            return None
         chunk = pl.o.handover_chunk
+        # beside a one-arm plan only the first chunk of poses is looked at: a bounded price for the comparison
+        n = len(self._sampled()) if bound is None else min(chunk, len(self._sampled()))
         poses: list[HandoverPose] = []
         next_k, repairs = 0, 0
         dual = None
@@ -131,13 +146,23 @@ class HandoverSearch:
                     dual = DualRegraspGraph(part, graphs, poses, q, pl.o.handover_cost)
                     for item in removed:
                         pl._remove(dual, item)
-                path = dual.shortest_path() if pl.o.handover else None
+                if not pl.o.handover:
+                    path = None
+                elif bound is None:
+                    path = dual.shortest_path()
+                else:
+                    path = dual.shortest_handover_path()
+                    if path is not None and dual.path_cost(path) >= bound:
+                        pl._note(c.base, c.index, part, None, "kept",
+                                 f"the one-arm path (cost {bound:.2f}) is no dearer than a hand-over "
+                                 f"(cost {dual.path_cost(path):.2f})")
+                        return None
                 if not pl.o.handover and _connected_without_handover(dual):
                     return None      # one arm alone still has paths: it is not a hand-over that is missing
                 connected = path is not None or (not pl.o.handover and dual.connected())
                 if not connected:
                     if next_k >= n:
-                        pl._note(c.base, c.index, part, None, "failed",
+                        pl._note(c.base, c.index, part, None, "failed" if bound is None else "kept",
                                  f"no hand-over connects the two arms' regrasp graphs ({len(poses)} of {n} hand-over "
                                  f"poses with grasp pairs, {repairs} motion failures removed)")
                         return None
@@ -157,7 +182,7 @@ class HandoverSearch:
                              "hand-overs are off; one would connect the two arms' regrasp graphs")
                     return None
                 if repairs >= pl.o.max_repairs_per_graph:
-                    pl._note(c.base, c.index, part, None, "failed",
+                    pl._note(c.base, c.index, part, None, "failed" if bound is None else "kept",
                              f"hand-over search gave up after {repairs} motion repairs")
                     return None
                 pl.stats["graph_searches"] += 1
