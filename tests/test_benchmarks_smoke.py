@@ -185,11 +185,13 @@ def test_bench_sequence(env):
 
 
 def test_bench_planner(env):
-    out = run_script("benchmarks/bench_planner.py", "--runs", "1", env=env)
+    out = run_script("benchmarks/bench_planner.py", "--runs", "1", "--rounds", "1", env=env)
     assert rows(out, r"\| cell \| status \| base \| regrasps \| hand-overs \| load s \|"), out
     assert len(rows(out, r"\| (demo|demo_peg_first|demo_handover) \| \w+ \| ")) == 3, out
     assert rows(out, r"targets \(demo\): cold_s < 3: (ok|MISSED)"), out
-    assert rows(out, rf"hand-over variant / demo \(median of per-run ratios\): cold_s {NUM}"), out
+    assert rows(out, r"\| cell \| warm median s \| warm min s \| warm max s \| motion queries \|"), out
+    assert len(rows(out, rf"\| (demo|demo_peg_first|demo_handover) \|( {NUM} \|){{3}} \d+ \| {NUM} \|$")) == 3, out
+    assert rows(out, rf"hand-over variant / demo \(median of per-run( / per-round)? ratios\): cold_s {NUM}"), out
 
 
 def test_run_all_cheap_groups(env):
