@@ -1,7 +1,8 @@
 """Regenerate the demo cell's two part meshes (cell/assets/parts/*.stl, in millimetres).
 
 Part A, "block": a 90 x 70 x 50 mm block with a 28 x 28 mm square pocket, 30 mm deep, in its top face.
-Part B, "peg": a 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg. Assembled, the peg sits in the pocket with
+Part B, "peg": a 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg (the cap is 32 mm thick so that its side
+faces carry 24 mm markers, the demo camera's minimum marker size: docs/perception.md). Assembled, the peg sits in the pocket with
 2 mm clearance per side and the cap rests on the block's top face. Both frames sit at the centre of the part's
 bottom face, so X_AB = translation (0, 0, 25 mm).
 
@@ -30,7 +31,7 @@ def block() -> trimesh.Trimesh:
 
 
 def peg() -> trimesh.Trimesh:
-    cap = box((60, 40, 20), (0, 0, 25 + 10))
+    cap = box((60, 40, 32), (0, 0, 25 + 16))
     stem = box((24, 24, 25.5), (0, 0, 12.75))
     return trimesh.boolean.union([cap, stem], engine="manifold")
 

@@ -11,7 +11,7 @@ peg = "  peg:" + peg
 def rep(s, a, b):
     assert a in s, a
     return s.replace(a, b)
-peg = rep(peg, "# B: 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg, lying on its side", "# A here (B in demo_cell.yaml): 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg")
+peg = rep(peg, "# B: 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg, lying on its side", "# A here (B in demo_cell.yaml): 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg")
 peg = rep(peg, "initial_pose: {xyz_m: [0.42, 0.22, -0.12], rpy_deg: [14.3239, -90, 0]}   # needs a regrasp",
           "initial_pose: {xyz_m: [0.40, 0.25, -0.15], rpy_deg: [0, 0, 10]}   # upright on its peg, as it is inserted")
 block = rep(block, "# A: 90 x 70 x 50 mm block", "# B here (A in demo_cell.yaml): 90 x 70 x 50 mm block")

@@ -38,23 +38,23 @@ parts:
     # ArUco markers (perception.dictionary): X_PM as {xyz_m, rpy_deg} in the part frame (bottom-face centre),
     # marker frame x right, y up, z out of the face; size_m is the black square's side
     markers:                 # two on the top beside the pocket, one per side face
-      - {id: 0, size_m: 0.022, xyz_m: [0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
-      - {id: 1, size_m: 0.022, xyz_m: [-0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 0, size_m: 0.0232, xyz_m: [0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 1, size_m: 0.0232, xyz_m: [-0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
       - {id: 2, size_m: 0.036, xyz_m: [0.045, 0.0, 0.025], rpy_deg: [90, 0, 90]}
       - {id: 3, size_m: 0.036, xyz_m: [-0.045, 0.0, 0.025], rpy_deg: [90, 0, -90]}
       - {id: 4, size_m: 0.036, xyz_m: [0.0, 0.035, 0.025], rpy_deg: [90, 0, 180]}
       - {id: 5, size_m: 0.036, xyz_m: [0.0, -0.035, 0.025], rpy_deg: [90, 0, 0]}
-  peg:                     # B: 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg, lying on its side
+  peg:                     # B: 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg, lying on its side
     mesh: parts/peg.stl
     units: mm
     density_kg_m3: 1200
     initial_pose: {xyz_m: [0.42, 0.22, -0.12], rpy_deg: [14.3239, -90, 0]}   # needs a regrasp
     markers:                 # one on the cap top, one per cap side
-      - {id: 10, size_m: 0.028, xyz_m: [0.0, 0.0, 0.045], rpy_deg: [0, 0, 0]}
-      - {id: 11, size_m: 0.015, xyz_m: [0.03, 0.0, 0.035], rpy_deg: [90, 0, 90]}
-      - {id: 12, size_m: 0.015, xyz_m: [-0.03, 0.0, 0.035], rpy_deg: [90, 0, -90]}
-      - {id: 13, size_m: 0.015, xyz_m: [0.0, 0.02, 0.035], rpy_deg: [90, 0, 180]}
-      - {id: 14, size_m: 0.015, xyz_m: [0.0, -0.02, 0.035], rpy_deg: [90, 0, 0]}
+      - {id: 10, size_m: 0.030, xyz_m: [0.0, 0.0, 0.057], rpy_deg: [0, 0, 0]}
+      - {id: 11, size_m: 0.024, xyz_m: [0.03, 0.0, 0.041], rpy_deg: [90, 0, 90]}
+      - {id: 12, size_m: 0.024, xyz_m: [-0.03, 0.0, 0.041], rpy_deg: [90, 0, -90]}
+      - {id: 13, size_m: 0.024, xyz_m: [0.0, 0.02, 0.041], rpy_deg: [90, 0, 180]}
+      - {id: 14, size_m: 0.024, xyz_m: [0.0, -0.02, 0.041], rpy_deg: [90, 0, 0]}
 
 assembly:
   position_xy_m: [0.45, 0.0]

@@ -35,17 +35,17 @@ table:
   y_range_m: [-0.6, 0.6]
 
 parts:
-  peg:                     # A here (B in demo_cell.yaml): 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg
+  peg:                     # A here (B in demo_cell.yaml): 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg
     mesh: parts/peg.stl
     units: mm
     density_kg_m3: 1200
     initial_pose: {xyz_m: [0.40, 0.25, -0.15], rpy_deg: [0, 0, 10]}   # upright on its peg, as it is inserted
     markers:                 # one on the cap top, one per cap side
-      - {id: 10, size_m: 0.028, xyz_m: [0.0, 0.0, 0.045], rpy_deg: [0, 0, 0]}
-      - {id: 11, size_m: 0.015, xyz_m: [0.03, 0.0, 0.035], rpy_deg: [90, 0, 90]}
-      - {id: 12, size_m: 0.015, xyz_m: [-0.03, 0.0, 0.035], rpy_deg: [90, 0, -90]}
-      - {id: 13, size_m: 0.015, xyz_m: [0.0, 0.02, 0.035], rpy_deg: [90, 0, 180]}
-      - {id: 14, size_m: 0.015, xyz_m: [0.0, -0.02, 0.035], rpy_deg: [90, 0, 0]}
+      - {id: 10, size_m: 0.030, xyz_m: [0.0, 0.0, 0.057], rpy_deg: [0, 0, 0]}
+      - {id: 11, size_m: 0.024, xyz_m: [0.03, 0.0, 0.041], rpy_deg: [90, 0, 90]}
+      - {id: 12, size_m: 0.024, xyz_m: [-0.03, 0.0, 0.041], rpy_deg: [90, 0, -90]}
+      - {id: 13, size_m: 0.024, xyz_m: [0.0, 0.02, 0.041], rpy_deg: [90, 0, 180]}
+      - {id: 14, size_m: 0.024, xyz_m: [0.0, -0.02, 0.041], rpy_deg: [90, 0, 0]}
   block:                   # B here (A in demo_cell.yaml): 90 x 70 x 50 mm block with a 28 x 28 mm pocket, 30 mm deep
     mesh: parts/block.stl
     units: mm
@@ -54,8 +54,8 @@ parts:
     # ArUco markers (perception.dictionary): X_PM as {xyz_m, rpy_deg} in the part frame (bottom-face centre),
     # marker frame x right, y up, z out of the face; size_m is the black square's side
     markers:                 # two on the top beside the pocket, one per side face
-      - {id: 0, size_m: 0.022, xyz_m: [0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
-      - {id: 1, size_m: 0.022, xyz_m: [-0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 0, size_m: 0.0232, xyz_m: [0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
+      - {id: 1, size_m: 0.0232, xyz_m: [-0.0295, 0.0, 0.05], rpy_deg: [0, 0, 0]}
       - {id: 2, size_m: 0.036, xyz_m: [0.045, 0.0, 0.025], rpy_deg: [90, 0, 90]}
       - {id: 3, size_m: 0.036, xyz_m: [-0.045, 0.0, 0.025], rpy_deg: [90, 0, -90]}
       - {id: 4, size_m: 0.036, xyz_m: [0.0, 0.035, 0.025], rpy_deg: [90, 0, 180]}

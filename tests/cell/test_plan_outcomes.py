@@ -41,7 +41,7 @@ def test_unreachable_part_names_the_part_the_pose_the_arms_and_the_counts(cells,
     doc = json.loads(capsys.readouterr().out)
     reason = doc["summary"]["reason"]
     assert reason.startswith("peg: at its start pose no grasp is reachable by either arm")
-    assert "/377 grasps" in reason and "beyond the" in reason and "arm's reach" in reason
+    assert "/442 grasps" in reason and "beyond the" in reason and "arm's reach" in reason
     blocker = doc["plan"]["blocker"]
     assert blocker["pose"] == "start" and set(blocker["arms"]) == {"right", "left"}
     # decided before any motion was planned

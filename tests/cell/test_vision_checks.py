@@ -131,25 +131,27 @@ def test_teach_names_the_frame_number_of_an_outlier():
     assert any(r.startswith("frame 1: peg") for r in res.rejected)
 
 
-def test_marker_size_warning_names_the_small_markers(tmp_path):
+def test_the_demo_obeys_its_marker_size_rule_and_smaller_markers_are_named(tmp_path):
     report = marker_size_report(Cell.load(DEMO))
     f, d = report["f_px"], report["working_distance_m"]
-    assert report["marker_side_px"]["peg"][11] == pytest.approx(f * 0.015 / d, abs=0.1)
-    warnings = "\n".join(report["warnings"])
-    assert "part 'peg': markers [11, 12, 13, 14] image at 21-21 px" in warnings
-    assert "part 'block': markers [0, 1] image at 30-30 px" in warnings   # 22 mm: just below 32 px
+    assert report["marker_side_px"]["peg"][11] == pytest.approx(f * 0.024 / d, abs=0.1)
+    assert report["warnings"] == []          # every demo marker images at >= 32 px at the working distance
     doc = yaml.safe_load(DEMO.read_text())
-    for part in doc["parts"].values():
+    for part in doc["parts"].values():       # the layout before issue 14: 15 mm cap sides, 22 mm block top
         for m in part["markers"]:
-            m["size_m"] = max(m["size_m"], 0.024)
+            m["size_m"] = {11: 0.015, 12: 0.015, 13: 0.015, 14: 0.015, 0: 0.022, 1: 0.022}.get(m["id"], m["size_m"])
     for key in ("camera_file", "extrinsics_file"):
         doc["perception"][key] = str(DEMO.parent / doc["perception"][key])
     for part in doc["parts"].values():
         part["mesh"] = str(DEMO.parent / part["mesh"])
     doc["robot"]["urdf"] = str(DEMO.parent / doc["robot"]["urdf"])
-    path = tmp_path / "big_markers.yaml"
+    path = tmp_path / "small_markers.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
-    assert marker_size_report(Cell.load(path))["warnings"] == []
+    warnings = "\n".join(marker_size_report(Cell.load(path))["warnings"])
+    # hand-derived: 1000 px * 15 mm / 0.721 m = 20.8 px; 22 mm -> 30.5 px; the rule asks 32 px * 0.721 m / f = 23 mm
+    assert "part 'peg': markers [11, 12, 13, 14] image at 21-21 px" in warnings
+    assert "part 'block': markers [0, 1] image at 30-30 px" in warnings
+    assert "use markers of >= 23 mm" in warnings
 
 
 def test_expected_position_error_from_a_half_percent_focal_length_sigma():

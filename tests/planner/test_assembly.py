@@ -121,11 +121,11 @@ def test_table_collision_when_the_attached_part_reaches_below_the_base(robot, q_
 
 
 def test_insertion_blocked_by_an_overhead_obstacle(robot, demo_parts, q_init):
-    shelf = BoxObstacle("shelf", (0.2, 0.2, 0.01), _translation(0.45, 0.0, TABLE_HEIGHT_M + 0.095))
+    shelf = BoxObstacle("shelf", (0.2, 0.2, 0.01), _translation(0.45, 0.0, TABLE_HEIGHT_M + 0.107))
     world = CollisionWorld(robot, TableSpec(TABLE_HEIGHT_M), {n: p.mesh for n, p in demo_parts.items()},
                            obstacles=(shelf,), q_rest=q_init)
     c = _bottom_down(phase_one(demo_parts["block"], demo_parts["peg"], X_AB_DEMO, world))
-    # peg top at h_t + 70 mm, shelf underside at h_t + 90 mm: the retraction hits it after about 20 mm
+    # peg top at h_t + 82 mm, shelf underside at h_t + 102 mm: the retraction hits it after about 20 mm
     assert c.reason is Reason.INSERTION_BLOCKED and "shelf" in c.detail
     assert 19 <= int(re.search(r"after (\d+) mm", c.detail).group(1)) <= 21
 

@@ -174,7 +174,7 @@ def test_part_out_of_reach_is_infeasible_within_the_time_limit(demo):
     assert elapsed < options.time_limit_s
     # decided before any motion (issue 12): the part, the pose, both arms and the counts are named
     assert plan.reason.startswith("peg: at its start pose no grasp is reachable by either arm"), plan.reason
-    assert "beyond the" in plan.reason and "/377 grasps" in plan.reason
+    assert "beyond the" in plan.reason and "/442 grasps" in plan.reason
     assert plan.blocker["part"] == "peg" and set(plan.blocker["arms"]) == {"right", "left"}
     assert not plan.segments and not plan.stats.get("motion_queries")
 

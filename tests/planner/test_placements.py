@@ -85,21 +85,21 @@ def test_demo_block_has_six_placements():
 
 
 def test_demo_peg_has_eight_placements():
-    """Peg = 60x40x20 cap (z 25..45 mm) on a 24x24x25 stem; COM z = (48000·35 + 14400·12.5)/62400 = 29.8 mm.
+    """Peg = 60x40x32 cap (z 25..57 mm) on a 24x24x25 stem; COM z = (76800·41 + 14400·12.5)/91200 = 36.5 mm.
 
     Hull: top, bottom (24x24), 4 vertical cap sides, 4 sloped trapezoids from the cap's underside edge to the stem
     foot = 10 facets.
-    - top 1.32; bottom d = 12, h = 29.8 → 0.40; ±y cap sides d = 4.8 (to z = 25), h = 20 → 0.24;
-      ±x cap sides d = 4.8, h = 30 → 0.16: all stable;
-    - ±x slopes (x from 30 at z = 25 to 12 at z = 0): COM projects 13.6 mm into the 30.8 mm slope, h = 27.1 → 0.50;
-    - ±y slopes (y 20 → 12): projects only 1.5 mm inside, h = 20.5 → 0.075 < 0.1: unstable.
+    - top d = 20, h = 20.5 → 0.976; ±y cap sides d = 11.5 (to z = 25), h = 20 → 0.575; ±x cap sides d = 11.5,
+      h = 30 → 0.383; bottom d = 12, h = 36.5 → 0.329: all stable;
+    - ±x slopes (x from 30 at z = 25 to 12 at z = 0): COM projects 8.2 mm into the 30.8 mm slope, h = 31.1 → 0.264;
+    - ±y slopes (y 20 → 12): the COM projects above the cap's underside (z 29.6 > 25), off the facet: unstable.
     So 8.
     """
     peg = load_part(PARTS / "peg.stl")
     placements = stable_placements(peg)
     assert len(placements) == 8
     np.testing.assert_allclose([p.margin for p in placements],
-                               [1.316, 0.502, 0.502, 0.403, 0.24, 0.24, 0.16, 0.16], atol=2e-3)
+                               [0.976, 0.575, 0.575, 0.383, 0.383, 0.329, 0.264, 0.264], atol=2e-3)
     sloped_y = [p for p in placements if abs(p.normal_P[1]) > 0.1 and abs(p.normal_P[2]) > 0.1]
     assert sloped_y == []
 
