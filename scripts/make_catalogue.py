@@ -12,12 +12,10 @@ bottom face, z up) with manifold3d booleans; every cell uses the repo's Nextage 
 
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import trimesh
 import yaml
 from scipy.spatial.transform import Rotation
@@ -97,7 +95,8 @@ def cases() -> list[Case]:
              box(40, 40, 40), (-18, 18, 10)),
         Case("t_handle_stem", "T-handle onto a stem", union(box(60, 60, 10), cyl(8, 9.5, 60)),
              union(minus(cyl(15, 0, 25.5), cyl(9, -1, 22)), box(80, 16, 16, (0, 0, 25))), (0, 0, 38)),
-        Case("shaft_bore_collar", "shaft through a bore, stopped by its collar", minus(box(60, 60, 40), cyl(11, -1, 41)),
+        Case("shaft_bore_collar", "shaft through a bore, stopped by its collar",
+             minus(box(60, 60, 40), cyl(11, -1, 41)),
              union(cyl(9, 0, 76), cyl(17, 38, 46)), (0, 0, 2)),
         Case("plate_two_pins", "plate onto two pins",
              union(box(70, 40, 10), cyl(5, 9.5, 30, (-25, 0)), cyl(5, 9.5, 30, (25, 0))),

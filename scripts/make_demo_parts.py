@@ -2,9 +2,9 @@
 
 Part A, "block": a 90 x 70 x 50 mm block with a 28 x 28 mm square pocket, 30 mm deep, in its top face.
 Part B, "peg": a 60 x 40 x 32 mm cap on a 24 x 24 x 25 mm peg (the cap is 32 mm thick so that its side
-faces carry 24 mm markers, the demo camera's minimum marker size: docs/perception.md). Assembled, the peg sits in the pocket with
-2 mm clearance per side and the cap rests on the block's top face. Both frames sit at the centre of the part's
-bottom face, so X_AB = translation (0, 0, 25 mm).
+faces carry 24 mm markers, the demo camera's minimum marker size: docs/perception.md). Assembled, the peg sits
+in the pocket with 2 mm clearance per side and the cap rests on the block's top face. Both frames sit at the
+centre of the part's bottom face, so X_AB = translation (0, 0, 25 mm).
 
 Booleans go through manifold3d (a concatenation of overlapping boxes counts the overlap twice: technotes §9).
 """
