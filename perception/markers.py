@@ -130,11 +130,19 @@ class MarkerDetector:
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
-            g = gray.astype(np.float32)
-            if self.config.image_gamma != 1.0:
-                g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
-            out = [Detection(d.marker_id, refine_corners_edges(g, d.corners_px)) for d in out]
+            out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
         return out
+
+    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
+        """Edge-refined corners, computed on a float crop around the marker (linearised when image_gamma != 1)."""
+        m = 10  # beyond the profiles' reach (<= 4 px) plus the raw corners' error
+        x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - m, 0)
+        x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + m + 1
+        g = gray[y0:y1, x0:x1].astype(np.float32)
+        if self.config.image_gamma != 1.0:
+            g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
+        offset = np.array([x0, y0], np.float64)
+        return refine_corners_edges(g, corners_px - offset) + offset
 
 
 def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray, bit_px: float) -> np.ndarray:
