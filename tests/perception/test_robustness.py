@@ -58,7 +58,8 @@ def test_generator_truth_agrees_with_the_detector_on_clean_images(demo, scenes):
     assert len(errs) >= 2 * N_SCENES and np.median(errs) < 0.5, errs
 
 
-@pytest.mark.parametrize("condition", ["clean", "defocus_2px", "jpeg_q40", "gradient", "specular"])
+@pytest.mark.parametrize("condition", ["clean", "defocus_2px", "jpeg_q40", "gradient", "specular", "motion_blur_6px",
+                                       "combined"])
 def test_both_parts_found_within_a_millimetre(demo, scenes, condition):
     for part, rows in table_results(demo, scenes, condition).items():
         found = [r for r in rows if r[0]]
