@@ -25,6 +25,7 @@ import coal
 import numpy as np
 
 from planner.collision import CollisionWorld, mesh_to_bvh
+from planner.checks import check_configuration, check_pose
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.ik import HALF_TURN_Z, BatchIK, IKOptions
@@ -168,9 +169,7 @@ class GraspAccessibility:
 
     def __init__(self, robot: RobotModel, world: CollisionWorld, q_rest: np.ndarray,
                  settings: AccessSettings = AccessSettings()):
-        q_rest = np.asarray(q_rest, dtype=float)
-        if q_rest.shape != (robot.nq,) or not np.all(np.isfinite(q_rest)):
-            raise PlannerError(f"q_rest must be {robot.nq} finite joint angles (rad); got {q_rest!r}")
+        q_rest = check_configuration(q_rest, robot.joint_names, "q_rest")
         self.robot, self.world, self.q_rest, self.settings = robot, world, q_rest, settings
         self._ik: dict[Arm, BatchIK] = {}
         self._bvh: dict[str, tuple[coal.BVHModelOBBRSS, np.ndarray, float]] = {}
@@ -245,7 +244,7 @@ class GraspAccessibility:
     # -- the full filter ------------------------------------------------------------------------------------
     def reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, approach: bool = True) -> ReachTable:
         """An empty reach table of `part` at X_WP (only the cheap gripper-above-table test done)."""
-        X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
+        X_WP = check_pose(X_WP, f"pose of part {part!r}")
         n, nq = len(grasps), self.robot.nq
         X_WG, X_WG_app, opening = self._grasp_poses(X_WP, grasps)
         table_ok = np.ones(n, bool)
@@ -290,8 +289,8 @@ class GraspAccessibility:
         unknown = [p for p in (part, *others) if p not in self.world.part_names]
         if unknown:
             raise PlannerError(f"unknown part(s) {unknown}; parts in the collision world: {self.world.part_names}")
-        X_WP = _finite_pose(X_WP, f"pose of part {part!r}")
-        others = {k: _finite_pose(v, f"pose of part {k!r}") for k, v in others.items()}
+        X_WP = check_pose(X_WP, f"pose of part {part!r}")
+        others = {k: check_pose(v, f"pose of part {k!r}") for k, v in others.items()}
         if reach is None:
             reach = self.reach_table(part, X_WP, grasps, approach)
         elif within is not None:
@@ -488,10 +487,3 @@ class GraspAccessibility:
             arms=arms_out, q_path=np.concatenate(paths_out) if paths_out else np.zeros((0, s.insertion_steps, nq)),
             flipped=np.concatenate(flips_out).astype(bool) if flips_out else np.zeros(0, bool),
             n_input=len(assembled), removed=removed)
-
-
-def _finite_pose(X: np.ndarray, what: str) -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
-    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-        raise PlannerError(f"{what} must be a finite 4x4 pose (m); got {X.tolist() if X.size <= 16 else X.shape}")
-    return X

@@ -27,6 +27,7 @@ from scipy.spatial import ConvexHull, QhullError
 from planner.accessible import AccessibleGrasps, AccessSettings, GraspAccessibility, InsertionGrasps
 from planner.assembly_report import build_report
 from planner.collision import CollisionWorld, Group, eroded, mesh_to_bvh
+from planner.checks import check_pose
 from planner.errors import PlannerError
 from planner.grasps import GraspSet
 from planner.parts import PartModel
@@ -114,17 +115,6 @@ class AssemblyLevelResult:
 
 
 # -- geometry helpers ---------------------------------------------------------------------------------------
-def _rigid(X: np.ndarray, what: str) -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
-    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-        raise AssemblyError(f"{what} must be a finite 4x4 rigid transform (m); got "
-                            f"{X.tolist() if X.size <= 16 else X.shape}")
-    R = X[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(X[3], [0, 0, 0, 1]):
-        raise AssemblyError(f"{what} is not a rigid transform: its rotation block is not a rotation matrix")
-    return X
-
-
 def _T(X: np.ndarray) -> coal.Transform3s:
     return coal.Transform3s(X[:3, :3], X[:3, 3])
 
@@ -135,7 +125,7 @@ def _collide(g1, X1: np.ndarray, g2, X2: np.ndarray) -> bool:
 
 def check_relative_pose(part_a: PartModel, part_b: PartModel, X_AB: np.ndarray, tolerance_m: float) -> None:
     """Raise `AssemblyError` naming the depth when B at X_AB sinks into A by more than the contact tolerance."""
-    X_AB = _rigid(X_AB, f"relative pose X_AB of {part_b.name!r} in {part_a.name!r}")
+    X_AB = check_pose(X_AB, f"relative pose X_AB of {part_b.name!r} in {part_a.name!r}")
     bvh_a, I = mesh_to_bvh(part_a.mesh), np.eye(4)
     if not _collide(bvh_a, I, mesh_to_bvh(eroded(part_b.mesh, tolerance_m)), X_AB):
         return
@@ -201,7 +191,7 @@ def phase_one(base: PartModel, other: PartModel, X_AB: np.ndarray, world: Collis
               settings: AssemblySettings = AssemblySettings(), start_index: int = 0) -> list[Candidate]:
     """Candidates C_i for every stable placement of `base` with `other` attached at X_AB (eqs. 3–10)."""
     tol = world.contact_tolerance_m if settings.contact_tolerance_m is None else settings.contact_tolerance_m
-    X_AB = _rigid(X_AB, f"relative pose X_AB of {other.name!r} in {base.name!r}")
+    X_AB = check_pose(X_AB, f"relative pose X_AB of {other.name!r} in {base.name!r}")
     check_relative_pose(base, other, X_AB, tol)
     h_t = world.table.height_m
     try:
@@ -297,7 +287,7 @@ def plan_assembly_level(parts: dict[str, PartModel], X_AB: np.ndarray, robot: Ro
             raise AssemblyError(f"no free grasps given for part {name!r}; grasps given for {list(grasps)}")
         if name not in world.part_names:
             raise AssemblyError(f"part {name!r} is not in the collision world; its parts: {world.part_names}")
-    X_AB = _rigid(X_AB, f"relative pose X_AB of {name_b!r} in {name_a!r}")
+    X_AB = check_pose(X_AB, f"relative pose X_AB of {name_b!r} in {name_a!r}")
     key = None
     if cache is not None:
         from planner.level_cache import assembly_level_key

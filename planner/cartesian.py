@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from planner.collision import CollisionWorkspace
+from planner.checks import limit_violation
 from planner.errors import PlannerError
 from planner.ik import IKOptions, solve_ik
 from planner.motion import MotionResult, MotionStatus, _check_path, checked_full_q
@@ -107,9 +108,10 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
     workspace.set_clearance(0.0)
     calls[0] += 1
     colliding = workspace.in_collision(q0)   # the early-exit test; the full report only to say what collides
-    if colliding or not robot.within_limits(q0):
+    violation = limit_violation(q0, robot.joint_names, robot.lower, robot.upper, "start")
+    if colliding or violation is not None:
         report = workspace.check(q0)
-        why = str(report) if colliding else "start outside the joint limits"
+        why = str(report) if colliding else str(violation)
         return result(MotionStatus.INVALID_START, reason=f"start configuration: {why}", pairs=report.pairs)
     key = (arm.value, q0.tobytes(), X_goal.tobytes(), options)
     tracked = kinematics.get(key) if kinematics is not None else None

@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 import trimesh
 
+from planner.checks import check_pose
 from planner.errors import PlannerError
 from planner.robot import Arm, RobotModel
 
@@ -407,13 +408,13 @@ class CollisionWorkspace:
 
     def place_part(self, part: str, X_WP: np.ndarray) -> None:
         """Put a part at pose X_WP in the world (on the table, on the other part, anywhere not held)."""
-        X_WP = _checked_pose(X_WP, f"pose of part {part!r}")
+        X_WP = check_pose(X_WP, f"pose of part {part!r}")
         self._move_part(part, None, X_WP)
         self.part_state[part] = (None, X_WP)
 
     def attach_part(self, part: str, arm: Arm, X_GP: np.ndarray) -> None:
         """Let `arm` hold a part at X_GP (the part in the TCP frame); it then moves with the hand."""
-        X_GP = _checked_pose(X_GP, f"grasp of part {part!r}")
+        X_GP = check_pose(X_GP, f"grasp of part {part!r}")
         arm = Arm.parse(arm)
         tcp = self.robot.model.frames[self.robot.tcp_frame[arm]]
         self._move_part(part, arm, (tcp.placement * pin.SE3(X_GP)).homogeneous)
@@ -466,17 +467,3 @@ class CollisionWorkspace:
             if active and res.isCollision():
                 pairs.append((self.names[a], self.names[b]))
         return CollisionReport(pairs)
-
-
-def _checked_pose(X: np.ndarray, what: str) -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
-    if X.shape != (4, 4) or not np.isfinite(X).all():
-        raise PlannerError(f"{what} must be a finite 4x4 pose; got {X.tolist() if X.size <= 16 else X.shape}")
-    # cheap orthonormality + handedness test: this runs for every grasp the planner tries
-    R = X[:3, :3]
-    E = R @ R.T
-    E.flat[::4] -= 1.0
-    if abs(E).max() > 1e-6 or (R[1, 0] * R[2, 1] - R[2, 0] * R[1, 1]) * R[0, 2] + \
-            (R[2, 0] * R[0, 1] - R[0, 0] * R[2, 1]) * R[1, 2] + (R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]) * R[2, 2] < 0:
-        raise PlannerError(f"{what} has a rotation block that is not a rotation matrix")
-    return X

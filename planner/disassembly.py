@@ -30,9 +30,9 @@ from planner.assembly import (
     _horizontal_triangles,
     _margin,
     _obstacles,
-    _rigid,
     check_relative_pose,
 )
+from planner.checks import check_pose
 from planner.collision import CollisionWorld, eroded, mesh_to_bvh
 from planner.parts import PartModel
 from planner.placements import Placement, stable_placements
@@ -145,7 +145,7 @@ class Disassembly:
             raise AssemblyError(f"no assembled pose for part(s) {missing}; give every part's pose relative to the "
                                 f"first part {next(iter(parts))!r}")
         self.parts, self.world, self.s = parts, world, settings
-        self.X_1P = {n: _rigid(X_1P[n], f"assembled pose of part {n!r}") for n in parts}
+        self.X_1P = {n: check_pose(X_1P[n], f"assembled pose of part {n!r}") for n in parts}
         self.tol = world.contact_tolerance_m if settings.contact_tolerance_m is None else settings.contact_tolerance_m
         names = list(parts)
         for i, a in enumerate(names):   # no pair may interpenetrate beyond the contact tolerance

@@ -15,6 +15,7 @@ import pinocchio as pin
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from planner.checks import check_configuration
 from planner.errors import PlannerError
 from planner.robot import Arm, RobotModel
 
@@ -67,14 +68,7 @@ def _check_targets(X_WG: np.ndarray) -> np.ndarray:
 
 def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str, n: int | None = None) -> np.ndarray | None:
     """A finite (nq,) configuration, or (n, nq) when n is given; PlannerError naming the expected shape."""
-    if q is None:
-        return None
-    q = np.asarray(q, dtype=np.float64)
-    shapes = [(robot.nq,)] + ([(n, robot.nq)] if n is not None else [])
-    if q.shape not in shapes or not np.all(np.isfinite(q)):
-        raise PlannerError(f"{what} must be finite with shape {' or '.join(map(str, shapes))} (rad, joints in order "
-                           f"{robot.joint_names}); got shape {q.shape}" + ("" if np.all(np.isfinite(q)) else " with NaN/inf"))
-    return q
+    return None if q is None else check_configuration(q, robot.joint_names, what, batch=n)
 
 
 def _rotation_log(R: np.ndarray) -> np.ndarray:

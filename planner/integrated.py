@@ -29,6 +29,7 @@ import numpy as np
 from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
 from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
 from planner.assembly_report import build_report
+from planner.checks import check_configuration, check_pose
 from planner.errors import PlannerError
 from planner.feasibility import (
     Blocker, arm_reach, candidate_links, intermediate_in_reach, level_blocker, summarize_failures, unreachable_start,
@@ -383,27 +384,17 @@ class _Planner:
             raise PlannerError(f"part(s) {missing} have no grasp set; plan grasps for every part first "
                                f"(planner.grasps.plan_grasps)")
         for name in p.parts:
-            X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
-            if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-                raise PlannerError(f"initial pose of part {name!r} must be a finite 4x4 pose; got {X.tolist()}")
-            R = X[:3, :3]
-            if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-                raise PlannerError(f"initial pose of part {name!r} has a rotation block that is not a rotation")
+            check_pose(p.initial_poses.get(name, np.full((4, 4), np.nan)), f"initial pose of part {name!r}")
         for name, X in p.fixed_parts.items():
-            if name not in p.world.part_names or np.asarray(X).shape != (4, 4) or not np.all(np.isfinite(X)):
-                raise PlannerError(f"fixed part {name!r} must be a part of the collision world "
-                                   f"({p.world.part_names}) with a finite 4x4 pose")
+            if name not in p.world.part_names:
+                raise PlannerError(f"fixed part {name!r} must be a part of the collision world ({p.world.part_names})")
+            check_pose(X, f"pose of fixed part {name!r}")
         if abs(p.table_height_m - p.world.table.height_m) > 1e-9:
             raise PlannerError(f"table_height_m = {p.table_height_m} m differs from the collision world's table "
                                f"({p.world.table.height_m} m); build both from the same cell file")
-        X_AB = np.asarray(p.X_AB, float)
-        if X_AB.shape != (4, 4) or not np.all(np.isfinite(X_AB)):
-            raise PlannerError(f"X_AB must be a finite 4x4 pose; got {X_AB.tolist()}")
-        q = np.asarray(p.q_start, float)
-        if q.shape != (self.robot.nq,) or not np.all(np.isfinite(q)):
-            raise PlannerError(f"q_start must be {self.robot.nq} finite joint angles (rad); got {q.tolist()}")
-        if not self.robot.within_limits(q):
-            raise PlannerError("q_start is outside the joint limits")
+        check_pose(p.X_AB, "X_AB")
+        check_configuration(p.q_start, self.robot.joint_names, "q_start", lower=self.robot.lower,
+                            upper=self.robot.upper)
 
     def _try_candidate(self, c: Candidate, result: PlanResult) -> bool:
         p = self.p

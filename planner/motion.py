@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.collision import CollisionWorkspace, Group
-from planner.errors import PlannerError
+from planner.checks import LIMIT_TOL, check_configuration, limit_violation
+from planner.errors import PlannerError, limit_text
 from planner.roadmap import Roadmap, bisection_order, search
 from planner.robot import Arm, RobotModel
 
@@ -173,13 +174,12 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
     if not (np.isfinite(max_step_rad) and max_step_rad > 0):
         raise PlannerError(f"max_step_rad = {max_step_rad!r}: must be finite and > 0")
     if check_limits:  # waypoints suffice: linear interpolation stays inside a box
-        bad = np.flatnonzero(np.any((path < robot.lower - 1e-9) | (path > robot.upper + 1e-9), axis=1))
+        bad = np.flatnonzero(np.any((path < robot.lower - LIMIT_TOL) | (path > robot.upper + LIMIT_TOL), axis=1))
         if bad.size:
             i = int(bad[0])
-            j = int(np.flatnonzero((path[i] < robot.lower - 1e-9) | (path[i] > robot.upper + 1e-9))[0])
+            violation = limit_violation(path[i], robot.joint_names, robot.lower, robot.upper)
             return PathViolation(max(i - 1, 0), 1.0 if i else 0.0, path[i].copy(), (),
-                                 f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
-                                 f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]"), 0
+                                 limit_text(violation.joint, violation.value, violation.lower, violation.upper)), 0
     dense, seg, frac = interpolate_path(path, max_step_rad)
     rows = np.flatnonzero(frac < 1.0)[1:] if waypoints_checked else range(len(dense))
     calls = 0
@@ -216,19 +216,9 @@ def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) 
     return tuple(workspace.check(q).pairs)
 
 
-def _limit_reason(robot: RobotModel, q: np.ndarray) -> str:
-    out = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
-    return "; ".join(f"joint {robot.joint_names[j]} = {q[j]:.6f} rad outside [{robot.lower[j]:.6f}, "
-                     f"{robot.upper[j]:.6f}]" for j in out)
-
-
 def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
-    """A finite (nq,) configuration or a PlannerError naming the expected shape."""
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
-        raise PlannerError(f"{what} must be a finite ({robot.nq},) configuration in order {robot.joint_names}; "
-                           f"got shape {q.shape}")
-    return q
+    """A finite (nq,) configuration, else InvalidConfiguration naming the expected shape."""
+    return check_configuration(q, robot.joint_names, what)
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
@@ -265,8 +255,9 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
                             planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
 
     for q, status, what in ((qs, MotionStatus.INVALID_START, "start"), (qg, MotionStatus.INVALID_GOAL, "goal")):
-        if not robot.within_limits(q):
-            return result(status, reason=f"{what} outside joint limits: {_limit_reason(robot, q)}")
+        violation = limit_violation(q, robot.joint_names, robot.lower, robot.upper, what)
+        if violation is not None:
+            return result(status, reason=str(violation))
         pairs = _pairs_at(workspace, q, 0.0)
         calls[0] += 1
         if pairs:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from planner.checks import check_configuration
 from planner.errors import PlannerError
 from planner.gripper import GripperSpec
 
@@ -156,9 +157,4 @@ class RobotModel:
         )
 
     def _checked_q(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (self.nq,):
-            raise PlannerError(f"configuration has shape {q.shape}; expected ({self.nq},) in order {self.joint_names}")
-        if not np.all(np.isfinite(q)):
-            raise PlannerError(f"configuration contains NaN/inf: {q.tolist()}")
-        return q
+        return check_configuration(q, self.joint_names, "configuration")

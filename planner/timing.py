@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from planner.deferred_import import defer_module
+from planner.errors import limit_text
 
 defer_module("matplotlib.pyplot")  # toppra imports it for its plots only: 1 s of a `cell plan`
 import toppra as ta
@@ -113,10 +114,8 @@ def _clean_path(segment: Segment, limits: JointLimits, tol: float) -> tuple[np.n
         i, j = bad[0]
         raise TimingError(f"segment {name!r}: waypoint {i} joint {segment.joint_names[j]} is {W[i, j]}")
     for i, j in np.argwhere((W < limits.lower) | (W > limits.upper))[:1]:
-        raise TimingError(
-            f"segment {name!r}: waypoint {i} joint {segment.joint_names[j]} = {W[i, j]:.4f} rad is outside "
-            f"its limits [{limits.lower[j]:.4f}, {limits.upper[j]:.4f}]"
-        )
+        raise TimingError(f"segment {name!r}: waypoint {i} "
+                          f"{limit_text(segment.joint_names[j], W[i, j], limits.lower[j], limits.upper[j])}")
     P = None
     if segment.kind is PathKind.CARTESIAN:
         if segment.tcp_positions is None:
@@ -245,9 +244,9 @@ def time_segment(segment: Segment, limits: JointLimits, options: TimingOptions =
         if below.any() or above.any():
             k, j = np.argwhere(below | above)[0]
             raise TimingError(
-                f"segment {segment.name!r}: the spline through the waypoints leaves the limits of joint "
-                f"{lim.names[j]} ({q[k, j]:.4f} rad at t = {ts[k]:.3f} s, limits [{lim.lower[j]:.4f}, "
-                f"{lim.upper[j]:.4f}]); keep waypoints away from the limits or add waypoints"
+                f"segment {segment.name!r}: the spline through the waypoints leaves the limits at t = {ts[k]:.3f} s "
+                f"({limit_text(lim.names[j], q[k, j], lim.lower[j], lim.upper[j])}); keep waypoints away from the "
+                f"limits or add waypoints"
             )
         ratio, what = _worst_ratio(segment, lim, qd, qdd, tcp_speed)
         if ratio <= 1.0:
@@ -313,8 +312,7 @@ def join(state_from: JointState, q_to: np.ndarray, limits: JointLimits, *, name:
     q_to = JointState(state_from.names, q_to).q
     for label, q in (("start", state_from.q), ("target", q_to)):
         for j in np.flatnonzero((q < lim.lower) | (q > lim.upper))[:1]:
-            raise TimingError(f"{name}: {label} joint {lim.names[j]} = {q[j]:.4f} rad is outside its limits "
-                              f"[{lim.lower[j]:.4f}, {lim.upper[j]:.4f}]")
+            raise TimingError(f"{name}: {label} {limit_text(lim.names[j], q[j], lim.lower[j], lim.upper[j])}")
     inp = InputParameter(lim.dof)
     inp.current_position, inp.current_velocity = state_from.q.tolist(), state_from.qd.tolist()
     inp.current_acceleration = state_from.qdd.tolist()

@@ -11,6 +11,7 @@ import trimesh
 
 from planner.assembly import AssemblyError, AssemblySettings, Reason, phase_one, plan_assembly_level
 from planner.collision import BoxObstacle, CollisionWorld, TableSpec
+from planner.errors import InvalidPose
 from planner.grasps import plan_grasps
 from planner.parts import PartModel
 from tests.conftest import TABLE_HEIGHT_M
@@ -167,7 +168,7 @@ def test_interpenetrating_relative_pose_names_the_depth(world, demo_parts):
 def test_nan_relative_pose_is_a_typed_error(robot, world, demo_parts, demo_grasps):
     X = X_AB_DEMO.copy()
     X[0, 3] = np.nan
-    with pytest.raises(AssemblyError, match="finite 4x4"):
+    with pytest.raises(InvalidPose, match="finite 4x4"):
         plan_assembly_level(demo_parts, X, robot, world, demo_grasps)
     with pytest.raises(AssemblyError, match="no free grasps given"):
         plan_assembly_level(demo_parts, X_AB_DEMO, robot, world, {"block": demo_grasps["block"]})
