@@ -350,9 +350,10 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             set_motion_clearance(workspace, arm, clearance)
             status = ss.solve(remaining)
             if not ss.haveExactSolutionPath():
-                elapsed = time.perf_counter() - t0
-                if ss.haveSolutionPath() and elapsed < 0.95 * options.time_limit_s:
-                    return MotionStatus.APPROXIMATE, None, f"RRTConnect reached only near the goal ({status.asString()})"
+                if ss.haveSolutionPath():   # however late it came: RRTConnect keeps its nearest approach
+                    return (MotionStatus.APPROXIMATE, None,
+                            f"RRTConnect reached only near the goal within {options.time_limit_s:.3f} s "
+                            f"({status.asString()}; {calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
                 return (MotionStatus.TIMEOUT, None,
                         f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
                         f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")

@@ -14,7 +14,14 @@ from planner.cartesian import LinearOptions, approach_axis, plan_linear_motion
 from planner.collision import BoxObstacle, CollisionWorld, TableSpec
 from planner.errors import PlannerError
 from planner.ik import solve_ik
-from planner.motion import MotionOptions, MotionStatus, check_path, interpolate_path, plan_joint_motion
+from planner.motion import (
+    MotionOptions,
+    MotionStatus,
+    _plan_rrtconnect,
+    check_path,
+    interpolate_path,
+    plan_joint_motion,
+)
 from planner.robot import Arm
 from tests.conftest import REPO, TABLE_HEIGHT_M
 
@@ -101,6 +108,18 @@ def test_unsolvable_in_time_returns_timeout_within_the_limit(pillar_world, carry
     assert res.status is MotionStatus.TIMEOUT, (res.status, res.reason)
     # the limit bounds the search; setup and teardown add a little on a loaded 2-core machine
     assert elapsed < limit + 0.5 and res.path.shape[0] == 0
+
+
+def test_an_approximate_solution_found_at_the_time_limit_is_reported_as_approximate(robot, pillar_world, carry_pair):
+    """Regression: RRTConnect's nearest approach, kept when the time ran out, was reported as a timeout."""
+    qa, qb = carry_pair
+    # at this resolution the detour needs ~3·10^4 validity checks (~0.7 s unloaded); 0.02 s gets ~10^3
+    options = MotionOptions(time_limit_s=0.02, resolution=0.0002)
+    calls = [0]
+    status, path, reason = _plan_rrtconnect(pillar_world.workspace(), robot, Arm.RIGHT, qa, qb, 0.015, options,
+                                            time.perf_counter(), calls)
+    assert status is MotionStatus.APPROXIMATE and path is None, (status, reason)
+    assert "near the goal" in reason and "0.020 s" in reason and calls[0] > 0
 
 
 def test_linear_approach_tracks_the_line_within_1mm(robot, world, carry_pair):
