@@ -32,5 +32,6 @@ class JointLimitViolation(PlannerError):
     """A configuration with a joint outside its position limits: the first such joint, its value and limits (rad)."""
 
     def __init__(self, joint: str, value: float, lower: float, upper: float, name: str = "configuration"):
-        self.joint, self.value, self.lower, self.upper, self.name = joint, float(value), float(lower), float(upper), name
+        self.joint, self.value, self.name = joint, float(value), name
+        self.lower, self.upper = float(lower), float(upper)
         super().__init__(f"{name}: {limit_text(joint, value, lower, upper)}")

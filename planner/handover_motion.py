@@ -19,35 +19,8 @@ import numpy as np
 from planner.grasps import GraspSet
 from planner.plan import MotionSegment, PartPlan, SegmentKind
 from planner.realize import MotionFailed, PathRealizer, grasp_of, grasp_row
-from planner.regrasp import HANDOVER_EDGE, DualRegraspGraph, arm_node, dual_node
+from planner.regrasp import DualRegraspGraph, EdgeKind, RemoveEdge, arm_node, dual_node
 from planner.robot import Arm
-
-
-class _Edges:
-    """One arm's edges of the two-arm graph, looked up by that arm's (layer key, hold) nodes."""
-
-    def __init__(self, dual: DualRegraspGraph, arm: Arm):
-        self.dual, self.arm = dual, arm
-
-    def __getitem__(self, uv: tuple) -> dict:
-        u, v = uv
-        return self.dual.graph.edges[dual_node(self.arm, u), dual_node(self.arm, v)]
-
-
-class _ArmView:
-    """The part of a `DualRegraspGraph` one arm moves in, shaped like a `RegraspGraph` for `PathRealizer`."""
-
-    def __init__(self, dual: DualRegraspGraph, arm: Arm):
-        self.layers = {key: layer for (a, key), layer in dual.layers.items() if a == arm}
-        self.graph = self            # realize() reads graph.graph.edges[u, v]
-        self.edges = _Edges(dual, arm)
-
-
-def lift_item(arm: Arm, item: tuple) -> tuple:
-    """A removal item (node or edge) of one arm's graph as an item of the two-arm graph."""
-    if len(item) == 2 and isinstance(item[0], tuple):
-        return dual_node(arm, item[0]), dual_node(arm, item[1])
-    return dual_node(arm, item)
 
 
 def stretches(dual: DualRegraspGraph, path: list[tuple]) -> list[tuple[Arm, list[tuple]]]:
@@ -56,7 +29,7 @@ def stretches(dual: DualRegraspGraph, path: list[tuple]) -> list[tuple[Arm, list
     prev = None
     for node in path:
         arm, local = arm_node(node)
-        if prev is None or dual.graph.edges[prev, node]["kind"] == HANDOVER_EDGE:
+        if prev is None or dual.edge_kind(prev, node) is EdgeKind.HANDOVER:
             out.append((arm, []))
         out[-1][1].append(local)
         prev = node
@@ -81,11 +54,11 @@ def realize_dual(r: PathRealizer, part: str, grasps: GraspSet, dual: DualRegrasp
         last = i == len(runs) - 1
         q_home = robot.with_arm_q(arm, q, robot.arm_q(arm, q_rest))
         try:
-            segs, plan, X_final = r.realize(part, grasps, arm, _ArmView(dual, arm), nodes, others, q,
+            segs, plan, X_final = r.realize(part, grasps, arm, dual.arm_view(arm), nodes, others, q,
                                             insertion and last, jaws, held_start=held_start, q_home=q_home,
                                             home=last)
         except MotionFailed as fail:
-            raise MotionFailed(lift_item(arm, fail.remove), fail.reason) from None
+            raise MotionFailed(fail.remove.lifted(arm), fail.reason) from None
         segments += segs
         q = np.asarray(segs[-1].path[-1], float).copy()
         grasp_ids += plan.grasp_ids
@@ -111,7 +84,7 @@ def _handover(r: PathRealizer, part: str, grasps: GraspSet, dual: DualRegraspGra
     """
     robot, o, gripper = r.robot, r.o, r.robot.gripper
     hold_g, (take_key, hold_t) = give_node[1], take_node
-    edge = (dual_node(giver, give_node), dual_node(taker, take_node))
+    edge = RemoveEdge(dual_node(giver, give_node), dual_node(taker, take_node))
     width = lambda h: min(float(grasps.widths[grasp_row(grasps, h)]), gripper.max_opening_m)  # noqa: E731
     opened = lambda h: min(width(h) + gripper.open_margin_m, gripper.max_opening_m)  # noqa: E731
     X_WP = robot.fk_tcp(giver, q) @ X_GP_giver

@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import time
 
-import networkx as nx
 import numpy as np
 
 from planner.handover import HandoverPose, HandoverSettings, handover_pose, sample_handover_poses
-from planner.handover_motion import lift_item, realize_dual
+from planner.handover_motion import realize_dual
 from planner.plan import PartPlan
 from planner.realize import MotionFailed, grasp_of
-from planner.regrasp import HANDOVER_EDGE, SINK, SOURCE, DualRegraspGraph, Layer, RegraspGraph
+from planner.regrasp import DualRegraspGraph, EdgeKind, Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
 from planner.session import digest, grasps_digest
 
@@ -66,13 +65,13 @@ class HandoverSearch:
         for arm in (Arm.RIGHT, Arm.LEFT):
             if arm not in pl.o.arms:
                 continue
-            start = pl._layer("start", part, X_start, start_acc, arm)
+            start = pl._layer("start", LayerKind.START, part, X_start, start_acc, arm)
             goal = goals.get(arm)
             if goal is None:   # this arm cannot finish: it may still give the part away
-                goal = Layer("goal", np.eye(4), np.zeros(0, np.int64), np.zeros((0, pl.robot.nq)), None)
+                goal = Layer("goal", LayerKind.GOAL, np.eye(4), np.zeros(0, np.int64), np.zeros((0, pl.robot.nq)), None)
             layers, failures = tried.get(arm, ({}, []))
             graphs[arm] = RegraspGraph(part, arm, pl.robot.arm_indices[arm], start, goal, list(layers.values()), q)
-            removed += [lift_item(arm, item) for item in failures]
+            removed += [item.lifted(arm) for item in failures]
         return graphs, removed
 
     def _useful(self, graphs: dict[Arm, RegraspGraph]) -> dict[Arm, tuple[set, set]]:
@@ -81,10 +80,10 @@ class HandoverSearch:
         for arm, g in graphs.items():
             give, take = set(), set()
             for layer in g.layers.values():
-                holds = {int(h) for h in layer.grasp_ids}
-                if layer.key != "goal":
+                holds = {int(h) for h in layer.hold_ids}
+                if layer.kind is not LayerKind.GOAL:
                     give |= holds
-                if layer.key != "start":
+                if layer.kind is not LayerKind.START:
                     take |= holds
             out[arm] = (give, take)
         return out
@@ -130,9 +129,9 @@ class HandoverSearch:
                 if dual is None:
                     dual = DualRegraspGraph(part, graphs, poses, q, pl.o.handover_cost)
                     for item in removed:
-                        pl._remove(dual, item)
+                        dual.remove(item)
                 path = dual.shortest_path() if pl.o.handover else None
-                if not pl.o.handover and _connected_without_handover(dual):
+                if not pl.o.handover and dual.connected(without=EdgeKind.HANDOVER):
                     return None      # one arm alone still has paths: it is not a hand-over that is missing
                 connected = path is not None or (not pl.o.handover and dual.connected())
                 if not connected:
@@ -168,7 +167,7 @@ class HandoverSearch:
                     repairs += 1
                     pl._note(c.base, c.index, part, None, "repair", fail.reason)
                     removed.append(fail.remove)
-                    pl._remove(dual, fail.remove)
+                    dual.remove(fail.remove)
                     continue
                 plan = out[1]
                 pl._note(c.base, c.index, part, plan.arm, "planned",
@@ -176,11 +175,4 @@ class HandoverSearch:
                 return out
         finally:
             pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
-
-
-def _connected_without_handover(dual: DualRegraspGraph) -> bool:
-    """Whether the graph connects the source to the sink without any hand-over edge (one arm alone)."""
-    g = dual.graph.copy()
-    g.remove_edges_from([(u, v) for u, v, k in dual.graph.edges(data="kind") if k == HANDOVER_EDGE])
-    return g.has_node(SOURCE) and g.has_node(SINK) and nx.has_path(g, SOURCE, SINK)
 

@@ -41,7 +41,7 @@ from planner.placements import PlacementError, intermediate_placements, stable_p
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
-from planner.regrasp import Layer, RegraspGraph
+from planner.regrasp import Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
 from planner.session import PlannerSession, digest, grasps_digest, part_digest
 
@@ -435,7 +435,7 @@ class _Planner:
                 rows = [i for i, a in enumerate(acc.arms) if a == arm]
                 if rows:
                     holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
-                    layers[arm] = Layer("goal", c.X_WA, holds, acc.q[rows], None)
+                    layers[arm] = Layer("goal", LayerKind.GOAL, c.X_WA, holds, acc.q[rows], None)
         else:
             ins = c.insertion
             for arm in self.o.arms:
@@ -443,16 +443,18 @@ class _Planner:
                 if rows:
                     q_path = ins.q_path[rows]
                     holds = hold_of(ins.grasp_ids[rows], _turns(ins, rows))
-                    layers[arm] = Layer("goal", c.X_WB, holds, q_path[:, -1], None,
+                    layers[arm] = Layer("goal", LayerKind.GOAL, c.X_WB, holds, q_path[:, -1], None,
                                         extra={"q_retracted": q_path[:, 0], "X_WP_retracted": c.X_WB_retracted})
         return layers
 
     # -- one part through its regrasp graph ---------------------------------------------------------------------
-    def _layer(self, key: str, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm, **kw) -> Layer:
+    def _layer(self, key: str, kind: LayerKind, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm,
+               **kw) -> Layer:
+        """The layer of `arm`'s accessible holds of `part` resting at X_WP."""
         rows = [i for i, a in enumerate(acc.arms) if a == arm]
         holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
         q_approach = acc.q_approach[rows] if acc.q_approach is not None else None
-        return Layer(key, X_WP, holds, acc.q[rows], q_approach, **kw)
+        return Layer(key, kind, X_WP, holds, acc.q[rows], q_approach, **kw)
 
     def _arm_order(self, part: str, X_WP: np.ndarray) -> list[Arm]:
         # the arm on the part's side of the robot first (y < 0 is the right side)
@@ -481,11 +483,11 @@ class _Planner:
         self.timings["start_layers"] += time.perf_counter() - t
         for arm in self._arm_order(part, X_start):
             self._check_time()
-            start = self._layer("start", part, X_start, start_acc, arm)
+            start = self._layer("start", LayerKind.START, part, X_start, start_acc, arm)
             goal = goals.get(arm)
-            if not len(start.grasp_ids) or goal is None or not len(goal.grasp_ids):
+            if not len(start.hold_ids) or goal is None or not len(goal.hold_ids):
                 self._note(c.base, c.index, part, arm, "failed",
-                           "no accessible grasp at the " + ("start" if not len(start.grasp_ids) else "goal"))
+                           "no accessible grasp at the " + ("start" if not len(start.hold_ids) else "goal"))
                 continue
             graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
             tried = self._one_arm_tries.setdefault((c.base, c.index, part), {})
@@ -513,7 +515,7 @@ class _Planner:
                         layers[layer.key] = layer
                     graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, list(layers.values()), q)
                     for item in removed:
-                        self._remove(graph, item)
+                        graph.remove(item)
                     continue
                 try:
                     segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion, jaws)
@@ -521,7 +523,7 @@ class _Planner:
                     repairs += 1
                     self._note(c.base, c.index, part, arm, "repair", fail.reason)
                     removed.append(fail.remove)
-                    self._remove(graph, fail.remove)
+                    graph.remove(fail.remove)
                     continue
                 self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s)")
                 return segments, plan, X_final
@@ -532,18 +534,11 @@ class _Planner:
     @staticmethod
     def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:
         """Why no path is left: the layer sizes, shared grasps and the motion failures already removed."""
-        shared = len(np.intersect1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)))
-        middle = sum(layer.intermediate for layer in graph.layers.values())
-        return (f"regrasp graph disconnected: {len(np.unique(grasp_of(start.grasp_ids)))} grasps at the start, "
-                f"{len(np.unique(grasp_of(goal.grasp_ids)))} at the goal, {shared} usable at both, "
+        shared = len(np.intersect1d(grasp_of(start.hold_ids), grasp_of(goal.hold_ids)))
+        middle = sum(layer.kind is LayerKind.INTERMEDIATE for layer in graph.layers.values())
+        return (f"regrasp graph disconnected: {len(np.unique(grasp_of(start.hold_ids)))} grasps at the start, "
+                f"{len(np.unique(grasp_of(goal.hold_ids)))} at the goal, {shared} usable at both, "
                 f"{middle} intermediate placements with accessible grasps, {repairs} motion failures removed")
-
-    @staticmethod
-    def _remove(graph: RegraspGraph, item: tuple) -> None:
-        if len(item) == 2 and isinstance(item[0], tuple):
-            graph.remove_edge(*item)
-        else:
-            graph.remove_node(item)
 
     def _intermediate_poses(self, part: str, arm: Arm) -> list:
         """Stable placements x yaws at the arm's regrasp spots, most stable placement first."""
@@ -560,14 +555,14 @@ class _Planner:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
         # first only the grasps a single regrasp can use (the start's or the goal's)
-        useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)) if restrict else None
+        useful = np.union1d(grasp_of(start.hold_ids), grasp_of(goal.hold_ids)) if restrict else None
         layers = []
         for ip in poses:
             self._check_time()
             acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
-            layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
-                                yaw_rad=ip.yaw_rad)
-            if len(layer.grasp_ids):
+            layer = self._layer(f"int{ip.id}", LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
+                                placement_id=ip.placement_id, yaw_rad=ip.yaw_rad)
+            if len(layer.hold_ids):
                 layers.append(layer)
         self.timings["intermediate_layers"] += time.perf_counter() - t
         return layers

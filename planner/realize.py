@@ -23,7 +23,7 @@ from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
 from planner.plan_timing import first_collision, time_motion
 from planner.problem import PlannerOptions
-from planner.regrasp import CARRY_EDGE, SINK, SOURCE, RegraspGraph
+from planner.regrasp import SINK, SOURCE, ArmView, EdgeKind, LayerKind, RegraspGraph, RemoveEdge, RemoveNode
 from planner.robot import Arm, RobotModel
 from planner.trajectory import TimingError
 
@@ -55,7 +55,7 @@ def grasp_row(grasps: GraspSet, hold: int) -> int:
 class MotionFailed(Exception):
     """A motion along the current graph path failed; `remove` says which edge or node to drop."""
 
-    def __init__(self, remove: tuple, reason: str):
+    def __init__(self, remove: RemoveEdge | RemoveNode, reason: str):
         super().__init__(reason)
         self.remove, self.reason = remove, reason
 
@@ -90,7 +90,7 @@ class PathRealizer:
             if a in self.robot.arm_indices:
                 self.ws.set_opening(a, opening if a == arm else jaws[a])
 
-    def joint(self, arm: Arm, q_from, q_to, fail_remove, what: str) -> np.ndarray:
+    def joint(self, arm: Arm, q_from, q_to, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
         roadmap = self.roadmap_of(arm) if self.roadmap_of is not None else None
         res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
@@ -98,7 +98,7 @@ class PathRealizer:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
 
-    def linear(self, arm: Arm, q_from, displacement, fail_remove, what: str) -> np.ndarray:
+    def linear(self, arm: Arm, q_from, displacement, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
         res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
                                              self.o.linear, self.kinematics))
@@ -106,7 +106,8 @@ class PathRealizer:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
         return res.path
 
-    def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove, what: str) -> None:
+    def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove: RemoveEdge | RemoveNode,
+            what: str) -> None:
         """Append a segment after timing it and checking its timed samples (no clearance) in the scene as set up,
         else MotionFailed(fail_remove): the executed trajectory, not only the polyline, must be collision-free."""
         if np.ptp(np.asarray(seg.path), axis=0).max() <= 1e-9 and seg.gripper_after is None:
@@ -150,7 +151,8 @@ class PathRealizer:
         return X @ HALF_TURN_Z if is_turned(hold) else X
 
     # -- one path ----------------------------------------------------------------------------------------------
-    def realize(self, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph, path, others, q0, insertion: bool,
+    def realize(self, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph | ArmView, path, others, q0,
+                insertion: bool,
                 jaws: dict[Arm, float], held_start: tuple[np.ndarray, int] | None = None,
                 q_home: np.ndarray | None = None, home: bool = True):
         """Plan every motion along a graph path; raises MotionFailed naming what to remove.
@@ -177,12 +179,13 @@ class PathRealizer:
             """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
             nonlocal q, held
             layer_key, hold = node
+            drop = RemoveNode(node)
             layer = graph.layers[layer_key]
             X_WG = X_part @ self.X_PG(grasps, hold)
             q_grasp = self.refine(arm, layer.q[layer.row(hold)], X_WG)
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_grasp)[:3, 2]
-            back = self.linear(arm, q_grasp, -o.approach_distance_m * z, node, "approach")
+            back = self.linear(arm, q_grasp, -o.approach_distance_m * z, drop, "approach")
             self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
                                              "transit to pre-grasp"), part, False, opening_m=open_of(hold),
                                              label=f"to pre-grasp of {part} at {layer_key}"),
@@ -193,9 +196,9 @@ class PathRealizer:
                                              label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"),
                      node, "approach")
             scene(width_of(hold), held=(arm, X_GP))
-            lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], node, "lift")
+            lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], drop, "lift")
             self.add(segments, MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                             label=f"lift {part}"), node, "lift")
+                                             label=f"lift {part}"), drop, "lift")
             q, held = lift[-1], (X_GP, hold)
             holds_used.append(hold)
             placements.append(layer_key)
@@ -204,20 +207,21 @@ class PathRealizer:
             """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
             nonlocal q, held, X_part, last_open
             layer_key, hold = node
+            drop = RemoveNode(node)
             layer = graph.layers[layer_key]
             X_GP, _ = held
             row = layer.row(hold)
             scene(width_of(hold), held=(arm, X_GP))
-            if insertion and layer_key == "goal":
+            if insertion and layer.kind is LayerKind.GOAL:
                 q_ret = self.refine(arm, layer.extra["q_retracted"][row],
                                     layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
-                down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), node, "insert")
+                down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), drop, "insert")
                 self.ws.set_touching(False)      # the carry keeps the full clearance to the table and the base
                 carry = self.joint(arm, q, q_ret, came_by, "carry to the retracted pose")
                 place_kind, descend = SegmentKind.INSERT, down
             else:
                 q_place = self.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
-                up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], node, "descend")
+                up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], drop, "descend")
                 self.ws.set_touching(False)
                 carry = self.joint(arm, q, up[-1], came_by, "carry")
                 place_kind, descend = SegmentKind.DESCEND, up[::-1]
@@ -225,14 +229,14 @@ class PathRealizer:
                                              label=f"carry {part} to {layer_key}"), came_by, "carry")
             self.add(segments, MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
                                              gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"),
-                     node, place_kind.value)
+                     drop, place_kind.value)
             q_release = descend[-1]
             X_part = robot.fk_tcp(arm, q_release) @ X_GP
             scene(open_of(hold), X_WP=X_part)
             z = robot.fk_tcp(arm, q_release)[:3, 2]
-            retract = self.linear(arm, q_release, -o.approach_distance_m * z, node, "retract")
+            retract = self.linear(arm, q_release, -o.approach_distance_m * z, drop, "retract")
             self.add(segments, MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
-                                             label=f"retract from {part}"), node, "retract")
+                                             label=f"retract from {part}"), drop, "retract")
             q, held, last_open = retract[-1], None, open_of(hold)
             placements.append(layer_key)
 
@@ -253,14 +257,15 @@ class PathRealizer:
         # dispatch on the kind of each edge of the path, not on what the hand happens to hold
         prev, rest = (SOURCE, path) if held_start is None else (path[0], path[1:])
         for node in rest:
-            kind = graph.graph.edges[prev, node]["kind"]
-            if kind in ("pick", "regrasp"):
-                pick(node, (prev, node))
-            elif kind in ("transfer", CARRY_EDGE):
+            kind = graph.edge_kind(prev, node)
+            edge = RemoveEdge(prev, node)
+            if kind in (EdgeKind.PICK, EdgeKind.REGRASP):
+                pick(node, edge)
+            elif kind in (EdgeKind.TRANSFER, EdgeKind.CARRY):
                 if held is None:      # the part rests at prev's layer (placed there by the last transfer)
-                    pick(prev, (prev, node))
-                (carry_and_place if kind == "transfer" else carry_to)(node, (prev, node))
-            elif kind != "release":
+                    pick(prev, edge)
+                (carry_and_place if kind is EdgeKind.TRANSFER else carry_to)(node, edge)
+            elif kind is not EdgeKind.RELEASE:
                 raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
             prev = node
         if not home:
@@ -271,8 +276,8 @@ class PathRealizer:
         if held is not None:
             raise PlannerError(f"path {path} ends with {part} still in the hand")
         scene(last_open, X_WP=X_part)
-        back = self.joint(arm, q, q0 if q_home is None else q_home, (prev, SINK), "return to rest")
+        back = self.joint(arm, q, q0 if q_home is None else q_home, RemoveEdge(prev, SINK), "return to rest")
         self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=last_open,
-                                         label="back to rest"), (prev, SINK), "return to rest")
+                                         label="back to rest"), RemoveEdge(prev, SINK), "return to rest")
         grasp_seq = [int(grasp_of(h)) for h in holds_used]
         return segments, PartPlan(part, arm, grasp_seq, placements), X_part

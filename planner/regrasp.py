@@ -1,23 +1,28 @@
 """The regrasp graph of one part and one arm (paper Figs. 5–6), searched with Dijkstra.
 
-Layers: the part's start pose (top), its goal pose (bottom) and intermediate placements on the table (middle),
-each with the grasps accessible there. A node is (layer, hold id), hold id = 2·grasp id + 1 if the hand holds the
-grasp turned by pi about its approach axis (the fingers swapped), else 2·grasp id. Edges:
-  transfer — same grasp id, different layers: the hand carries the part; weight = joint-space distance between
-             the two grasp configurations + `transfer_cost`;
-  transit  — within an intermediate layer, through the layer's "released" hub: put the part down, move, grasp it
-             again; weight = `regrasp_cost` (so the search prefers few regrasps, then short motions).
-A virtual source connects to every start node (weight: distance from the arm's current configuration to the
-pre-grasp), every goal node connects to a virtual sink. Edges are checked lazily by the caller, which removes
-an edge or node that fails motion planning and searches again.
+Layers (`LayerKind`): the part's start pose (top), its goal pose (bottom) and intermediate placements on the
+table (middle), each with the holds accessible there. A node is (layer key, hold id), hold id = 2·grasp id + 1 if
+the hand holds the grasp turned by pi about its approach axis (the fingers swapped), else 2·grasp id. Edges
+(`EdgeKind`):
+  PICK     — from a virtual source to every start node; weight = distance from the arm's current configuration
+             to the pre-grasp;
+  TRANSFER — same hold, different layers: the hand carries the part; weight = joint-space distance between the
+             two grasp configurations + `transfer_cost`;
+  RELEASE, REGRASP — within an intermediate layer, into and out of the layer's hub node (layer key, -1): put the
+             part down, move, grasp it again; weight = `regrasp_cost` / 2 each (so the search prefers few
+             regrasps, then short motions);
+  DONE     — from every goal node to a virtual sink.
+Edges are checked lazily by the caller, which removes an edge or node that fails motion planning (`RemoveEdge`,
+`RemoveNode`) and searches again. The networkx graph stays inside this module: callers ask the graph object.
 
-`DualRegraspGraph` joins the two arms' graphs of one part into one graph over (arm, layer, hold) nodes through
-hand-over layers (`planner.handover`): `carry` edges take the part to a hand-over pose, `handover` edges pass it
-from one hand to the other there.
+`DualRegraspGraph` joins the two arms' graphs of one part into one graph over (arm, layer key, hold) nodes through
+hand-over layers (`planner.handover`): CARRY edges take the part to a hand-over pose, HANDOVER edges pass it from
+one hand to the other there.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -28,28 +33,113 @@ from planner.robot import Arm
 SOURCE, SINK = ("source", -1), ("sink", -1)
 
 
+class LayerKind(enum.Enum):
+    """Where a layer's placement sits in the search."""
+
+    START = "start"                 # the part's initial pose
+    GOAL = "goal"                   # its goal (the assembled pose for the second part)
+    INTERMEDIATE = "intermediate"   # a placement on the table where the hand can regrasp
+    GIVE = "give"                   # a hand-over pose, reached by the giving arm
+    TAKE = "take"                   # the same hand-over pose, left by the taking arm
+
+
+class EdgeKind(enum.Enum):
+    """What the hand does along an edge (module docstring)."""
+
+    PICK = "pick"
+    TRANSFER = "transfer"
+    RELEASE = "release"
+    REGRASP = "regrasp"
+    DONE = "done"
+    CARRY = "carry"          # a transfer into a hand-over layer: the hand carries the part there, holding on
+    HANDOVER = "handover"    # the giving arm's hold -> the taking arm's hold at one hand-over pose
+
+
+@dataclass(frozen=True)
+class RemoveEdge:
+    """A graph edge whose motion failed."""
+
+    a: tuple
+    b: tuple
+
+    def lifted(self, arm: Arm) -> RemoveEdge:
+        """The same edge of one arm's graph as an edge of the part's two-arm graph."""
+        return RemoveEdge(dual_node(arm, self.a), dual_node(arm, self.b))
+
+
+@dataclass(frozen=True)
+class RemoveNode:
+    """A graph node whose motion failed."""
+
+    node: tuple
+
+    def lifted(self, arm: Arm) -> RemoveNode:
+        """The same node of one arm's graph as a node of the part's two-arm graph."""
+        return RemoveNode(dual_node(arm, self.node))
+
+
 @dataclass
 class Layer:
-    """One placement of the part with the grasps (of one arm) accessible there."""
+    """One placement of the part with the holds (of one arm) accessible there."""
 
-    key: str                        # "start", "goal" or "int<k>"
+    key: str                        # the placement's name in plans: "start", "goal", "int<k>", "give<k>", "take<k>"
+    kind: LayerKind
     X_WP: np.ndarray                # the part's pose when resting here (goal: assembled pose for the second part)
-    grasp_ids: np.ndarray           # (M,)
+    hold_ids: np.ndarray            # (M,) hold ids (2·grasp id + turned)
     q: np.ndarray                   # (M, nq) configuration at the grasp
     q_approach: np.ndarray | None   # (M, nq) at the pre-grasp pose, if known
     placement_id: int | None = None
     yaw_rad: float | None = None
     extra: dict = field(default_factory=dict)   # e.g. the insertion paths of the goal layer
 
-    def row(self, gid: int) -> int:
-        return int(np.flatnonzero(self.grasp_ids == gid)[0])
-
-    @property
-    def intermediate(self) -> bool:
-        return self.key.startswith("int")
+    def row(self, hold: int) -> int:
+        """The row of a hold id in this layer's arrays."""
+        return int(np.flatnonzero(self.hold_ids == hold)[0])
 
 
-class RegraspGraph:
+class _Graph:
+    """The search and repair operations both graphs share; `_g` is the networkx graph."""
+
+    _g: nx.DiGraph
+
+    def shortest_path(self) -> list[tuple] | None:
+        """The cheapest node sequence from a start layer to a goal layer, or None if disconnected."""
+        try:
+            path = nx.dijkstra_path(self._g, SOURCE, SINK, weight="weight")
+        except (nx.NetworkXNoPath, nx.NodeNotFound):
+            return None
+        return path[1:-1]
+
+    def edge_kind(self, a: tuple, b: tuple) -> EdgeKind:
+        """The kind of the edge a -> b."""
+        return self._g.edges[a, b]["kind"]
+
+    def path_cost(self, path: list[tuple]) -> float:
+        """The summed edge weights of a path from the source through `path` to the sink."""
+        nodes = [SOURCE, *path, SINK]
+        return float(sum(self._g.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
+
+    def remove(self, item: RemoveEdge | RemoveNode) -> None:
+        """Drop an edge or node whose motion failed (nothing if it is already gone)."""
+        if isinstance(item, RemoveEdge):
+            if self._g.has_edge(item.a, item.b):
+                self._g.remove_edge(item.a, item.b)
+        elif self._g.has_node(item.node):
+            self._g.remove_node(item.node)
+
+    def connected(self, without: EdgeKind | None = None) -> bool:
+        """Whether any path joins the source to the sink (no motion checked), optionally with no `without` edge."""
+        g = self._g
+        if without is not None:
+            g = g.copy()
+            g.remove_edges_from([(u, v) for u, v, k in self._g.edges(data="kind") if k is without])
+        return g.has_node(SOURCE) and g.has_node(SINK) and nx.has_path(g, SOURCE, SINK)
+
+    def _count(self, kind: EdgeKind) -> int:
+        return sum(k is kind for k in nx.get_edge_attributes(self._g, "kind").values())
+
+
+class RegraspGraph(_Graph):
     """Nodes (layer key, hold id); see the module docstring for the edges and weights."""
 
     def __init__(self, part: str, arm: Arm, robot_arm_indices: np.ndarray, start: Layer, goal: Layer,
@@ -61,65 +151,49 @@ class RegraspGraph:
         self.transfer_cost, self.regrasp_cost = transfer_cost, regrasp_cost
         g = nx.DiGraph()
         for layer in self.layers.values():
-            for gid in layer.grasp_ids:
-                g.add_node((layer.key, int(gid)))
-        # transfer edges: same grasp id between layers (start -> int -> ... -> goal)
-        by_grasp: dict[int, list[str]] = {}
+            for h in layer.hold_ids:
+                g.add_node((layer.key, int(h)))
+        # transfer edges: same hold between layers (start -> int -> ... -> goal)
+        by_hold: dict[int, list[Layer]] = {}
         for layer in self.layers.values():
-            for gid in layer.grasp_ids:
-                by_grasp.setdefault(int(gid), []).append(layer.key)
-        for gid, keys in by_grasp.items():
-            for a in keys:
-                for b in keys:
-                    if a == b or a == "goal" or b == "start":
+            for h in layer.hold_ids:
+                by_hold.setdefault(int(h), []).append(layer)
+        for h, layers in by_hold.items():
+            for a in layers:
+                for b in layers:
+                    if a is b or a.kind is LayerKind.GOAL or b.kind is LayerKind.START:
                         continue
-                    g.add_edge((a, gid), (b, gid), kind="transfer", weight=self._transfer_weight(a, b, gid))
-        # transit edges through each intermediate layer's hub
+                    g.add_edge((a.key, h), (b.key, h), kind=EdgeKind.TRANSFER,
+                               weight=self._transfer_weight(a.key, b.key, h))
+        # release and regrasp edges through each intermediate layer's hub
         for layer in self.layers.values():
-            if layer.intermediate:
+            if layer.kind is LayerKind.INTERMEDIATE:
                 hub = (layer.key, -1)
-                for gid in layer.grasp_ids:
-                    g.add_edge((layer.key, int(gid)), hub, kind="release", weight=self.regrasp_cost / 2)
-                    g.add_edge(hub, (layer.key, int(gid)), kind="regrasp", weight=self.regrasp_cost / 2)
+                for h in layer.hold_ids:
+                    g.add_edge((layer.key, int(h)), hub, kind=EdgeKind.RELEASE, weight=self.regrasp_cost / 2)
+                    g.add_edge(hub, (layer.key, int(h)), kind=EdgeKind.REGRASP, weight=self.regrasp_cost / 2)
         q0 = None if q_current is None else np.asarray(q_current)[self.idx]
-        for gid in start.grasp_ids:
-            q = start.q_approach[start.row(int(gid))] if start.q_approach is not None else start.q[start.row(int(gid))]
+        for h in start.hold_ids:
+            q = start.q_approach[start.row(int(h))] if start.q_approach is not None else start.q[start.row(int(h))]
             w = 0.0 if q0 is None else float(np.linalg.norm(q[self.idx] - q0))
-            g.add_edge(SOURCE, ("start", int(gid)), kind="pick", weight=w)
-        for gid in goal.grasp_ids:
-            g.add_edge(("goal", int(gid)), SINK, kind="done", weight=0.0)
-        self.graph = g
+            g.add_edge(SOURCE, (start.key, int(h)), kind=EdgeKind.PICK, weight=w)
+        for h in goal.hold_ids:
+            g.add_edge((goal.key, int(h)), SINK, kind=EdgeKind.DONE, weight=0.0)
+        self._g = g
 
-    def _transfer_weight(self, a: str, b: str, gid: int) -> float:
+    def _transfer_weight(self, a: str, b: str, hold: int) -> float:
         la, lb = self.layers[a], self.layers[b]
-        qa, qb = la.q[la.row(gid)][self.idx], lb.q[lb.row(gid)][self.idx]
+        qa, qb = la.q[la.row(hold)][self.idx], lb.q[lb.row(hold)][self.idx]
         return float(np.linalg.norm(qa - qb)) + self.transfer_cost
 
-    def shortest_path(self) -> list[tuple[str, int]] | None:
-        """The cheapest node sequence from the start layer to the goal layer, or None if disconnected."""
-        try:
-            path = nx.dijkstra_path(self.graph, SOURCE, SINK, weight="weight")
-        except (nx.NetworkXNoPath, nx.NodeNotFound):
-            return None
-        return path[1:-1]
-
-    def remove_edge(self, a: tuple[str, int], b: tuple[str, int]) -> None:
-        if self.graph.has_edge(a, b):
-            self.graph.remove_edge(a, b)
-
-    def remove_node(self, node: tuple[str, int]) -> None:
-        if self.graph.has_node(node):
-            self.graph.remove_node(node)
+    def edges(self) -> list[tuple[tuple, tuple, EdgeKind, float]]:
+        """Every edge as (from, to, kind, weight), in insertion order."""
+        return [(u, v, d["kind"], d["weight"]) for u, v, d in self._g.edges(data=True)]
 
     @property
     def size(self) -> dict[str, int]:
-        kinds = nx.get_edge_attributes(self.graph, "kind").values()
-        return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
-                "transfer": sum(k == "transfer" for k in kinds), "layers": len(self.layers)}
-
-
-HANDOVER_EDGE = "handover"    # the giving arm's hold -> the taking arm's hold at one hand-over pose
-CARRY_EDGE = "carry"          # a transfer into a hand-over layer: the hand carries the part there, holding on
+        return {"nodes": self._g.number_of_nodes(), "edges": self._g.number_of_edges(),
+                "transfer": self._count(EdgeKind.TRANSFER), "layers": len(self.layers)}
 
 
 def dual_node(arm: Arm, node: tuple) -> tuple:
@@ -132,13 +206,13 @@ def arm_node(node: tuple) -> tuple[Arm | None, tuple]:
     return (None, node) if node in (SOURCE, SINK) else (Arm(node[0]), tuple(node[1:]))
 
 
-class DualRegraspGraph:
+class DualRegraspGraph(_Graph):
     """One part's regrasp graph over both arms: each arm's `RegraspGraph` plus hand-over layers joining them.
 
-    Nodes are (arm value, layer key, hold id). Each hand-over pose k adds, per arm, a layer "give<k>" (reached by
-    `carry` edges from the arm's start and intermediate layers with the same hold: the hand carries the part there)
-    and a layer "take<k>" (left by transfer edges to the arm's intermediate and goal layers with the same hold).
-    A `handover` edge joins (giver, give<k>, g) to (taker, take<k>, t) for every valid grasp pair; its weight,
+    Nodes are (arm value, layer key, hold id). Each hand-over pose k adds, per arm, a GIVE layer "give<k>" (reached
+    by CARRY edges from the arm's start and intermediate layers with the same hold: the hand carries the part there)
+    and a TAKE layer "take<k>" (left by TRANSFER edges to the arm's intermediate and goal layers with the same hold).
+    A HANDOVER edge joins (giver, give<k>, g) to (taker, take<k>, t) for every valid grasp pair; its weight,
     `handover_cost` plus the joint distances both arms travel between their current configuration and the
     hand-over, stands for the extra motion (the taker comes over, the giver goes back). Table regrasps, hand-overs
     or both: Dijkstra takes the cheapest path from the source to the sink.
@@ -152,32 +226,34 @@ class DualRegraspGraph:
         for arm, rg in self.graphs.items():
             for key, layer in rg.layers.items():
                 self.layers[(arm, key)] = layer
-            for u, v, data in rg.graph.edges(data=True):
-                g.add_edge(dual_node(arm, u), dual_node(arm, v), **data)
+            for u, v, kind, weight in rg.edges():
+                g.add_edge(dual_node(arm, u), dual_node(arm, v), kind=kind, weight=weight)
         q_current = np.asarray(q_current, float)
         for pose in handovers:
             self._add_handover(g, pose, q_current)
-        self.graph = g
+        self._g = g
 
     def _add_handover(self, g: nx.DiGraph, pose, q_current: np.ndarray) -> None:
         rows_of: dict[Arm, dict[int, int]] = {}
         for arm, rg in self.graphs.items():
-            give = Layer(f"give{pose.id}", pose.X_WP, pose.holds[arm], pose.q[arm], pose.q_approach[arm],
+            give = Layer(f"give{pose.id}", LayerKind.GIVE, pose.X_WP, pose.holds[arm], pose.q[arm],
+                         pose.q_approach[arm],
                          extra={"handover": pose.id})
-            take = Layer(f"take{pose.id}", pose.X_WP, pose.holds[arm], pose.q[arm], pose.q_approach[arm],
+            take = Layer(f"take{pose.id}", LayerKind.TAKE, pose.X_WP, pose.holds[arm], pose.q[arm],
+                         pose.q_approach[arm],
                          extra={"handover": pose.id})
             self.layers[(arm, give.key)], self.layers[(arm, take.key)] = give, take
             rows_of[arm] = {int(h): i for i, h in enumerate(pose.holds[arm])}
             idx = rg.idx
             for layer in rg.layers.values():
-                for h in np.intersect1d(layer.grasp_ids, pose.holds[arm]):
+                for h in np.intersect1d(layer.hold_ids, pose.holds[arm]):
                     h = int(h)
                     d = float(np.linalg.norm(layer.q[layer.row(h)][idx] - pose.q[arm][rows_of[arm][h]][idx]))
-                    if layer.key != "goal":
-                        g.add_edge((arm.value, layer.key, h), (arm.value, give.key, h), kind=CARRY_EDGE,
+                    if layer.kind is not LayerKind.GOAL:
+                        g.add_edge((arm.value, layer.key, h), (arm.value, give.key, h), kind=EdgeKind.CARRY,
                                    weight=d + rg.transfer_cost)
-                    if layer.key != "start":
-                        g.add_edge((arm.value, take.key, h), (arm.value, layer.key, h), kind="transfer",
+                    if layer.kind is not LayerKind.START:
+                        g.add_edge((arm.value, take.key, h), (arm.value, layer.key, h), kind=EdgeKind.TRANSFER,
                                    weight=d + rg.transfer_cost)
         pairs = pose.pair_holds()
         for giver, taker in ((Arm.RIGHT, Arm.LEFT), (Arm.LEFT, Arm.RIGHT)):
@@ -192,35 +268,25 @@ class DualRegraspGraph:
                 qg, qt = pose.q[giver][rows_of[giver][hg]], pose.q[taker][rows_of[taker][ht]]
                 w = (self.handover_cost + float(np.linalg.norm(qt[ti] - q_current[ti]))
                      + float(np.linalg.norm(qg[gi] - q_current[gi])))
-                g.add_edge(u, v, kind=HANDOVER_EDGE, weight=w)
+                g.add_edge(u, v, kind=EdgeKind.HANDOVER, weight=w)
 
-    def shortest_path(self) -> list[tuple] | None:
-        """The cheapest node sequence from a start layer to a goal layer, or None if disconnected."""
-        try:
-            path = nx.dijkstra_path(self.graph, SOURCE, SINK, weight="weight")
-        except (nx.NetworkXNoPath, nx.NodeNotFound):
-            return None
-        return path[1:-1]
-
-    def path_cost(self, path: list[tuple]) -> float:
-        """The summed edge weights of a path from the source through `path` to the sink."""
-        nodes = [SOURCE, *path, SINK]
-        return float(sum(self.graph.edges[a, b]["weight"] for a, b in zip(nodes, nodes[1:])))
-
-    def connected(self) -> bool:
-        """Whether any path joins the source to the sink (no motion checked)."""
-        return self.graph.has_node(SOURCE) and self.graph.has_node(SINK) and nx.has_path(self.graph, SOURCE, SINK)
-
-    def remove_edge(self, a: tuple, b: tuple) -> None:
-        if self.graph.has_edge(a, b):
-            self.graph.remove_edge(a, b)
-
-    def remove_node(self, node: tuple) -> None:
-        if self.graph.has_node(node):
-            self.graph.remove_node(node)
+    def arm_view(self, arm: Arm) -> ArmView:
+        """The part of this graph one arm moves in, asked like a `RegraspGraph` with that arm's nodes."""
+        return ArmView(self, arm)
 
     @property
     def size(self) -> dict[str, int]:
-        kinds = list(nx.get_edge_attributes(self.graph, "kind").values())
-        return {"nodes": self.graph.number_of_nodes(), "edges": self.graph.number_of_edges(),
-                "handover": sum(k == HANDOVER_EDGE for k in kinds), "layers": len(self.layers)}
+        return {"nodes": self._g.number_of_nodes(), "edges": self._g.number_of_edges(),
+                "handover": self._count(EdgeKind.HANDOVER), "layers": len(self.layers)}
+
+
+class ArmView:
+    """One arm's layers and edges of a `DualRegraspGraph`, looked up by that arm's (layer key, hold) nodes."""
+
+    def __init__(self, dual: DualRegraspGraph, arm: Arm):
+        self.dual, self.arm = dual, arm
+        self.layers = {key: layer for (a, key), layer in dual.layers.items() if a == arm}
+
+    def edge_kind(self, a: tuple, b: tuple) -> EdgeKind:
+        """The kind of the edge a -> b of this arm."""
+        return self.dual.edge_kind(dual_node(self.arm, a), dual_node(self.arm, b))

@@ -15,7 +15,7 @@ from cell.build import Cell
 from cell.planning import build_problem
 from planner.accessible import AccessSettings, GraspAccessibility
 from planner.handover import HandoverSettings, handover_pose, handover_rotations, sample_handover_poses
-from planner.regrasp import HANDOVER_EDGE, DualRegraspGraph, Layer, RegraspGraph
+from planner.regrasp import DualRegraspGraph, EdgeKind, Layer, LayerKind, RegraspGraph, RemoveEdge
 from planner.robot import Arm
 from tests.conftest import ASSETS
 
@@ -114,7 +114,8 @@ IDX = {Arm.RIGHT: np.arange(3, 9), Arm.LEFT: np.arange(9, 15)}
 
 
 def _layer(key: str, holds: list[int], q_value: float = 0.0) -> Layer:
-    return Layer(key, np.eye(4), np.array(holds, np.int64), np.full((len(holds), NQ), q_value), None)
+    kind = {"start": LayerKind.START, "goal": LayerKind.GOAL}.get(key, LayerKind.INTERMEDIATE)
+    return Layer(key, kind, np.eye(4), np.array(holds, np.int64), np.full((len(holds), NQ), q_value), None)
 
 
 class _Pose:
@@ -146,8 +147,8 @@ def test_a_hand_over_edge_connects_the_two_arms_graphs():
     dual = DualRegraspGraph("peg", graphs, [_Pose([2, 6], [10], [(0, 0), (1, 0)])], np.zeros(NQ))
     path = dual.shortest_path()
     assert path == [("right", "start", 2), ("right", "give0", 2), ("left", "take0", 10), ("left", "goal", 10)]
-    assert dual.graph.edges[path[1], path[2]]["kind"] == HANDOVER_EDGE
-    dual.remove_edge(path[1], path[2])
+    assert dual.edge_kind(path[1], path[2]) is EdgeKind.HANDOVER
+    dual.remove(RemoveEdge(path[1], path[2]))
     assert dual.shortest_path() is None and not dual.connected()
 
 

@@ -272,7 +272,7 @@ def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_p
     hold, so it ends at the goal and the hand ends empty (the path a failed direct carry leaves)."""
     from planner.integrated import _Planner
     from planner.realize import grasp_of
-    from planner.regrasp import RegraspGraph
+    from planner.regrasp import LayerKind, RegraspGraph, RemoveEdge, RemoveNode
     from planner.robot import Arm
 
     cell, problem, options, session, _, _ = demo
@@ -282,18 +282,19 @@ def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_p
     part, others = candidate.base, {candidate.other: problem.initial_poses[candidate.other]}
     arm = Arm.RIGHT
     X_start = problem.initial_poses[part]
-    start = planner._layer("start", part, X_start, planner._accessible(
+    start = planner._layer("start", LayerKind.START, part, X_start, planner._accessible(
         part, X_start, problem.grasps[part], others, planner._grasp_keys[part]), arm)
     goal = planner._goal_layers(candidate, base=True)[arm]
     layers = planner._intermediate_layers(part, arm, others, start, goal, True,
                                           planner._intermediate_poses(part, arm)[:16])
     graph = RegraspGraph(part, arm, cell.robot.arm_indices[arm], start, goal, layers, problem.q_start)
-    for h in start.grasp_ids:                       # the direct carries "failed"
-        graph.remove_edge(("start", int(h)), ("goal", int(h)))
+    for h in start.hold_ids:                        # the direct carries "failed"
+        graph.remove(RemoveEdge(("start", int(h)), ("goal", int(h))))
     for layer in layers:                            # and no regrasp: only transfers are left
-        graph.remove_node((layer.key, -1))
+        graph.remove(RemoveNode((layer.key, -1)))
     path = graph.shortest_path()
-    assert path is not None and len(path) == 3 and path[1][0].startswith("int") and path[0][1] == path[2][1]
+    assert path is not None and len(path) == 3 and graph.layers[path[1][0]].kind is LayerKind.INTERMEDIATE
+    assert path[0][1] == path[2][1]
     segments, part_plan, X_final = planner._realize(part, arm, graph, path, others, problem.q_start, False)
     assert part_plan.grasp_ids == [int(grasp_of(path[0][1]))] * 2   # the same grasp, picked twice
     assert [s.gripper_after for s in segments if s.gripper_after] == ["close", "open", "close", "open"]
@@ -308,6 +309,7 @@ def test_hold_ids_say_which_way_round_the_hand_holds_each_grasp(demo):
     at the layer's configuration: X_WP @ X_PG(hold) = FK, the turned grasp's closing axis y_G reversed."""
     from planner.integrated import _Planner
     from planner.realize import PathRealizer, is_turned
+    from planner.regrasp import LayerKind
 
     cell, problem, options, session, _, _ = demo
     planner = _Planner(problem, options, session)
@@ -319,10 +321,10 @@ def test_hold_ids_say_which_way_round_the_hand_holds_each_grasp(demo):
         X = problem.initial_poses[part]
         others = {k: v for k, v in problem.initial_poses.items() if k != part}
         acc = planner._accessible(part, X, problem.grasps[part], others, planner._grasp_keys[part])
-        layers += [(part, arm, planner._layer("start", part, X, acc, arm)) for arm in options.arms]
+        layers += [(part, arm, planner._layer("start", LayerKind.START, part, X, acc, arm)) for arm in options.arms]
     turns = []
     for part, arm, layer in layers:
-        for hold, q in zip(layer.grasp_ids, layer.q):
+        for hold, q in zip(layer.hold_ids, layer.q):
             X_WG = cell.robot.fk_tcp(arm, q)
             np.testing.assert_allclose(layer.X_WP @ PathRealizer.X_PG(problem.grasps[part], hold), X_WG, atol=2e-3)
             turns.append(bool(is_turned(hold)))
