@@ -138,13 +138,15 @@ class PeerScene:
 
     def disabled_pairs(self, world) -> set[tuple[int, int]]:
         """pybullet link pairs our collision world never checks (its pair rules and the overlaps at rest)."""
+        from planner.collision import PairKind
+
         model, gm = self.robot.model, world.gmodel
         link_names = {g.gid: (f"{g.arm.value}_hand" if g.group.value == "gripper"
                               else model.frames[gm.geometryObjects[g.gid].parentFrame].name)
                       for g in world.geoms if g.group.value in ("torso", "arm", "gripper")}
         checked = set()
         for (a, b), kind in zip(world._pair_geoms, world.pair_kind):
-            if kind == "robot" and a in link_names and b in link_names:
+            if kind is PairKind.ROBOT and a in link_names and b in link_names:
                 checked.add(frozenset((link_names[a], link_names[b])))
         links = [n for n in self.link_of]
         out = set()

@@ -62,6 +62,23 @@ class Group(enum.Enum):
     PART = "part"
 
 
+class PairKind(enum.Enum):
+    """How a checked pair is treated."""
+
+    ROBOT = "robot"        # the planning clearance applies
+    CONTACT = "contact"    # a task contact (part on the table, part in part): the contact tolerance applies
+    HELD = "held"          # a held part's exact mesh against the table and the other part: the clearance applies,
+                           # switched off in touching motions
+
+
+class ContactCopy(enum.Enum):
+    """Which copy of a part's mesh a geometry object is."""
+
+    EXACT = "exact"        # the mesh itself
+    MESH = "mesh"          # eroded by half the contact tolerance: meets the other part
+    HULL = "hull"          # the eroded copy's convex hull: meets the table
+
+
 @dataclass
 class _Geom:
     gid: int
@@ -70,7 +87,7 @@ class _Geom:
     arm: Arm | None = None      # for ARM / GRIPPER, and for a part's hand slot
     part: str | None = None     # for PART slots
     chain_index: int = -1       # position of an arm link along its arm (0 = J0)
-    contact: str = ""           # a part's eroded copy: "mesh" meets the other part, "hull" meets the table
+    contact: ContactCopy = ContactCopy.EXACT   # for PART slots: which copy of the part's mesh
 
 
 @dataclass
@@ -124,11 +141,11 @@ def eroded(mesh: trimesh.Trimesh, depth_m: float) -> trimesh.Trimesh:
 def _held_pair(held: _Geom, other: _Geom) -> bool:
     """Whether this is a held part's exact mesh against the table or another part's exact mesh (not the eroded
     copies): such a pair keeps the full clearance except during motions meant to touch."""
-    if held.group != Group.PART or held.arm is None or held.contact:
+    if held.group != Group.PART or held.arm is None or held.contact is not ContactCopy.EXACT:
         return False
     if other.group == Group.TABLE:
         return True
-    return (other.group == Group.PART and not other.contact and other.part != held.part
+    return (other.group == Group.PART and other.contact is ContactCopy.EXACT and other.part != held.part
             and other.arm != held.arm)
 
 
@@ -183,20 +200,19 @@ class CollisionWorld:
             # two eroded copies meet part to part: half the tolerance each adds up to the tolerance
             inner_mesh = eroded(mesh, contact_tolerance_m / 2)
             # against the table plane the convex hull is exact (and far cheaper than the mesh when resting on it)
-            copies = (("", mesh_to_bvh(mesh)), ("mesh", mesh_to_bvh(inner_mesh)), ("hull", convex_hull(inner_mesh)))
+            copies = ((ContactCopy.EXACT, mesh_to_bvh(mesh)), (ContactCopy.MESH, mesh_to_bvh(inner_mesh)),
+                      (ContactCopy.HULL, convex_hull(inner_mesh)))
             for arm in (None, *robot.arms):
                 tcp = model.frames[robot.tcp_frame[arm]] if arm is not None else None
                 for contact, bvh in copies:
-                    suffix = {"": "", "mesh": "~contact", "hull": "~table"}[contact]
+                    suffix = {ContactCopy.EXACT: "", ContactCopy.MESH: "~contact", ContactCopy.HULL: "~table"}[contact]
                     gname = f"{pname}@{'world' if arm is None else arm.value}{suffix}"
                     gid = gm.addGeometryObject(pin.GeometryObject(
                         gname, 0 if arm is None else tcp.parentJoint, 0 if arm is None else robot.tcp_frame[arm],
                         pin.SE3.Identity(), bvh))
                     self.geoms.append(_Geom(gid, gname, Group.PART, arm=arm, part=pname, contact=contact))
                     self.part_gid.setdefault((pname, arm), []).append(gid)
-        # "robot" (margin applies), "contact" (tolerance applies) or "held" (a held part's exact mesh against the
-        # table and the other part: margin applies, switched off in touching motions)
-        self.pair_kind: list[str] = []
+        self.pair_kind: list[PairKind] = []
         for a in self.geoms:
             for b in self.geoms:
                 if a.gid < b.gid:
@@ -210,8 +226,8 @@ class CollisionWorld:
         self._drop_pairs_colliding_at_rest(np.zeros(robot.nq) if q_rest is None else np.asarray(q_rest, float))
 
     @staticmethod
-    def _pair_kind(a: _Geom, b: _Geom) -> str | None:
-        """Which pairs exist: None for pairs never checked, else 'robot' or 'contact'."""
+    def _pair_kind(a: _Geom, b: _Geom) -> PairKind | None:
+        """Which pairs exist: None for pairs never checked, else how the pair is treated."""
         ga = {a.group, b.group}
         robotish = {Group.TORSO, Group.ARM, Group.GRIPPER}
         if a.group in robotish and b.group in robotish:
@@ -219,36 +235,36 @@ class CollisionWorld:
                 return None
             if Group.TORSO in ga:
                 # J0/J1 pairs too: the ones that overlap in every configuration are dropped afterwards
-                return "robot"
+                return PairKind.ROBOT
             if a.arm != b.arm:
-                return "robot" if min(a.chain_index, b.chain_index) >= 2 else None
-            return "robot" if abs(a.chain_index - b.chain_index) >= 3 else None
+                return PairKind.ROBOT if min(a.chain_index, b.chain_index) >= 2 else None
+            return PairKind.ROBOT if abs(a.chain_index - b.chain_index) >= 3 else None
         if Group.PART in ga:
             part = a if a.group == Group.PART else b
             other = b if part is a else a
             held_pair = _held_pair(part, other) if part.arm is not None else _held_pair(other, part)
             if held_pair:
-                return "held"
+                return PairKind.HELD
             if other.group in (Group.PART, Group.TABLE):
                 # task contacts: the eroded hull meets the table, the eroded meshes meet each other
-                wanted = "hull" if other.group == Group.TABLE else "mesh"
-                if part.contact != wanted or (other.group == Group.PART and other.contact != "mesh"):
+                wanted = ContactCopy.HULL if other.group == Group.TABLE else ContactCopy.MESH
+                if part.contact is not wanted or (other.group == Group.PART and other.contact is not ContactCopy.MESH):
                     return None
                 if other.group == Group.PART and (
                         other.part == part.part or (part.arm is not None and other.arm == part.arm)):
                     return None
-                return "contact"
-            if part.contact:
+                return PairKind.CONTACT
+            if part.contact is not ContactCopy.EXACT:
                 return None
             if other.group == Group.GRIPPER and other.arm == part.arm:
                 return None  # the hand holding the part touches it by design
             if other.group == Group.ARM and part.arm is not None and other.arm == part.arm and other.chain_index >= 5:
                 return None  # the held part rides on the wrist it is attached to
-            return "robot"
+            return PairKind.ROBOT
         if Group.TABLE in ga or Group.OBSTACLE in ga:
             other = b if a.group in (Group.TABLE, Group.OBSTACLE) else a
             if other.group in (Group.ARM, Group.GRIPPER):
-                return "robot" if other.chain_index >= 1 else None
+                return PairKind.ROBOT if other.chain_index >= 1 else None
             return None
         return None
 
@@ -347,7 +363,7 @@ class CollisionWorkspace:
             raise PlannerError(f"clearance {clearance_m!r} m must be finite and >= 0")
         self.clearance_m = clearance_m
         for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
-            req.security_margin = clearance_m if kind in ("robot", "held") else 0.0
+            req.security_margin = clearance_m if kind is not PairKind.CONTACT else 0.0
 
     def _set_slot(self, gid: int, placement: np.ndarray | None) -> None:
         obj = self.gmodel.geometryObjects[gid]
@@ -361,7 +377,7 @@ class CollisionWorkspace:
         a, b = self.world._pair_geoms[i]
         on = self._slot_active.get(a, True) and self._slot_active.get(b, True)
         kind = self.world.pair_kind[i]
-        if (self._ignore_contacts and kind == "contact") or (self.touching and kind == "held"):
+        if (self._ignore_contacts and kind is PairKind.CONTACT) or (self.touching and kind is PairKind.HELD):
             on = False
         self.gdata.activeCollisionPairs[i] = on
 
@@ -373,7 +389,7 @@ class CollisionWorkspace:
         """
         self.touching = bool(touching)
         for i, kind in enumerate(self.world.pair_kind):
-            if kind == "held":
+            if kind is PairKind.HELD:
                 self._refresh_pair(i)
 
     def ignore_task_contacts(self, ignore: bool) -> None:
@@ -384,14 +400,14 @@ class CollisionWorkspace:
         """
         self._ignore_contacts = bool(ignore)
         for i, kind in enumerate(self.world.pair_kind):
-            if kind == "contact":
+            if kind is PairKind.CONTACT:
                 self._refresh_pair(i)
 
     def contacts_ok(self) -> CollisionReport:
         """Part–part and part–table collisions only (beyond the contact tolerance), robot ignored."""
         pairs = []
         for (a, b), kind in zip(self.world._pair_geoms, self.world.pair_kind):
-            if kind != "contact" or not (self._slot_active.get(a, True) and self._slot_active.get(b, True)):
+            if kind is not PairKind.CONTACT or not (self._slot_active.get(a, True) and self._slot_active.get(b, True)):
                 continue
             ga, gb = self.gmodel.geometryObjects[a], self.gmodel.geometryObjects[b]
             res = coal.CollisionResult()

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.collision import CollisionWorkspace, Group
+from planner.collision import CollisionWorkspace, Group, PairKind
 from planner.checks import LIMIT_TOL, check_configuration, limit_violation
 from planner.errors import PlannerError, limit_text
 from planner.roadmap import Roadmap, bisection_order, search
@@ -205,7 +205,8 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
     for cp, req, kind in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests,
                              workspace.world.pair_kind):
-        req.security_margin = clearance_m if kind == "robot" and (cp.first in moving or cp.second in moving) else 0.0
+        robot_pair = kind is PairKind.ROBOT and (cp.first in moving or cp.second in moving)
+        req.security_margin = clearance_m if robot_pair else 0.0
     workspace.clearance_m = clearance_m
 
 
