@@ -97,7 +97,7 @@ class HandoverSearch:
         ids = np.unique(grasp_of(np.array(sorted(set().union(*(g | t for g, t in useful.values()))), np.int64)))
         grasps = subset(pl.p.grasps[part], ids)
         grasps_key = grasps_digest(grasps)
-        key = (id(pl.p.world), part, digest(X_WP, pl.p.q_start), grasps_key, pl.o.approach_distance_m, self.settings,
+        key = (pl.world_key, part, digest(X_WP, pl.p.q_start), grasps_key, pl.o.approach_distance_m, self.settings,
                tuple(sorted((a.value, tuple(sorted(g)), tuple(sorted(t))) for a, (g, t) in useful.items())))
         hit = pl.session.handovers.get(key)
         if hit is None:

@@ -43,7 +43,7 @@ from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
-from planner.session import PlannerSession, digest, grasps_digest, part_digest
+from planner.session import PlannerSession, digest, grasps_digest, part_digest, world_key
 
 __all__ = ["AssemblyProblem", "PlannerOptions", "PlannerSession", "plan_assembly"]
 
@@ -83,21 +83,23 @@ class _Planner:
         self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers, reused by the hand-over pass
         self._handover_pass = False
         self._handovers = HandoverSearch(self)
+        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
+        self._access: GraspAccessibility | None = None
 
-    def _access(self) -> GraspAccessibility:
-        """The session's accessibility tester for this robot, world and start configuration."""
-        settings = AccessSettings(approach_distance_m=self.o.approach_distance_m)
-        key = (id(self.robot), id(self.p.world), digest(self.p.q_start), settings)
-        if key not in self.session.accessibility:
-            self.session.accessibility[key] = GraspAccessibility(self.robot, self.p.world, self.p.q_start, settings)
-        return self.session.accessibility[key]
+    @property
+    def access(self) -> GraspAccessibility:
+        """The session's accessibility tester for this world and start configuration (made on first use)."""
+        if self._access is None:
+            settings = AccessSettings(approach_distance_m=self.o.approach_distance_m)
+            self._access = self.session.tester(self.p.world, self.world_key, self.p.q_start, settings)
+        return self._access
 
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
                     grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
         """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others), from the
         part's reach table at X_WP (session, then disk) so that only the other parts are checked again."""
         only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
+        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
                tuple(sorted((k, digest(v)) for k, v in others.items())))
         hit = self.session.accessible.get(key)
         if hit is None:
@@ -113,7 +115,7 @@ class _Planner:
 
     def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
         """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
+        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
         table = self.session.reach.get(key)
         if table is None and self.p.reach_cache is not None:
             table = self.p.reach_cache.load(self._reach_disk_key(part, X_WP, grasps), part, self.access.settings.arms,
@@ -135,7 +137,7 @@ class _Planner:
         from planner.roadmap import build_roadmap
 
         settings = dataclasses.replace(self.o.roadmap, seed=self.o.seed)
-        key = (id(self.p.world), arm, digest(self.p.q_start), settings)
+        key = (self.world_key, arm, digest(self.p.q_start), settings)
         roadmap = self.session.roadmaps.get(key)
         if roadmap is None:
             t = time.perf_counter()
@@ -169,7 +171,7 @@ class _Planner:
         p, o = self.p, self.o
         settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
                                     stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
-        key = (id(p.robot), id(p.world), tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
+        key = (self.world_key, tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
                digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
                self.access.settings)
         level = self.session.levels.get(key)
@@ -207,17 +209,23 @@ class _Planner:
 
     # -- top level --------------------------------------------------------------------------------------------
     def run(self) -> PlanResult:
+        """The plan; bad input found at any stage (a PlannerError) is an INVALID_INPUT result, never raised."""
         p = self.p
         result = PlanResult(PlanStatus.INFEASIBLE, joint_names=self.robot.joint_names, X_AB=p.X_AB,
                             q_start=p.q_start, seed=self.o.seed,
                             initial_poses={k: np.asarray(v) for k, v in p.initial_poses.items()})
         try:
             self._validate()
-        except PlannerError as exc:
+            return self._plan(result)
+        except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate, a grasp that is no pose
             result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
+            self.timings["total"] = time.perf_counter() - self.t0
+            result.trace, result.timings_s = self.trace, self.timings
             return result
+
+    def _plan(self, result: PlanResult) -> PlanResult:
+        p = self.p
         configure_ompl(self.o.seed)
-        self.access = self._access()
         notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
                  for n in p.parts if not self._stable_placements(n)]
         # the fast pre-checks are for a plain two-part problem; a sequence step (fixed parts) goes to the search
@@ -226,12 +234,8 @@ class _Planner:
         if blocker is not None:
             return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
-        try:
-            level = (self._assembly_level() if self.candidates is None
-                     else AssemblyLevelResult(self.candidates, build_report(self.candidates)))
-        except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate
-            result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
-            return result
+        level = (self._assembly_level() if self.candidates is None
+                 else AssemblyLevelResult(self.candidates, build_report(self.candidates)))
         self.timings["assembly_level"] = time.perf_counter() - t
         result.stats["candidates"] = level.report
         for c in level.candidates:
@@ -293,10 +297,9 @@ class _Planner:
         return result
 
     def _reach(self) -> dict:
-        key = id(self.robot)
-        if key not in self.session.arm_reach:
-            self.session.arm_reach[key] = arm_reach(self.robot)
-        return self.session.arm_reach[key]
+        if self.world_key not in self.session.arm_reach:
+            self.session.arm_reach[self.world_key] = arm_reach(self.robot)
+        return self.session.arm_reach[self.world_key]
 
     def _grasp_and_reach_blocker(self) -> Blocker | None:
         """A part with no grasp at all, or one no arm can grasp at its start pose even with the other part gone

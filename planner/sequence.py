@@ -37,7 +37,7 @@ from planner.parts import PartModel
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.robot import RobotModel
-from planner.session import digest
+from planner.session import world_key
 
 log = logging.getLogger(__name__)
 
@@ -253,8 +253,5 @@ def plan_step(p: SequenceProblem, o: PlannerOptions, session: PlannerSession, de
 
 def _access(p: SequenceProblem, o: PlannerOptions, session: PlannerSession) -> GraspAccessibility:
     """The session's accessibility tester (the same key the two-part search uses, so both share it)."""
-    settings = AccessSettings(approach_distance_m=o.approach_distance_m)
-    key = (id(p.robot), id(p.world), digest(p.q_start), settings)
-    if key not in session.accessibility:
-        session.accessibility[key] = GraspAccessibility(p.robot, p.world, p.q_start, settings)
-    return session.accessibility[key]
+    return session.tester(p.world, world_key(p.world), p.q_start,
+                          AccessSettings(approach_distance_m=o.approach_distance_m))

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import json
 
 import numpy as np
 
-from planner.accessible import AccessibleGrasps, GraspAccessibility
+from planner.accessible import AccessibleGrasps, AccessSettings, GraspAccessibility
+from planner.collision import CollisionWorld
 from planner.grasps import GraspSet
+from planner.level_cache import world_payload
 from planner.parts import PartModel
 
 
@@ -18,27 +21,36 @@ class PlannerSession:
     poses), the stable placements, every accessible-grasp set by (part, pose, grasps, other parts' poses) and every
     reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses — each
     arm's roadmap of the static cell, and the IK tracking of straight TCP lines and polished grasps. Keys
-    are exact byte digests, so any change of an input misses. Pass one session to successive calls; never shared
-    between threads.
+    are exact byte digests of the inputs' content (the world by `world_key`: robot URDF, arms, gripper, table,
+    obstacles, part meshes), so any change of an input misses and an equal world built again hits. Pass one session
+    to successive calls; never shared between threads.
     """
 
     def __init__(self, max_entries: int = 4096) -> None:
         self.max_entries = max_entries     # accessible-grasp sets kept; the oldest go first
-        self.accessibility: dict[tuple, GraspAccessibility] = {}
+        self.accessibility: dict[tuple, GraspAccessibility] = {}   # by (world, start configuration, settings)
         self.levels: dict[tuple, object] = {}
         self.accessible: dict[tuple, AccessibleGrasps] = {}
         self.placements: dict[tuple, list] = {}
         self.reach: dict[tuple, object] = {}   # planner.accessible.ReachTable by (part, pose, grasps)
         self.roadmaps: dict[tuple, object] = {}   # planner.roadmap.Roadmap by (world, arm, start, settings)
         self.kinematics = _BoundedDict(16 * max_entries)   # IK-tracked lines and polished grasps (pure kinematics)
-        self.arm_reach: dict[int, dict] = {}     # robot id -> planner.feasibility.arm_reach
+        self.arm_reach: dict[str, dict] = {}     # world key -> planner.feasibility.arm_reach of its robot
         self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
-        self.hits = {"assembly_level": 0, "accessible": 0}
-        self.misses = {"assembly_level": 0, "accessible": 0}
+        self.hits = {"assembly_level": 0}
+        self.misses = {"assembly_level": 0}
 
     def clear(self) -> None:
         """Drop every cached entry (e.g. after the cell changed)."""
         self.__init__(self.max_entries)
+
+    def tester(self, world: CollisionWorld, world_key: str, q_rest: np.ndarray,
+               settings: AccessSettings) -> GraspAccessibility:
+        """The accessibility tester of this world (its content key `world_key`), rest configuration and settings."""
+        key = (world_key, digest(q_rest), settings)
+        if key not in self.accessibility:
+            self.accessibility[key] = GraspAccessibility(world.robot, world, q_rest, settings)
+        return self.accessibility[key]
 
     def remember(self, key: tuple, value: AccessibleGrasps) -> AccessibleGrasps:
         """Store an accessible-grasp set, evicting the oldest beyond `max_entries`."""
@@ -66,6 +78,11 @@ class _BoundedDict(dict):
         super().__setitem__(key, value)
         while len(self) > self.limit:
             self.pop(next(iter(self)))
+
+
+def world_key(world: CollisionWorld) -> str:
+    """Content digest of a collision world and its robot, for cache keys (never the objects' ids)."""
+    return hashlib.sha256(json.dumps(world_payload(world), sort_keys=True).encode()).hexdigest()
 
 
 def digest(*arrays) -> str:

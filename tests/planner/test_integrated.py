@@ -267,6 +267,18 @@ def test_invalid_input_is_reported_not_raised(demo):
     assert plan.status is PlanStatus.INVALID_INPUT and "interpenetrate" in plan.reason
 
 
+def test_a_bad_grasp_found_in_the_search_is_an_invalid_input_result_not_an_exception(demo):
+    """Regression: a grasp whose X_PG is no rigid transform raised InvalidPose out of plan_assembly."""
+    _, problem, options, session, _, _ = demo
+    g = problem.grasps["block"]
+    X_PG = g.X_PG.copy()
+    X_PG[:, :3, :3] *= 1.01
+    bad = dataclasses.replace(g, X_PG=X_PG)
+    plan = plan_assembly(dataclasses.replace(problem, grasps={**problem.grasps, "block": bad}), options, session)
+    assert plan.status is PlanStatus.INVALID_INPUT
+    assert plan.reason == "grasp of part 'block' has a rotation block that is not a rotation matrix"
+
+
 def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_part(demo):
     """start(h) -> int(h) -> goal(h): the part is placed at the intermediate spot and picked again with the same
     hold, so it ends at the goal and the hand ends empty (the path a failed direct carry leaves)."""
@@ -277,7 +289,6 @@ def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_p
 
     cell, problem, options, session, _, _ = demo
     planner = _Planner(problem, options, session)
-    planner.access = planner._access()
     candidate = planner._assembly_level().accepted[0]
     part, others = candidate.base, {candidate.other: problem.initial_poses[candidate.other]}
     arm = Arm.RIGHT
@@ -313,7 +324,6 @@ def test_hold_ids_say_which_way_round_the_hand_holds_each_grasp(demo):
 
     cell, problem, options, session, _, _ = demo
     planner = _Planner(problem, options, session)
-    planner.access = planner._access()
     candidate = planner._assembly_level().accepted[0]
     layers = [(candidate.base, arm, layer) for arm, layer in planner._goal_layers(candidate, base=True).items()]
     layers += [(candidate.other, arm, layer) for arm, layer in planner._goal_layers(candidate, base=False).items()]
@@ -329,3 +339,26 @@ def test_hold_ids_say_which_way_round_the_hand_holds_each_grasp(demo):
             np.testing.assert_allclose(layer.X_WP @ PathRealizer.X_PG(problem.grasps[part], hold), X_WG, atol=2e-3)
             turns.append(bool(is_turned(hold)))
     assert len(turns) > 50 and any(turns) and not all(turns)   # both hand turns occur on the demo
+
+
+def test_session_caches_are_keyed_by_content_not_object_identity(demo):
+    """A cell loaded again (new robot and world objects, same content) reuses the session's tester and assembly
+    level; a changed world (another obstacle) does not."""
+    from planner.collision import BoxObstacle, CollisionWorld
+    from planner.integrated import _Planner
+
+    cell, problem, options, session, _, _ = demo
+    again = build_problem(Cell.load(DEMO))
+    assert again.world is not problem.world and again.robot is not problem.robot
+    first, second = _Planner(problem, options, session), _Planner(again, options, session)
+    assert second.world_key == first.world_key and second.access is first.access
+    hits = session.hits["assembly_level"]
+    second._assembly_level()
+    assert session.hits["assembly_level"] == hits + 1
+    X = np.eye(4)
+    X[:3, 3] = (0.3, 0.4, 0.0)
+    w = problem.world
+    other = CollisionWorld(w.robot, w.table, w.part_meshes, obstacles=(BoxObstacle("box", (0.05, 0.05, 0.05), X),),
+                           contact_tolerance_m=w.contact_tolerance_m, q_rest=problem.q_start)
+    third = _Planner(dataclasses.replace(problem, world=other), options, session)
+    assert third.world_key != first.world_key and third.access is not first.access
