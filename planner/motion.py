@@ -37,9 +37,6 @@ from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
 
-_OMPL_SEED: int | None = None   # the one process-wide OMPL seed, set by configure_ompl
-_IGNORED_SEEDS: set[int] = set()   # later seeds already warned about
-
 
 class MotionStatus(enum.Enum):
     """Outcome of a motion query; only EXACT carries a usable path."""
@@ -124,19 +121,34 @@ def ompl_rng_seed(seed: int) -> int:
     return int(seed) + 1
 
 
+class _OmplProcessSeed:
+    """OMPL's process-wide RNG seed: OMPL takes one seed per process, before its first planner, and ignores any
+    later one. This object is the only place that seeds it and remembers which seed it got."""
+
+    def __init__(self) -> None:
+        self.seed: int | None = None       # the planner seed in effect, once seeded
+        self.ignored: set[int] = set()     # later seeds already warned about
+
+    def configure(self, seed: int) -> int:
+        """Silence OMPL and seed it with `ompl_rng_seed(seed)` the first time; the planner seed in effect."""
+        seed = int(seed)
+        if self.seed is None:
+            from ompl import util as ou
+            ou.setLogLevel(ou.LogLevel.LOG_NONE)
+            ou.RNG.setSeed(ompl_rng_seed(seed))
+            self.seed = seed
+        elif seed != self.seed and seed not in self.ignored:
+            self.ignored.add(seed)
+            log.warning("OMPL already seeded with %d in this process; seed %d is ignored", self.seed, seed)
+        return self.seed
+
+
+OMPL_SEED = _OmplProcessSeed()
+
+
 def configure_ompl(seed: int = 0) -> int:
-    """Silence OMPL and seed its process-wide RNG once (with `ompl_rng_seed(seed)`); returns the planner seed in
-    effect (idempotent)."""
-    global _OMPL_SEED
-    if _OMPL_SEED is None:
-        from ompl import util as ou
-        ou.setLogLevel(ou.LogLevel.LOG_NONE)
-        ou.RNG.setSeed(ompl_rng_seed(seed))
-        _OMPL_SEED = int(seed)
-    elif int(seed) != _OMPL_SEED and int(seed) not in _IGNORED_SEEDS:
-        _IGNORED_SEEDS.add(int(seed))
-        log.warning("OMPL already seeded with %d in this process; seed %d is ignored", _OMPL_SEED, seed)
-    return _OMPL_SEED
+    """Silence OMPL and seed its process-wide RNG once (`OMPL_SEED`); returns the planner seed in effect."""
+    return OMPL_SEED.configure(seed)
 
 
 def interpolate_path(path: np.ndarray, max_step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
