@@ -152,132 +152,155 @@ class PathRealizer:
 
     # -- one path ----------------------------------------------------------------------------------------------
     def realize(self, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph | ArmView, path, others, q0,
-                insertion: bool,
-                jaws: dict[Arm, float], held_start: tuple[np.ndarray, int] | None = None,
+                insertion: bool, jaws: dict[Arm, float], held_start: tuple[np.ndarray, int] | None = None,
                 q_home: np.ndarray | None = None, home: bool = True):
         """Plan every motion along a graph path; raises MotionFailed naming what to remove.
 
         `jaws` is every arm's jaw opening (m) when the path starts. Returns (segments, PartPlan, final X_WP).
         A stretch of a two-arm path (`planner.handover_motion`) may start with the part already in the hand
-        (`held_start` = (X_GP, hold id) at path[0], from q0), end holding it after a `carry` edge (`home=False`)
+        (`held_start` = (X_GP, hold id) at path[0], from q0), end holding it after a CARRY edge (`home=False`)
         and go back to `q_home` instead of q0.
         """
-        robot, o = self.robot, self.o
-        segments: list[MotionSegment] = []
-        q = q0.copy()
-        X_part = graph.layers[path[0][0]].X_WP
-        held = held_start    # (X_GP, hold id) while the hand holds the part
-        holds_used, placements = [], []
-        gripper = robot.gripper
-        last_open = jaws[arm]
-        width_of = lambda hold: float(grasps.widths[grasp_row(grasps, hold)])  # noqa: E731
-        # the jaws open as the hand does (grasp width + margin, or the full stroke) to approach and to let go
-        open_of = lambda hold: gripper.approach_opening_m(width_of(hold))  # noqa: E731
-        scene = lambda opening, **kw: self.scene(others, part, arm, jaws, opening, **kw)  # noqa: E731
-
-        def pick(node, came_by):
-            """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
-            nonlocal q, held
-            layer_key, hold = node
-            drop = RemoveNode(node)
-            layer = graph.layers[layer_key]
-            X_WG = X_part @ self.X_PG(grasps, hold)
-            q_grasp = self.refine(arm, layer.q[layer.row(hold)], X_WG)
-            scene(open_of(hold), X_WP=X_part)
-            z = robot.fk_tcp(arm, q_grasp)[:3, 2]
-            back = self.linear(arm, q_grasp, -o.approach_distance_m * z, drop, "approach")
-            self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, self.joint(arm, q, back[-1], came_by,
-                                             "transit to pre-grasp"), part, False, opening_m=open_of(hold),
-                                             label=f"to pre-grasp of {part} at {layer_key}"),
-                     came_by, "transit to pre-grasp")
-            X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ X_part
-            self.add(segments, MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
-                                             open_of(hold), gripper_after="close",
-                                             label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"),
-                     node, "approach")
-            scene(width_of(hold), held=(arm, X_GP))
-            lift = self.linear(arm, q_grasp, [0, 0, o.lift_distance_m], drop, "lift")
-            self.add(segments, MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, width_of(hold),
-                                             label=f"lift {part}"), drop, "lift")
-            q, held = lift[-1], (X_GP, hold)
-            holds_used.append(hold)
-            placements.append(layer_key)
-
-        def carry_and_place(node, came_by):
-            """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
-            nonlocal q, held, X_part, last_open
-            layer_key, hold = node
-            drop = RemoveNode(node)
-            layer = graph.layers[layer_key]
-            X_GP, _ = held
-            row = layer.row(hold)
-            scene(width_of(hold), held=(arm, X_GP))
-            if insertion and layer.kind is LayerKind.GOAL:
-                q_ret = self.refine(arm, layer.extra["q_retracted"][row],
-                                    layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
-                down = self.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), drop, "insert")
-                self.ws.set_touching(False)      # the carry keeps the full clearance to the table and the base
-                carry = self.joint(arm, q, q_ret, came_by, "carry to the retracted pose")
-                place_kind, descend = SegmentKind.INSERT, down
-            else:
-                q_place = self.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
-                up = self.linear(arm, q_place, [0, 0, o.lift_distance_m], drop, "descend")
-                self.ws.set_touching(False)
-                carry = self.joint(arm, q, up[-1], came_by, "carry")
-                place_kind, descend = SegmentKind.DESCEND, up[::-1]
-            self.add(segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                             label=f"carry {part} to {layer_key}"), came_by, "carry")
-            self.add(segments, MotionSegment(arm, place_kind, descend, part, True, X_GP, width_of(hold),
-                                             gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"),
-                     drop, place_kind.value)
-            q_release = descend[-1]
-            X_part = robot.fk_tcp(arm, q_release) @ X_GP
-            scene(open_of(hold), X_WP=X_part)
-            z = robot.fk_tcp(arm, q_release)[:3, 2]
-            retract = self.linear(arm, q_release, -o.approach_distance_m * z, drop, "retract")
-            self.add(segments, MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, open_of(hold),
-                                             label=f"retract from {part}"), drop, "retract")
-            q, held, last_open = retract[-1], None, open_of(hold)
-            placements.append(layer_key)
-
-        def carry_to(node, came_by):
-            """Carry the held part to `node`'s layer (a hand-over pose) and hold it there."""
-            nonlocal q
-            layer_key, hold = node
-            layer = graph.layers[layer_key]
-            X_GP, _ = held
-            q_to = self.refine(arm, layer.q[layer.row(hold)], layer.X_WP @ np.linalg.inv(X_GP))
-            scene(width_of(hold), held=(arm, X_GP), touching=False)
-            carry = self.joint(arm, q, q_to, came_by, f"carry to {layer_key}")
-            self.add(segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, width_of(hold),
-                                             label=f"carry {part} to {layer_key}"), came_by, "carry")
-            q = carry[-1]
-            placements.append(layer_key)
-
+        walk = _Walk(self, part, grasps, arm, graph, others, q0, graph.layers[path[0][0]].X_WP, insertion, jaws,
+                     held_start)
         # dispatch on the kind of each edge of the path, not on what the hand happens to hold
         prev, rest = (SOURCE, path) if held_start is None else (path[0], path[1:])
         for node in rest:
             kind = graph.edge_kind(prev, node)
             edge = RemoveEdge(prev, node)
             if kind in (EdgeKind.PICK, EdgeKind.REGRASP):
-                pick(node, edge)
+                walk.pick(node, edge)
             elif kind in (EdgeKind.TRANSFER, EdgeKind.CARRY):
-                if held is None:      # the part rests at prev's layer (placed there by the last transfer)
-                    pick(prev, edge)
-                (carry_and_place if kind is EdgeKind.TRANSFER else carry_to)(node, edge)
+                if walk.held is None:      # the part rests at prev's layer (placed there by the last transfer)
+                    walk.pick(prev, edge)
+                (walk.carry_and_place if kind is EdgeKind.TRANSFER else walk.carry_to)(node, edge)
             elif kind is not EdgeKind.RELEASE:
                 raise PlannerError(f"regrasp graph edge {prev} -> {node} has an unknown kind {kind!r}")
             prev = node
         if not home:
-            if held is None:
+            if walk.held is None:
                 raise PlannerError(f"path {path} was to end holding {part}, but the hand let go of it")
-            grasp_seq = [int(grasp_of(h)) for h in holds_used]
-            return segments, PartPlan(part, arm, grasp_seq, placements), X_part
-        if held is not None:
+            return walk.segments, walk.part_plan(), walk.X_part
+        if walk.held is not None:
             raise PlannerError(f"path {path} ends with {part} still in the hand")
-        scene(last_open, X_WP=X_part)
-        back = self.joint(arm, q, q0 if q_home is None else q_home, RemoveEdge(prev, SINK), "return to rest")
-        self.add(segments, MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=last_open,
-                                         label="back to rest"), RemoveEdge(prev, SINK), "return to rest")
-        grasp_seq = [int(grasp_of(h)) for h in holds_used]
-        return segments, PartPlan(part, arm, grasp_seq, placements), X_part
+        walk.back_to_rest(RemoveEdge(prev, SINK), q0 if q_home is None else q_home)
+        return walk.segments, walk.part_plan(), walk.X_part
+
+
+class _Walk:
+    """The state of one arm moving one part along a graph path: where the arm and the part are, what the hand
+    holds, the jaws' last opening, and the segments, holds and placements so far."""
+
+    def __init__(self, r: PathRealizer, part: str, grasps: GraspSet, arm: Arm, graph: RegraspGraph | ArmView,
+                 others: dict[str, np.ndarray], q0: np.ndarray, X_WP: np.ndarray, insertion: bool,
+                 jaws: dict[Arm, float], held: tuple[np.ndarray, int] | None):
+        self.r, self.part, self.grasps, self.arm, self.graph = r, part, grasps, arm, graph
+        self.others, self.insertion, self.jaws = others, insertion, jaws
+        self.q = q0.copy()
+        self.X_part = X_WP                  # where the part rests (W), from the first layer's pose
+        self.held = held                    # (X_GP, hold id) while the hand holds the part
+        self.last_open = jaws[arm]          # m: the jaws' opening after the last gripper action
+        self.segments: list[MotionSegment] = []
+        self.holds_used: list[int] = []
+        self.placements: list[str] = []
+
+    def width(self, hold: int) -> float:
+        """The grasp's width (m)."""
+        return float(self.grasps.widths[grasp_row(self.grasps, hold)])
+
+    def opening(self, hold: int) -> float:
+        """The jaws open as the hand does (grasp width + margin, or the full stroke) to approach and to let go."""
+        return self.r.robot.gripper.approach_opening_m(self.width(hold))
+
+    def scene(self, opening: float, **kw) -> None:
+        self.r.scene(self.others, self.part, self.arm, self.jaws, opening, **kw)
+
+    def pick(self, node: tuple, came_by: RemoveEdge) -> None:
+        """Transit to the pre-grasp, approach, close, lift: the part rests at X_part in `node`'s layer."""
+        r, robot, o, arm, part = self.r, self.r.robot, self.r.o, self.arm, self.part
+        layer_key, hold = node
+        drop = RemoveNode(node)
+        layer = self.graph.layers[layer_key]
+        X_WG = self.X_part @ r.X_PG(self.grasps, hold)
+        q_grasp = r.refine(arm, layer.q[layer.row(hold)], X_WG)
+        self.scene(self.opening(hold), X_WP=self.X_part)
+        z = robot.fk_tcp(arm, q_grasp)[:3, 2]
+        back = r.linear(arm, q_grasp, -o.approach_distance_m * z, drop, "approach")
+        r.add(self.segments, MotionSegment(arm, SegmentKind.TRANSIT, r.joint(arm, self.q, back[-1], came_by,
+                                           "transit to pre-grasp"), part, False, opening_m=self.opening(hold),
+                                           label=f"to pre-grasp of {part} at {layer_key}"),
+              came_by, "transit to pre-grasp")
+        X_GP = np.linalg.inv(robot.fk_tcp(arm, q_grasp)) @ self.X_part
+        r.add(self.segments, MotionSegment(arm, SegmentKind.APPROACH, back[::-1], part, False, X_GP,
+                                           self.opening(hold), gripper_after="close",
+                                           label=f"grasp {part} ({grasp_of(hold)}) at {layer_key}"),
+              drop, "approach")
+        self.scene(self.width(hold), held=(arm, X_GP))
+        lift = r.linear(arm, q_grasp, [0, 0, o.lift_distance_m], drop, "lift")
+        r.add(self.segments, MotionSegment(arm, SegmentKind.LIFT, lift, part, True, X_GP, self.width(hold),
+                                           label=f"lift {part}"), drop, "lift")
+        self.q, self.held = lift[-1], (X_GP, hold)
+        self.holds_used.append(hold)
+        self.placements.append(layer_key)
+
+    def carry_and_place(self, node: tuple, came_by: RemoveEdge) -> None:
+        """Carry the held part, descend (or insert) into `node`'s layer, open, retract."""
+        r, robot, o, arm, part = self.r, self.r.robot, self.r.o, self.arm, self.part
+        layer_key, hold = node
+        drop = RemoveNode(node)
+        layer = self.graph.layers[layer_key]
+        X_GP, _ = self.held
+        row = layer.row(hold)
+        self.scene(self.width(hold), held=(arm, X_GP))
+        if self.insertion and layer.kind is LayerKind.GOAL:
+            q_ret = r.refine(arm, layer.extra["q_retracted"][row], layer.extra["X_WP_retracted"] @ np.linalg.inv(X_GP))
+            down = r.linear(arm, q_ret, -o.retract_distance_m * np.array([0, 0, 1.0]), drop, "insert")
+            r.ws.set_touching(False)      # the carry keeps the full clearance to the table and the base
+            carry = r.joint(arm, self.q, q_ret, came_by, "carry to the retracted pose")
+            place_kind, descend = SegmentKind.INSERT, down
+        else:
+            q_place = r.refine(arm, layer.q[row], layer.X_WP @ np.linalg.inv(X_GP))
+            up = r.linear(arm, q_place, [0, 0, o.lift_distance_m], drop, "descend")
+            r.ws.set_touching(False)
+            carry = r.joint(arm, self.q, up[-1], came_by, "carry")
+            place_kind, descend = SegmentKind.DESCEND, up[::-1]
+        r.add(self.segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, self.width(hold),
+                                           label=f"carry {part} to {layer_key}"), came_by, "carry")
+        r.add(self.segments, MotionSegment(arm, place_kind, descend, part, True, X_GP, self.width(hold),
+                                           gripper_after="open", label=f"{place_kind.value} {part} at {layer_key}"),
+              drop, place_kind.value)
+        q_release = descend[-1]
+        self.X_part = robot.fk_tcp(arm, q_release) @ X_GP
+        self.scene(self.opening(hold), X_WP=self.X_part)
+        z = robot.fk_tcp(arm, q_release)[:3, 2]
+        retract = r.linear(arm, q_release, -o.approach_distance_m * z, drop, "retract")
+        r.add(self.segments, MotionSegment(arm, SegmentKind.RETRACT, retract, part, False, None, self.opening(hold),
+                                           label=f"retract from {part}"), drop, "retract")
+        self.q, self.held, self.last_open = retract[-1], None, self.opening(hold)
+        self.placements.append(layer_key)
+
+    def carry_to(self, node: tuple, came_by: RemoveEdge) -> None:
+        """Carry the held part to `node`'s layer (a hand-over pose) and hold it there."""
+        r, arm, part = self.r, self.arm, self.part
+        layer_key, hold = node
+        layer = self.graph.layers[layer_key]
+        X_GP, _ = self.held
+        q_to = r.refine(arm, layer.q[layer.row(hold)], layer.X_WP @ np.linalg.inv(X_GP))
+        self.scene(self.width(hold), held=(arm, X_GP), touching=False)
+        carry = r.joint(arm, self.q, q_to, came_by, f"carry to {layer_key}")
+        r.add(self.segments, MotionSegment(arm, SegmentKind.CARRY, carry, part, True, X_GP, self.width(hold),
+                                           label=f"carry {part} to {layer_key}"), came_by, "carry")
+        self.q = carry[-1]
+        self.placements.append(layer_key)
+
+    def back_to_rest(self, edge: RemoveEdge, q_rest: np.ndarray) -> None:
+        """The empty hand goes back to `q_rest`."""
+        r, arm = self.r, self.arm
+        self.scene(self.last_open, X_WP=self.X_part)
+        back = r.joint(arm, self.q, q_rest, edge, "return to rest")
+        r.add(self.segments, MotionSegment(arm, SegmentKind.TRANSIT, back, None, False, opening_m=self.last_open,
+                                           label="back to rest"), edge, "return to rest")
+
+    def part_plan(self) -> PartPlan:
+        """The grasps used and the placements visited, in order."""
+        return PartPlan(self.part, self.arm, [int(grasp_of(h)) for h in self.holds_used], self.placements)
