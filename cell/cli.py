@@ -51,8 +51,8 @@ def cmd_demo(args) -> int:
 def cmd_candidates(args) -> int:
     from cell.build import Cell
     from cell.planning import build_problem, planner_options
-    from planner.accessible import AccessSettings, GraspAccessibility
-    from planner.assembly import AssemblySettings, plan_assembly_level
+    from planner.accessible import GraspAccessibility
+    from planner.assembly import plan_assembly_level
     from planner.assembly_report import format_table
 
     progress = StageLog(enabled=False if args.json else None)
@@ -66,14 +66,10 @@ def cmd_candidates(args) -> int:
     with progress.working("candidates", "placements and grasps of the parts"):
         problem = build_problem(cell)
     opts = planner_options(cell)
-    access = GraspAccessibility(cell.robot, cell.world, cell.q_rest,
-                                AccessSettings(approach_distance_m=opts.approach_distance_m))
+    access = GraspAccessibility(cell.robot, cell.world, cell.q_rest, opts.access_settings())
     with progress.working("candidates", "assembly candidates and their accessible grasps"):
         level = plan_assembly_level(problem.parts, problem.X_AB, cell.robot, cell.world, problem.grasps,
-                                    AssemblySettings(assembly_xy_m=opts.assembly_xy_m,
-                                                     retract_distance_m=opts.retract_distance_m,
-                                                     stability_ratio=opts.stability_ratio, q_rest=cell.q_rest,
-                                                     access=access.settings), access=access,
+                                    opts.assembly_settings(cell.q_rest), access=access,
                                     cache=problem.level_cache)
     progress.say("candidates", f"{len(level.candidates)} candidates")
     if args.png:

@@ -22,6 +22,7 @@ from cell.build import Cell
 from cell.errors import CellError
 from cell.execute import PlanExecutor, RunReport, RunStatus, plan_steps
 from cell.planning import plan_cell, time_and_check
+from perception.parts import pose_error
 from perception.sources import FrameSource
 from planner.errors import PlannerError
 from planner.plan import PlanResult, SegmentKind
@@ -74,13 +75,6 @@ def loop_tolerances(cell: Cell) -> LoopTolerances:
     a = cell.config.assembly
     return LoopTolerances(pick_m=a.pick_tolerance_m, pick_deg=a.pick_tolerance_deg,
                           assembled_m=a.assembled_tolerance_m, assembled_deg=a.assembled_tolerance_deg)
-
-
-def pose_error(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
-    """Translation (m) and rotation (deg) between two poses."""
-    dR = X_a[:3, :3].T @ X_b[:3, :3]
-    return float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3])), float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2,
-                                                                                               -1, 1))))
 
 
 @dataclass

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cell.build import Cell
-from cell.closed_loop import pose_error
+from perception.parts import pose_error
 from cell.demo import RECORDINGS, TEACH_RECORDING, demo_summary, write_demo_cell
 from cell.errors import CellError
 

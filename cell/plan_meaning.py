@@ -10,18 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from cell.errors import CellError
+from perception.parts import pose_error
 from planner.plan import PlanResult
 from planner.robot import Arm, RobotModel
 
 CONTINUITY_RAD = 1e-3          # a segment starts where the previous one ended
 STILL_RAD = 1e-6               # the arm a segment does not name holds still
-
-
-def _pose_error(X: np.ndarray, Y: np.ndarray) -> tuple[float, float]:
-    """Translation (m) and rotation (deg) between two poses."""
-    dR = X[:3, :3].T @ Y[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
-    return float(np.linalg.norm(X[:3, 3] - Y[:3, 3])), float(angle)
 
 
 def _pose(value, what: str) -> np.ndarray:
@@ -82,7 +76,7 @@ def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_
                 raise CellError(f"{where}: carries {seg.part} with the {seg.arm.value} hand, which "
                                 + ("never closed on it" if held is None else f"holds {held}"))
             X_GP = _pose(seg.X_GP, f"{where}: X_GP")
-            err = _pose_error(robot.fk_tcp(seg.arm, path[0]) @ X_GP, poses[seg.part])
+            err = pose_error(robot.fk_tcp(seg.arm, path[0]) @ X_GP, poses[seg.part])
             if err[0] > tol_m or err[1] > tol_deg:
                 raise CellError(f"{where}: the hand is {err[0] * 1e3:.1f} mm / {err[1]:.1f} deg away from where "
                                 f"{seg.part} is; it would carry nothing")
@@ -106,13 +100,13 @@ def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_
     if still:
         raise CellError(f"plan ends with {still} still in hand: nothing is released")
     for n in parts:
-        err = _pose_error(poses[n], _pose(plan.final_poses[n], f"final pose of {n}"))
+        err = pose_error(poses[n], _pose(plan.final_poses[n], f"final pose of {n}"))
         if err[0] > tol_m or err[1] > tol_deg:
             raise CellError(f"plan leaves {n} {err[0] * 1e3:.1f} mm / {err[1]:.1f} deg away from its final pose")
     if X_AB is None or len(parts) != 2:
         return                 # an N-part cell's assembled poses are checked by its sequence planner, not here
     a, b = parts
-    err = _pose_error(np.linalg.inv(poses[a]) @ poses[b], np.asarray(X_AB, dtype=np.float64))
+    err = pose_error(np.linalg.inv(poses[a]) @ poses[b], np.asarray(X_AB, dtype=np.float64))
     if err[0] > tol_m or err[1] > tol_deg:
         raise CellError(f"plan leaves {b} {err[0] * 1e3:.1f} mm / {err[1]:.1f} deg away from assembled on {a} "
                         "(the cell's relative pose X_AB)")

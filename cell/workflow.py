@@ -23,6 +23,7 @@ from cell.plan_meaning import check_plan_meaning
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
 from cell.runlog_scene import HoldFollower, frame_logger, start_scene
+from perception.parts import pose_error
 from planner.errors import PlannerError
 from planner.plan import PlanResult
 
@@ -50,13 +51,6 @@ class RunOutcome:
                 "timings_s": self.timings_s, "report": None if self.report is None else self.report.to_dict()}
 
 
-def pose_difference(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
-    """Translation (m) and rotation (deg) between two poses."""
-    dR = X_a[:3, :3].T @ X_b[:3, :3]
-    angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
-    return float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3])), float(angle)
-
-
 def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None, q_robot: dict[str, float] | None,
                            tol_m: float = 0.005, tol_deg: float = 2.0, tol_rad: float = 0.01,
                            poses_from: str = "perceived") -> None:
@@ -66,7 +60,7 @@ def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None
         for name, X in poses.items():
             if name not in plan.initial_poses:
                 raise CellError(f"the plan knows no part {name!r}; it plans {list(plan.initial_poses)}")
-            dt, dr = pose_difference(plan.initial_poses[name], X)
+            dt, dr = pose_error(plan.initial_poses[name], X)
             if dt > tol_m or dr > tol_deg:
                 raise CellError(f"part {name} ({poses_from}) is {dt * 1000:.1f} mm / {dr:.1f} deg away from where "
                                 f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")

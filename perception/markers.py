@@ -16,6 +16,13 @@ import numpy as np
 
 from perception.errors import PerceptionError
 
+
+def marker_corners_M(size_m: float) -> np.ndarray:
+    """The four corners (4, 3) of a square marker of side `size_m` (m) in its own frame M: x right, y up, z out of
+    the marker, in OpenCV's order TL, TR, BR, BL."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from calibration.camera import CameraModel
 from perception.errors import PerceptionError
-from perception.markers import Detection
+from perception.markers import Detection, marker_corners_M
 
 
 @dataclass(frozen=True)
@@ -29,9 +29,7 @@ class MarkerSpec:
 
     def corners_P(self) -> np.ndarray:
         """The four marker corners (4, 3) in the part frame, OpenCV order TL, TR, BR, BL."""
-        h = self.size_m / 2.0
-        c_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-        return c_M @ self.X_PM[:3, :3].T + self.X_PM[:3, 3]
+        return marker_corners_M(self.size_m) @ self.X_PM[:3, :3].T + self.X_PM[:3, 3]
 
 
 @dataclass(frozen=True)
@@ -102,6 +100,11 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return math.acos(min(1.0, max(-1.0, c)))
 
 
+def pose_error(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) between two poses."""
+    return float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3])), math.degrees(rotation_angle(X_a[:3, :3], X_b[:3, :3]))
+
+
 class PartPoseEstimator:
     """Estimates part poses in the camera frame from marker detections, given each part's layout."""
 
@@ -164,10 +167,8 @@ class PartPoseEstimator:
         cands = []
         for d in usable:
             s = specs[d.marker_id]
-            h = s.size_m / 2.0
-            obj_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj_M, d.corners_px, self.camera.K, self.camera.dist,
-                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(marker_corners_M(s.size_m), d.corners_px, self.camera.K,
+                                                     self.camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
             for k in range(n):
                 cands.append(_pose(rvecs[k], tvecs[k]) @ np.linalg.inv(s.X_PM))
         obj_all = np.concatenate([specs[d.marker_id].corners_P() for d in usable])

@@ -17,6 +17,7 @@ import trimesh
 
 from calibration.camera import CameraModel
 from perception.errors import PerceptionError
+from perception.markers import marker_corners_M
 from perception.parts import PartMarkers
 
 _NEAR_M = 0.01
@@ -91,9 +92,8 @@ def marker_decal(dictionary: int | cv2.aruco.Dictionary, marker_id: int, size_m:
     quiet_px = int(round(side_px * quiet_frac))
     img = cv2.aruco.generateImageMarker(d, int(marker_id), side_px, borderBits=1)
     tex = cv2.copyMakeBorder(img, quiet_px, quiet_px, quiet_px, quiet_px, cv2.BORDER_CONSTANT, value=255)
-    h = size_m / 2.0 * (side_px + 2 * quiet_px) / side_px
-    # marker frame M: x right, y up, z out of the marker (OpenCV's corner order TL, TR, BR, BL)
-    corners_M = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    # the texture includes the quiet zone around the black square
+    corners_M = marker_corners_M(size_m * (side_px + 2 * quiet_px) / side_px)
     corners_P = corners_M @ X_PM[:3, :3].T + X_PM[:3, 3]
     return TexturedQuad(texture=tex, corners_W=corners_P, name=name or f"marker{marker_id}")
 

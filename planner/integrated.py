@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
-from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
+from planner.accessible import AccessibleGrasps, GraspAccessibility
+from planner.assembly import AssemblyLevelResult, Candidate, plan_assembly_level
 from planner.assembly_report import build_report
 from planner.checks import check_configuration, check_pose
 from planner.errors import PlannerError
@@ -90,8 +90,7 @@ class _Planner:
     def access(self) -> GraspAccessibility:
         """The session's accessibility tester for this world and start configuration (made on first use)."""
         if self._access is None:
-            settings = AccessSettings(approach_distance_m=self.o.approach_distance_m)
-            self._access = self.session.tester(self.p.world, self.world_key, self.p.q_start, settings)
+            self._access = self.session.tester(self.p.world, self.world_key, self.p.q_start, self.o.access_settings())
         return self._access
 
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
@@ -169,8 +168,7 @@ class _Planner:
         """The assembly level (phases 1 and 2), from the session (or the problem's disk cache) when the same inputs
         were planned before."""
         p, o = self.p, self.o
-        settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
-                                    stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
+        settings = o.assembly_settings(p.q_start)
         key = (self.world_key, tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
                digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
                self.access.settings)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.accessible import AccessSettings
+from planner.assembly import AssemblySettings
 from planner.cartesian import LinearOptions
 from planner.collision import CollisionWorld
 from planner.errors import PlannerError
@@ -83,4 +85,13 @@ class PlannerOptions:
         HandoverSettings(positions_xy_m=self.handover_positions_xy_m, height_above_table_m=self.handover_height_m)
         if not self.arms or any(not isinstance(a, Arm) for a in self.arms):
             raise PlannerError(f"PlannerOptions.arms = {self.arms!r}: a non-empty tuple of {list(Arm)}")
+
+    def access_settings(self) -> AccessSettings:
+        """The grasp-accessibility settings these options imply."""
+        return AccessSettings(approach_distance_m=self.approach_distance_m)
+
+    def assembly_settings(self, q_rest: np.ndarray) -> AssemblySettings:
+        """The assembly level's settings these options imply, with the robot resting at q_rest (rad)."""
+        return AssemblySettings(assembly_xy_m=self.assembly_xy_m, retract_distance_m=self.retract_distance_m,
+                                stability_ratio=self.stability_ratio, q_rest=q_rest, access=self.access_settings())
 

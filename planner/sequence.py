@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.accessible import AccessSettings, GraspAccessibility
+from planner.accessible import GraspAccessibility
 from planner.assembly import Candidate, phase_two
 from planner.collision import CollisionWorld
 from planner.disassembly import (
@@ -253,5 +253,4 @@ def plan_step(p: SequenceProblem, o: PlannerOptions, session: PlannerSession, de
 
 def _access(p: SequenceProblem, o: PlannerOptions, session: PlannerSession) -> GraspAccessibility:
     """The session's accessibility tester (the same key the two-part search uses, so both share it)."""
-    return session.tester(p.world, world_key(p.world), p.q_start,
-                          AccessSettings(approach_distance_m=o.approach_distance_m))
+    return session.tester(p.world, world_key(p.world), p.q_start, o.access_settings())

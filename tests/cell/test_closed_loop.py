@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from cell.build import Cell
-from cell.closed_loop import chunks, expected_rest_poses, open_widths, pose_error
+from cell.closed_loop import chunks, expected_rest_poses, open_widths
+from perception.parts import pose_error
 from cell.demo import write_demo_cell
 from cell.execute import plan_steps
 from cell.planning import plan_cell, time_and_check

@@ -12,7 +12,8 @@ import pytest
 from cell.build import Cell
 from cell.robot_link import bridge_process, connect_driver
 from cell.runlog import PLAN_TOPIC, RunLog, read_runlog
-from cell.workflow import pose_difference, run_cell
+from cell.workflow import run_cell
+from perception.parts import pose_error
 from planner.robot import Arm
 from tests.conftest import ASSETS
 
@@ -60,7 +61,7 @@ def test_three_part_demo_executes_on_the_mock(tmp_path):
     final = replay_part_poses(cell, outcome)
     X_W1 = outcome.plan.final_poses["plate"]
     for name, X_1P in cell.assembled_poses().items():
-        dt, dr = pose_difference(final[name], X_W1 @ X_1P)
+        dt, dr = pose_error(final[name], X_W1 @ X_1P)
         assert dt < 1e-3 and dr < 0.5, (name, dt, dr)
     # the run log's plan carries the sequence report: the order, and the order the pin's head rules out
     log = read_runlog(log_path)

@@ -18,7 +18,8 @@ from cell.demo import RECORDINGS, write_demo_cell
 from cell.robot_link import bridge_process, connect_driver
 from cell.runlog import RunLog, read_runlog
 from cell.vision import open_source, teach
-from cell.workflow import pose_difference, run_cell
+from cell.workflow import run_cell
+from perception.parts import pose_error
 
 TIME_FACTOR = 10.0
 
@@ -72,7 +73,7 @@ def test_demo_run_assembles_the_parts(demo, demo_run):
     X_WA_goal = outcome.plan.final_poses["block"]
     expected = {"block": X_WA_goal, "peg": X_WA_goal @ taught.X_AB}
     for name, X in expected.items():
-        dt, dr = pose_difference(final[name], X)
+        dt, dr = pose_error(final[name], X)
         assert dt < 1e-3 and dr < 0.5, (name, dt, dr)
     # the block really stands at the assembly position on the table
     assert np.allclose(X_WA_goal[:2, 3], cell.config.assembly.position_xy_m, atol=1e-6)

@@ -43,3 +43,25 @@ def test_one_far_outlier_is_rejected_and_the_rest_average(w, t, seed):
     assert not f.inliers[-1]
     assert np.linalg.norm(f.X[:3, 3] - truth[:3, 3]) < 5e-4
     assert rotation_angle(f.X[:3, :3], truth[:3, :3]) < np.radians(0.2)
+
+
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 3.1))
+def test_pose_error_gives_the_angle_and_distance_built_in(seed, angle):
+    """A pose turned by a known angle about a random axis and moved by a known offset reads back both."""
+    from perception.parts import pose_error
+
+    axis = Rotation.random(random_state=seed).apply([0.0, 0.0, 1.0])
+    X_a = np.eye(4)
+    X_a[:3, :3] = Rotation.random(random_state=seed + 1).as_matrix()
+    X_b = X_a.copy()
+    X_b[:3, :3] = X_a[:3, :3] @ Rotation.from_rotvec(angle * axis).as_matrix()
+    X_b[:3, 3] += (0.003, -0.004, 0.0)
+    dt, dr = pose_error(X_a, X_b)
+    assert abs(dt - 0.005) < 1e-12 and abs(dr - np.degrees(angle)) < 1e-4
+
+
+def test_marker_corners_follow_opencv_order_tl_tr_br_bl():
+    from perception.markers import marker_corners_M
+
+    c = marker_corners_M(0.02)
+    np.testing.assert_allclose(c, [[-0.01, 0.01, 0], [0.01, 0.01, 0], [0.01, -0.01, 0], [-0.01, -0.01, 0]])
