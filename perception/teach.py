@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import coal
 import numpy as np
 import trimesh
 
@@ -59,13 +60,21 @@ def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_
     return TeachResult(fused.X, fused.n_used, len(per_frame), fused.spread_t_m, fused.spread_r_rad, rejected)
 
 
-def _collide(X_AB: np.ndarray, objs) -> bool:
-    """Whether B at X_AB overlaps A (fcl objects (A, B), A at the identity)."""
-    import fcl
+def _bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
+    """A coal BVH of a triangle mesh (coal: the collision library the planner uses too)."""
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(len(mesh.faces), len(mesh.vertices))
+    bvh.addVertices(np.asarray(mesh.vertices, dtype=np.float64))
+    bvh.addTriangles(np.asarray(mesh.faces, dtype=np.int64))
+    bvh.endModel()
+    return bvh
 
-    oa, ob = objs
-    ob.setTransform(fcl.Transform(X_AB[:3, :3], X_AB[:3, 3]))
-    return fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+def _collide(X_AB: np.ndarray, bvhs: tuple[coal.BVHModelOBBRSS, coal.BVHModelOBBRSS]) -> bool:
+    """Whether B at X_AB overlaps A (A at the identity)."""
+    a, b = bvhs
+    return coal.collide(a, coal.Transform3s(), b, coal.Transform3s(X_AB[:3, :3], X_AB[:3, 3]),
+                        coal.CollisionRequest(), coal.CollisionResult()) > 0
 
 
 def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray,
@@ -75,16 +84,7 @@ def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np
 
     Returns (X_AB refined, signed shift in metres). Raises when no contact lies within max_shift_m either way.
     """
-    import fcl
-
-    def bvh(mesh: trimesh.Trimesh):
-        m = fcl.BVHModel()
-        m.beginModel(len(mesh.vertices), len(mesh.faces))
-        m.addSubModel(mesh.vertices, mesh.faces)
-        m.endModel()
-        return m
-
-    objs = (fcl.CollisionObject(bvh(mesh_a), fcl.Transform()), fcl.CollisionObject(bvh(mesh_b), fcl.Transform()))
+    objs = (_bvh(mesh_a), _bvh(mesh_b))
     d = np.asarray(direction_A, float)
     d = d / np.linalg.norm(d)
 
