@@ -11,7 +11,7 @@ from calibration.board import DICTIONARIES, BoardSpec
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 
-MIN_PNP_CORNERS = 6  # matchImagePoints + a planar PnP need at least this many (technotes §8.4)
+MIN_PNP_CORNERS = 6  # matchImagePoints + a planar PnP need at least this many
 
 
 @dataclass

@@ -183,7 +183,7 @@ def calibrate_intrinsics(
     """Calibrate K and distortion from (image, stamp) frames of a ChArUco board (folder, MCAP or live camera).
 
     Stops reading after `max_views` accepted views, so a live source ends. `flags` are OpenCV calibrateCamera
-    flags; CALIB_FIX_K3 by default because k3 drifts with few views (technotes §8.4).
+    flags; CALIB_FIX_K3 by default because k3 drifts with few views (to 0.26 on zero-distortion data).
     """
     t0 = time.perf_counter()
     detector = BoardDetector(board)

@@ -1,7 +1,7 @@
 """ArUco marker detection: OpenCV's ArucoDetector plus an unbiased edge-line corner refinement (pixels).
 
 OpenCV's SUBPIX/CONTOUR corners sit 0.2-0.7 px inside the true square and CORNER_REFINE_APRILTAG returns corners
-shifted by about +0.5 px in x and y on this version (technotes §8; measured against the synthetic renderer,
+shifted by about +0.5 px in x and y on this version (measured against the synthetic renderer,
 tests/perception/test_markers.py). The edge refinement here finds each of the four outer border edges as the
 50 % crossing between the black border and the white quiet zone along many profiles, fits a line per edge and
 intersects adjacent lines: a blurred step crosses its mid level exactly at the true edge, so it is unbiased.
@@ -112,7 +112,7 @@ class MarkerDetector:
 
     def _raw(self, gray: np.ndarray) -> list[Detection]:
         corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple
             return []
         return [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
 

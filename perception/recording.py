@@ -1,7 +1,8 @@
 """Record camera frames to MCAP in the ROS 2 convention: CompressedImage + CameraInfo, ground truth as TFMessage.
 
 No ROS install is needed: the `.msg` definitions are written out here in rosbag2's concatenated format
-(technotes §7). Files use no chunk compression, since JPEG payloads do not compress further.
+(mcap-ros2-support needs each message's full text with its dependencies). Files use no chunk compression, since
+JPEG payloads do not compress further.
 """
 
 from __future__ import annotations

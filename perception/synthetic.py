@@ -3,8 +3,8 @@
 Rendering is a per-pixel z-buffer over planar primitives (mesh triangles and textured quads) at `supersample`x
 resolution, then area-downsampled (sensor integration), blurred and noised. Inverse depth is affine in pixel
 coordinates on a plane, so each primitive's depth is three numbers. Texture pixel edges follow OpenCV's convention:
-a texture of width w spans [-0.5, w - 0.5] in pixel coordinates, so its outer edges land exactly on `corners_W`
-(technotes §8.2). Lens distortion is applied by remapping an ideal rendering.
+a texture of width w spans [-0.5, w - 0.5] in pixel coordinates, so its outer edges land exactly on
+`corners_W`. Lens distortion is applied by remapping an ideal rendering.
 """
 
 from __future__ import annotations

@@ -5,13 +5,14 @@
 holds the per-query state: where each part is, which part an arm holds, the jaw openings and the clearance.
 
 Every part has three geometry "slots" — on the table/world, in the right hand, in the left hand — registered with
-all their pairs up front; placing, attaching and detaching only move slots and toggle pairs, so GeometryData
-never needs rebuilding (technotes pitfall 9). Parts are exact BVH meshes: they are small, and their concavity
-(a pocket) matters. Contacts that are part of the task (a part resting on the table or on the other part) are
-allowed up to `contact_tolerance_m` of penetration between the parts and half of it into the table (each part has
-a copy eroded by half the tolerance for those pairs); everything the robot touches counts, inflated by the
-clearance margin. A held part meets the table and the other part with its exact mesh and the clearance margin
-too, except in motions meant to touch (lift off, set down, insert: `CollisionWorkspace.set_touching(True)`).
+all their pairs up front; placing, attaching and detaching only move slots and toggle pairs, so GeometryData never
+needs rebuilding (pinocchio needs a new GeometryData after any change of objects or pairs). Parts are exact BVH
+meshes: they are small, and their concavity (a pocket) matters. Contacts that are part of the task (a part resting
+on the table or on the other part) are allowed up to `contact_tolerance_m` of penetration between the parts and half
+of it into the table (each part has a copy eroded by half the tolerance for those pairs); everything the robot
+touches counts, inflated by the clearance margin. A held part meets the table and the other part with its exact mesh
+and the clearance margin too, except in motions meant to touch (lift off, set down, insert:
+`CollisionWorkspace.set_touching(True)`).
 """
 
 from __future__ import annotations

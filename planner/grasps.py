@@ -24,7 +24,7 @@ from planner.parts import PartModel
 
 log = logging.getLogger(__name__)
 
-_RAY_OFFSET_M = 1e-5  # embree is float32: start rays just inside the surface (technotes §9)
+_RAY_OFFSET_M = 1e-5  # embree is float32: start rays just inside the surface
 _CONTACT_GAP_M = 2.5e-4  # a closing finger's swept box stops this short of its contact point
 
 

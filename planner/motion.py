@@ -7,7 +7,8 @@ of the static cell answers most queries that the straight segment does not, chec
 the current scene (deterministic: no OMPL random state involved). The planning checker
 inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
 space extent); the path, shortcut by a fixed amount of simplification (no time bound, so the load cannot change
-it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (technotes §3, pitfall 1).
+it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (OMPL's default resolution, 0.01 of the
+14.7 rad extent, lets simplified paths graze obstacles).
 `check_path` is that dense check, reusable by an independent plan checker.
 
 Determinism: OMPL draws every planner/simplifier RNG seed from one process-wide generator seeded once by
@@ -16,8 +17,8 @@ exposed by the 2.0.1 bindings, and Python subclasses of the state space are not 
 the same sequence of queries in a fresh process give the same paths; a query's path may depend on how many OMPL
 queries ran before it in that process. Straight-segment and roadmap answers never touch OMPL and are fully
 deterministic.
-No OMPL object outlives a call (technotes §3.3); `solve()` holds the GIL, so call this from a worker process
-when an event loop shares the process (pitfall 4).
+No OMPL object outlives a call (OMPL objects alive at exit make nanobind report leaks); `solve()` holds the GIL,
+so call this from a worker process when an event loop shares the process.
 """
 
 from __future__ import annotations
@@ -73,8 +74,8 @@ class MotionOptions:
         if not (np.isfinite(self.clearance_m) and self.clearance_m >= 0):
             raise PlannerError(f"MotionOptions.clearance_m = {self.clearance_m!r}: must be finite and >= 0")
         if self.resolution > 0.05:
-            raise PlannerError(f"MotionOptions.resolution = {self.resolution}: must be <= 0.05 (technotes §3: "
-                               "0.002–0.005 keeps planned segments from clipping obstacles)")
+            raise PlannerError(f"MotionOptions.resolution = {self.resolution}: must be <= 0.05 "
+                               "(0.002–0.005 keeps planned segments from clipping obstacles)")
         if self.replans < 0 or self.range_rad < 0:
             raise PlannerError(f"MotionOptions.replans = {self.replans}, range_rad = {self.range_rad}: must be >= 0")
 
@@ -388,4 +389,4 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             return MotionStatus.INVALID_PATH, None, f"every planned path failed the dense re-check: {last_violation}"
         return MotionStatus.TIMEOUT, None, f"time limit {options.time_limit_s:.3f} s used up"
     finally:
-        del ss, planner, start, goal, space   # no OMPL object outlives the call (technotes §3.3)
+        del ss, planner, start, goal, space   # no OMPL object outlives the call

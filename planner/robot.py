@@ -48,7 +48,7 @@ NEXTAGE_ARMS = {
     Arm.LEFT: ArmSpec(tuple(f"LARM_JOINT{i}" for i in range(6)), "LARM_JOINT5_Link", "CHEST_JOINT0"),
 }
 
-# the Nextage's factory goInitial pose (deg by joint name; torso and head at 0), shared/nextage/NOTES.md §6
+# the Nextage's factory goInitial pose (deg by joint name; torso and head at 0)
 NEXTAGE_GO_INITIAL_DEG = {
     **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
     **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},

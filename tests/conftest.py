@@ -25,7 +25,7 @@ ASSETS = REPO / "cell" / "assets"
 URDF = ASSETS / "nextage_open.urdf"
 TABLE_HEIGHT_M = -0.15
 
-# goInitial pose of the Nextage (deg), shared/nextage/NOTES.md §6
+# goInitial pose of the Nextage (deg), as the factory firmware defines it
 INIT_POSE_DEG = NEXTAGE_GO_INITIAL_DEG
 
 

@@ -17,7 +17,7 @@ PARTS = Path(__file__).resolve().parents[2] / "cell" / "assets" / "parts"
 
 
 def l_block() -> PartModel:
-    """The technotes §9 L-block: an 80x30 bar plus a 30x60 bar, 40 mm thick, manifold union."""
+    """An L-block: an 80x30 bar plus a 30x60 bar, 40 mm thick, manifold union (7 hull facets)."""
     a = trimesh.creation.box((0.08, 0.03, 0.04))
     a.apply_translation((0, -0.015, 0))
     b = trimesh.creation.box((0.03, 0.06, 0.04))
