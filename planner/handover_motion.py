@@ -19,7 +19,7 @@ import numpy as np
 from planner.grasps import GraspSet
 from planner.plan import MotionSegment, PartPlan, SegmentKind
 from planner.realize import MotionFailed, PathRealizer, grasp_of, grasp_row
-from planner.regrasp import DualRegraspGraph, EdgeKind, RemoveEdge, arm_node, dual_node
+from planner.regrasp import DualRegraspGraph, EdgeKind, Layer, LayerKind, RemoveEdge, arm_node, dual_node
 from planner.robot import Arm
 
 
@@ -63,7 +63,7 @@ def realize_dual(r: PathRealizer, part: str, grasps: GraspSet, dual: DualRegrasp
         q = np.asarray(segs[-1].path[-1], float).copy()
         grasp_ids += plan.grasp_ids
         arms += [arm] * len(plan.grasp_ids)
-        placements += [p.replace("give", "handover") for p in plan.placements]
+        placements += [_placement_name(dual.layers[(arm, key)]) for key in plan.placements]
         if last:
             break
         taker, take_nodes = runs[i + 1]
@@ -73,6 +73,11 @@ def realize_dual(r: PathRealizer, part: str, grasps: GraspSet, dual: DualRegrasp
         grasp_ids.append(int(grasp_of(held_start[1])))
         arms.append(taker)
     return segments, PartPlan(part, arms[-1], grasp_ids, placements, arms), X_final
+
+
+def _placement_name(layer: Layer) -> str:
+    """A layer's name in plans: a hand-over pose is "handover<k>", every other layer its key."""
+    return f"handover{layer.extra['handover']}" if layer.kind is LayerKind.GIVE else layer.key
 
 
 def _handover(r: PathRealizer, part: str, grasps: GraspSet, dual: DualRegraspGraph, giver: Arm, give_node: tuple,
