@@ -175,3 +175,16 @@ def test_bad_hand_over_options_fail_early_with_the_key_named(bad):
 
     with pytest.raises(PlannerError, match="handover|positions_xy_m|height_above_table_m"):
         PlannerOptions(**bad)
+
+
+def test_removals_lift_to_the_two_arm_graph_and_connectivity_can_ignore_hand_overs():
+    from planner.regrasp import RemoveNode
+
+    graphs = _graphs()
+    dual = DualRegraspGraph("peg", graphs, [_Pose([2], [10], [(0, 0)])], np.zeros(NQ))
+    assert dual.connected() and not dual.connected(without=EdgeKind.HANDOVER)   # only the hand-over links them
+    assert RemoveEdge(("start", 2), ("give0", 2)).lifted(Arm.RIGHT) == RemoveEdge(("right", "start", 2),
+                                                                                   ("right", "give0", 2))
+    dual.remove(RemoveNode(("left", "goal", 10)))
+    assert not dual.connected() and dual.shortest_path() is None
+    dual.remove(RemoveNode(("left", "goal", 10)))    # already gone: nothing happens
