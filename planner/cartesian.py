@@ -19,10 +19,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from planner.collision import CollisionWorkspace
-from planner.checks import limit_violation
+from planner.checks import check_configuration, limit_violation
 from planner.errors import PlannerError
 from planner.ik import IKOptions, solve_ik
-from planner.motion import MotionResult, MotionStatus, _check_path, checked_full_q
+from planner.motion import MotionResult, MotionStatus, _check_path
 from planner.robot import Arm, RobotModel
 
 
@@ -86,7 +86,7 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
                         target: np.ndarray, options: LinearOptions, kinematics: dict | None = None) -> MotionResult:
     t0 = time.perf_counter()
     arm = Arm.parse(arm)
-    q0 = checked_full_q(robot, q_start, "q_start")
+    q0 = check_configuration(q_start, robot.joint_names, "q_start")
     X_start = robot.fk_tcp(arm, q0)
     target = np.asarray(target, dtype=np.float64)
     if target.shape == (3,) and np.all(np.isfinite(target)):

@@ -230,11 +230,6 @@ def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) 
     return tuple(workspace.check(q).pairs)
 
 
-def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
-    """A finite (nq,) configuration, else InvalidConfiguration naming the expected shape."""
-    return check_configuration(q, robot.joint_names, what)
-
-
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
                       options: MotionOptions = MotionOptions(), roadmap: Roadmap | None = None) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
@@ -255,7 +250,8 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
-    qs, qg = checked_full_q(robot, q_start, "q_start"), checked_full_q(robot, q_goal, "q_goal")
+    qs = check_configuration(q_start, robot.joint_names, "q_start")
+    qg = check_configuration(q_goal, robot.joint_names, "q_goal")
     idx = robot.arm_indices[arm]
     others = np.setdiff1d(np.arange(robot.nq), idx)
     moved = others[np.abs(qs[others] - qg[others]) > 1e-9]
