@@ -26,7 +26,6 @@ from perception.parts import pose_error
 from perception.sources import FrameSource
 from planner.errors import PlannerError
 from planner.plan import PlanResult, SegmentKind
-from planner.robot import Arm
 from planner.trajectory import TimedPlan
 
 log = logging.getLogger(__name__)

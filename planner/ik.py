@@ -66,7 +66,8 @@ def _check_targets(X_WG: np.ndarray) -> np.ndarray:
     return X
 
 
-def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str, n: int | None = None) -> np.ndarray | None:
+def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str,
+                            n: int | None = None) -> np.ndarray | None:
     """A finite (nq,) configuration, or (n, nq) when n is given; PlannerError naming the expected shape."""
     return None if q is None else check_configuration(q, robot.joint_names, what, batch=n)
 
