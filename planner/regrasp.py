@@ -274,6 +274,56 @@ class DualRegraspGraph(_Graph):
         """The part of this graph one arm moves in, asked like a `RegraspGraph` with that arm's nodes."""
         return ArmView(self, arm)
 
+    def shortest_handover_path(self) -> list[tuple] | None:
+        """The cheapest path (as `shortest_path`) that passes the part between the hands at least once, or None.
+
+        Its first hand-over edge (u, v) minimises d(source, u) + w(u, v) + d(v, sink); an edge whose two halves
+        share a node (a walk, not a path) is skipped. Ties go to the edge first in the graph's edge order.
+        """
+        g = self._g
+        if not (g.has_node(SOURCE) and g.has_node(SINK)):
+            return None
+        d_from, p_from = nx.single_source_dijkstra(g, SOURCE, weight="weight")
+        d_to, p_to = nx.single_source_dijkstra(g.reverse(copy=False), SINK, weight="weight")
+        best = None
+        for u, v, data in g.edges(data=True):
+            if data["kind"] is not EdgeKind.HANDOVER or u not in d_from or v not in d_to:
+                continue
+            cost = d_from[u] + data["weight"] + d_to[v]
+            if best is not None and cost >= best[0]:
+                continue
+            nodes = p_from[u] + p_to[v][::-1]
+            if len(set(nodes)) == len(nodes):
+                best = (cost, nodes)
+        return None if best is None else best[1][1:-1]
+
+    @staticmethod
+    def handover_floor(graphs: dict[Arm, RegraspGraph], handover_cost: float, q_current: np.ndarray) -> float:
+        """A lower bound on the cost of any path with a hand-over, known before any hand-over pose is computed.
+
+        The first hand-over's giver picks at its start (pick weight w), maybe regrasps on the table, carries the
+        part to the hand-over and is counted back to `q_current` in the hand-over's weight: by the triangle
+        inequality at least w + min(|q_start - q_current|, transfer + regrasp) + transfer. The taker is counted
+        from `q_current` and then goes on to its goal (at least |q_goal - q_current|), a table regrasp or another
+        hand-over: at least handover_cost + transfer + min(|q_goal - q_current|, regrasp, handover_cost).
+        """
+        q_current = np.asarray(q_current, float)
+
+        def gap(rg: RegraspGraph, layer: Layer) -> float:
+            if not len(layer.hold_ids):
+                return float("inf")
+            return float(np.min(np.linalg.norm(layer.q[:, rg.idx] - q_current[rg.idx], axis=1)))
+
+        give, take = {}, {}
+        for arm, rg in graphs.items():
+            start, goal = rg.layers["start"], rg.layers["goal"]
+            picks = [w + min(float(np.linalg.norm(start.q[start.row(v[1])][rg.idx] - q_current[rg.idx])),
+                             rg.transfer_cost + rg.regrasp_cost)
+                     for _, v, w in rg._g.out_edges(SOURCE, data="weight")]
+            give[arm] = min(picks, default=float("inf")) + rg.transfer_cost
+            take[arm] = handover_cost + rg.transfer_cost + min(gap(rg, goal), rg.regrasp_cost, handover_cost)
+        return min((give[g] + take[t] for g in graphs for t in graphs if g != t), default=float("inf"))
+
     @property
     def size(self) -> dict[str, int]:
         return {"nodes": self._g.number_of_nodes(), "edges": self._g.number_of_edges(),
