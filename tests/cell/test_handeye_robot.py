@@ -122,3 +122,29 @@ def test_a_cell_loads_before_its_first_intrinsics_calibration(cell_file, tmp_pat
     assert cell.robot.nq == 15
     with pytest.raises(CellError, match=r"does not exist yet: run `cell calibrate intrinsics .*--out .*camera.yaml"):
         cell_camera(cell)
+
+
+def test_a_bridge_lost_during_handeye_raises_its_driver_error_not_an_attribute_error(cell_file, caplog):
+    """The bridge dies after the first view: the real DriverError comes out, and going home is only logged."""
+    import logging
+    import signal
+
+    from drivers.errors import DriverError
+
+    cell = Cell.load(cell_file)
+    spec, hb, _ = hand_board(cell)
+    assert isinstance(hb.arm, str) and not hasattr(hb.arm, "value")       # the case the old code fell over on
+    with bridge_process(cell, "mock", time_factor=10) as proc:
+        with connect_driver(cell, proc=proc) as driver:
+            inner = synthetic_board_capture(cell, driver, hb.arm, spec, hb.mount.matrix())
+
+            def capture():
+                image = inner()
+                proc.send_signal(signal.SIGKILL)          # the bridge drops after this view
+                proc.wait(10)
+                return image
+
+            with caplog.at_level(logging.WARNING, logger="cell.handeye_robot"):
+                with pytest.raises(DriverError):
+                    handeye_on_robot(cell, driver, capture, targets=hand_targets(cell)[:6])
+    assert any(f"could not bring the {hb.arm} arm back" in r.getMessage() for r in caplog.records), caplog.text
