@@ -371,6 +371,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `cell` command; with argv None (the process's own command line) a zenoh close still waiting for a frozen
+    peer cannot delay the process's exit."""
+    code = _main(argv)
+    zenoh_config = sys.modules.get("drivers.zenoh_config")      # loaded only by commands that opened a session
+    return code if argv is not None or zenoh_config is None else zenoh_config.exit_process(code)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

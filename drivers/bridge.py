@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 PARENT_POLL_S = 0.2               # how often the bridge checks that its parent process lives
 GRIPPER_REST_RAD_S = 0.02          # joint speeds below this count as at rest for a gripper command
+QUEUE_COMMAND = 4                  # queries waiting per command key (trajectory, gripper, ...); older ones are dropped
+QUEUE_STOP = 16                    # stop queries waiting; any one of them stops the robot
 
 
 @dataclass
@@ -101,22 +103,48 @@ class Bridge:
         self._event_pub = s.declare_publisher(k.events)
         self._entities = [
             self._state_pub, self._event_pub,
-            s.declare_queryable(k.trajectory, self._on_trajectory),
-            s.declare_queryable(k.gripper, self._on_gripper),
-            s.declare_queryable(k.stop, self._on_stop),
+            self._queue(k.trajectory, self._on_trajectory),
+            self._queue(k.gripper, self._on_gripper),
+            self._queue(k.stop, self._on_stop, QUEUE_STOP),
             s.liveliness().declare_subscriber(k.clients, self._on_client_liveliness, history=True),
         ]
         if self.config.enable_fault_key:
-            self._entities.append(s.declare_queryable(k.fault, self._on_fault))
+            self._entities.append(self._queue(k.fault, self._on_fault))
         self._sim_pubs = None
         if getattr(self.backend, "has_parts", False):    # sim (or a mock with parts): the sim-only keys
             self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
-            self._entities += [*self._sim_pubs, s.declare_queryable(k.sim_parts, self._on_sim_parts)]
+            self._entities += [*self._sim_pubs, self._queue(k.sim_parts, self._on_sim_parts)]
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
         # the token last: once clients see it, every queryable is already there
         self._entities.append(s.liveliness().declare_token(k.alive))
+
+    def _queue(self, key: str, handle, capacity: int = QUEUE_COMMAND) -> zenoh.Queryable:
+        """A queryable whose queries wait in a ring of `capacity` (the oldest is dropped when full, and its asker
+        gets no reply) for a thread of its own that runs handle(query).
+
+        zenoh's network threads only push into the ring, so they never wait for us: a flood or a slow check on one
+        key cannot hold back another key's queries (with a plain callback, a full callback queue blocks the
+        network thread, and with it every other query that arrives on that thread).
+        """
+        queryable = self._session.declare_queryable(key, zenoh.handlers.RingChannel(capacity))
+        ring = queryable.handler
+
+        def serve() -> None:
+            while True:
+                try:
+                    query = ring.recv()
+                except Exception:  # zenoh's ZError: the queryable was undeclared, the ring is closed
+                    return
+                try:
+                    handle(query)
+                except Exception:  # the thread must survive a bad query; the error is logged
+                    log.exception("handling a query for %s failed", key)
+                del query          # answered (a worker holds it if it still needs it): zenoh ends the query now
+
+        threading.Thread(target=serve, name=f"bridge-{key.rsplit('/', 1)[-1]}", daemon=True).start()
+        return queryable
 
     def close(self) -> None:
         """Stop any motion, undeclare everything, close the session and the backend; safe after a failed start."""

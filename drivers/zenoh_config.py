@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import sys
 import threading
 from pathlib import Path
 
@@ -146,7 +148,28 @@ def open_session(conf: zenoh.Config, require_loopback: bool = True) -> zenoh.Ses
         raise DriverError(f"could not open zenoh session: {exc} (is the listen port already in use?)") from exc
 
 
-def close_session(session: zenoh.Session, timeout_s: float = 0.3) -> bool:
+def exit_process(code: int) -> int:
+    """End a command with `code`: at once, if a zenoh close still waits for a frozen peer; else return code.
+
+    zenoh's own exit handler waits up to 1 s per runtime for such a close, so a command would linger after it
+    already gave up on the peer. Only stdio and logging are flushed before os._exit; call this last.
+    """
+    if not any(t.is_alive() for t in _stuck_closes):
+        return code
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # closed or broken: nothing more can be written anyway
+            pass
+    os._exit(code)
+
+
+_stuck_closes: list[threading.Thread] = []      # closes that outlived their timeout (see exit_process)
+CLOSE_TIMEOUT_S = 0.3             # how long closing a session may wait for its peers
+
+
+def close_session(session: zenoh.Session, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
     """Close a session, waiting at most timeout_s; True if it closed in time.
 
     zenoh waits up to 10 s for a frozen peer when closing its links; the rest of the close then finishes in the
@@ -165,6 +188,7 @@ def close_session(session: zenoh.Session, timeout_s: float = 0.3) -> bool:
     t.join(timeout_s)
     if t.is_alive():
         log.warning("zenoh session close still waits for a peer after %.1f s; continuing without it", timeout_s)
+        _stuck_closes.append(t)
         return False
     if errors:
         log.warning("zenoh session close: %s", errors[0])

@@ -14,7 +14,7 @@ from cell.processes import end_process
 from drivers import messages as m
 from drivers.base import ExecutionStatus
 from drivers.errors import DriverError
-from drivers.zenoh_config import loopback_config
+from drivers.zenoh_config import close_session, loopback_config
 
 
 def _raw_session(endpoint: str) -> zenoh.Session:
@@ -167,3 +167,36 @@ def test_bridge_logs_every_admitted_and_rejected_trajectory_and_every_stop(start
     assert f"admitted trajectory {report.trajectory_id} from {drv.client_token}" in log, log
     assert "rejected trajectory" in log and drv.client_token in log.split("rejected trajectory")[1].split("\n")[0]
     assert "stop (stop from client" in log
+
+
+def test_a_stop_is_answered_while_another_key_is_flooded_and_its_handler_is_stuck(limits, h):
+    """Queries for one key wait in that key's own bounded ring: a handler that never finishes (a long validation)
+    and a flood behind it leave zenoh's network threads free, so a stop from another peer is still answered."""
+    from drivers.backends.mock import MockBackend
+    from drivers.bridge import Bridge, BridgeConfig
+
+    endpoint = f"tcp/127.0.0.1:{h.free_port()}"
+    bridge = Bridge(BridgeConfig(cell_id="stuck", listen=[endpoint]), limits, MockBackend(limits, initial_q=h.INIT_Q))
+    release, entered = threading.Event(), threading.Event()
+
+    def stuck_gripper(query) -> None:       # stands in for a check that takes forever
+        entered.set()
+        release.wait(60)
+
+    bridge._on_gripper = stuck_gripper
+    floods, pending = [], []
+    with bridge:
+        try:
+            floods = [_raw_session(endpoint) for _ in range(8)]
+            pending = [f.get(bridge.keys.gripper, payload=b"x" * 1000, timeout=60) for f in floods for _ in range(300)]
+            assert entered.wait(10)
+            floods.append(_raw_session(endpoint))
+            replies = list(floods[-1].get(bridge.keys.stop, payload=m.encode(m.StopMsg(reason="t")), timeout=5.0))
+            stuck_still = not release.is_set()
+            assert stuck_still and len(replies) == 1 and replies[0].ok is not None, replies
+            assert json.loads(replies[0].ok.payload.to_bytes())["ok"] is True
+        finally:
+            release.set()
+            for f in floods:
+                close_session(f)
+    del pending
