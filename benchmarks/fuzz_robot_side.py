@@ -6,7 +6,7 @@ process. Counted per kind: cases, accepted, typed errors (the package's own one-
 other exception) and hangs (a case still running after --case-timeout). Then a second client floods a bridge with
 pathological payloads while the first one stops a running trajectory: the stop's reply latency is measured.
 
-Run: .venv/bin/python benchmarks/fuzz_robot_side.py [--cases 2400] [--seed 0]
+Run: .venv/bin/python benchmarks/fuzz_robot_side.py [--cases 2400] [--seed 0] [--flood-only] [--freeze-rounds 10]
 """
 
 from __future__ import annotations
@@ -221,6 +221,49 @@ def flood_latency(rounds: int) -> None:
               f"{failed:>8}", flush=True)
 
 
+def freeze_exit(rounds: int) -> None:
+    """Print how long a client process takes to exit after its bridge is SIGSTOPped mid-trajectory (it gives up
+    at the 1 s lease, closes with a 0.3 s bound and exits without zenoh's exit wait)."""
+    import signal
+    times, bad = [], []
+    endpoint, proc = start_bridge("freeze")
+    try:
+        for k in range(rounds):
+            with ZenohRobotDriver("freeze", connect=[endpoint]) as drv:
+                q0 = drv.state().positions
+            path = Path(f"/tmp/fuzz_freeze_{os.getpid()}.json")
+            path.write_text(m.trajectory_to_msg(min_jerk(q0, 3, 0.2 * (-1) ** k, 4.0), "x").model_dump_json())
+            child = subprocess.Popen([sys.executable, str(REPO / "tests/drivers/client_proc.py"), "freeze", endpoint,
+                                      str(path), "wait"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     env={**os.environ, "PYTHONPATH": str(REPO)})
+            try:
+                if not child.stdout.readline().startswith(b"accepted"):
+                    bad.append("not accepted")
+                    continue
+                time.sleep(0.3)
+                t0 = time.monotonic()
+                os.kill(proc.pid, signal.SIGSTOP)
+                lines = [x.decode().strip() for x in child.stdout]
+                child.wait(20)
+                times.append(time.monotonic() - t0)
+                if lines != ["lost", "disconnected"]:
+                    bad.append(str(lines))
+            finally:
+                os.kill(proc.pid, signal.SIGCONT)
+                if child.poll() is None:
+                    child.kill()
+                    child.wait(5)
+                child.stdout.close()
+                path.unlink(missing_ok=True)
+            time.sleep(2.0)          # the bridge stops the orphaned trajectory
+    finally:
+        end_process(proc)
+    ms = np.array(times) * 1e3 if times else np.array([np.nan])
+    print(f"client exit after a SIGSTOP of its bridge, {len(times)} rounds, load {os.getloadavg()[0]:.2f}: "
+          f"median {np.median(ms):.0f} ms, p95 {np.percentile(ms, 95):.0f} ms, max {ms.max():.0f} ms, "
+          f"over 1500 ms: {int((ms > 1500).sum())}; unexpected: {bad}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=2400)
@@ -228,6 +271,7 @@ def main() -> int:
     ap.add_argument("--case-timeout", type=float, default=20.0, help="s after which a case counts as a hang")
     ap.add_argument("--flood-rounds", type=int, default=10)
     ap.add_argument("--flood-only", action="store_true", help="skip the fuzz cases")
+    ap.add_argument("--freeze-rounds", type=int, default=10, help="client exits measured after a bridge SIGSTOP")
     a = ap.parse_args()
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min) on "
           f"{os.cpu_count()} cores")
@@ -247,6 +291,8 @@ def main() -> int:
     print(f"\nstop reply latency while another peer floods the bridge ({a.flood_rounds} stops each), "
           f"load {os.getloadavg()[0]:.2f}")
     flood_latency(a.flood_rounds)
+    if a.freeze_rounds:
+        freeze_exit(a.freeze_rounds)
     return 0 if total["traceback"] == 0 and total["hang"] == 0 else 1
 
 

@@ -29,6 +29,7 @@ def _ending(log: RunLogContents, t0: int) -> dict:
     planned = _planned_steps(log.last_plan)
     executed = _executed(log)
     summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
+               "reading_stopped_at": log.truncation,
                "stages": log.stages}
     errors = [e for e in log.events if e.level >= LogLevel.ERROR]
     finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
@@ -86,6 +87,9 @@ def format_story(story: list[dict]) -> str:
     if topics.get(TF_TOPIC) or topics.get(IMAGE_TOPIC):
         lines.append(f"  3-D: {topics.get(TF_TOPIC, 0)} transform sets, {topics.get(IMAGE_TOPIC, 0)} camera frames "
                      f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` or Foxglove shows them")
-    if not d["complete_file"]:
+    stopped_at = d.get("reading_stopped_at")
+    if stopped_at and stopped_at != "no footer":
+        lines.append(f"  the file is damaged: reading stopped at {stopped_at}; the story above is what came before")
+    elif not d["complete_file"]:
         lines.append("  the file has no footer: it was read up to its last complete chunk")
     return "\n".join(lines)

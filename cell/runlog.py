@@ -46,7 +46,6 @@ from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.records import Metadata
@@ -521,7 +520,7 @@ def read_runlog(path: str | Path) -> RunLogContents:
         try:
             for schema, channel, msg in reader.iter_messages(log_time_order=False):
                 _collect(out, pending, schema.name if schema else "", channel.topic, msg)
-        except (McapError, struct.error, ValueError, DecodeError) as exc:  # a chunk cut by the crash
+        except Exception as exc:  # noqa: BLE001 - a chunk cut by a crash, or damage: any decoder's error type
             out.truncation = f"{type(exc).__name__}: {exc}".rstrip(": ")
         else:
             out.complete = True

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import abc
 import base64
+import contextlib
 import json
+import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -126,6 +129,21 @@ class SyntheticSource(FrameSource):
             yield Frame(fr.image, fr.stamp_ns, self.sim.camera, fr.truth)
 
 
+@contextlib.contextmanager
+def c_stderr_silenced():
+    """Send file descriptor 2 to /dev/null for the block: a C library's messages cannot come before our one-line
+    reason (Python-level writes from other threads during the block are lost too; keep the block short)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _field(msg, name: str):
     return msg[name] if isinstance(msg, dict) else getattr(msg, name)
 
@@ -136,7 +154,8 @@ def _decode_image(schema: str, msg) -> np.ndarray:
         data = _field(msg, "data")
         if isinstance(data, str):  # Foxglove JSON encodes bytes as base64
             data = base64.b64decode(data)
-        img = cv2.imdecode(np.frombuffer(bytes(data), np.uint8), cv2.IMREAD_UNCHANGED)
+        with c_stderr_silenced():          # libjpeg prints "Corrupt JPEG data" warnings straight to fd 2
+            img = cv2.imdecode(np.frombuffer(bytes(data), np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise PerceptionError(f"cannot decode {schema} payload (format {_field(msg, 'format')!r})")
         return img
