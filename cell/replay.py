@@ -6,8 +6,8 @@ import time
 from pathlib import Path
 
 from cell.runlog import (
-    ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
-    read_runlog,
+    ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC,
+    TRAJECTORY_TOPIC, LogLevel, RunLogContents, read_runlog,
 )
 
 FINISH_STAGES = ("done", "abort")
@@ -28,8 +28,8 @@ def _ending(log: RunLogContents, t0: int) -> dict:
     """Where the run stopped and why: the finish event, the first error, or the last event before a crash."""
     planned = _planned_steps(log.last_plan)
     executed = _executed(log)
-    summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
-               "reading_stopped_at": log.truncation,
+    summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed,
+               "topics": dict(log.topics), "complete_file": log.complete, "reading_stopped_at": log.truncation,
                "stages": log.stages}
     errors = [e for e in log.events if e.level >= LogLevel.ERROR]
     finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
@@ -86,7 +86,8 @@ def format_story(story: list[dict]) -> str:
     topics = d["topics"]
     if topics.get(TF_TOPIC) or topics.get(IMAGE_TOPIC):
         lines.append(f"  3-D: {topics.get(TF_TOPIC, 0)} transform sets, {topics.get(IMAGE_TOPIC, 0)} camera frames "
-                     f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` or Foxglove shows them")
+                     f"with {topics.get(ANNOTATIONS_TOPIC, 0)} overlays; `cell view {d['path']}` "
+                     "or Foxglove shows them")
     stopped_at = d.get("reading_stopped_at")
     if stopped_at and stopped_at != "no footer":
         lines.append(f"  the file is damaged: reading stopped at {stopped_at}; the story above is what came before")
