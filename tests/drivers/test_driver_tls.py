@@ -37,8 +37,9 @@ def test_a_client_reaches_a_bridge_over_tls_only_with_the_right_ca(tmp_path, lim
 
     _certificates(tmp_path)
     endpoint = f"tls/127.0.0.1:{h.free_port()}"
-    (tmp_path / "bridge.json5").write_text(json.dumps({"listen": {"endpoints": [endpoint]}, "transport": {"link": {
-        "tls": {"listen_certificate": str(tmp_path / "bridge.pem"), "listen_private_key": str(tmp_path / "bridge.key")}}}}))
+    tls = {"listen_certificate": str(tmp_path / "bridge.pem"), "listen_private_key": str(tmp_path / "bridge.key")}
+    (tmp_path / "bridge.json5").write_text(json.dumps({"listen": {"endpoints": [endpoint]},
+                                                       "transport": {"link": {"tls": tls}}}))
     (tmp_path / "client.json5").write_text(json.dumps({"connect": {"endpoints": [endpoint]}, "transport": {"link": {
         "tls": {"root_ca_certificate": str(tmp_path / "ca.pem")}}}}))
     # a CA that did not sign the bridge's certificate
