@@ -86,8 +86,19 @@ class CollisionReport:
         return "collision-free" if not self.pairs else "collides: " + ", ".join(f"{a}↔{b}" for a, b in self.pairs)
 
 
+MAX_COORDINATE_M = 1e4           # beyond this coal's OBB fit overflows (and prints "eigen: too many iterations")
+
+
+def _check_coordinates(mesh: trimesh.Trimesh) -> None:
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    if v.size and not (np.all(np.isfinite(v)) and np.abs(v).max() <= MAX_COORDINATE_M):
+        raise PlannerError(f"mesh has vertices that are not finite or beyond {MAX_COORDINATE_M:g} m from its origin "
+                           f"(largest |coordinate| {np.abs(v).max():.3g}); was it scaled or placed wrongly?")
+
+
 def convex_hull(mesh: trimesh.Trimesh) -> coal.ConvexBase:
     """The mesh's convex hull as a coal convex shape (qhull inside coal)."""
+    _check_coordinates(mesh)
     points = coal.StdVec_Vec3s()
     points.extend(list(np.asarray(mesh.convex_hull.vertices, dtype=np.float64)))
     return coal.Convex.convexHull(points, True, None)
@@ -95,6 +106,7 @@ def convex_hull(mesh: trimesh.Trimesh) -> coal.ConvexBase:
 
 def mesh_to_bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
     """A coal BVH (OBBRSS) of a triangle mesh."""
+    _check_coordinates(mesh)
     bvh = coal.BVHModelOBBRSS()
     bvh.beginModel(len(mesh.faces), len(mesh.vertices))
     bvh.addVertices(np.asarray(mesh.vertices, dtype=np.float64))

@@ -142,3 +142,19 @@ def test_bad_poses_are_typed_errors(world):
         ws.place_part("gear", np.eye(4))
     with pytest.raises(PlannerError, match="clearance"):
         ws.set_clearance(-1)
+
+
+def test_a_mesh_far_beyond_any_cell_is_refused_before_coal_fits_it(capfd):
+    """coal's OBB fit of such a mesh overflows and prints "eigen: too many iterations" on fd 2 (once per node)."""
+    import trimesh
+
+    from planner.collision import convex_hull, mesh_to_bvh
+    from planner.errors import PlannerError
+
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    box.vertices = box.vertices * 1e200
+    for build in (mesh_to_bvh, convex_hull):
+        with pytest.raises(PlannerError, match="beyond"):
+            build(box)
+    assert capfd.readouterr().err == ""
+    mesh_to_bvh(trimesh.creation.box((2.0, 2.0, 2.0)))            # an ordinary mesh still builds
