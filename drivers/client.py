@@ -15,12 +15,13 @@ from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus
                           JointTrajectory, RobotDriver)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
+from drivers.zenoh_config import CLOSE_TIMEOUT_S, DEFAULT_LEASE_MS, close_session, open_session, session_config
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 _END = {"done": ExecutionStatus.DONE, "stopped": ExecutionStatus.STOPPED, "fault": ExecutionStatus.FAULT}
 ZENOH_TIMEOUT = b"Timeout"            # the err reply zenoh itself delivers when a get's timeout passes
+LOST_CLOSE_TIMEOUT_S = 0.1            # how long closing waits once the bridge is lost (frozen or gone)
 END_WAIT_MARGIN_S = 1.0               # after a lost trajectory reply: extra wait for the end event (bounded)
 
 
@@ -120,7 +121,8 @@ class ZenohRobotDriver(RobotDriver):
                 pass
         self._entities = []
         if self._session is not None:
-            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
+            # bounded: a frozen peer would hold zenoh's close for 10 s; once the bridge is lost, waiting is futile
+            close_session(self._session, CLOSE_TIMEOUT_S if self._bridge_alive.is_set() else LOST_CLOSE_TIMEOUT_S)
             self._session = None
         self._bridge_alive.clear()
 

@@ -194,11 +194,12 @@ def _trajectory_file(b, h, tmp_path, duration_s: float):
 
 
 def test_the_budget_for_giving_up_on_a_frozen_bridge_is_under_1_5_s():
-    """Lease expiry, then a bounded close, then an exit that does not wait for zenoh: 1.0 + 0.3 + 0 s. (The measured
-    wall time of the whole client process is in benchmarks/fuzz_robot_side.py --freeze-rounds.)"""
+    """Lease expiry, then a close bounded shorter once the bridge is lost, then an exit that does not wait for zenoh:
+    1.0 + 0.1 + 0 s. (The wall time of the whole client process is in benchmarks/fuzz_robot_side.py --freeze-rounds.)"""
+    from drivers.client import LOST_CLOSE_TIMEOUT_S
     from drivers.zenoh_config import CLOSE_TIMEOUT_S, DEFAULT_LEASE_MS, close_session
     assert close_session.__defaults__ == (CLOSE_TIMEOUT_S,)
-    assert DEFAULT_LEASE_MS / 1000 + CLOSE_TIMEOUT_S <= 1.3
+    assert DEFAULT_LEASE_MS / 1000 + LOST_CLOSE_TIMEOUT_S <= 1.1 and LOST_CLOSE_TIMEOUT_S < CLOSE_TIMEOUT_S
 
 
 def test_a_client_process_lets_go_of_a_sigstopped_bridge_and_exits_without_waiting_for_it(start_bridge, h, tmp_path):
