@@ -100,7 +100,7 @@ def run_catalogue_case(case, out: Path) -> dict:
     import numpy as np
 
     from cell.build import Cell
-    from cell.closed_loop import pose_error
+    from perception.parts import pose_error
     from cell.robot_link import bridge_process, connect_driver
     from cell.sim_cell import SimCamera, observer
     from cell.workflow import run_cell
@@ -217,18 +217,20 @@ def _table(head: tuple, rows: list[tuple]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the first three demo cases only")
+    ap.add_argument("--cases", type=int, default=None, help="the first N demo cases only")
     ap.add_argument("--demo-only", action="store_true")
     ap.add_argument("--catalogue-only", action="store_true")
     ap.add_argument("--generation-catalogue", action="store_true",
                     help="also time every catalogue cell's cold model generation (minutes of CoACD)")
-    ap.add_argument("cases", nargs="*", help="catalogue cases to run (default: every solvable one)")
+    ap.add_argument("catalogue", nargs="*", metavar="CASE",
+                    help="catalogue cases to run (default: every solvable one)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="bench-sim-cache-"))
-    names = args.cases or None
+    names = args.catalogue or None
     print(f"load before: {os.getloadavg()}  (2-core machine shared with other jobs)")
     if not args.catalogue_only:
-        rows = demo_rows(CASES[:3] if args.quick else CASES)
+        rows = demo_rows(CASES[:args.cases] if args.cases else CASES[:3] if args.quick else CASES)
         _table(("case", "planned", "outcome", "physically assembled (X_AB error)", "camera X_AB error", "re-plans",
                 "sim RTF", "wall s"), rows)
         print(f"load: {os.getloadavg()}")

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from cell.build import Cell
-from cell.closed_loop import pose_error
 from cell.demo import demo_summary, write_demo_cell
+from perception.parts import pose_error
 
 SIM_LEASE_MS = 3000     # the physics bridge shares a small machine's CPU with perception and planning
 TEACH_SOURCE = "sim: the pair as the physics settles it, rendered"

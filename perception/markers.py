@@ -1,7 +1,7 @@
 """ArUco marker detection: OpenCV's ArucoDetector plus an unbiased edge-line corner refinement (pixels).
 
 OpenCV's SUBPIX/CONTOUR corners sit 0.2-0.7 px inside the true square and CORNER_REFINE_APRILTAG returns corners
-shifted by about +0.5 px in x and y on this version (technotes §8; measured against the synthetic renderer,
+shifted by about +0.5 px in x and y on this version (measured against the synthetic renderer,
 tests/perception/test_markers.py). The edge refinement here finds each of the four outer border edges as the
 50 % crossing between the black border and the white quiet zone along many profiles, fits a line per edge and
 intersects adjacent lines: a blurred step crosses its mid level exactly at the true edge, so it is unbiased.
@@ -15,6 +15,13 @@ import cv2
 import numpy as np
 
 from perception.errors import PerceptionError
+
+
+def marker_corners_M(size_m: float) -> np.ndarray:
+    """The four corners (4, 3) of a square marker of side `size_m` (m) in its own frame M: x right, y up, z out of
+    the marker, in OpenCV's order TL, TR, BR, BL."""
+    h = size_m / 2.0
+    return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -105,7 +112,7 @@ class MarkerDetector:
 
     def _raw(self, gray: np.ndarray) -> list[Detection]:
         corners, ids, _ = self._detector.detectMarkers(gray)
-        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple (technotes §8.1)
+        if ids is None or len(corners) == 0:  # APRILTAG can return ids with an empty corner tuple
             return []
         return [Detection(int(i), np.asarray(c, np.float64).reshape(4, 2)) for c, i in zip(corners, ids.ravel())]
 
@@ -130,11 +137,19 @@ class MarkerDetector:
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
-            g = gray.astype(np.float32)
-            if self.config.image_gamma != 1.0:
-                g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
-            out = [Detection(d.marker_id, refine_corners_edges(g, d.corners_px)) for d in out]
+            out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
         return out
+
+    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
+        """Edge-refined corners, computed on a float crop around the marker (linearised when image_gamma != 1)."""
+        m = 10  # beyond the profiles' reach (<= 4 px) plus the raw corners' error
+        x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - m, 0)
+        x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + m + 1
+        g = gray[y0:y1, x0:x1].astype(np.float32)
+        if self.config.image_gamma != 1.0:
+            g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
+        offset = np.array([x0, y0], np.float64)
+        return refine_corners_edges(g, corners_px - offset) + offset
 
 
 def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray, bit_px: float) -> np.ndarray:

@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from cell.build import Cell
-from cell.closed_loop import loop_camera, pose_error
+from cell.closed_loop import loop_camera
+from perception.parts import pose_error
 from cell.demo import write_demo_cell
 from cell.demo_sim import SIM_LEASE_MS
 from cell.errors import CellError

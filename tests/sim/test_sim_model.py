@@ -329,7 +329,7 @@ def test_urdf_effort_and_velocity_limits_drive_the_joint_servos(world):
 def test_teach_on_images_of_the_pair_the_physics_assembled(cell, world, tmp_path):
     """The sim teaches on rendered images of the pair as the physics settles it; perception's X_AB agrees with the
     physics' (the settled pose is its own truth: the peg rests on its cap, within the stem's 2 mm clearance)."""
-    from cell.closed_loop import pose_error
+    from perception.parts import pose_error
     from cell.demo import write_demo_cell
     from cell.sim_cell import settled_X_AB, sim_teach_source
     from cell.vision import teach
