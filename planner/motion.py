@@ -26,6 +26,7 @@ import enum
 import logging
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -232,12 +233,13 @@ def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                      options: MotionOptions = MotionOptions(), roadmap: Roadmap | None = None) -> MotionResult:
+                      options: MotionOptions = MotionOptions(),
+                      roadmap: Roadmap | Callable[[], Roadmap | None] | None = None) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
 
     The joints outside the arm must be equal in both; the workspace's clearance is restored on return, also
     when an error escapes. `roadmap` (of this arm, built with the other joints as they are here) is tried after
-    the straight segment, within half the time limit.
+    the straight segment, within half the time limit; a callable is called only then (a roadmap built on demand).
     """
     caller_clearance = workspace.clearance_m
     try:
@@ -247,7 +249,8 @@ def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarr
 
 
 def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                       options: MotionOptions, roadmap: Roadmap | None = None) -> MotionResult:
+                       options: MotionOptions,
+                       roadmap: Roadmap | Callable[[], Roadmap | None] | None = None) -> MotionResult:
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
@@ -295,6 +298,8 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         if free:  # free with the margin at the dense step implies free without it
             return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
 
+    if callable(roadmap):
+        roadmap = roadmap()
     if roadmap is not None and roadmap.arm == arm and roadmap.applies_to(robot, qs):
         # every state of the answer is checked here with the margin at the dense step, as the straight segment
         path, n_calls = search(roadmap, workspace, qs, qg, options.dense_step_rad, t0 + 0.5 * options.time_limit_s)

@@ -92,7 +92,8 @@ class PathRealizer:
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
-        roadmap = self.roadmap_of(arm) if self.roadmap_of is not None else None
+        # built (or loaded) only when the straight segment is blocked
+        roadmap = (lambda: self.roadmap_of(arm)) if self.roadmap_of is not None else None
         res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())

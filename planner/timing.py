@@ -8,9 +8,10 @@ waypoints: the community build sends them to a cloud service.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -220,9 +221,37 @@ def _worst_ratio(segment: Segment, limits: JointLimits, qd: np.ndarray, qdd: np.
     return max(worst)
 
 
+_TIMED: dict[str, TimedTrajectory] = {}   # time_segment's answers by input digest (a plan is timed twice)
+_TIMED_MAX = 512
+
+
+def _segment_digest(segment: Segment, lim: JointLimits, options: TimingOptions) -> str:
+    """Digest of everything `time_segment` reads except the segment's name."""
+    h = hashlib.sha1(repr((segment.joint_names, segment.kind, segment.max_tcp_speed_mps, options, lim.names)).encode())
+    for arr in (segment.path, segment.tcp_positions, lim.lower, lim.upper, lim.velocity, lim.acceleration, lim.jerk):
+        a = None if arr is None else np.ascontiguousarray(arr, dtype=np.float64)
+        h.update(b"-" if a is None else repr(a.shape).encode() + a.tobytes())
+    return h.hexdigest()
+
+
 def time_segment(segment: Segment, limits: JointLimits, options: TimingOptions = TimingOptions()) -> TimedTrajectory:
-    """Time-optimal rest-to-rest trajectory along `segment` within `limits`, sampled at the control rate."""
+    """Time-optimal rest-to-rest trajectory along `segment` within `limits`, sampled at the control rate.
+
+    Answers are kept per process by their inputs (the same path, limits and options give the same trajectory).
+    """
     lim = limits.subset(segment.joint_names)
+    key = _segment_digest(segment, lim, options)
+    hit = _TIMED.get(key)
+    if hit is None:
+        hit = _time_segment(segment, lim, options)
+        if len(_TIMED) >= _TIMED_MAX:
+            _TIMED.pop(next(iter(_TIMED)))
+        _TIMED[key] = hit
+    return replace(hit, name=segment.name, t=hit.t.copy(), q=hit.q.copy(), qd=hit.qd.copy(), qdd=hit.qdd.copy())
+
+
+def _time_segment(segment: Segment, lim: JointLimits, options: TimingOptions) -> TimedTrajectory:
+    """`time_segment` without the memo, on the segment's own joints' limits."""
     W, P = _clean_path(segment, lim, options.duplicate_tol_rad)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(W, axis=0), axis=1))]
     ss = s / s[-1]  # normalized joint-space arc length: well-scaled, strictly increasing after de-duplication

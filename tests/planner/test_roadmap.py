@@ -110,3 +110,23 @@ def test_bisection_order_visits_every_index_once_middle_first():
         order = bisection_order(n)
         assert sorted(order.tolist()) == list(range(n))
     assert bisection_order(15)[0] == 7
+
+
+def test_a_roadmap_given_as_a_callable_is_built_only_when_the_straight_segment_is_blocked(robot, scene, q_init):
+    world, roadmap, qa, qb = scene
+    calls = []
+
+    def lazy():
+        calls.append(1)
+        return roadmap
+
+    # a short free move: answered by the straight segment, the roadmap is never asked for
+    qc = qa.copy()
+    qc[robot.arm_indices[Arm.RIGHT][0]] += 0.05
+    free = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qc, MotionOptions(), lazy)
+    assert free.ok and free.method == "straight" and calls == []
+    # around the pillar: asked for once, and the same answer as with the roadmap itself
+    blocked = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(), lazy)
+    direct = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(), roadmap)
+    assert calls == [1] and blocked.method == "roadmap"
+    np.testing.assert_array_equal(blocked.path, direct.path)

@@ -332,3 +332,27 @@ def test_cartesian_cap_holds_on_the_real_nextage_fk():
     speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(traj.t)
     assert np.linalg.norm(tcp[-1] - tcp[0]) > 0.02  # a real few-cm move, not a wrist twitch
     assert 0.045 < speed.max() <= 0.05
+
+
+def test_the_same_segment_is_timed_once_per_process(monkeypatch):
+    """A plan is timed in the search and again for the whole plan: the second time reuses the first answer,
+    under the new segment's name, with arrays the caller may change without changing later answers."""
+    import planner.timing as timing
+
+    calls = []
+    real = timing._time_segment
+    monkeypatch.setattr(timing, "_time_segment", lambda *a: calls.append(1) or real(*a))
+    W = planner_like_path(11)
+    first = time_segment(Segment("a", RARM, W), LIMITS)
+    first.q[:] = 0.0                                   # the caller's copy only
+    second = time_segment(Segment("b", RARM, W.copy()), LIMITS)
+    assert len(calls) == 1 and second.name == "b" and first.name == "a"
+    fresh = real(Segment("b", RARM, W), LIMITS.subset(RARM), TimingOptions())
+    for key in ("t", "q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(second, key), getattr(fresh, key))
+    # any changed input is timed anew: another path, other limits, other options
+    time_segment(Segment("c", RARM, W + 1e-3), LIMITS)
+    slower = JointLimits(RARM, LOWER, UPPER, np.full(6, 0.5), np.full(6, 1.5), np.full(6, 15.0))
+    assert time_segment(Segment("d", RARM, W), slower).t[-1] > second.t[-1]
+    time_segment(Segment("e", RARM, W), LIMITS, TimingOptions(control_rate_hz=100.0))
+    assert len(calls) == 4
