@@ -299,7 +299,9 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
             return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
 
     if callable(roadmap):
+        t_build = time.perf_counter()
         roadmap = roadmap()
+        t0 += time.perf_counter() - t_build   # building or loading the roadmap is not the query's time
     if roadmap is not None and roadmap.arm == arm and roadmap.applies_to(robot, qs):
         # every state of the answer is checked here with the margin at the dense step, as the straight segment
         path, n_calls = search(roadmap, workspace, qs, qg, options.dense_step_rad, t0 + 0.5 * options.time_limit_s)

@@ -130,3 +130,18 @@ def test_a_roadmap_given_as_a_callable_is_built_only_when_the_straight_segment_i
     direct = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(), roadmap)
     assert calls == [1] and blocked.method == "roadmap"
     np.testing.assert_array_equal(blocked.path, direct.path)
+
+
+def test_building_the_roadmap_on_demand_does_not_eat_the_query_time(robot, scene):
+    """The roadmap's half of the time limit starts after the roadmap exists (its build is not the query's)."""
+    import time
+
+    world, roadmap, qa, qb = scene
+
+    def slow():
+        time.sleep(0.6)
+        return roadmap
+
+    res = plan_joint_motion(world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(time_limit_s=1.0), slow)
+    assert res.ok and res.method == "roadmap", res.reason
+    assert res.planning_time_s < 0.6 + 0.5
