@@ -195,6 +195,13 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
     pts = np.vstack([nodes, a, b])
     w = np.concatenate([w0, np.linalg.norm(nodes[near_s] - a, axis=1) + 1e-9,
                         np.linalg.norm(nodes[near_g] - b, axis=1) + 1e-9])
+    # one directed graph with both directions of every edge; a blocked edge gets an infinite weight
+    graph = csr_matrix((np.arange(1, 2 * len(u) + 1, dtype=np.float64),
+                        (np.concatenate([u, v]), np.concatenate([v, u]))), shape=(n + 2, n + 2))
+    if graph.nnz != 2 * len(u):   # (node pairs are unique: roadmap edges u < v, and one link per start/goal node)
+        raise PlannerError("roadmap graph has a repeated edge")
+    entry_edge = (graph.data.astype(np.int64) - 1) % len(u)     # edge index of each stored entry
+    entry_w = w[entry_edge]
     edge_of = {}                                 # (i, j) -> edge index, for the edges of candidate paths
     status = np.zeros(len(u), np.int8)           # 0 unknown, 1 free, -1 blocked (in this scene)
     coarse_ok = np.zeros(len(u), bool)           # passed the coarse pass
@@ -207,14 +214,22 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
             incident[node] = np.flatnonzero((u == node) | (v == node))
         status[incident[node]] = -1
 
+    straight = float(np.linalg.norm(b - a)) + 1e-9
+    limit = 2.0 * straight
     for _ in range(max_rounds):
         if time.perf_counter() > deadline:
             return None, check.calls
-        live = status >= 0
-        graph = csr_matrix((w[live], (u[live], v[live])), shape=(n + 2, n + 2))
-        dist, pred = dijkstra(graph, directed=False, indices=S, return_predecessors=True)
+        graph.data = np.where(status[entry_edge] >= 0, entry_w, np.inf)
+        # Dijkstra stopped at a bound on the distance to the goal (the last round's, which blocking only
+        # lengthens), raised until the goal is reached or no bound is left: the same path as without a bound
+        while True:
+            dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True, limit=limit)
+            if np.isfinite(dist[G]) or not np.isfinite(limit):
+                break
+            limit = 2.0 * limit if limit < 64.0 * straight else np.inf
         if not np.isfinite(dist[G]):
             return None, check.calls
+        limit = 1.25 * dist[G]
         path = [G]
         while path[-1] != S:
             path.append(int(pred[path[-1]]))
