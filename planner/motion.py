@@ -25,6 +25,7 @@ from __future__ import annotations
 import enum
 import logging
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Callable
 
@@ -192,6 +193,10 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
     return None, calls
 
 
+# per world, per arm: the pairs set_motion_clearance inflates (a world's pairs never change)
+_MOVING_PAIRS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
     """Inflate by clearance_m only the robot pairs involving the moving arm (its links, gripper, held part).
 
@@ -201,12 +206,17 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     if clearance_m == 0.0 or not (np.isfinite(clearance_m) and clearance_m > 0):
         workspace.set_clearance(clearance_m)    # (validates the value)
         return
-    moving = {g.gid for g in workspace.world.geoms
-              if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
+    masks = _MOVING_PAIRS.setdefault(workspace.world, {})
+    mask = masks.get(arm)
+    if mask is None:
+        moving = {g.gid for g in workspace.world.geoms
+                  if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
+        mask = [kind == "robot" and (a in moving or b in moving)
+                for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)]
+        masks[arm] = mask
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
-    for cp, req, kind in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests,
-                             workspace.world.pair_kind):
-        req.security_margin = clearance_m if kind == "robot" and (cp.first in moving or cp.second in moving) else 0.0
+    for req, on in zip(workspace.gdata.collisionRequests, mask):
+        req.security_margin = clearance_m if on else 0.0
     workspace.clearance_m = clearance_m
 
 

@@ -184,3 +184,23 @@ def test_same_seed_same_path_in_fresh_processes():
                           check=True).stdout.strip() for seed in ("3", "3")]
     assert out[0] == out[1]
     assert len(out[0]) == 40
+
+
+def test_motion_clearance_inflates_only_the_robot_pairs_of_the_moving_arm(robot, world):
+    """Per pair, by geometry name: a robot pair gets the margin when one side is the arm's link, gripper box or a
+    part in its hand; every other pair keeps none. Twice per workspace and for a second workspace (the pair mask
+    is worked out once per world and arm)."""
+    from planner.motion import set_motion_clearance
+
+    prefix = {Arm.RIGHT: ("RARM_", "right_", "@right"), Arm.LEFT: ("LARM_", "left_", "@left")}
+    for ws in (world.workspace(), world.workspace()):
+        for arm in (Arm.RIGHT, Arm.LEFT, Arm.RIGHT):
+            set_motion_clearance(ws, arm, 0.02)
+            got = [req.security_margin for req in ws.gdata.collisionRequests]
+            want = []
+            for (a, b), kind in zip(world._pair_geoms, world.pair_kind):
+                names = (world.geoms[a].name, world.geoms[b].name)
+                mine = any(n.startswith(prefix[arm][:2]) or prefix[arm][2] in n for n in names)
+                want.append(0.02 if kind == "robot" and mine else 0.0)
+            assert got == want and ws.clearance_m == 0.02
+            assert 0 < sum(m > 0 for m in got) < len(got)
