@@ -17,8 +17,8 @@ import numpy as np
 from planner.gripper import GripperSpec
 from planner.robot import NEXTAGE_GO_INITIAL_DEG, Arm, RobotModel
 from planner.timing import (
-    GripperAction, Segment, TimingOptions, min_time_velocity_only, stop_duration, safe_stop, time_segment,
-    time_segments,
+    GripperAction, Segment, TimingOptions, clear_segment_cache, min_time_velocity_only, stop_duration, safe_stop,
+    time_segment, time_segments,
 )
 from planner.trajectory import GripperCommand, JointLimits, PathKind
 from planner.validate import validate_plan
@@ -87,9 +87,10 @@ def demo_like_items(robot: RobotModel, seed: int = 0) -> list:
 
 
 def median_ms(fn, repeats: int) -> float:
-    """Median wall time of fn() in ms."""
+    """Median wall time of fn() in ms, with no toppra answer kept from an earlier repeat."""
     samples = []
     for _ in range(repeats):
+        clear_segment_cache()
         t0 = time.perf_counter()
         fn()
         samples.append(time.perf_counter() - t0)

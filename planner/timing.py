@@ -32,8 +32,8 @@ import toppra.constraint as ta_constraint  # noqa: E402
 from toppra.algorithm.algorithm import ParameterizationReturnCode  # noqa: E402
 
 __all__ = [
-    "GripperAction", "Segment", "TimingError", "TimingOptions", "join", "min_time_velocity_only", "safe_stop",
-    "stop_duration", "time_segment", "time_segments",
+    "GripperAction", "Segment", "TimingError", "TimingOptions", "clear_segment_cache", "join", "min_time_velocity_only",
+    "safe_stop", "stop_duration", "time_segment", "time_segments",
 ]
 
 log = logging.getLogger(__name__)
@@ -222,6 +222,11 @@ def _worst_ratio(segment: Segment, limits: JointLimits, qd: np.ndarray, qdd: np.
 
 _TIMED: dict[str, TimedTrajectory] = {}   # time_segment's answers by input digest (a plan is timed twice)
 _TIMED_MAX = 512
+
+
+def clear_segment_cache() -> None:
+    """Forget every kept `time_segment` answer (benchmarks time toppra itself, not the memo)."""
+    _TIMED.clear()
 
 
 def _segment_digest(segment: Segment, lim: JointLimits, options: TimingOptions) -> str:

@@ -356,3 +356,6 @@ def test_the_same_segment_is_timed_once_per_process(monkeypatch):
     assert time_segment(Segment("d", RARM, W), slower).t[-1] > second.t[-1]
     time_segment(Segment("e", RARM, W), LIMITS, TimingOptions(control_rate_hz=100.0))
     assert len(calls) == 4
+    timing.clear_segment_cache()          # benchmarks time toppra itself
+    time_segment(Segment("f", RARM, W), LIMITS)
+    assert len(calls) == 5
