@@ -19,9 +19,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from planner.collision import CollisionWorkspace
+from planner.checks import check_configuration, limit_violation
 from planner.errors import PlannerError
 from planner.ik import IKOptions, solve_ik
-from planner.motion import MotionResult, MotionStatus, _check_path, checked_full_q
+from planner.motion import MotionResult, MotionStatus, _check_path
 from planner.robot import Arm, RobotModel
 
 
@@ -85,7 +86,7 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
                         target: np.ndarray, options: LinearOptions, kinematics: dict | None = None) -> MotionResult:
     t0 = time.perf_counter()
     arm = Arm.parse(arm)
-    q0 = checked_full_q(robot, q_start, "q_start")
+    q0 = check_configuration(q_start, robot.joint_names, "q_start")
     X_start = robot.fk_tcp(arm, q0)
     target = np.asarray(target, dtype=np.float64)
     if target.shape == (3,) and np.all(np.isfinite(target)):
@@ -108,9 +109,10 @@ def _plan_linear_motion(robot: RobotModel, workspace: CollisionWorkspace, arm: A
     workspace.set_clearance(0.0)
     calls[0] += 1
     colliding = workspace.in_collision(q0)   # the early-exit test; the full report only to say what collides
-    if colliding or not robot.within_limits(q0):
+    violation = limit_violation(q0, robot.joint_names, robot.lower, robot.upper, "start")
+    if colliding or violation is not None:
         report = workspace.check(q0)
-        why = str(report) if colliding else "start outside the joint limits"
+        why = str(report) if colliding else str(violation)
         return result(MotionStatus.INVALID_START, reason=f"start configuration: {why}", pairs=report.pairs)
     key = (arm.value, q0.tobytes(), X_goal.tobytes(), options)
     tracked = kinematics.get(key) if kinematics is not None else None

@@ -7,7 +7,8 @@ of the static cell answers most queries that the straight segment does not, chec
 the current scene (deterministic: no OMPL random state involved). The planning checker
 inflates robot pairs by a clearance margin and checks motions at OMPL resolution `resolution` (a fraction of the
 space extent); the path, shortcut by a fixed amount of simplification (no time bound, so the load cannot change
-it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (technotes §3, pitfall 1).
+it), is then re-checked without the margin at ≤ `dense_step_rad` per joint (OMPL's default resolution, 0.01 of the
+14.7 rad extent, lets simplified paths graze obstacles).
 `check_path` is that dense check, reusable by an independent plan checker.
 
 Determinism: OMPL draws every planner/simplifier RNG seed from one process-wide generator seeded once by
@@ -16,8 +17,8 @@ exposed by the 2.0.1 bindings, and Python subclasses of the state space are not 
 the same sequence of queries in a fresh process give the same paths; a query's path may depend on how many OMPL
 queries ran before it in that process. Straight-segment and roadmap answers never touch OMPL and are fully
 deterministic.
-No OMPL object outlives a call (technotes §3.3); `solve()` holds the GIL, so call this from a worker process
-when an event loop shares the process (pitfall 4).
+No OMPL object outlives a call (OMPL objects alive at exit make nanobind report leaks); `solve()` holds the GIL,
+so call this from a worker process when an event loop shares the process.
 """
 
 from __future__ import annotations
@@ -31,15 +32,13 @@ from typing import Callable
 
 import numpy as np
 
-from planner.collision import CollisionWorkspace, Group
-from planner.errors import PlannerError
+from planner.collision import CollisionWorkspace, Group, PairKind
+from planner.checks import LIMIT_TOL, check_configuration, limit_violation
+from planner.errors import PlannerError, limit_text
 from planner.roadmap import Roadmap, bisection_order, search
 from planner.robot import Arm, RobotModel
 
 log = logging.getLogger(__name__)
-
-_OMPL_SEED: int | None = None   # the one process-wide OMPL seed, set by configure_ompl
-_IGNORED_SEEDS: set[int] = set()   # later seeds already warned about
 
 
 class MotionStatus(enum.Enum):
@@ -77,8 +76,8 @@ class MotionOptions:
         if not (np.isfinite(self.clearance_m) and self.clearance_m >= 0):
             raise PlannerError(f"MotionOptions.clearance_m = {self.clearance_m!r}: must be finite and >= 0")
         if self.resolution > 0.05:
-            raise PlannerError(f"MotionOptions.resolution = {self.resolution}: must be <= 0.05 (technotes §3: "
-                               "0.002–0.005 keeps planned segments from clipping obstacles)")
+            raise PlannerError(f"MotionOptions.resolution = {self.resolution}: must be <= 0.05 "
+                               "(0.002–0.005 keeps planned segments from clipping obstacles)")
         if self.replans < 0 or self.range_rad < 0:
             raise PlannerError(f"MotionOptions.replans = {self.replans}, range_rad = {self.range_rad}: must be >= 0")
 
@@ -125,19 +124,34 @@ def ompl_rng_seed(seed: int) -> int:
     return int(seed) + 1
 
 
+class _OmplProcessSeed:
+    """OMPL's process-wide RNG seed: OMPL takes one seed per process, before its first planner, and ignores any
+    later one. This object is the only place that seeds it and remembers which seed it got."""
+
+    def __init__(self) -> None:
+        self.seed: int | None = None       # the planner seed in effect, once seeded
+        self.ignored: set[int] = set()     # later seeds already warned about
+
+    def configure(self, seed: int) -> int:
+        """Silence OMPL and seed it with `ompl_rng_seed(seed)` the first time; the planner seed in effect."""
+        seed = int(seed)
+        if self.seed is None:
+            from ompl import util as ou
+            ou.setLogLevel(ou.LogLevel.LOG_NONE)
+            ou.RNG.setSeed(ompl_rng_seed(seed))
+            self.seed = seed
+        elif seed != self.seed and seed not in self.ignored:
+            self.ignored.add(seed)
+            log.warning("OMPL already seeded with %d in this process; seed %d is ignored", self.seed, seed)
+        return self.seed
+
+
+OMPL_SEED = _OmplProcessSeed()
+
+
 def configure_ompl(seed: int = 0) -> int:
-    """Silence OMPL and seed its process-wide RNG once (with `ompl_rng_seed(seed)`); returns the planner seed in
-    effect (idempotent)."""
-    global _OMPL_SEED
-    if _OMPL_SEED is None:
-        from ompl import util as ou
-        ou.setLogLevel(ou.LogLevel.LOG_NONE)
-        ou.RNG.setSeed(ompl_rng_seed(seed))
-        _OMPL_SEED = int(seed)
-    elif int(seed) != _OMPL_SEED and int(seed) not in _IGNORED_SEEDS:
-        _IGNORED_SEEDS.add(int(seed))
-        log.warning("OMPL already seeded with %d in this process; seed %d is ignored", _OMPL_SEED, seed)
-    return _OMPL_SEED
+    """Silence OMPL and seed its process-wide RNG once (`OMPL_SEED`); returns the planner seed in effect."""
+    return OMPL_SEED.configure(seed)
 
 
 def interpolate_path(path: np.ndarray, max_step_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -175,13 +189,12 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
     if not (np.isfinite(max_step_rad) and max_step_rad > 0):
         raise PlannerError(f"max_step_rad = {max_step_rad!r}: must be finite and > 0")
     if check_limits:  # waypoints suffice: linear interpolation stays inside a box
-        bad = np.flatnonzero(np.any((path < robot.lower - 1e-9) | (path > robot.upper + 1e-9), axis=1))
+        bad = np.flatnonzero(np.any((path < robot.lower - LIMIT_TOL) | (path > robot.upper + LIMIT_TOL), axis=1))
         if bad.size:
             i = int(bad[0])
-            j = int(np.flatnonzero((path[i] < robot.lower - 1e-9) | (path[i] > robot.upper + 1e-9))[0])
+            violation = limit_violation(path[i], robot.joint_names, robot.lower, robot.upper)
             return PathViolation(max(i - 1, 0), 1.0 if i else 0.0, path[i].copy(), (),
-                                 f"joint {robot.joint_names[j]} = {path[i, j]:.6f} rad outside "
-                                 f"[{robot.lower[j]:.6f}, {robot.upper[j]:.6f}]"), 0
+                                 limit_text(violation.joint, violation.value, violation.lower, violation.upper)), 0
     dense, seg, frac = interpolate_path(path, max_step_rad)
     rows = np.flatnonzero(frac < 1.0)[1:] if waypoints_checked else range(len(dense))
     calls = 0
@@ -211,7 +224,7 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     if mask is None:
         moving = {g.gid for g in workspace.world.geoms
                   if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
-        mask = [kind == "robot" and (a in moving or b in moving)
+        mask = [kind is PairKind.ROBOT and (a in moving or b in moving)
                 for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)]
         masks[arm] = mask
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
@@ -225,21 +238,6 @@ def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) 
     if not workspace.in_collision(q):      # the early-exit test first: the full report only to say what collides
         return ()
     return tuple(workspace.check(q).pairs)
-
-
-def _limit_reason(robot: RobotModel, q: np.ndarray) -> str:
-    out = np.flatnonzero((q < robot.lower - 1e-9) | (q > robot.upper + 1e-9))
-    return "; ".join(f"joint {robot.joint_names[j]} = {q[j]:.6f} rad outside [{robot.lower[j]:.6f}, "
-                     f"{robot.upper[j]:.6f}]" for j in out)
-
-
-def checked_full_q(robot: RobotModel, q: np.ndarray, what: str) -> np.ndarray:
-    """A finite (nq,) configuration or a PlannerError naming the expected shape."""
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
-        raise PlannerError(f"{what} must be a finite ({robot.nq},) configuration in order {robot.joint_names}; "
-                           f"got shape {q.shape}")
-    return q
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
@@ -264,7 +262,8 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
-    qs, qg = checked_full_q(robot, q_start, "q_start"), checked_full_q(robot, q_goal, "q_goal")
+    qs = check_configuration(q_start, robot.joint_names, "q_start")
+    qg = check_configuration(q_goal, robot.joint_names, "q_goal")
     idx = robot.arm_indices[arm]
     others = np.setdiff1d(np.arange(robot.nq), idx)
     moved = others[np.abs(qs[others] - qg[others]) > 1e-9]
@@ -278,8 +277,9 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
                             planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
 
     for q, status, what in ((qs, MotionStatus.INVALID_START, "start"), (qg, MotionStatus.INVALID_GOAL, "goal")):
-        if not robot.within_limits(q):
-            return result(status, reason=f"{what} outside joint limits: {_limit_reason(robot, q)}")
+        violation = limit_violation(q, robot.joint_names, robot.lower, robot.upper, what)
+        if violation is not None:
+            return result(status, reason=str(violation))
         pairs = _pairs_at(workspace, q, 0.0)
         calls[0] += 1
         if pairs:
@@ -376,10 +376,10 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             set_motion_clearance(workspace, arm, clearance)
             status = ss.solve(remaining)
             if not ss.haveExactSolutionPath():
-                elapsed = time.perf_counter() - t0
-                if ss.haveSolutionPath() and elapsed < 0.95 * options.time_limit_s:
+                if ss.haveSolutionPath():   # however late it came: RRTConnect keeps its nearest approach
                     return (MotionStatus.APPROXIMATE, None,
-                            f"RRTConnect reached only near the goal ({status.asString()})")
+                            f"RRTConnect reached only near the goal within {options.time_limit_s:.3f} s "
+                            f"({status.asString()}; {calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
                 return (MotionStatus.TIMEOUT, None,
                         f"no path within {options.time_limit_s:.3f} s ({status.asString()}; "
                         f"{calls[0]} validity calls, clearance {clearance * 1000:.1f} mm)")
@@ -401,4 +401,4 @@ def _plan_rrtconnect(workspace: CollisionWorkspace, robot: RobotModel, arm: Arm,
             return MotionStatus.INVALID_PATH, None, f"every planned path failed the dense re-check: {last_violation}"
         return MotionStatus.TIMEOUT, None, f"time limit {options.time_limit_s:.3f} s used up"
     finally:
-        del ss, planner, start, goal, space   # no OMPL object outlives the call (technotes §3.3)
+        del ss, planner, start, goal, space   # no OMPL object outlives the call

@@ -14,7 +14,14 @@ from planner.cartesian import LinearOptions, approach_axis, plan_linear_motion
 from planner.collision import BoxObstacle, CollisionWorld, TableSpec
 from planner.errors import PlannerError
 from planner.ik import solve_ik
-from planner.motion import MotionOptions, MotionStatus, check_path, interpolate_path, plan_joint_motion
+from planner.motion import (
+    MotionOptions,
+    MotionStatus,
+    _plan_rrtconnect,
+    check_path,
+    interpolate_path,
+    plan_joint_motion,
+)
 from planner.robot import Arm
 from tests.conftest import REPO, TABLE_HEIGHT_M
 
@@ -101,6 +108,18 @@ def test_unsolvable_in_time_returns_timeout_within_the_limit(pillar_world, carry
     assert res.status is MotionStatus.TIMEOUT, (res.status, res.reason)
     # the limit bounds the search; setup and teardown add a little on a loaded 2-core machine
     assert elapsed < limit + 0.5 and res.path.shape[0] == 0
+
+
+def test_an_approximate_solution_found_at_the_time_limit_is_reported_as_approximate(robot, pillar_world, carry_pair):
+    """Regression: RRTConnect's nearest approach, kept when the time ran out, was reported as a timeout."""
+    qa, qb = carry_pair
+    # at this resolution the detour needs ~3·10^4 validity checks (~0.7 s unloaded); 0.02 s gets ~10^3
+    options = MotionOptions(time_limit_s=0.02, resolution=0.0002)
+    calls = [0]
+    status, path, reason = _plan_rrtconnect(pillar_world.workspace(), robot, Arm.RIGHT, qa, qb, 0.015, options,
+                                            time.perf_counter(), calls)
+    assert status is MotionStatus.APPROXIMATE and path is None, (status, reason)
+    assert "near the goal" in reason and "0.020 s" in reason and calls[0] > 0
 
 
 def test_linear_approach_tracks_the_line_within_1mm(robot, world, carry_pair):
@@ -192,6 +211,7 @@ def test_motion_clearance_inflates_only_the_robot_pairs_of_the_moving_arm(robot,
     """Per pair, by geometry name: a robot pair gets the margin when one side is the arm's link, gripper box or a
     part in its hand; every other pair keeps none. Twice per workspace and for a second workspace (the pair mask
     is worked out once per world and arm)."""
+    from planner.collision import PairKind
     from planner.motion import set_motion_clearance
 
     prefix = {Arm.RIGHT: ("RARM_", "right_", "@right"), Arm.LEFT: ("LARM_", "left_", "@left")}
@@ -203,6 +223,6 @@ def test_motion_clearance_inflates_only_the_robot_pairs_of_the_moving_arm(robot,
             for (a, b), kind in zip(world._pair_geoms, world.pair_kind):
                 names = (world.geoms[a].name, world.geoms[b].name)
                 mine = any(n.startswith(prefix[arm][:2]) or prefix[arm][2] in n for n in names)
-                want.append(0.02 if kind == "robot" and mine else 0.0)
+                want.append(0.02 if kind is PairKind.ROBOT and mine else 0.0)
             assert got == want and ws.clearance_m == 0.02
             assert 0 < sum(m > 0 for m in got) < len(got)
