@@ -26,7 +26,9 @@ from __future__ import annotations
 import enum
 import logging
 import time
+import weakref
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -204,6 +206,10 @@ def _check_path(workspace: CollisionWorkspace, path: np.ndarray, max_step_rad: f
     return None, calls
 
 
+# per world, per arm: the pairs set_motion_clearance inflates (a world's pairs never change)
+_MOVING_PAIRS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: float) -> None:
     """Inflate by clearance_m only the robot pairs involving the moving arm (its links, gripper, held part).
 
@@ -213,13 +219,17 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     if clearance_m == 0.0 or not (np.isfinite(clearance_m) and clearance_m > 0):
         workspace.set_clearance(clearance_m)    # (validates the value)
         return
-    moving = {g.gid for g in workspace.world.geoms
-              if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
+    masks = _MOVING_PAIRS.setdefault(workspace.world, {})
+    mask = masks.get(arm)
+    if mask is None:
+        moving = {g.gid for g in workspace.world.geoms
+                  if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
+        mask = [kind is PairKind.ROBOT and (a in moving or b in moving)
+                for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)]
+        masks[arm] = mask
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
-    for cp, req, kind in zip(workspace.gmodel.collisionPairs, workspace.gdata.collisionRequests,
-                             workspace.world.pair_kind):
-        robot_pair = kind is PairKind.ROBOT and (cp.first in moving or cp.second in moving)
-        req.security_margin = clearance_m if robot_pair else 0.0
+    for req, on in zip(workspace.gdata.collisionRequests, mask):
+        req.security_margin = clearance_m if on else 0.0
     workspace.clearance_m = clearance_m
 
 
@@ -231,12 +241,13 @@ def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) 
 
 
 def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                      options: MotionOptions = MotionOptions(), roadmap: Roadmap | None = None) -> MotionResult:
+                      options: MotionOptions = MotionOptions(),
+                      roadmap: Roadmap | Callable[[], Roadmap | None] | None = None) -> MotionResult:
     """Collision-free joint path of `arm` from q_start to q_goal (full configurations, rad).
 
     The joints outside the arm must be equal in both; the workspace's clearance is restored on return, also
     when an error escapes. `roadmap` (of this arm, built with the other joints as they are here) is tried after
-    the straight segment, within half the time limit.
+    the straight segment, within half the time limit; a callable is called only then (a roadmap built on demand).
     """
     caller_clearance = workspace.clearance_m
     try:
@@ -246,7 +257,8 @@ def plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarr
 
 
 def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndarray, q_goal: np.ndarray,
-                       options: MotionOptions, roadmap: Roadmap | None = None) -> MotionResult:
+                       options: MotionOptions,
+                       roadmap: Roadmap | Callable[[], Roadmap | None] | None = None) -> MotionResult:
     t0 = time.perf_counter()
     robot = workspace.robot
     arm = Arm.parse(arm)
@@ -296,6 +308,10 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         if free:  # free with the margin at the dense step implies free without it
             return result(MotionStatus.EXACT, straight, method="straight", clearance_m=clearance)
 
+    if callable(roadmap):
+        t_build = time.perf_counter()
+        roadmap = roadmap()
+        t0 += time.perf_counter() - t_build   # building or loading the roadmap is not the query's time
     if roadmap is not None and roadmap.arm == arm and roadmap.applies_to(robot, qs):
         # every state of the answer is checked here with the margin at the dense step, as the straight segment
         path, n_calls = search(roadmap, workspace, qs, qg, options.dense_step_rad, t0 + 0.5 * options.time_limit_s)
