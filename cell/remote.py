@@ -49,12 +49,9 @@ class RemoteCell:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self._sub is not None:
-            self._sub.undeclare()
-        if self._session is not None:
-            from drivers.zenoh_config import close_session
+        from drivers.zenoh_config import teardown
 
-            close_session(self._session)
+        teardown(self._session, [self._sub] if self._sub is not None else [])
         self._session = self._sub = None
 
     def _on_event(self, sample: zenoh.Sample) -> None:

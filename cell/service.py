@@ -31,7 +31,7 @@ from cell.processes import end_process
 from cell.errors import CellError
 from drivers import messages as robot_msgs
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import close_session, open_session, session_config
+from drivers.zenoh_config import open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -93,6 +93,7 @@ class CellService:
         self._lock = threading.RLock()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._token = None                        # the liveliness token, declared last and withdrawn first
         self._pub = None
         self._seq = 0
         self._job: _Job | None = None
@@ -105,26 +106,34 @@ class CellService:
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
     def connect(self) -> "CellService":
-        """Open the zenoh session, declare the keys (the liveliness token last) and start a spare worker."""
+        """Open the zenoh session, declare the keys, start a spare worker, then declare the liveliness token.
+
+        If any step fails, everything opened so far is released before the error propagates.
+        """
         if self._session is not None:
             return self
         z = self.cell.config.driver.zenoh
         self._closing = False
         conf = session_config([self.listen], [self.bridge], z.lease_ms, z.client_config_file)
-        self._session = open_session(conf, require_loopback=z.client_config_file is None)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        s, k = self._session, self.keys
-        self._pub = s.declare_publisher(k.events)
-        self._entities = [
-            self._pub,
-            s.liveliness().declare_subscriber(self.robot_keys.alive, self._on_bridge_liveliness, history=True),
-            s.declare_queryable(k.command("status"), self._on_status),
-            s.declare_queryable(k.command("stop"), self._on_stop),
-            *(s.declare_queryable(k.command(name), lambda q, n=name: self._on_command(q, n)) for name in c.COMMANDS),
-        ]
-        with self._lock:
-            self._spare = self._spawn()
-        self._entities.append(s.liveliness().declare_token(k.alive))
+        self._session = s = open_session(conf, require_loopback=z.client_config_file is None)
+        k = self.keys
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self._pub = s.declare_publisher(k.events)
+            self._entities = [
+                self._pub,
+                s.liveliness().declare_subscriber(self.robot_keys.alive, self._on_bridge_liveliness, history=True),
+                s.declare_queryable(k.command("status"), self._on_status),
+                s.declare_queryable(k.command("stop"), self._on_stop),
+                *(s.declare_queryable(k.command(name), lambda q, n=name: self._on_command(q, n))
+                  for name in c.COMMANDS),
+            ]
+            with self._lock:
+                self._spare = self._spawn()
+            self._token = s.liveliness().declare_token(k.alive)
+        except BaseException:
+            self.close()          # __exit__ does not run when __enter__ raises: release what was opened
+            raise
         return self
 
     def close(self, timeout_s: float = 10.0) -> None:
@@ -132,25 +141,22 @@ class CellService:
         if self._session is None:
             return
         self._closing = True
-        self._entities[-1].undeclare()            # the token first: clients see the service going
-        self._entities.pop()
-        with self._lock:
-            job, spare, self._spare = self._job, self._spare, None
-        if job is not None:
-            self._stop(job, "the control service is shutting down")
-            _wait(job.worker.process, timeout_s)
-            self.idle.wait(2.0)                   # let the reader publish the result
-            _end_process(job.worker)
-        if spare is not None:
-            _end_process(spare)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001 - the session may be closing already
-                pass
-        self._entities = []
-        close_session(self._session)
-        self._session = None
+        try:
+            if self._token is not None:           # the token first: clients see the service going
+                teardown(None, [self._token])
+                self._token = None
+            with self._lock:
+                job, spare, self._spare = self._job, self._spare, None
+            if job is not None:
+                self._stop(job, "the control service is shutting down")
+                _wait(job.worker.process, timeout_s)
+                self.idle.wait(2.0)               # let the reader publish the result
+                _end_process(job.worker)
+            if spare is not None:
+                _end_process(spare)
+        finally:
+            teardown(self._session, self._entities)
+            self._entities, self._session, self._pub = [], None, None
 
     def __enter__(self) -> "CellService":
         return self.connect()

@@ -25,7 +25,7 @@ from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
 from drivers.validation import Tolerances
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
+from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -129,16 +129,9 @@ class Bridge:
             log.warning("stop at shutdown failed: %s", exc)
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # already gone with the session
-                pass
-        self._entities = []
+        teardown(self._session, self._entities)   # bounded: a frozen peer would hold zenoh's close for 10 s
+        self._entities, self._session = [], None
         self._checker.close()
-        if self._session is not None:
-            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
-            self._session = None
         self.backend.close()
 
     def __enter__(self) -> "Bridge":

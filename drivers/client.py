@@ -15,7 +15,7 @@ from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus
                           JointTrajectory, RobotDriver)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
+from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -111,15 +111,8 @@ class ZenohRobotDriver(RobotDriver):
             time.sleep(0.005)
 
     def disconnect(self) -> None:
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # the session may already be closed
-                pass
-        self._entities = []
-        if self._session is not None:
-            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
-            self._session = None
+        teardown(self._session, self._entities)   # bounded: a frozen peer would hold zenoh's close for 10 s
+        self._entities, self._session = [], None
         self._bridge_alive.clear()
 
     @property

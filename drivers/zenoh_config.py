@@ -169,3 +169,17 @@ def close_session(session: zenoh.Session, timeout_s: float = 0.3) -> bool:
     if errors:
         log.warning("zenoh session close: %s", errors[0])
     return not errors
+
+
+def teardown(session: zenoh.Session | None, entities: list | tuple = (), timeout_s: float = 0.3) -> bool:
+    """Undeclare `entities` (last declared first), then close `session` (bounded); True if it closed in time.
+
+    Every step is guarded: an entity already gone with its session, or a session whose close fails, never keeps
+    the rest from being released.
+    """
+    for e in reversed(list(entities)):
+        try:
+            e.undeclare()
+        except Exception as exc:  # zenoh raises its own error types; the session may be closing already
+            log.debug("undeclare %r: %s", e, exc)
+    return True if session is None else close_session(session, timeout_s)

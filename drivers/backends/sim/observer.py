@@ -10,7 +10,7 @@ import zenoh
 from drivers import messages as m
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config
+from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 
 class SimObserver:
@@ -35,12 +35,8 @@ class SimObserver:
 
     def close(self) -> None:
         """Undeclare and close; idempotent."""
-        if self._session is not None:
-            try:
-                self._session.close()
-            except Exception:  # a vanished peer can make close time out; nothing left to release
-                pass
-            self._session = None
+        teardown(self._session, [self._sub] if self._sub is not None else [])
+        self._session = self._sub = None
 
     def __enter__(self) -> "SimObserver":
         return self.open()
