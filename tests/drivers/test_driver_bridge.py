@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from drivers.base import ExecutionStatus
-from drivers.errors import ConnectionLost, DriverError, TrajectoryRejected
+from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.messages import trajectory_to_msg
 
 
@@ -240,6 +240,7 @@ def test_trajectory_whose_reply_never_came_is_stopped_and_never_runs(shared_brid
             elapsed = time.monotonic() - t0
             text = str(failed.value)
             assert not isinstance(failed.value, TrajectoryRejected)
+            assert isinstance(failed.value, NoReply)            # the type survives the stop that follows
             assert "no reply from the bridge within 0.3 s" in text and "replied with an error" not in text
             assert "sent robot/stop" in text and "stopped" in text and "stopped before it started" in text
             assert elapsed < 1.0                                # the stop was not held up by the slow start

@@ -103,7 +103,7 @@ def test_stop_clears_the_group_and_plays_the_ruckig_braking_profile(limits, fake
 
 
 def test_gripper_uses_the_hand_digital_outputs(limits, fake):
-    be = NextageBackend(limits, client_factory=lambda: fake, gripper_time_s=0.01)
+    be = NextageBackend(limits, client_factory=lambda: fake, gripper_open_s=0.01, gripper_close_s=0.01)
     be.open()
     try:
         assert be.gripper("left", "close", 1.0) == "closed" and be.gripper("right", "open", 1.0) == "open"
@@ -120,7 +120,7 @@ def test_wrong_joint_order_is_refused(limits):
 
 def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
     port = h.free_port()
-    be = NextageBackend(limits, client_factory=lambda: fake, gripper_time_s=0.01)
+    be = NextageBackend(limits, client_factory=lambda: fake, gripper_open_s=0.01, gripper_close_s=0.01)
     with Bridge(BridgeConfig(cell_id="nxo", listen=[f"tcp/127.0.0.1:{port}"]), limits, be):
         from drivers.client import ZenohRobotDriver
         with ZenohRobotDriver("nxo", connect=[f"tcp/127.0.0.1:{port}"]) as drv:
@@ -184,3 +184,21 @@ def test_bridge_that_fails_to_start_releases_the_robot_and_the_port(limits, fake
             pass
     again = open_session(loopback_config([f"tcp/127.0.0.1:{port}"]))    # the listen port is free again
     again.close()
+
+
+def test_the_hrpsys_groups_cover_the_controller_order_exactly():
+    assert tuple(n for g in ("torso", "head", "rarm", "larm") for n in GROUPS[g]) == CONTROLLER_ORDER
+
+
+def test_gripper_open_and_close_take_their_own_times(limits, fake):
+    be = NextageBackend(limits, client_factory=lambda: fake, gripper_open_s=0.02, gripper_close_s=0.4)
+    be.open()
+    try:
+        t0 = time.monotonic()
+        be.gripper("right", "close", timeout_s=5.0)
+        t1 = time.monotonic()
+        be.gripper("right", "open", timeout_s=5.0)
+        t2 = time.monotonic()
+    finally:
+        be.close()
+    assert t1 - t0 >= 0.4 and t2 - t1 < 0.3
