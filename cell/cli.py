@@ -6,31 +6,16 @@ A failure exits non-zero with a one-line reason first.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
 
+from cell import cli_vision, remote
+from cell.cli_output import print_json
 from cell.errors import CellError
 from cell.progress import StageLog
 
 DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
-
-
-def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, default=_json_default))
-
-
-def _json_default(o):
-    import numpy as np  # imported here: `cell --help` stays fast
-
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def cmd_info(args) -> int:
@@ -38,7 +23,7 @@ def cmd_info(args) -> int:
     from cell.build import Cell
 
     info = cell_info(Cell.load(args.cell))
-    _print_json(info) if args.json else print(format_info(info))
+    print_json(info) if args.json else print(format_info(info))
     return 0
 
 
@@ -61,7 +46,7 @@ def cmd_candidates(args) -> int:
         from cell.sequence_report import format_sequence_report, sequence_report
         with progress.working("candidates", "assembly orders of the parts"):
             report = sequence_report(cell)
-        _print_json(report) if args.json else print(format_sequence_report(report))
+        print_json(report) if args.json else print(format_sequence_report(report))
         return 0
     with progress.working("candidates", "placements and grasps of the parts"):
         problem = build_problem(cell)
@@ -81,7 +66,7 @@ def cmd_candidates(args) -> int:
         with progress.working("picture", f"drawing {args.png}"):
             candidates_picture(cell, level, args.png)
     if args.json:
-        _print_json(level.report)
+        print_json(level.report)
     else:
         print(format_table(level.report))
         if args.png:
@@ -125,7 +110,7 @@ def cmd_plan(args) -> int:
     except _library_errors() as exc:
         print(f"error: {exc}", file=sys.stderr)
         if args.json:
-            _print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
+            print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
         return 2
     progress.say("plan", f"{plan.status.value}: {plan.reason}")
     report = timed = None
@@ -159,7 +144,7 @@ def cmd_plan(args) -> int:
         print(f"error: the timed plan failed the check ({len(report.violations)} violations): {first}",
               file=sys.stderr)
     if args.json:
-        _print_json({"summary": summary, "plan": plan.to_dict()})
+        print_json({"summary": summary, "plan": plan.to_dict()})
     else:
         print(format_plan_summary(summary))
         if report is not None:
@@ -209,7 +194,7 @@ def cmd_run(args) -> int:
         outcome.plan.save(args.save_plan)
     result = {**outcome.to_dict(), "run_log": str(log_path)}
     if args.json:
-        _print_json(result)
+        print_json(result)
     else:
         print(f"run {outcome.status} at stage {outcome.stage}: {outcome.message}")
         print(f"  run log: {log_path}")
@@ -270,7 +255,7 @@ def cmd_replay(args) -> int:
         raise CellError(f"{path} is not an MCAP file ({'empty' if not head else 'no MCAP magic at its start'}); "
                         "give a run log written by cell run/demo/serve")
     story = replay_story(path)
-    _print_json(story) if args.json else print(format_story(story))
+    print_json(story) if args.json else print(format_story(story))
     return 0
 
 
@@ -357,16 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_replay)
 
-    for module in ("cell.cli_vision", "cell.remote"):
-        try:
-            mod = __import__(module, fromlist=["register"])
-        except ModuleNotFoundError as exc:  # a command group not installed in this checkout
-            if exc.name != module:
-                raise
-            continue
-        mod.register(sub)
-        if hasattr(mod, "register_serve"):
-            mod.register_serve(sub)
+    cli_vision.register(sub)
+    remote.register(sub)
+    remote.register_serve(sub)
     return parser
 
 

@@ -9,15 +9,14 @@ from __future__ import annotations
 import argparse
 import warnings
 
+from cell.cli_output import print_json
 from cell.errors import CellError
 
 # numpy/scipy are imported inside the commands: `cell --help` imports this module
 
 
 def _out(args, obj: dict, text: str) -> None:
-    from cell.cli import _print_json
-
-    _print_json(obj) if args.json else print(text)
+    print_json(obj) if args.json else print(text)
 
 
 def _rpy_deg(X: np.ndarray) -> np.ndarray:

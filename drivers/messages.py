@@ -11,7 +11,6 @@ from drivers.base import JointState, JointTrajectory
 from drivers.errors import DriverError
 
 SCHEMA_VERSION = 1
-ENCODING = "application/json"
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024     # a larger trajectory payload is refused unread
 MAX_SMALL_PAYLOAD_BYTES = 16 * 1024     # the same for stop, gripper and fault commands
 MAX_SAMPLES = 60_000                    # samples of one trajectory (5 min at 200 Hz)
