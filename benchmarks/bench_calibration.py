@@ -25,7 +25,7 @@ from calibration.detect import BoardDetector, board_pose  # noqa: E402
 from calibration.extrinsics import extrinsics_from_table, pose_error  # noqa: E402
 from calibration.handeye import METHODS, hand_eye_from_detections  # noqa: E402
 from calibration.intrinsics import calibrate_intrinsics  # noqa: E402
-from tests.calibration.board_images import (  # noqa: E402
+from cell.board_views import (  # noqa: E402
     HAND_BOARD, TABLE_BOARD, SyntheticCamera, demo_camera, hand_board_mount, hand_poses, intrinsic_frames,
     parse_board, pose, render_board, table_board_pose,
 )

@@ -220,11 +220,10 @@ def handeye_on_robot(cell: Cell, driver: RobotDriver, capture: Callable[[], np.n
     return res, camera
 
 
-def _home_after_failure(cell: Cell, driver: RobotDriver, arm: Arm | str, q_home: np.ndarray, enabled: bool) -> None:
+def _home_after_failure(cell: Cell, driver: RobotDriver, arm: Arm, q_home: np.ndarray, enabled: bool) -> None:
     """Try to bring the arm back after a failed run; a failure here is logged so the first error stays the one raised."""
     if not enabled:
         return
-    arm = Arm.parse(arm)          # the hand board names its arm as a string
     try:
         move_joints_home(cell, driver, arm, q_home)
     except (CellError, DriverError, PlannerError) as exc:

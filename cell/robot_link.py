@@ -59,6 +59,7 @@ def bridge_argv(cell: Cell, backend: str | None = None, time_factor: float | Non
     argv = ["--cell-id", cell.config.cell_id, "--limits", str(cell.config.robot.urdf),
             "--acceleration", str(d.hard_acceleration_rad_s2), "--backend", backend,
             "--time-factor", str(time_factor), "--gripper-time", str(cell.config.gripper.close_time_s),
+            "--gripper-open-time", str(cell.config.gripper.open_time_s),
             "--lease-ms", str(z.lease_ms), "--nextage-robot", d.nextage_robot, "--nextage-url", d.nextage_url,
             "--initial", ",".join(f"{v:.9f}" for v in rest_in_controller_order(cell))]
     argv += ["--listen", listen or z.bridge_endpoint]

@@ -489,10 +489,11 @@ def parse_fault(text: str) -> m.FaultMsg:
 
 
 def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
-                 gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
+                 gripper_s: tuple[float, float] = (0.5, 0.5), initial_q: np.ndarray | None = None,
                  faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "",
                  sim_world: str | None = None) -> Backend:
-    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible)."""
+    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible;
+    gripper_s: the hand's (open, close) times in s)."""
     if kind == "mock":
         from drivers.backends.mock import MockBackend
         parts = None
@@ -501,7 +502,7 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
             from drivers.backends.sim.world import SimWorld
             parts = KinematicParts(SimWorld.from_file(sim_world), limits.names)
         backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
-                              gripper_time_s=gripper_time_s, parts=parts)
+                              gripper_open_s=gripper_s[0], gripper_close_s=gripper_s[1], parts=parts)
         for f in faults:
             backend.set_faults(f)
         return backend
@@ -518,7 +519,8 @@ def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_t
         if faults:
             raise DriverError("--fault switches exist only for --backend mock and sim")
         from drivers.backends.nextage import NextageBackend
-        return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_time_s=gripper_time_s)
+        return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_open_s=gripper_s[0],
+                              gripper_close_s=gripper_s[1])
     raise DriverError(f"backend {kind!r} is unknown; valid: mock, sim, nextage")
 
 
@@ -559,8 +561,8 @@ def parse_initial(text: str, names: tuple[str, ...]) -> np.ndarray:
     return q
 
 
-def main(argv: list[str] | None = None) -> int:
-    """python -m drivers.bridge --cell-id ID --listen tcp/127.0.0.1:PORT --limits FILE --backend mock|nextage"""
+def build_parser() -> argparse.ArgumentParser:
+    """The bridge's command line (`python -m drivers.bridge --help`)."""
     ap = argparse.ArgumentParser(prog="python -m drivers.bridge", description=main.__doc__)
     ap.add_argument("--cell-id", required=True)
     ap.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -575,7 +577,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes; "
                                         "mock: kinematic parts from it (sim keys, nudge fault)")
     ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
-    ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
+    ap.add_argument("--gripper-time", type=float, default=0.5, help="mock, nextage: gripper close time (s), and its "
+                                                                     "open time unless --gripper-open-time is given")
+    ap.add_argument("--gripper-open-time", type=float, help="mock, nextage: gripper open time (s)")
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
     ap.add_argument("--fault", action="append", default=[], help="mock, test-only: " + parse_fault.__doc__)
     ap.add_argument("--enable-fault-key", action="store_true", help="mock, test-only: serve the robot/fault key")
@@ -586,15 +590,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
     ap.add_argument("--log-level", default="INFO")
     ap.add_argument("--parent-pid", type=int, help="exit (stopping the robot) when this process, our parent, dies")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def backend_from_args(a: argparse.Namespace) -> tuple[RobotLimits, Backend]:
+    """The limits and the (not yet opened) backend the parsed command line asks for."""
+    limits = _load_limits(a.limits, a.acceleration)
+    initial = None if a.initial is None else parse_initial(a.initial, limits.names)
+    gripper_s = (a.gripper_time if a.gripper_open_time is None else a.gripper_open_time, a.gripper_time)
+    return limits, make_backend(a.backend, limits, a.time_factor, a.lag, gripper_s, initial,
+                                [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m drivers.bridge --cell-id ID --listen tcp/127.0.0.1:PORT --limits FILE --backend mock|nextage"""
+    a = build_parser().parse_args(argv)
     logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if not a.listen and not a.connect and not a.zenoh_config:
             raise DriverError("give --listen tcp/127.0.0.1:PORT (or --connect, or --zenoh-config FILE)")
-        limits = _load_limits(a.limits, a.acceleration)
-        initial = None if a.initial is None else parse_initial(a.initial, limits.names)
-        backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
-                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
+        limits, backend = backend_from_args(a)
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))

@@ -206,6 +206,8 @@ class ZenohRobotDriver(RobotDriver):
             with self._lock:
                 self._handles.pop(traj_id, None)
             raise
+        except NoReply as exc:             # the type says what happened: the bridge did not answer in time
+            raise NoReply(self._abandon(handle, exc)) from exc
         except DriverError as exc:
             raise DriverError(self._abandon(handle, exc)) from exc
         if reply.status != "accepted":

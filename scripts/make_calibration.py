@@ -19,7 +19,7 @@ from calibration.check import check_reprojection  # noqa: E402
 from calibration.extrinsics import extrinsics_from_table, pose_error  # noqa: E402
 from calibration.files import Extrinsics, save_extrinsics  # noqa: E402
 from calibration.intrinsics import calibrate_intrinsics  # noqa: E402
-from tests.calibration.board_images import (  # noqa: E402
+from cell.board_views import (  # noqa: E402
     TABLE_BOARD,
     SyntheticCamera,
     demo_camera,

@@ -28,14 +28,15 @@ class MockBackend(Backend):
     """Simulated robot; sim time runs time_factor x wall time; tracking lag is first order with lag_tau_s (sim s)."""
 
     def __init__(self, limits: RobotLimits, initial_q: np.ndarray | None = None, time_factor: float = 1.0,
-                 lag_tau_s: float = 0.0, gripper_time_s: float = 0.5, step_s: float = 0.002,
+                 lag_tau_s: float = 0.0, gripper_open_s: float = 0.5, gripper_close_s: float = 0.5,
+                 step_s: float = 0.002,
                  faults: FaultMsg | None = None, parts=None) -> None:
         super().__init__(limits)
         self.parts = parts                 # a KinematicParts, or None: no parts (and no nudge fault)
         self._traj_count, self._nudge_at = 0, -1
-        if time_factor <= 0 or lag_tau_s < 0 or gripper_time_s < 0 or step_s <= 0:
-            raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s} and gripper_time_s "
-                              f"{gripper_time_s} >= 0, step_s {step_s} > 0")
+        if time_factor <= 0 or lag_tau_s < 0 or min(gripper_open_s, gripper_close_s) < 0 or step_s <= 0:
+            raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s}, gripper_open_s "
+                              f"{gripper_open_s} and gripper_close_s {gripper_close_s} >= 0, step_s {step_s} > 0")
         j = len(limits.names)
         q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
         # checked before clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
@@ -45,7 +46,8 @@ class MockBackend(Backend):
         out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
         if out.size:      # a real robot can be there too; only recovery moves back inside are admitted
             log.warning("mock starts outside the position limits of %s", [limits.names[i] for i in out])
-        self.time_factor, self.lag_tau_s, self.gripper_time_s, self.step_s = time_factor, lag_tau_s, gripper_time_s, step_s
+        self.time_factor, self.lag_tau_s, self.step_s = time_factor, lag_tau_s, step_s
+        self.gripper_open_s, self.gripper_close_s = gripper_open_s, gripper_close_s    # sim seconds
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
         self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
         self._ref_v = np.zeros(j)                               # the reference's real rate of change
@@ -184,7 +186,8 @@ class MockBackend(Backend):
             if self._grippers[arm] == target:
                 return target
             self._grippers[arm] = "opening" if command == "open" else "closing"
-            self._gripper_until[arm] = self._t_sim_now() + self.gripper_time_s
+            took = self.gripper_open_s if command == "open" else self.gripper_close_s
+            self._gripper_until[arm] = self._t_sim_now() + took
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:

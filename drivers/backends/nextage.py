@@ -24,7 +24,6 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "rarm": tuple(f"RARM_JOINT{i}" for i in range(6)),
     "larm": tuple(f"LARM_JOINT{i}" for i in range(6)),
 }
-assert CONTROLLER_ORDER == tuple(n for g in ("torso", "head", "rarm", "larm") for n in GROUPS[g])
 STOP_SAMPLE_S = 0.005            # the stop profile is sent as a 200 Hz pattern
 MOVING_EPS_RAD = 1e-6            # a group whose joints move less than this is not commanded
 
@@ -47,13 +46,15 @@ class NextageBackend(Backend):
     """Forwards trajectories to hrpsys' SequencePlayer per joint group; joint order must be the controller's."""
 
     def __init__(self, limits: RobotLimits, client_factory: Callable[[], object] | None = None,
-                 robotname: str = "RobotHardware0", url: str = "", gripper_time_s: float = 0.5) -> None:
+                 robotname: str = "RobotHardware0", url: str = "", gripper_open_s: float = 0.5,
+                 gripper_close_s: float = 0.5) -> None:
         super().__init__(limits)
         if limits.names != CONTROLLER_ORDER:
             raise DriverError(f"nextage backend needs the 15 joints in controller order {list(CONTROLLER_ORDER)}; "
                               f"the limits have {list(limits.names)}")
         self._factory = client_factory or (lambda: _default_client_factory(robotname, url))
-        self.gripper_time_s = gripper_time_s          # the pneumatic hand gives no feedback: assume this long
+        # the pneumatic hand gives no feedback: assume it takes this long
+        self.gripper_open_s, self.gripper_close_s = gripper_open_s, gripper_close_s
         self._client = None
         self._traj: JointTrajectory | None = None
         self._t0 = 0.0
@@ -146,7 +147,7 @@ class NextageBackend(Backend):
             raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
         method = f"gripper_{arm[0]}_{command}"          # NextageClient.gripper_l_open() etc. (hand DIO)
         getattr(self._c(), method)()
-        time.sleep(min(self.gripper_time_s, timeout_s))
+        time.sleep(min(self.gripper_open_s if command == "open" else self.gripper_close_s, timeout_s))
         state = "open" if command == "open" else "closed"
         with self._lock:
             self._grippers[arm] = state

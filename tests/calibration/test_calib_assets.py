@@ -7,7 +7,7 @@ import numpy as np
 from calibration.camera import load_camera_yaml
 from calibration.extrinsics import pose_error
 from calibration.files import load_extrinsics
-from tests.calibration.board_images import DEMO_CELL, demo_camera
+from cell.board_views import DEMO_CELL, demo_camera
 
 CALIB = DEMO_CELL.parent / "calibration"
 

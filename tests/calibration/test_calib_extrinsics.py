@@ -11,7 +11,7 @@ from calibration.check import check_reprojection
 from calibration.errors import CalibrationError
 from calibration.extrinsics import extrinsics_from_table, pose_error
 from calibration.handeye import check_motion, handeye_targets, run_hand_eye, select_diverse_poses, solve_hand_eye
-from tests.calibration.board_images import (
+from cell.board_views import (
     HAND_BOARD,
     TABLE_BOARD,
     SyntheticCamera,

@@ -9,7 +9,7 @@ from calibration.board import BoardSpec, parse_board
 from calibration.camera import CameraModel, load_camera_yaml, save_camera_yaml
 from calibration.errors import CalibrationError
 from calibration.intrinsics import ViewQuality, calibrate_intrinsics
-from tests.calibration.board_images import intrinsic_frames
+from cell.board_views import intrinsic_frames
 
 # a VGA camera with visible barrel distortion and an off-centre principal point
 TRUE = CameraModel(K=np.array([[610.0, 0.0, 322.0], [0.0, 608.0, 236.0], [0.0, 0.0, 1.0]]),
@@ -97,7 +97,7 @@ def test_legacy_pattern_mismatch_is_named(printed_legacy):
 
 
 def test_coverage_requirement_rejects_views_bunched_in_one_spot():
-    from tests.calibration.board_images import SyntheticCamera, pose, render_board
+    from cell.board_views import SyntheticCamera, pose, render_board
     from scipy.spatial.transform import Rotation
 
     synth = SyntheticCamera(TRUE, np.eye(4), seed=5)

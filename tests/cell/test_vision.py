@@ -18,8 +18,8 @@ from cell.build import Cell
 from cell.demo import free_port
 from cell.cli_vision import register
 from cell.teachfile import read_teach_file
-from tests.calibration.board_images import TABLE_BOARD, demo_camera, intrinsic_frames, render_board
-from tests.calibration.board_images import SyntheticCamera as BoardCamera
+from cell.board_views import TABLE_BOARD, demo_camera, intrinsic_frames, render_board
+from cell.board_views import SyntheticCamera as BoardCamera
 
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "cell" / "assets" / "demo_cell.yaml"

@@ -1,4 +1,4 @@
-"""Synthetic ChArUco views for calibration tests, benchmarks and the demo files (renders with perception.synthetic)."""
+"""Synthetic ChArUco views of the demo camera for the calibration files, benchmarks and tests (perception.synthetic)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from calibration.board import BoardSpec, parse_board
 from calibration.camera import CameraModel
 from perception.synthetic import Scene, SyntheticCamera, TexturedQuad
 
-DEMO_CELL = Path(__file__).resolve().parents[2] / "cell" / "assets" / "demo_cell.yaml"
+DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
 # 5x5 dictionary: the demo parts carry DICT_4X4_50 markers, so a board left in view cannot be mistaken for a part.
 TABLE_BOARD = parse_board("charuco:9x7:0.04:0.03:DICT_5X5_100")
 HAND_BOARD = parse_board("charuco:5x4:0.03:0.022:DICT_5X5_100")

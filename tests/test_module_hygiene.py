@@ -1,0 +1,29 @@
+"""Production modules: no module-level `assert` (skipped under `python -O`; facts are checked in tests), and no
+import of `tests` (what a script or benchmark needs lives in the package it serves)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+MODULES = sorted(p for pkg in ("cell", "drivers", "planner", "perception", "calibration", "scripts")
+                 for p in (REPO / pkg).rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(REPO)))
+def test_no_module_level_assert(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    lines = [node.lineno for node in tree.body if isinstance(node, ast.Assert)]
+    assert not lines, f"{path.relative_to(REPO)}: module-level assert on line(s) {lines}"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(REPO)))
+def test_no_import_of_the_tests(path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+    bad = [n for n in names if n == "tests" or n.startswith("tests.")]
+    assert not bad, f"{path.relative_to(REPO)} imports {bad} from the test suite"
