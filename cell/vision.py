@@ -22,7 +22,7 @@ from calibration.files import load_extrinsics
 from cell.build import Cell
 from cell.config import PerceptionConfig
 from cell.errors import CellError
-from cell.sources import ImageFolderSource
+from cell.image_folder import ImageFolderSource
 from perception.errors import PerceptionError
 from perception.markers import DetectorConfig, MarkerDetector
 from perception.parts import MarkerSpec, PartMarkers, PartPoseEstimator, fuse_poses, snap_to_table
