@@ -119,7 +119,7 @@ def bridge_violations(cell: Cell, timed, q_start: np.ndarray) -> list:
     from cell.execute import to_driver_trajectory
     from drivers.limits import CONTROLLER_ORDER, RobotLimits
     from drivers.messages import trajectory_to_msg
-    from drivers.validation import Tolerances, validate_trajectory
+    from drivers.validation import Tolerances, trajectory_violations
     from planner.validate import Violation
 
     d = cell.config.driver
@@ -131,7 +131,7 @@ def bridge_violations(cell: Cell, timed, q_start: np.ndarray) -> list:
         traj = motion.trajectory
         now = np.array([q.get(n, 0.0) for n in limits.names])
         msg = trajectory_to_msg(to_driver_trajectory(traj), "check")
-        for v in validate_trajectory(msg, limits, now, np.zeros(len(limits.names)), Tolerances()):
+        for v in trajectory_violations(msg, limits, now, np.zeros(len(limits.names)), Tolerances()):
             out.append(Violation(f"bridge:{v.kind}", traj.name, v.joint, v.time_s, float(v.value or 0.0),
                                  float(v.limit or 0.0), v.message))
         q.update({n: float(x) for n, x in zip(traj.joint_names, traj.q[-1])})

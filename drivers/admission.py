@@ -26,7 +26,7 @@ from drivers import messages as m
 from drivers.base import JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
-from drivers.validation import Tolerances, validate_trajectory
+from drivers.validation import Tolerances, trajectory_violations
 
 log = logging.getLogger(__name__)
 CHECK_TIMEOUT_S = 10.0          # a check taking longer than this ends the worker (it is restarted)
@@ -59,7 +59,7 @@ def check(payload: bytes, limits: RobotLimits, q: np.ndarray, v: np.ndarray,
         return ({"id": None, "client_token": None, "schema_errors": exc.error_count()},
                 m.schema_violations(exc), b"")
     meta = {"id": msg.id, "client_token": msg.client_token, "joint_names": msg.joint_names}
-    violations = validate_trajectory(msg, limits, q, v, tol)
+    violations = trajectory_violations(msg, limits, q, v, tol)
     if violations:
         return meta, violations, b""
     arrays = [np.asarray(x, dtype=np.float64) for x in (msg.times, msg.positions, msg.velocities, msg.accelerations)]

@@ -21,7 +21,7 @@ CONTROLLER_ORDER: tuple[str, ...] = ("CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1
 
 
 @dataclass(frozen=True)
-class JointLimits:
+class JointBounds:
     """One joint: position range (rad), max |velocity| (rad/s), |acceleration| (rad/s^2), |jerk| (rad/s^3)."""
 
     name: str
@@ -46,7 +46,7 @@ class JointLimits:
 class RobotLimits:
     """All joints in controller order; arrays are (J,) float64 in that order."""
 
-    joints: tuple[JointLimits, ...]
+    joints: tuple[JointBounds, ...]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joints", tuple(self.joints))
@@ -102,7 +102,7 @@ class RobotLimits:
             root = ET.parse(p).getroot()
         except (OSError, ET.ParseError) as exc:
             raise DriverError(f"cannot read URDF {p}: {exc}") from exc
-        found: dict[str, JointLimits] = {}
+        found: dict[str, JointBounds] = {}
         for j in root.iter("joint"):
             if j.get("type") not in ("revolute", "prismatic"):
                 continue
@@ -110,7 +110,7 @@ class RobotLimits:
             if lim is None or lim.get("velocity") is None:
                 raise DriverError(f"URDF {p}: joint {name} has no <limit ... velocity=...>; every moving joint needs one")
             acc = acceleration.get(name, HARD_ACCELERATION) if isinstance(acceleration, dict) else acceleration
-            found[name] = JointLimits(name, float(lim.get("lower", "nan")), float(lim.get("upper", "nan")),
+            found[name] = JointBounds(name, float(lim.get("lower", "nan")), float(lim.get("upper", "nan")),
                                       float(lim.get("velocity")), float(acc), float(jerk))
         order = list(joint_names) if joint_names is not None else list(found)
         missing = [n for n in order if n not in found]
@@ -149,7 +149,7 @@ class RobotLimits:
             extra = set(j) - allowed
             if extra:
                 raise DriverError(f"{source}: joints[{i}] has unknown keys {sorted(extra)}; allowed {sorted(allowed)}")
-            joints.append(JointLimits(**{k: (str(v) if k == "name" else float(v)) for k, v in j.items()}))
+            joints.append(JointBounds(**{k: (str(v) if k == "name" else float(v)) for k, v in j.items()}))
         return cls(tuple(joints))
 
     def to_dict(self) -> dict:

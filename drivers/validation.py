@@ -42,7 +42,7 @@ def _worst(kind: str, joint_names: list[str], bad: np.ndarray, value: np.ndarray
     return out
 
 
-def validate_trajectory(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.ndarray | None,
+def trajectory_violations(msg: TrajectoryMsg, limits: RobotLimits, current_q: np.ndarray | None,
                         current_v: np.ndarray | None = None, tol: Tolerances = Tolerances()) -> list[Violation]:
     """Every reason the trajectory must not run (empty list = OK); current_q/v are in limits.names order."""
     names = list(msg.joint_names)

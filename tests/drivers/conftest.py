@@ -18,7 +18,7 @@ import pytest
 from cell.processes import end_process
 from drivers.base import JointTrajectory
 from drivers.client import ZenohRobotDriver
-from drivers.limits import JointLimits, RobotLimits
+from drivers.limits import JointBounds, RobotLimits
 
 REPO = Path(__file__).resolve().parents[2]
 URDF = REPO / "cell" / "assets" / "nextage_open.urdf"
@@ -45,7 +45,7 @@ def nextage_limits() -> RobotLimits:
     for side in (1, -1):
         j3 = (-165, 105) if side == 1 else (-105, 165)
         rows += [(-88, 88, 3.0), (-140, 60, 2.32), (-158, 0, 3.75), (*j3, 4.6), (-100, 100, 3.9), (-163, 163, 5.2)]
-    return RobotLimits(tuple(JointLimits(n, float(deg(lo)), float(deg(hi)), v) for n, (lo, hi, v) in zip(NAMES, rows)))
+    return RobotLimits(tuple(JointBounds(n, float(deg(lo)), float(deg(hi)), v) for n, (lo, hi, v) in zip(NAMES, rows)))
 
 
 def min_jerk(q0: np.ndarray, q1: np.ndarray, duration_s: float, names=NAMES, rate_hz: float = 200.0) -> JointTrajectory:

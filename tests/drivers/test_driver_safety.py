@@ -19,7 +19,7 @@ from drivers.backends.mock import MockBackend
 from drivers.base import ExecutionStatus, JointTrajectory
 from drivers.errors import TrajectoryRejected
 from drivers.motion import plan_stop, stop_extent
-from drivers.validation import validate_trajectory
+from drivers.validation import trajectory_violations
 from drivers.zenoh_config import loopback_config
 
 
@@ -67,7 +67,7 @@ def test_trajectory_whose_stop_would_pass_a_limit_is_refused_at_admission(h, lim
     # ends 0.5 mrad inside the limit at the acceleration limit: braking with finite jerk from near the velocity
     # peak (still accelerating) needs far more room than the trajectory's own instant switch to -a_max
     traj = bang_bang(h.INIT_Q, j, limits.upper[j] - 5e-4, limits.acceleration[j], h.NAMES)
-    v = validate_trajectory(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15))
+    v = trajectory_violations(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15))
     stop = [x for x in v if x.kind == "stop_leaves_limits"]
     assert [x.joint for x in stop] == ["HEAD_JOINT0"], v
     assert stop[0].value > 0.05 and "HEAD_JOINT0" in stop[0].message
@@ -82,7 +82,7 @@ def test_a_gentler_trajectory_near_the_limit_is_admitted_and_every_stop_from_it_
     j = h.NAMES.index("HEAD_JOINT0")
     q1 = h.INIT_Q.copy(); q1[j] = limits.upper[j] - 5e-4
     traj = h.min_jerk(h.INIT_Q, q1, 2.5)
-    assert validate_trajectory(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15)) == []
+    assert trajectory_violations(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15)) == []
     for i in range(0, len(traj.times_s), 25):
         p = plan_stop(traj.positions[i], traj.velocities[i], traj.accelerations[i], limits.velocity,
                       limits.acceleration, limits.jerk, limits.lower, limits.upper)
@@ -109,15 +109,15 @@ def test_a_joint_outside_its_limits_may_only_come_back_slowly(h, limits):
     j = h.NAMES.index("HEAD_JOINT0")
     q_out = h.INIT_Q.copy(); q_out[j] = limits.upper[j] + 0.05
     back = q_out.copy(); back[j] = limits.upper[j] - 0.05
-    slow = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, back, 3.0), "x"), limits, q_out)
+    slow = trajectory_violations(m.trajectory_to_msg(h.min_jerk(q_out, back, 3.0), "x"), limits, q_out)
     assert slow == []                                                   # 0.1 rad in 3 s: peak 0.06 rad/s
-    fast = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, back, 0.5), "x"), limits, q_out)
+    fast = trajectory_violations(m.trajectory_to_msg(h.min_jerk(q_out, back, 0.5), "x"), limits, q_out)
     assert "recovery_too_fast" in _kinds(fast)
     further = q_out.copy(); further[j] += 0.01
-    out = validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, further, 3.0), "x"), limits, q_out)
+    out = trajectory_violations(m.trajectory_to_msg(h.min_jerk(q_out, further, 3.0), "x"), limits, q_out)
     assert "position_high" in _kinds(out)
     elsewhere = q_out.copy(); elsewhere[3] += 0.1                        # another joint moves, this one holds
-    assert validate_trajectory(m.trajectory_to_msg(h.min_jerk(q_out, elsewhere, 2.0), "x"), limits, q_out) == []
+    assert trajectory_violations(m.trajectory_to_msg(h.min_jerk(q_out, elsewhere, 2.0), "x"), limits, q_out) == []
 
 
 def test_recovery_move_runs_on_a_bridge_whose_robot_starts_outside(start_bridge, limits, h):
@@ -146,7 +146,7 @@ def _ramp_claiming_rest(q0: np.ndarray, j: int, speed: float, duration_s: float,
 def test_trajectory_claiming_zero_velocity_while_moving_is_refused(h, limits):
     j = h.NAMES.index("RARM_JOINT0")
     traj = _ramp_claiming_rest(h.INIT_Q, j, 0.2, 0.5, h.NAMES)
-    v = validate_trajectory(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15))
+    v = trajectory_violations(m.trajectory_to_msg(traj, "x"), limits, h.INIT_Q, np.zeros(15))
     bad = [x for x in v if x.kind == "velocity_inconsistent"]
     assert [x.joint for x in bad] == ["RARM_JOINT0"] and bad[0].value == pytest.approx(0.2, rel=1e-6)
 

@@ -9,8 +9,8 @@ import pytest
 
 from drivers import messages as m
 from drivers.errors import DriverError
-from drivers.limits import JointLimits, RobotLimits
-from drivers.validation import validate_trajectory
+from drivers.limits import JointBounds, RobotLimits
+from drivers.validation import trajectory_violations
 
 
 def _msg(traj, **kw) -> m.TrajectoryMsg:
@@ -23,13 +23,13 @@ def _kinds(violations) -> set[str]:
 
 def test_smooth_trajectory_from_the_current_state_passes(h, limits):
     q1 = h.INIT_Q.copy(); q1[3] += 0.4; q1[10] -= 0.3
-    assert validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 1.2)), limits, h.INIT_Q, np.zeros(15)) == []
+    assert trajectory_violations(_msg(h.min_jerk(h.INIT_Q, q1, 1.2)), limits, h.INIT_Q, np.zeros(15)) == []
 
 
 def test_position_limit_names_joint_sample_value_and_limit(h, limits):
     i = limits.names.index("RARM_JOINT2")            # upper limit 0
     q1 = h.INIT_Q.copy(); q1[i] = 0.2
-    v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 3.0)), limits, h.INIT_Q)
+    v = trajectory_violations(_msg(h.min_jerk(h.INIT_Q, q1, 3.0)), limits, h.INIT_Q)
     pos = [x for x in v if x.kind == "position_high"]
     assert len(pos) == 1 and pos[0].joint == "RARM_JOINT2"
     assert pos[0].value == pytest.approx(0.2) and pos[0].limit == pytest.approx(limits.upper[i])
@@ -38,7 +38,7 @@ def test_position_limit_names_joint_sample_value_and_limit(h, limits):
 
 def test_velocity_and_acceleration_limits_are_reported_per_joint(h, limits):
     q1 = h.INIT_Q.copy(); q1[0] += 1.5; q1[4] += 0.2             # chest: 1.5 rad in 0.5 s is far too fast
-    v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, q1, 0.5)), limits, h.INIT_Q)
+    v = trajectory_violations(_msg(h.min_jerk(h.INIT_Q, q1, 0.5)), limits, h.INIT_Q)
     assert {(x.kind, x.joint) for x in v} >= {("velocity", "CHEST_JOINT0"), ("acceleration", "CHEST_JOINT0"),
                                                ("acceleration", "RARM_JOINT1")}
     acc = next(x for x in v if x.kind == "acceleration" and x.joint == "CHEST_JOINT0")
@@ -50,7 +50,7 @@ def test_limit_break_between_samples_is_caught_by_the_dense_check(limits):
     names = ["RARM_JOINT2"]
     msg = m.TrajectoryMsg(id="x", joint_names=names, times=[0.0, 0.1, 0.2], positions=[[-0.02], [-0.001], [-0.02]],
                           velocities=[[0.0], [2.0], [0.0]], accelerations=[[0.0], [0.0], [0.0]])
-    v = validate_trajectory(msg, limits, None)
+    v = trajectory_violations(msg, limits, None)
     assert "position_between_samples" in _kinds(v)
     assert not {"position_high", "position_low"} & _kinds(v)
 
@@ -62,7 +62,7 @@ def test_non_finite_numbers_are_refused_with_their_place(h, limits, field, index
         d["times"][index[0]] = float("nan")
     else:
         d[field][index[0]][index[1]] = float("inf")
-    v = validate_trajectory(m.TrajectoryMsg(**d), limits, h.INIT_Q)
+    v = trajectory_violations(m.TrajectoryMsg(**d), limits, h.INIT_Q)
     assert [x.kind for x in v] == [kind] and v[0].index == index[0]
 
 
@@ -70,24 +70,24 @@ def test_times_must_start_at_zero_and_increase(h, limits):
     d = _msg(h.min_jerk(h.INIT_Q, h.INIT_Q + 0.01, 0.5)).model_dump()
     d["times"][10] = d["times"][9]
     d["times"][20] = d["times"][19] - 0.001
-    v = validate_trajectory(m.TrajectoryMsg(**d), limits, h.INIT_Q)
+    v = trajectory_violations(m.TrajectoryMsg(**d), limits, h.INIT_Q)
     assert [(x.kind, x.index) for x in v] == [("time_not_increasing", 10), ("time_not_increasing", 20)]
     d = _msg(h.min_jerk(h.INIT_Q, h.INIT_Q + 0.01, 0.5)).model_dump()
     d["times"] = [t + 0.5 for t in d["times"]]
-    assert _kinds(validate_trajectory(m.TrajectoryMsg(**d), limits, h.INIT_Q)) == {"time_start"}
+    assert _kinds(trajectory_violations(m.TrajectoryMsg(**d), limits, h.INIT_Q)) == {"time_start"}
 
 
 def test_unknown_and_duplicate_joints_list_the_valid_names(limits):
     msg = m.TrajectoryMsg(id="x", joint_names=["RARM_JOINT0", "RARM_JOINT9", "RARM_JOINT0"], times=[0, 0.1],
                           positions=[[0, 0, 0]] * 2, velocities=[[0, 0, 0]] * 2, accelerations=[[0, 0, 0]] * 2)
-    v = validate_trajectory(msg, limits, None)
+    v = trajectory_violations(msg, limits, None)
     assert {(x.kind, x.joint) for x in v} == {("unknown_joint", "RARM_JOINT9"), ("duplicate_joint", "RARM_JOINT0")}
     assert "LARM_JOINT5" in next(x.message for x in v if x.kind == "unknown_joint")
 
 
 def test_start_must_match_the_current_state(h, limits):
     q_now = h.INIT_Q.copy(); q_now[5] += 0.05
-    v = validate_trajectory(_msg(h.min_jerk(h.INIT_Q, h.INIT_Q, 0.5)), limits, q_now)
+    v = trajectory_violations(_msg(h.min_jerk(h.INIT_Q, h.INIT_Q, 0.5)), limits, q_now)
     assert [(x.kind, x.joint) for x in v] == [("start_mismatch", "RARM_JOINT2")]
     assert v[0].value == pytest.approx(h.INIT_Q[5]) and v[0].limit == pytest.approx(q_now[5])
 
@@ -98,7 +98,7 @@ def test_velocities_inconsistent_with_positions_and_moving_end_are_refused(h, li
         row[3] = 0.0                                      # claims RARM_JOINT0 never moves while its position does
     d["velocities"][-1][4] = 0.5
     d["accelerations"][-1][4] = 0.0
-    v = validate_trajectory(m.TrajectoryMsg(**d), limits, h.INIT_Q)
+    v = trajectory_violations(m.TrajectoryMsg(**d), limits, h.INIT_Q)
     assert ("velocity_inconsistent", "RARM_JOINT0") in {(x.kind, x.joint) for x in v}
     assert ("end_not_at_rest", "RARM_JOINT1") in {(x.kind, x.joint) for x in v}
 
@@ -145,7 +145,7 @@ def test_bad_limits_files_say_what_is_wrong(tmp_path):
     with pytest.raises(DriverError, match="needs name, lower, upper, velocity"):
         RobotLimits.from_file(tmp_path / "b.json")
     with pytest.raises(DriverError, match="unknown joints"):
-        RobotLimits((JointLimits("A", 0, 1, 1),)).index(["B"])
+        RobotLimits((JointBounds("A", 0, 1, 1),)).index(["B"])
 
 
 def _doc_json_after(heading: str, text: str) -> dict:
@@ -161,7 +161,7 @@ def test_protocol_doc_trajectory_example_is_accepted_from_its_joint_state_exampl
     traj = m.TrajectoryMsg.model_validate(_doc_json_after("### Trajectory", doc))
     names = [n for n in state["names"] if n != "..."]
     assert names[0] == limits.names[0] and names[-1] == limits.names[-1] and len(state["positions"]) == 15
-    assert validate_trajectory(traj, limits, np.array(state["positions"]), np.array(state["velocities"])) == []
+    assert trajectory_violations(traj, limits, np.array(state["positions"]), np.array(state["velocities"])) == []
     from drivers.keys import RobotKeys
     assert traj.velocities[0] == traj.velocities[-1] == [0.0]                        # rest to rest
     assert RobotKeys("demo").is_client(traj.client_token)                            # a token the bridge watches
