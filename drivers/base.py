@@ -11,14 +11,14 @@ import numpy as np
 from drivers.errors import DriverError
 
 
-class Arm(str, enum.Enum):
-    """Which of the Nextage's two arms/grippers."""
+class Hand(str, enum.Enum):
+    """Which of the Nextage's two hands (grippers); the planner's `Arm` is converted to it by the cell."""
 
     LEFT = "left"
     RIGHT = "right"
 
 
-class GripperAction(str, enum.Enum):
+class GripperCommand(str, enum.Enum):
     """The NXO pneumatic hand has no width command: only open or close."""
 
     OPEN = "open"
@@ -64,7 +64,7 @@ class JointTrajectory:
 
 
 @dataclass(frozen=True)
-class JointState:
+class RobotState:
     """Measured robot state: positions (rad) and velocities (rad/s) per joint, gripper states, stamp in ns (time.time_ns)."""
 
     names: tuple[str, ...]
@@ -92,7 +92,7 @@ class ExecutionReport:
     message: str = ""
     duration_s: float = 0.0         # planned duration
     elapsed_s: float = 0.0          # wall time from accepted to the end event
-    final_state: JointState | None = None
+    final_state: RobotState | None = None
 
     @property
     def ok(self) -> bool:
@@ -135,7 +135,7 @@ class RobotDriver(abc.ABC):
         """True while the robot is reachable."""
 
     @abc.abstractmethod
-    def state(self) -> JointState:
+    def state(self) -> RobotState:
         """The latest joint state; DriverError if there is none recent enough."""
 
     @abc.abstractmethod
@@ -148,7 +148,7 @@ class RobotDriver(abc.ABC):
         return handle.wait(trajectory.duration_s + 5.0 if timeout_s is None else timeout_s)
 
     @abc.abstractmethod
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+    def gripper(self, arm: Hand | str, command: GripperCommand | str, timeout_s: float = 5.0,
                 opening_m: float | None = None, while_moving: bool = False) -> str:
         """Open or close one gripper (open to opening_m m where the hand can); its new state ('open'/'closed') once done.
 

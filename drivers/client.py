@@ -11,8 +11,8 @@ from dataclasses import replace
 import zenoh
 
 from drivers import messages as m
-from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus, GripperAction, JointState,
-                          JointTrajectory, RobotDriver)
+from drivers.base import (ExecutionHandle, ExecutionReport, ExecutionStatus, GripperCommand, Hand, JointTrajectory,
+                          RobotDriver, RobotState)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
 from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
@@ -76,7 +76,7 @@ class ZenohRobotDriver(RobotDriver):
         self._entities: list = []
         self._lock = threading.Lock()
         self._handles: dict[str, _Handle] = {}
-        self._state: JointState | None = None
+        self._state: RobotState | None = None
         self._state_rx = 0.0
         self._bridge_alive = threading.Event()
         self.on_connection_lost = None         # optional callable(message) run on zenoh's thread
@@ -160,7 +160,7 @@ class ZenohRobotDriver(RobotDriver):
 
     # ---- commands --------------------------------------------------------------------------------------------
     @property
-    def last_state(self) -> JointState | None:
+    def last_state(self) -> RobotState | None:
         """The last joint state received, however old (None before the first)."""
         return self._state
 
@@ -171,7 +171,7 @@ class ZenohRobotDriver(RobotDriver):
             raise ConnectionLost(f"robot bridge of cell {self.keys.cell_id!r} is not alive")
         return self._session
 
-    def state(self) -> JointState:
+    def state(self) -> RobotState:
         self._require()
         if self._state is None:
             raise DriverError("no joint state received yet from the bridge")
@@ -239,10 +239,10 @@ class ZenohRobotDriver(RobotDriver):
             return f"{text}; the bridge is not running it"
         return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+    def gripper(self, arm: Hand | str, command: GripperCommand | str, timeout_s: float = 5.0,
                 opening_m: float | None = None, while_moving: bool = False) -> str:
         try:
-            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, opening_m=opening_m,
+            msg = m.GripperMsg(arm=Hand(arm).value, command=GripperCommand(command).value, opening_m=opening_m,
                                client_token=self.client_token, while_moving=bool(while_moving))
         except ValueError as exc:
             raise DriverError(f"gripper({arm!r}, {command!r}, opening_m={opening_m!r}): arm must be left/right, "

@@ -7,7 +7,7 @@ from typing import Annotated, Literal, TypeVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from drivers.base import JointState, JointTrajectory
+from drivers.base import JointTrajectory, RobotState
 from drivers.errors import DriverError
 
 SCHEMA_VERSION = 1
@@ -247,7 +247,7 @@ def msg_to_trajectory(msg: TrajectoryMsg) -> JointTrajectory:
                            np.array(msg.velocities), np.array(msg.accelerations))
 
 
-def state_from_msg(msg: JointStateMsg) -> JointState:
-    """JointState from its wire form."""
-    return JointState(tuple(msg.names), np.array(msg.positions), np.array(msg.velocities), dict(msg.grippers),
+def state_from_msg(msg: JointStateMsg) -> RobotState:
+    """RobotState from its wire form."""
+    return RobotState(tuple(msg.names), np.array(msg.positions), np.array(msg.velocities), dict(msg.grippers),
                       msg.stamp_ns, msg.executing)
