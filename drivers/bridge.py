@@ -19,7 +19,9 @@ from pydantic import BaseModel, ValidationError
 from drivers import messages as m
 from drivers.admission import AdmissionWorker
 from drivers.backends.base import Backend
-from drivers.base import JointTrajectory
+from drivers.backends.configs import MockConfig, NextageConfig, SimConfig, make_backend, parse_backend_config
+from drivers.backends.faults import FaultSwitches
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
@@ -64,6 +66,7 @@ class Bridge:
         if backend.names != limits.names:
             raise DriverError(f"backend joints {backend.names} differ from limits joints {limits.names}")
         self.config, self.limits, self.backend = config, limits, backend
+        self._faults = backend if isinstance(backend, FaultSwitches) else None   # test backends only
         self.keys = RobotKeys(config.cell_id)
         self._lock = threading.RLock()
         self._admission = threading.Semaphore(1)      # one trajectory request checked at a time
@@ -109,17 +112,19 @@ class Bridge:
         if self.config.enable_fault_key:
             self._entities.append(s.declare_queryable(k.fault, self._on_fault))
         self._sim_pubs = None
-        if getattr(self.backend, "has_parts", False):    # sim (or a mock with parts): the sim-only keys
+        if self.backend.has_parts:                     # sim (or a mock with parts): the sim-only keys
             self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
             self._entities += [*self._sim_pubs, s.declare_queryable(k.sim_parts, self._on_sim_parts)]
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
+        self.backend.activate()
         # the token last: once clients see it, every queryable is already there
         self._entities.append(s.liveliness().declare_token(k.alive))
 
     def close(self) -> None:
         """Stop any motion, undeclare everything, close the session and the backend; safe after a failed start."""
+        self.backend.deactivate()                     # no command starts from here on
         self._running.clear()
         with self._lock:
             self._cancel_pending("bridge shutting down")
@@ -237,7 +242,8 @@ class Bridge:
             finally:
                 self._admission.release()
             if admitted is not None:
-                time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller (0 normally)
+                if self._faults is not None:
+                    time.sleep(self._faults.command_delay_s)     # fault injection: a slow controller
                 self._answer(query, lambda: self._launch(*admitted))
             query.drop()
 
@@ -283,7 +289,10 @@ class Bridge:
         traj_id, who = head.get("id"), head.get("client_token")
         if "schema_errors" in head:
             return self._reject(None, violations, f"malformed trajectory message: {head['schema_errors']} problems")
-        refusal = self.backend.consume_rejection()
+        if not self.backend.active:
+            text = "the robot backend is inactive: commands are refused (its state is still published)"
+            return self._reject(traj_id, [m.Violation(kind="inactive", message=text)], text, who)
+        refusal = None if self._faults is None else self._faults.consume_rejection()
         if refusal:
             return self._reject(traj_id, [m.Violation(kind="robot_refused", message=refusal)], refusal, who)
         if busy:
@@ -409,7 +418,8 @@ class Bridge:
         # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
         def work() -> None:
             try:
-                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0, opening_m=msg.opening_m)
+                state = self.backend.gripper(Hand(msg.arm), GripperCommand(msg.command), timeout_s=10.0,
+                                             opening_m=msg.opening_m)
                 reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
                 log.info("gripper %s %s from %s: %s", msg.arm, msg.command, msg.client_token or "unknown client", state)
             except DriverError as exc:
@@ -425,7 +435,8 @@ class Bridge:
         threading.Thread(target=work, name="bridge-gripper", daemon=True).start()
 
     def _gripper_allowed(self, msg: m.GripperMsg) -> None:
-        """Raise DriverError unless this gripper command may run now (who commands it, and is an arm moving)."""
+        """Raise DriverError unless this gripper command may run now (active, who commands it, is an arm moving)."""
+        self.backend.require_active(f"gripper {msg.arm} {msg.command}")
         with self._lock:
             active = self._active
         if active is not None:
@@ -448,9 +459,9 @@ class Bridge:
             if raw is None:
                 raise DriverError(why)
             msg = m.decode(m.FaultMsg, raw)
-            if not hasattr(self.backend, "set_faults"):
+            if self._faults is None:
                 raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock and sim only)")
-            reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
+            reply = m.FaultReply(ok=True, active=self._faults.set_faults(msg))
         except DriverError as exc:
             reply = m.FaultReply(ok=False, message=str(exc))
         self._reply(query, reply, key)
@@ -488,40 +499,25 @@ def parse_fault(text: str) -> m.FaultMsg:
                       "friction=MU, nudge=PART@DX,DY[@K], topple=PART")
 
 
-def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
-                 gripper_s: tuple[float, float] = (0.5, 0.5), initial_q: np.ndarray | None = None,
-                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "",
-                 sim_world: str | None = None) -> Backend:
-    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible;
-    gripper_s: the hand's (open, close) times in s)."""
-    if kind == "mock":
-        from drivers.backends.mock import MockBackend
-        parts = None
-        if sim_world:
-            from drivers.backends.kinematic_parts import KinematicParts
-            from drivers.backends.sim.world import SimWorld
-            parts = KinematicParts(SimWorld.from_file(sim_world), limits.names)
-        backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
-                              gripper_open_s=gripper_s[0], gripper_close_s=gripper_s[1], parts=parts)
-        for f in faults:
-            backend.set_faults(f)
-        return backend
-    if kind == "sim":
-        if not sim_world:
-            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: `cell bridge CELL --backend sim`)")
-        from drivers.backends.sim.backend import SimBackend
-        from drivers.backends.sim.world import SimWorld
-        backend = SimBackend(limits, SimWorld.from_file(sim_world), initial_q=initial_q, time_factor=time_factor)
-        for f in faults:
-            backend.set_faults(f)
-        return backend
-    if kind == "nextage":
+def backend_config(a: argparse.Namespace, limits: RobotLimits) -> MockConfig | SimConfig | NextageConfig:
+    """The typed backend config the parsed command line describes (`--backend` is its type)."""
+    initial = None if a.initial is None else parse_initial(a.initial, limits.names).tolist()
+    faults = [parse_fault(f) for f in a.fault]
+    open_s = a.gripper_time if a.gripper_open_time is None else a.gripper_open_time
+    if a.backend == "mock":
+        data = dict(type="mock", time_factor=a.time_factor, lag_tau_s=a.lag, gripper_open_s=open_s,
+                    gripper_close_s=a.gripper_time, initial_q=initial, sim_world=a.sim_world, faults=faults)
+    elif a.backend == "sim":
+        if not a.sim_world:
+            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: "
+                              "`cell bridge CELL --backend sim`)")
+        data = dict(type="sim", sim_world=a.sim_world, time_factor=a.time_factor, initial_q=initial, faults=faults)
+    else:
         if faults:
             raise DriverError("--fault switches exist only for --backend mock and sim")
-        from drivers.backends.nextage import NextageBackend
-        return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_open_s=gripper_s[0],
-                              gripper_close_s=gripper_s[1])
-    raise DriverError(f"backend {kind!r} is unknown; valid: mock, sim, nextage")
+        data = dict(type=a.backend, robot=a.nextage_robot, url=a.nextage_url, gripper_open_s=open_s,
+                    gripper_close_s=a.gripper_time)
+    return parse_backend_config(data)
 
 
 def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None,
@@ -596,10 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
 def backend_from_args(a: argparse.Namespace) -> tuple[RobotLimits, Backend]:
     """The limits and the (not yet opened) backend the parsed command line asks for."""
     limits = _load_limits(a.limits, a.acceleration)
-    initial = None if a.initial is None else parse_initial(a.initial, limits.names)
-    gripper_s = (a.gripper_time if a.gripper_open_time is None else a.gripper_open_time, a.gripper_time)
-    return limits, make_backend(a.backend, limits, a.time_factor, a.lag, gripper_s, initial,
-                                [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
+    return limits, make_backend(backend_config(a, limits), limits)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,8 +8,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.base import JointTrajectory
+from drivers.base import GripperCommand, Hand, JointTrajectory
+from drivers.errors import DriverError
 from drivers.limits import RobotLimits
+
+
+def gripper_command(hand: Hand | str, command: GripperCommand | str) -> tuple[Hand, GripperCommand]:
+    """The typed hand and command of a gripper call; DriverError naming the valid values otherwise."""
+    try:
+        return Hand(hand), GripperCommand(command)
+    except ValueError:
+        raise DriverError(f"gripper arm {hand!r} / command {command!r}: valid arms "
+                          f"{[h.value for h in Hand]}, commands {[c.value for c in GripperCommand]}") from None
 
 
 @dataclass
@@ -32,12 +42,37 @@ class EndNotice:
 
 
 class Backend(abc.ABC):
-    """A robot the bridge drives; joint order = limits.names; calls come from several threads."""
+    """A robot the bridge drives; joint order = limits.names; calls come from several threads.
+
+    Lifecycle (as ros2_control's hardware components): constructed = unconfigured; `open()` = inactive (state
+    readable, commands refused); `activate()` = active (commands accepted); `deactivate()` back to inactive;
+    `close()` releases it. A stop is accepted in every state.
+    """
 
     def __init__(self, limits: RobotLimits) -> None:
         self.limits = limits
         self._lock = threading.RLock()
         self._ends: list[EndNotice] = []
+        self._active = False
+
+    @property
+    def active(self) -> bool:
+        """True while commands (trajectories, gripper) are accepted."""
+        return self._active
+
+    def activate(self) -> None:
+        """Inactive → active: commands are accepted from now on."""
+        self._active = True
+
+    def deactivate(self) -> None:
+        """Active → inactive: the state stays readable, new commands are refused (a running one is not stopped)."""
+        self._active = False
+
+    def require_active(self, what: str) -> None:
+        """Raise DriverError unless the backend is active (`what` names the refused command)."""
+        if not self._active:
+            raise DriverError(f"{what} refused: the robot backend is inactive (its state is readable; commands "
+                              "are accepted once the bridge has activated it)")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -74,18 +109,14 @@ class Backend(abc.ABC):
         """Begin a safe stop of the running trajectory; returns the predicted stop duration (s), 0 when idle."""
 
     @abc.abstractmethod
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        """Open/close gripper 'left'|'right' (open to opening_m where the hand can); blocks until done; returns
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        """Open/close one hand's gripper (open to opening_m where the hand can); blocks until done; returns
         'open'|'closed'."""
 
-    def consume_rejection(self) -> str | None:
-        """A reason to refuse the next command (fault injection), or None."""
-        return None
-
     @property
-    def command_delay_s(self) -> float:
-        """Extra latency before a command is acted on (fault injection)."""
-        return 0.0
+    def has_parts(self) -> bool:
+        """True when the backend reports part poses and contacts (the sim-only keys); False for a robot alone."""
+        return False
 
     def _notify_end(self, kind: str, message: str = "") -> None:
         with self._lock:

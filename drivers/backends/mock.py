@@ -10,8 +10,9 @@ import time
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState
-from drivers.base import JointTrajectory
+from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.backends.faults import FaultSwitches
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
@@ -24,8 +25,10 @@ FD_STEP_S = 1e-3                      # sim s: the finite difference that gives 
 STALL_S = 1.0                         # frozen this long (the clients' lease): the trajectory is orphaned, stop it
 
 
-class MockBackend(Backend):
+class MockBackend(FaultSwitches, Backend):
     """Simulated robot; sim time runs time_factor x wall time; tracking lag is first order with lag_tau_s (sim s)."""
+
+    robot_words = "the mock robot"
 
     def __init__(self, limits: RobotLimits, initial_q: np.ndarray | None = None, time_factor: float = 1.0,
                  lag_tau_s: float = 0.0, gripper_open_s: float = 0.5, gripper_close_s: float = 0.5,
@@ -58,7 +61,7 @@ class MockBackend(Backend):
         self._stop_end: tuple[str, str] = ("stopped", "")
         self._grippers = {"left": "open", "right": "open"}
         self._gripper_until: dict[str, float] = {}
-        self._faults = FaultMsg()
+        self._init_faults()
         if faults is not None:
             self.set_faults(faults)
         self._thread: threading.Thread | None = None
@@ -79,8 +82,7 @@ class MockBackend(Backend):
             self._thread = None
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
-    def set_faults(self, msg: FaultMsg) -> dict:
-        """Apply fault switches; returns the active set."""
+    def check_faults(self, msg: FaultMsg) -> None:
         sim_only = [k for k in ("friction", "topple") if getattr(msg, k) is not None]
         if msg.nudge is not None and self.parts is None:
             sim_only.append("nudge (the mock has parts only with --sim-world)")
@@ -88,35 +90,12 @@ class MockBackend(Backend):
             raise DriverError(f"fault switches {sim_only} need parts and physics: use --backend sim")
         if msg.nudge is not None and msg.nudge.part not in self.parts.poses:
             raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {sorted(self.parts.poses)}")
-        with self._lock:
-            if msg.nudge is not None:
-                self._nudge_at = self._traj_count + msg.nudge.at_trajectory
-            cur = FaultMsg() if msg.clear else self._faults
-            upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
-            if "joint_fault" in upd and upd["joint_fault"]["joint"] not in self.names:
-                raise DriverError(f"joint_fault joint {upd['joint_fault']['joint']!r} is unknown; valid: {list(self.names)}")
-            self._faults = cur.model_copy(update={k: getattr(msg, k) for k in upd})
-            return self.active_faults()
+        if msg.joint_fault is not None and msg.joint_fault.joint not in self.names:
+            raise DriverError(f"joint_fault joint {msg.joint_fault.joint!r} is unknown; valid: {list(self.names)}")
 
-    def active_faults(self) -> dict:
-        """The fault switches in force, without unset ones."""
-        with self._lock:
-            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items() if v not in (None, False)}
-
-    @property
-    def feedback_ok(self) -> bool:
-        return not self._faults.drop_state
-
-    def consume_rejection(self) -> str | None:
-        with self._lock:
-            if self._faults.reject_next:
-                self._faults = self._faults.model_copy(update={"reject_next": None})
-                return "fault injection: the mock robot refuses this command (reject_next)"
-        return None
-
-    @property
-    def command_delay_s(self) -> float:
-        return float(self._faults.delay_s or 0.0)
+    def faults_changed(self, msg: FaultMsg) -> None:
+        if msg.nudge is not None:
+            self._nudge_at = self._traj_count + msg.nudge.at_trajectory
 
     # ---- commands ---------------------------------------------------------------------------------------------
     def state(self) -> BackendState:
@@ -178,15 +157,15 @@ class MockBackend(Backend):
         self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
         return self._stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        if arm not in self._grippers or command not in ("open", "close"):
-            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
-        target = "open" if command == "open" else "closed"
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        hand, command = gripper_command(hand, command)
+        arm = hand.value
+        target = "open" if command is GripperCommand.OPEN else "closed"
         with self._lock:
             if self._grippers[arm] == target:
                 return target
-            self._grippers[arm] = "opening" if command == "open" else "closing"
-            took = self.gripper_open_s if command == "open" else self.gripper_close_s
+            self._grippers[arm] = "opening" if command is GripperCommand.OPEN else "closing"
+            took = self.gripper_open_s if command is GripperCommand.OPEN else self.gripper_close_s
             self._gripper_until[arm] = self._t_sim_now() + took
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

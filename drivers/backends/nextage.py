@@ -9,8 +9,8 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState
-from drivers.base import JointTrajectory
+from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import StopProfile, plan_stop, sample
@@ -142,13 +142,13 @@ class NextageBackend(Backend):
             self._traj, self._stop, self._stop_t0, self._stop_reason = None, stop, time.monotonic(), reason
             return stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        if arm not in ("left", "right") or command not in ("open", "close"):
-            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
-        method = f"gripper_{arm[0]}_{command}"          # NextageClient.gripper_l_open() etc. (hand DIO)
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        hand, command = gripper_command(hand, command)
+        arm, opening = hand.value, command is GripperCommand.OPEN
+        method = f"gripper_{arm[0]}_{command.value}"          # NextageClient.gripper_l_open() etc. (hand DIO)
         getattr(self._c(), method)()
-        time.sleep(min(self.gripper_open_s if command == "open" else self.gripper_close_s, timeout_s))
-        state = "open" if command == "open" else "closed"
+        time.sleep(min(self.gripper_open_s if opening else self.gripper_close_s, timeout_s))
+        state = "open" if opening else "closed"
         with self._lock:
             self._grippers[arm] = state
         return state

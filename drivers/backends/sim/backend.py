@@ -19,10 +19,11 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.backends.base import Backend, BackendState
+from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.backends.faults import FaultSwitches
 from drivers.backends.sim.model import SimModel, build_model
 from drivers.backends.sim.world import SimWorld
-from drivers.base import JointTrajectory
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
@@ -48,10 +49,11 @@ class _Gripper:
     since_s: float = 0.0           # sim time of the last command
 
 
-class SimBackend(Backend):
+class SimBackend(FaultSwitches, Backend):
     """The cell in MuJoCo: robot joints tracking trajectories, grippers, free parts; fault switches included."""
 
     has_parts = True
+    robot_words = "the simulated robot"
 
     def __init__(self, limits: RobotLimits, world: SimWorld, initial_q: np.ndarray | None = None,
                  time_factor: float = 0.0) -> None:
@@ -79,7 +81,7 @@ class SimBackend(Backend):
         self._stop_end = ("stopped", "")
         self._grippers = {arm: _Gripper() for arm in world.hands}
         self._openings = {arm: world.gripper.max_opening_m for arm in world.hands}
-        self._faults = FaultMsg()
+        self._init_faults()
         self._traj_count = 0
         self._contacts: set[tuple[str, str]] = set()
         self._contact_events: list[dict] = []
@@ -130,9 +132,6 @@ class SimBackend(Backend):
             return BackendState(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
                                 {a: g.state for a, g in self._grippers.items()}, time.time_ns())
 
-    @property
-    def feedback_ok(self) -> bool:
-        return not self._faults.drop_state
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
@@ -163,10 +162,11 @@ class SimBackend(Backend):
             self._stop_t, self._stop_end, self._traj = 0.0, ("stopped", reason), None
             return self._stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        if arm not in self._grippers or command not in ("open", "close"):
-            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms {sorted(self._grippers)}, "
-                              "commands open/close")
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        hand, command = gripper_command(hand, command)
+        arm, command = hand.value, command.value
+        if arm not in self._grippers:
+            raise DriverError(f"gripper {arm}: this sim world has grippers {sorted(self._grippers)}")
         gmax = self.world.gripper.max_opening_m
         if opening_m is not None and not 0.0 < opening_m <= gmax + 1e-9:
             raise DriverError(f"gripper {arm}: opening_m {opening_m} is outside (0, {gmax}] m")
@@ -186,42 +186,23 @@ class SimBackend(Backend):
         raise DriverError(f"gripper {arm} did not reach {target} within {timeout_s} s")
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
-    def set_faults(self, msg: FaultMsg) -> dict:
-        """Apply fault switches (sim: drop_state, reject_next, delay_s, friction, nudge, topple); the active set."""
+    def check_faults(self, msg: FaultMsg) -> None:
+        """The sim has drop_state, reject_next, delay_s, friction, nudge, topple."""
         unsupported = [k for k in ("die_at_fraction", "joint_fault") if getattr(msg, k) is not None]
         if unsupported:
             raise DriverError(f"sim: fault switches {unsupported} exist only on the mock; the sim has drop_state, "
                               "reject_next, delay_s, friction, nudge, topple")
-        with self._lock:
-            if msg.nudge is not None and msg.nudge.part not in {p.name for p in self.world.parts}:
-                raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {[p.name for p in self.world.parts]}")
-            if msg.topple is not None and msg.topple not in {p.name for p in self.world.parts}:
-                raise DriverError(f"topple part {msg.topple!r} is unknown; valid: {[p.name for p in self.world.parts]}")
-            cur = FaultMsg() if msg.clear else self._faults
-            upd = {k: getattr(msg, k) for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
-            self._faults = cur.model_copy(update=upd)
-            if msg.nudge is not None:
-                self._nudge_at = self._traj_count + msg.nudge.at_trajectory
-            if self.sm is not None:
-                self._apply_friction()
-            return self.active_faults()
+        names = [p.name for p in self.world.parts]
+        if msg.nudge is not None and msg.nudge.part not in names:
+            raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {names}")
+        if msg.topple is not None and msg.topple not in names:
+            raise DriverError(f"topple part {msg.topple!r} is unknown; valid: {names}")
 
-    def active_faults(self) -> dict:
-        """The fault switches in force, without unset ones."""
-        with self._lock:
-            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items()
-                    if v not in (None, False)}
-
-    def consume_rejection(self) -> str | None:
-        with self._lock:
-            if self._faults.reject_next:
-                self._faults = self._faults.model_copy(update={"reject_next": None})
-                return "fault injection: the simulated robot refuses this command (reject_next)"
-        return None
-
-    @property
-    def command_delay_s(self) -> float:
-        return float(self._faults.delay_s or 0.0)
+    def faults_changed(self, msg: FaultMsg) -> None:
+        if msg.nudge is not None:
+            self._nudge_at = self._traj_count + msg.nudge.at_trajectory
+        if self.sm is not None:
+            self._apply_friction()
 
     def _apply_friction(self) -> None:
         mu = self._faults.friction if self._faults.friction is not None else self.world.friction

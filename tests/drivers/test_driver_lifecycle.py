@@ -1,0 +1,48 @@
+"""The backend lifecycle: opened = inactive (state readable, commands refused), activated by the bridge once it
+serves, deactivated first when the bridge closes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.backends.mock import MockBackend
+from drivers.bridge import Bridge, BridgeConfig
+from drivers.client import ZenohRobotDriver
+from drivers.errors import DriverError, TrajectoryRejected
+
+
+def test_an_opened_backend_is_inactive_until_activated(limits, h):
+    be = MockBackend(limits, initial_q=h.INIT_Q)
+    be.open()
+    try:
+        assert not be.active and np.allclose(be.state().q, h.INIT_Q)        # state readable
+        with pytest.raises(DriverError, match="gripper right close refused: the robot backend is inactive"):
+            be.require_active("gripper right close")
+        be.activate()
+        be.require_active("gripper right close")
+        be.deactivate()
+        assert not be.active
+    finally:
+        be.close()
+
+
+def test_an_inactive_backend_behind_the_bridge_publishes_state_and_refuses_commands(limits, h):
+    port = h.free_port()
+    be = MockBackend(limits, initial_q=h.INIT_Q, time_factor=10.0)
+    with Bridge(BridgeConfig(cell_id="life", listen=[f"tcp/127.0.0.1:{port}"]), limits, be):
+        assert be.active                                       # the bridge activates it once it serves
+        with ZenohRobotDriver("life", connect=[f"tcp/127.0.0.1:{port}"]) as drv:
+            be.deactivate()
+            st = drv.state()
+            q1 = st.positions.copy()
+            q1[h.NAMES.index("HEAD_JOINT0")] += 0.1
+            with pytest.raises(TrajectoryRejected) as rejected:
+                drv.execute(h.min_jerk(st.positions, q1, 0.5), timeout_s=3.0)
+            assert [v.kind for v in rejected.value.violations] == ["inactive"]
+            with pytest.raises(DriverError, match="inactive"):
+                drv.gripper("right", "close")
+            assert h.wait_until(lambda: drv.state().stamp_ns > st.stamp_ns, 2.0)   # still published
+            be.activate()
+            assert drv.execute(h.min_jerk(drv.state().positions, q1, 0.5), timeout_s=3.0).ok
+    assert not be.active
