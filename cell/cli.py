@@ -12,7 +12,7 @@ from pathlib import Path
 
 from cell import cli_vision, remote
 from cell.cli_output import print_json
-from cell.errors import CellError
+from cell.errors import CellError, user_errors
 from cell.progress import StageLog
 
 DEMO_CELL = Path(__file__).resolve().parent / "assets" / "demo_cell.yaml"
@@ -107,7 +107,7 @@ def cmd_plan(args) -> int:
         with progress.working("plan", "planning (candidates, grasps, regrasp graph, motions)"):
             plan = plan_cell(cell, initial_poses=poses, time_limit_s=args.time_limit,
                              handover=False if args.no_handover else None)
-    except _library_errors() as exc:
+    except user_errors() as exc:
         print(f"error: {exc}", file=sys.stderr)
         if args.json:
             print_json({"summary": {"status": "invalid_input", "reason": str(exc)}, "plan": None})
@@ -118,7 +118,9 @@ def cmd_plan(args) -> int:
         with progress.working("time", "timing" + (" and checking every sample" if args.check else "")):
             timed, report = time_and_check(cell, plan, check=args.check)
     if args.out:
-        plan.save(args.out)
+        from cell.provenance import save_plan
+
+        save_plan(plan, args.out, cell, args.time_limit, False if args.no_handover else None)
     if args.png:
         if plan.solved:
             from cell.pictures import plan_storyboard
@@ -191,7 +193,9 @@ def cmd_run(args) -> int:
             if driver is not None:
                 driver.disconnect()
     if args.save_plan and outcome.plan is not None:
-        outcome.plan.save(args.save_plan)
+        from cell.provenance import save_plan
+
+        save_plan(outcome.plan, args.save_plan, cell)
     result = {**outcome.to_dict(), "run_log": str(log_path)}
     if args.json:
         print_json(result)
@@ -354,22 +358,12 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except _library_errors() as exc:   # ours and the libraries' typed errors (subclasses too), in one line
+    except user_errors() as exc:   # ours and the libraries' typed errors (subclasses too), in one line
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
-
-
-def _library_errors() -> tuple[type[Exception], ...]:
-    """The exception bases whose messages are written for the user (every other exception is a bug: traceback)."""
-    from calibration.errors import CalibrationError
-    from drivers.errors import DriverError
-    from perception.errors import PerceptionError
-    from planner.errors import PlannerError
-
-    return (CellError, PlannerError, PerceptionError, DriverError, CalibrationError)
 
 
 if __name__ == "__main__":

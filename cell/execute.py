@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from cell.runlog import GRIPPER_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC
-from drivers.base import ExecutionStatus, JointTrajectory, RobotDriver
+from drivers.base import ExecutionStatus, GripperCommand, Hand, JointTrajectory, RobotDriver
 from drivers.errors import DriverError
 from planner.trajectory import TimedPlan, TimedTrajectory
 
@@ -33,20 +33,39 @@ log = logging.getLogger(__name__)
 
 
 class RunStatus(str, enum.Enum):
+    """How the execution of a timed plan ended."""
+
     DONE = "done"
     STOPPED = "stopped"
     FAULT = "fault"
     REFUSED = "refused"      # nothing moved: the robot was not where the plan starts, or the plan is invalid
 
 
+class StepKind(enum.StrEnum):
+    """What one execution step does: run a trajectory or open/close a gripper."""
+
+    TRAJECTORY = "trajectory"
+    GRIPPER = "gripper"
+
+
 @dataclass
 class StepRecord:
+    """One executed step: its plan_steps index, kind, name, how it ended (the driver's status) and how long it took."""
+
     index: int
-    kind: str                # "trajectory" or "gripper"
+    kind: StepKind
     name: str
-    status: str
+    status: ExecutionStatus
     message: str = ""
     elapsed_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.kind, self.status = StepKind(self.kind), ExecutionStatus(self.status)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (enums as their values)."""
+        return {"index": self.index, "kind": self.kind.value, "name": self.name, "status": self.status.value,
+                "message": self.message, "elapsed_s": self.elapsed_s}
 
 
 @dataclass
@@ -63,7 +82,7 @@ class RunReport:
 
     def to_dict(self) -> dict:
         return {"status": self.status.value, "message": self.message, "failed_step": self.failed_step,
-                "steps": [s.__dict__ for s in self.steps], "states_at_gripper": self.states_at_gripper}
+                "steps": [s.to_dict() for s in self.steps], "states_at_gripper": self.states_at_gripper}
 
 
 def to_driver_trajectory(traj: TimedTrajectory) -> JointTrajectory:
@@ -71,11 +90,11 @@ def to_driver_trajectory(traj: TimedTrajectory) -> JointTrajectory:
     return JointTrajectory(traj.joint_names, traj.t, traj.q, traj.qd, traj.qdd)
 
 
-def plan_steps(timed: TimedPlan) -> list[tuple[str, object]]:
+def plan_steps(timed: TimedPlan) -> list[tuple[StepKind, object]]:
     """Trajectories and gripper events in time order; a gripper event runs before a trajectory that starts with it,
     and simultaneous gripper events keep the plan's order."""
-    items = [(m.t_start_s, 1, i, "trajectory", m.trajectory) for i, m in enumerate(timed.motions)]
-    items += [(g.t_start_s, 0, i, "gripper", g) for i, g in enumerate(timed.gripper_events)]
+    items = [(m.t_start_s, 1, i, StepKind.TRAJECTORY, m.trajectory) for i, m in enumerate(timed.motions)]
+    items += [(g.t_start_s, 0, i, StepKind.GRIPPER, g) for i, g in enumerate(timed.gripper_events)]
     return [(kind, obj) for _, _, _, kind, obj in sorted(items, key=lambda x: x[:3])]
 
 
@@ -210,13 +229,14 @@ class PlanExecutor:
                     return self._abort(report, i, RunStatus.STOPPED, "stopped before step start")
             t0 = time.monotonic()
             try:
-                if kind == "trajectory":
+                if kind is StepKind.TRAJECTORY:
                     traj: TimedTrajectory = obj
                     why = state_mismatch(self.driver, traj.joint_names, traj.q[0], self.tol)
                     if why is not None:
                         status = RunStatus.REFUSED if i == 0 else RunStatus.FAULT
                         return self._abort(report, i, status, f"before {traj.name}: {why}")
-                    self.on_event("execute", f"step {i + 1}/{len(steps)}: {traj.name}", {"step": i, "name": traj.name})
+                    self.on_event("execute", f"step {i + 1}/{len(steps)}: {traj.name}",
+                                  {"step": i, "steps": len(steps), "name": traj.name})
                     self._log(TRAJECTORY_TOPIC, {"step": i, **traj.to_dict()})
                     handle = self._start(traj)
                     result = self._wait_end(handle, float(traj.t[-1]))
@@ -227,7 +247,7 @@ class PlanExecutor:
                         self._handle = None
                     self._log(TRAJECTORY_REPLY_TOPIC, {"step": i, "name": traj.name, "status": result.status.value,
                                                        "message": message, "elapsed_s": result.elapsed_s})
-                    report.steps.append(StepRecord(i, kind, traj.name, result.status.value, message,
+                    report.steps.append(StepRecord(i, kind, traj.name, result.status, message,
                                                    time.monotonic() - t0))
                     if result.status is not ExecutionStatus.DONE:
                         status = RunStatus.STOPPED if result.status is ExecutionStatus.STOPPED else RunStatus.FAULT
@@ -249,24 +269,25 @@ class PlanExecutor:
                                                      "names": list(state.names),
                                                      "positions": state.positions.tolist()})
                     self.on_event("gripper", f"step {i + 1}/{len(steps)}: {event.arm} {event.command.value}",
-                                  {"step": i, "arm": event.arm, "command": event.command.value})
+                                  {"step": i, "steps": len(steps), "arm": event.arm, "command": event.command.value})
                     factor = self.time_factor or 1.0 / UNKNOWN_FACTOR_SLACK
                     width = self.open_widths.get(i)
-                    result = self.driver.gripper(event.arm, event.command.value,
+                    result = self.driver.gripper(Hand(event.arm), GripperCommand(event.command.value),
                                                  timeout_s=event.duration_s / factor + self.margin,
                                                  **({} if width is None else {"opening_m": width}))
                     self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": event.command.value,
                                               "state": str(result), "joint_state": report.states_at_gripper[-1]})
-                    report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", "done", str(result),
+                    report.steps.append(StepRecord(i, kind, f"{event.arm} {event.command.value}", ExecutionStatus.DONE,
+                                                   str(result),
                                                    time.monotonic() - t0))
                     last_gripper = (event, result)
             except DriverError as exc:
                 with self._lock:
                     self._handle = None
-                self._log(TRAJECTORY_REPLY_TOPIC if kind == "trajectory" else GRIPPER_TOPIC,
+                self._log(TRAJECTORY_REPLY_TOPIC if kind is StepKind.TRAJECTORY else GRIPPER_TOPIC,
                           {"step": i, "status": "error", "message": str(exc)})
                 status = RunStatus.STOPPED if self._stop.is_set() else RunStatus.FAULT
-                return self._abort(report, i, status, f"step {i + 1} ({kind}): {exc}")
+                return self._abort(report, i, status, f"step {i + 1} ({kind.value}): {exc}")
         report.message = f"executed {len(steps)} steps"
         return report
 

@@ -75,6 +75,7 @@ CALIBRATION_TOPIC = "/camera/calibration"
 ANNOTATIONS_TOPIC = "/camera/annotations"
 PLAN_TOPIC = "/cell/plan"
 TEACH_TOPIC = "/cell/teach"
+PROVENANCE_TOPIC = "/cell/provenance"
 DETECTIONS_TOPIC = "/perception/detections"
 POSES_TOPIC = "/perception/poses"
 TRAJECTORY_TOPIC = "/robot/trajectory"
@@ -87,6 +88,7 @@ JSON_TOPIC_SCHEMAS = {
     EVENT_DATA_TOPIC: "assembly_cell.EventData",
     PLAN_TOPIC: "assembly_cell.Plan",
     TEACH_TOPIC: "assembly_cell.TeachFile",
+    PROVENANCE_TOPIC: "assembly_cell.Provenance",
     DETECTIONS_TOPIC: "assembly_cell.Detections",
     POSES_TOPIC: "assembly_cell.PartPoses",
     TRAJECTORY_TOPIC: "assembly_cell.Trajectory",

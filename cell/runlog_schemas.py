@@ -49,6 +49,10 @@ SCHEMAS: dict[str, dict] = {
          "timed": {"anyOf": [{"type": "null"}, {"type": "object", "required": ["format", "motions",
                                                                               "gripper_events"]}]}},
         required=["schema_version", "status", "reason", "joint_names", "segments", "initial_poses"]),
+    "assembly_cell.Provenance": _obj(
+        "assembly_cell.Provenance", "What produced the log: project version, effective cell config, planner options",
+        {"version": {"type": "string"}, "cell_file": {"type": "string"}, "cell_config": {"type": "object"},
+         "planner_options": {"type": "object"}}, ["version", "cell_config", "planner_options"]),
     "assembly_cell.TeachFile": _obj(
         "assembly_cell.TeachFile", "The taught relative pose X_AB of the second part in the first part's frame",
         {"X_AB": _POSE, "info": {"type": "object"}, "path": _STR}, required=["X_AB"]),

@@ -26,6 +26,7 @@ from pathlib import Path
 import zenoh
 
 from cell import control as c
+from cell import worker_messages as wm
 from cell.build import Cell
 from cell.processes import end_process
 from cell.errors import CellError
@@ -46,11 +47,12 @@ class _Worker:
     conn: Connection
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def send(self, msg) -> None:
+    def send(self, msg: wm.JobOrder | wm.StopOrder) -> None:
+        """Send one message to the worker (lost if it has died: its reader reports that)."""
         with self.lock:
             try:
-                self.conn.send(msg)
-            except OSError:                       # it died; its reader reports that
+                self.conn.send_bytes(wm.encode(msg))
+            except OSError:
                 pass
 
 
@@ -239,8 +241,8 @@ class CellService:
             job = _Job(job_id, command, request.model_dump(exclude={"version"}), run_log, worker)
             self._job = job
             self.idle.clear()
-            worker.send({"job_id": job_id, "command": command, "request": job.request,
-                              "run_log": str(run_log), "time_factor": self.time_factor})
+            worker.send(wm.JobOrder(job_id=job_id, command=command, request=job.request, run_log=str(run_log),
+                                    time_factor=self.time_factor))
             self._publish(job, "started", command, f"{command} job {job_id} started", data={"request": job.request})
         threading.Thread(target=self._read_worker, args=(job,), name=f"job-{job_id}", daemon=True).start()
         return c.CommandReply(status="accepted", command=command, job_id=job_id, run_log=str(run_log),
@@ -279,30 +281,33 @@ class CellService:
         result = None
         while result is None:
             try:
-                msg = job.worker.conn.recv()
+                msg = wm.decode_from_worker(job.worker.conn.recv_bytes())
             except (EOFError, OSError):
                 break
-            if msg[0] == "event":
-                _, kind, stage, message, data = msg
-                if kind in ("stage", "progress") and stage:
-                    job.stage = stage
-                self._publish(job, kind, stage, message, step=data.pop("step", None) if kind == "progress" else None,
-                              steps=data.pop("steps", None), data=data)
-            elif msg[0] == "result":
-                result = msg[1]
+            except CellError as exc:              # not a worker message: a bug in the worker; end the job
+                log.error("%s job %s: %s", job.command, job.job_id, exc)
+                result = wm.WorkerResult(status="error", stage=job.stage or job.command, message=str(exc)[:500])
+                break
+            if isinstance(msg, wm.WorkerEvent):
+                if msg.kind in ("stage", "progress") and msg.stage:
+                    job.stage = msg.stage
+                self._publish(job, msg.kind, msg.stage, msg.message, step=msg.step, steps=msg.steps, data=msg.data)
+            elif isinstance(msg, wm.WorkerResult):
+                result = msg
         _wait(job.worker.process, 5.0)
         if result is None:
             code = job.worker.process.returncode
-            result = ({"status": "stopped", "stage": job.stage or job.command,
-                       "message": f"stopped during {job.stage or job.command}: {job.stop_reason}"} if job.stopping else
-                      {"status": "error", "stage": job.stage or job.command,
-                       "message": f"the worker process ended (exit code {code}) before reporting a result"})
+            stage = job.stage or job.command
+            result = (wm.WorkerResult(status="stopped", stage=stage,
+                                      message=f"stopped during {stage}: {job.stop_reason}") if job.stopping else
+                      wm.WorkerResult(status="error", stage=stage, message=f"the worker process ended (exit code "
+                                                                           f"{code}) before reporting a result"))
         self._finish(job, result)
 
-    def _finish(self, job: _Job, result: dict) -> None:
+    def _finish(self, job: _Job, result: wm.WorkerResult) -> None:
         _end_process(job.worker)
         res = c.JobResult(job_id=job.job_id, command=job.command, run_log=str(job.run_log), started_ns=job.since_ns,
-                          finished_ns=c.now_ns(), **{k: v for k, v in result.items() if k in c.JobResult.model_fields})
+                          finished_ns=c.now_ns(), **result.model_dump(exclude={"type"}))
         if job.stopping and res.status == "stopped" and job.stop_reason not in res.message:
             res.message += f" (stop: {job.stop_reason})"
         with self._lock:
@@ -328,7 +333,7 @@ class CellService:
             job.stopping, job.stop_reason = True, reason
         sent = self._robot_stop(reason)           # first: the shortest way to the robot, and it names the reason
         if job is not None:
-            job.worker.send(("stop", reason))     # the worker's executor stops and starts nothing more
+            job.worker.send(wm.StopOrder(reason=reason))  # the worker's executor stops and starts nothing more
             threading.Thread(target=self._end_unless_moving, args=(job,), daemon=True).start()
         return sent
 

@@ -1,25 +1,28 @@
 """The control service's worker process: loads the cell once, waits for one job, runs it, reports over a socket.
 
 `python -m cell.service_worker CELL FD` — FD is this process's end of a socketpair made by the service, used as
-a `multiprocessing.connection.Connection` (pickled tuples). It is a separate process because perception and OMPL
-planning hold the GIL for seconds, which would stall the service's zenoh callbacks (technotes §3.4); it is a plain
-subprocess rather than a multiprocessing child so that no caller needs a `__main__` guard. One job per process: a
-stopped teach or plan is ended by terminating the process (nothing moves then), and the next job starts clean.
-To the service: ("ready",), ("event", kind, stage, message, data), ("result", dict).
-From the service: the job dict, then ("stop", reason) at any time; end of file (the service died) also stops.
+a `multiprocessing.connection.Connection` that carries the JSON messages of `cell.worker_messages` (never pickles).
+It is a separate process because perception and OMPL planning hold the GIL for seconds (OMPL's solve never
+releases it), which would stall the service's zenoh callbacks; it is a plain subprocess rather than a
+multiprocessing child so that no caller needs a `__main__` guard. One job per process: a stopped teach or plan is
+ended by terminating the process (nothing moves then), and the next job starts clean.
+To the service: WorkerReady, WorkerEvent..., WorkerResult. From the service: a JobOrder, then a StopOrder at any
+time; end of file (the service died) also stops.
 """
 
 from __future__ import annotations
 
 import logging
-import re
 import sys
 import threading
 import time
 import traceback
 from pathlib import Path
 
-_STEP = re.compile(r"^step (\d+)/(\d+)")
+from cell import worker_messages as wm
+from cell.errors import CellError, user_errors
+
+EXECUTOR_STAGES = ("execute", "gripper")     # the executor's events; those with a step count are progress
 
 
 class _Reporter:
@@ -29,19 +32,27 @@ class _Reporter:
         self.conn = conn
         self.lock = threading.Lock()
 
-    def send(self, *msg) -> None:
+    def send(self, msg) -> None:
         with self.lock:
             try:
-                self.conn.send(msg)
+                self.conn.send_bytes(wm.encode(msg))
             except OSError:                 # the service is gone (the stop watcher then stops the job)
                 pass
 
+    def stage(self, stage: str, message: str) -> None:
+        """A stage event."""
+        self.send(wm.WorkerEvent(kind="stage", stage=stage, message=message))
+
     def workflow_event(self, stage: str, message: str, data: dict) -> None:
-        """A run_cell event: steps of the executor become progress events, the rest stage events."""
-        m = _STEP.match(message)
-        kind = "progress" if m and stage in ("execute", "gripper") else "stage"
-        extra = {"step": int(m.group(1)), "steps": int(m.group(2))} if kind == "progress" else {}
-        self.send("event", kind, stage, message, {**_plain(data), **extra})
+        """A run_cell event: executor steps (data `step`, 0-based, of `steps`) become progress events, the rest
+        stage events."""
+        data = dict(data or {})
+        if stage in EXECUTOR_STAGES and "steps" in data:
+            step, steps = int(data.pop("step")) + 1, int(data.pop("steps"))
+            self.send(wm.WorkerEvent(kind="progress", stage=stage, message=message, step=step, steps=steps,
+                                     data=_plain(data)))
+        else:
+            self.send(wm.WorkerEvent(kind="stage", stage=stage, message=message, data=_plain(data)))
 
 
 class _WarningForwarder(logging.Handler):
@@ -52,7 +63,7 @@ class _WarningForwarder(logging.Handler):
         self.reporter = reporter
 
     def emit(self, record: logging.LogRecord) -> None:
-        self.reporter.send("event", "warning", record.name, record.getMessage()[:2000], {})
+        self.reporter.send(wm.WorkerEvent(kind="warning", stage=record.name, message=record.getMessage()[:2000]))
 
 
 def _plain(data: dict) -> dict:
@@ -65,9 +76,9 @@ def _plain(data: dict) -> dict:
 def _stop_watcher(conn, executor_box: list, done: threading.Event) -> None:
     """When the service asks to stop (or dies), stop every executor of this job (also one made after the request)."""
     try:
-        while conn.recv()[0] != "stop":
+        while not isinstance(_receive(conn), wm.StopOrder):
             pass
-    except (EOFError, OSError):
+    except (EOFError, OSError, CellError):
         pass
     stopped: set[int] = set()
     while not done.is_set():
@@ -78,12 +89,18 @@ def _stop_watcher(conn, executor_box: list, done: threading.Event) -> None:
         done.wait(0.01)
 
 
-def _teach(cell, job: dict, log, reporter: _Reporter) -> dict:
+def _receive(conn) -> wm.JobOrder | wm.StopOrder:
+    return wm.decode_to_worker(conn.recv_bytes())
+
+
+def _teach(cell, job: wm.JobOrder, log, reporter: _Reporter) -> wm.WorkerResult:
+    from cell.provenance import PROVENANCE_TOPIC, provenance
     from cell.runlog import TEACH_TOPIC
     from cell.vision import open_source, teach
 
-    req = job["request"]
-    reporter.send("event", "stage", "teach", f"teaching X_AB from {req.get('source') or 'the cell file source'}", {})
+    log.json(PROVENANCE_TOPIC, provenance(cell))
+    req = job.request
+    reporter.stage("teach", f"teaching X_AB from {req.get('source') or 'the cell file source'}")
     source = req.get("source")
     if source and Path(source).suffix.lower() == ".mcap":
         log.reference("/recordings/teach", source)
@@ -96,11 +113,12 @@ def _teach(cell, job: dict, log, reporter: _Reporter) -> dict:
     msg = (f"taught X_AB from {res.n_used} of {res.n_frames} frames: translation "
            f"{[round(float(1000 * v), 2) for v in res.X_AB[:3, 3]]} mm")
     log.event("teach", msg, **res.info)
-    return {"status": "done", "stage": "teach", "message": msg, "teach_file": str(res.path),
-            "summary": {"X_AB": res.X_AB.tolist(), **res.info}, "timings_s": {"teach": time.perf_counter() - t}}
+    return wm.WorkerResult(status="done", stage="teach", message=msg, teach_file=str(res.path),
+                           summary=_plain({"X_AB": res.X_AB.tolist(), **res.info}),
+                           timings_s={"teach": time.perf_counter() - t})
 
 
-def _teach_parts(cell, src, req: dict, source, log, t: float) -> dict:
+def _teach_parts(cell, src, req: dict, source, log, t: float) -> wm.WorkerResult:
     """The teach job on a cell of three or more parts: every part's pose relative to the first."""
     from cell.runlog import TEACH_TOPIC
     from cell.teach_parts import teach_parts
@@ -110,38 +128,39 @@ def _teach_parts(cell, src, req: dict, source, log, t: float) -> dict:
     log.json(TEACH_TOPIC, {"poses": poses, "info": res.info, "path": str(res.path)})
     msg = f"taught the assembled poses of {len(poses)} parts from {res.n_used} of {res.n_frames} frames"
     log.event("teach", msg, **res.info)
-    return {"status": "done", "stage": "teach", "message": msg, "teach_file": str(res.path),
-            "summary": {"poses": poses, **res.info}, "timings_s": {"teach": time.perf_counter() - t}}
+    return wm.WorkerResult(status="done", stage="teach", message=msg, teach_file=str(res.path),
+                           summary=_plain({"poses": poses, **res.info}), timings_s={"teach": time.perf_counter() - t})
 
 
-def _plan_or_run(cell, job: dict, log, reporter: _Reporter, executor_box: list) -> dict:
+def _plan_or_run(cell, job: wm.JobOrder, log, reporter: _Reporter, executor_box: list) -> wm.WorkerResult:
+    from cell.provenance import save_plan
     from cell.robot_link import connect_driver
     from cell.vision import open_source
     from cell.workflow import run_cell
 
-    req, command = job["request"], job["command"]
+    req, command = job.request, job.command
     dry_run = command == "plan" or req.get("dry_run", False)
     scene = req.get("scene")
     if scene and Path(scene).suffix.lower() == ".mcap":
         log.reference("/recordings/scene", scene)
     source = open_source(cell, scene) if scene else None
     kwargs = dict(runlog=log, scene=source, plan_file=req.get("plan"), dry_run=dry_run,
-                  on_event=reporter.workflow_event, executor_box=executor_box, time_factor=job["time_factor"],
+                  on_event=reporter.workflow_event, executor_box=executor_box, time_factor=job.time_factor,
                   time_limit_s=req.get("time_limit_s"))
     if dry_run:
         outcome = run_cell(cell, None, **kwargs)
     else:
-        reporter.send("event", "stage", "connect", "connecting to the robot bridge", {})
+        reporter.stage("connect", "connecting to the robot bridge")
         with connect_driver(cell) as driver:
             outcome = run_cell(cell, driver, **kwargs)
-    out = outcome.to_dict()
+    out = _plain(outcome.to_dict())
     if outcome.plan is not None and outcome.plan.solved and req.get("plan") is None:
-        plan_file = Path(job["run_log"]).with_suffix(".plan.json")
-        outcome.plan.save(plan_file)
+        plan_file = Path(job.run_log).with_suffix(".plan.json")
+        save_plan(outcome.plan, plan_file, cell, req.get("time_limit_s"))
         out["plan_file"] = str(plan_file)
     elif req.get("plan"):
         out["plan_file"] = req["plan"]
-    return out
+    return wm.WorkerResult(**out)
 
 
 def worker_main(cell_path: str, conn) -> None:
@@ -156,39 +175,40 @@ def worker_main(cell_path: str, conn) -> None:
     root.addHandler(_WarningForwarder(reporter))
     cell = Cell.load(cell_path)
     cell.robot, cell.world, cell.parts      # warm the expensive pieces while idle  # noqa: B018
-    reporter.send("ready")
+    reporter.send(wm.WorkerReady())
     try:
-        job = conn.recv()
+        job = _receive(conn)
     except EOFError:                        # the service closed without giving us work
         return
+    if not isinstance(job, wm.JobOrder):
+        raise CellError(f"the worker expected a job first, got a {job.type} message")
     executor_box: list = []
     done = threading.Event()
     threading.Thread(target=_stop_watcher, args=(conn, executor_box, done), daemon=True).start()
     try:
-        with RunLog(job["run_log"], {"cell": str(cell.path), "job_id": job["job_id"], "command": job["command"],
-                                     "request": str(job["request"])}) as log:
-            log.event("start", f"{job['command']} job {job['job_id']} from the control service")
+        with RunLog(job.run_log, {"cell": str(cell.path), "job_id": job.job_id, "command": job.command,
+                                  "request": str(job.request)}) as log:
+            log.event("start", f"{job.command} job {job.job_id} from the control service")
             try:
-                if job["command"] == "teach":
+                if job.command == "teach":
                     result = _teach(cell, job, log, reporter)
                 else:
                     result = _plan_or_run(cell, job, log, reporter, executor_box)
             except Exception as exc:  # noqa: BLE001 - every failure becomes the job's result, with its type
-                result = _failure(job, exc)
-                log.event("abort", result["message"], traceback=traceback.format_exc()[-4000:])
+                result = failure(job.command, exc)
+                log.event("abort", result.message, traceback=traceback.format_exc()[-4000:])
     except Exception as exc:  # noqa: BLE001 - the run log itself could not be written
-        result = _failure(job, exc)
+        result = failure(job.command, exc)
     finally:
         done.set()
-    reporter.send("result", result)
+    reporter.send(result)
 
 
-def _failure(job: dict, exc: Exception) -> dict:
-    """A job result for an exception: `failed` for our typed errors (bad input, cannot plan), else `error`."""
-    typed = type(exc).__name__.endswith("Error") and type(exc).__module__.split(".")[0] in {
-        "cell", "planner", "perception", "drivers", "calibration"}
-    return {"status": "failed" if typed else "error", "stage": job["command"],
-            "message": f"{type(exc).__name__}: {exc}"}
+def failure(command: str, exc: Exception) -> wm.WorkerResult:
+    """A job result for an exception: `failed` for the packages' typed errors (bad input, cannot plan), else
+    `error` (a bug)."""
+    return wm.WorkerResult(status="failed" if isinstance(exc, user_errors()) else "error", stage=command,
+                           message=f"{type(exc).__name__}: {exc}")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ the stage, the step and the reason.
 
 from __future__ import annotations
 
+import enum
 import threading
 import time
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from cell.build import Cell
 from cell.errors import CellError
 from cell.execute import PlanExecutor, RunReport
 from cell.plan_meaning import check_plan_meaning
+from cell.provenance import PROVENANCE_TOPIC, provenance
 from cell.planning import plan_cell, plan_summary, time_and_check
 from cell.runlog import PLAN_TOPIC, POSES_TOPIC, RunLog
 from cell.runlog_scene import HoldFollower, frame_logger, start_scene
@@ -29,11 +31,24 @@ from planner.plan import PlanResult
 EventSink = Callable[[str, str, dict], None]
 
 
+class Outcome(enum.StrEnum):
+    """How a run ended."""
+
+    DONE = "done"                 # executed open loop
+    PLANNED = "planned"           # dry run: planned and checked, nothing moved
+    STOPPED = "stopped"
+    FAULT = "fault"
+    REFUSED = "refused"           # nothing moved: invalid plan, or the robot/parts are not where it starts
+    FAILED = "failed"             # perception or planning found no answer
+    ASSEMBLED = "assembled"       # closed loop: executed and the final X_AB verified
+    ASSEMBLED_OUT_OF_TOLERANCE = "assembled_out_of_tolerance"
+
+
 @dataclass
 class RunOutcome:
     """How a run ended, with the stage it reached and what it produced."""
 
-    status: str                   # done | stopped | fault | refused | failed | planned (dry run)
+    status: Outcome
     stage: str
     message: str
     plan: PlanResult | None = None
@@ -41,12 +56,17 @@ class RunOutcome:
     summary: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self.status = Outcome(self.status)
+
     @property
     def ok(self) -> bool:
-        return self.status in ("done", "planned", "assembled")
+        """True when the run did what was asked (executed, assembled, or planned on a dry run)."""
+        return self.status in (Outcome.DONE, Outcome.PLANNED, Outcome.ASSEMBLED)
 
     def to_dict(self) -> dict:
-        return {"status": self.status, "stage": self.stage, "message": self.message, "summary": self.summary,
+        """JSON-ready form (the status as its value)."""
+        return {"status": self.status.value, "stage": self.stage, "message": self.message, "summary": self.summary,
                 "timings_s": self.timings_s, "report": None if self.report is None else self.report.to_dict()}
 
 
@@ -122,6 +142,8 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     (cell.closed_loop) and the outcome `assembled`, `assembled_out_of_tolerance` or the failing stage.
     """
     timings: dict[str, float] = {}
+    if runlog is not None:             # what produced this log: version, effective cell config, planner options
+        runlog.json(PROVENANCE_TOPIC, provenance(cell, time_limit_s))
     scene3d = start_scene(runlog, cell) if runlog is not None else None
     holds: list[HoldFollower] = []      # set once the plan is known; follows the parts through gripper actions
 
@@ -136,8 +158,9 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         if on_event is not None:
             on_event(event_stage, message, data)
 
-    def fail(stage: str, status: str, message: str, **kw) -> RunOutcome:
-        emit("abort", f"{stage}: {message}", failed_stage=stage, status=status)
+    def fail(stage: str, status: Outcome | str, message: str, **kw) -> RunOutcome:
+        status = Outcome(status)
+        emit("abort", f"{stage}: {message}", failed_stage=stage, status=status.value)
         return RunOutcome(status, stage, message, timings_s=timings, **kw)
 
     # -- perceive ------------------------------------------------------------------------------------------------
@@ -155,7 +178,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
                                                for n, p in found.items()})
         missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
         if missing:
-            return fail("perceive", "failed", "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
+            return fail("perceive", Outcome.FAILED, "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
         poses = {n: np.asarray(p.X_WP) for n, p in found.items()}
         for name, X_WP in poses.items():
             if runlog is not None:
@@ -170,7 +193,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
             check_plan_meaning(plan, cell.robot, cell.config.part_names, X_AB if X_AB is not None or not two else
                                cell.relative_pose(), cell.config.assembly.position_xy_m)
         except (PlannerError, CellError) as exc:
-            return fail("plan", "refused", f"plan file {plan_file}: {exc}")
+            return fail("plan", Outcome.REFUSED, f"plan file {plan_file}: {exc}")
         emit("plan", f"loaded plan {plan_file}")
         q_robot = None
         if driver is not None and not dry_run:
@@ -183,7 +206,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
             check_plan_still_valid(plan, poses if poses is not None else cell.initial_poses(), q_robot,
                                    tol_rad=cell.config.driver.start_tolerance_rad, poses_from=poses_from)
         except CellError as exc:
-            return fail("plan", "refused", str(exc), plan=plan)
+            return fail("plan", Outcome.REFUSED, str(exc), plan=plan)
     else:
         emit("plan", "planning")
         plan = plan_cell(cell, initial_poses=poses, X_AB=X_AB, time_limit_s=time_limit_s)
@@ -191,7 +214,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if not plan.solved:
         if runlog is not None:
             runlog.json(PLAN_TOPIC, plan.to_dict())
-        return fail("plan", "failed", f"{plan.status.value}: {plan.reason}", plan=plan, summary=plan_summary(plan))
+        return fail("plan", Outcome.FAILED, f"{plan.status.value}: {plan.reason}", plan=plan, summary=plan_summary(plan))
     # -- time and check ------------------------------------------------------------------------------------------
     t = time.perf_counter()
     timed, check = time_and_check(cell, plan, check=True)
@@ -204,11 +227,12 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
         holds.append(HoldFollower(runlog, plan))
     emit("plan", f"planned: {plan.reason}; robot cycle time {timed.cycle_time_s:.1f} s", summary=summary)
     if not check.ok:
-        return fail("check", "refused", "the timed plan failed validation: " +
+        return fail("check", Outcome.REFUSED, "the timed plan failed validation: " +
                     "; ".join(str(v) for v in check.violations[:5]), plan=plan, summary=summary)
     if dry_run or driver is None:
         emit("done", "dry run: planned and checked, nothing executed")
-        return RunOutcome("planned", "check", "planned and checked (dry run)", plan, summary=summary, timings_s=timings)
+        return RunOutcome(Outcome.PLANNED, "check", "planned and checked (dry run)", plan, summary=summary,
+                          timings_s=timings)
     # -- execute -------------------------------------------------------------------------------------------------
     t = time.perf_counter()
     executor = PlanExecutor(driver, cell.config.driver.start_tolerance_rad, on_event=lambda s, m, d: emit(s, m, **d),
@@ -227,7 +251,7 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if not report.ok:
         return fail("execute", report.status.value, report.message, plan=plan, report=report, summary=summary)
     emit("done", f"assembled: {report.message}")
-    return RunOutcome("done", "execute", report.message, plan, report, summary, timings)
+    return RunOutcome(Outcome.DONE, "execute", report.message, plan, report, summary, timings)
 
 
 def _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings, t0, emit, runlog, X_AB, tol,
@@ -245,8 +269,9 @@ def _run_closed_loop(cell, driver, executor, look, plan, timed, summary, timings
         "replans": out.replans, "looks": len(out.looks),
         "assembled_error_mm": None if out.error_m is None else round(1000 * out.error_m, 3),
         "assembled_error_deg": None if out.error_deg is None else round(out.error_deg, 3)}}
-    if out.status == "assembled":
+    status = Outcome(out.status)
+    if status is Outcome.ASSEMBLED:
         emit("done", out.message)
-    elif out.status == "assembled_out_of_tolerance":
+    elif status is Outcome.ASSEMBLED_OUT_OF_TOLERANCE:
         emit("abort", out.message, failed_stage="verify", status=out.status)
-    return RunOutcome(out.status, out.stage, out.message, out.plan, out.report, summary, timings)
+    return RunOutcome(status, out.stage, out.message, out.plan, out.report, summary, timings)

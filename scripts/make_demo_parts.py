@@ -5,7 +5,7 @@ Part B, "peg": a 60 x 40 x 20 mm cap on a 24 x 24 x 25 mm peg. Assembled, the pe
 2 mm clearance per side and the cap rests on the block's top face. Both frames sit at the centre of the part's
 bottom face, so X_AB = translation (0, 0, 25 mm).
 
-Booleans go through manifold3d (a concatenation of overlapping boxes counts the overlap twice: technotes §9).
+Booleans go through manifold3d (trimesh concatenation of overlapping boxes counts the overlap twice in volume and mass).
 """
 
 from __future__ import annotations
