@@ -7,7 +7,7 @@ from pathlib import Path
 
 from cell.runlog import (
     ANNOTATIONS_TOPIC, GRIPPER_TOPIC, IMAGE_TOPIC, TF_TOPIC, JOINT_STATES_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC, LogLevel, RunLogContents,
-    read_runlog,
+    PROVENANCE_TOPIC, read_runlog,
 )
 
 FINISH_STAGES = ("done", "abort")
@@ -30,6 +30,8 @@ def _ending(log: RunLogContents, t0: int) -> dict:
     executed = _executed(log)
     summary = {"start_ns": log.start_ns, "path": str(log.path), "planned_steps": planned, **executed, "topics": dict(log.topics), "complete_file": log.complete,
                "stages": log.stages}
+    prov = log.last(PROVENANCE_TOPIC)
+    summary["version"] = prov.get("version") if isinstance(prov, dict) else None    # None: an older log
     errors = [e for e in log.events if e.level >= LogLevel.ERROR]
     finish = next((e for e in reversed(log.events) if e.stage in FINISH_STAGES), None)
     if finish is not None and finish.stage == "done" and not errors:
@@ -71,7 +73,8 @@ def format_story(story: list[dict]) -> str:
     end = story[-1]
     start = end["data"]["start_ns"]
     when = "empty log" if start is None else time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(start * 1e-9))
-    lines = [f"run log {end['data']['path']} ({when})"]
+    made_by = f"; assembly-cell {end['data']['version']}" if end["data"].get("version") else ""
+    lines = [f"run log {end['data']['path']} ({when}{made_by})"]
     for line in story[:-1]:
         mark = {"warning": "!", "error": "X", "fatal": "X"}.get(line["level"], " ")
         lines.append(f"{mark} +{line['t_s']:8.3f} s  {line['stage']:<10} {line['message']}")

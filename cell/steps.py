@@ -28,28 +28,32 @@ def side_of(X_WP: np.ndarray | None) -> str:
     return "left" if float(np.asarray(X_WP)[1, 3]) > 0 else "right"
 
 
+_WHERE = {"start": "where it started", "goal_on": "at the assembly on {base}", "goal": "on the assembly spot",
+          "side": "on the {side} spot", "spot": "on a spot"}
+_TO = {"start": "back to the start", "goal_on": "to the assembly on {base}", "goal": "to the assembly spot",
+       "side": "to the {side} spot", "spot": "to a spot"}
+
+
+def _place_phrase(words: dict[str, str], placement: str | None, X_WP: np.ndarray | None, base: str | None) -> str:
+    """A placement in the words of one table (`_WHERE` or `_TO`); '' when unknown."""
+    if placement is None:
+        return ""
+    if placement == "start":
+        return words["start"]
+    if placement == "goal":
+        return words["goal_on"].format(base=base) if base else words["goal"]
+    side = side_of(X_WP)
+    return words["side"].format(side=side) if side else words["spot"]
+
+
 def where_words(placement: str | None, X_WP: np.ndarray | None = None, base: str | None = None) -> str:
     """`at the start`, `on the left spot`, `at the assembly (on block)`; '' when unknown."""
-    if placement == "start":
-        return "where it started"
-    if placement == "goal":
-        return f"at the assembly on {base}" if base else "on the assembly spot"
-    if placement is not None:
-        side = side_of(X_WP)
-        return f"on the {side} spot" if side else "on a spot"
-    return ""
+    return _place_phrase(_WHERE, placement, X_WP, base)
 
 
 def to_words(placement: str | None, X_WP: np.ndarray | None = None, base: str | None = None) -> str:
     """`to the left spot`, `to the assembly on block`, `back to the start`; '' when unknown."""
-    if placement == "start":
-        return "back to the start"
-    if placement == "goal":
-        return f"to the assembly on {base}" if base else "to the assembly spot"
-    if placement is not None:
-        side = side_of(X_WP)
-        return f"to the {side} spot" if side else "to a spot"
-    return ""
+    return _place_phrase(_TO, placement, X_WP, base)
 
 
 def segment_words(kind: str, part: str | None, label: str = "", X_WP: np.ndarray | None = None,

@@ -22,6 +22,19 @@ def gripper_command(hand: Hand | str, command: GripperCommand | str) -> tuple[Ha
                           f"{[h.value for h in Hand]}, commands {[c.value for c in GripperCommand]}") from None
 
 
+def initial_positions(limits: RobotLimits, initial_q, who: str) -> tuple[np.ndarray, list[str]]:
+    """`initial_q` (rad, limits order; None = zeros) as a finite (J,) array, and the joints it puts outside their
+    position limits; DriverError naming the shape and the joints otherwise."""
+    j = len(limits.names)
+    q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
+    # checked before any clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
+    if q0.shape != (j,) or not np.all(np.isfinite(q0)):
+        raise DriverError(f"{who}: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
+                          f"expected ({j},) finite radians for joints {list(limits.names)}")
+    outside = [limits.names[i] for i in np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))]
+    return q0, outside
+
+
 @dataclass
 class BackendState:
     """Robot state in controller order: q (rad), v (rad/s), a (rad/s^2), gripper states, UNIX stamp (ns)."""
@@ -54,6 +67,8 @@ class Backend(abc.ABC):
         self._lock = threading.RLock()
         self._ends: list[EndNotice] = []
         self._active = False
+        self._running = threading.Event()           # set while the backend's loop thread runs
+        self._thread: threading.Thread | None = None
 
     @property
     def active(self) -> bool:
@@ -117,6 +132,19 @@ class Backend(abc.ABC):
     def has_parts(self) -> bool:
         """True when the backend reports part poses and contacts (the sim-only keys); False for a robot alone."""
         return False
+
+    def _start_loop(self, target, name: str) -> None:
+        """Run `target` (a loop that runs while `_running` is set) on a daemon thread."""
+        self._running.set()
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._thread.start()
+
+    def _stop_loop(self, timeout_s: float) -> None:
+        """End the loop thread (waiting at most timeout_s); idempotent."""
+        self._running.clear()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+            self._thread = None
 
     def _notify_end(self, kind: str, message: str = "") -> None:
         with self._lock:

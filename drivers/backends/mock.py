@@ -5,12 +5,11 @@ from __future__ import annotations
 import logging
 import math
 import os
-import threading
 import time
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
 from drivers.backends.faults import FaultSwitches
 from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
@@ -41,14 +40,9 @@ class MockBackend(FaultSwitches, Backend):
             raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s}, gripper_open_s "
                               f"{gripper_open_s} and gripper_close_s {gripper_close_s} >= 0, step_s {step_s} > 0")
         j = len(limits.names)
-        q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
-        # checked before clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
-        if q0.shape != (j,) or not np.all(np.isfinite(q0)):
-            raise DriverError(f"mock: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
-                              f"expected ({j},) finite radians for joints {list(limits.names)}")
-        out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
-        if out.size:      # a real robot can be there too; only recovery moves back inside are admitted
-            log.warning("mock starts outside the position limits of %s", [limits.names[i] for i in out])
+        q0, outside = initial_positions(limits, initial_q, "mock")
+        if outside:       # a real robot can be there too; only recovery moves back inside are admitted
+            log.warning("mock starts outside the position limits of %s", outside)
         self.time_factor, self.lag_tau_s, self.step_s = time_factor, lag_tau_s, step_s
         self.gripper_open_s, self.gripper_close_s = gripper_open_s, gripper_close_s    # sim seconds
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
@@ -64,22 +58,14 @@ class MockBackend(FaultSwitches, Backend):
         self._init_faults()
         if faults is not None:
             self.set_faults(faults)
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
 
     # ---- lifecycle -------------------------------------------------------------------------------------------
     def open(self) -> None:
-        if self._thread is not None:
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._loop, name="mock-robot", daemon=True)
-        self._thread.start()
+        if self._thread is None:
+            self._start_loop(self._loop, "mock-robot")
 
     def close(self) -> None:
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._stop_loop(1.0)
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def check_faults(self, msg: FaultMsg) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from typing import Callable
 
@@ -64,22 +63,15 @@ class NextageBackend(Backend):
         self._stop_reason = ""
         self._last: tuple[float, np.ndarray] | None = None
         self._grippers = {"left": "unknown", "right": "unknown"}
-        self._watch: threading.Thread | None = None
-        self._running = threading.Event()
 
     def open(self) -> None:
         if self._client is not None:
             return
         self._client = self._factory()
-        self._running.set()
-        self._watch = threading.Thread(target=self._watch_loop, name="nextage-watch", daemon=True)
-        self._watch.start()
+        self._start_loop(self._watch_loop, "nextage-watch")
 
     def close(self) -> None:
-        self._running.clear()
-        if self._watch is not None:
-            self._watch.join(timeout=1.0)
-            self._watch = None
+        self._stop_loop(1.0)
         self._client = None
 
     def _c(self):

@@ -51,3 +51,14 @@ def test_every_run_log_starts_with_the_provenance(tmp_path):
     assert prov["version"] == metadata.version("assembly-cell")
     assert prov["cell_config"]["cell_id"] == cell.config.cell_id
     assert prov["planner_options"]["time_limit_s"] == cell.config.planning.time_limit_s
+
+
+def test_replay_names_the_version_that_wrote_the_log(tmp_path):
+    from cell.replay import format_story, replay_story
+
+    cell = Cell.load(write_demo_cell(tmp_path))
+    (tmp_path / "bad.json").write_text("{}")
+    with RunLog(tmp_path / "run.mcap") as log:
+        run_cell(cell, None, runlog=log, plan_file=tmp_path / "bad.json", dry_run=True)
+    text = format_story(replay_story(tmp_path / "run.mcap"))
+    assert f"; assembly-cell {metadata.version('assembly-cell')})" in text.splitlines()[0]

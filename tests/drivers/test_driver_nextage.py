@@ -173,7 +173,7 @@ def test_bridge_that_fails_to_start_releases_the_robot_and_the_port(limits, fake
         with pytest.raises(DriverError, match="could not open zenoh session"):
             with Bridge(cfg, limits, be):
                 pass
-        assert be._client is None and be._watch is None
+        assert be._client is None and be._thread is None
     finally:
         taken.close()
 

@@ -11,7 +11,6 @@ given at rest give the same motion every time.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from dataclasses import dataclass
 
@@ -19,7 +18,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
 from drivers.backends.faults import FaultSwitches
 from drivers.backends.sim.model import SimModel, build_model
 from drivers.backends.sim.world import SimWorld
@@ -61,18 +60,13 @@ class SimBackend(FaultSwitches, Backend):
         if not np.isfinite(time_factor) or time_factor < 0:
             raise DriverError(f"sim: time_factor {time_factor} must be >= 0 (0: as fast as possible)")
         self.world, self.time_factor = world, time_factor
-        j = len(limits.names)
-        q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
-        if q0.shape != (j,) or not np.all(np.isfinite(q0)):
-            raise DriverError(f"sim: initial_q has shape {q0.shape}; expected ({j},) finite radians for "
-                              f"joints {list(limits.names)}")
-        out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
-        if out.size:      # the physics' joint ranges cannot hold a start beyond them: it starts at the nearest limit
-            log.warning("sim starts outside the position limits of %s: clipped to them", [limits.names[i] for i in out])
+        q0, outside = initial_positions(limits, initial_q, "sim")
+        if outside:       # the physics' joint ranges cannot hold a start beyond them: it starts at the nearest limit
+            log.warning("sim starts outside the position limits of %s: clipped to them", outside)
         self._q0 = np.clip(q0, limits.lower, limits.upper)
         self.sm: SimModel | None = None
         self.data: mujoco.MjData | None = None
-        self._ref = [self._q0.copy(), np.zeros(j), np.zeros(j)]
+        self._ref = [self._q0.copy(), np.zeros(len(limits.names)), np.zeros(len(limits.names))]
         self._traj: JointTrajectory | None = None
         self._t = 0.0
         self._settle_t = 0.0
@@ -85,8 +79,6 @@ class SimBackend(FaultSwitches, Backend):
         self._traj_count = 0
         self._contacts: set[tuple[str, str]] = set()
         self._contact_events: list[dict] = []
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
         self.wall_busy_s = 0.0        # wall time spent stepping while busy, and the sim time it covered
         self.sim_busy_s = 0.0
 
@@ -103,15 +95,10 @@ class SimBackend(FaultSwitches, Backend):
             self._step(self.sm.model.opt.timestep)
         log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
                  self.sm.model.ngeom)
-        self._running.set()
-        self._thread = threading.Thread(target=self._loop, name="sim-physics", daemon=True)
-        self._thread.start()
+        self._start_loop(self._loop, "sim-physics")
 
     def close(self) -> None:
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._stop_loop(2.0)
 
     def _reset(self) -> None:
         m, d, sm = self.sm.model, self.data, self.sm
