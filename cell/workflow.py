@@ -89,7 +89,8 @@ def check_plan_still_valid(plan: PlanResult, poses: dict[str, np.ndarray] | None
             dt, dr = pose_difference(plan.initial_poses[name], X)
             if dt > tol_m or dr > tol_deg:
                 raise CellError(f"part {name} ({poses_from}) is {dt * 1000:.1f} mm / {dr:.1f} deg away from where "
-                                f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): plan again")
+                                f"the plan expects it (tolerance {tol_m * 1000:.0f} mm / {tol_deg:.0f} deg): "
+                                "plan again")
     if q_robot is not None:
         for i, name in enumerate(plan.joint_names):
             if name in q_robot and abs(q_robot[name] - plan.q_start[i]) > tol_rad:
@@ -178,7 +179,8 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
                                                for n, p in found.items()})
         missing = {n: p.reason for n, p in found.items() if p.X_WP is None}
         if missing:
-            return fail("perceive", Outcome.FAILED, "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
+            return fail("perceive", Outcome.FAILED,
+                        "part not found: " + "; ".join(f"{n} ({r})" for n, r in missing.items()))
         poses = {n: np.asarray(p.X_WP) for n, p in found.items()}
         for name, X_WP in poses.items():
             if runlog is not None:
@@ -214,7 +216,8 @@ def run_cell(cell: Cell, driver=None, *, runlog: RunLog | None = None, scene=Non
     if not plan.solved:
         if runlog is not None:
             runlog.json(PLAN_TOPIC, plan.to_dict())
-        return fail("plan", Outcome.FAILED, f"{plan.status.value}: {plan.reason}", plan=plan, summary=plan_summary(plan))
+        return fail("plan", Outcome.FAILED, f"{plan.status.value}: {plan.reason}", plan=plan,
+                    summary=plan_summary(plan))
     # -- time and check ------------------------------------------------------------------------------------------
     t = time.perf_counter()
     timed, check = time_and_check(cell, plan, check=True)

@@ -147,7 +147,8 @@ class Bridge:
         self.close()
 
     # ---- publishing loop -------------------------------------------------------------------------------------
-    def _event(self, kind: str, traj_id: str | None, t_s: float = 0.0, duration_s: float = 0.0, message: str = "") -> None:
+    def _event(self, kind: str, traj_id: str | None, t_s: float = 0.0, duration_s: float = 0.0,
+               message: str = "") -> None:
         ev = m.EventMsg(kind=kind, id=traj_id, t_s=t_s, duration_s=duration_s, message=message, stamp_ns=time.time_ns())
         self._event_pub.put(m.encode(ev), encoding=JSON)
 
@@ -324,8 +325,8 @@ class Bridge:
                 raise
             active.started = True
         self._event("accepted", active.id, 0.0, traj.duration_s)
-        log.info("admitted trajectory %s from %s: %.3f s, %d samples", active.id, active.client_token or "unknown client",
-                 traj.duration_s, len(traj.times_s))
+        log.info("admitted trajectory %s from %s: %.3f s, %d samples", active.id,
+                 active.client_token or "unknown client", traj.duration_s, len(traj.times_s))
         return m.TrajectoryReply(id=active.id, status="accepted", duration_s=traj.duration_s)
 
     def _token_violations(self, token: str | None) -> list[m.Violation]:

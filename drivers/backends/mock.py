@@ -86,14 +86,16 @@ class MockBackend(FaultSwitches, Backend):
     # ---- commands ---------------------------------------------------------------------------------------------
     def state(self) -> BackendState:
         with self._lock:
-            return BackendState(self._q.copy(), self._v.copy(), self._ref[2].copy(), dict(self._grippers), time.time_ns())
+            return BackendState(self._q.copy(), self._v.copy(), self._ref[2].copy(), dict(self._grippers),
+                                time.time_ns())
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
             if self._traj is not None or self._stop is not None:
                 raise DriverError("mock: a trajectory is already running; stop it first")
             if traj.joint_names != self.names:
-                raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
+                raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} "
+                                  "in order")
             self._traj, self._t = traj, 0.0
             nudge = self._faults.nudge
             if nudge is not None and self._traj_count == self._nudge_at:

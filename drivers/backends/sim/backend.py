@@ -199,7 +199,8 @@ class SimBackend(FaultSwitches, Backend):
                 gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{arm}_finger_{i}_geom")
                 m.geom_friction[gid, 0] = mu
         for g in range(m.ngeom):          # parts too: MuJoCo takes the larger mu of a contact pair
-            if m.body_jntnum[m.geom_bodyid[g]] and m.jnt_type[m.body_jntadr[m.geom_bodyid[g]]] == mujoco.mjtJoint.mjJNT_FREE:
+            body = m.geom_bodyid[g]
+            if m.body_jntnum[body] and m.jnt_type[m.body_jntadr[body]] == mujoco.mjtJoint.mjJNT_FREE:
                 m.geom_friction[g, 0] = mu
 
     def _apply_nudge(self) -> None:
