@@ -36,7 +36,6 @@ from drivers.zenoh_config import open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
-EXECUTING_STAGES = ("execute", "gripper")      # the robot may be moving: never terminate the worker here
 
 
 @dataclass
@@ -353,7 +352,7 @@ class CellService:
     def _end_unless_moving(self, job: _Job) -> None:
         """After the grace period end a worker that is not executing; a moving one gets the hard timeout."""
         p = job.worker.process
-        if not _wait(p, self.stop_grace_s) and job.stage in EXECUTING_STAGES:
+        if not _wait(p, self.stop_grace_s) and job.stage in wm.EXECUTOR_STAGES:   # moving: never cut it short
             _wait(p, self.hard_stop_timeout_s)
         if p.poll() is None:
             log.warning("ending worker of %s job %s (stage %s) after stop", job.command, job.job_id, job.stage)

@@ -22,7 +22,6 @@ from pathlib import Path
 from cell import worker_messages as wm
 from cell.errors import CellError, user_errors
 
-EXECUTOR_STAGES = ("execute", "gripper")     # the executor's events; those with a step count are progress
 
 
 class _Reporter:
@@ -47,7 +46,7 @@ class _Reporter:
         """A run_cell event: executor steps (data `step`, 0-based, of `steps`) become progress events, the rest
         stage events."""
         data = dict(data or {})
-        if stage in EXECUTOR_STAGES and "steps" in data:
+        if stage in wm.EXECUTOR_STAGES and "steps" in data:
             step, steps = int(data.pop("step")) + 1, int(data.pop("steps"))
             self.send(wm.WorkerEvent(kind="progress", stage=stage, message=message, step=step, steps=steps,
                                      data=_plain(data)))

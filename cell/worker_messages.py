@@ -15,6 +15,9 @@ from cell.control import JobStatus
 from cell.errors import CellError
 
 
+EXECUTOR_STAGES = ("execute", "gripper")     # the executor's stages: the robot may be moving during them
+
+
 class _Base(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
