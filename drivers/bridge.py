@@ -77,6 +77,7 @@ class Bridge:
         self._running = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._state_pub = self._event_pub = None      # declared by start(), with the rest of the protocol
         self._sim_pubs = None
         self._thread: threading.Thread | None = None
 

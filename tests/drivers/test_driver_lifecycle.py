@@ -46,3 +46,12 @@ def test_an_inactive_backend_behind_the_bridge_publishes_state_and_refuses_comma
             be.activate()
             assert drv.execute(h.min_jerk(drv.state().positions, q1, 0.5), timeout_s=3.0).ok
     assert not be.active
+
+
+def test_the_bridge_has_all_its_state_from_construction_and_closes_unstarted(limits, h):
+    port = h.free_port()
+    bridge = Bridge(BridgeConfig(cell_id="attrs", listen=[f"tcp/127.0.0.1:{port}"]), limits, MockBackend(limits))
+    before = set(vars(bridge))
+    with bridge:
+        assert set(vars(bridge)) == before, f"set only by start(): {sorted(set(vars(bridge)) - before)}"
+    Bridge(BridgeConfig(cell_id="attrs", listen=[f"tcp/127.0.0.1:{port}"]), limits, MockBackend(limits)).close()
