@@ -42,6 +42,7 @@ class Outcome(enum.StrEnum):
     FAILED = "failed"             # perception or planning found no answer
     ASSEMBLED = "assembled"       # closed loop: executed and the final X_AB verified
     ASSEMBLED_OUT_OF_TOLERANCE = "assembled_out_of_tolerance"
+    SLIPPED = "slipped"           # closed loop: a part was not in the hand after its lift
 
 
 @dataclass

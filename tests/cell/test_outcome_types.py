@@ -18,6 +18,13 @@ def test_an_outcome_is_an_enum_and_its_dict_a_plain_string():
     assert not RunOutcome(Outcome.REFUSED, "plan", "no").ok
 
 
+def test_every_status_the_executor_and_the_closed_loop_end_with_is_an_outcome():
+    from cell.execute import RunStatus
+
+    for status in [s.value for s in RunStatus] + ["failed", "slipped", "assembled", "assembled_out_of_tolerance"]:
+        assert RunOutcome(status, "execute", "").status.value == status
+
+
 def test_an_unknown_outcome_is_refused():
     with pytest.raises(ValueError, match="'finished'"):
         RunOutcome("finished", "execute", "")
