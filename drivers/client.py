@@ -15,12 +15,13 @@ from drivers.base import (ExecutionHandle, ExecutionReport, ExecutionStatus, Gri
                           RobotDriver, RobotState)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
+from drivers.zenoh_config import CLOSE_TIMEOUT_S, DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
 _END = {"done": ExecutionStatus.DONE, "stopped": ExecutionStatus.STOPPED, "fault": ExecutionStatus.FAULT}
 ZENOH_TIMEOUT = b"Timeout"            # the err reply zenoh itself delivers when a get's timeout passes
+LOST_CLOSE_TIMEOUT_S = 0.1            # how long closing waits once the bridge is lost (frozen or gone)
 END_WAIT_MARGIN_S = 1.0               # after a lost trajectory reply: extra wait for the end event (bounded)
 
 
@@ -113,7 +114,9 @@ class ZenohRobotDriver(RobotDriver):
             time.sleep(0.005)
 
     def disconnect(self) -> None:
-        teardown(self._session, self._entities)   # bounded: a frozen peer would hold zenoh's close for 10 s
+        # bounded: a frozen peer would hold zenoh's close for 10 s; once the bridge is lost, waiting is futile
+        teardown(self._session, self._entities,
+                 CLOSE_TIMEOUT_S if self._bridge_alive.is_set() else LOST_CLOSE_TIMEOUT_S)
         self._entities, self._session = [], None
         self._bridge_alive.clear()
 

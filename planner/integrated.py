@@ -31,9 +31,10 @@ import time
 
 import numpy as np
 
-from planner.accessible import AccessSettings, AccessibleGrasps, GraspAccessibility
-from planner.assembly import AssemblyLevelResult, AssemblySettings, Candidate, plan_assembly_level
+from planner.accessible import AccessibleGrasps, GraspAccessibility
+from planner.assembly import AssemblyLevelResult, Candidate, plan_assembly_level
 from planner.assembly_report import build_report
+from planner.checks import check_configuration, check_pose
 from planner.errors import PlannerError
 from planner.feasibility import (
     Blocker, arm_reach, candidate_links, intermediate_in_reach, level_blocker, summarize_failures, unreachable_start,
@@ -45,9 +46,9 @@ from planner.placements import PlacementError, intermediate_placements, stable_p
 from planner.plan import PlanResult, PlanStatus, TraceEntry
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
-from planner.regrasp import Layer, RegraspGraph
+from planner.regrasp import Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
-from planner.session import PlannerSession, digest, grasps_digest, part_digest
+from planner.session import PlannerSession, digest, grasps_digest, part_digest, world_key
 
 __all__ = ["AssemblyProblem", "PlannerOptions", "PlannerSession", "plan_assembly"]
 
@@ -88,21 +89,22 @@ class _Planner:
         self._handover_results: dict[tuple, tuple | None] = {}   # two-arm answers by the same key
         self._handover_pass = False
         self._handovers = HandoverSearch(self)
+        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
+        self._access: GraspAccessibility | None = None
 
-    def _access(self) -> GraspAccessibility:
-        """The session's accessibility tester for this robot, world and start configuration."""
-        settings = AccessSettings(approach_distance_m=self.o.approach_distance_m)
-        key = (id(self.robot), id(self.p.world), digest(self.p.q_start), settings)
-        if key not in self.session.accessibility:
-            self.session.accessibility[key] = GraspAccessibility(self.robot, self.p.world, self.p.q_start, settings)
-        return self.session.accessibility[key]
+    @property
+    def access(self) -> GraspAccessibility:
+        """The session's accessibility tester for this world and start configuration (made on first use)."""
+        if self._access is None:
+            self._access = self.session.tester(self.p.world, self.world_key, self.p.q_start, self.o.access_settings())
+        return self._access
 
     def _accessible(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
                     grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
         """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others), from the
         part's reach table at X_WP (session, then disk) so that only the other parts are checked again."""
         only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
+        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
                tuple(sorted((k, digest(v)) for k, v in others.items())))
         hit = self.session.accessible.get(key)
         if hit is None:
@@ -118,7 +120,7 @@ class _Planner:
 
     def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
         """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
-        key = (id(self.p.world), part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
+        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
         table = self.session.reach.get(key)
         if table is None and self.p.reach_cache is not None:
             table = self.p.reach_cache.load(self._reach_disk_key(part, X_WP, grasps), part, self.access.settings.arms,
@@ -140,7 +142,7 @@ class _Planner:
         from planner.roadmap import build_roadmap
 
         settings = dataclasses.replace(self.o.roadmap, seed=self.o.seed)
-        key = (id(self.p.world), arm, digest(self.p.q_start), settings)
+        key = (self.world_key, arm, digest(self.p.q_start), settings)
         roadmap = self.session.roadmaps.get(key)
         if roadmap is None:
             t = time.perf_counter()
@@ -172,9 +174,8 @@ class _Planner:
         """The assembly level (phases 1 and 2), from the session (or the problem's disk cache) when the same inputs
         were planned before."""
         p, o = self.p, self.o
-        settings = AssemblySettings(assembly_xy_m=o.assembly_xy_m, retract_distance_m=o.retract_distance_m,
-                                    stability_ratio=o.stability_ratio, q_rest=p.q_start, access=self.access.settings)
-        key = (id(p.robot), id(p.world), tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
+        settings = o.assembly_settings(p.q_start)
+        key = (self.world_key, tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
                digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
                self.access.settings)
         level = self.session.levels.get(key)
@@ -212,17 +213,23 @@ class _Planner:
 
     # -- top level --------------------------------------------------------------------------------------------
     def run(self) -> PlanResult:
+        """The plan; bad input found at any stage (a PlannerError) is an INVALID_INPUT result, never raised."""
         p = self.p
         result = PlanResult(PlanStatus.INFEASIBLE, joint_names=self.robot.joint_names, X_AB=p.X_AB,
                             q_start=p.q_start, seed=self.o.seed,
                             initial_poses={k: np.asarray(v) for k, v in p.initial_poses.items()})
         try:
             self._validate()
-        except PlannerError as exc:
+            return self._plan(result)
+        except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate, a grasp that is no pose
             result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
+            self.timings["total"] = time.perf_counter() - self.t0
+            result.trace, result.timings_s = self.trace, self.timings
             return result
+
+    def _plan(self, result: PlanResult) -> PlanResult:
+        p = self.p
         configure_ompl(self.o.seed)
-        self.access = self._access()
         notes = [f"{n} has no stable placement: it is not a base and gets no intermediate placements"
                  for n in p.parts if not self._stable_placements(n)]
         # the fast pre-checks are for a plain two-part problem; a sequence step (fixed parts) goes to the search
@@ -231,12 +238,8 @@ class _Planner:
         if blocker is not None:
             return self._infeasible(result, blocker, notes)
         t = time.perf_counter()
-        try:
-            level = (self._assembly_level() if self.candidates is None
-                     else AssemblyLevelResult(self.candidates, build_report(self.candidates)))
-        except PlannerError as exc:   # e.g. an X_AB that makes the parts interpenetrate
-            result.status, result.reason = PlanStatus.INVALID_INPUT, str(exc)
-            return result
+        level = (self._assembly_level() if self.candidates is None
+                 else AssemblyLevelResult(self.candidates, build_report(self.candidates)))
         self.timings["assembly_level"] = time.perf_counter() - t
         result.stats["candidates"] = level.report
         for c in level.candidates:
@@ -298,10 +301,9 @@ class _Planner:
         return result
 
     def _reach(self) -> dict:
-        key = id(self.robot)
-        if key not in self.session.arm_reach:
-            self.session.arm_reach[key] = arm_reach(self.robot)
-        return self.session.arm_reach[key]
+        if self.world_key not in self.session.arm_reach:
+            self.session.arm_reach[self.world_key] = arm_reach(self.robot)
+        return self.session.arm_reach[self.world_key]
 
     def _grasp_and_reach_blocker(self) -> Blocker | None:
         """A part with no grasp at all, or one no arm can grasp at its start pose even with the other part gone
@@ -394,27 +396,17 @@ class _Planner:
             raise PlannerError(f"part(s) {missing} have no grasp set; plan grasps for every part first "
                                f"(planner.grasps.plan_grasps)")
         for name in p.parts:
-            X = np.asarray(p.initial_poses.get(name, np.full((4, 4), np.nan)), dtype=float)
-            if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-                raise PlannerError(f"initial pose of part {name!r} must be a finite 4x4 pose; got {X.tolist()}")
-            R = X[:3, :3]
-            if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-                raise PlannerError(f"initial pose of part {name!r} has a rotation block that is not a rotation")
+            check_pose(p.initial_poses.get(name, np.full((4, 4), np.nan)), f"initial pose of part {name!r}")
         for name, X in p.fixed_parts.items():
-            if name not in p.world.part_names or np.asarray(X).shape != (4, 4) or not np.all(np.isfinite(X)):
-                raise PlannerError(f"fixed part {name!r} must be a part of the collision world "
-                                   f"({p.world.part_names}) with a finite 4x4 pose")
+            if name not in p.world.part_names:
+                raise PlannerError(f"fixed part {name!r} must be a part of the collision world ({p.world.part_names})")
+            check_pose(X, f"pose of fixed part {name!r}")
         if abs(p.table_height_m - p.world.table.height_m) > 1e-9:
             raise PlannerError(f"table_height_m = {p.table_height_m} m differs from the collision world's table "
                                f"({p.world.table.height_m} m); build both from the same cell file")
-        X_AB = np.asarray(p.X_AB, float)
-        if X_AB.shape != (4, 4) or not np.all(np.isfinite(X_AB)):
-            raise PlannerError(f"X_AB must be a finite 4x4 pose; got {X_AB.tolist()}")
-        q = np.asarray(p.q_start, float)
-        if q.shape != (self.robot.nq,) or not np.all(np.isfinite(q)):
-            raise PlannerError(f"q_start must be {self.robot.nq} finite joint angles (rad); got {q.tolist()}")
-        if not self.robot.within_limits(q):
-            raise PlannerError("q_start is outside the joint limits")
+        check_pose(p.X_AB, "X_AB")
+        check_configuration(p.q_start, self.robot.joint_names, "q_start", lower=self.robot.lower,
+                            upper=self.robot.upper)
 
     def _try_candidate(self, c: Candidate, result: PlanResult) -> bool:
         p = self.p
@@ -466,7 +458,7 @@ class _Planner:
                 rows = [i for i, a in enumerate(acc.arms) if a == arm]
                 if rows:
                     holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
-                    layers[arm] = Layer("goal", c.X_WA, holds, acc.q[rows], None)
+                    layers[arm] = Layer("goal", LayerKind.GOAL, c.X_WA, holds, acc.q[rows], None)
         else:
             ins = c.insertion
             for arm in self.o.arms:
@@ -474,16 +466,18 @@ class _Planner:
                 if rows:
                     q_path = ins.q_path[rows]
                     holds = hold_of(ins.grasp_ids[rows], _turns(ins, rows))
-                    layers[arm] = Layer("goal", c.X_WB, holds, q_path[:, -1], None,
+                    layers[arm] = Layer("goal", LayerKind.GOAL, c.X_WB, holds, q_path[:, -1], None,
                                         extra={"q_retracted": q_path[:, 0], "X_WP_retracted": c.X_WB_retracted})
         return layers
 
     # -- one part through its regrasp graph ---------------------------------------------------------------------
-    def _layer(self, key: str, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm, **kw) -> Layer:
+    def _layer(self, key: str, kind: LayerKind, part: str, X_WP: np.ndarray, acc: AccessibleGrasps, arm: Arm,
+               **kw) -> Layer:
+        """The layer of `arm`'s accessible holds of `part` resting at X_WP."""
         rows = [i for i, a in enumerate(acc.arms) if a == arm]
         holds = hold_of(acc.grasp_ids[rows], _turns(acc, rows))
         q_approach = acc.q_approach[rows] if acc.q_approach is not None else None
-        return Layer(key, X_WP, holds, acc.q[rows], q_approach, **kw)
+        return Layer(key, kind, X_WP, holds, acc.q[rows], q_approach, **kw)
 
     def _arm_order(self, part: str, X_WP: np.ndarray) -> list[Arm]:
         # the arm on the part's side of the robot first (y < 0 is the right side)
@@ -521,11 +515,11 @@ class _Planner:
         self.timings["start_layers"] += time.perf_counter() - t
         for arm in self._arm_order(part, X_start):
             self._check_time()
-            start = self._layer("start", part, X_start, start_acc, arm)
+            start = self._layer("start", LayerKind.START, part, X_start, start_acc, arm)
             goal = goals.get(arm)
-            if not len(start.grasp_ids) or goal is None or not len(goal.grasp_ids):
+            if not len(start.hold_ids) or goal is None or not len(goal.hold_ids):
                 self._note(c.base, c.index, part, arm, "failed",
-                           "no accessible grasp at the " + ("start" if not len(start.grasp_ids) else "goal"))
+                           "no accessible grasp at the " + ("start" if not len(start.hold_ids) else "goal"))
                 continue
             graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, (), q)
             tried = self._one_arm_tries.setdefault((c.base, c.index, part), {})
@@ -554,7 +548,7 @@ class _Planner:
                         layers[layer.key] = layer
                     graph = RegraspGraph(part, arm, self.robot.arm_indices[arm], start, goal, list(layers.values()), q)
                     for item in removed:
-                        self._remove(graph, item)
+                        graph.remove(item)
                     continue
                 try:
                     segments, plan, X_final = self._realize(part, arm, graph, path, others, q, insertion, jaws)
@@ -562,7 +556,7 @@ class _Planner:
                     repairs += 1
                     self._note(c.base, c.index, part, arm, "repair", fail.reason)
                     removed.append(fail.remove)
-                    self._remove(graph, fail.remove)
+                    graph.remove(fail.remove)
                     continue
                 cost = graph.path_cost(path)
                 self._note(c.base, c.index, part, arm, "planned", f"{plan.regrasps} regrasp(s) (cost {cost:.2f})")
@@ -574,18 +568,11 @@ class _Planner:
     @staticmethod
     def _disconnected(graph: RegraspGraph, start: Layer, goal: Layer, repairs: int) -> str:
         """Why no path is left: the layer sizes, shared grasps and the motion failures already removed."""
-        shared = len(np.intersect1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)))
-        middle = sum(layer.intermediate for layer in graph.layers.values())
-        return (f"regrasp graph disconnected: {len(np.unique(grasp_of(start.grasp_ids)))} grasps at the start, "
-                f"{len(np.unique(grasp_of(goal.grasp_ids)))} at the goal, {shared} usable at both, "
+        shared = len(np.intersect1d(grasp_of(start.hold_ids), grasp_of(goal.hold_ids)))
+        middle = sum(layer.kind is LayerKind.INTERMEDIATE for layer in graph.layers.values())
+        return (f"regrasp graph disconnected: {len(np.unique(grasp_of(start.hold_ids)))} grasps at the start, "
+                f"{len(np.unique(grasp_of(goal.hold_ids)))} at the goal, {shared} usable at both, "
                 f"{middle} intermediate placements with accessible grasps, {repairs} motion failures removed")
-
-    @staticmethod
-    def _remove(graph: RegraspGraph, item: tuple) -> None:
-        if len(item) == 2 and isinstance(item[0], tuple):
-            graph.remove_edge(*item)
-        else:
-            graph.remove_node(item)
 
     def _intermediate_poses(self, part: str, arm: Arm) -> list:
         """Stable placements x yaws at the arm's regrasp spots, most stable placement first."""
@@ -602,14 +589,14 @@ class _Planner:
         t = time.perf_counter()
         grasps, grasps_key = self.p.grasps[part], self._grasp_keys[part]
         # first only the grasps a single regrasp can use (the start's or the goal's)
-        useful = np.union1d(grasp_of(start.grasp_ids), grasp_of(goal.grasp_ids)) if restrict else None
+        useful = np.union1d(grasp_of(start.hold_ids), grasp_of(goal.hold_ids)) if restrict else None
         layers = []
         for ip in poses:
             self._check_time()
             acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
-            layer = self._layer(f"int{ip.id}", part, ip.X_WP, acc, arm, placement_id=ip.placement_id,
-                                yaw_rad=ip.yaw_rad)
-            if len(layer.grasp_ids):
+            layer = self._layer(f"int{ip.id}", LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
+                                placement_id=ip.placement_id, yaw_rad=ip.yaw_rad)
+            if len(layer.hold_ids):
                 layers.append(layer)
         self.timings["intermediate_layers"] += time.perf_counter() - t
         return layers

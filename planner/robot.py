@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from planner.checks import check_configuration
 from planner.errors import PlannerError
 from planner.gripper import GripperSpec
 
@@ -47,7 +48,7 @@ NEXTAGE_ARMS = {
     Arm.LEFT: ArmSpec(tuple(f"LARM_JOINT{i}" for i in range(6)), "LARM_JOINT5_Link", "CHEST_JOINT0"),
 }
 
-# the Nextage's factory goInitial pose (deg by joint name; torso and head at 0), shared/nextage/NOTES.md §6
+# the Nextage's factory goInitial pose (deg by joint name; torso and head at 0)
 NEXTAGE_GO_INITIAL_DEG = {
     **{f"RARM_JOINT{i}": v for i, v in enumerate([-0.6, 0, -100, 15.2, 9.4, 3.2])},
     **{f"LARM_JOINT{i}": v for i, v in enumerate([0.6, 0, -100, -15.2, 9.4, -3.2])},
@@ -156,9 +157,4 @@ class RobotModel:
         )
 
     def _checked_q(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (self.nq,):
-            raise PlannerError(f"configuration has shape {q.shape}; expected ({self.nq},) in order {self.joint_names}")
-        if not np.all(np.isfinite(q)):
-            raise PlannerError(f"configuration contains NaN/inf: {q.tolist()}")
-        return q
+        return check_configuration(q, self.joint_names, "configuration")

@@ -11,6 +11,7 @@ import trimesh
 
 from planner.assembly import AssemblyError, AssemblySettings, Reason, phase_one, plan_assembly_level
 from planner.collision import BoxObstacle, CollisionWorld, TableSpec
+from planner.errors import InvalidPose
 from planner.grasps import plan_grasps
 from planner.parts import PartModel
 from tests.conftest import TABLE_HEIGHT_M
@@ -121,11 +122,11 @@ def test_table_collision_when_the_attached_part_reaches_below_the_base(robot, q_
 
 
 def test_insertion_blocked_by_an_overhead_obstacle(robot, demo_parts, q_init):
-    shelf = BoxObstacle("shelf", (0.2, 0.2, 0.01), _translation(0.45, 0.0, TABLE_HEIGHT_M + 0.095))
+    shelf = BoxObstacle("shelf", (0.2, 0.2, 0.01), _translation(0.45, 0.0, TABLE_HEIGHT_M + 0.107))
     world = CollisionWorld(robot, TableSpec(TABLE_HEIGHT_M), {n: p.mesh for n, p in demo_parts.items()},
                            obstacles=(shelf,), q_rest=q_init)
     c = _bottom_down(phase_one(demo_parts["block"], demo_parts["peg"], X_AB_DEMO, world))
-    # peg top at h_t + 70 mm, shelf underside at h_t + 90 mm: the retraction hits it after about 20 mm
+    # peg top at h_t + 82 mm, shelf underside at h_t + 102 mm: the retraction hits it after about 20 mm
     assert c.reason is Reason.INSERTION_BLOCKED and "shelf" in c.detail
     assert 19 <= int(re.search(r"after (\d+) mm", c.detail).group(1)) <= 21
 
@@ -167,7 +168,7 @@ def test_interpenetrating_relative_pose_names_the_depth(world, demo_parts):
 def test_nan_relative_pose_is_a_typed_error(robot, world, demo_parts, demo_grasps):
     X = X_AB_DEMO.copy()
     X[0, 3] = np.nan
-    with pytest.raises(AssemblyError, match="finite 4x4"):
+    with pytest.raises(InvalidPose, match="finite 4x4"):
         plan_assembly_level(demo_parts, X, robot, world, demo_grasps)
     with pytest.raises(AssemblyError, match="no free grasps given"):
         plan_assembly_level(demo_parts, X_AB_DEMO, robot, world, {"block": demo_grasps["block"]})
