@@ -10,6 +10,7 @@ import argparse
 import warnings
 from typing import TYPE_CHECKING
 
+from cell.cli_output import print_json
 from cell.errors import CellError
 
 if TYPE_CHECKING:
@@ -19,9 +20,7 @@ if TYPE_CHECKING:
 
 
 def _out(args, obj: dict, text: str) -> None:
-    from cell.cli import _print_json
-
-    _print_json(obj) if args.json else print(text)
+    print_json(obj) if args.json else print(text)
 
 
 def _rpy_deg(X: np.ndarray) -> np.ndarray:

@@ -26,16 +26,16 @@ from pathlib import Path
 import zenoh
 
 from cell import control as c
+from cell import worker_messages as wm
 from cell.build import Cell
 from cell.processes import end_process
 from cell.errors import CellError
 from drivers import messages as robot_msgs
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import close_session, open_session, session_config
+from drivers.zenoh_config import open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
-EXECUTING_STAGES = ("execute", "gripper")      # the robot may be moving: never terminate the worker here
 
 
 @dataclass
@@ -46,11 +46,12 @@ class _Worker:
     conn: Connection
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def send(self, msg) -> None:
+    def send(self, msg: wm.JobOrder | wm.StopOrder) -> None:
+        """Send one message to the worker (lost if it has died: its reader reports that)."""
         with self.lock:
             try:
-                self.conn.send(msg)
-            except OSError:                       # it died; its reader reports that
+                self.conn.send_bytes(wm.encode(msg))
+            except OSError:
                 pass
 
 
@@ -93,6 +94,7 @@ class CellService:
         self._lock = threading.RLock()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._token = None                        # the liveliness token, declared last and withdrawn first
         self._pub = None
         self._seq = 0
         self._job: _Job | None = None
@@ -105,26 +107,34 @@ class CellService:
 
     # -- lifecycle ------------------------------------------------------------------------------------------------
     def connect(self) -> "CellService":
-        """Open the zenoh session, declare the keys (the liveliness token last) and start a spare worker."""
+        """Open the zenoh session, declare the keys, start a spare worker, then declare the liveliness token.
+
+        If any step fails, everything opened so far is released before the error propagates.
+        """
         if self._session is not None:
             return self
         z = self.cell.config.driver.zenoh
         self._closing = False
         conf = session_config([self.listen], [self.bridge], z.lease_ms, z.client_config_file)
-        self._session = open_session(conf, require_loopback=z.client_config_file is None)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        s, k = self._session, self.keys
-        self._pub = s.declare_publisher(k.events)
-        self._entities = [
-            self._pub,
-            s.liveliness().declare_subscriber(self.robot_keys.alive, self._on_bridge_liveliness, history=True),
-            s.declare_queryable(k.command("status"), self._on_status),
-            s.declare_queryable(k.command("stop"), self._on_stop),
-            *(s.declare_queryable(k.command(name), lambda q, n=name: self._on_command(q, n)) for name in c.COMMANDS),
-        ]
-        with self._lock:
-            self._spare = self._spawn()
-        self._entities.append(s.liveliness().declare_token(k.alive))
+        self._session = s = open_session(conf, require_loopback=z.client_config_file is None)
+        k = self.keys
+        try:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self._pub = s.declare_publisher(k.events)
+            self._entities = [
+                self._pub,
+                s.liveliness().declare_subscriber(self.robot_keys.alive, self._on_bridge_liveliness, history=True),
+                s.declare_queryable(k.command("status"), self._on_status),
+                s.declare_queryable(k.command("stop"), self._on_stop),
+                *(s.declare_queryable(k.command(name), lambda q, n=name: self._on_command(q, n))
+                  for name in c.COMMANDS),
+            ]
+            with self._lock:
+                self._spare = self._spawn()
+            self._token = s.liveliness().declare_token(k.alive)
+        except BaseException:
+            self.close()          # __exit__ does not run when __enter__ raises: release what was opened
+            raise
         return self
 
     def close(self, timeout_s: float = 10.0) -> None:
@@ -132,25 +142,22 @@ class CellService:
         if self._session is None:
             return
         self._closing = True
-        self._entities[-1].undeclare()            # the token first: clients see the service going
-        self._entities.pop()
-        with self._lock:
-            job, spare, self._spare = self._job, self._spare, None
-        if job is not None:
-            self._stop(job, "the control service is shutting down")
-            _wait(job.worker.process, timeout_s)
-            self.idle.wait(2.0)                   # let the reader publish the result
-            _end_process(job.worker)
-        if spare is not None:
-            _end_process(spare)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001 - the session may be closing already
-                pass
-        self._entities = []
-        close_session(self._session)
-        self._session = None
+        try:
+            if self._token is not None:           # the token first: clients see the service going
+                teardown(None, [self._token])
+                self._token = None
+            with self._lock:
+                job, spare, self._spare = self._job, self._spare, None
+            if job is not None:
+                self._stop(job, "the control service is shutting down")
+                _wait(job.worker.process, timeout_s)
+                self.idle.wait(2.0)               # let the reader publish the result
+                _end_process(job.worker)
+            if spare is not None:
+                _end_process(spare)
+        finally:
+            teardown(self._session, self._entities)
+            self._entities, self._session, self._pub = [], None, None
 
     def __enter__(self) -> "CellService":
         return self.connect()
@@ -233,8 +240,8 @@ class CellService:
             job = _Job(job_id, command, request.model_dump(exclude={"version"}), run_log, worker)
             self._job = job
             self.idle.clear()
-            worker.send({"job_id": job_id, "command": command, "request": job.request,
-                              "run_log": str(run_log), "time_factor": self.time_factor})
+            worker.send(wm.JobOrder(job_id=job_id, command=command, request=job.request, run_log=str(run_log),
+                                    time_factor=self.time_factor))
             self._publish(job, "started", command, f"{command} job {job_id} started", data={"request": job.request})
         threading.Thread(target=self._read_worker, args=(job,), name=f"job-{job_id}", daemon=True).start()
         return c.CommandReply(status="accepted", command=command, job_id=job_id, run_log=str(run_log),
@@ -273,30 +280,33 @@ class CellService:
         result = None
         while result is None:
             try:
-                msg = job.worker.conn.recv()
+                msg = wm.decode_from_worker(job.worker.conn.recv_bytes())
             except (EOFError, OSError):
                 break
-            if msg[0] == "event":
-                _, kind, stage, message, data = msg
-                if kind in ("stage", "progress") and stage:
-                    job.stage = stage
-                self._publish(job, kind, stage, message, step=data.pop("step", None) if kind == "progress" else None,
-                              steps=data.pop("steps", None), data=data)
-            elif msg[0] == "result":
-                result = msg[1]
+            except CellError as exc:              # not a worker message: a bug in the worker; end the job
+                log.error("%s job %s: %s", job.command, job.job_id, exc)
+                result = wm.WorkerResult(status="error", stage=job.stage or job.command, message=str(exc)[:500])
+                break
+            if isinstance(msg, wm.WorkerEvent):
+                if msg.kind in ("stage", "progress") and msg.stage:
+                    job.stage = msg.stage
+                self._publish(job, msg.kind, msg.stage, msg.message, step=msg.step, steps=msg.steps, data=msg.data)
+            elif isinstance(msg, wm.WorkerResult):
+                result = msg
         _wait(job.worker.process, 5.0)
         if result is None:
             code = job.worker.process.returncode
-            result = ({"status": "stopped", "stage": job.stage or job.command,
-                       "message": f"stopped during {job.stage or job.command}: {job.stop_reason}"} if job.stopping else
-                      {"status": "error", "stage": job.stage or job.command,
-                       "message": f"the worker process ended (exit code {code}) before reporting a result"})
+            stage = job.stage or job.command
+            result = (wm.WorkerResult(status="stopped", stage=stage,
+                                      message=f"stopped during {stage}: {job.stop_reason}") if job.stopping else
+                      wm.WorkerResult(status="error", stage=stage, message=f"the worker process ended (exit code "
+                                                                           f"{code}) before reporting a result"))
         self._finish(job, result)
 
-    def _finish(self, job: _Job, result: dict) -> None:
+    def _finish(self, job: _Job, result: wm.WorkerResult) -> None:
         _end_process(job.worker)
         res = c.JobResult(job_id=job.job_id, command=job.command, run_log=str(job.run_log), started_ns=job.since_ns,
-                          finished_ns=c.now_ns(), **{k: v for k, v in result.items() if k in c.JobResult.model_fields})
+                          finished_ns=c.now_ns(), **result.model_dump(exclude={"type"}))
         if job.stopping and res.status == "stopped" and job.stop_reason not in res.message:
             res.message += f" (stop: {job.stop_reason})"
         with self._lock:
@@ -322,7 +332,7 @@ class CellService:
             job.stopping, job.stop_reason = True, reason
         sent = self._robot_stop(reason)           # first: the shortest way to the robot, and it names the reason
         if job is not None:
-            job.worker.send(("stop", reason))     # the worker's executor stops and starts nothing more
+            job.worker.send(wm.StopOrder(reason=reason))  # the worker's executor stops and starts nothing more
             threading.Thread(target=self._end_unless_moving, args=(job,), daemon=True).start()
         return sent
 
@@ -342,7 +352,7 @@ class CellService:
     def _end_unless_moving(self, job: _Job) -> None:
         """After the grace period end a worker that is not executing; a moving one gets the hard timeout."""
         p = job.worker.process
-        if not _wait(p, self.stop_grace_s) and job.stage in EXECUTING_STAGES:
+        if not _wait(p, self.stop_grace_s) and job.stage in wm.EXECUTOR_STAGES:   # moving: never cut it short
             _wait(p, self.hard_stop_timeout_s)
         if p.poll() is None:
             log.warning("ending worker of %s job %s (stage %s) after stop", job.command, job.job_id, job.stage)

@@ -19,13 +19,15 @@ from pydantic import BaseModel, ValidationError
 from drivers import messages as m
 from drivers.admission import AdmissionWorker
 from drivers.backends.base import Backend
-from drivers.base import JointTrajectory
+from drivers.backends.configs import MockConfig, NextageConfig, SimConfig, make_backend, parse_backend_config
+from drivers.backends.faults import FaultSwitches
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import expand
 from drivers.validation import Tolerances
-from drivers.zenoh_config import DEFAULT_LEASE_MS, close_session, open_session, session_config
+from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -66,6 +68,7 @@ class Bridge:
         if backend.names != limits.names:
             raise DriverError(f"backend joints {backend.names} differ from limits joints {limits.names}")
         self.config, self.limits, self.backend = config, limits, backend
+        self._faults = backend if isinstance(backend, FaultSwitches) else None   # test backends only
         self.keys = RobotKeys(config.cell_id)
         self._lock = threading.RLock()
         self._admission = threading.Semaphore(1)      # one trajectory request checked at a time
@@ -76,6 +79,7 @@ class Bridge:
         self._running = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list = []
+        self._state_pub = self._event_pub = None      # declared by start(), with the rest of the protocol
         self._sim_pubs = None
         self._thread: threading.Thread | None = None
 
@@ -111,12 +115,13 @@ class Bridge:
         if self.config.enable_fault_key:
             self._entities.append(self._queue(k.fault, self._on_fault))
         self._sim_pubs = None
-        if getattr(self.backend, "has_parts", False):    # sim (or a mock with parts): the sim-only keys
+        if self.backend.has_parts:                     # sim (or a mock with parts): the sim-only keys
             self._sim_pubs = (s.declare_publisher(k.sim_parts), s.declare_publisher(k.sim_contacts))
             self._entities += [*self._sim_pubs, self._queue(k.sim_parts, self._on_sim_parts)]
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="bridge-publish", daemon=True)
         self._thread.start()
+        self.backend.activate()
         # the token last: once clients see it, every queryable is already there
         self._entities.append(s.liveliness().declare_token(k.alive))
 
@@ -148,6 +153,7 @@ class Bridge:
 
     def close(self) -> None:
         """Stop any motion, undeclare everything, close the session and the backend; safe after a failed start."""
+        self.backend.deactivate()                     # no command starts from here on
         self._running.clear()
         with self._lock:
             self._cancel_pending("bridge shutting down")
@@ -157,16 +163,9 @@ class Bridge:
             log.warning("stop at shutdown failed: %s", exc)
         if self._thread is not None:
             self._thread.join(timeout=1.0)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # already gone with the session
-                pass
-        self._entities = []
+        teardown(self._session, self._entities)   # bounded: a frozen peer would hold zenoh's close for 10 s
+        self._entities, self._session = [], None
         self._checker.close()
-        if self._session is not None:
-            close_session(self._session)        # bounded: a frozen peer would hold zenoh's close for 10 s
-            self._session = None
         self.backend.close()
 
     def __enter__(self) -> "Bridge":
@@ -273,7 +272,8 @@ class Bridge:
             finally:
                 self._admission.release()
             if admitted is not None:
-                time.sleep(self.backend.command_delay_s)     # fault injection: a slow controller (0 normally)
+                if self._faults is not None:
+                    time.sleep(self._faults.command_delay_s)     # fault injection: a slow controller
                 self._answer(query, lambda: self._launch(*admitted))
             query.drop()
 
@@ -319,7 +319,10 @@ class Bridge:
         traj_id, who = head.get("id"), head.get("client_token")
         if "schema_errors" in head:
             return self._reject(None, violations, f"malformed trajectory message: {head['schema_errors']} problems")
-        refusal = self.backend.consume_rejection()
+        if not self.backend.active:
+            text = "the robot backend is inactive: commands are refused (its state is still published)"
+            return self._reject(traj_id, [m.Violation(kind="inactive", message=text)], text, who)
+        refusal = None if self._faults is None else self._faults.consume_rejection()
         if refusal:
             return self._reject(traj_id, [m.Violation(kind="robot_refused", message=refusal)], refusal, who)
         if busy:
@@ -445,7 +448,8 @@ class Bridge:
         # the gripper takes time: answer from a worker so zenoh's callback thread stays free (stop must get through)
         def work() -> None:
             try:
-                state = self.backend.gripper(msg.arm, msg.command, timeout_s=10.0, opening_m=msg.opening_m)
+                state = self.backend.gripper(Hand(msg.arm), GripperCommand(msg.command), timeout_s=10.0,
+                                             opening_m=msg.opening_m)
                 reply = m.GripperReply(ok=True, arm=msg.arm, state=state, message=f"{msg.arm} gripper {state}")
                 log.info("gripper %s %s from %s: %s", msg.arm, msg.command, msg.client_token or "unknown client", state)
             except DriverError as exc:
@@ -461,7 +465,8 @@ class Bridge:
         threading.Thread(target=work, name="bridge-gripper", daemon=True).start()
 
     def _gripper_allowed(self, msg: m.GripperMsg) -> None:
-        """Raise DriverError unless this gripper command may run now (who commands it, and is an arm moving)."""
+        """Raise DriverError unless this gripper command may run now (active, who commands it, is an arm moving)."""
+        self.backend.require_active(f"gripper {msg.arm} {msg.command}")
         with self._lock:
             active = self._active
         if active is not None:
@@ -484,9 +489,9 @@ class Bridge:
             if raw is None:
                 raise DriverError(why)
             msg = m.decode(m.FaultMsg, raw)
-            if not hasattr(self.backend, "set_faults"):
+            if self._faults is None:
                 raise DriverError(f"backend {type(self.backend).__name__} has no fault switches (mock and sim only)")
-            reply = m.FaultReply(ok=True, active=self.backend.set_faults(msg))
+            reply = m.FaultReply(ok=True, active=self._faults.set_faults(msg))
         except DriverError as exc:
             reply = m.FaultReply(ok=False, message=str(exc))
         self._reply(query, reply, key)
@@ -524,39 +529,25 @@ def parse_fault(text: str) -> m.FaultMsg:
                       "friction=MU, nudge=PART@DX,DY[@K], topple=PART")
 
 
-def make_backend(kind: str, limits: RobotLimits, time_factor: float = 1.0, lag_tau_s: float = 0.0,
-                 gripper_time_s: float = 0.5, initial_q: np.ndarray | None = None,
-                 faults: list[m.FaultMsg] = (), nextage_robot: str = "RobotHardware0", nextage_url: str = "",
-                 sim_world: str | None = None) -> Backend:
-    """A 'mock', 'sim' or 'nextage' backend for these limits (sim: time_factor 0 = as fast as possible)."""
-    if kind == "mock":
-        from drivers.backends.mock import MockBackend
-        parts = None
-        if sim_world:
-            from drivers.backends.kinematic_parts import KinematicParts
-            from drivers.backends.sim.world import SimWorld
-            parts = KinematicParts(SimWorld.from_file(sim_world), limits.names)
-        backend = MockBackend(limits, initial_q=initial_q, time_factor=time_factor, lag_tau_s=lag_tau_s,
-                              gripper_time_s=gripper_time_s, parts=parts)
-        for f in faults:
-            backend.set_faults(f)
-        return backend
-    if kind == "sim":
-        if not sim_world:
-            raise DriverError("--backend sim needs --sim-world FILE "
-                              "(the cell writes it: `cell bridge CELL --backend sim`)")
-        from drivers.backends.sim.backend import SimBackend
-        from drivers.backends.sim.world import SimWorld
-        backend = SimBackend(limits, SimWorld.from_file(sim_world), initial_q=initial_q, time_factor=time_factor)
-        for f in faults:
-            backend.set_faults(f)
-        return backend
-    if kind == "nextage":
+def backend_config(a: argparse.Namespace, limits: RobotLimits) -> MockConfig | SimConfig | NextageConfig:
+    """The typed backend config the parsed command line describes (`--backend` is its type)."""
+    initial = None if a.initial is None else parse_initial(a.initial, limits.names).tolist()
+    faults = [parse_fault(f) for f in a.fault]
+    open_s = a.gripper_time if a.gripper_open_time is None else a.gripper_open_time
+    if a.backend == "mock":
+        data = dict(type="mock", time_factor=a.time_factor, lag_tau_s=a.lag, gripper_open_s=open_s,
+                    gripper_close_s=a.gripper_time, initial_q=initial, sim_world=a.sim_world, faults=faults)
+    elif a.backend == "sim":
+        if not a.sim_world:
+            raise DriverError("--backend sim needs --sim-world FILE (the cell writes it: "
+                              "`cell bridge CELL --backend sim`)")
+        data = dict(type="sim", sim_world=a.sim_world, time_factor=a.time_factor, initial_q=initial, faults=faults)
+    else:
         if faults:
             raise DriverError("--fault switches exist only for --backend mock and sim")
-        from drivers.backends.nextage import NextageBackend
-        return NextageBackend(limits, robotname=nextage_robot, url=nextage_url, gripper_time_s=gripper_time_s)
-    raise DriverError(f"backend {kind!r} is unknown; valid: mock, sim, nextage")
+        data = dict(type=a.backend, robot=a.nextage_robot, url=a.nextage_url, gripper_open_s=open_s,
+                    gripper_close_s=a.gripper_time)
+    return parse_backend_config(data)
 
 
 def run(config: BridgeConfig, limits: RobotLimits, backend: Backend, stop_event: threading.Event | None = None,
@@ -596,8 +587,8 @@ def parse_initial(text: str, names: tuple[str, ...]) -> np.ndarray:
     return q
 
 
-def main(argv: list[str] | None = None) -> int:
-    """python -m drivers.bridge --cell-id ID --listen tcp/127.0.0.1:PORT --limits FILE --backend mock|nextage"""
+def build_parser() -> argparse.ArgumentParser:
+    """The bridge's command line (`python -m drivers.bridge --help`)."""
     ap = argparse.ArgumentParser(prog="python -m drivers.bridge", description=main.__doc__)
     ap.add_argument("--cell-id", required=True)
     ap.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -612,7 +603,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-world", help="sim: the world file (robot, table, parts, grippers) the cell writes; "
                                         "mock: kinematic parts from it (sim keys, nudge fault)")
     ap.add_argument("--lag", type=float, default=0.0, help="mock: first-order tracking lag time constant (s)")
-    ap.add_argument("--gripper-time", type=float, default=0.5, help="mock: gripper open/close time (s)")
+    ap.add_argument("--gripper-time", type=float, default=0.5, help="mock, nextage: gripper close time (s), and its "
+                                                                     "open time unless --gripper-open-time is given")
+    ap.add_argument("--gripper-open-time", type=float, help="mock, nextage: gripper open time (s)")
     ap.add_argument("--initial", help="mock: comma-separated initial joint positions (rad), controller order")
     ap.add_argument("--fault", action="append", default=[], help="mock, test-only: " + parse_fault.__doc__)
     ap.add_argument("--enable-fault-key", action="store_true", help="mock, test-only: serve the robot/fault key")
@@ -623,15 +616,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
     ap.add_argument("--log-level", default="INFO")
     ap.add_argument("--parent-pid", type=int, help="exit (stopping the robot) when this process, our parent, dies")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def backend_from_args(a: argparse.Namespace) -> tuple[RobotLimits, Backend]:
+    """The limits and the (not yet opened) backend the parsed command line asks for."""
+    limits = _load_limits(a.limits, a.acceleration)
+    return limits, make_backend(backend_config(a, limits), limits)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m drivers.bridge --cell-id ID --listen tcp/127.0.0.1:PORT --limits FILE --backend mock|nextage"""
+    a = build_parser().parse_args(argv)
     logging.basicConfig(level=a.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if not a.listen and not a.connect and not a.zenoh_config:
             raise DriverError("give --listen tcp/127.0.0.1:PORT (or --connect, or --zenoh-config FILE)")
-        limits = _load_limits(a.limits, a.acceleration)
-        initial = None if a.initial is None else parse_initial(a.initial, limits.names)
-        backend = make_backend(a.backend, limits, a.time_factor, a.lag, a.gripper_time, initial,
-                               [parse_fault(f) for f in a.fault], a.nextage_robot, a.nextage_url, a.sim_world)
+        limits, backend = backend_from_args(a)
         cfg = BridgeConfig(cell_id=a.cell_id, listen=a.listen, connect=a.connect, zenoh_config_file=a.zenoh_config,
                            lease_ms=a.lease_ms, state_rate_hz=a.state_rate,
                            enable_fault_key=a.enable_fault_key or bool(a.fault))

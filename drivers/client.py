@@ -11,11 +11,11 @@ from dataclasses import replace
 import zenoh
 
 from drivers import messages as m
-from drivers.base import (Arm, ExecutionHandle, ExecutionReport, ExecutionStatus, GripperAction, JointState,
-                          JointTrajectory, RobotDriver)
+from drivers.base import (ExecutionHandle, ExecutionReport, ExecutionStatus, GripperCommand, Hand, JointTrajectory,
+                          RobotDriver, RobotState)
 from drivers.errors import ConnectionLost, DriverError, NoReply, TrajectoryRejected
 from drivers.keys import RobotKeys
-from drivers.zenoh_config import CLOSE_TIMEOUT_S, DEFAULT_LEASE_MS, close_session, open_session, session_config
+from drivers.zenoh_config import CLOSE_TIMEOUT_S, DEFAULT_LEASE_MS, open_session, session_config, teardown
 
 log = logging.getLogger(__name__)
 JSON = zenoh.Encoding.APPLICATION_JSON
@@ -79,7 +79,7 @@ class ZenohRobotDriver(RobotDriver):
         self._entities: list = []
         self._lock = threading.Lock()
         self._handles: dict[str, _Handle] = {}
-        self._state: JointState | None = None
+        self._state: RobotState | None = None
         self._state_rx = 0.0
         self._bridge_alive = threading.Event()
         self.on_connection_lost = None         # optional callable(message) run on zenoh's thread
@@ -114,16 +114,10 @@ class ZenohRobotDriver(RobotDriver):
             time.sleep(0.005)
 
     def disconnect(self) -> None:
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # the session may already be closed
-                pass
-        self._entities = []
-        if self._session is not None:
-            # bounded: a frozen peer would hold zenoh's close for 10 s; once the bridge is lost, waiting is futile
-            close_session(self._session, CLOSE_TIMEOUT_S if self._bridge_alive.is_set() else LOST_CLOSE_TIMEOUT_S)
-            self._session = None
+        # bounded: a frozen peer would hold zenoh's close for 10 s; once the bridge is lost, waiting is futile
+        teardown(self._session, self._entities,
+                 CLOSE_TIMEOUT_S if self._bridge_alive.is_set() else LOST_CLOSE_TIMEOUT_S)
+        self._entities, self._session = [], None
         self._bridge_alive.clear()
 
     @property
@@ -171,7 +165,7 @@ class ZenohRobotDriver(RobotDriver):
 
     # ---- commands --------------------------------------------------------------------------------------------
     @property
-    def last_state(self) -> JointState | None:
+    def last_state(self) -> RobotState | None:
         """The last joint state received, however old (None before the first)."""
         return self._state
 
@@ -182,7 +176,7 @@ class ZenohRobotDriver(RobotDriver):
             raise ConnectionLost(f"robot bridge of cell {self.keys.cell_id!r} is not alive")
         return self._session
 
-    def state(self) -> JointState:
+    def state(self) -> RobotState:
         self._require()
         if self._state is None:
             raise DriverError("no joint state received yet from the bridge")
@@ -217,6 +211,8 @@ class ZenohRobotDriver(RobotDriver):
             with self._lock:
                 self._handles.pop(traj_id, None)
             raise
+        except NoReply as exc:             # the type says what happened: the bridge did not answer in time
+            raise NoReply(self._abandon(handle, exc)) from exc
         except DriverError as exc:
             raise DriverError(self._abandon(handle, exc)) from exc
         if reply.status != "accepted":
@@ -248,10 +244,10 @@ class ZenohRobotDriver(RobotDriver):
             return f"{text}; the bridge is not running it"
         return f"{text}; no end event within {wait_s:.1f} s: the robot's state is unknown"
 
-    def gripper(self, arm: Arm | str, command: GripperAction | str, timeout_s: float = 5.0,
+    def gripper(self, arm: Hand | str, command: GripperCommand | str, timeout_s: float = 5.0,
                 opening_m: float | None = None, while_moving: bool = False) -> str:
         try:
-            msg = m.GripperMsg(arm=Arm(arm).value, command=GripperAction(command).value, opening_m=opening_m,
+            msg = m.GripperMsg(arm=Hand(arm).value, command=GripperCommand(command).value, opening_m=opening_m,
                                client_token=self.client_token, while_moving=bool(while_moving))
         except ValueError as exc:
             raise DriverError(f"gripper({arm!r}, {command!r}, opening_m={opening_m!r}): arm must be left/right, "

@@ -6,7 +6,7 @@ faces carry 24 mm markers, the demo camera's minimum marker size: docs/perceptio
 in the pocket with 2 mm clearance per side and the cap rests on the block's top face. Both frames sit at the
 centre of the part's bottom face, so X_AB = translation (0, 0, 25 mm).
 
-Booleans go through manifold3d (a concatenation of overlapping boxes counts the overlap twice: technotes §9).
+Booleans go through manifold3d (trimesh concatenation of overlapping boxes counts the overlap twice in volume and mass).
 """
 
 from __future__ import annotations

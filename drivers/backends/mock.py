@@ -5,13 +5,13 @@ from __future__ import annotations
 import logging
 import math
 import os
-import threading
 import time
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState
-from drivers.base import JointTrajectory
+from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
+from drivers.backends.faults import FaultSwitches
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
@@ -24,29 +24,27 @@ FD_STEP_S = 1e-3                      # sim s: the finite difference that gives 
 STALL_S = 1.0                         # frozen this long (the clients' lease): the trajectory is orphaned, stop it
 
 
-class MockBackend(Backend):
+class MockBackend(FaultSwitches, Backend):
     """Simulated robot; sim time runs time_factor x wall time; tracking lag is first order with lag_tau_s (sim s)."""
 
+    robot_words = "the mock robot"
+
     def __init__(self, limits: RobotLimits, initial_q: np.ndarray | None = None, time_factor: float = 1.0,
-                 lag_tau_s: float = 0.0, gripper_time_s: float = 0.5, step_s: float = 0.002,
+                 lag_tau_s: float = 0.0, gripper_open_s: float = 0.5, gripper_close_s: float = 0.5,
+                 step_s: float = 0.002,
                  faults: FaultMsg | None = None, parts=None) -> None:
         super().__init__(limits)
         self.parts = parts                 # a KinematicParts, or None: no parts (and no nudge fault)
         self._traj_count, self._nudge_at = 0, -1
-        if time_factor <= 0 or lag_tau_s < 0 or gripper_time_s < 0 or step_s <= 0:
-            raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s} and gripper_time_s "
-                              f"{gripper_time_s} >= 0, step_s {step_s} > 0")
+        if time_factor <= 0 or lag_tau_s < 0 or min(gripper_open_s, gripper_close_s) < 0 or step_s <= 0:
+            raise DriverError(f"mock: time_factor {time_factor} must be > 0, lag_tau_s {lag_tau_s}, gripper_open_s "
+                              f"{gripper_open_s} and gripper_close_s {gripper_close_s} >= 0, step_s {step_s} > 0")
         j = len(limits.names)
-        q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
-        # checked before clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
-        if q0.shape != (j,) or not np.all(np.isfinite(q0)):
-            raise DriverError(f"mock: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
-                              f"expected ({j},) finite radians for joints {list(limits.names)}")
-        out = np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))
-        if out.size:      # a real robot can be there too; only recovery moves back inside are admitted
-            log.warning("mock starts outside the position limits of %s", [limits.names[i] for i in out])
-        self.time_factor, self.lag_tau_s = time_factor, lag_tau_s
-        self.gripper_time_s, self.step_s = gripper_time_s, step_s
+        q0, outside = initial_positions(limits, initial_q, "mock")
+        if outside:       # a real robot can be there too; only recovery moves back inside are admitted
+            log.warning("mock starts outside the position limits of %s", outside)
+        self.time_factor, self.lag_tau_s, self.step_s = time_factor, lag_tau_s, step_s
+        self.gripper_open_s, self.gripper_close_s = gripper_open_s, gripper_close_s    # sim seconds
         self._ref = [q0.copy(), np.zeros(j), np.zeros(j)]       # commanded q, v, a
         self._q, self._v = q0.copy(), np.zeros(j)               # "measured" (after the lag)
         self._ref_v = np.zeros(j)                               # the reference's real rate of change
@@ -57,29 +55,20 @@ class MockBackend(Backend):
         self._stop_end: tuple[str, str] = ("stopped", "")
         self._grippers = {"left": "open", "right": "open"}
         self._gripper_until: dict[str, float] = {}
-        self._faults = FaultMsg()
+        self._init_faults()
         if faults is not None:
             self.set_faults(faults)
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
 
     # ---- lifecycle -------------------------------------------------------------------------------------------
     def open(self) -> None:
-        if self._thread is not None:
-            return
-        self._running.set()
-        self._thread = threading.Thread(target=self._loop, name="mock-robot", daemon=True)
-        self._thread.start()
+        if self._thread is None:
+            self._start_loop(self._loop, "mock-robot")
 
     def close(self) -> None:
-        self._running.clear()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
-            self._thread = None
+        self._stop_loop(1.0)
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
-    def set_faults(self, msg: FaultMsg) -> dict:
-        """Apply fault switches; returns the active set."""
+    def check_faults(self, msg: FaultMsg) -> None:
         sim_only = [k for k in ("friction", "topple") if getattr(msg, k) is not None]
         if msg.nudge is not None and self.parts is None:
             sim_only.append("nudge (the mock has parts only with --sim-world)")
@@ -87,37 +76,12 @@ class MockBackend(Backend):
             raise DriverError(f"fault switches {sim_only} need parts and physics: use --backend sim")
         if msg.nudge is not None and msg.nudge.part not in self.parts.poses:
             raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {sorted(self.parts.poses)}")
-        with self._lock:
-            if msg.nudge is not None:
-                self._nudge_at = self._traj_count + msg.nudge.at_trajectory
-            cur = FaultMsg() if msg.clear else self._faults
-            upd = {k: v for k, v in msg.model_dump(exclude={"version", "clear"}).items() if v is not None}
-            if "joint_fault" in upd and upd["joint_fault"]["joint"] not in self.names:
-                raise DriverError(f"joint_fault joint {upd['joint_fault']['joint']!r} is unknown; "
-                                  f"valid: {list(self.names)}")
-            self._faults = cur.model_copy(update={k: getattr(msg, k) for k in upd})
-            return self.active_faults()
+        if msg.joint_fault is not None and msg.joint_fault.joint not in self.names:
+            raise DriverError(f"joint_fault joint {msg.joint_fault.joint!r} is unknown; valid: {list(self.names)}")
 
-    def active_faults(self) -> dict:
-        """The fault switches in force, without unset ones."""
-        with self._lock:
-            return {k: v for k, v in self._faults.model_dump(exclude={"version", "clear"}).items()
-                    if v not in (None, False)}
-
-    @property
-    def feedback_ok(self) -> bool:
-        return not self._faults.drop_state
-
-    def consume_rejection(self) -> str | None:
-        with self._lock:
-            if self._faults.reject_next:
-                self._faults = self._faults.model_copy(update={"reject_next": None})
-                return "fault injection: the mock robot refuses this command (reject_next)"
-        return None
-
-    @property
-    def command_delay_s(self) -> float:
-        return float(self._faults.delay_s or 0.0)
+    def faults_changed(self, msg: FaultMsg) -> None:
+        if msg.nudge is not None:
+            self._nudge_at = self._traj_count + msg.nudge.at_trajectory
 
     # ---- commands ---------------------------------------------------------------------------------------------
     def state(self) -> BackendState:
@@ -181,15 +145,16 @@ class MockBackend(Backend):
         self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
         return self._stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        if arm not in self._grippers or command not in ("open", "close"):
-            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
-        target = "open" if command == "open" else "closed"
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        hand, command = gripper_command(hand, command)
+        arm = hand.value
+        target = "open" if command is GripperCommand.OPEN else "closed"
         with self._lock:
             if self._grippers[arm] == target:
                 return target
-            self._grippers[arm] = "opening" if command == "open" else "closing"
-            self._gripper_until[arm] = self._t_sim_now() + self.gripper_time_s
+            self._grippers[arm] = "opening" if command is GripperCommand.OPEN else "closing"
+            took = self.gripper_open_s if command is GripperCommand.OPEN else self.gripper_close_s
+            self._gripper_until[arm] = self._t_sim_now() + took
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:

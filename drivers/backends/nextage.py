@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from typing import Callable
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState
-from drivers.base import JointTrajectory
+from drivers.backends.base import Backend, BackendState, gripper_command
+from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
 from drivers.motion import StopProfile, plan_stop, sample
@@ -24,7 +23,6 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "rarm": tuple(f"RARM_JOINT{i}" for i in range(6)),
     "larm": tuple(f"LARM_JOINT{i}" for i in range(6)),
 }
-assert CONTROLLER_ORDER == tuple(n for g in ("torso", "head", "rarm", "larm") for n in GROUPS[g])
 STOP_SAMPLE_S = 0.005            # the stop profile is sent as a 200 Hz pattern
 MOVING_EPS_RAD = 1e-6            # a group whose joints move less than this is not commanded
 
@@ -47,13 +45,15 @@ class NextageBackend(Backend):
     """Forwards trajectories to hrpsys' SequencePlayer per joint group; joint order must be the controller's."""
 
     def __init__(self, limits: RobotLimits, client_factory: Callable[[], object] | None = None,
-                 robotname: str = "RobotHardware0", url: str = "", gripper_time_s: float = 0.5) -> None:
+                 robotname: str = "RobotHardware0", url: str = "", gripper_open_s: float = 0.5,
+                 gripper_close_s: float = 0.5) -> None:
         super().__init__(limits)
         if limits.names != CONTROLLER_ORDER:
             raise DriverError(f"nextage backend needs the 15 joints in controller order {list(CONTROLLER_ORDER)}; "
                               f"the limits have {list(limits.names)}")
         self._factory = client_factory or (lambda: _default_client_factory(robotname, url))
-        self.gripper_time_s = gripper_time_s          # the pneumatic hand gives no feedback: assume this long
+        # the pneumatic hand gives no feedback: assume it takes this long
+        self.gripper_open_s, self.gripper_close_s = gripper_open_s, gripper_close_s
         self._client = None
         self._traj: JointTrajectory | None = None
         self._t0 = 0.0
@@ -63,22 +63,15 @@ class NextageBackend(Backend):
         self._stop_reason = ""
         self._last: tuple[float, np.ndarray] | None = None
         self._grippers = {"left": "unknown", "right": "unknown"}
-        self._watch: threading.Thread | None = None
-        self._running = threading.Event()
 
     def open(self) -> None:
         if self._client is not None:
             return
         self._client = self._factory()
-        self._running.set()
-        self._watch = threading.Thread(target=self._watch_loop, name="nextage-watch", daemon=True)
-        self._watch.start()
+        self._start_loop(self._watch_loop, "nextage-watch")
 
     def close(self) -> None:
-        self._running.clear()
-        if self._watch is not None:
-            self._watch.join(timeout=1.0)
-            self._watch = None
+        self._stop_loop(1.0)
         self._client = None
 
     def _c(self):
@@ -144,13 +137,13 @@ class NextageBackend(Backend):
             self._traj, self._stop, self._stop_t0, self._stop_reason = None, stop, time.monotonic(), reason
             return stop.duration_s
 
-    def gripper(self, arm: str, command: str, timeout_s: float, opening_m: float | None = None) -> str:
-        if arm not in ("left", "right") or command not in ("open", "close"):
-            raise DriverError(f"gripper arm {arm!r} / command {command!r}: valid arms left/right, commands open/close")
-        method = f"gripper_{arm[0]}_{command}"          # NextageClient.gripper_l_open() etc. (hand DIO)
+    def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
+        hand, command = gripper_command(hand, command)
+        arm, opening = hand.value, command is GripperCommand.OPEN
+        method = f"gripper_{arm[0]}_{command.value}"          # NextageClient.gripper_l_open() etc. (hand DIO)
         getattr(self._c(), method)()
-        time.sleep(min(self.gripper_time_s, timeout_s))
-        state = "open" if command == "open" else "closed"
+        time.sleep(min(self.gripper_open_s if opening else self.gripper_close_s, timeout_s))
+        state = "open" if opening else "closed"
         with self._lock:
             self._grippers[arm] = state
         return state
