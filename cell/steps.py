@@ -12,7 +12,9 @@ import re
 
 import numpy as np
 
-_PLACEMENT = re.compile(r"\b(start|goal|int\d+)\s*$")
+from planner.plan import INTERMEDIATE_NAME, is_intermediate
+
+_PLACEMENT = re.compile(rf"\b(start|goal|{INTERMEDIATE_NAME})\s*$")
 
 
 def placement_of(label: str) -> str | None:
@@ -82,7 +84,7 @@ def gripper_words(command: str, part: str | None, label: str = "", X_WP: np.ndar
     """A gripper action in words: `grasp peg on the left spot (regrasp)`, `release block at the assembly`."""
     placement = placement_of(label)
     where = where_words(placement, X_WP, base if part != base else None)
-    regrasp = placement is not None and placement.startswith("int")
+    regrasp = is_intermediate(placement)
     if handover:
         return f"{'take' if command == 'close' else 'let go of'} {part} at the hand-over"
     if command == "close":

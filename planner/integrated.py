@@ -43,7 +43,7 @@ from planner.grasps import GraspSet
 from planner.handover_search import HandoverSearch, describe_arms
 from planner.motion import MotionOptions, configure_ompl
 from planner.placements import PlacementError, intermediate_placements, stable_placements
-from planner.plan import PlanResult, PlanStatus, TraceEntry
+from planner.plan import PlanResult, PlanStatus, TraceEntry, intermediate_name
 from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, LayerKind, RegraspGraph
@@ -594,7 +594,7 @@ class _Planner:
         for ip in poses:
             self._check_time()
             acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
-            layer = self._layer(f"int{ip.id}", LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
+            layer = self._layer(intermediate_name(ip.id), LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
                                 placement_id=ip.placement_id, yaw_rad=ip.yaw_rad)
             if len(layer.hold_ids):
                 layers.append(layer)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import enum
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,6 +18,17 @@ from planner.robot import Arm
 
 PLAN_SCHEMA_VERSION = 2
 READABLE_SCHEMA_VERSIONS = (1, 2)   # version 1 plans have no hand-over and read unchanged
+INTERMEDIATE_NAME = r"int\d+"          # a placement name for an intermediate (regrasp) placement: `int<k>`
+
+
+def intermediate_name(pose_id: int) -> str:
+    """The plan's placement name of intermediate pose `pose_id`: `int<k>`."""
+    return f"int{int(pose_id)}"
+
+
+def is_intermediate(name: str | None) -> bool:
+    """Whether a plan placement name (`start`, `goal`, `int<k>`, `handover<k>`) is an intermediate placement."""
+    return name is not None and re.fullmatch(INTERMEDIATE_NAME, name) is not None
 
 
 class PlanStatus(str, enum.Enum):
