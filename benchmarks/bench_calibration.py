@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from calibration.camera import CameraModel  # noqa: E402
 from calibration.check import check_reprojection  # noqa: E402
 from calibration.detect import BoardDetector, board_pose  # noqa: E402
-from calibration.extrinsics import extrinsics_from_table, pose_error  # noqa: E402
+from calibration.extrinsics import extrinsics_from_table, pose_error_mm  # noqa: E402
 from calibration.handeye import METHODS, hand_eye_from_detections  # noqa: E402
 from calibration.intrinsics import calibrate_intrinsics  # noqa: E402
 from cell.board_views import (  # noqa: E402
@@ -86,7 +86,7 @@ def bench_table(seeds: list[int], calibrated: dict) -> None:
         synth = SyntheticCamera(truth, X_WC, seed=100 + s)
         frames = [(render_board(synth, TABLE_BOARD, X_WM, table=True), i) for i in range(3)]
         r = extrinsics_from_table(frames, calibrated[s], TABLE_BOARD, X_WM)
-        dt, dr = pose_error(r.X_WC, X_WC)
+        dt, dr = pose_error_mm(r.X_WC, X_WC)
         print(row(s, f"{dt:.2f}", f"{dr:.3f}", f"{r.rms_px:.3f}", f"{1000 * r.timings_s['total']:.0f}"))
 
 
@@ -118,7 +118,7 @@ def bench_handeye(seeds: list[int], calibrated: dict, n_poses: int = 14) -> None
         for m in METHODS:
             for ref in (False, True):
                 r = hand_eye_from_detections(np.array(X_WG), dets, cam, m, refine=ref)
-                errs[(m, ref)].append(pose_error(r.X_WC, X_WC))
+                errs[(m, ref)].append(pose_error_mm(r.X_WC, X_WC))
                 times[(m, ref)].append(r.timings_s["solve"] + r.timings_s["refine"])
     print(f"\n### Extrinsics, hand-eye (eye-to-hand, {n_poses} target poses, board {HAND_BOARD.to_string()})\n")
     print(f"detect + PnP per pose: {1000 * med(t_detect):.1f} ms\n")

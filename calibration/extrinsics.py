@@ -47,7 +47,7 @@ class ExtrinsicsResult:
                 "max_translation_mm": float(max(t, default=0.0)), "max_rotation_deg": float(max(a, default=0.0))}
 
 
-def pose_error(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
+def pose_error_mm(X_a: np.ndarray, X_b: np.ndarray) -> tuple[float, float]:
     """Translation (mm) and rotation (deg) between two poses."""
     dt = 1000.0 * float(np.linalg.norm(X_a[:3, 3] - X_b[:3, 3]))
     dr = float(np.rad2deg(Rotation.from_matrix(X_a[:3, :3].T @ X_b[:3, :3]).magnitude()))
@@ -118,7 +118,7 @@ def extrinsics_from_table(
     residuals = []
     for i, (stamp, det) in enumerate(views):
         X_CM_i, _ = board_pose(det, camera)
-        dt, dr = pose_error(X_CM_i, X_CM)
+        dt, dr = pose_error_mm(X_CM_i, X_CM)
         residuals.append(PoseResidual(i, stamp, det.n_corners, dt, dr, reprojection_rms(det, camera, X_CM)))
     return ExtrinsicsResult(X_WC=X_WC, method="table", residuals=residuals, rms_px=rms, skipped=skipped,
                             timings_s={"total": time.perf_counter() - t0})

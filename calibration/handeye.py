@@ -14,7 +14,7 @@ from calibration.board import BoardSpec
 from calibration.camera import CameraModel
 from calibration.detect import MIN_PNP_CORNERS, BoardDetection, BoardDetector, board_pose, to_gray
 from calibration.errors import CalibrationError
-from calibration.extrinsics import ExtrinsicsResult, PoseResidual, invert, pose_error, reprojection_rms
+from calibration.extrinsics import ExtrinsicsResult, PoseResidual, invert, pose_error_mm, reprojection_rms
 
 # cv2.calibrateHandEye methods (solved in eye-to-hand form) and cv2.calibrateRobotWorldHandEye methods.
 HAND_EYE_METHODS = {
@@ -189,7 +189,7 @@ def hand_eye_from_detections(X_WG: np.ndarray, dets: Sequence[BoardDetection], c
     residuals, sq, n = [], 0.0, 0
     for i, (X, det, X_meas) in enumerate(zip(X_WG, dets, X_CM)):
         X_pred = X_CW @ X @ X_GM
-        dt, dr = pose_error(X_pred, X_meas)
+        dt, dr = pose_error_mm(X_pred, X_meas)
         rms = reprojection_rms(det, camera, X_pred)
         residuals.append(PoseResidual(i, None if stamps is None else stamps[i], det.n_corners, dt, dr, rms))
         sq, n = sq + rms**2 * det.n_corners, n + det.n_corners

@@ -16,7 +16,7 @@ sys.path.insert(0, str(REPO))
 
 from calibration.camera import save_camera_yaml  # noqa: E402
 from calibration.check import check_reprojection  # noqa: E402
-from calibration.extrinsics import extrinsics_from_table, pose_error  # noqa: E402
+from calibration.extrinsics import extrinsics_from_table, pose_error_mm  # noqa: E402
 from calibration.files import Extrinsics, save_extrinsics  # noqa: E402
 from calibration.intrinsics import calibrate_intrinsics  # noqa: E402
 from cell.board_views import (  # noqa: E402
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     X_WM = table_board_pose()
     frames = [(render_board(synth, TABLE_BOARD, X_WM, table=True), i) for i in range(3)]
     ext = extrinsics_from_table(frames, cam, TABLE_BOARD, X_WM)
-    dt, dr = pose_error(ext.X_WC, X_WC_true)
+    dt, dr = pose_error_mm(ext.X_WC, X_WC_true)
     print(f"extrinsics (table board): RMS {ext.rms_px:.3f} px, X_WC error {dt:.2f} mm / {dr:.3f} deg vs truth")
     check_reprojection(frames, cam, ext.X_WC, TABLE_BOARD, X_WM).raise_if_bad()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from calibration.camera import load_camera_yaml
-from calibration.extrinsics import pose_error
+from calibration.extrinsics import pose_error_mm
 from calibration.files import load_extrinsics
 from cell.board_views import DEMO_CELL, demo_camera
 
@@ -23,5 +23,5 @@ def test_shipped_camera_file_matches_the_demo_camera():
 def test_shipped_extrinsics_match_the_demo_camera_pose():
     _, X_WC = demo_camera()
     ext = load_extrinsics(CALIB / "extrinsics.yaml")
-    dt, dr = pose_error(ext.X_WC, X_WC)
+    dt, dr = pose_error_mm(ext.X_WC, X_WC)
     assert dt < 2.0 and dr < 0.2 and ext.camera_frame == "demo_camera" and ext.parent_frame == "WAIST"

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from calibration.camera import CameraModel
 from calibration.check import check_reprojection
 from calibration.errors import CalibrationError
-from calibration.extrinsics import extrinsics_from_table, pose_error
+from calibration.extrinsics import extrinsics_from_table, pose_error_mm
 from calibration.handeye import check_motion, handeye_targets, run_hand_eye, select_diverse_poses, solve_hand_eye
 from cell.board_views import (
     HAND_BOARD,
@@ -61,7 +61,7 @@ def targets():
 
 def test_table_board_gives_camera_pose_within_2mm_and_0_2deg(table_frames):
     res = extrinsics_from_table(table_frames, CAMERA, TABLE_BOARD, X_WM_TABLE)
-    dt, dr = pose_error(res.X_WC, X_WC_TRUE)
+    dt, dr = pose_error_mm(res.X_WC, X_WC_TRUE)
     assert dt < 2.0 and dr < 0.2, (dt, dr)
     assert len(res.residuals) == 3 and all(r.reproj_rms_px < 0.5 for r in res.residuals)
 
@@ -70,9 +70,9 @@ def test_table_board_gives_camera_pose_within_2mm_and_0_2deg(table_frames):
 def test_hand_eye_gives_camera_pose_within_2mm_and_0_2deg(synth, targets, method):
     arm = MockArm(synth, seed=1)
     res = run_hand_eye(arm.move_to, arm.capture, targets, CAMERA, HAND_BOARD, method=method)
-    dt, dr = pose_error(res.X_WC, X_WC_TRUE)
+    dt, dr = pose_error_mm(res.X_WC, X_WC_TRUE)
     assert dt < 2.0 and dr < 0.2, (dt, dr)
-    dt_m, dr_m = pose_error(res.X_GM, X_GM_TRUE)
+    dt_m, dr_m = pose_error_mm(res.X_GM, X_GM_TRUE)
     assert dt_m < 2.0 and dr_m < 0.2, (dt_m, dr_m)
     # one residual per pose that saw the board; the rest are reported as skipped with a reason
     assert len(res.residuals) + len(res.skipped) == len(targets) and len(res.residuals) >= 10
@@ -85,7 +85,7 @@ def test_closed_form_alone_also_recovers_the_pose_from_exact_pairs():
     X_CM = np.linalg.inv(X_WC_TRUE) @ X_WG @ X_GM_TRUE
     for method in ("tsai", "park", "horaud", "andreff", "daniilidis", "shah", "li"):
         X_WC, X_GM = solve_hand_eye(X_WG, X_CM, method)
-        assert pose_error(X_WC, X_WC_TRUE)[0] < 0.01 and pose_error(X_GM, X_GM_TRUE)[1] < 0.001, method
+        assert pose_error_mm(X_WC, X_WC_TRUE)[0] < 0.01 and pose_error_mm(X_GM, X_GM_TRUE)[1] < 0.001, method
 
 
 def test_rotations_about_one_axis_are_degenerate():
@@ -144,8 +144,17 @@ def test_target_generator_gives_diverse_poses_that_keep_the_board_in_view(synth)
     assert len(targets) == 10
     check_motion(np.array(targets))
     for X in targets:
-        assert pose_error(X, X0)[1] <= 25.0 + 1e-6
+        assert pose_error_mm(X, X0)[1] <= 25.0 + 1e-6
         assert np.linalg.norm((X @ X_GM_TRUE)[:3, 3] - (X0 @ X_GM_TRUE)[:3, 3]) < 0.2
     arm = MockArm(synth, seed=2)
     res = run_hand_eye(arm.move_to, arm.capture, targets, CAMERA, HAND_BOARD)
-    assert len(res.skipped) <= 1 and pose_error(res.X_WC, X_WC_TRUE)[0] < 2.0
+    assert len(res.skipped) <= 1 and pose_error_mm(res.X_WC, X_WC_TRUE)[0] < 2.0
+
+
+def test_pose_error_mm_units():
+    """Hand-derived: 10 mm apart along y and 90 deg about z."""
+    X_b = np.eye(4)
+    X_b[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    X_b[1, 3] = 0.010
+    dt, dr = pose_error_mm(np.eye(4), X_b)
+    assert dt == pytest.approx(10.0) and dr == pytest.approx(90.0)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from calibration.extrinsics import pose_error
+from calibration.extrinsics import pose_error_mm
 from calibration.files import load_extrinsics
 from cell import cli
 from cell.build import Cell
@@ -65,7 +65,7 @@ def test_handeye_through_the_zenoh_mock_bridge_recovers_the_camera_pose(cell_fil
                        "--source", "synthetic", "--json"])
         out = json.loads(capsys.readouterr().out)
         assert rc == 0 and out["method"] == "handeye-park+refine" and out["skipped"] == []
-        dt, dr = pose_error(load_extrinsics(out["extrinsics_file"]).X_WC, X_WC_true)
+        dt, dr = pose_error_mm(load_extrinsics(out["extrinsics_file"]).X_WC, X_WC_true)
         assert dt < 2.0 and dr < 0.2, (dt, dr)
         per_view = out["per_view"]
         assert len(per_view) == hb.n_poses
@@ -82,9 +82,9 @@ def test_handeye_through_the_zenoh_mock_bridge_recovers_the_camera_pose(cell_fil
             far[:3, 3] += [0.6, 0.0, 0.0]
             capture = synthetic_board_capture(cell, driver, hb.arm, spec, X_GM_true, seed=3)
             res, _ = handeye_on_robot(cell, driver, capture, targets=targets + [far])
-            dt, dr = pose_error(res.X_WC, X_WC_true)
+            dt, dr = pose_error_mm(res.X_WC, X_WC_true)
             assert dt < 2.0 and dr < 0.2, (dt, dr)
-            dt, dr = pose_error(res.X_GM, X_GM_true)
+            dt, dr = pose_error_mm(res.X_GM, X_GM_true)
             assert dt < 2.0 and dr < 0.3, (dt, dr)
             assert [r.index for r in res.residuals] == list(range(10))
             assert len(res.skipped) == 1 and res.skipped[0][0] == 10 and "unreachable" in res.skipped[0][1]
