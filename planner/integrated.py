@@ -103,9 +103,8 @@ class _Planner:
                     grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
         """`GraspAccessibility.accessible` through the session cache (same part, pose, grasps, others), from the
         part's reach table at X_WP (session, then disk) so that only the other parts are checked again."""
-        only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
-        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, only_key, self.o.approach_distance_m,
-               tuple(sorted((k, digest(v)) for k, v in others.items())))
+        key = PlannerSession.accessible_key(self.world_key, part, X_WP, self.p.q_start, grasps_key, only_ids,
+                                            self.o.approach_distance_m, others)
         hit = self.session.accessible.get(key)
         if hit is None:
             self.stats["accessible_cache_misses"] += 1
@@ -120,7 +119,8 @@ class _Planner:
 
     def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
         """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
-        key = (self.world_key, part, digest(X_WP, self.p.q_start), grasps_key, self.o.approach_distance_m)
+        key = PlannerSession.reach_key(self.world_key, part, X_WP, self.p.q_start, grasps_key,
+                                       self.o.approach_distance_m)
         table = self.session.reach.get(key)
         if table is None and self.p.reach_cache is not None:
             table = self.p.reach_cache.load(self._reach_disk_key(part, X_WP, grasps), part, self.access.settings.arms,
@@ -175,9 +175,8 @@ class _Planner:
         were planned before."""
         p, o = self.p, self.o
         settings = o.assembly_settings(p.q_start)
-        key = (self.world_key, tuple((n, part_digest(m), self._grasp_keys[n]) for n, m in p.parts.items()),
-               digest(p.X_AB, p.q_start), o.assembly_xy_m, o.retract_distance_m, o.stability_ratio,
-               self.access.settings)
+        key = PlannerSession.level_key(self.world_key, p.parts, self._grasp_keys, p.X_AB, p.q_start, o.assembly_xy_m,
+                                       o.retract_distance_m, o.stability_ratio, self.access.settings)
         level = self.session.levels.get(key)
         if level is None:
             self.session.misses["assembly_level"] += 1

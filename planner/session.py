@@ -52,6 +52,28 @@ class PlannerSession:
             self.accessibility[key] = GraspAccessibility(world.robot, world, q_rest, settings)
         return self.accessibility[key]
 
+    @staticmethod
+    def reach_key(world_key: str, part: str, X_WP: np.ndarray, q_start: np.ndarray, grasps_key: str,
+                  approach_m: float) -> tuple:
+        """Content key of a reach table: world, part, its pose and the start configuration, grasps, approach."""
+        return (world_key, part, digest(X_WP, q_start), grasps_key, approach_m)
+
+    @staticmethod
+    def accessible_key(world_key: str, part: str, X_WP: np.ndarray, q_start: np.ndarray, grasps_key: str,
+                       only_ids: np.ndarray | None, approach_m: float, others: dict[str, np.ndarray]) -> tuple:
+        """Content key of an accessible-grasp set: the reach table's inputs, the grasp subset, the other parts."""
+        only_key = None if only_ids is None else digest(np.asarray(only_ids, np.float64))
+        return (world_key, part, digest(X_WP, q_start), grasps_key, only_key, approach_m,
+                tuple(sorted((k, digest(v)) for k, v in others.items())))
+
+    @staticmethod
+    def level_key(world_key: str, parts: dict[str, PartModel], grasp_keys: dict[str, str], X_AB: np.ndarray,
+                  q_start: np.ndarray, assembly_xy_m, retract_m: float, stability_ratio: float,
+                  access_settings: AccessSettings) -> tuple:
+        """Content key of an assembly level: world, parts and their grasps, X_AB, start, level settings."""
+        return (world_key, tuple((n, part_digest(m), grasp_keys[n]) for n, m in parts.items()),
+                digest(X_AB, q_start), assembly_xy_m, retract_m, stability_ratio, access_settings)
+
     def remember(self, key: tuple, value: AccessibleGrasps) -> AccessibleGrasps:
         """Store an accessible-grasp set, evicting the oldest beyond `max_entries`."""
         self.accessible[key] = value
