@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cell.checks import cell_configuration, cell_pose
 from cell.errors import CellError
 from perception.parts import pose_error
 from planner.plan import PlanResult
@@ -19,10 +20,7 @@ STILL_RAD = 1e-6               # the arm a segment does not name holds still
 
 
 def _pose(value, what: str) -> np.ndarray:
-    X = np.asarray(value, dtype=np.float64) if value is not None else np.zeros(0)
-    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-        raise CellError(f"plan: {what} is not a finite 4x4 pose (shape {X.shape})")
-    return X
+    return cell_pose(np.zeros(0) if value is None else value, f"plan: {what}")
 
 
 def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_AB: np.ndarray | None,
@@ -44,9 +42,7 @@ def check_plan_meaning(plan: PlanResult, robot: RobotModel, parts: list[str], X_
         raise CellError(f"plan base {plan.base!r} is not one of the cell's parts {parts}")
     if not plan.segments:
         raise CellError("plan has no segments: executing it would not move anything, let alone assemble")
-    q = np.asarray(plan.q_start, dtype=np.float64) if plan.q_start is not None else np.zeros(0)
-    if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
-        raise CellError(f"plan q_start has shape {q.shape}; expected ({robot.nq},) finite radians")
+    q = cell_configuration(np.zeros(0) if plan.q_start is None else plan.q_start, robot.joint_names, "plan q_start")
     poses = {n: _pose(plan.initial_poses[n], f"initial pose of {n}") for n in parts}
     holding: dict[Arm, str | None] = {a: None for a in Arm}
     for i, seg in enumerate(plan.segments):

@@ -55,6 +55,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 from scipy.spatial.transform import Rotation
 
+from cell.checks import cell_pose
 from cell.errors import CellError
 from cell.runlog_schemas import SCHEMAS
 
@@ -311,9 +312,7 @@ class RunLog:
         self._set_part(name, None, X)
 
     def _set_part(self, name: str, parent: str | None, X: np.ndarray) -> None:
-        X = np.asarray(X, float)
-        if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-            raise CellError(f"pose of part {name!r} must be a finite 4x4 transform, got shape {X.shape}")
+        X = cell_pose(X, f"pose of part {name!r}")
         with self._lock:
             self._check_open()
             if self._scene is not None and name not in self._scene.part_meshes:

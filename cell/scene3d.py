@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from cell.build import Cell
+from cell.checks import cell_configuration
 from cell.errors import CellError
 from planner.robot import Arm
 
@@ -71,10 +72,7 @@ class CellScene:
 
     def link_poses(self, q: np.ndarray) -> dict[str, np.ndarray]:
         """X_W<link> of every URDF link and X_W<hand> of every hand at configuration q (rad)."""
-        q = np.asarray(q, float)
-        if q.shape != (self.robot.nq,) or not np.all(np.isfinite(q)):
-            raise CellError(f"configuration has shape {q.shape} (or non-finite values); expected {self.robot.nq} "
-                            f"joint angles in order {self.robot.joint_names}")
+        q = cell_configuration(q, self.robot.joint_names, "scene configuration")
         pin.framesForwardKinematics(self.robot.model, self._data, q)
         out = {name: self._data.oMf[fid].homogeneous.copy() for name, fid in self._frame_ids.items()}
         for arm in self.robot.arms:

@@ -19,6 +19,7 @@ from matplotlib.colors import is_color_like, to_rgb
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+from cell.checks import cell_configuration, cell_pose
 from cell.errors import CellError
 from planner.collision import TableSpec
 from planner.robot import Arm, RobotModel
@@ -165,15 +166,11 @@ class _RobotGeometry:
 
 
 def _check_frame(frame: KeyFrame, robot: RobotModel, parts: dict[str, trimesh.Trimesh]) -> np.ndarray:
-    q = np.asarray(frame.q, dtype=float)
-    if q.shape != (robot.nq,) or not np.all(np.isfinite(q)):
-        raise CellError(f"key frame {frame.title!r}: q has shape {q.shape} (or non-finite values); "
-                        f"expected {robot.nq} finite joint angles in order {robot.joint_names}")
+    q = cell_configuration(frame.q, robot.joint_names, f"key frame {frame.title!r}: q")
     for name, X in frame.part_poses.items():
         if name not in parts:
             raise CellError(f"key frame {frame.title!r}: no mesh for part {name!r}; parts: {sorted(parts)}")
-        if np.shape(X) != (4, 4) or not np.all(np.isfinite(X)):
-            raise CellError(f"key frame {frame.title!r}: pose of {name!r} must be a finite 4x4 X_WP")
+        cell_pose(X, f"key frame {frame.title!r}: pose X_WP of {name!r}")
     for name in frame.held:
         if name not in frame.part_poses:
             raise CellError(f"key frame {frame.title!r}: held part {name!r} has no pose; "
@@ -317,8 +314,7 @@ def render_candidates(columns: list[tuple[str, dict[str, tuple[trimesh.Trimesh, 
             raise CellError(f"candidate column {title!r} has no parts")
         faces = _Faces()
         for name, (mesh, X_WP, colour) in parts.items():
-            if np.shape(X_WP) != (4, 4) or not np.all(np.isfinite(X_WP)):
-                raise CellError(f"candidate {title!r}: pose of {name!r} must be a finite 4x4 X_WP")
+            X_WP = cell_pose(X_WP, f"candidate {title!r}: pose X_WP of {name!r}")
             if not is_color_like(colour):
                 raise CellError(f"candidate {title!r}: colour {colour!r} of {name!r} is not a colour; "
                                 f"use e.g. a VERDICT_COLOURS value {sorted(VERDICT_COLOURS.values())}")

@@ -12,6 +12,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from calibration.files import atomic_write_text
+from cell.checks import cell_pose
 from cell.errors import CellError
 
 TEACH_VERSION = 1
@@ -75,9 +76,7 @@ def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.
         if taught != expected:
             raise CellError(f"{path}: the teach file is for parts {taught!r}, the cell assembles {expected!r} "
                             f"(A = the base part, B = the inserted one); teach again for this cell")
-    if not np.all(np.isfinite(X)):
-        raise CellError(f"{path}: X_AB contains NaN/inf")
-    return X
+    return cell_pose(X, f"{path}: X_AB")
 
 
 TEACH_POSES_VERSION = 2   # three or more parts: every part's pose in the first part's frame
@@ -118,7 +117,5 @@ def read_teach_poses(path: str | Path, parts: Sequence[str]) -> dict[str, np.nda
     if taught != list(parts) or list(poses) != list(parts):
         raise CellError(f"{path}: the teach file is for parts {taught}, the cell assembles {list(parts)}; "
                         f"teach again for this cell")
-    if not all(np.all(np.isfinite(X)) for X in poses.values()):
-        raise CellError(f"{path}: a taught pose contains NaN/inf")
-    return poses
+    return {n: cell_pose(X, f"{path}: taught pose of {n}") for n, X in poses.items()}
 

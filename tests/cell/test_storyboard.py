@@ -105,12 +105,20 @@ def test_bad_key_frames_are_refused_with_the_reason(tmp_path, robot, demo_parts,
     table = TableSpec(TABLE_HEIGHT_M)
     with pytest.raises(CellError, match="at least one key frame"):
         render_storyboard([], robot, parts, table, tmp_path / "x.png")
-    with pytest.raises(CellError, match="expected 15"):
+    with pytest.raises(CellError, match=r"expected \(15,\)"):
         render_storyboard([KeyFrame("short q", q_init[:6], {})], robot, parts, table, tmp_path / "x.png")
     with pytest.raises(CellError, match="no mesh for part 'gear'"):
         render_storyboard([KeyFrame("t", q_init, {"gear": np.eye(4)})], robot, parts, table, tmp_path / "x.png")
     with pytest.raises(CellError, match="not a colour"):
         render_candidates([("c", {"block": (parts["block"], np.eye(4), "greenish")})], tmp_path / "x.png")
+    # not arrays of numbers and non-rigid poses: one-line CellError naming the frame / candidate and part
+    with pytest.raises(CellError, match="key frame 'words': q is not an array of numbers"):
+        render_storyboard([KeyFrame("words", "rest", {})], robot, parts, table, tmp_path / "x.png")
+    with pytest.raises(CellError, match="key frame 't': pose X_WP of 'block' is not an array of numbers"):
+        render_storyboard([KeyFrame("t", q_init, {"block": [[1, 0], [0]]})], robot, parts, table, tmp_path / "x.png")
+    with pytest.raises(CellError, match="candidate 'c': pose X_WP of 'block' has a rotation block"):
+        render_candidates([("c", {"block": (parts["block"], np.diag([2.0, 2.0, 2.0, 1.0]), "green")})],
+                          tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()
 
 
