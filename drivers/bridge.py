@@ -18,7 +18,7 @@ from pydantic import BaseModel, ValidationError
 
 from drivers import messages as m
 from drivers.admission import AdmissionWorker
-from drivers.backends.base import Backend
+from drivers.backends.base import Backend, joint_positions
 from drivers.backends.configs import MockConfig, NextageConfig, SimConfig, make_backend, parse_backend_config
 from drivers.backends.faults import FaultSwitches
 from drivers.base import GripperCommand, Hand, JointTrajectory
@@ -581,10 +581,7 @@ def parse_initial(text: str, names: tuple[str, ...]) -> np.ndarray:
     except ValueError as exc:
         raise DriverError(f"--initial {text!r}: {exc}; expected {len(names)} comma-separated numbers (rad) for "
                           f"{', '.join(names)}") from exc
-    if q.shape != (len(names),) or not np.all(np.isfinite(q)):
-        raise DriverError(f"--initial has {q.size} values{'' if np.all(np.isfinite(q)) else ' (not all finite)'}; "
-                          f"expected {len(names)} finite numbers (rad) for {', '.join(names)}")
-    return q
+    return joint_positions(q, names, "--initial")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import abc
 import threading
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -22,15 +23,24 @@ def gripper_command(hand: Hand | str, command: GripperCommand | str) -> tuple[Ha
                           f"{[h.value for h in Hand]}, commands {[c.value for c in GripperCommand]}") from None
 
 
+def joint_positions(q, names: Sequence[str], what: str) -> np.ndarray:
+    """q as a finite float64 (J,) array of joint positions (rad, `names` order), else DriverError naming `what`."""
+    expected = f"expected ({len(names)},) finite radians for joints {list(names)}"
+    try:
+        q = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DriverError(f"{what} is not an array of numbers ({exc}); {expected}") from None
+    if q.shape != (len(names),) or not np.all(np.isfinite(q)):
+        raise DriverError(f"{what} has shape {q.shape} (finite: {bool(np.all(np.isfinite(q)))}); {expected}")
+    return q
+
+
 def initial_positions(limits: RobotLimits, initial_q, who: str) -> tuple[np.ndarray, list[str]]:
     """`initial_q` (rad, limits order; None = zeros) as a finite (J,) array, and the joints it puts outside their
     position limits; DriverError naming the shape and the joints otherwise."""
-    j = len(limits.names)
-    q0 = np.zeros(j) if initial_q is None else np.asarray(initial_q, dtype=np.float64)
     # checked before any clipping: np.clip would broadcast a wrong shape (or a scalar) into a valid-looking one
-    if q0.shape != (j,) or not np.all(np.isfinite(q0)):
-        raise DriverError(f"{who}: initial_q has shape {q0.shape} (finite: {bool(np.all(np.isfinite(q0)))}); "
-                          f"expected ({j},) finite radians for joints {list(limits.names)}")
+    q0 = joint_positions(np.zeros(len(limits.names)) if initial_q is None else initial_q, limits.names,
+                         f"{who}: initial_q")
     outside = [limits.names[i] for i in np.flatnonzero((q0 < limits.lower) | (q0 > limits.upper))]
     return q0, outside
 

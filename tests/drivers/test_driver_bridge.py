@@ -299,7 +299,8 @@ def test_bad_initial_positions_are_a_clear_error_not_a_traceback(limits_file, h)
     for p in procs:
         _, err = p.communicate(timeout=20)
         assert p.returncode == 2, err.decode()
-        assert "Traceback" not in err.decode() and "expected 15" in err.decode() and "LARM_JOINT5" in err.decode()
+        assert "Traceback" not in err.decode() and "LARM_JOINT5" in err.decode()
+        assert "expected 15" in err.decode() or "expected (15,)" in err.decode()
 
 
 def test_mock_refuses_initial_positions_of_the_wrong_shape(limits):
@@ -308,6 +309,19 @@ def test_mock_refuses_initial_positions_of_the_wrong_shape(limits):
         MockBackend(limits, initial_q=np.array([0.1, 0.2, 0.3]))
     with pytest.raises(DriverError, match=r"shape \(\)"):
         MockBackend(limits, initial_q=np.array(0.0))                   # np.clip would have broadcast this
+    for not_numbers in ([[0.1], [0.2, 0.3]], "rest", {"RARM_JOINT0": 0.1}):
+        with pytest.raises(DriverError, match=r"mock: initial_q is not an array of numbers.*expected \(15,\)"):
+            MockBackend(limits, initial_q=not_numbers)
+
+
+def test_bridge_initial_positions_share_the_backends_check(limits):
+    from drivers.bridge import parse_initial
+    names = tuple(limits.names)
+    assert np.array_equal(parse_initial(",".join(["0.25"] * 15), names), np.full(15, 0.25))
+    with pytest.raises(DriverError, match=r"--initial has shape \(15,\) \(finite: False\).*LARM_JOINT5"):
+        parse_initial(",".join(["0"] * 14 + ["nan"]), names)
+    with pytest.raises(DriverError, match=r"--initial has shape \(2,\)"):
+        parse_initial("0,0", names)
 
 
 def test_bridge_that_cannot_listen_leaves_no_mock_robot_running(limits, h):
