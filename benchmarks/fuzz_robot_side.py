@@ -3,8 +3,9 @@
 Every case goes through the real code (tests/fuzz/mutations.py oracles): trajectory, stop/gripper/fault and control
 messages, cell-file and plan-file mutations, damaged MCAP recordings, and fuzzed queries to a live mock bridge
 process. Counted per kind: cases, accepted, typed errors (the package's own one-line refusals), tracebacks (any
-other exception) and hangs (a case still running after --case-timeout). Then a second client floods a bridge with
-pathological payloads while the first one stops a running trajectory: the stop's reply latency is measured.
+other exception) and hangs (a case still running after --case-timeout). Then a peer process floods a bridge with
+pathological payloads while this process's client (alone in it) stops a running trajectory: the stop's reply
+latency is measured.
 
 Run: .venv/bin/python benchmarks/fuzz_robot_side.py [--cases 2400] [--seed 0] [--flood-only] [--freeze-rounds 10]
 """
@@ -15,6 +16,7 @@ import argparse
 import json
 import os
 import random
+import select
 import socket
 import subprocess
 import sys
@@ -37,7 +39,7 @@ from cell.processes import end_process  # noqa: E402
 from drivers import messages as m  # noqa: E402
 from drivers.base import JointTrajectory  # noqa: E402
 from drivers.client import ZenohRobotDriver  # noqa: E402
-from drivers.zenoh_config import loopback_config, open_session  # noqa: E402
+from drivers.zenoh_config import loopback_config, open_session, teardown  # noqa: E402
 
 # share of the cases per kind (sums to 1)
 MIX = {"trajectory": 0.22, "stop/gripper/fault": 0.12, "control": 0.12, "cell file": 0.16, "plan file": 0.14,
@@ -160,10 +162,14 @@ def _when_free(send, timeout_s: float = 20.0):
             time.sleep(0.1)
 
 
-def flood_latency(rounds: int) -> None:
-    """Print the stop reply latency of one client while another floods the bridge, per flood kind (a fresh bridge
-    each); a stop that got no reply, or a bridge lost to its 1 s lease, is counted as failed."""
-    floods = {
+FLOOD_PHASE_S = 30.0     # one flood phase of the peer ends after this long, or FLOOD_PHASE_GETS gets per thread
+FLOOD_PHASE_GETS = 2000
+FLOOD_PEER_S = 900.0     # the flooding peer process exits after this long, whatever it was told
+
+
+def flood_payloads() -> dict[str, bytes | None]:
+    """Pathological payloads per flood kind (None: no flood)."""
+    return {
         "none": None,
         "20k unknown joints": b'{"version": 1, "id": "f", "joint_names": ' + json.dumps(
             [f"J{i}" for i in range(20000)]).encode() + b"}",
@@ -171,30 +177,83 @@ def flood_latency(rounds: int) -> None:
         "4 MiB junk": b"\x00" * (m.MAX_PAYLOAD_BYTES - 16),
         "32 MiB (over the cap)": b"[" + b"0.0," * (8 * 1024 * 1024) + b"0]",
     }
-    print(f"{'flood':<24}{'stops':>6}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'failed':>8}")
-    for name, junk in floods.items():
+
+
+def flood_peer(endpoint: str, kind: str) -> int:
+    """The hostile peer, a process of its own: on "go" two threads flood the bridge's trajectory and gripper keys
+    until "halt" (bounded in gets and time); answers "flooding" / "idle"; exits on EOF or after FLOOD_PEER_S."""
+    watchdog = threading.Timer(FLOOD_PEER_S, lambda: os._exit(3))
+    watchdog.daemon = True
+    watchdog.start()
+    junk = flood_payloads()[kind]
+    session = open_session(loopback_config([], [endpoint]))
+    halt = threading.Event()
+
+    def spam() -> None:
+        deadline = time.monotonic() + FLOOD_PHASE_S
+        for _ in range(FLOOD_PHASE_GETS):
+            if halt.is_set() or time.monotonic() > deadline:
+                return
+            for key in ("trajectory", "gripper"):
+                session.get(f"cell/flood/robot/{key}", payload=junk, timeout=2.0)
+            time.sleep(0.001)
+
+    print("ready", flush=True)
+    threads: list[threading.Thread] = []
+    for line in sys.stdin:
+        if line.strip() == "go":
+            halt.clear()
+            threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)]
+            for t in threads:
+                t.start()
+            print("flooding", flush=True)
+        elif line.strip() == "halt":
+            halt.set()
+            for t in threads:
+                t.join(10)
+            print("idle", flush=True)
+    halt.set()
+    for t in threads:
+        t.join(10)
+    teardown(session)
+    return 0
+
+
+def _tell(peer: subprocess.Popen, word: str, expect: str, timeout_s: float = 30.0) -> None:
+    """Send a command line to the flooding peer and wait (bounded) for its answer line."""
+    if word:
+        peer.stdin.write(f"{word}\n".encode())
+        peer.stdin.flush()
+    ready, _, _ = select.select([peer.stdout], [], [], timeout_s)
+    line = peer.stdout.readline().decode().strip() if ready else ""
+    if line != expect:
+        raise RuntimeError(f"flooding peer answered {line!r} to {word or 'start'!r} (expected {expect!r}, "
+                           f"exit code {peer.poll()})")
+
+
+def flood_latency(rounds: int) -> None:
+    """Print the stop reply latency of this process's client while a peer process floods the bridge, per flood
+    kind (a fresh bridge each); a stop that got no reply, or a bridge lost to its 1 s lease, is counted as failed."""
+    print(f"{'flood':<24}{'stops':>6}{'first ms':>9}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'failed':>8}")
+    for name, junk in flood_payloads().items():
         endpoint, proc = start_bridge("flood")
+        peer = None
         lat, failed = [], 0
         try:
+            if junk is not None:
+                peer = subprocess.Popen([sys.executable, __file__, "--flood-peer", name, "--endpoint", endpoint],
+                                        cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        env={**os.environ, "PYTHONPATH": str(REPO)})
+                _tell(peer, "", "ready", 60.0)
             with ZenohRobotDriver("flood", connect=[endpoint]) as drv:
                 for _ in range(rounds):
-                    flooder = open_session(loopback_config([], [endpoint]))
-                    done = threading.Event()
-
-                    def spam() -> None:
-                        k = 0
-                        while not done.is_set() and k < 2000:
-                            for key in ("trajectory", "gripper"):
-                                flooder.get(f"cell/flood/robot/{key}", payload=junk, timeout=2.0)
-                            k += 1
-                            time.sleep(0.001)
-
+                    flooding = False
                     try:
                         st = drv.state()
                         handle = _when_free(lambda: drv.execute_async(min_jerk(st.positions, 3, 0.2, 1.5)))
-                        threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)] if junk else []
-                        for t in threads:
-                            t.start()
+                        if peer is not None:
+                            _tell(peer, "go", "flooding")
+                            flooding = True
                         time.sleep(0.4)
                         t0 = time.monotonic()
                         drv.stop()
@@ -204,10 +263,8 @@ def flood_latency(rounds: int) -> None:
                         failed += 1
                         print(f"  {name}: {type(exc).__name__}: {str(exc)[:120]}")
                     finally:
-                        done.set()
-                        for t in threads if junk else []:
-                            t.join(10)
-                        flooder.close()
+                        if flooding:
+                            _tell(peer, "halt", "idle")
                     if not drv.is_connected:
                         failed += rounds - len(lat) - failed
                         break
@@ -217,10 +274,13 @@ def flood_latency(rounds: int) -> None:
             print(f"  {name}: {type(exc).__name__}: {str(exc)[:120]}")
             failed = rounds - len(lat)
         finally:
+            if peer is not None:
+                peer.stdin.close()
+                end_process(peer)
             end_process(proc)
         ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
-        print(f"{name:<24}{len(lat):>6}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}{ms.max():>8.1f}"
-              f"{failed:>8}", flush=True)
+        print(f"{name:<24}{len(lat):>6}{ms[0]:>9.1f}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}"
+              f"{ms.max():>8.1f}{failed:>8}", flush=True)
 
 
 def freeze_exit(rounds: int) -> None:
@@ -274,7 +334,11 @@ def main() -> int:
     ap.add_argument("--flood-rounds", type=int, default=10)
     ap.add_argument("--flood-only", action="store_true", help="skip the fuzz cases")
     ap.add_argument("--freeze-rounds", type=int, default=10, help="client exits measured after a bridge SIGSTOP")
+    ap.add_argument("--flood-peer", choices=sorted(flood_payloads()), help=argparse.SUPPRESS)  # the peer process
+    ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.flood_peer:
+        return flood_peer(a.endpoint, a.flood_peer)
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1/5/15 min) on "
           f"{os.cpu_count()} cores")
     t0 = time.monotonic()

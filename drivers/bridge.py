@@ -25,7 +25,7 @@ from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.keys import RobotKeys
 from drivers.limits import CONTROLLER_ORDER, RobotLimits
-from drivers.motion import expand
+from drivers.motion import expand, plan_stop
 from drivers.validation import Tolerances
 from drivers.zenoh_config import DEFAULT_LEASE_MS, open_session, session_config, teardown
 
@@ -102,6 +102,7 @@ class Bridge:
         self._session = s = open_session(conf, require_loopback=loopback)
         self._checker.open()
         self.backend.open()
+        self._warm_stop_path()
         k = self.keys
         self._state_pub = s.declare_publisher(k.state)
         self._event_pub = s.declare_publisher(k.events)
@@ -124,6 +125,17 @@ class Bridge:
         self.backend.activate()
         # the token last: once clients see it, every queryable is already there
         self._entities.append(s.liveliness().declare_token(k.alive))
+
+    def _warm_stop_path(self) -> None:
+        """Do the stop path's first-call work (ruckig's stop planner, the stop messages) before serving, so the
+        first stop after a start is answered as fast as the later ones."""
+        lim = self.limits
+        mid = (lim.lower + lim.upper) / 2
+        q = np.where(np.isfinite(mid), mid, 0.0)          # a joint without limits: anywhere
+        plan_stop(q, 0.1 * lim.velocity, np.zeros_like(q), lim.velocity, lim.acceleration, lim.jerk, lim.lower,
+                  lim.upper)
+        m.decode(m.StopMsg, m.encode(m.StopMsg(reason="warm-up")))
+        m.encode(m.StopReply(ok=True, stopped_id="warm-up", stop_duration_s=0.0, message="warm-up"))
 
     def _queue(self, key: str, handle, capacity: int = QUEUE_COMMAND) -> zenoh.Queryable:
         """A queryable whose queries wait in a ring of `capacity` (the oldest is dropped when full, and its asker

@@ -55,3 +55,27 @@ def test_the_bridge_has_all_its_state_from_construction_and_closes_unstarted(lim
     with bridge:
         assert set(vars(bridge)) == before, f"set only by start(): {sorted(set(vars(bridge)) - before)}"
     Bridge(BridgeConfig(cell_id="attrs", listen=[f"tcp/127.0.0.1:{port}"]), limits, MockBackend(limits)).close()
+
+
+def test_the_bridge_warms_its_stop_path_before_it_serves(limits, h, monkeypatch):
+    """The first stop after a start must not pay ruckig's first-call cost: start() plans one stop itself, with
+    the robot's own limits, before it serves."""
+    import drivers.bridge as bridge_module
+    from drivers.motion import plan_stop
+
+    calls = []
+
+    def spy(*args, **kwargs):
+        calls.append(args)
+        return plan_stop(*args, **kwargs)
+
+    monkeypatch.setattr(bridge_module, "plan_stop", spy)
+    be = MockBackend(limits, initial_q=h.INIT_Q)
+    bridge = Bridge(BridgeConfig(cell_id="warm", listen=[f"tcp/127.0.0.1:{h.free_port()}"]), limits, be)
+    assert calls == []
+    with bridge:
+        assert len(calls) == 1
+        q, v, _a, vmax, amax, jmax, lower, upper = calls[0]
+        assert np.all(v != 0) and np.all((lower <= q) & (q <= upper))       # a real stop, inside the limits
+        for got, want in ((vmax, limits.velocity), (amax, limits.acceleration), (jmax, limits.jerk)):
+            np.testing.assert_array_equal(got, want)
