@@ -23,7 +23,6 @@ from drivers.zenoh_config import exit_process, loopback_config, open_session, te
 
 SCENE = str(RECORDINGS / "scene_regrasp.mcap")
 WAIT_S = 60.0
-ASK_TIMEOUT_S = 3.0
 EXIT_BUDGET_S = 60.0     # after an error the cleanup gets this long; then every thread's stack is printed and it exits
 
 
@@ -50,9 +49,12 @@ def wait_for(predicate, timeout_s: float = WAIT_S, poll_s: float = 0.001) -> flo
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="20 idle status round trips instead of 200")
-    n_idle = 20 if ap.parse_args().quick else 200
+    ap.add_argument("--ask-timeout", type=float, default=3.0, help="s a control query waits for its reply")
+    a = ap.parse_args()
+    if not a.ask_timeout > 0:
+        ap.error(f"--ask-timeout must be > 0 s, got {a.ask_timeout}")
     try:
-        rows = run(n_idle)
+        rows = run(20 if a.quick else 200, a.ask_timeout)
     except (NoReply, TimeoutError) as exc:
         print(f"bench_service: error: {exc}", file=sys.stderr, flush=True)
         return 1
@@ -64,7 +66,7 @@ def main() -> int:
     return 0
 
 
-def run(n_idle: int) -> list[tuple[str, str]]:
+def run(n_idle: int, ask_timeout_s: float) -> list[tuple[str, str]]:
     """Start the bridge and the service, measure; the table's rows. After an error the cleanup is bounded."""
     out = Path(tempfile.mkdtemp())
     cell = Cell.load(write_demo_cell(out))
@@ -74,9 +76,10 @@ def run(n_idle: int) -> list[tuple[str, str]]:
             CellService(cell, listen=endpoint, log_dir=out / "runs", time_factor=10, data_dirs=(RECORDINGS,)) as svc:
         session = open_session(loopback_config([], [endpoint, cell.config.driver.zenoh.bridge_endpoint]))
         try:
-            measure(session, svc, cell.config.cell_id, n_idle, rows)
+            measure(session, svc, cell.config.cell_id, n_idle, ask_timeout_s, rows)
         except BaseException:
-            # a job may still run and a peer may not answer: never wait forever in the exits below
+            # a job may still run and a peer may not answer: never wait forever in the exits below; closing the
+            # session also ends zenoh's callback threads, which would otherwise keep the interpreter from exiting
             faulthandler.dump_traceback_later(EXIT_BUDGET_S, exit=True)
             raise
         finally:
@@ -84,7 +87,8 @@ def run(n_idle: int) -> list[tuple[str, str]]:
     return rows
 
 
-def measure(session, svc: CellService, cid: str, n_idle: int, rows: list[tuple[str, str]]) -> None:
+def measure(session, svc: CellService, cid: str, n_idle: int, ask_timeout_s: float, rows: list[tuple[str, str]]
+            ) -> None:
     """Status round trips (idle, while planning), then a run stopped mid-execution; appends to rows."""
     events, robot_events = [], []
     session.declare_subscriber(f"cell/{cid}/control/events",
@@ -95,11 +99,11 @@ def measure(session, svc: CellService, cid: str, n_idle: int, rows: list[tuple[s
 
     def ask(name: str, body: dict | None = None) -> dict:
         key = f"cell/{cid}/control/{name}"
-        replies = list(session.get(key, payload=json.dumps(body or {"version": 1}).encode(), timeout=ASK_TIMEOUT_S))
+        replies = list(session.get(key, payload=json.dumps(body or {"version": 1}).encode(), timeout=ask_timeout_s))
         ok = [r.ok for r in replies if r.ok is not None]
         if not ok:
             errors = [r.err.payload.to_string()[:200] for r in replies if r.err is not None]
-            raise NoReply(f"no reply on {key} within {ASK_TIMEOUT_S:g} s"
+            raise NoReply(f"no reply on {key} within {ask_timeout_s:g} s"
                           + (f" (error replies: {errors})" if errors else " (is the cell service up and free?)"))
         return json.loads(ok[0].payload.to_bytes())
 

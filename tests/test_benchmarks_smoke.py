@@ -6,6 +6,8 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -111,6 +113,17 @@ def test_bench_service(env):
     assert rows(out, r"plan job \(perceive \+ plan \+ time \+ check\) +\w+, \{'perceive': "), out
     stop = rf"{NUM} ms / {NUM} ms / {NUM} ms -> stopped$"
     assert rows(out, rf"stop: reply / robot 'stopped' event / job result +{stop}"), out
+
+
+def test_bench_service_without_replies_fails_in_one_line_and_exits(env):
+    """A control query that gets no reply is a one-line error (exit 1), and the process exits: its zenoh session
+    is closed on the way out (an open one kept the interpreter waiting for zenoh's callback threads)."""
+    proc = subprocess.run([sys.executable, "benchmarks/bench_service.py", "--quick", "--ask-timeout", "0.0001"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == ("bench_service: error: no reply on cell/demo/control/status "
+                                                   "within 0.0001 s (error replies: ['Timeout'])"), proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_bench_drivers(env):
