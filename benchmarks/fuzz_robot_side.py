@@ -188,6 +188,7 @@ def flood_peer(endpoint: str, kind: str) -> int:
     junk = flood_payloads()[kind]
     session = open_session(loopback_config([], [endpoint]))
     halt = threading.Event()
+    answered, count_lock = Counter(), threading.Lock()
 
     def spam() -> None:
         deadline = time.monotonic() + FLOOD_PHASE_S
@@ -195,7 +196,9 @@ def flood_peer(endpoint: str, kind: str) -> int:
             if halt.is_set() or time.monotonic() > deadline:
                 return
             for key in ("trajectory", "gripper"):
-                session.get(f"cell/flood/robot/{key}", payload=junk, timeout=2.0)
+                replies = list(session.get(f"cell/flood/robot/{key}", payload=junk, timeout=2.0))
+                with count_lock:
+                    answered.update(sent=1, answered=int(any(r.ok is not None for r in replies)))
             time.sleep(0.001)
 
     print("ready", flush=True)
@@ -203,6 +206,7 @@ def flood_peer(endpoint: str, kind: str) -> int:
     for line in sys.stdin:
         if line.strip() == "go":
             halt.clear()
+            answered.clear()
             threads = [threading.Thread(target=spam, daemon=True) for _ in range(2)]
             for t in threads:
                 t.start()
@@ -211,7 +215,7 @@ def flood_peer(endpoint: str, kind: str) -> int:
             halt.set()
             for t in threads:
                 t.join(10)
-            print("idle", flush=True)
+            print(f"idle {answered['sent']} {answered['answered']}", flush=True)
     halt.set()
     for t in threads:
         t.join(10)
@@ -219,26 +223,28 @@ def flood_peer(endpoint: str, kind: str) -> int:
     return 0
 
 
-def _tell(peer: subprocess.Popen, word: str, expect: str, timeout_s: float = 30.0) -> None:
-    """Send a command line to the flooding peer and wait (bounded) for its answer line."""
+def _tell(peer: subprocess.Popen, word: str, expect: str, timeout_s: float = 30.0) -> list[str]:
+    """Send a command line to the flooding peer and wait (bounded) for its answer line; the words after `expect`."""
     if word:
         peer.stdin.write(f"{word}\n".encode())
         peer.stdin.flush()
     ready, _, _ = select.select([peer.stdout], [], [], timeout_s)
-    line = peer.stdout.readline().decode().strip() if ready else ""
-    if line != expect:
-        raise RuntimeError(f"flooding peer answered {line!r} to {word or 'start'!r} (expected {expect!r}, "
+    words = (peer.stdout.readline().decode().split() if ready else []) or [""]
+    if words[0] != expect:
+        raise RuntimeError(f"flooding peer answered {' '.join(words)!r} to {word or 'start'!r} (expected {expect!r}, "
                            f"exit code {peer.poll()})")
+    return words[1:]
 
 
 def flood_latency(rounds: int) -> None:
     """Print the stop reply latency of this process's client while a peer process floods the bridge, per flood
     kind (a fresh bridge each); a stop that got no reply, or a bridge lost to its 1 s lease, is counted as failed."""
-    print(f"{'flood':<24}{'stops':>6}{'first ms':>9}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'failed':>8}")
+    print(f"{'flood':<24}{'stops':>6}{'first ms':>9}{'median ms':>10}{'p95 ms':>8}{'max ms':>8}{'failed':>8}"
+          f"{'flood gets':>12}{'answered':>10}")
     for name, junk in flood_payloads().items():
         endpoint, proc = start_bridge("flood")
         peer = None
-        lat, failed = [], 0
+        lat, failed, gets = [], 0, Counter()
         try:
             if junk is not None:
                 peer = subprocess.Popen([sys.executable, __file__, "--flood-peer", name, "--endpoint", endpoint],
@@ -264,7 +270,8 @@ def flood_latency(rounds: int) -> None:
                         print(f"  {name}: {type(exc).__name__}: {str(exc)[:120]}")
                     finally:
                         if flooding:
-                            _tell(peer, "halt", "idle")
+                            sent, ok = _tell(peer, "halt", "idle")
+                            gets.update(sent=int(sent), answered=int(ok))
                     if not drv.is_connected:
                         failed += rounds - len(lat) - failed
                         break
@@ -280,7 +287,7 @@ def flood_latency(rounds: int) -> None:
             end_process(proc)
         ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
         print(f"{name:<24}{len(lat):>6}{ms[0]:>9.1f}{np.median(ms):>10.1f}{np.percentile(ms, 95):>8.1f}"
-              f"{ms.max():>8.1f}{failed:>8}", flush=True)
+              f"{ms.max():>8.1f}{failed:>8}{gets['sent']:>12}{gets['answered']:>10}", flush=True)
 
 
 def freeze_exit(rounds: int) -> None:
@@ -354,7 +361,7 @@ def main() -> int:
           f"{total['hang']:>6}")
     for ex in examples:
         print("  example:", ex)
-    print(f"\nstop reply latency while another peer floods the bridge ({a.flood_rounds} stops each), "
+    print(f"\nstop reply latency while a peer process floods the bridge ({a.flood_rounds} stops each), "
           f"load {os.getloadavg()[0]:.2f}")
     flood_latency(a.flood_rounds)
     if a.freeze_rounds:

@@ -185,10 +185,11 @@ def test_fuzz_robot_side(env):
     kinds = rows(out, r"(trajectory|stop/gripper/fault|control|cell file|plan file|mcap|bridge wire) +[1-9]\d* ")
     assert len(kinds) == 7, out   # every kind of hostile input got at least one case
     assert rows(out, r"total +[7-9] +\d+ +\d+ +0 +0$"), out
-    assert rows(out, r"flood +stops +first ms +median ms +p95 ms +max ms +failed$"), out
-    floods = rows(out, rf"(none|20k unknown joints|400k schema errors|4 MiB junk|32 MiB \(over the cap\)) +1 +{NUM} "
-                       rf"+{NUM} +{NUM} +{NUM} +0$")
-    assert len(floods) == 5, out   # every flood kind, its peer process included, gave one answered stop
+    assert rows(out, r"flood +stops +first ms +median ms +p95 ms +max ms +failed +flood gets +answered$"), out
+    assert rows(out, rf"none +1 +{NUM} +{NUM} +{NUM} +{NUM} +0 +0 +0$"), out
+    floods = rows(out, rf"(20k unknown joints|400k schema errors|4 MiB junk|32 MiB \(over the cap\)) +1 +{NUM} "
+                       rf"+{NUM} +{NUM} +{NUM} +0 +[1-9]\d* +\d+$")
+    assert len(floods) == 4, out   # every flood kind: one answered stop while its peer process sent gets
 
 
 def test_bench_sequence(env):
