@@ -6,6 +6,8 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -113,6 +115,17 @@ def test_bench_service(env):
     assert rows(out, rf"stop: reply / robot 'stopped' event / job result +{stop}"), out
 
 
+def test_bench_service_without_replies_fails_in_one_line_and_exits(env):
+    """A control query that gets no reply is a one-line error (exit 1), and the process exits: its zenoh session
+    is closed on the way out (an open one kept the interpreter waiting for zenoh's callback threads)."""
+    proc = subprocess.run([sys.executable, "benchmarks/bench_service.py", "--quick", "--ask-timeout", "0.0001"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == ("bench_service: error: no reply on cell/demo/control/status "
+                                                   "within 0.0001 s (error replies: ['Timeout'])"), proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+
+
 def test_bench_drivers(env):
     out = run_script("benchmarks/bench_drivers.py", "--quick", env=env)
     assert rows(out, r"measurement +value \(ms unless noted\)$"), out
@@ -172,8 +185,11 @@ def test_fuzz_robot_side(env):
     kinds = rows(out, r"(trajectory|stop/gripper/fault|control|cell file|plan file|mcap|bridge wire) +[1-9]\d* ")
     assert len(kinds) == 7, out   # every kind of hostile input got at least one case
     assert rows(out, r"total +[7-9] +\d+ +\d+ +0 +0$"), out
-    assert rows(out, r"flood +stops +median ms +p95 ms +max ms +failed$"), out
-    assert rows(out, rf".+ +1 +{NUM} +{NUM} +{NUM} +0$"), out
+    assert rows(out, r"flood +stops +first ms +median ms +p95 ms +max ms +failed +flood gets +answered$"), out
+    assert rows(out, rf"none +1 +{NUM} +{NUM} +{NUM} +{NUM} +0 +0 +0$"), out
+    floods = rows(out, rf"(20k unknown joints|400k schema errors|4 MiB junk|32 MiB \(over the cap\)) +1 +{NUM} "
+                       rf"+{NUM} +{NUM} +{NUM} +0 +[1-9]\d* +\d+$")
+    assert len(floods) == 4, out   # every flood kind: one answered stop while its peer process sent gets
 
 
 def test_bench_sequence(env):
