@@ -365,6 +365,7 @@ def _main(argv: list[str] | None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("toppra").setLevel(logging.WARNING)   # toppra logs every solve at INFO, even with --verbose
     try:
         return int(args.func(args) or 0)
     except user_errors() as exc:   # ours and the libraries' typed errors (subclasses too), in one line

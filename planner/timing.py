@@ -38,7 +38,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-logging.getLogger("toppra").setLevel(logging.WARNING)  # toppra logs every solve at INFO
 
 
 @dataclass(frozen=True)

@@ -27,3 +27,23 @@ def test_no_import_of_the_tests(path):
     names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
     bad = [n for n in names if n == "tests" or n.startswith("tests.")]
     assert not bad, f"{path.relative_to(REPO)} imports {bad} from the test suite"
+
+
+def test_importing_the_planner_leaves_other_loggers_alone():
+    """Library code does not configure loggers at import: the CLI quiets toppra, importing planner.timing does not."""
+    import logging
+    import subprocess
+    import sys
+    code = ("import logging; import planner.timing; import toppra; "
+            "print(logging.getLogger('toppra').level)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == str(logging.NOTSET), f"toppra's logger level set at import: {out.stdout}"
+
+
+def test_the_cli_quiets_toppra_even_when_verbose(tmp_path):
+    import logging
+    from cell import cli
+    logging.getLogger("toppra").setLevel(logging.NOTSET)
+    assert cli._main(["-v", "plan", str(tmp_path / "missing.yaml")]) == 2     # fails on the missing cell file
+    assert logging.getLogger("toppra").level == logging.WARNING
