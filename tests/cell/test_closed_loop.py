@@ -95,10 +95,10 @@ class _StandingRobot:
     """A robot that stands at one joint state (all `_check_hand` asks of the driver)."""
 
     def __init__(self, cell, q):
-        from drivers.base import JointState
+        from drivers.base import RobotState
 
         names = tuple(cell.robot.joint_names)
-        self._state = JointState(names, np.array([q[cell.robot.q_index(n)] for n in names]), np.zeros(len(names)))
+        self._state = RobotState(names, np.array([q[cell.robot.q_index(n)] for n in names]), np.zeros(len(names)))
 
     def state(self):
         return self._state

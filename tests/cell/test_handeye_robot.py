@@ -145,6 +145,10 @@ def test_a_bridge_lost_during_handeye_raises_its_driver_error_not_an_attribute_e
                 return image
 
             with caplog.at_level(logging.WARNING, logger="cell.handeye_robot"):
-                with pytest.raises(DriverError):
+                # the loss surfaces in the next move (a CellError caused by it) or in a driver call (itself)
+                with pytest.raises((DriverError, CellError)) as raised:
                     handeye_on_robot(cell, driver, capture, targets=hand_targets(cell)[:6])
+    err = raised.value
+    assert isinstance(err, DriverError) or isinstance(err.__cause__, DriverError), repr(err)
+    assert "not alive" in str(err) or "lost" in str(err), str(err)
     assert any(f"could not bring the {hb.arm} arm back" in r.getMessage() for r in caplog.records), caplog.text
