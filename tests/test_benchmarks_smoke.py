@@ -174,7 +174,7 @@ def test_bench_runlog_storyboard(env):
 def test_bench_sim_one_case(env):
     out = run_script("benchmarks/bench_sim.py", "--demo-only", "--cases", "1", env=env)
     assert rows(out, r"case +\| planned \| outcome +\| physically assembled"), out
-    (demo,) = rows(out, r"demo +\|")
+    (demo,) = rows(out, r"demo +\| (yes|no) +\|")      # the run row (the model-generation table has a demo row too)
     assert " | error:" not in demo and demo.split("|")[1].strip() in ("yes", "no"), out
 
 
