@@ -29,6 +29,7 @@ def test_no_import_of_the_tests(path):
     assert not bad, f"{path.relative_to(REPO)} imports {bad} from the test suite"
 
 
+@pytest.mark.slow
 def test_importing_the_planner_leaves_other_loggers_alone():
     """Library code does not configure loggers at import: the CLI quiets toppra, importing planner.timing does not."""
     import logging

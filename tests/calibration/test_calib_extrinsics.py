@@ -59,6 +59,7 @@ def targets():
     return hand_poses(14, X_WC_TRUE, X_GM_TRUE, HAND_BOARD, seed=4)
 
 
+@pytest.mark.slow
 def test_table_board_gives_camera_pose_within_2mm_and_0_2deg(table_frames):
     res = extrinsics_from_table(table_frames, CAMERA, TABLE_BOARD, X_WM_TABLE)
     dt, dr = pose_error_mm(res.X_WC, X_WC_TRUE)
@@ -66,6 +67,7 @@ def test_table_board_gives_camera_pose_within_2mm_and_0_2deg(table_frames):
     assert len(res.residuals) == 3 and all(r.reproj_rms_px < 0.5 for r in res.residuals)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["park", "li"])
 def test_hand_eye_gives_camera_pose_within_2mm_and_0_2deg(synth, targets, method):
     arm = MockArm(synth, seed=1)
@@ -137,6 +139,7 @@ def test_reprojection_check_passes_the_truth_and_flags_perturbed_calibrations(ta
             bad.raise_if_bad()
 
 
+@pytest.mark.slow
 def test_target_generator_gives_diverse_poses_that_keep_the_board_in_view(synth):
     X0 = hand_poses(1, X_WC_TRUE, X_GM_TRUE, HAND_BOARD, seed=3, max_tilt_deg=10.0)[0]
     pivot_G = X_GM_TRUE[:3, :3] @ [HAND_BOARD.size_m[0] / 2, HAND_BOARD.size_m[1] / 2, 0] + X_GM_TRUE[:3, 3]

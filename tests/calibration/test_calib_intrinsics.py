@@ -27,6 +27,7 @@ def result(frames):
     return calibrate_intrinsics(frames, BOARD, frame_id="cam0")
 
 
+@pytest.mark.slow
 def test_recovers_focal_lengths_and_principal_point(result):
     K = result.camera.K
     assert abs(K[0, 0] / TRUE.K[0, 0] - 1) < 0.005 and abs(K[1, 1] / TRUE.K[1, 1] - 1) < 0.005

@@ -34,6 +34,7 @@ def planned(cell):
     return plan, timed
 
 
+@pytest.mark.slow
 def test_checkpoints_before_each_pick_and_after_each_lift(planned):
     plan, timed = planned
     cut = chunks(plan, timed)
@@ -50,6 +51,7 @@ def test_checkpoints_before_each_pick_and_after_each_lift(planned):
     assert sorted(widths) == opens and all(0 < w <= 0.085 for w in widths.values())
 
 
+@pytest.mark.slow
 def test_expected_poses_follow_the_placements(cell, planned):
     plan, _ = planned
     last = len(plan.segments)

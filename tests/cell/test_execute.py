@@ -48,6 +48,7 @@ def settle(driver, timeout_s: float = 3.0):
         time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_a_stop_while_the_trajectory_is_being_sent_stops_it(rig):
     cell, driver = rig
     traj = swing_from_here(cell, driver)
@@ -71,6 +72,7 @@ def test_a_stop_while_the_trajectory_is_being_sent_stops_it(rig):
     assert abs(q[0] - traj.q[-1][0]) > 0.3, "the arm reached the trajectory's end"
 
 
+@pytest.mark.slow
 def test_a_step_timeout_stops_the_robot_and_says_so(rig):
     cell, driver = rig
     traj = swing_from_here(cell, driver, sign=-1.0)
@@ -87,6 +89,7 @@ def test_a_step_timeout_stops_the_robot_and_says_so(rig):
     assert abs(state.position_of(JOINTS)[0] - traj.q[-1][0]) > 0.3
 
 
+@pytest.mark.slow
 def test_unknown_time_factor_waits_for_a_slow_bridge_instead_of_timing_out(rig):
     cell, driver = rig
     traj = swing_from_here(cell, driver, sign=1.0)
@@ -99,6 +102,7 @@ def test_unknown_time_factor_waits_for_a_slow_bridge_instead_of_timing_out(rig):
     np.testing.assert_allclose(settle(driver).position_of(JOINTS), traj.q[-1], atol=1e-3)
 
 
+@pytest.mark.slow
 def test_a_gripper_waits_for_the_arm_at_rest_where_the_last_trajectory_ended(rig):
     cell, driver = rig
     traj = swing_from_here(cell, driver, sign=-1.0)

@@ -38,6 +38,7 @@ def cell_file(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_the_demo_hand_board_targets_are_reachable_collision_free_and_in_view(cell_file):
     cell = Cell.load(cell_file)
     spec, hb, _ = hand_board(cell)
@@ -55,6 +56,7 @@ def test_the_demo_hand_board_targets_are_reachable_collision_free_and_in_view(ce
         assert np.all(p_C[:, 2] > 0) and np.all((uv > 0) & (uv < [camera.width, camera.height]))
 
 
+@pytest.mark.slow
 def test_handeye_through_the_zenoh_mock_bridge_recovers_the_camera_pose(cell_file, capsys):
     cell = Cell.load(cell_file)
     _, X_WC_true = synthetic_truth(cell)
@@ -101,6 +103,7 @@ def test_handeye_through_the_zenoh_mock_bridge_recovers_the_camera_pose(cell_fil
             assert np.max(np.abs(robot_q(cell, driver) - q_start)) < 1e-3
 
 
+@pytest.mark.slow
 def test_handeye_needs_a_live_or_synthetic_source_and_a_robot(cell_file, capsys):
     # zenoh is the default robot connection: without a bridge running the reason says to start one
     rc = cli.main(["calibrate", "extrinsics", str(cell_file), "--method", "handeye", "--source", "synthetic",
@@ -124,6 +127,7 @@ def test_a_cell_loads_before_its_first_intrinsics_calibration(cell_file, tmp_pat
         cell_camera(cell)
 
 
+@pytest.mark.slow
 def test_a_bridge_lost_during_handeye_raises_its_driver_error_not_an_attribute_error(cell_file, caplog):
     """The bridge dies after the first view: the real DriverError comes out, and going home is only logged."""
     import logging

@@ -20,6 +20,7 @@ def planned(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_plan_check_json_includes_timed_trajectories_that_pass_the_validator(planned, capsys):
     plan_path = planned / "plan.json"
     png = planned / "story.png"
@@ -36,6 +37,7 @@ def test_plan_check_json_includes_timed_trajectories_that_pass_the_validator(pla
     assert png.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_plan_summary_reports_base_arms_regrasps_and_cycle_time(capsys):
     assert main(["plan", DEMO]) == 0
     out = capsys.readouterr().out
@@ -43,6 +45,7 @@ def test_plan_summary_reports_base_arms_regrasps_and_cycle_time(capsys):
     assert "regrasp" in out and "robot cycle time" in out and "planning time" in out
 
 
+@pytest.mark.slow
 def test_candidates_table_and_json(capsys, tmp_path):
     assert main(["candidates", DEMO, "--png", str(tmp_path / "c.png")]) == 0
     out = capsys.readouterr().out
@@ -93,6 +96,7 @@ def test_a_failed_plan_prints_its_reason_first_on_stderr(capsys, tmp_path):
     assert first.startswith("error: ") and len(first) > len("error: ") + 10, err
 
 
+@pytest.mark.slow
 def test_run_log_goes_beside_the_cell_file_wherever_the_command_runs(capsys, tmp_path, monkeypatch):
     from cell.demo import write_demo_cell
 

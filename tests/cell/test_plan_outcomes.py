@@ -22,6 +22,7 @@ def cells(tmp_path_factory):
     return {c.name: c.cell for c in write_catalogue(out, ["too_wide", "out_of_reach"])}, out
 
 
+@pytest.mark.slow
 def test_no_grasp_in_the_stroke_is_infeasible_with_json_and_a_failure_picture(cells, capsys):
     paths, out = cells
     png = out / "too_wide.png"

@@ -48,6 +48,7 @@ def test_stage_log_says_stages_and_heartbeats_on_a_terminal_only():
     assert pipe.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_plan_plot_writes_the_timing_plot_and_shows_progress(tmp_path, capsys, monkeypatch):
     err = Tty()
     monkeypatch.setattr("sys.stderr", err)
@@ -67,6 +68,7 @@ def test_candidates_show_progress_on_a_terminal(capsys, monkeypatch):
     assert "] candidates 14 candidates" in err.getvalue()
 
 
+@pytest.mark.slow
 def test_storyboard_frames_are_plain_words_with_time_and_step(demo_plan):
     cell, plan = demo_plan
     frames = plan_keyframes(plan, cell.robot)
@@ -90,6 +92,7 @@ def test_view_cli_serves_on_loopback_and_refuses_bad_targets(tmp_path, capsys):
     assert "neither a cell" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_plan_view_opens_the_viewer_on_the_fresh_plan(capsys):
     assert main(["plan", DEMO, "--view", "--port", "0", "--view-seconds", "0.3"]) == 0
     out = capsys.readouterr().out

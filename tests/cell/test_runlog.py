@@ -158,6 +158,7 @@ _KILLED_WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_sigkilled_writer_leaves_a_file_readable_up_to_the_kill(tmp_path):
     path = tmp_path / "run.mcap"
     proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path)], cwd=REPO, stdout=subprocess.PIPE,
@@ -229,6 +230,7 @@ def test_progress_draws_only_on_a_terminal():
     assert pipe.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_closing_the_log_while_the_state_recorder_writes_loses_nothing_and_raises_nothing(tmp_path):
     from cell.demo import write_demo_cell
     from cell.robot_link import bridge_process, connect_driver

@@ -91,6 +91,7 @@ def served(tmp_path_factory):
             client.close()
 
 
+@pytest.mark.slow
 def test_plain_client_teaches_plans_runs_is_refused_while_busy_and_stops(served):
     cell, service, pc, _ = served
     assert [str(r.ok.key_expr) for r in pc.s.liveliness().get(f"{CTRL}/alive", timeout=2.0)] == [f"{CTRL}/alive"]
@@ -161,6 +162,7 @@ def test_plain_client_teaches_plans_runs_is_refused_while_busy_and_stops(served)
     assert stop_to_result_s < 3.0
 
 
+@pytest.mark.slow
 def test_stop_during_planning_ends_the_job_and_the_service_takes_the_next(served):
     cell, service, pc, _ = served
     assert service.idle.wait(10.0)
@@ -186,6 +188,7 @@ def test_stop_during_planning_ends_the_job_and_the_service_takes_the_next(served
     assert pc.ask("stop", {"version": 1})["stopped"] is None          # idle: stop is still accepted
 
 
+@pytest.mark.slow
 def test_cell_remote_status_reads_the_service(served, capsys):
     from cell.remote import register
 

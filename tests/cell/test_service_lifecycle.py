@@ -26,6 +26,7 @@ def cell(tmp_path):
     return Cell.load(write_demo_cell(tmp_path, free_port()))
 
 
+@pytest.mark.slow
 def test_a_failed_worker_spawn_releases_the_session(cell, tmp_path, monkeypatch):
     ep = f"tcp/127.0.0.1:{free_port()}"
 
@@ -40,6 +41,7 @@ def test_a_failed_worker_spawn_releases_the_session(cell, tmp_path, monkeypatch)
     service.close()                               # nothing left to close: a no-op
 
 
+@pytest.mark.slow
 def test_close_releases_the_session_when_ending_a_worker_fails(cell, tmp_path, monkeypatch):
     ep = f"tcp/127.0.0.1:{free_port()}"
     service = CellService(cell, listen=ep, log_dir=tmp_path / "runs").connect()

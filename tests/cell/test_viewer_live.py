@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import time
 
+import pytest
 import numpy as np
 
 from cell.build import Cell
@@ -23,6 +24,7 @@ def _right_hand_mm(text: str) -> np.ndarray:
     return np.array([float(v) for v in HAND.search(text).groups()])
 
 
+@pytest.mark.slow
 def test_live_viewer_follows_the_robot_moved_by_another_client(tmp_path):
     cell = Cell.load(write_demo_cell(tmp_path))
     scene = CellScene(cell)
@@ -57,6 +59,7 @@ def test_live_viewer_follows_the_robot_moved_by_another_client(tmp_path):
     assert np.allclose(after, 1000 * scene.link_poses(q)["right_hand"][:3, 3], atol=0.2)
 
 
+@pytest.mark.slow
 def test_serve_with_a_view_port_serves_the_live_viewer_on_loopback(tmp_path, capsys):
     import threading
     import urllib.request

@@ -100,6 +100,7 @@ def test_perceive_with_a_wrong_topic_gives_the_perception_error(run):
                            "image topics there: ['/camera/image_raw/compressed']")
 
 
+@pytest.mark.slow
 def test_teach_writes_the_teach_file_and_keeps_a_backup(run, cell_copy):
     rc, out, _ = run("teach", cell_copy, "--source", DATA / "teach.mcap", "--json")
     assert rc == 0
@@ -125,6 +126,7 @@ def test_teach_refuses_a_scene_without_the_peg(run, cell_copy):
     assert not (cell_copy.parent / "teach.yaml").exists()
 
 
+@pytest.mark.slow
 def test_calibrate_intrinsics_from_a_folder_of_charuco_views_writes_a_loadable_camera_file(run, tmp_path):
     truth, _ = demo_camera()
     views = tmp_path / "views"
@@ -141,6 +143,7 @@ def test_calibrate_intrinsics_from_a_folder_of_charuco_views_writes_a_loadable_c
     assert np.hypot(*(cam.K[:2, 2] - truth.K[:2, 2])) < 2.0
 
 
+@pytest.mark.slow
 def test_calibrate_intrinsics_with_the_wrong_dictionary_says_so(run, tmp_path):
     truth, _ = demo_camera()
     views = tmp_path / "views"
@@ -152,6 +155,7 @@ def test_calibrate_intrinsics_with_the_wrong_dictionary_says_so(run, tmp_path):
     assert rc == 2 and "DICT_5X5" in err and not (tmp_path / "camera.yaml").exists()
 
 
+@pytest.mark.slow
 def test_calibrate_extrinsics_table_writes_X_WC_into_the_cells_file(run, cell_copy, tmp_path):
     cell = Cell.load(cell_copy)
     truth, X_WC_true = demo_camera()
@@ -170,6 +174,7 @@ def test_calibrate_extrinsics_table_writes_X_WC_into_the_cells_file(run, cell_co
     assert dt < 2.0 and dr < 0.2, (dt, dr)
 
 
+@pytest.mark.slow
 def test_calibrate_extrinsics_handeye_without_a_robot_says_what_is_needed(run, cell_copy):
     rc, _, err = run("calibrate", "extrinsics", cell_copy, "--method", "handeye", "--robot", "zenoh")
     assert rc == 2 and "hand-eye needs a connected robot: start `cell bridge`" in err

@@ -63,6 +63,7 @@ def replay_part_poses(cell: Cell, outcome) -> dict[str, np.ndarray]:
     return poses
 
 
+@pytest.mark.slow
 def test_demo_run_assembles_the_parts(demo, demo_run):
     cell, taught, _ = demo
     outcome, _ = demo_run
@@ -80,6 +81,7 @@ def test_demo_run_assembles_the_parts(demo, demo_run):
     assert abs(X_WA_goal[2, 3] - cell.config.table.height_m) < 1e-6
 
 
+@pytest.mark.slow
 def test_run_log_reads_back_with_every_stage(demo_run):
     _, log_path = demo_run
     log = read_runlog(log_path)
@@ -93,6 +95,7 @@ def test_run_log_reads_back_with_every_stage(demo_run):
     assert log.last("/perception/poses")["peg"]["found"]
 
 
+@pytest.mark.slow
 def test_missing_part_gives_part_not_found_and_no_motion(demo):
     cell, taught, out = demo
     with bridge_process(cell, "mock", time_factor=TIME_FACTOR) as proc:
@@ -107,6 +110,7 @@ def test_missing_part_gives_part_not_found_and_no_motion(demo):
     assert np.array_equal(before, after)
 
 
+@pytest.mark.slow
 def test_killing_the_bridge_mid_run_is_reported_and_the_log_is_complete_up_to_it(demo):
     cell, taught, out = demo
     log_path = out / "killed.mcap"
@@ -132,6 +136,7 @@ def test_killing_the_bridge_mid_run_is_reported_and_the_log_is_complete_up_to_it
     assert "abort" in story.stages and "plan" in story.stages
 
 
+@pytest.mark.slow
 def test_replay_counts_the_planned_steps_of_a_real_run(demo_run):
     outcome, log_path = demo_run
     from cell.replay import format_story, replay_story
@@ -142,6 +147,7 @@ def test_replay_counts_the_planned_steps_of_a_real_run(demo_run):
     assert "planned steps ?" not in format_story(story)
 
 
+@pytest.mark.slow
 def test_saved_plan_without_a_source_is_checked_against_the_cell_files_initial_poses(demo, demo_run, tmp_path):
     cell, taught, out = demo
     outcome, _ = demo_run

@@ -27,6 +27,7 @@ def _states_of(drv, h, into: list):
     return drv._session.declare_subscriber(drv.keys.state, h.record(into))
 
 
+@pytest.mark.slow
 def test_executed_trajectory_is_followed_by_the_published_states(start_bridge, h):
     b = start_bridge()
     with b.client() as drv:
@@ -56,6 +57,7 @@ def test_executed_trajectory_is_followed_by_the_published_states(start_bridge, h
         assert all(np.allclose(np.array(s["positions"])[others], traj.positions[0, others]) for _, s in moving)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("breakage,kind", [
     ("unknown_joint", "unknown_joint"), ("position", "position_high"), ("velocity", "velocity"),
     ("acceleration", "acceleration"), ("nan", "not_finite"), ("times", "time_not_increasing"),
@@ -89,6 +91,7 @@ def test_each_kind_of_invalid_trajectory_is_rejected_over_the_wire(shared_bridge
         assert drv.state().executing is None                               # nothing started moving
 
 
+@pytest.mark.slow
 def test_second_trajectory_while_busy_is_refused_and_stop_brakes_within_ruckig_limits(start_bridge, h, limits):
     b = start_bridge()
     with b.client() as drv:
@@ -124,6 +127,7 @@ def test_second_trajectory_while_busy_is_refused_and_stop_brakes_within_ruckig_l
         assert traj.positions[-1, j] < q_end < traj.positions[0, j]         # stopped short of the goal
 
 
+@pytest.mark.slow
 def test_bridge_stops_by_itself_when_the_commanding_client_is_killed(start_bridge, h, tmp_path):
     b = start_bridge()
     with b.client() as watcher:
@@ -156,6 +160,7 @@ def test_bridge_stops_by_itself_when_the_commanding_client_is_killed(start_bridg
         assert abs(st.velocities[j]) < 1e-9 and st.positions[j] > traj.positions[-1, j] + 0.1
 
 
+@pytest.mark.slow
 def test_client_reports_a_killed_bridge_within_one_second(start_bridge, h):
     b = start_bridge()
     with b.client() as drv:
@@ -170,6 +175,7 @@ def test_client_reports_a_killed_bridge_within_one_second(start_bridge, h):
             drv.state()
 
 
+@pytest.mark.slow
 def test_gripper_takes_its_time_and_shows_in_the_state(shared_bridge, h):
     with shared_bridge.client() as drv:
         drv.gripper("right", "open")
@@ -181,6 +187,7 @@ def test_gripper_takes_its_time_and_shows_in_the_state(shared_bridge, h):
             drv.gripper("middle", "close")
 
 
+@pytest.mark.slow
 def test_fault_switches_reject_drop_feedback_and_joint_fault(shared_bridge, h):
     with shared_bridge.client() as drv:
         def fault(**kw):
@@ -213,6 +220,7 @@ def test_fault_switches_reject_drop_feedback_and_joint_fault(shared_bridge, h):
         assert fault(joint_fault={"joint": "NOPE", "at_fraction": 0.1})["ok"] is False
 
 
+@pytest.mark.slow
 def test_bridge_dying_mid_trajectory_is_seen_as_lost(start_bridge, h):
     b = start_bridge("--fault", "die_at=0.3")
     with b.client() as drv:
@@ -228,6 +236,7 @@ def _fault(drv, **kw) -> dict:
     return json.loads(rep[0].ok.payload.to_bytes())
 
 
+@pytest.mark.slow
 def test_trajectory_whose_reply_never_came_is_stopped_and_never_runs(shared_bridge, h):
     with shared_bridge.client(query_timeout_s=0.3) as drv:
         events: list = []
@@ -273,6 +282,7 @@ def test_client_token_outside_the_clients_key_is_refused(shared_bridge, h):
         assert drv.state().executing is None
 
 
+@pytest.mark.slow
 def test_urdf_limits_follow_the_controller_order_not_the_file_order(start_bridge, h, tmp_path):
     import xml.etree.ElementTree as ET
     root = ET.parse(h.URDF).getroot()
@@ -290,6 +300,7 @@ def test_urdf_limits_follow_the_controller_order_not_the_file_order(start_bridge
         assert np.allclose(st.positions, h.INIT_Q, atol=1e-9)          # --initial landed on the right joints
 
 
+@pytest.mark.slow
 def test_bad_initial_positions_are_a_clear_error_not_a_traceback(limits_file, h):
     procs = [subprocess.Popen([sys.executable, "-m", "drivers.bridge", "--cell-id", "t", "--listen",
                                f"tcp/127.0.0.1:{h.free_port()}", "--limits", str(limits_file), "--initial", bad],

@@ -79,6 +79,7 @@ def test_deployment_config_file_is_loaded_as_written(tmp_path):
         load_config(tmp_path / "bad.json5")
 
 
+@pytest.mark.slow
 def test_bridge_process_opens_no_udp_socket_and_listens_only_on_loopback(start_bridge):
     b = start_bridge()
     with b.client() as drv:                        # a connected client: the bridge holds a live link too
@@ -134,6 +135,7 @@ def test_a_deployment_file_that_exposes_the_session_gets_one_warning_line_per_ex
     assert all("\n" not in line and str(p) in line for line in lines)
 
 
+@pytest.mark.slow
 def test_bridge_with_an_acl_only_file_opens_no_udp_socket_and_obeys_the_acl(start_bridge, tmp_path):
     p = tmp_path / "acl.json5"
     p.write_text(ACL_ONLY)
@@ -148,6 +150,7 @@ def test_bridge_with_an_acl_only_file_opens_no_udp_socket_and_obeys_the_acl(star
         assert [r for r in fault if r.ok is not None] == []                    # the ACL denies the fault key
 
 
+@pytest.mark.slow
 def test_bridge_and_clients_use_their_own_config_files_on_one_host(limits_file, tmp_path, h):
     port = h.free_port()
     robot = tmp_path / "robot.json5"

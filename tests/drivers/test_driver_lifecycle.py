@@ -27,6 +27,7 @@ def test_an_opened_backend_is_inactive_until_activated(limits, h):
         be.close()
 
 
+@pytest.mark.slow
 def test_an_inactive_backend_behind_the_bridge_publishes_state_and_refuses_commands(limits, h):
     port = h.free_port()
     be = MockBackend(limits, initial_q=h.INIT_Q, time_factor=10.0)
@@ -48,6 +49,7 @@ def test_an_inactive_backend_behind_the_bridge_publishes_state_and_refuses_comma
     assert not be.active
 
 
+@pytest.mark.slow
 def test_the_bridge_has_all_its_state_from_construction_and_closes_unstarted(limits, h):
     port = h.free_port()
     bridge = Bridge(BridgeConfig(cell_id="attrs", listen=[f"tcp/127.0.0.1:{port}"]), limits, MockBackend(limits))

@@ -62,6 +62,7 @@ def test_missing_nextage_ros_bridge_is_a_clear_driver_error(limits):
         NextageBackend(limits).open()
 
 
+@pytest.mark.slow
 def test_trajectory_goes_to_the_moving_groups_in_radians_with_per_pose_durations(limits, fake, h):
     be = NextageBackend(limits, client_factory=lambda: fake)
     be.open()
@@ -84,6 +85,7 @@ def test_trajectory_goes_to_the_moving_groups_in_radians_with_per_pose_durations
         be.close()
 
 
+@pytest.mark.slow
 def test_stop_clears_the_group_and_plays_the_ruckig_braking_profile(limits, fake, h):
     be = NextageBackend(limits, client_factory=lambda: fake)
     be.open()
@@ -122,6 +124,7 @@ def test_wrong_joint_order_is_refused(limits):
         NextageBackend(RobotLimits(tuple(reversed(limits.joints))))
 
 
+@pytest.mark.slow
 def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
     port = h.free_port()
     be = NextageBackend(limits, client_factory=lambda: fake, gripper_open_s=0.01, gripper_close_s=0.01)
@@ -138,6 +141,7 @@ def test_bridge_with_the_nextage_backend_serves_the_protocol(limits, fake, h):
             assert h.wait_until(lambda: np.allclose(drv.state().positions, q1, atol=1e-9), 1.0)
 
 
+@pytest.mark.slow
 def test_stop_also_holds_a_resting_group_whose_motion_comes_later(limits, fake, h):
     be = NextageBackend(limits, client_factory=lambda: fake)
     be.open()
@@ -170,6 +174,7 @@ def test_stop_also_holds_a_resting_group_whose_motion_comes_later(limits, fake, 
         be.close()
 
 
+@pytest.mark.slow
 def test_bridge_that_fails_to_start_releases_the_robot_and_the_port(limits, fake, h):
     from drivers.zenoh_config import loopback_config, open_session
     port = h.free_port()

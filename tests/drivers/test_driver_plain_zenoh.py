@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 
+import pytest
 import zenoh
 
 
@@ -30,6 +31,7 @@ def _wait(pred, timeout_s: float) -> bool:
     return pred()
 
 
+@pytest.mark.slow
 def test_plain_zenoh_client_moves_grips_and_stops_the_robot(shared_bridge):
     root = f"cell/{shared_bridge.cell_id}/robot"
     s = _session(shared_bridge.endpoint)

@@ -126,6 +126,7 @@ def test_a_joint_outside_its_limits_may_only_come_back_slowly(h, limits):
     assert trajectory_violations(m.trajectory_to_msg(h.min_jerk(q_out, elsewhere, 2.0), "x"), limits, q_out) == []
 
 
+@pytest.mark.slow
 def test_recovery_move_runs_on_a_bridge_whose_robot_starts_outside(start_bridge, limits, h):
     j = h.NAMES.index("HEAD_JOINT0")
     q_out = h.INIT_Q.copy()
@@ -202,6 +203,7 @@ def test_the_budget_for_giving_up_on_a_frozen_bridge_is_under_1_5_s():
     assert DEFAULT_LEASE_MS / 1000 + LOST_CLOSE_TIMEOUT_S <= 1.1 and LOST_CLOSE_TIMEOUT_S < CLOSE_TIMEOUT_S
 
 
+@pytest.mark.slow
 def test_a_client_process_lets_go_of_a_sigstopped_bridge_and_exits_without_waiting_for_it(start_bridge, h, tmp_path):
     b = start_bridge()
     child = _client_process(b, h, _trajectory_file(b, h, tmp_path, 5.0), "wait")
@@ -224,6 +226,7 @@ def test_a_client_process_lets_go_of_a_sigstopped_bridge_and_exits_without_waiti
     assert "close still waits for a peer" in err, err
 
 
+@pytest.mark.slow
 def test_a_client_process_whose_bridge_is_fine_exits_normally(start_bridge, h, tmp_path):
     b = start_bridge()
     child = _client_process(b, h, _trajectory_file(b, h, tmp_path, 0.5), "wait")
@@ -243,6 +246,7 @@ def test_a_client_process_whose_bridge_is_fine_exits_normally(start_bridge, h, t
     assert [x.split()[0] for x in lines] == expected and code == 0, (lines, err)
 
 
+@pytest.mark.slow
 def test_mock_never_jumps_after_its_process_was_frozen(start_bridge, h):
     b = start_bridge()
     with b.client() as drv:
@@ -266,6 +270,7 @@ def test_mock_never_jumps_after_its_process_was_frozen(start_bridge, h):
     assert steps.max() < 0.02, steps.max()                # 0.5 s at 0.37 rad/s would be a 0.19 rad jump
 
 
+@pytest.mark.slow
 def test_a_trajectory_orphaned_by_a_long_freeze_is_stopped_without_a_jump(start_bridge, h):
     b = start_bridge()
     # a watcher whose own lease (10 s) outlives the freeze, so it keeps hearing the bridge afterwards
@@ -305,6 +310,7 @@ time.sleep(60)
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_bridge_exits_when_the_process_that_started_it_dies(h, limits_file, sig):
     port = h.free_port()

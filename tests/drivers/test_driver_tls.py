@@ -31,6 +31,7 @@ def _certificates(d) -> None:
              "-out", "bridge.pem", "-days", "2", "-extfile", "ext.cnf", cwd=d)
 
 
+@pytest.mark.slow
 def test_a_client_reaches_a_bridge_over_tls_only_with_the_right_ca(tmp_path, limits, h):
     from drivers.backends.mock import MockBackend
     from drivers.bridge import Bridge, BridgeConfig

@@ -29,6 +29,7 @@ def _plan(drv, h, joint: str, delta: float, duration_s: float):
 
 
 # ---- 2: gripper commands are gated -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_only_the_owner_of_a_running_trajectory_may_command_a_gripper(start_bridge, h):
     b = start_bridge()
     with b.client() as owner, b.client() as other:
@@ -47,6 +48,7 @@ def test_only_the_owner_of_a_running_trajectory_may_command_a_gripper(start_brid
         assert owner.gripper("left", "open") == "open"
 
 
+@pytest.mark.slow
 def test_gripper_commands_run_one_at_a_time(start_bridge, h):
     b = start_bridge("--gripper-time", "0.6")
     with b.client() as a, b.client() as c:
@@ -61,6 +63,7 @@ def test_gripper_commands_run_one_at_a_time(start_bridge, h):
 
 
 # ---- 9: wildcard queries -------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_payloadless_wildcard_get_commands_nothing_and_replies_on_exact_keys(start_bridge, h):
     b = start_bridge()
     with b.client() as drv:
@@ -81,6 +84,7 @@ def test_a_payloadless_wildcard_get_commands_nothing_and_replies_on_exact_keys(s
 
 
 # ---- 10: one message cannot stall the bridge -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_huge_and_pathological_messages_are_refused_briefly_and_bounded(shared_bridge, h):
     with shared_bridge.client() as drv:
         s = drv._session
@@ -103,6 +107,7 @@ def test_huge_and_pathological_messages_are_refused_briefly_and_bounded(shared_b
         assert drv.state() is not None                                      # and it still publishes
 
 
+@pytest.mark.slow
 def test_stop_is_answered_while_another_peer_floods_the_bridge(start_bridge, h):
     b = start_bridge()
     with b.client() as drv:
@@ -157,6 +162,7 @@ def test_protocol_messages_do_not_coerce_strings_or_numbers(model, body):
 
 
 # ---- 15: the bridge's log --------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_bridge_logs_every_admitted_and_rejected_trajectory_and_every_stop(start_bridge, h):
     b = start_bridge("--log-level", "INFO")
     with b.client() as drv:
@@ -171,6 +177,7 @@ def test_bridge_logs_every_admitted_and_rejected_trajectory_and_every_stop(start
     assert "stop (stop from client" in log
 
 
+@pytest.mark.slow
 def test_a_stop_is_answered_while_another_key_is_flooded_and_its_handler_is_stuck(limits, h):
     """Queries for one key wait in that key's own bounded ring: a handler that never finishes (a long validation)
     and a flood behind it leave zenoh's network threads free, so a stop from another peer is still answered."""

@@ -36,6 +36,7 @@ def run_log(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", DAMAGES)
 def test_calibrate_on_a_damaged_recording_says_why_in_its_first_stderr_line(damage, tmp_path):
     bad = DAMAGES[damage](SCENE, tmp_path)
@@ -46,6 +47,7 @@ def test_calibrate_on_a_damaged_recording_says_why_in_its_first_stderr_line(dama
     assert not (tmp_path / "K.yaml").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", DAMAGES)
 def test_replay_of_a_damaged_run_log_tells_the_story_up_to_the_damage(damage, run_log, tmp_path):
     bad = DAMAGES[damage](run_log, tmp_path)

@@ -11,6 +11,7 @@ import json
 import random
 import time
 
+import pytest
 import zenoh
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 from mutations import (CONTROL_DOCS, SMALL_DOCS, damage_bytes, damaged_mcap, mcap_seed_bytes, mutate_json,
@@ -40,6 +41,7 @@ def test_control_requests(oracles, seed, name):
     assert oracles.control(name, small_payload(random.Random(seed), CONTROL_DOCS[name])) in ("ok", "typed")
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=SEEDS)
 def test_cell_file_mutations(oracles, seed):
@@ -68,6 +70,7 @@ def test_damaged_recordings(oracles, seed):
 _MCAP = mcap_seed_bytes()
 
 
+@pytest.mark.slow
 def test_the_bridge_answers_every_fuzzed_query_and_survives(bridge):
     endpoint, proc = bridge
     s = zenoh.open(loopback_config([], [endpoint]))

@@ -46,6 +46,7 @@ def table_results(demo, scenes, condition, detector=None):
     return res
 
 
+@pytest.mark.slow
 def test_generator_truth_agrees_with_the_detector_on_clean_images(demo, scenes):
     # the generator's own projection of the marker corners is where the detector finds them (< 0.5 px median)
     gen, items = scenes
@@ -74,6 +75,7 @@ def test_rotation_on_clean_images_is_within_half_a_degree(demo, scenes):
         assert len(rot) == N_SCENES and max(rot) < 0.5, (part, rot)
 
 
+@pytest.mark.slow
 def test_gamma_encoded_images_keep_the_parts_on_the_table(demo, scenes):
     # gamma 2.2 moves unlinearised corners inward: a small marker then looks 2-4 cm deeper than the table. The
     # snap must still find the part (not "not lying on the table"), and image_gamma 2.2 removes the corner bias.

@@ -114,6 +114,7 @@ def test_stem_grasps_are_blocked_by_the_block_at_the_assembled_pose(robot, world
     assert removed["gripper_table"] + removed["gripper_parts"] == len(stem_only)
 
 
+@pytest.mark.slow
 def test_insertion_paths_follow_the_straight_line(robot, world, demo_parts, grasps, q_init):
     result = plan_assembly_level(demo_parts, _pose(0, 0, 0.025), robot, world, grasps, AssemblySettings(q_rest=q_init))
     c = next(c for c in result.accepted if c.base == "block")

@@ -48,6 +48,7 @@ def demo_result(robot, world, demo_parts, demo_grasps, q_init):
     return plan_assembly_level(demo_parts, X_AB_DEMO, robot, world, demo_grasps, AssemblySettings(q_rest=q_init))
 
 
+@pytest.mark.slow
 def test_demo_cell_has_accepted_candidates_and_two_rejection_reasons(demo_result, demo_parts):
     cands = demo_result.candidates
     # block has 6 stable placements, peg 8: one candidate each, base A first

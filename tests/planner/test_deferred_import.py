@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -15,10 +17,12 @@ def _run(code: str) -> str:
     return out.stdout.strip()
 
 
+@pytest.mark.slow
 def test_timing_import_does_not_run_pyplot():
     assert _run("import sys, planner.timing; print('matplotlib.figure' in sys.modules)") == "False"
 
 
+@pytest.mark.slow
 def test_pyplot_works_after_deferral_and_becomes_the_real_module():
     out = _run("import sys, types, planner.timing, toppra.algorithm.algorithm as alg\n"
                "import matplotlib.pyplot as plt\n"

@@ -23,6 +23,7 @@ def holed_block() -> PartModel:
     return PartModel.from_mesh("holed", mesh)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", list(HandOpening))
 def test_every_grasp_of_a_holed_block_can_close(holed_block, mode):
     """Checked independently (python-fcl box swept from the opening to the contact found by ray casting): no

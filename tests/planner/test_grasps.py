@@ -85,6 +85,7 @@ def test_every_grasp_is_collision_free_with_its_part_and_the_checker_can_see_col
     assert gripper_hits_part(part_obj, grasps.X_PG[0], 0.0)
 
 
+@pytest.mark.slow
 def test_grasps_are_sorted_by_com_axis_distance_and_have_no_near_duplicates(planned):
     part, grasps = planned
     u = grasps.X_PG[:, :3, 1]

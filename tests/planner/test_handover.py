@@ -69,6 +69,7 @@ def _hits(a: list, b: list) -> bool:
     return any(fcl.collide(x, y, fcl.CollisionRequest(), fcl.CollisionResult()) for x in a for y in b)
 
 
+@pytest.mark.slow
 def test_hand_over_pairs_have_valid_iks_and_grippers_that_never_collide(cell, peg_poses):
     problem, access, poses = peg_poses
     robot, gripper, grasps = cell.robot, cell.robot.gripper, problem.grasps["peg"]

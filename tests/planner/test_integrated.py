@@ -61,6 +61,7 @@ def _paths_digest(plan: PlanResult) -> str:
 
 
 # -- the demo ---------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_demo_solved_with_a_regrasp_and_independent_check_passes(demo):
     cell, problem, options, _, plan, _ = demo
     assert plan.status is PlanStatus.SOLVED, plan.reason
@@ -91,6 +92,7 @@ def test_plan_survives_json_round_trip_and_still_checks(demo):
     assert _checker(cell, problem).check(again).ok
 
 
+@pytest.mark.slow
 def test_checker_rejects_corrupted_plans(demo):
     """The checker is only worth something if it fails: collision, a jump, a missing close, a bad close."""
     cell, problem, _, _, plan, _ = demo
@@ -127,6 +129,7 @@ def test_checker_rejects_corrupted_plans(demo):
 
 
 # -- the other base ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_peg_first_variant_falls_back_to_the_block_as_base(demo):
     cell = Cell.load(PEG_FIRST)
     assert cell.part_names == ["peg", "block"]
@@ -189,6 +192,7 @@ def test_tiny_time_limit_times_out_with_a_reason(demo):
 
 
 # -- determinism, caches ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_same_seed_gives_the_same_plan_in_fresh_processes():
     script = textwrap.dedent(f"""
         import hashlib, sys
@@ -213,6 +217,7 @@ def test_same_seed_gives_the_same_plan_in_fresh_processes():
     assert outs[0] == outs[1]
 
 
+@pytest.mark.slow
 def test_moved_part_replans_from_cached_grasps_and_session_faster(tmp_path, caplog):
     cell = Cell.load(DEMO)
     cache = GraspCache(tmp_path)
@@ -279,6 +284,7 @@ def test_a_bad_grasp_found_in_the_search_is_an_invalid_input_result_not_an_excep
     assert plan.reason == "grasp of part 'block' has a rotation block that is not a rotation matrix"
 
 
+@pytest.mark.slow
 def test_a_path_through_an_intermediate_placement_without_regrasp_re_picks_the_part(demo):
     """start(h) -> int(h) -> goal(h): the part is placed at the intermediate spot and picked again with the same
     hold, so it ends at the goal and the hand ends empty (the path a failed direct carry leaves)."""

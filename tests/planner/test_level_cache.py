@@ -21,6 +21,7 @@ def inputs(robot, world, demo_parts, q_init):
     return demo_parts, X_AB, grasps, AssemblySettings(q_rest=q_init)
 
 
+@pytest.mark.slow
 def test_second_call_loads_the_same_answer(tmp_path, robot, world, inputs, caplog):
     parts, X_AB, grasps, settings = inputs
     cache = AssemblyLevelCache(tmp_path)
@@ -46,6 +47,7 @@ def test_any_changed_input_changes_the_key(robot, world, inputs):
     assert assembly_level_key(heavier, X_AB, world, grasps, settings) != key
 
 
+@pytest.mark.slow
 def test_a_broken_entry_is_recomputed_with_a_warning(tmp_path, robot, world, inputs, caplog):
     parts, X_AB, grasps, settings = inputs
     cache = AssemblyLevelCache(tmp_path)
@@ -84,6 +86,7 @@ def test_a_crafted_cache_entry_never_runs_code(tmp_path, inputs, world):
     assert cache.load(key) is None and not marker.exists()
 
 
+@pytest.mark.slow
 def test_entries_are_plain_arrays_and_json(tmp_path, robot, world, inputs):
     import json
     parts, X_AB, grasps, settings = inputs

@@ -175,6 +175,7 @@ def test_held_part_is_checked_against_the_table(robot, world, carry_pair, demo_p
     assert free.ok, free.reason
 
 
+@pytest.mark.slow
 def test_same_seed_same_path_in_fresh_processes():
     script = textwrap.dedent(f"""
         import hashlib, numpy as np, sys

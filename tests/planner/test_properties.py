@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import numpy as np
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
@@ -58,6 +59,7 @@ def timed_plans(draw):
     return TimedPlan(200.0, tuple(motions), events)
 
 
+@pytest.mark.slow
 @settings(max_examples=100, deadline=None)
 @given(timed_plans())
 def test_timed_plan_json_round_trip(plan):

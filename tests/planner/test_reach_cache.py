@@ -40,6 +40,7 @@ def _same(a, b) -> None:
     np.testing.assert_array_equal(a.flipped, b.flipped)
 
 
+@pytest.mark.slow
 def test_a_reused_table_answers_like_a_fresh_computation_for_moved_neighbours(setup):
     access, grasps = setup
     X_WA = _pose(0.40, -0.05)

@@ -133,6 +133,7 @@ def test_a_roadmap_given_as_a_callable_is_built_only_when_the_straight_segment_i
     np.testing.assert_array_equal(blocked.path, direct.path)
 
 
+@pytest.mark.slow
 def test_building_the_roadmap_on_demand_does_not_eat_the_query_time(robot, scene):
     """The roadmap's half of the time limit starts after the roadmap exists (its build is not the query's)."""
     import time

@@ -72,6 +72,7 @@ def test_batched_ik_round_trip_200_random_reachable_poses(robot, arm):
         assert min(angle, flipped_angle) < 0.06
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", list(Arm))
 def test_single_ik_round_trip(robot, arm):
     targets = random_reachable_targets(robot, arm, 30, seed=5)

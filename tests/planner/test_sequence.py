@@ -150,6 +150,7 @@ def test_ranking_prefers_fewer_regrasps_then_the_heavier_base(cell3):
     assert cell3.parts["plate"].mass_kg > cell3.parts["pin"].mass_kg
 
 
+@pytest.mark.slow
 def test_four_part_orders(cell4):
     level = _level(cell4, initial_poses=cell4.initial_poses())
     orders = {c.order for c in level.candidates if c.base == "bar"}
@@ -259,6 +260,7 @@ def test_two_part_files_and_bad_n_part_input(cell3):
     assert plan.status is PlanStatus.INVALID_INPUT and "grasps missing for part(s) ['pin']" in plan.reason
 
 
+@pytest.mark.slow
 def test_tiny_time_limit_times_out_with_a_reason(cell3):
     options = dataclasses.replace(planner_options(cell3), time_limit_s=0.2)
     t = time.perf_counter()

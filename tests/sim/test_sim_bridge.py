@@ -22,6 +22,8 @@ from drivers.limits import CONTROLLER_ORDER
 from drivers.messages import FaultMsg, NudgeSpec
 from drivers.zenoh_config import loopback_config
 
+pytestmark = pytest.mark.slow      # every test here drives a physics bridge process
+
 
 def min_jerk(q0, q1, duration_s, rate_hz=200.0) -> JointTrajectory:
     t = np.linspace(0.0, duration_s, int(round(duration_s * rate_hz)) + 1)
@@ -42,6 +44,7 @@ def sim(tmp_path_factory):
             yield cell, driver, obs
 
 
+@pytest.mark.slow
 def test_true_part_poses_on_the_sim_key(sim):
     cell, _, obs = sim
     poses, t_sim = obs.part_poses()
@@ -95,6 +98,7 @@ def test_nudge_fault_moves_a_part_when_the_next_trajectory_starts(sim):
     assert not bad.ok and "topple part 'bolt' is unknown" in bad.message
 
 
+@pytest.mark.slow
 def test_gripper_gating_and_strict_opening_are_the_same_as_the_mock(sim):
     """The sim goes through the bridge's one rule set: gating by owner and while_moving, strict typed fields."""
     cell, driver, _ = sim
