@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from perception.errors import PerceptionError
+from perception.marker_fit import MarkerTextures, fit_marker
 
 
 def marker_corners_M(size_m: float) -> np.ndarray:
@@ -26,7 +27,7 @@ def marker_corners_M(size_m: float) -> np.ndarray:
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
-               "edge": cv2.aruco.CORNER_REFINE_NONE}
+               "edge": cv2.aruco.CORNER_REFINE_NONE, "model": cv2.aruco.CORNER_REFINE_NONE}
 _APRILTAG_SHIFT_PX = 0.5
 # Smallest marker side (px, facing the camera at the working distance) found in >= 95 % of frames under 6 px motion
 # blur on the generated images; 26-32 px markers were found in 69 % there (92-100 % under the other conditions
@@ -54,7 +55,11 @@ class Detection:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge).
+    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge|model).
+
+    `model` starts from the edge corners and fits the marker's blurred, tone-mapped bit pattern to the image
+    (perception/marker_fit.py); it keeps the edge corners where that fit fails. `quiet_zone_frac`: the white margin
+    around each marker as a fraction of its side (the model needs it).
 
     `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
     contrast-normalised (CLAHE) image, keeping only ids the earlier passes missed.
@@ -64,9 +69,10 @@ class DetectorConfig:
     """
 
     dictionary: str = "DICT_4X4_50"
-    corner_refinement: str = "edge"
+    corner_refinement: str = "model"
     second_pass: bool = True
     image_gamma: float = 1.0
+    quiet_zone_frac: float = 1.0 / 6.0
 
 
 def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
@@ -106,8 +112,12 @@ class MarkerDetector:
         if config.corner_refinement not in REFINEMENTS:
             raise PerceptionError(f"unknown corner refinement {config.corner_refinement!r}; valid: "
                                   f"{', '.join(REFINEMENTS)}")
+        if not (np.isfinite(config.quiet_zone_frac) and config.quiet_zone_frac > 0):
+            raise PerceptionError(f"quiet_zone_frac {config.quiet_zone_frac!r} must be > 0 (the white margin around a "
+                                  f"marker as a fraction of its side, e.g. 0.1667 for one bit of a 4x4 marker)")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
+        self._textures = MarkerTextures(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
 
     def _raw(self, gray: np.ndarray) -> list[Detection]:
@@ -138,7 +148,19 @@ class MarkerDetector:
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
             out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
+        elif self.config.corner_refinement == "model":
+            out = [self._refine_model(gray, d) for d in out]
         return out
+
+    def _refine_model(self, gray: np.ndarray, d: Detection) -> Detection:
+        """The marker model fitted from the edge corners on a crop (marker, quiet zone, blur reach)."""
+        start = self._refine_edges(gray, d.corners_px)
+        m = int(np.ceil((self._textures.quiet_cells + 0.4) * d.side_px / self._textures.n_cells)) + 8
+        x0, y0 = np.maximum(np.floor(start.min(axis=0)).astype(int) - m, 0)
+        x1, y1 = np.ceil(start.max(axis=0)).astype(int) + m + 1
+        offset = np.array([x0, y0], np.float64)
+        fit = fit_marker(gray[y0:y1, x0:x1], start - offset, d.marker_id, self._textures, self.config.image_gamma)
+        return Detection(d.marker_id, fit.corners_px + offset if fit.ok else start)
 
     def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
         """Edge-refined corners, computed on a float crop around the marker (linearised when image_gamma != 1)."""
