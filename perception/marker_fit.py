@@ -20,16 +20,15 @@ import numpy as np
 _T = 6             # texels per marker cell
 _RING = 0.35       # cells beyond the quiet zone inside the fitted region (they fix the outside level c)
 _SATURATED = 250.0
-_MAX_ITER = 15
+_MAX_ITER = 8
 
 
 @dataclass(frozen=True)
 class MarkerFit:
-    """A fitted marker: corners (4, 2) px, their 1-sigma (4,) px, PSF covariance (2, 2) px^2, gamma, rms residual
-    over the contrast b - a, and whether the fit converged to an accepted result."""
+    """A fitted marker: corners (4, 2) px, PSF covariance (2, 2) px^2, gamma, rms residual over the contrast b - a,
+    and whether the fit converged to an accepted result (otherwise corners_px are the start corners)."""
 
     corners_px: np.ndarray
-    sigma_px: np.ndarray
     psf_cov_px2: np.ndarray
     gamma: float
     rel_rms: float
@@ -102,16 +101,33 @@ def _normal_equations(J: np.ndarray, w: np.ndarray, r: np.ndarray) -> tuple[np.n
 
 
 def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, textures: MarkerTextures,
-               gamma: float = 1.0, fit_gamma: bool = True) -> MarkerFit:
+               gamma: float = 1.0, fit_gamma: bool = True, max_cell_px: float = 100.0) -> MarkerFit:
     """Fit the marker model to `gray` (uint8 or float HxW, a crop holding the marker with its quiet zone and a few
-    pixels more) starting from `corners_px` (4, 2); see the module docstring. Returns the start corners with
-    ok=False when the fit does not converge, leaves the start by more than a fifth of the side or fits badly."""
+    pixels more) starting from `corners_px` (4, 2); see the module docstring. A marker wider than `max_cell_px` per
+    cell is fitted on an area-downsampled crop (cost stays flat with size). Returns the start corners with ok=False
+    when the fit does not converge, leaves the start by more than a fifth of the side or fits badly."""
     img = np.asarray(gray, np.float32)
-    h, w = img.shape
     c0 = np.asarray(corners_px, np.float64).reshape(4, 2)
+    side = float(np.mean(np.linalg.norm(c0 - np.roll(c0, -1, axis=0), axis=1)))
+    s = side / textures.n_cells / max_cell_px
+    if s <= 1.0:
+        return _fit(img, img >= _SATURATED, c0, marker_id, textures, gamma, fit_gamma)
+    h, w = img.shape
+    size = (max(int(round(w / s)), 1), max(int(round(h / s)), 1))
+    scale = np.array([w / size[0], h / size[1]])
+    small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    saturated = cv2.resize((img >= _SATURATED).astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
+    f = _fit(small, saturated, (c0 + 0.5) / scale - 0.5, marker_id, textures, gamma, fit_gamma)
+    corners = (f.corners_px + 0.5) * scale - 0.5 if f.ok else c0
+    return MarkerFit(corners, f.psf_cov_px2 * np.outer(scale, scale), f.gamma, f.rel_rms, f.ok)
+
+
+def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int, textures: MarkerTextures,
+         gamma: float, fit_gamma: bool) -> MarkerFit:
+    h, w = img.shape
     n = textures.n_cells
     side = float(np.mean(np.linalg.norm(c0 - np.roll(c0, -1, axis=0), axis=1)))
-    fail = MarkerFit(c0, np.full(4, np.inf), np.full((2, 2), np.nan), gamma, np.inf, False)
+    fail = MarkerFit(c0, np.full((2, 2), np.nan), gamma, np.inf, False)
     if side < 6.0:
         return fail
     tex = textures.texture(marker_id)
@@ -125,7 +141,7 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
     inside &= (pix[:, 0] >= 2) & (pix[:, 0] < w - 2) & (pix[:, 1] >= 2) & (pix[:, 1] < h - 2)
     idx = np.flatnonzero(inside)
     data = img.ravel()[idx].astype(np.float64)
-    usable = data < _SATURATED
+    usable = ~saturated.ravel()[idx]
     if usable.sum() < 8 * n * n:
         return fail
     pts = pix[idx]
@@ -155,20 +171,28 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
         Lxy, Lxx = np.gradient(Lx)
         Lyy = np.gradient(Ly, axis=0)
         Lx, Ly, Lxx, Lxy, Lyy = (a.ravel()[idx] for a in (Lx, Ly, Lxx, Lxy, Lyy))
+        # a corner moves the model by -grad L . dx/dc; dx/dc through dH/dc (finite differences of the 3x3 map)
         H = _homography(n, p["c"])
-        u_p = _apply(np.linalg.inv(H), pts)
-        cols = []
-        eps = 1e-3
+        Hn = H / H[2, 2]
+        dH = np.empty((9, 8))
         for j in range(8):
             cj = p["c"].copy()
-            cj.flat[j] += eps
-            d = (_apply(_homography(n, cj), u_p) - pts) / eps
-            cols.append(-(Lx * d[:, 0] + Ly * d[:, 1]))
+            cj.flat[j] += 1e-4
+            Hj = _homography(n, cj)
+            dH[:, j] = (Hj / Hj[2, 2] - Hn).ravel() / 1e-4
+        ut = np.column_stack([_apply(np.linalg.inv(Hn), pts), np.ones(len(pts))])
+        z = ut[:, 0] * Hn[2, 0] + ut[:, 1] * Hn[2, 1] + Hn[2, 2]
+        gx, gy = Lx / z, Ly / z
+        gz = -(gx * pts[:, 0] + gy * pts[:, 1])
+        G = np.concatenate([gx[:, None] * ut, gy[:, None] * ut, gz[:, None] * ut], axis=1)
+        J = np.empty((len(pts), 15 if fit_gamma else 14))
+        for i in range(0, len(G), 256):
+            J[i:i + 256, :8] = -(G[i:i + 256] @ dH)
         # d(k*f)/dS = 1/2 grad grad^T (k*f) for a Gaussian k (the heat equation)
-        cols += [0.5 * Lxx, Lxy, 0.5 * Lyy, KB, KW, 1.0 - KB - KW]
-        J = np.column_stack(cols) * dE[:, None]
+        J[:, 8], J[:, 9], J[:, 10], J[:, 11], J[:, 12], J[:, 13] = 0.5 * Lxx, Lxy, 0.5 * Lyy, KB, KW, 1.0 - KB - KW
+        J[:, :14] *= dE[:, None]
         if fit_gamma:
-            J = np.column_stack([J, -E * np.log(Lc / 255.0) / p["g"] ** 2])
+            J[:, 14] = -E * np.log(Lc / 255.0) / p["g"] ** 2
         return J
 
     def step(p, delta):
@@ -193,6 +217,7 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
     cost = float(np.sum(wts * r * r))
     lam = 1e-3
     converged = False
+    delta = np.zeros(15)
     for _ in range(_MAX_ITER):
         J = jacobian(params, E, *rest)
         N, gvec = _normal_equations(J, wts, r)
@@ -219,7 +244,7 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
             break
         wts = weights(r)
         cost = float(np.sum(wts * r * r))
-        if np.max(np.abs(delta[:8])) < 0.003:
+        if np.max(np.abs(delta[:8])) < 0.01:
             converged = True
             break
     corners = params["c"]
@@ -227,13 +252,5 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
         255.0 * (max(params["a"], 1.0) / 255.0) ** (1 / params["g"])
     rel = float(np.sqrt(np.sum(wts * r * r) / max(np.sum(wts), 1.0))) / max(contrast, 1e-6)
     moved = float(np.max(np.linalg.norm(corners - c0, axis=1)))
-    J = jacobian(params, E, *rest)
-    try:
-        cov = np.linalg.inv(_normal_equations(J, wts, r)[0]) * (np.sum(wts * r * r) / max(np.sum(wts) - J.shape[1], 1.0))
-        sig = np.sqrt(np.maximum(np.diag(cov)[:8].reshape(4, 2).sum(axis=1), 0.0))
-    except np.linalg.LinAlgError:
-        sig = np.full(4, np.inf)
     ok = converged and contrast > 15.0 and moved <= max(3.0, 0.2 * side) and rel < 0.25
-    if not ok:
-        return MarkerFit(c0, np.full(4, np.inf), params["S"], params["g"], rel, False)
-    return MarkerFit(corners, sig, params["S"], params["g"], rel, True)
+    return MarkerFit(corners if ok else c0, params["S"], params["g"], rel, ok)

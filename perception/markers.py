@@ -155,7 +155,7 @@ class MarkerDetector:
     def _refine_model(self, gray: np.ndarray, d: Detection) -> Detection:
         """The marker model fitted from the edge corners on a crop (marker, quiet zone, blur reach)."""
         start = self._refine_edges(gray, d.corners_px)
-        m = int(np.ceil((self._textures.quiet_cells + 0.4) * d.side_px / self._textures.n_cells)) + 8
+        m = int(np.ceil((self._textures.quiet_cells + 0.4) * d.side_px / self._textures.n_cells)) + 3
         x0, y0 = np.maximum(np.floor(start.min(axis=0)).astype(int) - m, 0)
         x1, y1 = np.ceil(start.max(axis=0)).astype(int) + m + 1
         offset = np.array([x0, y0], np.float64)
