@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from perception.errors import PerceptionError
+from perception.glare import SATURATED, GlareDecoder
 from perception.marker_fit import MarkerTextures, fit_marker
 
 
@@ -117,6 +118,7 @@ class MarkerDetector:
                                   f"marker as a fraction of its side, e.g. 0.1667 for one bit of a 4x4 marker)")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
+        self._glare = GlareDecoder(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._textures = MarkerTextures(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
 
@@ -142,6 +144,10 @@ class MarkerDetector:
                 if all(group & seen for group in wanted if group):
                     break
                 out += [d for d in self._raw(prepare(gray)) if d.marker_id not in seen]
+            seen = {d.marker_id for d in out}
+            missing = set().union(*(group for group in wanted if group and not group & seen))
+            if missing:
+                out += self._glare_pass(gray, missing)
         if not out:
             return []
         if self.config.corner_refinement == "apriltag":
@@ -150,6 +156,19 @@ class MarkerDetector:
             out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
         elif self.config.corner_refinement == "model":
             out = [self._refine_model(gray, d) for d in out]
+        return out
+
+    def _glare_pass(self, gray: np.ndarray, allowed: set[int]) -> list[Detection]:
+        """Markers of the `allowed` ids under glare: the detector's rejected squares decoded with the glare-hit
+        cells unknown (perception/glare.py); only on images with saturated pixels."""
+        if not (gray >= SATURATED).any():
+            return []
+        out: list[Detection] = []
+        for c in self._detector.detectMarkers(gray)[2]:
+            found = self._glare.decode(gray, np.asarray(c, np.float64).reshape(4, 2),
+                                       allowed - {d.marker_id for d in out})
+            if found is not None:
+                out.append(Detection(*found))
         return out
 
     def _refine_model(self, gray: np.ndarray, d: Detection) -> Detection:
