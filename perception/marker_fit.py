@@ -21,6 +21,9 @@ _T = 6             # texels per marker cell
 _RING = 0.35       # cells beyond the quiet zone inside the fitted region (they fix the outside level c)
 _SATURATED = 250.0
 _MAX_ITER = 8
+_MAX_PIXELS = 2500   # pixels fitted per marker
+_STEP_DONE_PX = 0.02   # a corner step below this ends the fit
+_STEP_OK_PX = 0.05     # a fit out of iterations is kept when its last corner step was below this
 
 
 @dataclass(frozen=True)
@@ -83,10 +86,12 @@ def _apply(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def _kernel(S: np.ndarray) -> np.ndarray:
     """Normalised Gaussian kernel (float32) of covariance S (px^2)."""
-    r = int(np.clip(np.ceil(3.0 * np.sqrt(np.max(np.linalg.eigvalsh(S)))), 1, 12))
-    yy, xx = np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64)
-    P = np.linalg.inv(S)
-    g = np.exp(-0.5 * (P[0, 0] * xx * xx + 2.0 * P[0, 1] * xx * yy + P[1, 1] * yy * yy))
+    a, b, c = S[0, 0], S[0, 1], S[1, 1]
+    top = 0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b)       # largest eigenvalue
+    r = int(min(max(np.ceil(3.0 * np.sqrt(top)), 1), 12))
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    det = a * c - b * b
+    g = np.exp(-0.5 * (c * x[None, :] ** 2 - 2.0 * b * x[None, :] * x[:, None] + a * x[:, None] ** 2) / det)
     return np.float32(g / g.sum())
 
 
@@ -140,6 +145,8 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
     inside = np.all((u > -lim) & (u < n + lim), axis=1)
     inside &= (pix[:, 0] >= 2) & (pix[:, 0] < w - 2) & (pix[:, 1] >= 2) & (pix[:, 1] < h - 2)
     idx = np.flatnonzero(inside)
+    if len(idx) > _MAX_PIXELS:      # large markers: a regular subset (the blurred edges are smooth at 2 px spacing)
+        idx = idx[::int(np.ceil(len(idx) / _MAX_PIXELS))]
     data = img.ravel()[idx].astype(np.float64)
     usable = ~saturated.ravel()[idx]
     if usable.sum() < 8 * n * n:
@@ -167,10 +174,12 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
 
     def jacobian(p, E, L, Lc, KB, KW):
         dE = E / (p["g"] * Lc) * (Lc > 0.5)
-        Ly, Lx = np.gradient(L)
-        Lxy, Lxx = np.gradient(Lx)
-        Lyy = np.gradient(Ly, axis=0)
-        Lx, Ly, Lxx, Lxy, Lyy = (a.ravel()[idx] for a in (Lx, Ly, Lxx, Lxy, Lyy))
+        # central differences at the fitted pixels (at least 2 px inside the crop)
+        Lf = L.ravel()
+        c0_, xp, xm, yp, ym = Lf[idx], Lf[idx + 1], Lf[idx - 1], Lf[idx + w], Lf[idx - w]
+        Lx, Ly = 0.5 * (xp - xm), 0.5 * (yp - ym)
+        Lxx, Lyy = xp - 2.0 * c0_ + xm, yp - 2.0 * c0_ + ym
+        Lxy = 0.25 * (Lf[idx + w + 1] - Lf[idx + w - 1] - Lf[idx - w + 1] + Lf[idx - w - 1])
         # a corner moves the model by -grad L . dx/dc; dx/dc through dH/dc (finite differences of the 3x3 map)
         H = _homography(n, p["c"])
         Hn = H / H[2, 2]
@@ -186,8 +195,7 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
         gz = -(gx * pts[:, 0] + gy * pts[:, 1])
         G = np.concatenate([gx[:, None] * ut, gy[:, None] * ut, gz[:, None] * ut], axis=1)
         J = np.empty((len(pts), 15 if fit_gamma else 14))
-        for i in range(0, len(G), 256):
-            J[i:i + 256, :8] = -(G[i:i + 256] @ dH)
+        J[:, :8] = -np.einsum("nk,kj->nj", G, dH)     # einsum: no threaded BLAS for this thin product
         # d(k*f)/dS = 1/2 grad grad^T (k*f) for a Gaussian k (the heat equation)
         J[:, 8], J[:, 9], J[:, 10], J[:, 11], J[:, 12], J[:, 13] = 0.5 * Lxx, Lxy, 0.5 * Lyy, KB, KW, 1.0 - KB - KW
         J[:, :14] *= dE[:, None]
@@ -244,7 +252,7 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
             break
         wts = weights(r)
         cost = float(np.sum(wts * r * r))
-        if np.max(np.abs(delta[:8])) < 0.01:
+        if np.max(np.abs(delta[:8])) < _STEP_DONE_PX:
             converged = True
             break
     corners = params["c"]
@@ -252,5 +260,6 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
         255.0 * (max(params["a"], 1.0) / 255.0) ** (1 / params["g"])
     rel = float(np.sqrt(np.sum(wts * r * r) / max(np.sum(wts), 1.0))) / max(contrast, 1e-6)
     moved = float(np.max(np.linalg.norm(corners - c0, axis=1)))
+    converged = converged or np.max(np.abs(delta[:8])) < _STEP_OK_PX
     ok = converged and contrast > 15.0 and moved <= max(3.0, 0.2 * side) and rel < 0.25
     return MarkerFit(corners if ok else c0, params["S"], params["g"], rel, ok)
