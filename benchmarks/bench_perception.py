@@ -122,6 +122,7 @@ def robustness(n_scenes: int, n_frames: int) -> None:
         cond = name.split(" ")[0]
         det = MarkerDetector(config)
         stats = {p: {"found": 0, "n": 0, "all_hidden": 0, "t": [], "r": [], "why": []} for p in ("block", "peg")}
+        wrong_ids = 0   # detected ids of markers not facing the camera (false detections)
         for k, (sc, lin) in enumerate(zip(scenes, lins)):
             for i in range(n_frames):
                 occluded = ("block", "peg")[(k + i) % 2]
@@ -132,6 +133,7 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                 t2 = time.perf_counter()
                 dets = det.detect(img, wanted)
                 t3 = time.perf_counter()
+                wrong_ids += len({d.marker_id for d in dets} - set(sc.marker_corners_px))
                 poses = est.estimate(dets)
                 snapped = {n: snap_to_table(p, cam, s.X_WC, X_WT, vision.placements[n]) for n, p in poses.items()}
                 t4 = time.perf_counter()
@@ -166,9 +168,10 @@ def robustness(n_scenes: int, n_frames: int) -> None:
             hidden = f" ({st['all_hidden']} all markers hidden)" if st["all_hidden"] else ""
             rows.append(f"| {name} | {n} | {st['found']}/{st['n']} = {100 * st['found'] / st['n']:.0f} %{hidden} | "
                         f"{np.median(t):.2f} / {np.percentile(t, 95):.2f} / {t.max():.2f} | "
-                        f"{np.median(r):.2f} / {np.percentile(r, 95):.2f} / {r.max():.2f} |")
-    print("| condition | part | found | position median / p95 / max (mm) | rotation median / p95 / max (deg) |")
-    print("|---|---|---|---|---|")
+                        f"{np.median(r):.2f} / {np.percentile(r, 95):.2f} / {r.max():.2f} | {wrong_ids} |")
+    print("| condition | part | found | position median / p95 / max (mm) | rotation median / p95 / max (deg) | "
+          "wrong ids (all frames) |")
+    print("|---|---|---|---|---|---|")
     print("\n".join(rows))
     ms = {k: 1000 * np.array(v) for k, v in times.items()}
     total = ms["detect"] + ms["estimate"]

@@ -227,7 +227,7 @@ class PerceptionConfig(_Strict):
     """Markers, camera files and calibration boards; the part marker layouts live under parts.<name>.markers."""
 
     dictionary: str = "DICT_4X4_50"
-    corner_refinement: Literal["none", "subpix", "contour", "apriltag", "edge"] = "edge"
+    corner_refinement: Literal["none", "subpix", "contour", "apriltag", "edge", "model"] = "model"
     image_gamma: float = Field(1.0, ge=0.2, le=5.0)  # the camera's encoding gamma (1 linear, ~2.2 sRGB)
     quiet_zone_frac: float = Field(1.0 / 6.0, gt=0)   # white margin around a marker, fraction of size_m
     camera_file: Path                       # ROS camera_info YAML (calibration); may not exist before it

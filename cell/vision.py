@@ -100,7 +100,8 @@ class Vision:
         else:
             raise CellError(f"{cell.path}: no camera pose: extrinsics file {pc.extrinsics_file} is absent and there "
                             f"is no perception.X_WC; run `cell calibrate extrinsics {cell.path} --method table ...`")
-        detector = DetectorConfig(pc.dictionary, pc.corner_refinement, image_gamma=pc.image_gamma)
+        detector = DetectorConfig(pc.dictionary, pc.corner_refinement, image_gamma=pc.image_gamma,
+                                  quiet_zone_frac=pc.quiet_zone_frac)
         return cls(cell, camera, X_WC, where, marker_layouts(cell), detector)
 
     @cached_property

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from perception.glare import SATURATED
+
 _T = 6             # texels per marker cell
 _RING = 0.35       # cells beyond the quiet zone inside the fitted region (they fix the outside level c)
-_SATURATED = 250.0
 _MAX_ITER = 8
 _MAX_PIXELS = 2500   # pixels fitted per marker
 _STEP_DONE_PX = 0.02   # a corner step below this ends the fit
@@ -116,12 +117,12 @@ def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, texture
     side = float(np.mean(np.linalg.norm(c0 - np.roll(c0, -1, axis=0), axis=1)))
     s = side / textures.n_cells / max_cell_px
     if s <= 1.0:
-        return _fit(img, img >= _SATURATED, c0, marker_id, textures, gamma, fit_gamma)
+        return _fit(img, img >= SATURATED, c0, marker_id, textures, gamma, fit_gamma)
     h, w = img.shape
     size = (max(int(round(w / s)), 1), max(int(round(h / s)), 1))
     scale = np.array([w / size[0], h / size[1]])
     small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-    saturated = cv2.resize((img >= _SATURATED).astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
+    saturated = cv2.resize((img >= SATURATED).astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
     f = _fit(small, saturated, (c0 + 0.5) / scale - 0.5, marker_id, textures, gamma, fit_gamma)
     corners = (f.corners_px + 0.5) * scale - 0.5 if f.ok else c0
     return MarkerFit(corners, f.psf_cov_px2 * np.outer(scale, scale), f.gamma, f.rel_rms, f.ok)

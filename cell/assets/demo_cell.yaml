@@ -80,7 +80,7 @@ timing:
 # Vision: ArUco markers on the parts (parts.<name>.markers), the camera model and pose from calibration's files.
 perception:
   dictionary: DICT_4X4_50
-  corner_refinement: edge          # unbiased edge-line fit (docs/perception.md); none | subpix | contour | apriltag
+  corner_refinement: model         # blurred bit-pattern fit from edge lines (docs/perception.md); edge | none | subpix | contour | apriltag
   quiet_zone_frac: 0.1667          # white margin around each marker, fraction of size_m (one bit)
   camera_file: calibration/camera.yaml          # ROS camera_info YAML: `cell calibrate intrinsics` writes it
   extrinsics_file: calibration/extrinsics.yaml  # X_WC: `cell calibrate extrinsics` writes it

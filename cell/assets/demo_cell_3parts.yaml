@@ -94,7 +94,7 @@ timing:
 # Vision as in demo_cell.yaml: ArUco markers on the parts, the demo's camera files and simulated head camera.
 perception:
   dictionary: DICT_4X4_50
-  corner_refinement: edge
+  corner_refinement: model
   quiet_zone_frac: 0.1667
   camera_file: calibration/camera.yaml
   extrinsics_file: calibration/extrinsics.yaml

@@ -28,7 +28,7 @@ class Demo:
     def __init__(self) -> None:
         (self.camera, self.X_WC, self.layouts, self.dictionary, self.quiet,
          self.meshes) = make_test_data.load_demo()
-        self.detector = MarkerDetector(DetectorConfig("DICT_4X4_50", "edge"))
+        self.detector = MarkerDetector(DetectorConfig("DICT_4X4_50", "model", quiet_zone_frac=self.quiet))
         self.estimator = PartPoseEstimator(list(self.layouts.values()), self.camera)
         self.X_WT = np.eye(4)
         self.X_WT[2, 3] = make_test_data.TABLE_Z
