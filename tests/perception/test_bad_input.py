@@ -104,6 +104,9 @@ def test_layout_and_detector_config_errors_name_the_valid_choices():
         MarkerDetector(DetectorConfig(dictionary="DICT_4X4_51"))
     with pytest.raises(PerceptionError, match="valid: none, subpix"):
         MarkerDetector(DetectorConfig(corner_refinement="sharp"))
+    for bad in (0.0, -0.1, float("nan")):
+        with pytest.raises(PerceptionError, match="quiet_zone_frac .* must be > 0"):
+            MarkerDetector(DetectorConfig(quiet_zone_frac=bad))
     m = MarkerSpec(1, 0.02, np.eye(4))
     with pytest.raises(PerceptionError, match="unique"):
         PartPoseEstimator([PartMarkers("a", (m,)), PartMarkers("b", (m,))], CameraModel.ideal())

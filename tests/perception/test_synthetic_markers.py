@@ -61,3 +61,9 @@ def test_a_part_in_front_hides_a_marker_behind_it():
     assert seen.truth["visible_fraction"]["m"] > 0.99 and hidden.truth["visible_fraction"]["m"] < 0.01
     assert [d.marker_id for d in MarkerDetector().detect(seen.image)] == [2]
     assert MarkerDetector().detect(hidden.image) == []
+
+
+def test_model_refined_corners_match_the_projection_without_bias():
+    # the marker model fit on the project's own renderer (the robustness tests use the independent generator)
+    e = _corner_errors("model")
+    assert np.sqrt(np.mean(e ** 2)) < 0.2 and np.all(np.abs(e.reshape(-1, 2).mean(axis=0)) < 0.05), e
