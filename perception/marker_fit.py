@@ -107,25 +107,14 @@ def _normal_equations(J: np.ndarray, w: np.ndarray, r: np.ndarray) -> tuple[np.n
 
 
 def fit_marker(gray: np.ndarray, corners_px: np.ndarray, marker_id: int, textures: MarkerTextures,
-               gamma: float = 1.0, fit_gamma: bool = True, max_cell_px: float = 100.0) -> MarkerFit:
+               gamma: float = 1.0, fit_gamma: bool = True) -> MarkerFit:
     """Fit the marker model to `gray` (uint8 or float HxW, a crop holding the marker with its quiet zone and a few
-    pixels more) starting from `corners_px` (4, 2); see the module docstring. A marker wider than `max_cell_px` per
-    cell is fitted on an area-downsampled crop (cost stays flat with size). Returns the start corners with ok=False
-    when the fit does not converge, leaves the start by more than a fifth of the side or fits badly."""
+    pixels more) starting from `corners_px` (4, 2) and the tone curve's `gamma`; see the module docstring. Returns
+    the start corners with ok=False when the fit does not converge, leaves the start by more than a fifth of the side
+    or fits badly."""
     img = np.asarray(gray, np.float32)
-    c0 = np.asarray(corners_px, np.float64).reshape(4, 2)
-    side = float(np.mean(np.linalg.norm(c0 - np.roll(c0, -1, axis=0), axis=1)))
-    s = side / textures.n_cells / max_cell_px
-    if s <= 1.0:
-        return _fit(img, img >= SATURATED, c0, marker_id, textures, gamma, fit_gamma)
-    h, w = img.shape
-    size = (max(int(round(w / s)), 1), max(int(round(h / s)), 1))
-    scale = np.array([w / size[0], h / size[1]])
-    small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-    saturated = cv2.resize((img >= SATURATED).astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0
-    f = _fit(small, saturated, (c0 + 0.5) / scale - 0.5, marker_id, textures, gamma, fit_gamma)
-    corners = (f.corners_px + 0.5) * scale - 0.5 if f.ok else c0
-    return MarkerFit(corners, f.psf_cov_px2 * np.outer(scale, scale), f.gamma, f.rel_rms, f.ok)
+    return _fit(img, img >= SATURATED, np.asarray(corners_px, np.float64).reshape(4, 2), marker_id, textures,
+                float(gamma), fit_gamma)
 
 
 def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int, textures: MarkerTextures,
