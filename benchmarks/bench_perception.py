@@ -115,7 +115,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
     runs = ([(c, DetectorConfig()) for c in CONDITIONS]
             + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
-    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": []}, {}
+    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": [], "edge": []}, {}
+    cpu = {"detect": [], "edge": []}
+    edge = MarkerDetector(DetectorConfig(corner_refinement="edge"))  # the previous default refinement, interleaved
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
@@ -130,9 +132,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                 buf = gen.jpeg(lin, cond, np.random.default_rng(10_000 * k + i), sc, occluded)
                 t1 = time.perf_counter()
                 img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR)
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 dets = det.detect(img, wanted)
-                t3 = time.perf_counter()
+                t3, c3 = time.perf_counter(), time.process_time()
                 wrong_ids += len({d.marker_id for d in dets} - set(sc.marker_corners_px))
                 poses = est.estimate(dets)
                 snapped = {n: snap_to_table(p, cam, s.X_WC, X_WT, vision.placements[n]) for n, p in poses.items()}
@@ -142,6 +144,10 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                     t5 = time.perf_counter()
                     plain.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
                     times["opencv"].append(time.perf_counter() - t5)
+                    t6, c6 = time.perf_counter(), time.process_time()
+                    edge.detect(img, wanted)
+                    times["edge"].append(time.perf_counter() - t6)
+                    cpu["edge"].append(time.process_time() - c6), cpu["detect"].append(c3 - c2)
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -183,6 +189,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"{np.percentile(total, 95):.1f}; OpenCV's plain detectMarkers (default parameters, no refinement) on the "
           f"same frames, interleaved: {np.median(ms['opencv']):.1f} ms median, so detect + estimate = "
           f"{np.median(total) / np.median(ms['opencv']):.1f}x that")
+    print(f"detect with the default refinement against `edge` corners on the same frames, interleaved: "
+          f"{np.median(ms['detect']):.1f} vs {np.median(ms['edge']):.1f} ms wall, "
+          f"{1000 * np.median(cpu['detect']):.1f} vs {1000 * np.median(cpu['edge']):.1f} ms CPU (median)")
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
