@@ -91,10 +91,18 @@ class Layer:
     placement_id: int | None = None
     yaw_rad: float | None = None
     extra: dict = field(default_factory=dict)   # e.g. the insertion paths of the goal layer
+    _rows: dict | None = field(default=None, init=False, repr=False, compare=False)   # hold id -> first row
 
     def row(self, hold: int) -> int:
-        """The row of a hold id in this layer's arrays."""
-        return int(np.flatnonzero(self.hold_ids == hold)[0])
+        """The row of a hold id in this layer's arrays (hold_ids must not change after the first call)."""
+        if self._rows is None:
+            self._rows = {}
+            for i, h in enumerate(self.hold_ids.tolist()):
+                self._rows.setdefault(int(h), i)
+        try:
+            return self._rows[int(hold)]
+        except KeyError:
+            raise IndexError(f"hold {hold} is not in layer {self.key!r}") from None
 
 
 class _Graph:
@@ -149,6 +157,7 @@ class RegraspGraph(_Graph):
         self.idx = np.asarray(robot_arm_indices)
         self.layers: dict[str, Layer] = {layer.key: layer for layer in (start, goal, *intermediates)}
         self.transfer_cost, self.regrasp_cost = transfer_cost, regrasp_cost
+        self._q_arm = {key: np.asarray(layer.q)[:, self.idx] for key, layer in self.layers.items()}
         g = nx.DiGraph()
         for layer in self.layers.values():
             for h in layer.hold_ids:
@@ -182,8 +191,7 @@ class RegraspGraph(_Graph):
         self._g = g
 
     def _transfer_weight(self, a: str, b: str, hold: int) -> float:
-        la, lb = self.layers[a], self.layers[b]
-        qa, qb = la.q[la.row(hold)][self.idx], lb.q[lb.row(hold)][self.idx]
+        qa, qb = self._q_arm[a][self.layers[a].row(hold)], self._q_arm[b][self.layers[b].row(hold)]
         return float(np.linalg.norm(qa - qb)) + self.transfer_cost
 
     def edges(self) -> list[tuple[tuple, tuple, EdgeKind, float]]:
