@@ -6,7 +6,6 @@ from pathlib import Path
 
 from cell.build import Cell
 from cell.errors import CellError
-from cell.vision import marker_size_report
 from planner.cache import cached_grasps, GraspCache
 from planner.grasps import GraspSettings
 from planner.grasps import GraspError
@@ -61,8 +60,14 @@ def cell_info(cell: Cell) -> dict:
         "regrasp_yaws": cfg.regrasp.yaw_count,
         "relative_pose": relative_pose_info(cell),
         "parts": parts,
-        "markers": marker_size_report(cell),
+        "markers": _marker_size_report(cell),
     }
+
+
+def _marker_size_report(cell: Cell) -> dict:
+    from cell.vision import marker_size_report   # perception and OpenCV: only `cell info` needs them here
+
+    return marker_size_report(cell)
 
 
 def relative_pose_info(cell: Cell) -> dict:

@@ -25,17 +25,24 @@ def defer_module(name: str) -> None:
     """Let `import name` succeed now and run the module only when an attribute of it is first used.
 
     After that first use, `sys.modules[name]` is the real module; earlier importers keep a forwarding stand-in.
-    A module already imported, or not installed, is left alone. Its parent packages are imported now.
+    A module already imported, or whose top-level package is not installed, is left alone. Parent packages not
+    imported yet are deferred too (`import a.b` binds the package `a`), so deferring `matplotlib.pyplot` runs
+    none of matplotlib.
     """
     if name in sys.modules:
         return
+    top = name.partition(".")[0]
     try:
-        if importlib.util.find_spec(name) is None:
+        if importlib.util.find_spec(top) is None:    # a top-level lookup imports nothing
             return
-    except ModuleNotFoundError:
+    except (ModuleNotFoundError, ValueError):
         return
-    module = _DeferredModule(name, f"deferred import of {name}")
-    sys.modules[name] = module
-    parent, _, child = name.rpartition(".")
-    if parent:
-        setattr(sys.modules[parent], child, module)
+    parts = name.split(".")
+    for i in range(1, len(parts) + 1):
+        full = ".".join(parts[:i])
+        if full in sys.modules:
+            continue
+        module = _DeferredModule(full, f"deferred import of {full}")
+        sys.modules[full] = module
+        if i > 1:
+            setattr(sys.modules[".".join(parts[:i - 1])], parts[i - 1], module)

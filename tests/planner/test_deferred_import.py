@@ -37,3 +37,11 @@ def test_defer_leaves_imported_and_missing_modules_alone():
                "defer_module('json'); defer_module('no_such_module_xyz'); defer_module('no_such_pkg_xyz.sub')\n"
                "print(sys.modules['json'] is json, 'no_such_module_xyz' in sys.modules)")
     assert out == "True False"
+
+
+@pytest.mark.slow
+def test_the_imports_of_cell_plan_run_neither_matplotlib_nor_opencv():
+    out = _run("import sys, cell.cli, cell.build, cell.planning, planner.plan_timing, planner.validate\n"
+               "print(sorted(m for m in ('matplotlib.rcsetup', 'matplotlib.figure', 'cv2', 'perception.markers')"
+               " if m in sys.modules))")
+    assert out == "[]"
