@@ -80,16 +80,16 @@ class _Planner:
         self.ws = problem.world.workspace()
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
+        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed,
                                      self._roadmap if options.roadmap is not None else None,
-                                     self.session.kinematics)
+                                     self.session.kinematics, self.session.timed_checks(self.world_key))
         self._reach_context: str | None = None
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
         self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers (+ path cost), reused by pass 2
         self._handover_results: dict[tuple, tuple | None] = {}   # two-arm answers by the same key
         self._handover_pass = False
         self._handovers = HandoverSearch(self)
-        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
         self._access: GraspAccessibility | None = None
 
     @property

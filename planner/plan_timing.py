@@ -71,15 +71,45 @@ def time_motion(seg: MotionSegment, robot: RobotModel, caps: TimingCaps, name: s
                         TimingOptions(control_rate_hz=caps.control_rate_hz))
 
 
+def covering_samples(q: np.ndarray, max_gap_rad: float) -> np.ndarray:
+    """Indices of samples of the path q (N, n) to check: the first, the last, and in between consecutive ones at
+    most `max_gap_rad` apart along the sample polyline (L-inf joint arc length, rad); a step longer than the gap
+    on its own puts both its ends in."""
+    q = np.asarray(q, dtype=float)
+    if len(q) <= 2:
+        return np.arange(len(q))
+    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(q, axis=0)).max(axis=1))])
+    picked, i, last = [0], 0, len(q) - 1
+    while i < last:
+        i = max(int(np.searchsorted(s, s[i] + max_gap_rad, side="right")) - 1, i + 1)
+        picked.append(i)
+    return np.asarray(picked)
+
+
 def first_collision(ws: CollisionWorkspace, seg: MotionSegment, traj: TimedTrajectory,
-                    robot: RobotModel) -> tuple[float, str] | None:
-    """(time s, colliding pairs) of the first timed sample of `seg` that collides in `ws` as set up, or None."""
+                    robot: RobotModel, max_gap_rad: float | None = None) -> tuple[float, str] | None:
+    """(time s, colliding pairs) of the first timed sample of `seg` that collides in `ws` as set up, or None.
+
+    With `max_gap_rad`, only the samples of `covering_samples` are checked, so every configuration the trajectory
+    passes through (its samples and the straight steps between them) lies within max_gap_rad / 2 (L-inf, rad) of
+    a checked one. Checking every sample at the control rate gives exactly that with max_gap_rad = the joint
+    velocity cap / the control rate (at the cap, consecutive samples are that far apart): the same guarantee,
+    without re-checking the many samples of the slow parts (starts, stops, Cartesian segments). On a hit, the
+    skipped samples before it are checked too, so the time reported is that of the first colliding sample.
+    """
     idx = robot.arm_indices[seg.arm]
     q = np.asarray(seg.path[0], dtype=float).copy()
-    for t, q_arm in zip(traj.t, traj.q):
-        q[idx] = q_arm
+    samples = np.asarray(traj.q, dtype=float)
+    picked = np.arange(len(samples)) if max_gap_rad is None else covering_samples(samples, max_gap_rad)
+    before = -1
+    for k in picked:
+        q[idx] = samples[k]
         if ws.in_collision(q):
-            return float(t), str(ws.check(q))
+            for j in range(before + 1, k + 1):   # the first colliding sample, maybe a skipped one
+                q[idx] = samples[j]
+                if ws.in_collision(q):
+                    return float(traj.t[j]), str(ws.check(q))
+        before = k
     return None
 
 

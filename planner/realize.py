@@ -9,6 +9,7 @@ fingers swapped); `grasp_of` and `is_turned` decode it.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from typing import Callable
 
@@ -21,7 +22,7 @@ from planner.grasps import GraspSet
 from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
-from planner.plan_timing import first_collision, time_motion
+from planner.plan_timing import first_collision, robot_limits, time_motion
 from planner.problem import PlannerOptions
 from planner.regrasp import SINK, SOURCE, ArmView, EdgeKind, LayerKind, RegraspGraph, RemoveEdge, RemoveNode
 from planner.robot import Arm, RobotModel
@@ -66,11 +67,19 @@ class PathRealizer:
 
     def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
                  motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult],
-                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None):
+                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None,
+                 checked: dict | None = None):
         self.robot, self.ws, self.o = robot, ws, options
         self.motion_options, self.record = motion_options, record
         self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
         self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
+        self.checked = checked                # timed-sample checks by (trajectory, scene), for this world only
+        self._openings: dict[Arm, float] = {}    # every arm's jaw opening as `scene` set it
+        self._max_gap_rad = None
+        if options.timing is not None:
+            # checking every sample at the control rate guarantees this joint gap at the velocity cap
+            limits = robot_limits(robot, options.timing)
+            self._max_gap_rad = float(np.max(limits.velocity)) / options.timing.control_rate_hz
 
     # -- one motion --------------------------------------------------------------------------------------------
     def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
@@ -88,7 +97,8 @@ class PathRealizer:
             self.ws.place_part(part, X_WP)
         for a in Arm:
             if a in self.robot.arm_indices:
-                self.ws.set_opening(a, opening if a == arm else jaws[a])
+                self._openings[a] = float(opening if a == arm else jaws[a])
+                self.ws.set_opening(a, self._openings[a])
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
@@ -120,16 +130,36 @@ class PathRealizer:
             except TimingError as exc:
                 raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
             self.ws.set_touching(seg.kind.touching)
-            clearance = self.ws.clearance_m
-            self.ws.set_clearance(0.0)
-            try:
-                hit = first_collision(self.ws, seg, traj, self.robot)
-            finally:
-                self.ws.set_clearance(clearance)
+            key = self._check_key(seg, traj) if self.checked is not None else None
+            if key is not None and key in self.checked:
+                hit = self.checked[key]
+            else:
+                clearance = self.ws.clearance_m
+                self.ws.set_clearance(0.0)
+                try:
+                    hit = first_collision(self.ws, seg, traj, self.robot, self._max_gap_rad)
+                finally:
+                    self.ws.set_clearance(clearance)
+                if key is not None:
+                    self.checked[key] = hit
             if hit is not None:
                 raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
                                                 f"({hit[1]})")
         segments.append(seg)
+
+    def _check_key(self, seg: MotionSegment, traj) -> str:
+        """Digest of everything a timed-sample check depends on in this world: the samples, the other joints, the
+        arm, where each part is (resting or held, and by which hand), every jaw opening, task contacts, the gap."""
+        h = hashlib.sha1()
+        for a in (traj.q, seg.path[0]):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        for name, state in sorted(self.ws.part_state.items()):
+            h.update(repr((name, None if state is None else (None if state[0] is None else state[0].value))).encode())
+            if state is not None:
+                h.update(np.ascontiguousarray(state[1], dtype=np.float64).tobytes())
+        h.update(repr((seg.arm.value, sorted((a.value, v) for a, v in self._openings.items()),
+                       bool(seg.kind.touching), self._max_gap_rad)).encode())
+        return h.hexdigest()
 
     def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""

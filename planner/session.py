@@ -37,6 +37,7 @@ class PlannerSession:
         self.kinematics = _BoundedDict(16 * max_entries)   # IK-tracked lines and polished grasps (pure kinematics)
         self.arm_reach: dict[str, dict] = {}     # world key -> planner.feasibility.arm_reach of its robot
         self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
+        self._timed_checks: dict[str, _BoundedDict] = {}   # world key -> timed-sample check answers
         self.hits = {"assembly_level": 0}
         self.misses = {"assembly_level": 0}
 
@@ -51,6 +52,12 @@ class PlannerSession:
         if key not in self.accessibility:
             self.accessibility[key] = GraspAccessibility(world.robot, world, q_rest, settings)
         return self.accessibility[key]
+
+    def timed_checks(self, world_key: str) -> dict:
+        """The timed-sample collision answers of one world (`world_key`), by trajectory-and-scene digest."""
+        if world_key not in self._timed_checks:
+            self._timed_checks[world_key] = _BoundedDict(4 * self.max_entries)
+        return self._timed_checks[world_key]
 
     @staticmethod
     def reach_key(world_key: str, part: str, X_WP: np.ndarray, q_start: np.ndarray, grasps_key: str,
