@@ -23,6 +23,7 @@ one hand to the other there.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -159,28 +160,32 @@ class RegraspGraph(_Graph):
         self.transfer_cost, self.regrasp_cost = transfer_cost, regrasp_cost
         self._q_arm = {key: np.asarray(layer.q)[:, self.idx] for key, layer in self.layers.items()}
         g = nx.DiGraph()
-        for layer in self.layers.values():
-            for h in layer.hold_ids:
-                g.add_node((layer.key, int(h)))
+        g.add_nodes_from((layer.key, int(h)) for layer in self.layers.values() for h in layer.hold_ids)
         # transfer edges: same hold between layers (start -> int -> ... -> goal)
         by_hold: dict[int, list[Layer]] = {}
         for layer in self.layers.values():
-            for h in layer.hold_ids:
+            for h in layer.hold_ids.tolist():
                 by_hold.setdefault(int(h), []).append(layer)
+        edges = []
         for h, layers in by_hold.items():
+            distance: dict[tuple[str, str], float] = {}    # |qa - qb| = |qb - qa| exactly: each pair once
             for a in layers:
                 for b in layers:
                     if a is b or a.kind is LayerKind.GOAL or b.kind is LayerKind.START:
                         continue
-                    g.add_edge((a.key, h), (b.key, h), kind=EdgeKind.TRANSFER,
-                               weight=self._transfer_weight(a.key, b.key, h))
+                    pair = (a.key, b.key) if a.key <= b.key else (b.key, a.key)
+                    if pair not in distance:
+                        distance[pair] = self._distance(a.key, b.key, h)
+                    edges.append(((a.key, h), (b.key, h),
+                                  {"kind": EdgeKind.TRANSFER, "weight": distance[pair] + self.transfer_cost}))
         # release and regrasp edges through each intermediate layer's hub
         for layer in self.layers.values():
             if layer.kind is LayerKind.INTERMEDIATE:
-                hub = (layer.key, -1)
-                for h in layer.hold_ids:
-                    g.add_edge((layer.key, int(h)), hub, kind=EdgeKind.RELEASE, weight=self.regrasp_cost / 2)
-                    g.add_edge(hub, (layer.key, int(h)), kind=EdgeKind.REGRASP, weight=self.regrasp_cost / 2)
+                hub, half = (layer.key, -1), self.regrasp_cost / 2
+                for h in layer.hold_ids.tolist():
+                    edges.append(((layer.key, int(h)), hub, {"kind": EdgeKind.RELEASE, "weight": half}))
+                    edges.append((hub, (layer.key, int(h)), {"kind": EdgeKind.REGRASP, "weight": half}))
+        g.add_edges_from(edges)
         q0 = None if q_current is None else np.asarray(q_current)[self.idx]
         for h in start.hold_ids:
             q = start.q_approach[start.row(int(h))] if start.q_approach is not None else start.q[start.row(int(h))]
@@ -190,9 +195,11 @@ class RegraspGraph(_Graph):
             g.add_edge((goal.key, int(h)), SINK, kind=EdgeKind.DONE, weight=0.0)
         self._g = g
 
-    def _transfer_weight(self, a: str, b: str, hold: int) -> float:
-        qa, qb = self._q_arm[a][self.layers[a].row(hold)], self._q_arm[b][self.layers[b].row(hold)]
-        return float(np.linalg.norm(qa - qb)) + self.transfer_cost
+    def _distance(self, a: str, b: str, hold: int) -> float:
+        """Joint-space distance of the arm between the hold's grasp configurations in layers a and b (exactly
+        np.linalg.norm of the difference: the square root of its dot product)."""
+        d = self._q_arm[a][self.layers[a].row(hold)] - self._q_arm[b][self.layers[b].row(hold)]
+        return math.sqrt(float(d.dot(d)))
 
     def edges(self) -> list[tuple[tuple, tuple, EdgeKind, float]]:
         """Every edge as (from, to, kind, weight), in insertion order."""
