@@ -48,7 +48,7 @@ from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
-from planner.session import PlannerSession, digest, grasps_digest, part_digest, world_key
+from planner.session import AccessibleRows, PlannerSession, digest, grasps_digest, part_digest, world_key
 
 __all__ = ["AssemblyProblem", "PlannerOptions", "PlannerSession", "plan_assembly"]
 
@@ -116,6 +116,29 @@ class _Planner:
         else:
             self.stats["accessible_cache_hits"] += 1
         return hit
+
+    def _accessible_subset(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
+                           grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
+        """`_accessible` for a grasp subset (an intermediate layer's tier), testing only the grasps no earlier
+        subset at this pose among these other parts tested (`AccessibleRows`); its `removed` counts stay empty."""
+        key = PlannerSession.accessible_key(self.world_key, part, X_WP, self.p.q_start, grasps_key, None,
+                                            self.o.approach_distance_m, others)
+        rows = self.session.accessible_rows.get(key)
+        if rows is None:
+            rows = AccessibleRows(len(grasps), self.robot.nq, tuple(self.access.settings.arms))
+            self.session.accessible_rows[key] = rows
+        offered = np.ones(len(grasps), bool) if only_ids is None else np.isin(grasps.ids, only_ids)
+        todo = offered & ~rows.decided
+        if todo.any():
+            self.stats["accessible_cache_misses"] += 1
+            reach = self._reach_table(part, X_WP, grasps, grasps_key)
+            rows.record(todo, self.access.accessible(part, X_WP, grasps, others, reach=reach,
+                                                     only_ids=grasps.ids[todo]), grasps)
+            if reach.dirty and self.p.reach_cache is not None:
+                self.p.reach_cache.store(self._reach_disk_key(part, X_WP, grasps), reach)
+        else:
+            self.stats["accessible_cache_hits"] += 1
+        return rows.answer(part, X_WP, offered, grasps)
 
     def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
         """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
@@ -592,7 +615,7 @@ class _Planner:
         layers = []
         for ip in poses:
             self._check_time()
-            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
+            acc = self._accessible_subset(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
             layer = self._layer(intermediate_name(ip.id), LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
                                 placement_id=ip.placement_id, yaw_rad=ip.yaw_rad)
             if len(layer.hold_ids):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -12,6 +13,7 @@ from planner.collision import CollisionWorld
 from planner.grasps import GraspSet
 from planner.level_cache import world_payload
 from planner.parts import PartModel
+from planner.robot import Arm
 
 
 class PlannerSession:
@@ -38,6 +40,7 @@ class PlannerSession:
         self.arm_reach: dict[str, dict] = {}     # world key -> planner.feasibility.arm_reach of its robot
         self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
         self._timed_checks: dict[str, _BoundedDict] = {}   # world key -> timed-sample check answers
+        self.accessible_rows = _BoundedDict(max_entries)   # AccessibleRows by accessible_key(only_ids=None)
         self.hits = {"assembly_level": 0}
         self.misses = {"assembly_level": 0}
 
@@ -94,6 +97,56 @@ class PlannerSession:
         while len(self.reach) > self.max_entries:
             self.reach.pop(next(iter(self.reach)))
         return table
+
+
+@dataclass
+class AccessibleRows:
+    """Per-grasp answers of `GraspAccessibility.accessible` for one part at one pose among fixed other parts, filled
+    in as grasp subsets are asked for.
+
+    Each grasp's answer depends on that grasp alone (its gripper and arm checks; the IK of a reach-table row is the
+    same whichever subset asked first, since a row decided here was solved, or ruled out before any IK, by the
+    same tests), so the answer for a subset is the answered rows in `accessible`'s order: arm by arm, grasps in
+    the set's order.
+    """
+
+    n_grasps: int
+    nq: int
+    arms: tuple[Arm, ...]
+    decided: np.ndarray = field(init=False)
+    ok: dict = field(init=False)
+    q: dict = field(init=False)
+    q_approach: dict = field(init=False)
+    flipped: dict = field(init=False)
+
+    def __post_init__(self) -> None:
+        n, nq = self.n_grasps, self.nq
+        self.decided = np.zeros(n, bool)
+        self.ok = {a: np.zeros(n, bool) for a in self.arms}
+        self.q = {a: np.zeros((n, nq)) for a in self.arms}
+        self.q_approach = {a: np.zeros((n, nq)) for a in self.arms}
+        self.flipped = {a: np.zeros(n, bool) for a in self.arms}
+
+    def record(self, asked: np.ndarray, acc: AccessibleGrasps, grasps: GraspSet) -> None:
+        """Note the answer `acc` of `accessible` asked for the grasp rows `asked` (bool mask)."""
+        row_of = {int(g): i for i, g in enumerate(grasps.ids)}
+        self.decided |= asked
+        for k, (gid, arm) in enumerate(zip(acc.grasp_ids.tolist(), acc.arms)):
+            r = row_of[int(gid)]
+            self.ok[arm][r] = True
+            self.q[arm][r], self.q_approach[arm][r] = acc.q[k], acc.q_approach[k]
+            self.flipped[arm][r] = bool(acc.flipped[k])
+
+    def answer(self, part: str, X_WP: np.ndarray, offered: np.ndarray, grasps: GraspSet) -> AccessibleGrasps:
+        """The accessible pairs among the offered grasp rows (all decided), as `accessible` orders them."""
+        rows = [np.flatnonzero(offered & self.ok[a]) for a in self.arms]
+        return AccessibleGrasps(
+            part=part, X_WP=X_WP, n_input=int(offered.sum()),
+            grasp_ids=np.concatenate([grasps.ids[r] for r in rows]).astype(np.int64),
+            arms=[a for a, r in zip(self.arms, rows) for _ in range(len(r))],
+            q=np.concatenate([self.q[a][r] for a, r in zip(self.arms, rows)]).reshape(-1, self.nq),
+            q_approach=np.concatenate([self.q_approach[a][r] for a, r in zip(self.arms, rows)]).reshape(-1, self.nq),
+            flipped=np.concatenate([self.flipped[a][r] for a, r in zip(self.arms, rows)]).astype(bool))
 
 
 class _BoundedDict(dict):
