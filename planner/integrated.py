@@ -460,7 +460,7 @@ class _Planner:
             # each arm keeps the opening it last had (it let go of the base with it) while the other part moves
             jaws = {**jaws, **{s.arm: s.opening_m for s in base_segments}}
         second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
-                                 {**fixed, c.base: X_WA_final}, q, insertion=True, jaws=jaws)
+                                 {**fixed, c.base: _planned(X_WA_final, c.X_WA)}, q, insertion=True, jaws=jaws)
         if second is None:
             return False
         other_segments, parts[c.other], X_WB_final = second
@@ -628,6 +628,14 @@ class _Planner:
         """`PathRealizer.realize` for the part's grasps; `jaws` defaults to every arm's jaws fully open."""
         jaws = jaws if jaws is not None else {a: self.robot.gripper.max_opening_m for a in Arm}
         return self.realizer.realize(part, self.p.grasps[part], arm, graph, path, others, q0, insertion, jaws)
+
+
+def _planned(X_reached: np.ndarray, X_planned: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """The planned pose where the reached one (FK of the polished release, within ~1e-8 m) matches it to `tol`
+    (m, and rad-sized rotation entries): the second part is then planned against the same base pose whichever
+    grasp placed the base, so its session caches serve re-plans in which only the base's start moved."""
+    X_reached, X_planned = np.asarray(X_reached, float), np.asarray(X_planned, float)
+    return X_planned if np.abs(X_reached - X_planned).max() <= tol else X_reached
 
 
 def _turns(grasps, rows: list[int]) -> np.ndarray:

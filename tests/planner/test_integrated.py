@@ -245,6 +245,9 @@ def test_moved_part_replans_from_cached_grasps_and_session_faster(tmp_path, capl
     assert second.status is PlanStatus.SOLVED, second.reason
     assert session.hits["assembly_level"] >= 1         # the assembly level does not depend on initial poses
     assert second.timings_s["assembly_level"] < 0.05
+    # only the block's start is new: the peg is planned against the same base pose as before (not the reached
+    # pose's 1e-9 m noise), so none of its layers is tested again
+    assert second.stats["accessible_cache_misses"] <= 2, second.stats
     assert PlanChecker(cell.robot, cell.world, tuple(cell.part_names), problem.X_AB).check(second).ok
 
 
