@@ -62,11 +62,12 @@ class HandoverSearch:
             self._poses = sample_handover_poses(self.pl.p.table_height_m, self.settings)
         return self._poses
 
-    def _graphs(self, c, part, X_start, start_acc, goals, q) -> tuple[dict[Arm, RegraspGraph], list]:
-        """Both arms' one-arm graphs with the layers and motion failures the one-arm search left."""
+    def _layers(self, c, part, X_start, start_acc, goals) -> dict[Arm, tuple[Layer, Layer, list, list]]:
+        """Per arm: start and goal layers, the intermediate layers and the motion failures the one-arm search
+        left."""
         pl = self.pl
         tried = pl._one_arm_tries.get((c.base, c.index, part), {})
-        graphs, removed = {}, []
+        out = {}
         for arm in (Arm.RIGHT, Arm.LEFT):
             if arm not in pl.o.arms:
                 continue
@@ -75,16 +76,21 @@ class HandoverSearch:
             if goal is None:   # this arm cannot finish: it may still give the part away
                 goal = Layer("goal", LayerKind.GOAL, np.eye(4), np.zeros(0, np.int64), np.zeros((0, pl.robot.nq)), None)
             layers, failures = tried.get(arm, ({}, []))
-            graphs[arm] = RegraspGraph(part, arm, pl.robot.arm_indices[arm], start, goal, list(layers.values()), q)
-            removed += [item.lifted(arm) for item in failures]
-        return graphs, removed
+            out[arm] = (start, goal, list(layers.values()), failures)
+        return out
 
-    def _useful(self, graphs: dict[Arm, RegraspGraph]) -> dict[Arm, tuple[set, set]]:
+    def _graphs(self, part, layers: dict, q, intermediates: bool = True) -> dict[Arm, RegraspGraph]:
+        """Both arms' one-arm graphs (without the intermediate layers: enough for `handover_floor`)."""
+        idx = self.pl.robot.arm_indices
+        return {arm: RegraspGraph(part, arm, idx[arm], start, goal, mids if intermediates else (), q)
+                for arm, (start, goal, mids, _) in layers.items()}
+
+    def _useful(self, layers: dict) -> dict[Arm, tuple[set, set]]:
         """Per arm: the holds it could give (start, intermediates) and take (goal, intermediates)."""
         out = {}
-        for arm, g in graphs.items():
+        for arm, (start, goal, mids, _) in layers.items():
             give, take = set(), set()
-            for layer in g.layers.values():
+            for layer in (start, goal, *mids):
                 holds = {int(h) for h in layer.hold_ids}
                 if layer.kind is not LayerKind.GOAL:
                     give |= holds
@@ -122,16 +128,20 @@ class HandoverSearch:
         if len([a for a in (Arm.RIGHT, Arm.LEFT) if a in pl.o.arms]) < 2:
             return None
         t = time.perf_counter()
-        graphs, removed = self._graphs(c, part, X_start, start_acc, goals, q)
-        useful = self._useful(graphs)
+        layers = self._layers(c, part, X_start, start_acc, goals)
+        useful = self._useful(layers)
         if not any(g for g, _ in useful.values()) or not any(t_ for _, t_ in useful.values()):
             return None
-        floor = None if bound is None else DualRegraspGraph.handover_floor(graphs, pl.o.handover_cost, q)
+        # the floor needs only the start and goal layers: the full graphs are built when it does not settle it
+        floor = (None if bound is None else
+                 DualRegraspGraph.handover_floor(self._graphs(part, layers, q, False), pl.o.handover_cost, q))
         if floor is not None and floor >= bound:     # no hand-over can beat the one-arm path: no pose is computed
             pl._note(c.base, c.index, part, None, "kept",
                      f"the one-arm path (cost {bound:.2f}) is no dearer than any hand-over (cost >= {floor:.2f})")
             pl.timings["handover_search"] = pl.timings.get("handover_search", 0.0) + time.perf_counter() - t
             return None
+        graphs = self._graphs(part, layers, q)
+        removed = [item.lifted(arm) for arm, (_, _, _, failures) in layers.items() for item in failures]
         chunk = pl.o.handover_chunk
         # beside a one-arm plan only the first chunk of poses is looked at: a bounded price for the comparison
         n = len(self._sampled()) if bound is None else min(chunk, len(self._sampled()))

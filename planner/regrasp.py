@@ -241,8 +241,8 @@ class DualRegraspGraph(_Graph):
         for arm, rg in self.graphs.items():
             for key, layer in rg.layers.items():
                 self.layers[(arm, key)] = layer
-            for u, v, kind, weight in rg.edges():
-                g.add_edge(dual_node(arm, u), dual_node(arm, v), kind=kind, weight=weight)
+            g.add_edges_from((dual_node(arm, u), dual_node(arm, v), {"kind": kind, "weight": weight})
+                             for u, v, kind, weight in rg.edges())
         q_current = np.asarray(q_current, float)
         for pose in handovers:
             self._add_handover(g, pose, q_current)
