@@ -9,6 +9,7 @@ fingers swapped); `grasp_of` and `is_turned` decode it.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 from typing import Callable
@@ -73,7 +74,7 @@ class PathRealizer:
         self.motion_options, self.record = motion_options, record
         self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
         self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
-        self.checked = checked                # timed-sample checks by (trajectory, scene), for this world only
+        self.checked = checked                # timed-sample checks and motions found by scene, this world only
         self._openings: dict[Arm, float] = {}    # every arm's jaw opening as `scene` set it
         self._max_gap_rad = None
         if options.timing is not None:
@@ -102,20 +103,61 @@ class PathRealizer:
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
+        options = self.motion_options()
+        settings = {k: v for k, v in dataclasses.asdict(options).items() if k != "time_limit_s"}
+        key = self._scene_key("joint", arm, q_from, q_to, repr(sorted(settings.items())))
+        path = self._motions_found(key)
+        if path is not None:
+            return path
         # built (or loaded) only when the straight segment is blocked
         roadmap = (lambda: self.roadmap_of(arm)) if self.roadmap_of is not None else None
-        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
+        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, options, roadmap))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
+        return self._motion_found(key, res.path)
 
     def linear(self, arm: Arm, q_from, displacement, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
+        key = self._scene_key("linear", arm, q_from, displacement, repr(self.o.linear))
+        path = self._motions_found(key)
+        if path is not None:
+            return path
         res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
                                              self.o.linear, self.kinematics))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
+        return self._motion_found(key, res.path)
+
+    # motions found are kept (per world, by scene) and reused: the same query in the same scene gives the same
+    # path (each query seeds its own planner); failures are not kept (a time-limited search may do better later)
+    def _motions_found(self, key: str | None) -> np.ndarray | None:
+        path = None if key is None or self.checked is None else self.checked.get(key)
+        return None if path is None else path.copy()
+
+    def _motion_found(self, key: str | None, path: np.ndarray) -> np.ndarray:
+        if key is not None and self.checked is not None:
+            self.checked[key] = np.array(path, dtype=float)
+        return path
+
+    def _scene_key(self, *items) -> str | None:
+        """Digest of `items` (strings, arms, arrays) and the scene as set up: where each part is (resting or held,
+        and by which hand), every jaw opening, task contacts and the clearance; None without a memo."""
+        if self.checked is None:
+            return None
+        h = hashlib.sha1()
+        for item in items:
+            if isinstance(item, Arm):
+                item = item.value
+            h.update(item.encode() if isinstance(item, str) else
+                     np.ascontiguousarray(item, dtype=np.float64).tobytes())
+            h.update(b"|")
+        for name, state in sorted(self.ws.part_state.items()):
+            h.update(repr((name, None if state is None else (None if state[0] is None else state[0].value))).encode())
+            if state is not None:
+                h.update(np.ascontiguousarray(state[1], dtype=np.float64).tobytes())
+        h.update(repr((sorted((a.value, v) for a, v in self._openings.items()), self.ws.touching,
+                       self.ws.clearance_m)).encode())
+        return h.hexdigest()
 
     def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove: RemoveEdge | RemoveNode,
             what: str) -> None:
@@ -130,7 +172,7 @@ class PathRealizer:
             except TimingError as exc:
                 raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
             self.ws.set_touching(seg.kind.touching)
-            key = self._check_key(seg, traj) if self.checked is not None else None
+            key = self._scene_key("timed check", seg.arm, traj.q, seg.path[0], repr(self._max_gap_rad))
             if key is not None and key in self.checked:
                 hit = self.checked[key]
             else:
@@ -146,20 +188,6 @@ class PathRealizer:
                 raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
                                                 f"({hit[1]})")
         segments.append(seg)
-
-    def _check_key(self, seg: MotionSegment, traj) -> str:
-        """Digest of everything a timed-sample check depends on in this world: the samples, the other joints, the
-        arm, where each part is (resting or held, and by which hand), every jaw opening, task contacts, the gap."""
-        h = hashlib.sha1()
-        for a in (traj.q, seg.path[0]):
-            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-        for name, state in sorted(self.ws.part_state.items()):
-            h.update(repr((name, None if state is None else (None if state[0] is None else state[0].value))).encode())
-            if state is not None:
-                h.update(np.ascontiguousarray(state[1], dtype=np.float64).tobytes())
-        h.update(repr((seg.arm.value, sorted((a.value, v) for a, v in self._openings.items()),
-                       bool(seg.kind.touching), self._max_gap_rad)).encode())
-        return h.hexdigest()
 
     def refine(self, arm: Arm, q: np.ndarray, X_WG: np.ndarray) -> np.ndarray:
         """Polish a grasp configuration so the part ends exactly where planned (1e-8 m)."""

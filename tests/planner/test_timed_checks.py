@@ -1,4 +1,4 @@
-"""Timed-sample collision checks in the search: a covering subset of the samples, and answers kept per scene."""
+"""Timed-sample checks in the search (a covering subset of the samples); answers and motions kept per scene."""
 
 from __future__ import annotations
 
@@ -113,3 +113,29 @@ def test_a_kept_check_answer_is_reused_only_in_the_same_scene(robot, world, q_in
     with pytest.raises(MotionFailed, match="collides"):
         realizer.add([], seg, ("a", "b"), "transit")
     assert len(calls) > first and len(checked) == 2
+
+
+def test_a_motion_found_is_reused_only_in_the_same_scene(robot, world, q_init, monkeypatch):
+    import planner.realize as realize
+    from planner.motion import MotionOptions
+
+    ws = world.workspace()
+    realizer = PathRealizer(robot, ws, PlannerOptions(), lambda: MotionOptions(time_limit_s=2.0), lambda r: r,
+                            checked={})
+    planned = []
+    real = realize.plan_joint_motion
+    monkeypatch.setattr(realize, "plan_joint_motion", lambda *a, **k: planned.append(1) or real(*a, **k))
+    q_low = solve(robot, Arm.RIGHT, hand_down(0.40, -0.2, TABLE_HEIGHT_M + 0.06), q_init)
+    away = np.eye(4)
+    away[:3, 3] = [0.40, 0.30, TABLE_HEIGHT_M + 0.02]
+    realizer.scene({"block": away}, "peg", Arm.RIGHT, {Arm.LEFT: 0.085}, 0.085)
+    first = realizer.joint(Arm.RIGHT, q_init, q_low, ("a", "b"), "transit")
+    again = realizer.joint(Arm.RIGHT, q_init, q_low, ("a", "b"), "transit")
+    assert len(planned) == 1
+    np.testing.assert_array_equal(first, again)
+    blocking = np.eye(4)
+    blocking[:3, 3] = robot.fk_tcp(Arm.RIGHT, q_low)[:3, 3] + [0.0, 0.0, -0.02]
+    realizer.scene({"block": blocking}, "peg", Arm.RIGHT, {Arm.LEFT: 0.085}, 0.085)
+    with pytest.raises(MotionFailed):
+        realizer.joint(Arm.RIGHT, q_init, q_low, ("a", "b"), "transit")
+    assert len(planned) == 2
