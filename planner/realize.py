@@ -177,11 +177,13 @@ class PathRealizer:
                 hit = self.checked[key]
             else:
                 clearance = self.ws.clearance_m
-                self.ws.set_clearance(0.0)
+                if clearance:
+                    self.ws.set_clearance(0.0)
                 try:
                     hit = first_collision(self.ws, seg, traj, self.robot, self._max_gap_rad)
                 finally:
-                    self.ws.set_clearance(clearance)
+                    if clearance:
+                        self.ws.set_clearance(clearance)
                 if key is not None:
                     self.checked[key] = hit
             if hit is not None:

@@ -182,13 +182,25 @@ def _evaluate(path: ta.SplineInterpolator, ss: np.ndarray, sd: np.ndarray, ts: n
     return q, qd, qdd, tcp_speed
 
 
+_JOINT_CONSTRAINTS: dict[bytes, tuple] = {}
+
+
+def _joint_constraints(velocity: np.ndarray, acceleration: np.ndarray) -> tuple:
+    """toppra's joint velocity and acceleration constraints for these limits, made once (they hold no path state;
+    making them formats every limit into a string)."""
+    key = np.concatenate([velocity, acceleration]).astype(np.float64).tobytes()
+    if key not in _JOINT_CONSTRAINTS:
+        if len(_JOINT_CONSTRAINTS) >= 64:
+            _JOINT_CONSTRAINTS.pop(next(iter(_JOINT_CONSTRAINTS)))
+        _JOINT_CONSTRAINTS[key] = (ta_constraint.JointVelocityConstraint(velocity),
+                                   ta_constraint.JointAccelerationConstraint(acceleration))
+    return _JOINT_CONSTRAINTS[key]
+
+
 def _solve(segment: Segment, path: ta.SplineInterpolator, limits: JointLimits, tcp: CubicSpline | None,
            margin: float, gridpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One TOPP-RA solve with the limits scaled by `margin`; returns (gridpoints, sd) or raises TimingError."""
-    constraints = [
-        ta_constraint.JointVelocityConstraint(limits.velocity * margin),
-        ta_constraint.JointAccelerationConstraint(limits.acceleration * margin),
-    ]
+    constraints = list(_joint_constraints(limits.velocity * margin, limits.acceleration * margin))
     if tcp is not None:
         constraints.append(_CartesianSpeed(tcp, segment.max_tcp_speed_mps * margin, limits.dof))
     inst = ta_algo.TOPPRA(constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeConstAccel")
