@@ -5,8 +5,9 @@ insert, retract) also under a TCP speed cap (the insertion has its own, slower o
 ends at rest; the gripper acts between them. A free motion's few waypoints are first densified to at most
 `waypoint_step_rad` per joint, so the spline through them stays close to the collision-checked polyline (with
 3 waypoints it strayed 0.34 rad; with 0.05 rad steps it stays within about 0.01 rad). The integrated search
-times every motion it plans and checks the timed samples (`first_collision`), so a solved plan's trajectories
-are the checked ones; `plan_checker` re-checks a whole timed plan the same way.
+times every motion it plans and checks its timed samples (`first_collision` on `covering_samples`: every
+configuration passed through within half the joint gap of a checked one, as checking every sample gives at the
+velocity cap), so a solved plan's trajectories are the checked ones; `plan_checker` checks every sample.
 """
 
 from __future__ import annotations

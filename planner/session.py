@@ -22,7 +22,9 @@ class PlannerSession:
     Holds the accessibility tester (its IK seed libraries), the assembly level (it does not depend on the initial
     poses), the stable placements, every accessible-grasp set by (part, pose, grasps, other parts' poses) and every
     reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses — each
-    arm's roadmap of the static cell, and the IK tracking of straight TCP lines and polished grasps. Keys
+    arm's roadmap of the static cell, the IK tracking of straight TCP lines and polished grasps, the per-grasp
+    answers of intermediate layers (`AccessibleRows`), and per world the motions found and the timed-sample checks
+    by scene (`timed_checks`). Keys
     are exact byte digests of the inputs' content (the world by `world_key`: robot URDF, arms, gripper, table,
     obstacles, part meshes), so any change of an input misses and an equal world built again hits. Pass one session
     to successive calls; never shared between threads.
@@ -57,7 +59,8 @@ class PlannerSession:
         return self.accessibility[key]
 
     def timed_checks(self, world_key: str) -> dict:
-        """The timed-sample collision answers of one world (`world_key`), by trajectory-and-scene digest."""
+        """The scene answers of one world (`world_key`) by digest of query and scene: timed-sample collision checks
+        and the paths of motions found (`planner.realize.PathRealizer`)."""
         if world_key not in self._timed_checks:
             self._timed_checks[world_key] = _BoundedDict(4 * self.max_entries)
         return self._timed_checks[world_key]
