@@ -83,7 +83,7 @@ class _Planner:
         self.world_key = world_key(problem.world)     # content key of the world in every session cache key
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed,
                                      self._roadmap if options.roadmap is not None else None,
-                                     self.session.kinematics, self.session.timed_checks(self.world_key))
+                                     self.session.kinematics, self.session.scene_answers(self.world_key))
         self._reach_context: str | None = None
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
         self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers (+ path cost), reused by pass 2

@@ -69,12 +69,12 @@ class PathRealizer:
     def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
                  motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult],
                  roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None,
-                 checked: dict | None = None):
+                 scene_answers: dict | None = None):
         self.robot, self.ws, self.o = robot, ws, options
         self.motion_options, self.record = motion_options, record
         self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
         self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
-        self.checked = checked                # timed-sample checks and motions found by scene, this world only
+        self.scene_answers = scene_answers    # timed-sample checks and motions found by scene, this world only
         self._openings: dict[Arm, float] = {}    # every arm's jaw opening as `scene` set it
         self._max_gap_rad = None
         if options.timing is not None:
@@ -131,18 +131,18 @@ class PathRealizer:
     # motions found are kept (per world, by scene) and reused: the same query in the same scene gives the same
     # path (each query seeds its own planner); failures are not kept (a time-limited search may do better later)
     def _motions_found(self, key: str | None) -> np.ndarray | None:
-        path = None if key is None or self.checked is None else self.checked.get(key)
+        path = None if key is None or self.scene_answers is None else self.scene_answers.get(key)
         return None if path is None else path.copy()
 
     def _motion_found(self, key: str | None, path: np.ndarray) -> np.ndarray:
-        if key is not None and self.checked is not None:
-            self.checked[key] = np.array(path, dtype=float)
+        if key is not None and self.scene_answers is not None:
+            self.scene_answers[key] = np.array(path, dtype=float)
         return path
 
     def _scene_key(self, *items) -> str | None:
         """Digest of `items` (strings, arms, arrays) and the scene as set up: where each part is (resting or held,
         and by which hand), every jaw opening, task contacts and the clearance; None without a memo."""
-        if self.checked is None:
+        if self.scene_answers is None:
             return None
         h = hashlib.sha1()
         for item in items:
@@ -173,8 +173,8 @@ class PathRealizer:
                 raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
             self.ws.set_touching(seg.kind.touching)
             key = self._scene_key("timed check", seg.arm, traj.q, seg.path[0], repr(self._max_gap_rad))
-            if key is not None and key in self.checked:
-                hit = self.checked[key]
+            if key is not None and key in self.scene_answers:
+                hit = self.scene_answers[key]
             else:
                 clearance = self.ws.clearance_m
                 if clearance:
@@ -185,7 +185,7 @@ class PathRealizer:
                     if clearance:
                         self.ws.set_clearance(clearance)
                 if key is not None:
-                    self.checked[key] = hit
+                    self.scene_answers[key] = hit
             if hit is not None:
                 raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
                                                 f"({hit[1]})")

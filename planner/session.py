@@ -24,7 +24,7 @@ class PlannerSession:
     reach table by (part, pose, grasps) — the IK answers that do not depend on the other parts' poses — each
     arm's roadmap of the static cell, the IK tracking of straight TCP lines and polished grasps, the per-grasp
     answers of intermediate layers (`AccessibleRows`), and per world the motions found and the timed-sample checks
-    by scene (`timed_checks`). Keys
+    by scene (`scene_answers`). Keys
     are exact byte digests of the inputs' content (the world by `world_key`: robot URDF, arms, gripper, table,
     obstacles, part meshes), so any change of an input misses and an equal world built again hits. Pass one session
     to successive calls; never shared between threads.
@@ -41,7 +41,7 @@ class PlannerSession:
         self.kinematics = _BoundedDict(16 * max_entries)   # IK-tracked lines and polished grasps (pure kinematics)
         self.arm_reach: dict[str, dict] = {}     # world key -> planner.feasibility.arm_reach of its robot
         self.handovers: dict[tuple, object] = {}     # planner.handover.HandoverPose by (part, pose, grasps, ...)
-        self._timed_checks: dict[str, _BoundedDict] = {}   # world key -> timed-sample check answers
+        self._scene_answers: dict[str, _BoundedDict] = {}   # world key -> scene answers (see scene_answers)
         self.accessible_rows = _BoundedDict(max_entries)   # AccessibleRows by accessible_key(only_ids=None)
         self.hits = {"assembly_level": 0}
         self.misses = {"assembly_level": 0}
@@ -58,12 +58,12 @@ class PlannerSession:
             self.accessibility[key] = GraspAccessibility(world.robot, world, q_rest, settings)
         return self.accessibility[key]
 
-    def timed_checks(self, world_key: str) -> dict:
+    def scene_answers(self, world_key: str) -> dict:
         """The scene answers of one world (`world_key`) by digest of query and scene: timed-sample collision checks
         and the paths of motions found (`planner.realize.PathRealizer`)."""
-        if world_key not in self._timed_checks:
-            self._timed_checks[world_key] = _BoundedDict(4 * self.max_entries)
-        return self._timed_checks[world_key]
+        if world_key not in self._scene_answers:
+            self._scene_answers[world_key] = _BoundedDict(4 * self.max_entries)
+        return self._scene_answers[world_key]
 
     @staticmethod
     def reach_key(world_key: str, part: str, X_WP: np.ndarray, q_start: np.ndarray, grasps_key: str,

@@ -90,8 +90,8 @@ def test_a_kept_check_answer_is_reused_only_in_the_same_scene(robot, world, q_in
     """The same timed segment is checked once per scene; with the block moved into its way it is checked again
     and fails."""
     ws = world.workspace()
-    checked: dict = {}
-    realizer = PathRealizer(robot, ws, PlannerOptions(), lambda: None, lambda r: r, checked=checked)
+    answers: dict = {}
+    realizer = PathRealizer(robot, ws, PlannerOptions(), lambda: None, lambda r: r, scene_answers=answers)
     q_low = solve(robot, Arm.RIGHT, hand_down(0.40, -0.2, TABLE_HEIGHT_M + 0.06), q_init)
     seg = MotionSegment(Arm.RIGHT, SegmentKind.TRANSIT, np.stack([q_init, q_low]), None, False, opening_m=0.085)
     away = np.eye(4)
@@ -102,7 +102,7 @@ def test_a_kept_check_answer_is_reused_only_in_the_same_scene(robot, world, q_in
     realizer.scene({"block": away}, "peg", Arm.RIGHT, {Arm.LEFT: 0.085}, 0.085)
     realizer.add([], seg, ("a", "b"), "transit")
     first = len(calls)
-    assert first > 0 and len(checked) == 1
+    assert first > 0 and len(answers) == 1
     realizer.scene({"block": away}, "peg", Arm.RIGHT, {Arm.LEFT: 0.085}, 0.085)
     realizer.add([], seg, ("a", "b"), "transit")
     assert len(calls) == first, "the same trajectory in the same scene was checked again"
@@ -112,7 +112,7 @@ def test_a_kept_check_answer_is_reused_only_in_the_same_scene(robot, world, q_in
     realizer.scene({"block": in_the_way}, "peg", Arm.RIGHT, {Arm.LEFT: 0.085}, 0.085)
     with pytest.raises(MotionFailed, match="collides"):
         realizer.add([], seg, ("a", "b"), "transit")
-    assert len(calls) > first and len(checked) == 2
+    assert len(calls) > first and len(answers) == 2
 
 
 def test_a_motion_found_is_reused_only_in_the_same_scene(robot, world, q_init, monkeypatch):
@@ -121,7 +121,7 @@ def test_a_motion_found_is_reused_only_in_the_same_scene(robot, world, q_init, m
 
     ws = world.workspace()
     realizer = PathRealizer(robot, ws, PlannerOptions(), lambda: MotionOptions(time_limit_s=2.0), lambda r: r,
-                            checked={})
+                            scene_answers={})
     planned = []
     real = realize.plan_joint_motion
     monkeypatch.setattr(realize, "plan_joint_motion", lambda *a, **k: planned.append(1) or real(*a, **k))
