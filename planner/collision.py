@@ -362,28 +362,52 @@ class CollisionWorkspace:
         self._finger_placements: dict[tuple, list] = {}
         self._ignore_contacts = False
         self.touching = True          # task contacts allowed for the held part (see set_touching)
+        # pairs of two bodies fixed in the world (table, waist, obstacles, parts not held) do not depend on q:
+        # they are checked once per change of the scene, not per configuration
+        fixed = {i for i, obj in enumerate(self.gmodel.geometryObjects) if obj.parentJoint == 0}
+        self._static = [a in fixed and b in fixed for a, b in world._pair_geoms]
+        self._static_pairs = [i for i, s in enumerate(self._static) if s]
+        self._static_hit: bool | None = None          # the fixed pairs' verdict; None = to be computed
+        self._pair_on = [True] * len(world._pair_geoms)
+        self._moving_pairs_of = [0] * len(self.gmodel.geometryObjects)   # active per-q pairs of each object
+        for i, (a, b) in enumerate(world._pair_geoms):
+            if not self._static[i]:
+                self._moving_pairs_of[a] += 1
+                self._moving_pairs_of[b] += 1
+            else:
+                self.gdata.activeCollisionPairs[i] = False
+        for gid, count in enumerate(self._moving_pairs_of):
+            self.gmodel.geometryObjects[gid].disableCollision = count == 0
         for gids in world.part_gid.values():
             for gid in gids:
                 self._set_slot(gid, None)
         self.set_clearance(clearance_m)
-        # the broad phase culls the many far-apart pairs: ~5x faster than checking every pair
-        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
-            self.robot.model, self.gmodel, self.gdata)
+        # The broad phase culls the far-apart pairs; objects with no active per-q pair (parked part slots, the
+        # contact copies of resting parts) are switched off in it. With ~30 objects the naive manager (all AABB
+        # pairs) is about twice as fast as the dynamic AABB tree.
+        self._broadphase = pin.BroadPhaseManager_NaiveCollisionManager(self.robot.model, self.gmodel, self.gdata)
 
     # -- state ---------------------------------------------------------------------------------------------
-    def set_clearance(self, clearance_m: float) -> None:
-        """Inflate every robot pair by `clearance_m`; task contacts keep the contact tolerance."""
+    def set_clearance(self, clearance_m: float, only: list[bool] | None = None) -> None:
+        """Inflate every robot pair by `clearance_m` (only the pairs marked in `only` when given, every other pair
+        then at 0); task contacts keep the contact tolerance."""
         if not np.isfinite(clearance_m) or clearance_m < 0:
             raise PlannerError(f"clearance {clearance_m!r} m must be finite and >= 0")
         self.clearance_m = clearance_m
-        for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
-            req.security_margin = clearance_m if kind is not PairKind.CONTACT else 0.0
+        if only is None:
+            for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
+                req.security_margin = clearance_m if kind is not PairKind.CONTACT else 0.0
+        else:
+            for req, on in zip(self.gdata.collisionRequests, only):
+                req.security_margin = clearance_m if on else 0.0
+        self._static_hit = None
 
     def _set_slot(self, gid: int, placement: np.ndarray | None) -> None:
         obj = self.gmodel.geometryObjects[gid]
         active = placement is not None
         obj.placement = pin.SE3(placement) if active else FAR_AWAY
         self._slot_active[gid] = active
+        self._static_hit = None
         for i in self._slot_pairs.get(gid, ()):
             self._refresh_pair(i)
 
@@ -393,7 +417,16 @@ class CollisionWorkspace:
         kind = self.world.pair_kind[i]
         if (self._ignore_contacts and kind is PairKind.CONTACT) or (self.touching and kind is PairKind.HELD):
             on = False
+        if on == self._pair_on[i]:
+            return
+        self._pair_on[i] = on
+        if self._static[i]:
+            self._static_hit = None
+            return
         self.gdata.activeCollisionPairs[i] = on
+        for gid in (a, b):
+            self._moving_pairs_of[gid] += 1 if on else -1
+            self.gmodel.geometryObjects[gid].disableCollision = self._moving_pairs_of[gid] == 0
 
     def set_touching(self, touching: bool) -> None:
         """Whether the held part may touch the table and the other part (within the contact tolerance).
@@ -459,6 +492,7 @@ class CollisionWorkspace:
             for slot_arm, gid in self._part_slots(part):
                 if slot_arm == slot:
                     self.gmodel.geometryObjects[gid].placement = se3
+            self._static_hit = None
             return
         for slot_arm, gid in self._part_slots(part):
             self._set_slot(gid, placement if slot_arm == slot else None)
@@ -484,18 +518,43 @@ class CollisionWorkspace:
             self.gmodel.geometryObjects[gid].placement = placement
 
     # -- queries -------------------------------------------------------------------------------------------
+    def active_pairs(self) -> list[tuple[str, str, PairKind]]:
+        """The pairs checked in the scene as it is now: geometry names and how each is treated."""
+        return [(self.names[a], self.names[b], kind) for (a, b), kind, on in
+                zip(self.world._pair_geoms, self.world.pair_kind, self._pair_on) if on]
+
+    def _fixed_pairs_collide(self) -> bool:
+        """The verdict of the active pairs of two world-fixed bodies (their placements are their world poses)."""
+        if self._static_hit is None:
+            pin.updateGeometryPlacements(self.robot.model, self.data, self.gmodel, self.gdata)
+            self._static_hit = any(self._pair_on[i] and pin.computeCollision(self.gmodel, self.gdata, i)
+                                   for i in self._static_pairs)
+        return self._static_hit
+
     def in_collision(self, q: np.ndarray) -> bool:
         """Whether configuration q (full, rad) collides with anything checked; stops at the first hit."""
-        return bool(pin.computeCollisions(self.robot.model, self.data, self._broadphase,
-                                          np.asarray(q, dtype=np.float64), True))
+        if self._static_hit is None:
+            self._fixed_pairs_collide()
+        return self._static_hit or bool(pin.computeCollisions(self.robot.model, self.data, self._broadphase,
+                                                              np.asarray(q, dtype=np.float64), True))
 
     def check(self, q: np.ndarray) -> CollisionReport:
-        """All colliding pairs at configuration q, by geometry name."""
-        pin.computeCollisions(self.robot.model, self.data, self.gmodel, self.gdata, np.asarray(q, dtype=np.float64),
-                              False)
-        pairs = []
-        for (a, b), res, active in zip(self.world._pair_geoms, self.gdata.collisionResults,
-                                       self.gdata.activeCollisionPairs):
-            if active and res.isCollision():
-                pairs.append((self.names[a], self.names[b]))
+        """All colliding pairs at configuration q, by geometry name (every active pair, no broad phase)."""
+        objects, active = self.gmodel.geometryObjects, self.gdata.activeCollisionPairs
+        disabled = [gid for gid, count in enumerate(self._moving_pairs_of) if count == 0]
+        for gid in disabled:
+            objects[gid].disableCollision = False
+        for i in self._static_pairs:
+            active[i] = self._pair_on[i]
+        try:
+            pin.computeCollisions(self.robot.model, self.data, self.gmodel, self.gdata,
+                                  np.asarray(q, dtype=np.float64), False)
+            pairs = [(self.names[a], self.names[b]) for (a, b), res, on in
+                     zip(self.world._pair_geoms, self.gdata.collisionResults, self._pair_on)
+                     if on and res.isCollision()]
+        finally:
+            for gid in disabled:
+                objects[gid].disableCollision = True
+            for i in self._static_pairs:
+                active[i] = False
         return CollisionReport(pairs)

@@ -228,9 +228,7 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
                 for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)]
         masks[arm] = mask
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
-    for req, on in zip(workspace.gdata.collisionRequests, mask):
-        req.security_margin = clearance_m if on else 0.0
-    workspace.clearance_m = clearance_m
+    workspace.set_clearance(clearance_m, only=mask)
 
 
 def _pairs_at(workspace: CollisionWorkspace, q: np.ndarray, clearance_m: float) -> tuple[tuple[str, str], ...]:

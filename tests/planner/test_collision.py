@@ -158,3 +158,127 @@ def test_a_mesh_far_beyond_any_cell_is_refused_before_coal_fits_it(capfd):
             build(box)
     assert capfd.readouterr().err == ""
     mesh_to_bvh(trimesh.creation.box((2.0, 2.0, 2.0)))            # an ordinary mesh still builds
+
+
+def _random_configurations(robot, q_init, n, sigma, seed):
+    rng = np.random.default_rng(seed)
+    Q = np.tile(q_init, (n, 1))
+    for arm in Arm:
+        idx = robot.arm_indices[arm]
+        Q[:, idx] = np.clip(q_init[idx] + rng.normal(0, sigma, (n, 6)), robot.lower[idx], robot.upper[idx])
+    return Q
+
+
+def _held_grasp():
+    X_GP = np.eye(4)
+    X_GP[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    X_GP[2, 3] = 0.03
+    return X_GP
+
+
+def _resting(x, y):
+    X = np.eye(4)
+    X[:3, 3] = [x, y, TABLE_HEIGHT_M]
+    return X
+
+
+def test_the_fast_check_equals_the_full_check_with_parts_placed_held_and_moved(robot, world, q_init):
+    """in_collision (broad phase, fixed pairs checked once per scene) gives check()'s verdict in every scene state:
+    parts resting, held, carried touching or not, task contacts skipped, a clearance, a part moved between checks."""
+    ws = world.workspace()
+    Q = _random_configurations(robot, q_init, 150, 0.4, 3)
+    scenes = [
+        lambda: (ws.place_part("block", _resting(0.40, -0.25)), ws.place_part("peg", _resting(0.45, 0.05))),
+        lambda: ws.attach_part("block", Arm.RIGHT, _held_grasp()),
+        lambda: ws.set_touching(False),
+        lambda: ws.set_clearance(0.02),
+        lambda: ws.ignore_task_contacts(True),
+        lambda: (ws.ignore_task_contacts(False), ws.set_clearance(0.0), ws.set_touching(True)),
+        lambda: ws.place_part("block", _resting(0.40, -0.12)),        # back on the table, near the peg
+        lambda: ws.place_part("peg", _resting(0.40, -0.12) @ _up(0.022)),   # peg pushed into the block: always hit
+        lambda: ws.remove_part("peg"),
+        lambda: ws.attach_part("block", Arm.LEFT, _held_grasp()),
+    ]
+    verdicts = []
+    for k, change in enumerate(scenes):
+        change()
+        fast = [ws.in_collision(q) for q in Q]
+        full = [ws.check(q).colliding for q in Q]
+        assert fast == full, f"scene {k}: {sum(a != b for a, b in zip(fast, full))} configurations differ"
+        verdicts.append(sum(fast))
+    assert verdicts[7] == len(Q)                     # the fixed part–part contact decides every configuration
+    assert all(0 < v < len(Q) for i, v in enumerate(verdicts) if i != 7), verdicts
+
+
+def _up(z):
+    X = np.eye(4)
+    X[2, 3] = z
+    return X
+
+
+def test_the_fast_check_agrees_with_python_fcl_on_parts_placed_and_held(robot, world, q_init):
+    """An independent evaluation of the checked pairs: python-fcl geometry from the URDF boxes, the gripper's
+    documented sizes and the part meshes, moved by forward kinematics written in the test support (not pinocchio)."""
+    import fcl
+
+    from tests.planner.plan_checker import UrdfKinematics, _bvh, _hand
+
+    kin = UrdfKinematics(robot.urdf_path)
+    X_LG, hand_boxes = _hand(robot.gripper)
+    tip = {arm.value: spec.tip_link for arm, spec in robot.arms.items()}
+    meshes = {name: _bvh(mesh) for name, mesh in world.part_meshes.items()}
+    t = world.table
+    X_WT = _resting((t.x_range_m[0] + t.x_range_m[1]) / 2, (t.y_range_m[0] + t.y_range_m[1]) / 2)
+    X_WT[2, 3] = t.height_m - t.thickness_m / 2
+    table = (fcl.Box(t.x_range_m[1] - t.x_range_m[0], t.y_range_m[1] - t.y_range_m[0], t.thickness_m), X_WT)
+    opening = robot.gripper.max_opening_m
+
+    def body(name, T, placed, held):
+        """fcl geometry and world pose of a geometry name at link poses T (one configuration)."""
+        if name == "table":
+            return table
+        if "@" in name:
+            part, where = name.split("@")
+            if where == "world":
+                return meshes[part], placed[part]
+            return meshes[part], T[tip[where]] @ X_LG @ held[part]
+        for arm in ("right", "left"):
+            for box, X_GB, size in hand_boxes(opening):
+                if name == f"{arm}_{box}":
+                    return fcl.Box(*size), T[tip[arm]] @ X_LG @ X_GB
+        link, k = name.rsplit("_", 1)
+        X_LB, size = kin.boxes[link][int(k)]
+        return fcl.Box(*size), T[link] @ X_LB
+
+    def oracle(ws, Q, placed, held):
+        # task contacts (the eroded "~" copies) are left to the scene: parts rest exactly on the table and apart
+        pairs = [(a, b) for a, b, _ in ws.active_pairs() if "~" not in a and "~" not in b]
+        out = []
+        for q in Q:
+            T = {k: v[0] for k, v in kin.link_poses(q[None], robot.joint_names).items()}
+            hit = False
+            for a, b in pairs:
+                (ga, Xa), (gb, Xb) = body(a, T, placed, held), body(b, T, placed, held)
+                oa = fcl.CollisionObject(ga, fcl.Transform(Xa[:3, :3], Xa[:3, 3]))
+                ob = fcl.CollisionObject(gb, fcl.Transform(Xb[:3, :3], Xb[:3, 3]))
+                if fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()):
+                    hit = True
+                    break
+            out.append(hit)
+        return out
+
+    ws = world.workspace()
+    Q = _random_configurations(robot, q_init, 200, 0.4, 5)
+    placed = {"block": _resting(0.40, -0.25), "peg": _resting(0.45, 0.05)}
+    for name, X in placed.items():
+        ws.place_part(name, X)
+    assert not ws.contacts_ok().colliding
+    fast = [ws.in_collision(q) for q in Q]
+    assert fast == oracle(ws, Q, placed, {})
+    assert 0.1 < np.mean(fast) < 0.9
+    held = {"block": _held_grasp()}
+    ws.attach_part("block", Arm.RIGHT, held["block"])
+    ws.set_touching(False)              # a carry: the held part's exact mesh meets the table and the peg
+    fast = [ws.in_collision(q) for q in Q]
+    assert fast == oracle(ws, Q, placed, held)
+    assert 0.1 < np.mean(fast) < 0.9
