@@ -369,6 +369,9 @@ class CollisionWorkspace:
         self._static_pairs = [i for i, s in enumerate(self._static) if s]
         self._static_hit: bool | None = None          # the fixed pairs' verdict; None = to be computed
         self._pair_on = [True] * len(world._pair_geoms)
+        self._requests = list(self.gdata.collisionRequests)    # element references: indexing the vector is slow
+        self._margins = np.array([req.security_margin for req in self._requests])
+        self._contact = np.array([kind is PairKind.CONTACT for kind in world.pair_kind])
         self._moving_pairs_of = [0] * len(self.gmodel.geometryObjects)   # active per-q pairs of each object
         for i, (a, b) in enumerate(world._pair_geoms):
             if not self._static[i]:
@@ -388,19 +391,19 @@ class CollisionWorkspace:
         self._broadphase = pin.BroadPhaseManager_NaiveCollisionManager(self.robot.model, self.gmodel, self.gdata)
 
     # -- state ---------------------------------------------------------------------------------------------
-    def set_clearance(self, clearance_m: float, only: list[bool] | None = None) -> None:
-        """Inflate every robot pair by `clearance_m` (only the pairs marked in `only` when given, every other pair
-        then at 0); task contacts keep the contact tolerance."""
+    def set_clearance(self, clearance_m: float, only: np.ndarray | None = None) -> None:
+        """Inflate every robot pair by `clearance_m` (only the pairs marked True in `only` when given, every
+        other pair then at 0); task contacts keep the contact tolerance."""
         if not np.isfinite(clearance_m) or clearance_m < 0:
             raise PlannerError(f"clearance {clearance_m!r} m must be finite and >= 0")
         self.clearance_m = clearance_m
-        if only is None:
-            for req, kind in zip(self.gdata.collisionRequests, self.world.pair_kind):
-                req.security_margin = clearance_m if kind is not PairKind.CONTACT else 0.0
-        else:
-            for req, on in zip(self.gdata.collisionRequests, only):
-                req.security_margin = clearance_m if on else 0.0
-        self._static_hit = None
+        margins = np.where(self._contact if only is None else ~np.asarray(only, dtype=bool), 0.0, clearance_m)
+        changed = np.flatnonzero(margins != self._margins)
+        for i in changed:       # only the requests that change: each write crosses into C++
+            self._requests[i].security_margin = margins[i]
+        self._margins = margins
+        if any(self._static[i] for i in changed):
+            self._static_hit = None
 
     def _set_slot(self, gid: int, placement: np.ndarray | None) -> None:
         obj = self.gmodel.geometryObjects[gid]

@@ -224,8 +224,8 @@ def set_motion_clearance(workspace: CollisionWorkspace, arm: Arm, clearance_m: f
     if mask is None:
         moving = {g.gid for g in workspace.world.geoms
                   if g.arm == arm and g.group in (Group.ARM, Group.GRIPPER, Group.PART)}
-        mask = [kind is PairKind.ROBOT and (a in moving or b in moving)
-                for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)]
+        mask = np.array([kind is PairKind.ROBOT and (a in moving or b in moving)
+                         for (a, b), kind in zip(workspace.world._pair_geoms, workspace.world.pair_kind)])
         masks[arm] = mask
     # what set_clearance(clearance_m) then zeroing the pairs that do not involve the arm would give, in one pass
     workspace.set_clearance(clearance_m, only=mask)
@@ -274,25 +274,33 @@ def _plan_joint_motion(workspace: CollisionWorkspace, arm: Arm, q_start: np.ndar
         return MotionResult(status, arm, np.empty((0, robot.nq)) if path is None else path,
                             planning_time_s=time.perf_counter() - t0, validity_calls=calls[0], **kw)
 
-    for q, status, what in ((qs, MotionStatus.INVALID_START, "start"), (qg, MotionStatus.INVALID_GOAL, "goal")):
-        violation = limit_violation(q, robot.joint_names, robot.lower, robot.upper, what)
-        if violation is not None:
-            return result(status, reason=str(violation))
-        pairs = _pairs_at(workspace, q, 0.0)
-        calls[0] += 1
-        if pairs:
-            return result(status, pairs=pairs,
-                          reason=f"{what} configuration collides: " + ", ".join(f"{a}↔{b}" for a, b in pairs))
-    # largest margin both endpoints satisfy: the init pose, for one, sits 2 cm above the table
     clearance = options.clearance_m
-    while clearance > 0:
+    inside = all(limit_violation(q, robot.joint_names, robot.lower, robot.upper) is None for q in (qs, qg))
+    if inside and clearance > 0:   # the common case first: both endpoints free with the full margin
         set_motion_clearance(workspace, arm, clearance)
         calls[0] += 2
-        if not workspace.in_collision(qs) and not workspace.in_collision(qg):
-            break
-        clearance = clearance / 2 if clearance > 0.002 else 0.0
-    else:   # no margin both endpoints satisfy (the loop set the last one it tried)
-        set_motion_clearance(workspace, arm, 0.0)
+        endpoints_clear = not workspace.in_collision(qs) and not workspace.in_collision(qg)
+    else:
+        endpoints_clear = False
+    if not endpoints_clear:
+        for q, status, what in ((qs, MotionStatus.INVALID_START, "start"), (qg, MotionStatus.INVALID_GOAL, "goal")):
+            violation = limit_violation(q, robot.joint_names, robot.lower, robot.upper, what)
+            if violation is not None:
+                return result(status, reason=str(violation))
+            pairs = _pairs_at(workspace, q, 0.0)
+            calls[0] += 1
+            if pairs:
+                return result(status, pairs=pairs,
+                              reason=f"{what} configuration collides: " + ", ".join(f"{a}↔{b}" for a, b in pairs))
+        # largest margin both endpoints satisfy: the init pose, for one, sits 2 cm above the table
+        while clearance > 0:
+            set_motion_clearance(workspace, arm, clearance)
+            calls[0] += 2
+            if not workspace.in_collision(qs) and not workspace.in_collision(qg):
+                break
+            clearance = clearance / 2 if clearance > 0.002 else 0.0
+        else:   # no margin both endpoints satisfy (the loop set the last one it tried)
+            set_motion_clearance(workspace, arm, 0.0)
 
     if options.try_straight:
         straight = np.stack([qs, qg])
