@@ -14,6 +14,7 @@ Roadmaps are plain arrays (`arrays` / `from_arrays`), so a cache can keep them o
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -58,6 +59,7 @@ class Roadmap:
     neighbours: np.ndarray
     _tree: cKDTree | None = field(default=None, repr=False)
     _edges: tuple | None = field(default=None, repr=False)
+    _layout: tuple | None = field(default=None, repr=False)
 
     def applies_to(self, robot, q: np.ndarray) -> bool:
         """Whether configuration q has the other joints the roadmap was built with."""
@@ -80,6 +82,28 @@ class Roadmap:
             u, v = pair // n, pair % n
             self._edges = (u, v, np.linalg.norm(self.nodes[u] - self.nodes[v], axis=1) + 1e-9)
         return self._edges
+
+    @property
+    def layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """CSR layout of a query's directed graph over the nodes plus start S = n and goal G = n + 1: both
+        directions of every edge, and a slot from every node to S and G and back. Returns indptr, indices, the
+        edge index of each entry (-1 for a start/goal slot) and the entry of each slot (node→S, node→G, S→node,
+        G→node: 4n), so a query fills in its own start and goal links without building a graph."""
+        if self._layout is None:
+            n = len(self.nodes)
+            u, v, _ = self.edges
+            e = np.arange(len(u))
+            nodes, S, G = np.arange(n), np.full(n, n), np.full(n, n + 1)
+            rows = np.concatenate([u, v, nodes, nodes, S, G])
+            cols = np.concatenate([v, u, S, G, nodes, nodes])
+            edge = np.concatenate([e, e, np.full(4 * n, -1)])
+            order = np.lexsort((cols, rows))
+            rank = np.empty(len(order), np.int64)          # the entry each unsorted row went to
+            rank[order] = np.arange(len(order))
+            slot_entry = rank[2 * len(u):]
+            indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n + 2))]).astype(np.int32)
+            self._layout = (indptr, cols[order].astype(np.int32), edge[order], slot_entry)
+        return self._layout
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Plain arrays (for `np.savez`)."""
@@ -143,7 +167,12 @@ def build_roadmap(workspace: CollisionWorkspace, arm: Arm, q_fixed: np.ndarray,
 
 
 def bisection_order(n: int) -> np.ndarray:
-    """Indices 0..n-1 in coarse-to-fine order (middle first, then the quarter points, ...)."""
+    """Indices 0..n-1 in coarse-to-fine order (middle first, then the quarter points, ...); read-only."""
+    return _bisection_order(int(n))
+
+
+@functools.lru_cache(maxsize=4096)
+def _bisection_order(n: int) -> np.ndarray:
     order, seen, step = [], set(), n
     while step >= 1:
         for i in range(step // 2, n, max(step, 1)):
@@ -152,7 +181,9 @@ def bisection_order(n: int) -> np.ndarray:
                 order.append(i)
         step //= 2
     order += [i for i in range(n) if i not in seen]
-    return np.array(order, dtype=np.int64)
+    out = np.array(order, dtype=np.int64)
+    out.flags.writeable = False
+    return out
 
 
 class _EdgeChecker:
@@ -167,11 +198,14 @@ class _EdgeChecker:
         checks only the states of a `coarse` times larger step (a quick test before the full one)."""
         n = max(1, int(np.ceil(np.max(np.abs(b - a)) / (self.step * coarse))))
         s = np.arange(0 if ends else 1, n + 1 if ends else n) / n
-        for i in bisection_order(len(s)):
-            self.q[self.idx] = a + s[i] * (b - a)
-            self.calls += 1
-            if self.ws.in_collision(self.q):
+        Q = np.repeat(self.q[None], len(s), axis=0)      # every state at once, in bisection order
+        Q[:, self.idx] = a + s[bisection_order(len(s)), None] * (b - a)
+        in_collision = self.ws.in_collision
+        for k, q in enumerate(Q):
+            if in_collision(q):
+                self.calls += k + 1
                 return False
+        self.calls += len(Q)
         return True
 
 
@@ -189,30 +223,35 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
     _, near_s = roadmap.tree.query(a, k=k)
     _, near_g = roadmap.tree.query(b, k=k)
     near_s, near_g = np.atleast_1d(near_s), np.atleast_1d(near_g)
-    u0, v0, w0 = roadmap.edges
-    u = np.concatenate([u0, near_s, near_g])
-    v = np.concatenate([v0, np.full(k, S), np.full(k, G)])
+    _, _, w0 = roadmap.edges
+    E = len(w0)
+    # edges 0..E-1 of the roadmap, E..E+k-1 from the start, E+k..E+2k-1 to the goal, E+2k a blocked sentinel
     pts = np.vstack([nodes, a, b])
     w = np.concatenate([w0, np.linalg.norm(nodes[near_s] - a, axis=1) + 1e-9,
-                        np.linalg.norm(nodes[near_g] - b, axis=1) + 1e-9])
-    # one directed graph with both directions of every edge; a blocked edge gets an infinite weight
-    graph = csr_matrix((np.arange(1, 2 * len(u) + 1, dtype=np.float64),
-                        (np.concatenate([u, v]), np.concatenate([v, u]))), shape=(n + 2, n + 2))
-    if graph.nnz != 2 * len(u):   # (node pairs are unique: roadmap edges u < v, and one link per start/goal node)
-        raise PlannerError("roadmap graph has a repeated edge")
-    entry_edge = (graph.data.astype(np.int64) - 1) % len(u)     # edge index of each stored entry
+                        np.linalg.norm(nodes[near_g] - b, axis=1) + 1e-9, [np.inf]])
+    # one directed graph with both directions of every edge (the roadmap's fixed layout); a blocked edge and an
+    # unused start/goal slot get an infinite weight
+    indptr, indices, layout_edge, slot_entry = roadmap.layout
+    entry_edge = np.where(layout_edge >= 0, layout_edge, E + 2 * k)
+    links = np.arange(E, E + k)
+    entry_edge[slot_entry[near_s]] = links                  # node → S
+    entry_edge[slot_entry[2 * n + near_s]] = links          # S → node
+    entry_edge[slot_entry[n + near_g]] = links + k          # node → G
+    entry_edge[slot_entry[3 * n + near_g]] = links + k      # G → node
     entry_w = w[entry_edge]
-    edge_of = {}                                 # (i, j) -> edge index, for the edges of candidate paths
-    status = np.zeros(len(u), np.int8)           # 0 unknown, 1 free, -1 blocked (in this scene)
-    coarse_ok = np.zeros(len(u), bool)           # passed the coarse pass
+    graph = csr_matrix((entry_w.copy(), indices, indptr), shape=(n + 2, n + 2))
+    status = np.zeros(len(w), np.int8)           # 0 unknown, 1 free, -1 blocked (in this scene)
+    status[-1] = -1
+    coarse_ok = np.zeros(len(w), bool)           # passed the coarse pass
     node_ok = np.zeros(n + 2, np.int8)
     node_ok[[S, G]] = 1
-    incident: dict[int, np.ndarray] = {}
+
+    def edge_of(i: int, j: int) -> int:
+        row = slice(indptr[i], indptr[i + 1])
+        return int(entry_edge[row][np.searchsorted(indices[row], j)])
 
     def block_node(node: int) -> None:
-        if node not in incident:
-            incident[node] = np.flatnonzero((u == node) | (v == node))
-        status[incident[node]] = -1
+        status[entry_edge[indptr[node]:indptr[node + 1]]] = -1
 
     straight = float(np.linalg.norm(b - a)) + 1e-9
     limit = 2.0 * straight
@@ -234,13 +273,7 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
         while path[-1] != S:
             path.append(int(pred[path[-1]]))
         path.reverse()
-        edges = []
-        for i, j in zip(path[:-1], path[1:]):
-            key = (min(i, j), max(i, j))
-            if key not in edge_of:
-                hit = np.flatnonzero(((u == key[0]) & (v == key[1])) | ((u == key[1]) & (v == key[0])))
-                edge_of[key] = int(hit[np.argmin(w[hit])])
-            edges.append((i, j, edge_of[key]))
+        edges = [(i, j, edge_of(i, j)) for i, j in zip(path[:-1], path[1:])]
         blocked = False
         # coarse to fine over the whole path: nodes, then every unknown edge at a coarse step, then the full step
         for i, j, e in edges:
