@@ -4,10 +4,11 @@
 cell — table, torso, obstacles, the other joints as given (the other arm at rest), no parts, jaws fully open —
 and links each to its k nearest neighbours. Edges are not checked when built. `search` answers a query in the
 scene as it is now (parts placed or held, jaw openings): it joins the start and goal to their nearest nodes,
-runs Dijkstra, checks only the edges of the best path (coarse to fine: the states of an edge in bisection order,
-so a blocked edge fails after a few checks), drops the edges that fail and searches again, then pulls the path
-tight with straight shortcuts. Every state on the answer was checked in the current scene at the query's
-clearance and step, so the answer needs no other check; a roadmap that finds nothing lets the caller fall back.
+runs Dijkstra, checks the nodes and edges of the best path at a coarse step (the states of an edge in bisection
+order, so a blocked edge fails after a few checks), drops the edges that fail and searches again, then pulls the
+path tight with straight shortcuts (also tested at the coarse step first) and checks only the segments kept at the
+full step. Every state on the answer was checked in the current scene at the query's clearance and step, so the
+answer needs no other check; a roadmap that finds nothing lets the caller fall back.
 
 Roadmaps are plain arrays (`arrays` / `from_arrays`), so a cache can keep them on disk without pickle.
 """
@@ -28,6 +29,7 @@ from planner.errors import PlannerError
 from planner.robot import Arm
 
 ROADMAP_VERSION = 1
+COARSE = 8.0        # the coarse pass checks states this many full steps apart
 
 
 @dataclass(frozen=True)
@@ -275,7 +277,8 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
         path.reverse()
         edges = [(i, j, edge_of(i, j)) for i, j in zip(path[:-1], path[1:])]
         blocked = False
-        # coarse to fine over the whole path: nodes, then every unknown edge at a coarse step, then the full step
+        # coarse to fine: the path's nodes, its unknown edges at a coarse step, then the full step on the segments of
+        # the answer only (pulled tight first: edges a shortcut replaces are never checked finely)
         for i, j, e in edges:
             for node in (i, j):
                 if node_ok[node] == 0:
@@ -287,37 +290,56 @@ def search(roadmap: Roadmap, workspace: CollisionWorkspace, qs: np.ndarray, qg: 
                     blocked = True
             if blocked:
                 break
-        for phase in (8.0, 1.0):
+        for i, j, e in edges:
             if blocked:
                 break
-            for i, j, e in edges:
-                if status[e] == 1 or (phase > 1 and coarse_ok[e]):
-                    continue
-                if check.free(pts[i], pts[j], ends=False, coarse=phase):
-                    if phase > 1:
-                        coarse_ok[e] = True
-                    else:
-                        status[e] = 1
+            if status[e] == 0 and not coarse_ok[e]:
+                if check.free(pts[i], pts[j], ends=False, coarse=COARSE):
+                    coarse_ok[e] = True
                 else:
                     status[e] = -1
                     blocked = True
-                    break
-        if not blocked:
-            Q = _shortcut(pts[path], check)
-            full = np.broadcast_to(qs, (len(Q), robot.nq)).copy()
-            full[:, idx] = Q
+        if blocked:
+            continue
+        keep = _pull_tight(pts[path], [e for _, _, e in edges], status, check)
+        if keep is not None:
+            full = np.broadcast_to(qs, (len(keep), robot.nq)).copy()
+            full[:, idx] = pts[np.asarray(path)[keep]]
             full[0], full[-1] = qs, qg
             return full, check.calls
     return None, check.calls
 
 
-def _shortcut(P: np.ndarray, check: _EdgeChecker) -> np.ndarray:
-    """Greedy string pulling: from each kept point, jump to the farthest later point joined by a free segment."""
-    out, i = [P[0]], 0
-    while i < len(P) - 1:
-        for j in range(len(P) - 1, i, -1):
-            if j == i + 1 or check.free(P[i], P[j], ends=False):
-                out.append(P[j])
-                i = j
+def _pull_tight(P: np.ndarray, edges: list[int], status: np.ndarray, check: _EdgeChecker) -> list[int] | None:
+    """Greedy string pulling of the path P (its edges passed the coarse step): from each kept point, jump to the
+    farthest later point whose shortcut passes the coarse step; then check the kept segments at the full step. A
+    shortcut failing there is dropped and the pulling redone; an edge of P failing there is marked blocked in
+    `status` and None returned. Returns the indices of P kept."""
+    coarse: dict[tuple[int, int], bool] = {}
+    bad: set[tuple[int, int]] = set()
+    while True:    # ends: each pass returns or adds a shortcut to `bad`
+        keep, i = [0], 0
+        while i < len(P) - 1:
+            for j in range(len(P) - 1, i, -1):
+                if j == i + 1:
+                    break
+                if (i, j) in bad:
+                    continue
+                if (i, j) not in coarse:
+                    coarse[(i, j)] = check.free(P[i], P[j], ends=False, coarse=COARSE)
+                if coarse[(i, j)]:
+                    break
+            keep.append(j)
+            i = j
+        for i, j in zip(keep[:-1], keep[1:]):
+            if j == i + 1:
+                e = edges[i]
+                if status[e] == 0:
+                    status[e] = 1 if check.free(P[i], P[j], ends=False) else -1
+                if status[e] < 0:
+                    return None
+            elif not check.free(P[i], P[j], ends=False):
+                bad.add((i, j))
                 break
-    return np.array(out)
+        else:
+            return keep

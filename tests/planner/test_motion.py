@@ -97,13 +97,13 @@ def test_other_joints_must_not_change(robot, world, carry_pair):
 
 
 def test_unsolvable_in_time_returns_timeout_within_the_limit(pillar_world, carry_pair):
-    # not a topologically impossible problem (see the closing note): a detour that needs ~10^4 checks at this
-    # resolution, against a budget of ~100
+    # not a topologically impossible problem (see the closing note): a detour that needs ~3·10^4 checks at this
+    # resolution, against a budget of a few hundred (too few for one RRTConnect extension, so no near approach)
     qa, qb = carry_pair
     limit = 0.003
     t0 = time.perf_counter()
     res = plan_joint_motion(pillar_world.workspace(), Arm.RIGHT, qa, qb,
-                            MotionOptions(time_limit_s=limit, resolution=0.0005))
+                            MotionOptions(time_limit_s=limit, resolution=0.0002))
     elapsed = time.perf_counter() - t0
     assert res.status is MotionStatus.TIMEOUT, (res.status, res.reason)
     # the limit bounds the search; setup and teardown add a little on a loaded 2-core machine
