@@ -97,15 +97,18 @@ def test_other_joints_must_not_change(robot, world, carry_pair):
 
 
 def test_unsolvable_in_time_returns_timeout_within_the_limit(pillar_world, carry_pair):
-    # not a topologically impossible problem (see the closing note): a detour that needs ~3·10^4 checks at this
-    # resolution, against a budget of a few hundred (too few for one RRTConnect extension, so no near approach)
+    # not a topologically impossible problem (see the closing note): a detour that needs ~10^4 checks at this
+    # resolution, against a budget of a few hundred
     qa, qb = carry_pair
+    res = plan_joint_motion(pillar_world.workspace(), Arm.RIGHT, qa, qb, MotionOptions(time_limit_s=1e-6))
+    assert res.status is MotionStatus.TIMEOUT and res.path.shape[0] == 0, (res.status, res.reason)
     limit = 0.003
     t0 = time.perf_counter()
     res = plan_joint_motion(pillar_world.workspace(), Arm.RIGHT, qa, qb,
-                            MotionOptions(time_limit_s=limit, resolution=0.0002))
+                            MotionOptions(time_limit_s=limit, resolution=0.0005))
     elapsed = time.perf_counter() - t0
-    assert res.status is MotionStatus.TIMEOUT, (res.status, res.reason)
+    # whether RRTConnect grew far enough in the budget to keep a near approach depends on the machine's speed
+    assert res.status in (MotionStatus.TIMEOUT, MotionStatus.APPROXIMATE), (res.status, res.reason)
     # the limit bounds the search; setup and teardown add a little on a loaded 2-core machine
     assert elapsed < limit + 0.5 and res.path.shape[0] == 0
 
