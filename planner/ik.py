@@ -104,6 +104,7 @@ class ArmChain:
         self.placements = np.array([model.jointPlacements[j].homogeneous for j in chain])
         self.axes = [self._axis(model.joints[j]) for j in chain]
         self._identity_rotation = [bool(np.allclose(M[:3, :3], np.eye(3))) for M in self.placements]
+        self._has_offset = [bool(np.any(M[:3, 3])) for M in self.placements]
         active = np.array([model.names[j] in robot.arms[arm].joint_names for j in chain])
         torso = robot.arms[arm].torso_joint
         if free_torso and torso is not None:
@@ -132,7 +133,7 @@ class ArmChain:
         cos, sin = np.cos(q_chain), np.sin(q_chain)
         for k in range(len(self.joint_ids)):
             M = self.placements[k]
-            if np.any(M[:3, 3]):
+            if self._has_offset[k]:
                 p = p + R @ M[:3, 3]
             if not self._identity_rotation[k]:
                 R = R @ M[:3, :3]
@@ -140,10 +141,11 @@ class ArmChain:
             if want_jacobian and self.active[k]:
                 origins.append(p)
                 axes.append(R[:, :, i].copy())
-            # rotate about the joint's own axis i: mixes the two other columns
+            # rotate about the joint's own axis i: mixes the two other columns (column b is still unchanged when
+            # column a is written, so only a needs a copy)
             a, b = (i + 1) % 3, (i + 2) % 3
             c, s = cos[:, k:k + 1], sin[:, k:k + 1]
-            ca, cb = R[:, :, a].copy(), R[:, :, b].copy()
+            ca, cb = R[:, :, a].copy(), R[:, :, b]
             R[:, :, a] = c * ca + s * cb
             R[:, :, b] = c * cb - s * ca
         T = np.zeros((n, 4, 4))
@@ -290,19 +292,21 @@ class BatchIK:
         act = np.flatnonzero(chain.active)
         q_sub = qc[todo]
         target = Xt[todo]
-        target_turned = target @ HALF_TURN_Z if opt.symmetric_hand else None
+        target_p, target_R = target[:, :3, 3].copy(), target[:, :3, :3].copy()
+        target_turned = (target @ HALF_TURN_Z)[:, :3, :3].copy() if opt.symmetric_hand else None
         alive = np.ones(todo.size, dtype=bool)
         for _ in range(iterations):
             idx = np.flatnonzero(alive)
             if idx.size == 0:
                 break
-            T, J = chain.fk(q_sub[idx])
+            every = idx.size == todo.size        # all rows alive: whole arrays, no gathers
+            T, J = chain.fk(q_sub if every else q_sub[idx])
             Rt = np.transpose(T[:, :3, :3], (0, 2, 1))
-            e_p = target[idx, :3, 3] - T[:, :3, 3]
-            M = target[idx, :3, :3] @ Rt
+            e_p = (target_p if every else target_p[idx]) - T[:, :3, 3]
+            M = (target_R if every else target_R[idx]) @ Rt
             if target_turned is not None:
                 # steer towards the nearer hand turn: the larger trace is the smaller rotation angle
-                M_turned = target_turned[idx, :3, :3] @ Rt
+                M_turned = (target_turned if every else target_turned[idx]) @ Rt
                 turned = np.trace(M_turned, axis1=1, axis2=2) > np.trace(M, axis1=1, axis2=2)
                 M[turned] = M_turned[turned]
                 flipped[todo[idx]] = turned
@@ -322,8 +326,8 @@ class BatchIK:
             dq = np.einsum("nji,nj->ni", Jl, np.linalg.solve(A, e[:, :, None])[..., 0])
             norm = np.linalg.norm(dq, axis=1, keepdims=True)
             dq *= np.minimum(1.0, opt.max_step_rad / np.maximum(norm, 1e-12))
-            rows = idx[live]
-            q_sub[np.ix_(rows, act)] = np.clip(q_sub[np.ix_(rows, act)] + dq, chain.lower, chain.upper)
+            cells = np.ix_(idx[live], act)
+            q_sub[cells] = np.clip(q_sub[cells] + dq, chain.lower, chain.upper)
         qc[todo] = q_sub
 
 
