@@ -55,6 +55,7 @@ class IKResult:
 
 
 HALF_TURN_Z = np.diag([-1.0, -1.0, 1.0, 1.0])
+_DIAG6 = np.arange(6)
 
 
 def _check_targets(X_WG: np.ndarray) -> np.ndarray:
@@ -322,7 +323,8 @@ class BatchIK:
             e = np.concatenate([e_p, e_r], axis=1)[live]
             Jl = J[live]
             lam = opt.damping + 1e-3 * np.einsum("ij,ij->i", e, e)
-            A = Jl @ np.transpose(Jl, (0, 2, 1)) + lam[:, None, None] * np.eye(6)
+            A = Jl @ np.transpose(Jl, (0, 2, 1))
+            A[:, _DIAG6, _DIAG6] += lam[:, None]
             dq = np.einsum("nji,nj->ni", Jl, np.linalg.solve(A, e[:, :, None])[..., 0])
             norm = np.linalg.norm(dq, axis=1, keepdims=True)
             dq *= np.minimum(1.0, opt.max_step_rad / np.maximum(norm, 1e-12))
