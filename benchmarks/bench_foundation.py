@@ -1,7 +1,7 @@
 """Foundation benchmark: batched IK throughput, single-query IK time, full-robot collision checks.
 
 Prints a table. Targets on the 2-core reference machine: batched IK >= 20,000 targets/s per arm; a collision
-check of robot + table + two parts <= 20 us.
+check of robot + table + two parts <= 10 us.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def main() -> None:
     for _ in range(n_check):
         ws.in_collision(cell.q_rest)
     dt_free = (time.perf_counter() - t0) / n_check
-    active = int(sum(ws.gdata.activeCollisionPairs))
+    active = len(ws.active_pairs())
     rows.append(("collision check, random configs near rest", f"{dt * 1e6:.1f} us/check",
                  f"{hits / len(Q) * 100:.0f} % colliding"))
     rows.append(("collision check, free rest pose (all pairs)", f"{dt_free * 1e6:.1f} us/check",

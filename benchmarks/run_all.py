@@ -119,10 +119,13 @@ def foundation_rows() -> None:
     q[:, idx] = rng.uniform(robot.lower[idx], robot.upper[idx], (1000, 6))
     X = np.stack([robot.fk_tcp(Arm.RIGHT, qi) for qi in q])
     ik.solve(X[:10], q_base=cell.q_rest)
-    t = time.perf_counter()
-    ik.solve(X, q_base=cell.q_rest)
-    row("batched IK, 1000 random targets, right arm", 1000 / (time.perf_counter() - t), 20000, "targets/s",
-        below=False, fmt="{:,.0f}")
+    times = []
+    for _ in range(3):     # the median of three: the first large batch also pays for fresh memory
+        t = time.perf_counter()
+        ik.solve(X, q_base=cell.q_rest)
+        times.append(time.perf_counter() - t)
+    row("batched IK, 1000 random targets, right arm (median of 3)", 1000 / statistics.median(times), 20000,
+        "targets/s", below=False, fmt="{:,.0f}")
 
 
 def perception_rows() -> None:
