@@ -73,9 +73,14 @@ def _checked_configurations(robot: RobotModel, q: np.ndarray | None, what: str,
     return None if q is None else check_configuration(q, robot.joint_names, what, batch=n)
 
 
+def _trace(R: np.ndarray) -> np.ndarray:
+    """Traces (N,) of (N,3,3) matrices (np.trace's sum, without its overhead)."""
+    return R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2]
+
+
 def _rotation_log(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (N,3) of rotation matrices (N,3,3), robust near 0 and pi."""
-    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    cos = np.clip((_trace(R) - 1.0) / 2.0, -1.0, 1.0)
     angle = np.arccos(cos)
     w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
     sin = np.sin(angle)
@@ -135,7 +140,8 @@ class ArmChain:
         for k in range(len(self.joint_ids)):
             M = self.placements[k]
             if self._has_offset[k]:
-                p = p + R @ M[:3, 3]
+                t = M[:3, 3]
+                p = p + (R[:, :, 0] * t[0] + R[:, :, 1] * t[1] + R[:, :, 2] * t[2])   # R @ t, cheaper
             if not self._identity_rotation[k]:
                 R = R @ M[:3, :3]
             i = self.axes[k]
@@ -308,7 +314,7 @@ class BatchIK:
             if target_turned is not None:
                 # steer towards the nearer hand turn: the larger trace is the smaller rotation angle
                 M_turned = (target_turned if every else target_turned[idx]) @ Rt
-                turned = np.trace(M_turned, axis1=1, axis2=2) > np.trace(M, axis1=1, axis2=2)
+                turned = _trace(M_turned) > _trace(M)
                 M[turned] = M_turned[turned]
                 flipped[todo[idx]] = turned
             e_r = _rotation_log(M)
