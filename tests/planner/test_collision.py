@@ -282,3 +282,30 @@ def test_the_fast_check_agrees_with_python_fcl_on_parts_placed_and_held(robot, w
     fast = [ws.in_collision(q) for q in Q]
     assert fast == oracle(ws, Q, placed, held)
     assert 0.1 < np.mean(fast) < 0.9
+
+
+def test_margins_follow_every_clearance_change_and_the_fixed_pairs_with_them(robot, world, q_init):
+    """set_clearance writes only the requests that change: after any sequence, the margins and the verdicts are
+    those of a workspace given the last clearance directly. The block rests 9 mm from the waist box, so the fixed
+    waist–block pair decides every configuration once the margin exceeds 9 mm."""
+    from planner.collision import PairKind
+
+    ws = world.workspace()
+    X_near_waist = _resting(0.165, 0.0)       # block's back face at x = 0.120 m, the waist box ends at 0.111 m
+    ws.place_part("block", X_near_waist)
+    robot_pairs = np.array([k is PairKind.ROBOT for k in world.pair_kind])
+    Q = _random_configurations(robot, q_init, 60, 0.3, 9)
+    all_hit = []
+    for clearance, mask in ((0.02, None), (0.005, robot_pairs), (0.0, None), (0.015, robot_pairs), (0.005, None)):
+        ws.set_clearance(clearance, only=mask)
+        fresh = world.workspace()
+        fresh.place_part("block", X_near_waist)
+        fresh.set_clearance(clearance, only=mask)
+        got = [req.security_margin for req in ws.gdata.collisionRequests]
+        want = [clearance if (mask[i] if mask is not None else world.pair_kind[i] is not PairKind.CONTACT) else 0.0
+                for i in range(len(world.pair_kind))]
+        assert got == want
+        fast = [ws.in_collision(q) for q in Q]
+        assert fast == [fresh.in_collision(q) for q in Q] == [ws.check(q).colliding for q in Q]
+        all_hit.append(all(fast))
+    assert all_hit == [True, False, False, True, False]
