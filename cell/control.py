@@ -11,11 +11,11 @@ import time
 from dataclasses import dataclass
 from typing import Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from cell.errors import CellError
 from drivers.keys import RobotKeys
-from drivers.messages import VersionedMessage
+from drivers.messages import WIRE_CONFIG, Report, VersionedMessage, schema_problems
 
 COMMANDS = ("teach", "plan", "run")
 MAX_PATH_CHARS = 4096                  # a path or source in a request
@@ -93,7 +93,7 @@ REQUESTS: dict[str, type[_Msg]] = {"teach": TeachRequest, "plan": PlanRequest, "
 class RunningJob(BaseModel):
     """The job in progress: command, id, start stamp (ns, UNIX time) and its last stage."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = WIRE_CONFIG
     command: str
     job_id: str
     since_ns: int
@@ -104,7 +104,7 @@ class RunningJob(BaseModel):
 class JobResult(BaseModel):
     """How a job ended; `run_log` is its MCAP file, `plan_file`/`teach_file` what it wrote (paths on the service)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = WIRE_CONFIG
     job_id: str
     command: str
     status: JobStatus
@@ -113,9 +113,9 @@ class JobResult(BaseModel):
     run_log: str | None = None
     plan_file: str | None = None
     teach_file: str | None = None
-    summary: dict = Field(default_factory=dict)
-    timings_s: dict = Field(default_factory=dict)
-    report: dict | None = None
+    summary: Report = Field(default_factory=dict)
+    timings_s: Report = Field(default_factory=dict)
+    report: Report | None = None
     started_ns: int = 0
     finished_ns: int = 0
 
@@ -163,7 +163,7 @@ class ControlEvent(_Msg):
     message: str = ""
     step: int | None = None        # progress: steps done so far (1-based) of `steps`
     steps: int | None = None
-    data: dict = Field(default_factory=dict)
+    data: Report = Field(default_factory=dict)
     result: JobResult | None = None
     stamp_ns: int = 0
 
@@ -186,5 +186,5 @@ def decode(model: type[M], payload: bytes | None) -> M:
     try:
         return model.model_validate_json(payload) if payload else model()
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}" for e in exc.errors())
+        problems = "; ".join(schema_problems(exc))
         raise CellError(f"invalid {model.__name__}: {problems} (see docs/protocol.md §4)") from exc

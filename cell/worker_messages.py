@@ -9,17 +9,18 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, Field, TypeAdapter, ValidationError
 
 from cell.control import JobStatus
 from cell.errors import CellError
+from drivers.messages import WIRE_CONFIG, Report, schema_problems
 
 
 EXECUTOR_STAGES = ("execute", "gripper")     # the executor's stages: the robot may be moving during them
 
 
 class _Base(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = WIRE_CONFIG
 
 
 class JobOrder(_Base):
@@ -28,7 +29,7 @@ class JobOrder(_Base):
     type: Literal["job"] = "job"
     job_id: str
     command: Literal["teach", "plan", "run"]
-    request: dict
+    request: Report
     run_log: str
     time_factor: float | None = None
 
@@ -55,7 +56,7 @@ class WorkerEvent(_Base):
     message: str = ""
     step: int | None = None
     steps: int | None = None
-    data: dict = Field(default_factory=dict)
+    data: Report = Field(default_factory=dict)
 
 
 class WorkerResult(_Base):
@@ -67,9 +68,9 @@ class WorkerResult(_Base):
     message: str = ""
     plan_file: str | None = None
     teach_file: str | None = None
-    summary: dict = Field(default_factory=dict)
-    timings_s: dict = Field(default_factory=dict)
-    report: dict | None = None
+    summary: Report = Field(default_factory=dict)
+    timings_s: Report = Field(default_factory=dict)
+    report: Report | None = None
 
 
 ToWorker = Annotated[Union[JobOrder, StopOrder], Field(discriminator="type")]
@@ -87,7 +88,7 @@ def _decode(adapter: TypeAdapter, frame: bytes, side: str):
     try:
         return adapter.validate_json(frame)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}" for e in exc.errors())
+        problems = "; ".join(schema_problems(exc))
         raise CellError(f"bad message {side}: {problems} (frame starts {frame[:80]!r})") from None
 
 

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, TypeVar
 
+import math
+
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AllowInfNan, BaseModel, BeforeValidator, ConfigDict, Field, JsonValue, ValidationError
+from pydantic import field_validator, model_validator
 
 from drivers.base import JointTrajectory, RobotState
 from drivers.errors import DriverError
@@ -18,11 +21,16 @@ MAX_JOINTS = 64                         # joint names of one trajectory
 MAX_VIOLATIONS = 50                     # violations listed in one reply (the message gives the total)
 
 
+# every wire model: unknown fields are errors; strict: no "1" -> 1 or "yes" -> True; a NaN or inf float is refused
+# when the message is built or read (JSON has no such numbers: they would be sent as null)
+WIRE_CONFIG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
 class VersionedMessage(BaseModel):
     """Common base of every wire message (robot and control keys): unknown fields are errors, every message
     carries the schema version."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)     # strict: no "1" -> 1 or "yes" -> True
+    model_config = WIRE_CONFIG
     version: int = SCHEMA_VERSION
 
     @field_validator("version")
@@ -36,30 +44,53 @@ class VersionedMessage(BaseModel):
 _Msg = VersionedMessage
 
 
+def _finite_or_none(v: object) -> object:
+    """v with every NaN or inf float, also inside lists and dicts, replaced by None (lists for tuples)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_none(x) for x in v]
+    return v
+
+
+# a number a report gives (a violation's value, a summary's figure): one that is not finite (not measured, or a
+# hostile trajectory's overflow) is reported as None, so the report still goes out and reads back equal
+Reported = Annotated[float | None, BeforeValidator(_finite_or_none)]
+Report = Annotated[dict[str, JsonValue], BeforeValidator(_finite_or_none)]   # free-form JSON object
+
+
 class Violation(BaseModel):
     """One reason a trajectory was refused: what (kind), where (joint, sample index, time), value vs limit."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = WIRE_CONFIG
     kind: str
     message: str
     joint: str | None = None
     index: int | None = None
-    time_s: float | None = None
-    value: float | None = None
-    limit: float | None = None
+    time_s: Reported = None
+    value: Reported = None
+    limit: Reported = None
     count: int = 1                       # how many samples of this joint broke this rule (index/value = the worst)
+
+
+# a trajectory sample may be NaN or inf here, so that the check reports each one with its place (`not_finite`);
+# such a message is written with JSON's NaN/Infinity constants, which this side reads back
+_Sample = Annotated[float, AllowInfNan(True)]
 
 
 class TrajectoryMsg(_Msg):
     """A timed joint trajectory to execute: times (s, from 0), positions (rad), velocities (rad/s),
     accelerations (rad/s^2)."""
 
+    model_config = ConfigDict(ser_json_inf_nan="constants")
     id: str = Field(min_length=1, max_length=64)
     joint_names: list[Annotated[str, Field(max_length=64)]] = Field(min_length=1, max_length=MAX_JOINTS)
-    times: list[float] = Field(min_length=2, max_length=MAX_SAMPLES)
-    positions: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
-    velocities: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
-    accelerations: list[Annotated[list[float], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    times: list[_Sample] = Field(min_length=2, max_length=MAX_SAMPLES)
+    positions: list[Annotated[list[_Sample], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    velocities: list[Annotated[list[_Sample], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
+    accelerations: list[Annotated[list[_Sample], Field(max_length=MAX_JOINTS)]] = Field(max_length=MAX_SAMPLES)
     client_token: str | None = Field(None, max_length=256)   # liveliness key of the commander; stop if it vanishes
 
     @model_validator(mode="after")
@@ -145,7 +176,7 @@ class JointStateMsg(_Msg):
 class JointFaultSpec(BaseModel):
     """A simulated servo fault of one joint at a fraction of the next trajectory's duration."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = WIRE_CONFIG
     joint: str
     at_fraction: float = Field(ge=0.0, le=1.0)
 
@@ -156,7 +187,7 @@ _NudgeM = Annotated[float, Field(ge=-1.0, le=1.0)]     # m: a nudge moves a part
 class NudgeSpec(BaseModel):
     """Sim fault: move a part by xyz_m (W) and yaw_deg as the at_trajectory-th next trajectory starts (0: the next)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = WIRE_CONFIG
     part: str = Field(min_length=1, max_length=64)
     xyz_m: tuple[_NudgeM, _NudgeM, _NudgeM]
     yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
@@ -202,7 +233,7 @@ class FaultReply(_Msg):
     """The fault switches in force after the request."""
 
     ok: bool
-    active: dict = Field(default_factory=dict)
+    active: Report = Field(default_factory=dict)
     message: str = ""
 
 
@@ -214,10 +245,20 @@ def encode(msg: BaseModel) -> bytes:
     return msg.model_dump_json().encode()
 
 
+def _place(loc: tuple) -> str:
+    """A field path as text; a key that is not printable is quoted, so a hostile key cannot add lines."""
+    return ".".join(p if isinstance(p, str) and p.isprintable() else repr(p) if isinstance(p, str) else str(p)
+                    for p in loc) or "(message)"
+
+
+def schema_problems(exc: ValidationError, limit: int | None = None) -> list[str]:
+    """One line per pydantic error (at most `limit`): the field path and what is wrong there."""
+    return [f"{_place(e['loc'])}: {e['msg']}" for e in exc.errors(include_url=False, include_input=False)[:limit]]
+
+
 def schema_violations(exc: ValidationError, limit: int = MAX_VIOLATIONS) -> list[Violation]:
     """One 'schema' violation per pydantic error (at most `limit`), naming the field path."""
-    return [Violation(kind="schema", message=f"{'.'.join(str(p) for p in e['loc']) or '(message)'}: {e['msg']}")
-            for e in exc.errors(include_url=False, include_input=False)[:limit]]
+    return [Violation(kind="schema", message=text) for text in schema_problems(exc, limit)]
 
 
 def decode(model: type[M], payload: bytes | None) -> M:
@@ -229,7 +270,7 @@ def decode(model: type[M], payload: bytes | None) -> M:
     try:
         return model.model_validate_json(payload)
     except ValidationError as exc:
-        problems = "; ".join(v.message for v in schema_violations(exc, 10))
+        problems = "; ".join(schema_problems(exc, 10))
         more = f" (+{exc.error_count() - 10} more)" if exc.error_count() > 10 else ""
         raise DriverError(f"invalid {model.__name__}: {problems}{more}") from exc
 
