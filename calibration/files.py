@@ -61,20 +61,30 @@ def _pose_to_fields(X: np.ndarray) -> dict:
     }
 
 
+def _numbers(value, n: int) -> np.ndarray | None:
+    """value as n finite floats, or None when it is not (a string, a nested list, NaN ...)."""
+    try:
+        a = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    return a if a.shape == (n,) and np.all(np.isfinite(a)) else None
+
+
 def pose_from_fields(data: dict, where: str) -> np.ndarray:
     """4x4 pose from `xyz_m` plus `quaternion_xyzw` (preferred) or `rpy_rad` (extrinsic x-y-z, radians)."""
-    xyz = np.asarray(data.get("xyz_m", []), dtype=np.float64).reshape(-1)
-    if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+    xyz = _numbers(data.get("xyz_m", []), 3)
+    if xyz is None:
         raise CalibrationError(f"{where}: xyz_m must be 3 finite numbers in metres; got {data.get('xyz_m')!r}")
     if "quaternion_xyzw" in data:
-        q = np.asarray(data["quaternion_xyzw"], dtype=np.float64).reshape(-1)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
-            raise CalibrationError(f"{where}: quaternion_xyzw must be 4 numbers with unit norm; got {q.tolist()}")
+        q = _numbers(data["quaternion_xyzw"], 4)
+        if q is None or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            raise CalibrationError(f"{where}: quaternion_xyzw must be 4 numbers with unit norm; "
+                                   f"got {data['quaternion_xyzw']!r}")
         R = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
     elif "rpy_rad" in data:
-        rpy = np.asarray(data["rpy_rad"], dtype=np.float64).reshape(-1)
-        if rpy.shape != (3,) or not np.all(np.isfinite(rpy)):
-            raise CalibrationError(f"{where}: rpy_rad must be 3 finite numbers in radians; got {rpy.tolist()}")
+        rpy = _numbers(data["rpy_rad"], 3)
+        if rpy is None:
+            raise CalibrationError(f"{where}: rpy_rad must be 3 finite numbers in radians; got {data['rpy_rad']!r}")
         R = Rotation.from_euler("xyz", rpy).as_matrix()
     else:
         raise CalibrationError(f"{where}: needs quaternion_xyzw [x, y, z, w] or rpy_rad [r, p, y]")

@@ -17,6 +17,8 @@ from cell.errors import CellError
 from perception.errors import PerceptionError
 from perception.sources import FrameSource
 from perception.teach import refine_assembly_to_contact, teach_assembled_poses
+from planner.collision import overlap_test
+from planner.errors import PlannerError
 
 
 @dataclass
@@ -49,8 +51,9 @@ def teach_parts(cell: Cell, source: FrameSource, max_frames: int = 60, refine_co
         res = teach_assembled_poses(per_frame, names)
         poses, shifts = res.poses, {}
         if refine_contact:
-            poses, shifts = refine_assembly_to_contact({n: cell.parts[n].mesh for n in names}, res.poses)
-    except PerceptionError as exc:
+            poses, shifts = refine_assembly_to_contact({n: cell.parts[n].mesh for n in names}, res.poses,
+                                                       overlap_test)
+    except (PerceptionError, PlannerError) as exc:
         raise CellError(f"teach: {exc}") from exc
     info = {"source": source_name or type(source).__name__, "frames_seen": len(per_frame),
             "frames_used": {p: r.n_used for p, r in res.per_part.items()},

@@ -35,19 +35,31 @@ def write_keeping_backup(path: str | Path, write: Callable[[Path], object]) -> P
     return backup
 
 
+def _pose_fields(X: np.ndarray) -> dict:
+    """A pose as the teach file writes it: xyz_m (m) and quat_xyzw (unit)."""
+    X = np.asarray(X, dtype=float)
+    return {"xyz_m": [float(v) for v in X[:3, 3]],
+            "quat_xyzw": [float(v) for v in Rotation.from_matrix(X[:3, :3]).as_quat()]}
+
+
+def _pose_from_fields(spec: dict, where: str) -> np.ndarray:
+    """The 4x4 pose of a teach file's {xyz_m, quat_xyzw}; CellError naming `where` unless the quaternion is unit."""
+    q = np.asarray(spec["quat_xyzw"], dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+        raise CellError(f"{where}.quat_xyzw must be 4 finite numbers [x, y, z, w] with unit norm; got {q.tolist()}")
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_quat(q).as_matrix()
+    X[:3, 3] = spec["xyz_m"]
+    return cell_pose(X, where)
+
+
 def write_teach_file(path: str | Path, X_AB: np.ndarray, parts: tuple[str, str], info: dict | None = None) -> Path:
     """Write X_AB atomically; an existing file is kept as `<name>.bak`."""
     path = Path(path)
     if path.is_dir():
         raise CellError(f"assembly.teach_file = {path} is a folder; give a file name such as {path / 'teach.yaml'}")
-    X_AB = np.asarray(X_AB, dtype=float)
-    doc = {
-        "version": TEACH_VERSION,
-        "parts": {"A": parts[0], "B": parts[1]},
-        "X_AB": {"xyz_m": [float(v) for v in X_AB[:3, 3]],
-                 "quat_xyzw": [float(v) for v in Rotation.from_matrix(X_AB[:3, :3]).as_quat()]},
-        "info": info or {},
-    }
+    doc = {"version": TEACH_VERSION, "parts": {"A": parts[0], "B": parts[1]}, "X_AB": _pose_fields(X_AB),
+           "info": info or {}}
     write_keeping_backup(path, lambda p: atomic_write_text(p, yaml.safe_dump(doc, sort_keys=False)))
     return path
 
@@ -63,9 +75,7 @@ def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.
         if doc.get("version") != TEACH_VERSION:
             raise CellError(f"{path}: teach file version {doc.get('version')!r}; "
                             f"this tool reads version {TEACH_VERSION}")
-        X = np.eye(4)
-        X[:3, :3] = Rotation.from_quat(doc["X_AB"]["quat_xyzw"]).as_matrix()
-        X[:3, 3] = doc["X_AB"]["xyz_m"]
+        X = _pose_from_fields(doc["X_AB"], f"{path}: X_AB")
         taught = doc.get("parts")
     except CellError:
         raise
@@ -76,7 +86,7 @@ def read_teach_file(path: str | Path, parts: Sequence[str] | None = None) -> np.
         if taught != expected:
             raise CellError(f"{path}: the teach file is for parts {taught!r}, the cell assembles {expected!r} "
                             f"(A = the base part, B = the inserted one); teach again for this cell")
-    return cell_pose(X, f"{path}: X_AB")
+    return X
 
 
 TEACH_POSES_VERSION = 2   # three or more parts: every part's pose in the first part's frame
@@ -86,9 +96,7 @@ def write_teach_poses(path: str | Path, poses: dict[str, np.ndarray], info: dict
     """Write every part's assembled pose X_1P (the first part's is the identity) atomically, keeping a backup."""
     path = Path(path)
     doc = {"version": TEACH_POSES_VERSION, "parts": list(poses),
-           "poses": {n: {"xyz_m": [float(v) for v in np.asarray(X)[:3, 3]],
-                         "quat_xyzw": [float(v) for v in Rotation.from_matrix(np.asarray(X)[:3, :3]).as_quat()]}
-                     for n, X in poses.items()},
+           "poses": {n: _pose_fields(X) for n, X in poses.items()},
            "info": info or {}}
     write_keeping_backup(path, lambda p: atomic_write_text(p, yaml.safe_dump(doc, sort_keys=False)))
     return path
@@ -102,12 +110,7 @@ def read_teach_poses(path: str | Path, parts: Sequence[str]) -> dict[str, np.nda
         if doc.get("version") != TEACH_POSES_VERSION:
             raise CellError(f"{path}: teach file version {doc.get('version')!r}; a cell of {len(parts)} parts reads "
                             f"version {TEACH_POSES_VERSION} (every part's pose); teach again for this cell")
-        poses = {}
-        for n, spec in doc["poses"].items():
-            X = np.eye(4)
-            X[:3, :3] = Rotation.from_quat(spec["quat_xyzw"]).as_matrix()
-            X[:3, 3] = spec["xyz_m"]
-            poses[n] = X
+        poses = {n: _pose_from_fields(spec, f"{path}: poses.{n}") for n, spec in doc["poses"].items()}
         taught = list(doc.get("parts", []))
     except CellError:
         raise
@@ -117,5 +120,5 @@ def read_teach_poses(path: str | Path, parts: Sequence[str]) -> dict[str, np.nda
     if taught != list(parts) or list(poses) != list(parts):
         raise CellError(f"{path}: the teach file is for parts {taught}, the cell assembles {list(parts)}; "
                         f"teach again for this cell")
-    return {n: cell_pose(X, f"{path}: taught pose of {n}") for n, X in poses.items()}
+    return poses
 

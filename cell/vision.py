@@ -29,6 +29,8 @@ from perception.parts import MarkerSpec, PartMarkers, PartPoseEstimator, fuse_po
 from perception.sources import FrameSource, McapSource, OpenCVCamera, SyntheticSource
 from perception.synthetic import Scene, SyntheticCamera, Table, body_with_markers
 from perception.teach import refine_to_contact, teach_relative_pose
+from planner.collision import overlap_test
+from planner.errors import PlannerError
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +108,6 @@ class Vision:
     @cached_property
     def placements(self) -> dict[str, np.ndarray]:
         """Stable placements X_TP (K, 4, 4) of each part, from planner.placements at the cell's stability ratio."""
-        from planner.errors import PlannerError
         from planner.placements import stable_placements
 
         ratio = self.cell.config.planning.stability_ratio
@@ -459,8 +460,8 @@ def teach(cell: Cell, source: FrameSource, max_frames: int = 60, refine_contact:
     X_AB, shift = res.X_AB, 0.0
     if refine_contact:
         try:
-            X_AB, shift = refine_to_contact(cell.parts[a].mesh, cell.parts[b].mesh, res.X_AB)
-        except PerceptionError as exc:
+            X_AB, shift = refine_to_contact(cell.parts[a].mesh, cell.parts[b].mesh, res.X_AB, overlap_test)
+        except (PerceptionError, PlannerError) as exc:
             raise CellError(f"taught X_AB: {exc}") from exc
     info = {"source": source_name or type(source).__name__, "frames_used": res.n_used, "frames_seen": res.n_frames,
             "spread_mm": round(1000 * res.spread_t_m, 4), "spread_deg": round(float(np.degrees(res.spread_r_rad)), 4),

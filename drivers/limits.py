@@ -154,7 +154,12 @@ class RobotLimits:
             extra = set(j) - allowed
             if extra:
                 raise DriverError(f"{source}: joints[{i}] has unknown keys {sorted(extra)}; allowed {sorted(allowed)}")
-            joints.append(JointBounds(**{k: (str(v) if k == "name" else float(v)) for k, v in j.items()}))
+            bad = [k for k, v in j.items() if (k == "name") != isinstance(v, str)
+                   or k != "name" and (isinstance(v, bool) or not isinstance(v, (int, float)))]
+            if bad:
+                got = {k: j[k] for k in sorted(bad)}
+                raise DriverError(f"{source}: joints[{i}] {sorted(bad)} must be numbers (name: a string); got {got}")
+            joints.append(JointBounds(**{k: (v if k == "name" else float(v)) for k, v in j.items()}))
         return cls(tuple(joints))
 
     def to_dict(self) -> dict:

@@ -1,14 +1,16 @@
 """Teach the assembled relative pose X_AB from frames showing both parts assembled, with optional contact refinement.
 
 Per frame X_AB = inv(X_CA) @ X_CB (camera frame C cancels, so no extrinsic calibration is needed); frames are fused
-with the robust SE(3) mean of perception.parts. Lengths in metres, angles in radians.
+with the robust SE(3) mean of perception.parts. Lengths in metres, angles in radians. The contact refinement asks
+an overlap test it is given (the cell passes the planner's collision check), so perception needs no collision
+library of its own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import coal
 import numpy as np
 import trimesh
 
@@ -60,31 +62,19 @@ def teach_relative_pose(per_frame: list[dict[str, PartPose]], part_a: str, part_
     return TeachResult(fused.X, fused.n_used, len(per_frame), fused.spread_t_m, fused.spread_r_rad, rejected)
 
 
-def _bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
-    """A coal BVH of a triangle mesh (coal: the collision library the planner uses too)."""
-    bvh = coal.BVHModelOBBRSS()
-    bvh.beginModel(len(mesh.faces), len(mesh.vertices))
-    bvh.addVertices(np.asarray(mesh.vertices, dtype=np.float64))
-    bvh.addTriangles(np.asarray(mesh.faces, dtype=np.int64))
-    bvh.endModel()
-    return bvh
+# overlap(mesh_a, mesh_b) -> overlaps(X_AB): whether B at X_AB (4x4, A's frame) overlaps A (A at the identity);
+# made once per pair of meshes, then asked for many poses
+OverlapTest = Callable[[trimesh.Trimesh, trimesh.Trimesh], Callable[[np.ndarray], bool]]
 
 
-def _collide(X_AB: np.ndarray, bvhs: tuple[coal.BVHModelOBBRSS, coal.BVHModelOBBRSS]) -> bool:
-    """Whether B at X_AB overlaps A (A at the identity)."""
-    a, b = bvhs
-    return coal.collide(a, coal.Transform3s(), b, coal.Transform3s(X_AB[:3, :3], X_AB[:3, 3]),
-                        coal.CollisionRequest(), coal.CollisionResult()) > 0
-
-
-def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray,
+def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np.ndarray, overlap: OverlapTest,
                       direction_A=(0.0, 0.0, 1.0), max_shift_m: float = 0.005,
                       tol_m: float = 1e-5) -> tuple[np.ndarray, float]:
     """Shift B along direction_A (unit, frame A: B's insertion axis, away from A) to just touch A without overlap.
 
     Returns (X_AB refined, signed shift in metres). Raises when no contact lies within max_shift_m either way.
     """
-    objs = (_bvh(mesh_a), _bvh(mesh_b))
+    overlaps = overlap(mesh_a, mesh_b)
     d = np.asarray(direction_A, float)
     d = d / np.linalg.norm(d)
 
@@ -94,7 +84,7 @@ def refine_to_contact(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh, X_AB: np
         return X
 
     def hits(s: float) -> bool:
-        return _collide(shifted(s), objs)
+        return bool(overlaps(shifted(s)))
 
     # bracket [lo, hi] with lo colliding and hi free; the contact is at hi once the bracket is tight
     if hits(0.0):
@@ -152,7 +142,7 @@ def teach_assembled_poses(per_frame: list[dict[str, PartPose]], parts: list[str]
 
 
 def refine_assembly_to_contact(meshes: dict[str, trimesh.Trimesh], poses: dict[str, np.ndarray],
-                               direction_1=(0.0, 0.0, 1.0), max_shift_m: float = 0.005,
+                               overlap: OverlapTest, direction_1=(0.0, 0.0, 1.0), max_shift_m: float = 0.005,
                                tol_m: float = 1e-5) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Nudge the parts one by one along direction_1 (the first part's frame) to touch the ones below them.
 
@@ -173,8 +163,8 @@ def refine_assembly_to_contact(meshes: dict[str, trimesh.Trimesh], poses: dict[s
     for name in sorted(names[1:], key=top):
         below = trimesh.util.concatenate([meshes[n].copy().apply_transform(X) for n, X in out.items()])
         try:
-            out[name], shifts[name] = refine_to_contact(below, meshes[name], np.asarray(poses[name], float), d,
-                                                        max_shift_m, tol_m)
+            out[name], shifts[name] = refine_to_contact(below, meshes[name], np.asarray(poses[name], float), overlap,
+                                                        d, max_shift_m, tol_m)
         except PerceptionError as exc:
             raise PerceptionError(f"part {name}: {exc}") from exc
     return {n: out[n] for n in names}, shifts

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import coal
@@ -132,6 +133,17 @@ def mesh_to_bvh(mesh: trimesh.Trimesh) -> coal.BVHModelOBBRSS:
     bvh.addTriangles(np.asarray(mesh.faces, dtype=np.int64))
     bvh.endModel()
     return bvh
+
+
+def overlap_test(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh) -> Callable[[np.ndarray], bool]:
+    """overlaps(X_AB): whether mesh_b at X_AB (4x4, in mesh_a's frame) overlaps mesh_a; the BVHs are built once."""
+    a, b, identity = mesh_to_bvh(mesh_a), mesh_to_bvh(mesh_b), coal.Transform3s()
+
+    def overlaps(X_AB: np.ndarray) -> bool:
+        return coal.collide(a, identity, b, coal.Transform3s(X_AB[:3, :3], X_AB[:3, 3]), coal.CollisionRequest(),
+                            coal.CollisionResult()) > 0
+
+    return overlaps
 
 
 def eroded(mesh: trimesh.Trimesh, depth_m: float) -> trimesh.Trimesh:

@@ -1,5 +1,6 @@
-"""Production modules: no module-level `assert` (skipped under `python -O`; facts are checked in tests), and no
-import of `tests` (what a script or benchmark needs lives in the package it serves)."""
+"""Production modules: no module-level `assert` (skipped under `python -O`; facts are checked in tests), no
+import of `tests` (what a script or benchmark needs lives in the package it serves), and one-way package arrows:
+cell -> the four libraries, perception -> calibration, nothing back."""
 
 from __future__ import annotations
 
@@ -27,6 +28,31 @@ def test_no_import_of_the_tests(path):
     names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
     bad = [n for n in names if n == "tests" or n.startswith("tests.")]
     assert not bad, f"{path.relative_to(REPO)} imports {bad} from the test suite"
+
+
+# what each library package may import of ours (cell, scripts and benchmarks may import all of them)
+MAY_IMPORT = {"calibration": set(), "perception": {"calibration"}, "planner": set(), "drivers": set()}
+OURS = {"calibration", "perception", "planner", "drivers", "cell"}
+
+
+def _imported(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module and not n.level]
+    return {n.split(".")[0] for n in names}
+
+
+@pytest.mark.parametrize("package", sorted(MAY_IMPORT))
+def test_package_arrows_point_one_way(package):
+    bad = {str(p.relative_to(REPO)): sorted((_imported(p) & OURS) - {package} - MAY_IMPORT[package])
+           for p in (REPO / package).rglob("*.py")}
+    assert not {p: b for p, b in bad.items() if b}, f"{package} may import only {sorted(MAY_IMPORT[package])}"
+
+
+def test_perception_has_no_collision_library_of_its_own():
+    """Teach's contact refinement is given the planner's overlap test by the cell."""
+    bad = [str(p.relative_to(REPO)) for p in (REPO / "perception").rglob("*.py") if _imported(p) & {"coal", "fcl"}]
+    assert not bad
 
 
 @pytest.mark.slow

@@ -5,13 +5,14 @@ from __future__ import annotations
 import abc
 import threading
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
+from drivers.motion import StopProfile, plan_stop
 
 
 def gripper_command(hand: Hand | str, command: GripperCommand | str) -> tuple[Hand, GripperCommand]:
@@ -62,6 +63,45 @@ class EndNotice:
 
     kind: str
     message: str = ""
+
+
+class SafeStop:
+    """The safe stop of a simulated reference (q, v, a): planned once, inside the position limits where it can, from
+    the velocity the backend says the reference really moves at; then followed to rest, ending with (kind, message).
+    """
+
+    def __init__(self, limits: RobotLimits) -> None:
+        self.limits = limits
+        self.profile: StopProfile | None = None
+        self.t_s = 0.0
+        self.end = ("stopped", "")
+
+    @property
+    def active(self) -> bool:
+        """True while stopping."""
+        return self.profile is not None
+
+    def begin(self, moving: bool, ref: Sequence[np.ndarray], velocity: Callable[[], np.ndarray], kind: str,
+              reason: str) -> float:
+        """Plan the stop from ref's q and a with velocity() (the first call wins); seconds to rest (0: not moving)."""
+        if self.profile is not None:
+            return max(self.profile.duration_s - self.t_s, 0.0)
+        if not moving:
+            return 0.0
+        lim = self.limits
+        self.profile = plan_stop(ref[0], velocity(), ref[2], lim.velocity, lim.acceleration, lim.jerk, lim.lower,
+                                 lim.upper)
+        self.t_s, self.end = 0.0, (kind, reason)
+        return self.profile.duration_s
+
+    def advance(self, dt_s: float) -> tuple[list[np.ndarray], tuple[str, str] | None]:
+        """The reference [q, v, a] dt_s later, and the end (kind, message) once it is at rest."""
+        self.t_s += dt_s
+        ref = list(self.profile.at(self.t_s))
+        if self.t_s < self.profile.duration_s:
+            return ref, None
+        self.profile = None
+        return ref, self.end
 
 
 class Backend(abc.ABC):

@@ -9,13 +9,13 @@ import time
 
 import numpy as np
 
-from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
+from drivers.backends.base import Backend, BackendState, SafeStop, gripper_command, initial_positions
 from drivers.backends.faults import FaultSwitches
 from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
-from drivers.motion import StopProfile, plan_stop, sample
+from drivers.motion import sample
 
 log = logging.getLogger(__name__)
 DIE_EXIT_CODE = 17                    # exit status of a bridge killed by the die_at_fraction fault
@@ -50,9 +50,7 @@ class MockBackend(FaultSwitches, Backend):
         self._ref_v = np.zeros(j)                               # the reference's real rate of change
         self._traj: JointTrajectory | None = None
         self._t = 0.0
-        self._stop: StopProfile | None = None
-        self._stop_t = 0.0
-        self._stop_end: tuple[str, str] = ("stopped", "")
+        self._halt = SafeStop(limits)
         self._grippers = {"left": "open", "right": "open"}
         self._gripper_until: dict[str, float] = {}
         self._init_faults()
@@ -91,7 +89,7 @@ class MockBackend(FaultSwitches, Backend):
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
-            if self._traj is not None or self._stop is not None:
+            if self._traj is not None or self._halt.active:
                 raise DriverError("mock: a trajectory is already running; stop it first")
             if traj.joint_names != self.names:
                 raise DriverError(f"mock: trajectory joints {traj.joint_names} must be all joints {self.names} "
@@ -134,16 +132,10 @@ class MockBackend(FaultSwitches, Backend):
             return self._begin_stop("stopped", reason)
 
     def _begin_stop(self, kind: str, reason: str) -> float:
-        if self._stop is not None:
-            return max(self._stop.duration_s - self._stop_t, 0.0)
-        if self._traj is None:
-            return 0.0
-        q, _, a = self._ref
-        lim = self.limits
-        # from how the reference really moves, not the velocity the trajectory claims
-        self._stop = plan_stop(q, self._ref_v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
-        self._stop_t, self._stop_end, self._traj = 0.0, (kind, reason), None
-        return self._stop.duration_s
+        # from how the reference really moves (its rate of change), not the velocity the trajectory claims
+        took = self._halt.begin(self._traj is not None, self._ref, lambda: self._ref_v, kind, reason)
+        self._traj = None
+        return took
 
     def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
         hand, command = gripper_command(hand, command)
@@ -190,14 +182,11 @@ class MockBackend(FaultSwitches, Backend):
         with self._lock:
             if self._traj is not None:
                 self._advance_trajectory(dt)
-            elif self._stop is not None:
-                self._stop_t += dt
-                self._ref = list(self._stop.at(self._stop_t))
+            elif self._halt.active:
+                self._ref, end = self._halt.advance(dt)
                 self._ref_v = self._ref[1].copy()               # our own ruckig profile: its velocity is real
-                if self._stop_t >= self._stop.duration_s:
-                    kind, msg = self._stop_end
-                    self._stop = None
-                    self._notify_end(kind, msg)
+                if end is not None:
+                    self._notify_end(*end)
             else:
                 self._ref[1][:], self._ref[2][:] = 0.0, 0.0
                 self._ref_v = np.zeros_like(self._ref_v)

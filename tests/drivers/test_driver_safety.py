@@ -171,8 +171,7 @@ def test_mock_reports_the_velocity_of_its_real_motion_not_the_claimed_one(h, lim
         time.sleep(0.4)
         st = mock.state()
         assert st.v[j] == pytest.approx(0.2, abs=0.02)
-        mock.stop("test")
-        assert mock._stop.duration_s > 0.05                                # a real, jerk-limited brake from 0.2
+        assert mock.stop("test") > 0.05                                    # a real, jerk-limited brake from 0.2
     finally:
         mock.close()
 

@@ -50,3 +50,23 @@ def pose_error(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
     dR = X[:3, :3].T @ X_true[:3, :3]
     ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
     return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])), float(ang)
+
+
+def fcl_overlap_test(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh):
+    """overlaps(X_AB) with python-fcl, the independent checker (the cell passes the planner's coal test)."""
+    import fcl
+
+    def bvh(mesh):
+        m = fcl.BVHModel()
+        m.beginModel(len(mesh.vertices), len(mesh.faces))
+        m.addSubModel(mesh.vertices, mesh.faces)
+        m.endModel()
+        return m
+
+    a, b = fcl.CollisionObject(bvh(mesh_a), fcl.Transform()), bvh(mesh_b)
+
+    def overlaps(X_AB: np.ndarray) -> bool:
+        other = fcl.CollisionObject(b, fcl.Transform(X_AB[:3, :3], X_AB[:3, 3]))
+        return fcl.collide(a, other, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+    return overlaps

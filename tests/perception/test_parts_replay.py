@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.perception.replay import make_test_data, pose_error, replay
+from tests.perception.replay import fcl_overlap_test, make_test_data, pose_error, replay
 
 from perception.parts import fuse_poses, snap_to_table
 from perception.teach import refine_to_contact, teach_relative_pose
@@ -66,29 +66,17 @@ def test_teach_refuses_when_the_peg_is_never_seen(demo):
 
 
 @pytest.mark.parametrize("dz", [-0.0012, 0.0009])
-def test_contact_refinement_removes_a_millimetre_of_teaching_error(demo, dz):
+def test_contact_refinement_removes_a_millimetre_of_teaching_error(demo, dz, overlap):
     X = make_test_data.X_AB_TRUE.copy()
     X[2, 3] += dz  # -: the cap penetrates the block top; +: it floats above it
-    X_ref, shift = refine_to_contact(demo.meshes["block"], demo.meshes["peg"], X)
+    X_ref, shift = refine_to_contact(demo.meshes["block"], demo.meshes["peg"], X, overlap)
     assert abs(X_ref[2, 3] - 0.025) < 5e-5 and abs(shift + dz) < 5e-5
     # independent check with python-fcl: free where it stopped, touching 0.1 mm lower
-    assert not _fcl_overlap(demo.meshes["block"], demo.meshes["peg"], X_ref)
+    fcl_overlaps = fcl_overlap_test(demo.meshes["block"], demo.meshes["peg"])
+    assert not fcl_overlaps(X_ref)
     X_low = X_ref.copy()
     X_low[2, 3] -= 1e-4
-    assert _fcl_overlap(demo.meshes["block"], demo.meshes["peg"], X_low)
-
-
-def _fcl_overlap(mesh_a, mesh_b, X_AB) -> bool:
-    import fcl
-
-    def obj(mesh, X):
-        m = fcl.BVHModel()
-        m.beginModel(len(mesh.vertices), len(mesh.faces))
-        m.addSubModel(mesh.vertices, mesh.faces)
-        m.endModel()
-        return fcl.CollisionObject(m, fcl.Transform(X[:3, :3], X[:3, 3]))
-
-    return fcl.collide(obj(mesh_a, np.eye(4)), obj(mesh_b, X_AB), fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+    assert fcl_overlaps(X_low)
 
 
 def test_ambiguous_single_marker_is_resolved_by_the_table_when_one_solution_rests_on_it(demo):

@@ -67,7 +67,7 @@ def test_a_part_seen_too_rarely_is_named():
                               ["plate", "spacer", "pin"])
 
 
-def test_the_stack_settles_onto_the_parts_below():
+def test_the_stack_settles_onto_the_parts_below(overlap):
     """Spacer 1.5 mm high and pin 2 mm high (floating), or the pin 0.6 mm down into the plate: each comes back to
     the CAD contact (spacer on the plate, then the pin's shaft on the hole's bottom and its head on the spacer)."""
     meshes = _meshes()
@@ -75,7 +75,7 @@ def test_the_stack_settles_onto_the_parts_below():
         poses = {n: X.copy() for n, X in CAD.items()}
         poses["spacer"][2, 3] += ds
         poses["pin"][2, 3] += dp
-        settled, shifts = refine_assembly_to_contact(meshes, poses)
+        settled, shifts = refine_assembly_to_contact(meshes, poses, overlap)
         for n in CAD:
             assert abs(settled[n][2, 3] - CAD[n][2, 3]) < 5e-5, (ds, dp, n, settled[n][2, 3])
         assert shifts["spacer"] == pytest.approx(-ds, abs=5e-5) and shifts["pin"] == pytest.approx(-dp, abs=5e-5)

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
+from drivers.backends.base import Backend, BackendState, SafeStop, gripper_command, initial_positions
 from drivers.backends.faults import FaultSwitches
 from drivers.backends.sim.model import SimModel, build_model
 from drivers.backends.sim.world import SimWorld
@@ -26,7 +26,7 @@ from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
-from drivers.motion import StopProfile, plan_stop, sample
+from drivers.motion import sample
 
 log = logging.getLogger(__name__)
 CHUNK_STEPS = 10              # physics steps per lock hold (20 ms of sim time at 2 ms)
@@ -70,9 +70,7 @@ class SimBackend(FaultSwitches, Backend):
         self._traj: JointTrajectory | None = None
         self._t = 0.0
         self._settle_t = 0.0
-        self._stop: StopProfile | None = None
-        self._stop_t = 0.0
-        self._stop_end = ("stopped", "")
+        self._halt = SafeStop(limits)
         self._grippers = {arm: _Gripper() for arm in world.hands}
         self._openings = {arm: world.gripper.max_opening_m for arm in world.hands}
         self._init_faults()
@@ -122,7 +120,7 @@ class SimBackend(FaultSwitches, Backend):
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
-            if self._traj is not None or self._stop is not None:
+            if self._traj is not None or self._halt.active:
                 raise DriverError("sim: a trajectory is already running; stop it first")
             if traj.joint_names != self.names:
                 raise DriverError(f"sim: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
@@ -136,18 +134,14 @@ class SimBackend(FaultSwitches, Backend):
 
     def stop(self, reason: str) -> float:
         with self._lock:
-            if self._stop is not None:
-                return max(self._stop.duration_s - self._stop_t, 0.0)
-            if self._traj is None:
-                return 0.0
-            q, _, a = self._ref
-            lim = self.limits
-            # from how the reference really moves (the commanded path's rate of change), not the velocity the
-            # trajectory claims; inside the position limits where it can (the mock's rule)
-            v = (q - sample(self._traj, self._t - FD_STEP_S)[0]) / FD_STEP_S if self._t > 0 else np.zeros_like(q)
-            self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
-            self._stop_t, self._stop_end, self._traj = 0.0, ("stopped", reason), None
-            return self._stop.duration_s
+            took = self._halt.begin(self._traj is not None, self._ref, self._path_velocity, "stopped", reason)
+            self._traj = None
+            return took
+
+    def _path_velocity(self) -> np.ndarray:
+        """The commanded path's rate of change now (not the velocity the trajectory claims)."""
+        q = self._ref[0]
+        return (q - sample(self._traj, self._t - FD_STEP_S)[0]) / FD_STEP_S if self._t > 0 else np.zeros_like(q)
 
     def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
         hand, command = gripper_command(hand, command)
@@ -288,7 +282,7 @@ class SimBackend(FaultSwitches, Backend):
 
     # ---- the loop --------------------------------------------------------------------------------------------
     def _busy(self) -> bool:
-        if self._traj is not None or self._stop is not None:
+        if self._traj is not None or self._halt.active:
             return True
         if any(g.state != g.target for g in self._grippers.values()):
             return True
@@ -338,13 +332,10 @@ class SimBackend(FaultSwitches, Backend):
     def _step(self, dt: float) -> None:
         if self._traj is not None:
             self._advance(dt)
-        elif self._stop is not None:
-            self._stop_t += dt
-            self._ref = list(self._stop.at(self._stop_t))
-            if self._stop_t >= self._stop.duration_s:
-                kind, msg = self._stop_end
-                self._stop = None
-                self._notify_end(kind, msg)
+        elif self._halt.active:
+            self._ref, end = self._halt.advance(dt)
+            if end is not None:
+                self._notify_end(*end)
         self._set_ctrl()
         mujoco.mj_step(self.sm.model, self.data)
         self._update_grippers()
