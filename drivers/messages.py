@@ -251,9 +251,11 @@ def _place(loc: tuple) -> str:
                     for p in loc) or "(message)"
 
 
-def schema_problems(exc: ValidationError, limit: int | None = None) -> list[str]:
-    """One line per pydantic error (at most `limit`): the field path and what is wrong there."""
-    return [f"{_place(e['loc'])}: {e['msg']}" for e in exc.errors(include_url=False, include_input=False)[:limit]]
+def schema_problems(exc: ValidationError, limit: int | None = None, skip: int = 0) -> list[str]:
+    """One line per pydantic error (at most `limit`): the field path (less its first `skip` parts, such as a union
+    tag) and what is wrong there."""
+    return [f"{_place(e['loc'][skip:])}: {e['msg']}"
+            for e in exc.errors(include_url=False, include_input=False)[:limit]]
 
 
 def schema_violations(exc: ValidationError, limit: int = MAX_VIOLATIONS) -> list[Violation]:

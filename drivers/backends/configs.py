@@ -10,11 +10,11 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 from drivers.backends.base import Backend
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
-from drivers.messages import FaultMsg
+from drivers.messages import FaultMsg, schema_problems
 
 
 class _Config(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class MockConfig(_Config):
@@ -63,8 +63,7 @@ def parse_backend_config(data: dict) -> MockConfig | SimConfig | NextageConfig:
     try:
         return _ADAPTER.validate_python(data)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'][1:]) or '(config)'}: {e['msg']}"
-                             for e in exc.errors())
+        problems = "; ".join(schema_problems(exc, skip=1))      # the path less the `type` tag
         raise DriverError(f"{data['type']} backend config: {problems}") from None
 
 

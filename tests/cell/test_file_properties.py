@@ -1,6 +1,7 @@
 """Property tests of the project's own files: teach files (two parts, N parts), run-log JSON documents, the
 extrinsics and camera files and the joint-limits file. Valid contents read back equal (poses through a quaternion
-within 1e-12); hostile contents are refused with the package's one-line error naming the file and the key."""
+within 1e-12); hostile contents are refused with the package's one-line error naming the file and the key.
+The teach-file properties (over 0.5 s each) are marked slow; each defect they found has a fast example test."""
 
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 # ---- teach files ----------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @PROPS
 @given(X=rigid_poses(), a=names, b=names, info=st.dictionaries(names, json_values, max_size=3))
 def test_a_teach_file_round_trips(X, a, b, info):
@@ -59,6 +61,7 @@ def test_a_teach_file_round_trips(X, a, b, info):
         assert yaml.safe_load(path.read_text())["info"] == info
 
 
+@pytest.mark.slow
 @PROPS
 @given(poses=st.dictionaries(names, rigid_poses(), min_size=2, max_size=4))
 def test_an_n_part_teach_file_round_trips(poses):
@@ -85,6 +88,7 @@ HOSTILE_TEACH = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where,value,says", HOSTILE_TEACH, ids=[f"{'.'.join(w)}={v!r}" for w, v, _ in HOSTILE_TEACH])
 @settings(max_examples=5, deadline=None)
 @given(X=rigid_poses())
@@ -100,6 +104,16 @@ def test_a_hostile_teach_file_is_refused_naming_the_file_and_key(where, value, s
         with pytest.raises(CellError, match=says) as read:
             read_teach_file(path, ("block", "peg"))
         assert str(path) in _one_line(read.value)
+
+
+def test_a_quaternion_that_is_not_unit_is_refused_not_normalised(tmp_path):
+    """Regression: [0, 0, 0, 2] was read as the identity rotation without a word."""
+    path = write_teach_file(tmp_path / "teach.yaml", np.eye(4), ("block", "peg"))
+    doc = yaml.safe_load(path.read_text())
+    doc["X_AB"]["quat_xyzw"] = [0.0, 0.0, 0.0, 2.0]
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(CellError, match=r"X_AB.quat_xyzw must be 4 finite numbers \[x, y, z, w\] with unit norm"):
+        read_teach_file(path, ("block", "peg"))
 
 
 def test_a_missing_key_in_an_n_part_teach_file_is_named(tmp_path):

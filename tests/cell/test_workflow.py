@@ -20,6 +20,7 @@ from cell.runlog import RunLog, read_runlog
 from cell.vision import open_source, teach
 from cell.workflow import run_cell
 from perception.parts import pose_error
+from tests.cell.run_replay import replay_part_poses
 
 TIME_FACTOR = 10.0
 
@@ -41,26 +42,6 @@ def demo_run(demo):
             outcome = run_cell(cell, driver, runlog=log, scene=open_source(cell, RECORDINGS / "scene_regrasp.mcap"),
                                X_AB=taught.X_AB, time_factor=TIME_FACTOR)
     return outcome, log_path
-
-
-def replay_part_poses(cell: Cell, outcome) -> dict[str, np.ndarray]:
-    """Part poses after the run, from the reported joint states at the gripper events only."""
-    robot = cell.robot
-    poses = {k: np.asarray(v) for k, v in outcome.plan.initial_poses.items()}
-    held: dict[str, tuple[str, np.ndarray]] = {}
-    for event in outcome.report.states_at_gripper:
-        q = robot.q_from_named(dict(zip(event["names"], event["positions"])), base=cell.q_rest)
-        from planner.robot import Arm
-        arm = Arm(event["arm"])
-        X_WG = robot.fk_tcp(arm, q)
-        if event["command"] == "close":
-            # the part closest to the fingers is the one grasped
-            part = min(poses, key=lambda n: np.linalg.norm(poses[n][:3, 3] - X_WG[:3, 3]))
-            held[arm.value] = (part, np.linalg.inv(X_WG) @ poses[part])
-        else:
-            part, X_GP = held.pop(arm.value)
-            poses[part] = X_WG @ X_GP
-    return poses
 
 
 @pytest.mark.slow

@@ -22,6 +22,9 @@ def test_the_type_key_chooses_the_config_class():
     ({"type": "sim"}, "sim backend config: sim_world: Field required"),
     ({"type": "mock", "time_factor": 0}, "mock backend config: time_factor: Input should be greater than 0"),
     ({"type": "mock", "lag": 0.1}, "mock backend config: lag: Extra inputs are not permitted"),
+    ({"type": "mock", "time_factor": float("inf")}, "mock backend config: time_factor: Input should be a finite"),
+    ({"type": "sim", "sim_world": "w.json", "initial_q": [0.0, float("nan")]}, "initial_q.1: Input should be a finite"),
+    ({"type": "mock", "lag\nX": 0.1}, "mock backend config: 'lag\\nX': Extra inputs are not permitted"),
 ])
 def test_a_bad_config_names_what_is_wrong(data, words):
     with pytest.raises(DriverError) as err:
