@@ -4,9 +4,10 @@ the plan assumed, and check the assembled pair at the end.
 The plan is executed in chunks that end at checkpoints. Before each pick (the robot at the pre-grasp pose) the
 camera looks at the table; a part at rest more than the pick tolerance from where the plan expects it makes the
 loop re-plan from the current state (robot where it stands, parts where they are seen) and continue with the new
-plan. After each lift the held part must be in the hand where the grasp puts it (else the grasp slipped: the run
-fails at stage `lift`). After the last step the camera measures the assembled pair's relative pose against X_AB:
-outcome `assembled` or `assembled_out_of_tolerance`. Every look, deviation and re-plan goes to the run log.
+plan. After each lift, and after each hand-over (once the giving hand has let go and backed off), the part must be
+in the hand where its grasp puts it (else the grasp slipped: the run fails at stage `lift` or `handover`). After the
+last step the camera measures the assembled pair's relative pose against X_AB: outcome `assembled` or
+`assembled_out_of_tolerance`. Every look, deviation and re-plan goes to the run log.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from perception.sources import FrameSource
 from planner.errors import PlannerError
 from planner.plan import PlanResult, SegmentKind
 from planner.robot import Arm
-from planner.trajectory import TimedPlan
+from planner.trajectory import GripperCommand, GripperEvent, TimedPlan
 
 log = logging.getLogger(__name__)
 LOOK_FRAMES = 3
@@ -81,8 +82,9 @@ def loop_tolerances(cell: Cell) -> LoopTolerances:
 class _Chunk:
     start: int                  # first step index (plan_steps order) of the chunk
     end: int                    # one past its last step
-    before: str | None          # checkpoint after the chunk: "pick" | "lift" | None (the end)
-    segment: int | None         # the segment of the checkpoint's trajectory (pick: the approach; lift: the lift)
+    before: str | None          # checkpoint after the chunk: "pick" | "lift" | "handover" | None (the end)
+    segment: int | None         # the segment the checkpoint is about (pick: the approach; lift: the lift;
+                                # handover: the taker's take, which holds the part's new grasp)
 
 
 def _segment_of_steps(steps) -> list[int | None]:
@@ -95,7 +97,7 @@ def _segment_of_steps(steps) -> list[int | None]:
 
 
 def chunks(plan: PlanResult, timed: TimedPlan) -> list[_Chunk]:
-    """The plan's steps cut before each pick approach and after each lift."""
+    """The plan's steps cut before each pick approach, after each lift and after each hand-over's give."""
     steps = plan_steps(timed)
     seg_of = _segment_of_steps(steps)
     if sum(s is not None for s in seg_of) != len(plan.segments):
@@ -110,6 +112,11 @@ def chunks(plan: PlanResult, timed: TimedPlan) -> list[_Chunk]:
             cuts.append((i, "pick", k))
         elif seg.kind is SegmentKind.LIFT and seg.held:
             cuts.append((i + 1, "lift", k))
+        elif seg.kind is SegmentKind.GIVE:
+            take = next((j for j in range(k - 1, -1, -1) if plan.segments[j].kind is SegmentKind.TAKE), None)
+            if take is None:
+                raise CellError(f"plan segment {k} gives {seg.part} away but no take segment comes before it")
+            cuts.append((i + 1, "handover", take))
     out, start = [], 0
     for i, what, k in cuts:
         out.append(_Chunk(start, i, what, k))
@@ -147,6 +154,20 @@ def open_widths(plan: PlanResult, steps, start: int, end: int) -> dict[int, floa
     return out
 
 
+def preshapes(cell: Cell, plan: PlanResult, steps, start: int, end: int) -> dict[int, tuple[GripperEvent, float]]:
+    """The jaw opening (m) to set before each trajectory in [start, end) that ends closing its hand on a part (a
+    pick approach, a hand-over take), keyed by its index within the chunk: that hand's jaws may still have the
+    narrower opening of its last release (a taker that came with them hit the part it was to take)."""
+    seg_of = _segment_of_steps(steps)
+    out = {}
+    for i in range(start, end):
+        seg = None if seg_of[i] is None else plan.segments[seg_of[i]]
+        if seg is not None and seg.gripper_after == "close" and seg.opening_m is not None:
+            event = GripperEvent(seg.arm.value, GripperCommand.OPEN, 0.0, cell.config.gripper.open_time_s)
+            out[i - start] = (event, float(seg.opening_m))
+    return out
+
+
 def loop_camera(cell: Cell, spec=None) -> Callable[[int], FrameSource] | None:
     """What the closed loop looks through (`look(n)`: n frames of now) when the cell's assembly.closed_loop is on,
     else None: the run's source (`spec`, else perception.source) if it sees the cell now - a live camera or the
@@ -172,10 +193,12 @@ def loop_camera(cell: Cell, spec=None) -> Callable[[int], FrameSource] | None:
 
 def set_jaw_openings(cell: Cell, driver, executor: PlanExecutor, plan: PlanResult, timed: TimedPlan) -> None:
     """Open-loop execution with the plan's jaw openings: every gripper open goes to the width the next segment
-    was planned with, and each arm's jaws are set to its first approach's width before anything moves (a full
-    opening can put a finger onto a pocket wall the plan grasps beside)."""
+    was planned with, each arm's jaws are set to its first approach's width before anything moves (a full
+    opening can put a finger onto a pocket wall the plan grasps beside), and to each approach's or take's width
+    before it (`preshapes`)."""
     steps = plan_steps(timed)
     executor.open_widths = open_widths(plan, steps, 0, len(steps))
+    executor.preshapes = preshapes(cell, plan, steps, 0, len(steps))
     factor = executor.time_factor or 0.1
     first: dict[Arm, float] = {}
     for seg in plan.segments:
@@ -209,6 +232,7 @@ class ClosedLoop:
             for ch in chunks(plan, timed):
                 if ch.end > ch.start:
                     self.executor.open_widths = open_widths(plan, steps, ch.start, ch.end)
+                    self.executor.preshapes = preshapes(self.cell, plan, steps, ch.start, ch.end)
                     rep = self.executor.run(_sub_plan(timed, steps, ch.start, ch.end))
                     total.steps += rep.steps
                     total.states_at_gripper += rep.states_at_gripper
@@ -227,11 +251,10 @@ class ClosedLoop:
                         plan, timed = new
                         restarted = True
                         break
-                    self._preshape(plan.segments[ch.segment])
-                elif ch.before == "lift":
-                    why = self._check_hand(plan, ch.segment)
+                elif ch.before in ("lift", "handover"):
+                    why = self._check_hand(plan, ch.segment, ch.before)
                     if why is not None:
-                        return self._end("slipped", "lift", why, plan, total)
+                        return self._end("slipped", ch.before, why, plan, total)
             if not restarted:
                 break
         total.message = f"executed {len(total.steps)} steps, {len(self.replans)} re-plan(s)"
@@ -289,19 +312,22 @@ class ClosedLoop:
             for n, v in record["parts"].items()), look=record)
         return why
 
-    def _check_hand(self, plan: PlanResult, segment: int) -> str | None:
-        """Why the part just lifted is not in the hand where the grasp puts it, or None."""
+    def _check_hand(self, plan: PlanResult, segment: int, checkpoint: str = "lift") -> str | None:
+        """Why the part is not in the hand where segment's grasp puts it, or None; checkpoint "lift" (segment: the
+        lift) or "handover" (segment: the taker's take, looked at once the giver has let go and backed off)."""
         seg = plan.segments[segment]
+        after = (f"the lift by the {seg.arm.value} arm" if checkpoint == "lift" else
+                 f"the hand-over to the {seg.arm.value} arm")
         q = self._q_now()
         X_exp = self.cell.robot.fk_tcp(seg.arm, q) @ seg.X_GP
         per_frame, X_WC = self._look_raw()
         poses = [X_WC @ f[seg.part].X_CP for f in per_frame if seg.part in f and f[seg.part].found]
-        record = {"checkpoint": "lift", "part": seg.part, "arm": seg.arm.value, "segment": segment}
-        if not poses:       # the hand may hide its markers: the part still on the table means the grasp failed
+        record = {"checkpoint": checkpoint, "part": seg.part, "arm": seg.arm.value, "segment": segment}
+        if not poses:       # the hand may hide its markers: the part on the table means the grasp failed
             on_table = self._look_on_table().get(seg.part)
             record["seen_in_hand"] = False
             why = None if on_table is None else (
-                f"grasp slipped: after the lift by the {seg.arm.value} arm {seg.part} is still on the table at "
+                f"grasp slipped: after {after} {seg.part} is {'still ' * (checkpoint == 'lift')}on the table at "
                 f"({on_table[0, 3]:.3f}, {on_table[1, 3]:.3f})")
         else:
             errs = [pose_error(X_exp, X) for X in poses]
@@ -309,8 +335,8 @@ class ClosedLoop:
             record.update(error_mm=round(1000 * dt, 2), error_deg=round(dr, 2))
             why = None
             if dt > self.tol.hand_m or dr > self.tol.hand_deg:
-                why = (f"grasp slipped: after the lift {seg.part} is {1000 * dt:.1f} mm / {dr:.1f} deg from where "
-                       f"the {seg.arm.value} hand should hold it (tolerance {1000 * self.tol.hand_m:.0f} mm / "
+                why = (f"grasp slipped: after {after} {seg.part} is {1000 * dt:.1f} mm / {dr:.1f} deg from "
+                       f"where the {seg.arm.value} hand should hold it (tolerance {1000 * self.tol.hand_m:.0f} mm / "
                        f"{self.tol.hand_deg:.0f} deg)")
         record["slipped"] = why is not None
         self.looks.append(record)
@@ -324,12 +350,6 @@ class ClosedLoop:
     def _q_now(self) -> np.ndarray:
         state = self.driver.state()
         return self.cell.robot.q_from_named(dict(zip(state.names, state.positions.tolist())), base=self.cell.q_rest)
-
-    def _preshape(self, approach) -> None:
-        """Set the jaws to the opening the approach was planned with (hands that cannot set a width just open)."""
-        factor = self.executor.time_factor or 0.1
-        self.driver.gripper(approach.arm.value, "open", timeout_s=self.cell.config.gripper.open_time_s / factor + 5.0,
-                            opening_m=float(approach.opening_m))
 
     def _replan(self, why: str):
         """A new timed, checked plan from where the robot stands and the parts are seen; or why there is none."""

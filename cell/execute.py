@@ -10,7 +10,10 @@ not passed.
 Steps run in the plan's time order; a gripper action that starts when a trajectory starts goes first (it ends at
 that instant when it takes no time), and simultaneous gripper actions keep the plan's order. In a hand-over the
 taking hand closes, then the giving hand opens: the open is sent only once the bridge reports the taker's
-gripper closed (the state its close step ended with), so the part is never let go of by both.
+gripper closed (the state its close step ended with), so the part is never let go of by both. A trajectory that
+ends with its hand closing on a part (an approach, a hand-over take) may be given a preshape: the jaws open to the
+segment's planned opening before it starts, since they may still have the narrower opening of that hand's last
+release.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 from cell.runlog import GRIPPER_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC
 from drivers.base import ExecutionStatus, GripperCommand, Hand, JointTrajectory, RobotDriver
 from drivers.errors import DriverError
-from planner.trajectory import TimedPlan, TimedTrajectory
+from planner.trajectory import GripperEvent, TimedPlan, TimedTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +165,7 @@ class PlanExecutor:
         self._stop = threading.Event()
         self._handle = None
         self.open_widths: dict[int, float] = {}   # step index -> jaw opening (m) for that step's gripper open
+        self.preshapes: dict[int, tuple[GripperEvent, float]] = {}   # trajectory step -> (open, opening m) before it
 
     def stop(self) -> None:
         """Abort the run: the current trajectory stops safely (ruckig on the robot side), nothing else starts."""
@@ -235,6 +239,8 @@ class PlanExecutor:
                     if why is not None:
                         status = RunStatus.REFUSED if i == 0 else RunStatus.FAULT
                         return self._abort(report, i, status, f"before {traj.name}: {why}")
+                    if i in self.preshapes:
+                        self._preshape(i, *self.preshapes[i])
                     self.on_event("execute", f"step {i + 1}/{len(steps)}: {traj.name}",
                                   {"step": i, "steps": len(steps), "name": traj.name})
                     self._log(TRAJECTORY_TOPIC, {"step": i, **traj.to_dict()})
@@ -290,6 +296,14 @@ class PlanExecutor:
                 return self._abort(report, i, status, f"step {i + 1} ({kind.value}): {exc}")
         report.message = f"executed {len(steps)} steps"
         return report
+
+    def _preshape(self, i: int, event: GripperEvent, opening_m: float) -> None:
+        """Open `event.arm`'s jaws to opening_m (m) before trajectory step i (the robot at rest at its start)."""
+        factor = self.time_factor or 1.0 / UNKNOWN_FACTOR_SLACK
+        result = self.driver.gripper(Hand(event.arm), GripperCommand.OPEN, opening_m=opening_m,
+                                     timeout_s=event.duration_s / factor + self.margin)
+        self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": "open", "preshape": True,
+                                  "opening_m": opening_m, "state": str(result)})
 
     def _log(self, topic: str, obj: dict) -> None:
         if self.runlog is not None:

@@ -80,9 +80,11 @@ SCHEMAS: dict[str, dict] = {
         {"step": _INT, "name": _STR, "status": _STR, "message": _STR, "elapsed_s": {"type": ["number", "null"]}},
         required=["step", "status", "message"]),
     "assembly_cell.GripperEvent": _obj(
-        "assembly_cell.GripperEvent", "A gripper action and the robot's joint state when it was sent",
+        "assembly_cell.GripperEvent", "A gripper action and the robot's joint state when it was sent (a preshape: "
+        "the jaws opened to opening_m before an approach or a take)",
         {"step": _INT, "arm": _ARM, "command": {"enum": ["open", "close"]}, "state": _STR,
-         "message": _STR, "joint_state": {"type": "object"}}, required=["step"]),
+         "message": _STR, "joint_state": {"type": "object"}, "preshape": {"type": "boolean"}, "opening_m": _NUM},
+        required=["step"]),
     "assembly_cell.ExecutionReport": _obj(
         "assembly_cell.ExecutionReport", "The executor's report of the whole run",
         {"status": _STR, "message": _STR, "failed_step": {"type": ["integer", "null"]},
@@ -92,8 +94,10 @@ SCHEMAS: dict[str, dict] = {
         "assembly_cell.RecordingReference", "A recording used by the run but not copied into the log",
         {"path": _STR, "size_bytes": _INT, "sha256": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}),
     "assembly_cell.ClosedLoopEvent": {**_obj(
-        "assembly_cell.ClosedLoopEvent", "A closed-loop look (checkpoint pick, lift or assembled) or a re-plan",
-        {"checkpoint": {"enum": ["pick", "lift", "assembled"]}, "part": {"type": ["string", "null"]}, "arm": _ARM,
+        "assembly_cell.ClosedLoopEvent",
+        "A closed-loop look (checkpoint pick, lift, handover or assembled) or a re-plan",
+        {"checkpoint": {"enum": ["pick", "lift", "handover", "assembled"]}, "part": {"type": ["string", "null"]},
+         "arm": _ARM,
          "segment": _INT, "parts": {"type": "object"}, "error_mm": _NUM, "error_deg": _NUM,
          "slipped": {"type": "boolean"}, "seen_in_hand": {"type": "boolean"}, "status": _STR, "X_AB_seen": _POSE,
          "replan": {"anyOf": [{"type": "boolean"}, {"type": "object", "required": ["reason", "status"]}]}}),

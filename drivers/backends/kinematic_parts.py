@@ -1,7 +1,8 @@
 """The mock's parts: rigid bodies that follow a hand closed on them and stay exactly where they are let go.
 
 No physics: a closing hand takes the part whose bounding box (part frame, grown by GRAB_MARGIN_M) holds its TCP
-and keeps the pose it had in the hand; opening lets it go in place. Enough for the closed loop to be tested
+and keeps the pose it had in the hand, also from the other hand (a hand-over: the part then follows the hand that
+still holds it); opening lets it go in place. Enough for the closed loop to be tested
 without physics (a nudge fault moves a part on the table, or shifts it in the hand that holds it).
 """
 
@@ -59,11 +60,10 @@ class KinematicParts:
     def grip(self, arm: str, q: np.ndarray) -> str | None:
         """A hand closed: it takes the part around its TCP, if any; the part's name."""
         X_WG = self.tcp(arm, q)
-        taken = {p for p, _ in self.held.values()}
         for name, X_WP in self.poses.items():
             lo, hi = self._bounds[name]
             p_P = (np.linalg.inv(X_WP) @ np.append(X_WG[:3, 3], 1.0))[:3]
-            if name not in taken and np.all(p_P >= lo - GRAB_MARGIN_M) and np.all(p_P <= hi + GRAB_MARGIN_M):
+            if np.all(p_P >= lo - GRAB_MARGIN_M) and np.all(p_P <= hi + GRAB_MARGIN_M):
                 self.held[arm] = (name, np.linalg.inv(X_WG) @ X_WP)
                 return name
         return None
