@@ -512,7 +512,7 @@ class Bridge:
 # ---- process entry -----------------------------------------------------------------------------------------------
 def parse_fault(text: str) -> m.FaultMsg:
     """--fault value: drop_state | reject_next | delay=S | die_at=F | joint=NAME@F | friction=MU (sim) |
-    nudge=PART@DX,DY[@K] (sim: m, at the K-th next trajectory) | topple=PART (sim)."""
+    nudge=PART@DX,DY[@K] (sim: m, at the K-th next trajectory) | topple=PART (sim) | slow_step=S (sim)."""
     key, _, val = text.partition("=")
     try:
         if key == "drop_state":
@@ -530,6 +530,8 @@ def parse_fault(text: str) -> m.FaultMsg:
             return m.FaultMsg(friction=float(val))
         if key == "topple":
             return m.FaultMsg(topple=val)
+        if key == "slow_step":
+            return m.FaultMsg(slow_step_s=float(val))
         if key == "nudge":
             part, _, rest = val.partition("@")
             dxy, _, k = rest.partition("@")
@@ -538,7 +540,7 @@ def parse_fault(text: str) -> m.FaultMsg:
     except (ValueError, ValidationError) as exc:
         raise DriverError(f"--fault {text!r}: {exc}") from exc
     raise DriverError(f"--fault {text!r} is unknown; valid: drop_state, reject_next, delay=S, die_at=F, joint=NAME@F, "
-                      "friction=MU, nudge=PART@DX,DY[@K], topple=PART")
+                      "friction=MU, nudge=PART@DX,DY[@K], topple=PART, slow_step=S")
 
 
 def backend_config(a: argparse.Namespace, limits: RobotLimits) -> MockConfig | SimConfig | NextageConfig:

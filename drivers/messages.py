@@ -174,6 +174,7 @@ class FaultMsg(_Msg):
     friction: float | None = Field(default=None, gt=0.0, le=2.0)    # sim: mu of pads and parts (a slipping grasp)
     nudge: NudgeSpec | None = None                                  # sim: a part moved before its pick
     topple: str | None = Field(default=None, min_length=1, max_length=64)   # sim: this part falls over when next let go
+    slow_step_s: float | None = Field(default=None, ge=0.0, le=1.0)   # sim: each physics step takes this long (wall)
     clear: bool = False                 # reset every switch before applying the others
 
 

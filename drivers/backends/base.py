@@ -76,6 +76,7 @@ class Backend(abc.ABC):
         self.limits = limits
         self._lock = threading.RLock()
         self._ends: list[EndNotice] = []
+        self._ends_lock = threading.Lock()          # the end notices alone: the state feed never waits for a motion
         self._active = False
         self._running = threading.Event()           # set while the backend's loop thread runs
         self._thread: threading.Thread | None = None
@@ -157,10 +158,10 @@ class Backend(abc.ABC):
             self._thread = None
 
     def _notify_end(self, kind: str, message: str = "") -> None:
-        with self._lock:
+        with self._ends_lock:
             self._ends.append(EndNotice(kind, message))
 
     def take_end(self) -> EndNotice | None:
         """The oldest unreported end of a trajectory, if any."""
-        with self._lock:
+        with self._ends_lock:
             return self._ends.pop(0) if self._ends else None

@@ -69,7 +69,7 @@ class MockBackend(FaultSwitches, Backend):
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def check_faults(self, msg: FaultMsg) -> None:
-        sim_only = [k for k in ("friction", "topple") if getattr(msg, k) is not None]
+        sim_only = [k for k in ("friction", "topple", "slow_step_s") if getattr(msg, k) is not None]
         if msg.nudge is not None and self.parts is None:
             sim_only.append("nudge (the mock has parts only with --sim-world)")
         if sim_only:

@@ -126,3 +126,45 @@ def test_gripper_gating_and_strict_opening_are_the_same_as_the_mock(sim):
 def test_sim_fault_fields_are_strict_and_bounded(nudge):
     with pytest.raises(DriverError, match="nudge"):
         m.decode(m.FaultMsg, json.dumps({"version": 1, "nudge": nudge}).encode())
+
+
+def test_state_feed_keeps_its_rate_when_physics_steps_are_slow(sim):
+    """Every physics step made to take 60 ms of wall time (fault slow_step_s; ten of them are 0.6 s, more than
+    the executor's 0.5 s state age limit): while a trajectory runs, robot/state still arrives at its rate and the
+    driver's state is never too old; the physics really is that slow, and the sim's real-time factor says so."""
+    cell, driver, obs = sim
+    keys = RobotKeys(cell.config.cell_id)
+    session = zenoh.open(loopback_config([], [cell.config.driver.zenoh.bridge_endpoint]))
+    received: list[float] = []
+    sub = session.declare_subscriber(keys.state, lambda sample: received.append(time.monotonic()))
+    q0 = driver.state().position_of(list(CONTROLLER_ORDER))
+    q1 = q0.copy()
+    q1[CONTROLLER_ORDER.index("RARM_JOINT0")] += 0.1
+    try:
+        obs.fault(FaultMsg(slow_step_s=0.06))
+        before = obs.parts_msg()
+        handle = driver.execute_async(min_jerk(q0, q1, 0.5))     # 250 steps: 15 s of wall time at 60 ms a step
+        t0, t_end = time.monotonic(), time.monotonic() + 3.0
+        polls = 0
+        while time.monotonic() < t_end:          # raises DriverError "joint state is ... s old" beyond 0.5 s
+            driver.state()
+            polls += 1
+            time.sleep(0.02)
+        after = obs.parts_msg()
+        moved = np.abs(driver.state().position_of(list(CONTROLLER_ORDER)) - q0).max()
+    finally:
+        obs.fault(FaultMsg(slow_step_s=0.0))
+        sub.undeclare()
+        session.close()
+    handle.stop()
+    assert handle.wait(30.0).status.value in ("stopped", "done")
+    window = [t for t in received if t0 <= t <= t_end]
+    gaps = np.diff(window)
+    assert polls > 50 and len(window) > 100 and gaps.max() < 0.25, (polls, len(window), gaps.max())
+    # the physics did step, at about 2 ms of sim time per 60 ms of wall time
+    rtf = (after.busy_sim_s - before.busy_sim_s) / (after.busy_wall_s - before.busy_wall_s)
+    sim_rate = (after.sim_time_s - before.sim_time_s) / (after.stamp_ns - before.stamp_ns) * 1e9
+    assert 0.01 < rtf < 0.05 and 0.01 < sim_rate < 0.05, (rtf, sim_rate)
+    assert moved > 1e-3
+    back = driver.execute(min_jerk(driver.state().position_of(list(CONTROLLER_ORDER)), q0, 1.0), timeout_s=30.0)
+    assert back.status.value == "done", back.message

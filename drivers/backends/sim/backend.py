@@ -6,12 +6,19 @@ gripper, a part still settling) and pauses while everything is at rest, so an id
 physics does not depend on how long the cell thinks between commands. A trajectory ends (`done`) once its last
 sample's time has passed and the joints have settled on its last sample. The physics has no noise: commands
 given at rest give the same motion every time.
+
+The state feed never waits for the physics: after every step the loop leaves a snapshot (joints, grippers, part
+poses, sim time), and `state()`, `part_poses()` and `sim_time_s` read the latest one without the physics lock, so
+the bridge publishes at its own rate however long a step takes (a costly model, a starved CPU). The world does not
+move between steps, so the snapshot is the world now. The physics lock is held for one step at a time: a command
+or a stop waits for one step at most.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -29,7 +36,7 @@ from drivers.messages import FaultMsg
 from drivers.motion import StopProfile, plan_stop, sample
 
 log = logging.getLogger(__name__)
-CHUNK_STEPS = 10              # physics steps per lock hold (20 ms of sim time at 2 ms)
+CHUNK_STEPS = 10              # physics steps between pacing decisions (20 ms of sim time at 2 ms)
 SETTLE_RAD = 0.002            # a trajectory is done when every joint is this close to its last sample ...
 SETTLE_RAD_S = 0.01           # ... and slower than this
 MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
@@ -39,6 +46,18 @@ IDLE_POLL_S = 0.002          # as fast as possible, at rest: how often to look f
 FD_STEP_S = 1e-3                      # sim s: the finite difference that gives the commanded path's speed
 YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """The world after a step: joints (rad, rad/s, reference rad/s^2), gripper states, part poses X_WP, sim time."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    grippers: dict[str, str]
+    part_poses: dict[str, np.ndarray]
+    sim_time_s: float
 
 
 @dataclass
@@ -79,6 +98,8 @@ class SimBackend(FaultSwitches, Backend):
         self._traj_count = 0
         self._contacts: set[tuple[str, str]] = set()
         self._contact_events: list[dict] = []
+        self._events_lock = threading.Lock()      # the contact events alone: taking them never waits for a step
+        self._snap: _Snapshot | None = None       # the latest world, written by the physics after each step
         self.wall_busy_s = 0.0        # wall time spent stepping while busy, and the sim time it covered
         self.sim_busy_s = 0.0
 
@@ -108,16 +129,28 @@ class SimBackend(FaultSwitches, Backend):
             d.qpos[sm.finger_joints[arm]] = self.world.gripper.max_opening_m / 2
         self._set_ctrl()
         mujoco.mj_forward(m, d)
+        self._snapshot()
 
     # ---- state and commands ----------------------------------------------------------------------------------
     def state(self) -> BackendState:
-        with self._lock:
-            d, sm = self.data, self.sm
-            if d is None:
-                return BackendState(self._q0.copy(), np.zeros(len(self._q0)), np.zeros(len(self._q0)),
-                                    {a: "open" for a in self._grippers}, time.time_ns())
-            return BackendState(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
-                                {a: g.state for a, g in self._grippers.items()}, time.time_ns())
+        """The latest snapshot, stamped now (the world has not moved since); never waits for a physics step."""
+        snap = self._snap
+        if snap is None:
+            return BackendState(self._q0.copy(), np.zeros(len(self._q0)), np.zeros(len(self._q0)),
+                                {a: "open" for a in self._grippers}, time.time_ns())
+        return BackendState(snap.q.copy(), snap.v.copy(), snap.a.copy(), dict(snap.grippers), time.time_ns())
+
+    def _snapshot(self) -> None:
+        """Leave the world as it is now for the state feed (called by whoever steps, under the physics lock)."""
+        d, sm = self.data, self.sm
+        poses = {}
+        for name, b in sm.part_bodies.items():
+            X = np.eye(4)
+            X[:3, :3] = d.xmat[b].reshape(3, 3)
+            X[:3, 3] = d.xpos[b]
+            poses[name] = X
+        self._snap = _Snapshot(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
+                               {a: g.state for a, g in self._grippers.items()}, poses, float(d.time))
 
 
     def start(self, traj: JointTrajectory) -> None:
@@ -131,8 +164,7 @@ class SimBackend(FaultSwitches, Backend):
             self._traj_count += 1
 
     def progress_s(self) -> float:
-        with self._lock:
-            return self._t
+        return self._t            # a float written by the physics: read without waiting for its step
 
     def stop(self, reason: str) -> float:
         with self._lock:
@@ -174,11 +206,11 @@ class SimBackend(FaultSwitches, Backend):
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def check_faults(self, msg: FaultMsg) -> None:
-        """The sim has drop_state, reject_next, delay_s, friction, nudge, topple."""
+        """The sim has drop_state, reject_next, delay_s, friction, nudge, topple, slow_step_s."""
         unsupported = [k for k in ("die_at_fraction", "joint_fault") if getattr(msg, k) is not None]
         if unsupported:
             raise DriverError(f"sim: fault switches {unsupported} exist only on the mock; the sim has drop_state, "
-                              "reject_next, delay_s, friction, nudge, topple")
+                              "reject_next, delay_s, friction, nudge, topple, slow_step_s")
         names = [p.name for p in self.world.parts]
         if msg.nudge is not None and msg.nudge.part not in names:
             raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {names}")
@@ -231,24 +263,18 @@ class SimBackend(FaultSwitches, Backend):
     # ---- what only a simulation can tell ---------------------------------------------------------------------
     @property
     def sim_time_s(self) -> float:
-        """Simulated time since open (s)."""
-        with self._lock:
-            return 0.0 if self.data is None else float(self.data.time)
+        """Simulated time since open (s), as of the last step."""
+        snap = self._snap
+        return 0.0 if snap is None else snap.sim_time_s
 
     def part_poses(self) -> dict[str, np.ndarray]:
-        """True X_WP of every part (4x4, W)."""
-        with self._lock:
-            out = {}
-            for name, b in self.sm.part_bodies.items():
-                X = np.eye(4)
-                X[:3, :3] = self.data.xmat[b].reshape(3, 3)
-                X[:3, 3] = self.data.xpos[b]
-                out[name] = X
-            return out
+        """True X_WP of every part (4x4, W), as of the last step."""
+        snap = self._snap
+        return {} if snap is None else {n: X.copy() for n, X in snap.part_poses.items()}
 
     def take_contact_events(self) -> list[dict]:
         """Contacts that began or ended since the last call: {kind: begin|end, a, b, t_s}."""
-        with self._lock:
+        with self._events_lock:
             out, self._contact_events = self._contact_events, []
             return out
 
@@ -280,11 +306,12 @@ class SimBackend(FaultSwitches, Backend):
             a, b = sorted((self._body_label(m.geom_bodyid[c.geom1]), self._body_label(m.geom_bodyid[c.geom2])))
             if a != b and (a in self.sm.part_bodies or b in self.sm.part_bodies):
                 now.add((a, b))
-        for kind, pairs in (("begin", now - self._contacts), ("end", self._contacts - now)):
-            for a, b in sorted(pairs):
-                self._contact_events.append({"kind": kind, "a": a, "b": b, "t_s": float(d.time)})
+        with self._events_lock:
+            for kind, pairs in (("begin", now - self._contacts), ("end", self._contacts - now)):
+                for a, b in sorted(pairs):
+                    self._contact_events.append({"kind": kind, "a": a, "b": b, "t_s": float(d.time)})
+            del self._contact_events[:-1000]      # nobody listening: keep memory bounded
         self._contacts = now
-        del self._contact_events[:-1000]      # nobody listening: keep memory bounded
 
     # ---- the loop --------------------------------------------------------------------------------------------
     def _busy(self) -> bool:
@@ -300,24 +327,18 @@ class SimBackend(FaultSwitches, Backend):
         wall0, sim0 = time.perf_counter(), 0.0
         while self._running.is_set():
             t = time.perf_counter()
-            with self._lock:
-                busy = self._busy()
-                paused = not busy and self.time_factor == 0
-                if not paused:
-                    for _ in range(CHUNK_STEPS):
-                        self._step(dt)
-                    self._update_contacts()
-            if paused:             # as fast as possible and nothing moves: the world waits for the next command
+            stepped, busy = self._chunk(dt)
+            if not stepped:        # as fast as possible and nothing moves: the world waits for the next command
                 wall0, sim0 = time.perf_counter(), 0.0
                 time.sleep(IDLE_POLL_S)
                 continue
             elapsed = time.perf_counter() - t
             if busy:
                 self.wall_busy_s += elapsed
-                self.sim_busy_s += CHUNK_STEPS * dt
+                self.sim_busy_s += stepped * dt
             factor = self.time_factor
             if factor > 0:
-                sim0 += CHUNK_STEPS * dt
+                sim0 += stepped * dt
                 delay = wall0 + sim0 / factor - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
@@ -326,6 +347,26 @@ class SimBackend(FaultSwitches, Backend):
             else:
                 wall0, sim0 = time.perf_counter(), 0.0
                 time.sleep(YIELD_S)             # sleep(0) keeps the GIL from zenoh's callbacks: really yield
+
+    def _chunk(self, dt: float) -> tuple[int, bool]:
+        """Up to CHUNK_STEPS steps, the lock held for one at a time (a command or a stop waits one step at most);
+        as fast as possible, stepping ends at the first step where everything is at rest, so the world always
+        pauses at the same step for the same commands. Returns (steps made, whether any moved something)."""
+        stepped, busy = 0, False
+        for _ in range(CHUNK_STEPS):
+            with self._lock:
+                moving = self._busy()
+                if not moving and self.time_factor == 0:
+                    break
+                self._step(dt)
+                slow = self._faults.slow_step_s
+                if slow:              # fault: a step this slow (a costly model, a starved CPU)
+                    time.sleep(slow)
+            stepped, busy = stepped + 1, busy or moving
+        if stepped:
+            with self._lock:
+                self._update_contacts()
+        return stepped, busy
 
     def _set_ctrl(self) -> None:
         d, sm = self.data, self.sm
@@ -348,6 +389,7 @@ class SimBackend(FaultSwitches, Backend):
         self._set_ctrl()
         mujoco.mj_step(self.sm.model, self.data)
         self._update_grippers()
+        self._snapshot()
 
     def _advance(self, dt: float) -> None:
         traj = self._traj
