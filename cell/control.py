@@ -19,7 +19,9 @@ from drivers.messages import VersionedMessage
 
 COMMANDS = ("teach", "plan", "run")
 MAX_PATH_CHARS = 4096                  # a path or source in a request
-JobStatus = Literal["done", "planned", "stopped", "fault", "refused", "failed", "error"]
+# the closed loop's run outcomes too (cell.workflow.Outcome): assembled, assembled_out_of_tolerance, slipped
+JobStatus = Literal["done", "planned", "stopped", "fault", "refused", "failed", "error", "assembled",
+                    "assembled_out_of_tolerance", "slipped"]
 
 
 @dataclass(frozen=True)

@@ -190,7 +190,7 @@ def cmd_remote(args) -> int:
             for key in ("run_log", "plan_file", "teach_file"):
                 if result.get(key):
                     print(f"  {key.replace('_', ' ')}: {result[key]}")
-        return 0 if result["status"] in ("done", "planned") else 1
+        return 0 if result["status"] in ("done", "planned", "assembled") else 1
 
 
 def _abs(path: str | None) -> str | None:
