@@ -7,11 +7,13 @@ physics does not depend on how long the cell thinks between commands. A trajecto
 sample's time has passed and the joints have settled on its last sample. The physics has no noise: commands
 given at rest give the same motion every time.
 
-The state feed never waits for the physics: after every step the loop leaves a snapshot (joints, grippers, part
-poses, sim time), and `state()`, `part_poses()` and `sim_time_s` read the latest one without the physics lock, so
-the bridge publishes at its own rate however long a step takes (a costly model, a starved CPU). The world does not
-move between steps, so the snapshot is the world now. The physics lock is held for one step at a time: a command
-or a stop waits for one step at most.
+The state feed never waits for the physics: the loop leaves a snapshot (joints, grippers, part poses, sim time)
+after every chunk of steps and after any step that ended a motion or changed a gripper (the snapshot comes out
+before the end notice, so a client told `done` already has the state it ended in), and `state()`, `part_poses()`
+and `sim_time_s` read the latest one without the physics lock, so the bridge publishes at its own rate however
+long a step takes (a costly model, a starved CPU). The world does not move between steps, so the snapshot is the
+world now (at most one chunk of sim time old). The physics lock is held for one step at a time: a command or a
+stop waits for one step at most.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import logging
 import time
 import threading
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -48,15 +51,15 @@ YIELD_S = 0.0003              # wall pause after each chunk when running as fast
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
 
 
-@dataclass(frozen=True)
-class _Snapshot:
-    """The world after a step: joints (rad, rad/s, reference rad/s^2), gripper states, part poses X_WP, sim time."""
+class _Snapshot(NamedTuple):
+    """The world after a step: joints (rad, rad/s, reference rad/s^2), gripper states, part poses X_WP (P, 4, 4) in
+    part_bodies order, sim time. Replaced whole, never changed."""
 
     q: np.ndarray
     v: np.ndarray
     a: np.ndarray
     grippers: dict[str, str]
-    part_poses: dict[str, np.ndarray]
+    X_WP: np.ndarray
     sim_time_s: float
 
 
@@ -99,7 +102,9 @@ class SimBackend(FaultSwitches, Backend):
         self._contacts: set[tuple[str, str]] = set()
         self._contact_events: list[dict] = []
         self._events_lock = threading.Lock()      # the contact events alone: taking them never waits for a step
-        self._snap: _Snapshot | None = None       # the latest world, written by the physics after each step
+        self._snap: _Snapshot | None = None       # the latest world, written by the physics (see the docstring)
+        self._ends_due: list[tuple[str, str]] = []   # motions ended in this step: notified after its snapshot
+        self._snap_due = False                    # a gripper changed in this step: snapshot after it
         self.wall_busy_s = 0.0        # wall time spent stepping while busy, and the sim time it covered
         self.sim_busy_s = 0.0
 
@@ -114,6 +119,7 @@ class SimBackend(FaultSwitches, Backend):
         self._reset()
         for _ in range(int(round(SETTLE_AT_OPEN_S / self.sm.model.opt.timestep))):    # parts settle on the table
             self._step(self.sm.model.opt.timestep)
+        self._publish_step()
         log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
                  self.sm.model.ngeom)
         self._start_loop(self._loop, "sim-physics")
@@ -124,6 +130,7 @@ class SimBackend(FaultSwitches, Backend):
     def _reset(self) -> None:
         m, d, sm = self.sm.model, self.data, self.sm
         mujoco.mj_resetData(m, d)
+        self._part_body_ids = np.array(list(sm.part_bodies.values()), dtype=int)
         d.qpos[sm.qpos_adr] = self._q0
         for arm in self.world.hands:
             d.qpos[sm.finger_joints[arm]] = self.world.gripper.max_opening_m / 2
@@ -143,14 +150,13 @@ class SimBackend(FaultSwitches, Backend):
     def _snapshot(self) -> None:
         """Leave the world as it is now for the state feed (called by whoever steps, under the physics lock)."""
         d, sm = self.data, self.sm
-        poses = {}
-        for name, b in sm.part_bodies.items():
-            X = np.eye(4)
-            X[:3, :3] = d.xmat[b].reshape(3, 3)
-            X[:3, 3] = d.xpos[b]
-            poses[name] = X
-        self._snap = _Snapshot(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
-                               {a: g.state for a, g in self._grippers.items()}, poses, float(d.time))
+        bodies = self._part_body_ids
+        X = np.zeros((len(bodies), 4, 4))
+        X[:, :3, :3] = d.xmat[bodies].reshape(-1, 3, 3)
+        X[:, :3, 3] = d.xpos[bodies]
+        X[:, 3, 3] = 1.0
+        self._snap = _Snapshot(d.qpos[sm.qpos_adr], d.qvel[sm.dof_adr], self._ref[2].copy(),
+                               {a: g.state for a, g in self._grippers.items()}, X, float(d.time))
 
 
     def start(self, traj: JointTrajectory) -> None:
@@ -270,7 +276,7 @@ class SimBackend(FaultSwitches, Backend):
     def part_poses(self) -> dict[str, np.ndarray]:
         """True X_WP of every part (4x4, W), as of the last step."""
         snap = self._snap
-        return {} if snap is None else {n: X.copy() for n, X in snap.part_poses.items()}
+        return {} if snap is None else {n: snap.X_WP[i].copy() for i, n in enumerate(self.sm.part_bodies)}
 
     def take_contact_events(self) -> list[dict]:
         """Contacts that began or ended since the last call: {kind: begin|end, a, b, t_s}."""
@@ -362,11 +368,25 @@ class SimBackend(FaultSwitches, Backend):
                 slow = self._faults.slow_step_s
                 if slow:              # fault: a step this slow (a costly model, a starved CPU)
                     time.sleep(slow)
+                if self._ends_due or self._snap_due:
+                    self._publish_step()
             stepped, busy = stepped + 1, busy or moving
         if stepped:
             with self._lock:
                 self._update_contacts()
+                self._publish_step()
         return stepped, busy
+
+    def _publish_step(self) -> None:
+        """Snapshot the world, then let the end notices of the steps since out (under the physics lock)."""
+        self._snapshot()
+        self._snap_due = False
+        ends, self._ends_due = self._ends_due, []
+        for kind, message in ends:
+            super()._notify_end(kind, message)
+
+    def _notify_end(self, kind: str, message: str = "") -> None:
+        self._ends_due.append((kind, message))      # out with the snapshot of the step that ended it
 
     def _set_ctrl(self) -> None:
         d, sm = self.data, self.sm
@@ -389,7 +409,6 @@ class SimBackend(FaultSwitches, Backend):
         self._set_ctrl()
         mujoco.mj_step(self.sm.model, self.data)
         self._update_grippers()
-        self._snapshot()
 
     def _advance(self, dt: float) -> None:
         traj = self._traj
@@ -423,3 +442,4 @@ class SimBackend(FaultSwitches, Backend):
                 done = (slow and elapsed > 0.05) or elapsed > 3 * self.world.gripper.close_time_s
             if done:
                 g.state = g.target
+                self._snap_due = True
