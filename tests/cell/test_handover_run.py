@@ -99,3 +99,27 @@ def test_the_summary_and_the_storyboard_show_the_hand_over(handover_plan, tmp_pa
     assert z.min() > cell.config.table.height_m + 0.1
     png = plan_storyboard(cell, plan, tmp_path / "story.png")
     assert png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_the_closed_loop_looks_after_the_hand_over_and_the_taker_opens_to_its_width(handover_plan):
+    """A checkpoint right after the giver's back-off, about the taker's grasp; and before the take (as before every
+    approach) the taker's jaws open to the width the take was planned with."""
+    from cell.closed_loop import chunks, preshapes
+
+    cell, plan, timed = handover_plan
+    take = next(i for i, s in enumerate(plan.segments) if s.kind is SegmentKind.TAKE)
+    give = next(i for i, s in enumerate(plan.segments) if s.kind is SegmentKind.GIVE)
+    steps = plan_steps(timed)
+    trajectory_steps = [i for i, (kind, _) in enumerate(steps) if kind == "trajectory"]
+    handover = [c for c in chunks(plan, timed) if c.before == "handover"]
+    assert [(c.segment, c.end) for c in handover] == [(take, trajectory_steps[give] + 1)]
+    shapes = preshapes(cell, plan, steps, 0, len(steps))
+    closing = [k for k, s in enumerate(plan.segments) if s.gripper_after == "close"]
+    assert sorted(shapes) == [trajectory_steps[k] for k in closing] and take in closing
+    event, width = shapes[trajectory_steps[take]]
+    assert event.arm == plan.segments[take].arm.value and width == plan.segments[take].opening_m
+    # the taker comes wider than it last let go: its previous open (after its own part's release) was narrower
+    last_release = max(k for k, s in enumerate(plan.segments[:take])
+                        if s.arm is plan.segments[take].arm and s.gripper_after == "open")
+    assert plan.segments[last_release + 1].opening_m < width

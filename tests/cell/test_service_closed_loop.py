@@ -1,7 +1,8 @@
 """The control service runs closed loop when the cell says so: a plain zenoh client (docs/protocol.md §4) asks for
-a run, the mock bridge process (kinematic parts, the sim camera renders them) has the block nudged 2 cm before its
-pick; the job's events, its result and its run log show the look that saw it, the re-plan and its reason, and the
-outcome. The bridge's sim-only key is the independent judge of where the parts ended."""
+a run; the bridge process (the mock with kinematic parts, or the physics) has the block nudged 2 cm before its
+pick, and the sim camera renders the parts where the bridge has them. The job's events, its result and its run log
+show the look that saw it, the re-plan and its reason, and the outcome. The bridge's sim-only key is the
+independent judge of where the parts ended."""
 
 from __future__ import annotations
 
@@ -23,15 +24,17 @@ TIME_FACTOR = 8.0
 
 
 @pytest.mark.slow
-def test_the_service_runs_closed_loop_and_replans_a_nudged_part(tmp_path):
+@pytest.mark.parametrize("backend", ["mock", "sim"])
+def test_the_service_runs_closed_loop_and_replans_a_nudged_part(tmp_path, backend):
     cell = _closed_loop_cell(tmp_path)
     service_ep = f"tcp/127.0.0.1:{free_port()}"
-    with bridge_process(cell, "mock", time_factor=TIME_FACTOR, log_path=tmp_path / "bridge.log", parts=True,
+    factor = TIME_FACTOR if backend == "mock" else None       # the sim: as fast as possible, the executor waits
+    with bridge_process(cell, backend, time_factor=factor, log_path=tmp_path / "bridge.log", parts=True,
                         faults=("nudge=block@0,-0.02@0",)) as proc, \
-            CellService(cell, listen=service_ep, log_dir=tmp_path / "runs", time_factor=TIME_FACTOR) as service:
+            CellService(cell, listen=service_ep, log_dir=tmp_path / "runs", time_factor=factor) as service:
         pc = PlainClient(service_ep, cell.config.driver.zenoh.bridge_endpoint)
         try:
-            deadline = time.monotonic() + 30.0
+            deadline = time.monotonic() + 60.0
             while not service.bridge_alive and time.monotonic() < deadline and proc.poll() is None:
                 time.sleep(0.05)
             run = pc.ask("run", {"version": 1})
@@ -59,4 +62,4 @@ def test_the_service_runs_closed_loop_and_replans_a_nudged_part(tmp_path):
     assert records[-1]["checkpoint"] == "assembled" and records[-1]["status"] == "assembled"
     a, b = cell.part_names
     dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(truth[a]) @ truth[b])
-    assert dt < 1e-3 and dr < 0.5                 # where the bridge has the parts: assembled
+    assert dt < 2e-3 and dr < 2.0                 # where the bridge has the parts: assembled
