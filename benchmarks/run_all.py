@@ -156,6 +156,23 @@ def storyboard_rows() -> None:
     row(f"storyboard ({name.strip()})", value, 3.0, "s")
 
 
+def sim_rows() -> None:
+    """`cell demo --backend sim` (teach, closed-loop run in MuJoCo): the physics' real-time factor while the robot
+    moves, the X_AB error measured in the physics, and the demo's wall time."""
+    from cell.demo import write_demo_cell
+    from cell.demo_sim import SIM_LEASE_MS, sim_demo
+
+    with tempfile.TemporaryDirectory(prefix="run-all-sim-") as tmp:
+        out = Path(tmp)
+        t = time.perf_counter()
+        s = sim_demo(out, quiet=True, cell_path=write_demo_cell(out, lease_ms=SIM_LEASE_MS))
+        wall = time.perf_counter() - t
+    row("sim demo: physics real-time factor while moving", s["sim_real_time_factor"], 5.0, "x", below=False,
+        note=f"{s['status']}, {wall:.0f} s demo wall")
+    row("sim demo: X_AB error in the physics", s["physics_relative_pose_error_mm"], 2.0, "mm",
+        note=f"{s['physics_relative_pose_error_deg']} deg")
+
+
 def peer_rows(queries: int, ik_targets: int) -> None:
     import bench_peers
 
@@ -174,13 +191,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats and peer queries (a few minutes less)")
     ap.add_argument("--skip", default="", help="comma-separated groups to skip: startup,planner,replan,"
-                                               "foundation,perception,timing,storyboard,peers")
+                                               "foundation,perception,timing,storyboard,sim,peers")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     load0 = os.getloadavg()[0]
     groups = {"startup": lambda: startup(1 if args.quick else 3), "planner": planner_rows,
               "replan": lambda: replan_rows(6 if args.quick else 12), "foundation": foundation_rows,
-              "perception": perception_rows, "timing": timing_rows, "storyboard": storyboard_rows,
+              "perception": perception_rows, "timing": timing_rows, "storyboard": storyboard_rows, "sim": sim_rows,
               "peers": lambda: peer_rows(10 if args.quick else 30, 200 if args.quick else 1000)}
     for name, fn in groups.items():
         if name in skip:

@@ -212,7 +212,8 @@ def test_bench_planner(env):
 
 def test_run_all_cheap_groups(env):
     """run_all's table with the groups that do not re-run another benchmark's long measurement."""
-    out = run_script("benchmarks/run_all.py", "--quick", "--skip", "startup,planner,replan,perception,peers", env=env)
+    out = run_script("benchmarks/run_all.py", "--quick", "--skip", "startup,planner,replan,perception,sim,peers",
+                     env=env)
     assert rows(out, rf"load: {NUM} at the start, {NUM} at the end \(1-min average\), \d+ cores$"), out
     assert rows(out, r"\| figure +\| measured \| target \| status \|$"), out
     table = rows(out, r"\| (?!figure)(?!-)")
