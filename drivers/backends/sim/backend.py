@@ -12,8 +12,8 @@ after every chunk of steps and after any step that ended a motion or changed a g
 before the end notice, so a client told `done` already has the state it ended in), and `state()`, `part_poses()`
 and `sim_time_s` read the latest one without the physics lock, so the bridge publishes at its own rate however
 long a step takes (a costly model, a starved CPU). The world does not move between steps, so the snapshot is the
-world now (at most one chunk of sim time old). The physics lock is held for one step at a time: a command or a
-stop waits for one step at most.
+world now (at most one chunk of sim time old). Commands and stops take the physics lock, which the loop holds for
+a chunk of steps (20 ms of sim time): they wait for one chunk at most.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from drivers.messages import FaultMsg
 from drivers.motion import StopProfile, plan_stop, sample
 
 log = logging.getLogger(__name__)
-CHUNK_STEPS = 10              # physics steps between pacing decisions (20 ms of sim time at 2 ms)
+CHUNK_STEPS = 10              # physics steps per lock hold and pacing decision (20 ms of sim time at 2 ms)
 SETTLE_RAD = 0.002            # a trajectory is done when every joint is this close to its last sample ...
 SETTLE_RAD_S = 0.01           # ... and slower than this
 MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
@@ -355,27 +355,23 @@ class SimBackend(FaultSwitches, Backend):
                 time.sleep(YIELD_S)             # sleep(0) keeps the GIL from zenoh's callbacks: really yield
 
     def _chunk(self, dt: float) -> tuple[int, bool]:
-        """Up to CHUNK_STEPS steps, the lock held for one at a time (a command or a stop waits one step at most);
-        as fast as possible, stepping ends at the first step where everything is at rest, so the world always
-        pauses at the same step for the same commands. Returns (steps made, whether any moved something)."""
-        stepped, busy = 0, False
-        for _ in range(CHUNK_STEPS):
-            with self._lock:
-                moving = self._busy()
-                if not moving and self.time_factor == 0:
-                    break
+        """CHUNK_STEPS steps under the physics lock, so commands come in between chunks only (as fast as
+        possible, the world pauses at a chunk boundary, the same one for the same commands), or none when
+        everything is at rest and time runs as fast as possible. Returns (steps made, whether something moved)."""
+        with self._lock:
+            busy = self._busy()
+            if not busy and self.time_factor == 0:
+                return 0, False
+            for _ in range(CHUNK_STEPS):
                 self._step(dt)
                 slow = self._faults.slow_step_s
                 if slow:              # fault: a step this slow (a costly model, a starved CPU)
                     time.sleep(slow)
                 if self._ends_due or self._snap_due:
                     self._publish_step()
-            stepped, busy = stepped + 1, busy or moving
-        if stepped:
-            with self._lock:
-                self._update_contacts()
-                self._publish_step()
-        return stepped, busy
+            self._update_contacts()
+            self._publish_step()
+        return CHUNK_STEPS, busy
 
     def _publish_step(self) -> None:
         """Snapshot the world, then let the end notices of the steps since out (under the physics lock)."""
