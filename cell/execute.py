@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from cell.runlog import GRIPPER_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC
+from cell.runlog import GRIPPER_TOPIC, PRESHAPE_TOPIC, TRAJECTORY_REPLY_TOPIC, TRAJECTORY_TOPIC
 from drivers.base import ExecutionStatus, GripperCommand, Hand, JointTrajectory, RobotDriver
 from drivers.errors import DriverError
 from planner.trajectory import GripperEvent, TimedPlan, TimedTrajectory
@@ -302,8 +302,8 @@ class PlanExecutor:
         factor = self.time_factor or 1.0 / UNKNOWN_FACTOR_SLACK
         result = self.driver.gripper(Hand(event.arm), GripperCommand.OPEN, opening_m=opening_m,
                                      timeout_s=event.duration_s / factor + self.margin)
-        self._log(GRIPPER_TOPIC, {"step": i, "arm": event.arm, "command": "open", "preshape": True,
-                                  "opening_m": opening_m, "state": str(result)})
+        self._log(PRESHAPE_TOPIC, {"step": i, "arm": event.arm, "command": "open", "preshape": True,
+                                   "opening_m": opening_m, "state": str(result)})
 
     def _log(self, topic: str, obj: dict) -> None:
         if self.runlog is not None:

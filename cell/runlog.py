@@ -81,6 +81,7 @@ POSES_TOPIC = "/perception/poses"
 TRAJECTORY_TOPIC = "/robot/trajectory"
 TRAJECTORY_REPLY_TOPIC = "/robot/trajectory_reply"
 GRIPPER_TOPIC = "/robot/gripper"
+PRESHAPE_TOPIC = "/robot/preshape"          # jaws opened to a planned width before an approach or a take
 URDF_ATTACHMENT = "robot.urdf"
 
 #: schema name per well-known JSON topic; other topics need `schema_name=` (one of SCHEMAS)
@@ -94,6 +95,7 @@ JSON_TOPIC_SCHEMAS = {
     TRAJECTORY_TOPIC: "assembly_cell.Trajectory",
     TRAJECTORY_REPLY_TOPIC: "assembly_cell.TrajectoryReply",
     GRIPPER_TOPIC: "assembly_cell.GripperEvent",
+    PRESHAPE_TOPIC: "assembly_cell.GripperEvent",
     ROBOT_DESCRIPTION_TOPIC: "std_msgs/msg/String",
 }
 #: Foxglove protobuf message class per schema name

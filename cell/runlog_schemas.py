@@ -80,8 +80,9 @@ SCHEMAS: dict[str, dict] = {
         {"step": _INT, "name": _STR, "status": _STR, "message": _STR, "elapsed_s": {"type": ["number", "null"]}},
         required=["step", "status", "message"]),
     "assembly_cell.GripperEvent": _obj(
-        "assembly_cell.GripperEvent", "A gripper action and the robot's joint state when it was sent (a preshape: "
-        "the jaws opened to opening_m before an approach or a take)",
+        "assembly_cell.GripperEvent",
+        "A gripper action and the robot's joint state when it was sent (on /robot/preshape: the jaws opened to "
+        "opening_m before an approach or a take)",
         {"step": _INT, "arm": _ARM, "command": {"enum": ["open", "close"]}, "state": _STR,
          "message": _STR, "joint_state": {"type": "object"}, "preshape": {"type": "boolean"}, "opening_m": _NUM},
         required=["step"]),
