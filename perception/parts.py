@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from calibration.camera import CameraModel
@@ -329,6 +328,38 @@ def _nearest_placement(X_TP: np.ndarray, placements: np.ndarray) -> tuple[int, f
     return k, float(yaw[k]), float(tilt[k])
 
 
+def _soft_l1_gauss_newton(fun_jac, q0: np.ndarray, f_scale: float, step_tol: np.ndarray,
+                          max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise sum of soft-L1(r_i) (scale f_scale) by reweighted Gauss-Newton with step halving, until every
+    |step| is below step_tol; returns (q, residuals)."""
+
+    def cost(r: np.ndarray) -> float:
+        return float(np.sum(np.sqrt(1.0 + (r / f_scale) ** 2) - 1.0))
+
+    q = np.asarray(q0, np.float64)
+    r, J = fun_jac(q)
+    c = cost(r)
+    for _ in range(max_iter):
+        w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)  # the loss's derivative: weights of the reweighted problem
+        Jw = J * w[:, None]
+        try:
+            step = -np.linalg.solve(Jw.T @ J, Jw.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        for _ in range(20):
+            r_new, J_new = fun_jac(q + step)
+            c_new = cost(r_new)
+            if c_new <= c:
+                break
+            step = 0.5 * step
+        else:
+            break
+        q, r, J, c = q + step, r_new, J_new, c_new
+        if np.all(np.abs(step) < step_tol):
+            break
+    return q, r
+
+
 def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: np.ndarray,
                   placements_X_TP: np.ndarray, max_tilt_rad: float = np.radians(12.0),
                   max_height_m: float = 0.04, max_reproj_px: float = 1.5,
@@ -356,11 +387,19 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         X[:3, :3], X[:3, 3] = _rz(q[2]), (q[0], q[1], 0.0)
         return X @ placements[k]
 
-    def residual(q: np.ndarray, k: int) -> np.ndarray:
-        X_CP = X_CT @ X_TP_of(q, k)
-        r, t = _rvec_tvec(X_CP)
-        p, _ = cv2.projectPoints(pose.obj_P, r, t, camera.K, camera.dist)
-        return (p.reshape(-1, 2) - pose.img_px).ravel()
+    R_CT, t_CT = X_CT[:3, :3], X_CT[:3, 3]
+    zero = np.zeros(3)
+
+    def project(q: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel residuals (2N,) and their Jacobian (2N, 3) in q = (x, y, yaw); v0: corners in placement k's T."""
+        v = v0 @ _rz(q[2]).T
+        p_C = (v + (q[0], q[1], 0.0)) @ R_CT.T + t_CT
+        p, J = cv2.projectPoints(p_C, zero, zero, camera.K, camera.dist)
+        A = J[:, 3:6].reshape(-1, 2, 3)  # d pixel / d p_C: the Jacobian in tvec at rvec = tvec = 0
+        dp_C = np.empty((len(v), 3, 3))  # d p_C / d (x, y, yaw), per point
+        dp_C[:, :, :2] = R_CT[:, :2]
+        dp_C[:, :, 2] = (v[:, :2] @ np.array([[0.0, 1.0], [-1.0, 0.0]])) @ R_CT[:, :2].T  # R_CT (-v_y, v_x, 0)
+        return (p.reshape(-1, 2) - pose.img_px).ravel(), (A @ dp_C).reshape(-1, 3)
 
     hyps = [pose.X_CP] + ([pose.alternative_X_CP] if pose.alternative_X_CP is not None else [])
     results, misses = [], []
@@ -376,10 +415,10 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         p = c_T + (p - c_T) * (placements[k][2, 3] - c_T[2]) / (p[2] - c_T[2]) if abs(p[2] - c_T[2]) > 1e-6 else p
         q0 = np.array([p[0] - o[0], p[1] - o[1], yaw])
         # soft-L1 beyond 0.5 px: a few corners damaged by glare or blur do not pull the pose
-        sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="trf",
-                            loss="soft_l1", f_scale=0.5)
-        rms = float(np.sqrt(np.mean(sol.fun ** 2)))
-        results.append((rms, sol.x, k, tilt, height))
+        v0 = pose.obj_P @ placements[k][:3, :3].T + placements[k][:3, 3]
+        q, res = _soft_l1_gauss_newton(lambda q: project(q, v0), q0, 0.5, np.array([1e-6, 1e-6, 1e-5]))
+        rms = float(np.sqrt(np.mean(res ** 2)))
+        results.append((rms, q, k, tilt, height))
     first = f"{pose.reason}; " if not pose.found and pose.reason else ""
     if not results:
         tilt, height, k = min(misses)

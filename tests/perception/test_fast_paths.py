@@ -1,0 +1,63 @@
+"""The fast paths of perception give the answers of the plain ones: the table snap's own solver against scipy's
+least_squares."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from calibration.camera import CameraModel
+from perception.parts import PartPose, snap_to_table
+
+
+def _look_down(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = np.column_stack([x, np.cross(z, x), z]), eye
+    return X
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_table_snap_matches_scipy_soft_l1_on_a_distorted_camera_with_outliers(seed):
+    """x, y, yaw from snap_to_table equal scipy's soft-L1 least_squares (finite differences) on the same pixels."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1010.0, 360.0], [0.0, 0.0, 1.0]])
+    cam = CameraModel(K=K, dist=np.array([-0.12, 0.05, 0.001, -0.0005, 0.01]), width=1280, height=720)
+    X_WT = np.eye(4)
+    X_WT[2, 3] = 0.8
+    X_WC = _look_down(np.array([0.05, 0.0, 1.4]), np.array([0.45, 0.0, 0.8]))
+    placement = np.eye(4)  # the part rests on a face with its frame 2 cm above the table, turned about z
+    placement[:3, :3] = Rotation.from_euler("z", rng.uniform(-1, 1)).as_matrix()
+    placement[2, 3] = 0.02
+    obj_P = rng.uniform(-0.03, 0.03, (12, 3))
+    q_true = np.array([rng.uniform(0.35, 0.55), rng.uniform(-0.2, 0.2), rng.uniform(-np.pi, np.pi)])
+
+    def X_CP_of(q: np.ndarray) -> np.ndarray:
+        X_TP = np.eye(4)
+        X_TP[:3, :3] = Rotation.from_euler("z", q[2]).as_matrix()
+        X_TP[:2, 3] = q[:2]
+        return np.linalg.inv(X_WC) @ X_WT @ X_TP @ placement
+
+    def pixels(q: np.ndarray) -> np.ndarray:
+        X = X_CP_of(q)
+        p, _ = cv2.projectPoints(obj_P, cv2.Rodrigues(X[:3, :3])[0], X[:3, 3], cam.K, cam.dist)
+        return p.reshape(-1, 2)
+
+    img = pixels(q_true) + rng.normal(0, 0.2, (12, 2))
+    img[0] += rng.uniform(2, 3, 2)  # a corner damaged by glare
+    seed_X = X_CP_of(q_true + rng.normal(0, [0.003, 0.003, 0.03]))
+    pose = PartPose("p", True, X_CP=seed_X, marker_ids=[1], obj_P=obj_P, img_px=img)
+    tp = snap_to_table(pose, cam, X_WC, X_WT, placement[None])
+    assert tp.found, tp.reason
+    ref = least_squares(lambda q: (pixels(q) - img).ravel(), q_true, x_scale=np.array([0.01, 0.01, 0.1]),
+                        loss="soft_l1", f_scale=0.5, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    assert abs(tp.x_m - ref.x[0]) < 5e-6 and abs(tp.y_m - ref.x[1]) < 5e-6
+    assert abs((tp.yaw_rad - ref.x[2] + np.pi) % (2 * np.pi) - np.pi) < 5e-5
+    assert tp.reproj_px == pytest.approx(float(np.sqrt(np.mean(ref.fun ** 2))), abs=1e-3)
