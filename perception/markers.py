@@ -152,15 +152,19 @@ class MarkerDetector:
         return refine_corners_edges(g, corners_px - offset) + offset
 
 
-def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray, bit_px: float) -> np.ndarray:
-    """Sub-pixel points (N, 2) on the border edge a->b: the mid-level crossing of profiles along the normal."""
-    length = float(np.linalg.norm(b - a))
-    n_samples = int(np.clip(length, 6, 80))
-    t = np.linspace(0.12, 0.88, n_samples)  # stay away from the corners, where two edges blur together
-    r = float(np.clip(0.75 * bit_px, 1.0, 4.0))  # within the border bit inside and the quiet zone outside
+def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray,
+                 bit_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel points (N, 2) on the border edges a[k]->b[k] (arrays (E, 2)) and the edge k of each (N,), sorted
+    by edge: the mid-level crossings of profiles along the normal, all edges sampled in one remap."""
+    n_samples = np.clip(np.linalg.norm(b - a, axis=1), 6, 80).astype(int)
+    edge_of = np.repeat(np.arange(len(a)), n_samples)
+    j = np.arange(len(edge_of)) - np.repeat(np.cumsum(n_samples) - n_samples, n_samples)
+    t = 0.12 + 0.76 * j / (n_samples[edge_of] - 1)  # stay away from the corners, where two edges blur together
+    r = min(max(0.75 * bit_px, 1.0), 4.0)  # within the border bit inside and the quiet zone outside
     s = np.arange(-r, r + 1e-9, 0.25)
-    base = a[None, :] + t[:, None] * (b - a)[None, :]
-    pts = base[:, None, :] - s[None, :, None] * inward[None, None, :]  # s > 0: outside the marker
+    base = a[edge_of] + t[:, None] * (b - a)[edge_of]
+    normal = inward[edge_of]
+    pts = base[:, None, :] - s[None, :, None] * normal[:, None, :]  # s > 0: outside the marker
     prof = cv2.remap(gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)
     k = max(1, len(s) // 5)
@@ -175,51 +179,63 @@ def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndar
     p0, p1 = prof[rows, i - 1], prof[rows, i]
     frac = np.where(p1 > p0, (mid - p0) / np.maximum(p1 - p0, 1e-6), 0.5)
     s_edge = s[i - 1] + frac * (s[1] - s[0])
-    edge = base - s_edge[:, None] * inward[None, :]
-    return edge[good]
+    edge = base - s_edge[:, None] * normal
+    return edge[good], edge_of[good]
 
 
-def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Total-least-squares line (point, unit direction) through points, with one pass of outlier rejection."""
-    for _ in range(2):
-        if len(points) < 4:
-            return None
-        c = points.mean(axis=0)
-        _, _, vt = np.linalg.svd(points - c)
-        d = vt[0]
-        res = np.abs((points - c) @ np.array([-d[1], d[0]]))
-        keep = res <= max(3.0 * np.median(res) * 1.4826, 0.05)
-        if keep.all():
-            break
-        points = points[keep]
-    return c, d
+def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """Median of `values` per group label 0..n_groups-1 (0 for an empty group)."""
+    if len(values) == 0:
+        return np.zeros(n_groups)
+    v = values[np.lexsort((values, group))]
+    n = np.bincount(group, minlength=n_groups)
+    start = np.cumsum(n) - n
+    lo = np.minimum(start + np.maximum(n - 1, 0) // 2, len(v) - 1)
+    hi = np.minimum(start + n // 2, len(v) - 1)
+    return np.where(n > 0, 0.5 * (v[lo] + v[hi]), 0.0)
+
+
+def _fit_lines(points: np.ndarray, edge: np.ndarray, n_edges: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares lines through the points (N, 2) of each edge label (N,): points (E, 2) and unit
+    directions (E, 2), refitted once without outliers; `ok` (E,) is False for an edge with fewer than 4 points."""
+    keep = np.ones(len(points), bool)
+    ok = np.bincount(edge, minlength=n_edges) >= 4
+    for it in range(2):
+        e, p = edge[keep], points[keep]
+        n = np.maximum(np.bincount(e, minlength=n_edges), 1)
+        c = np.column_stack([np.bincount(e, p[:, 0], n_edges), np.bincount(e, p[:, 1], n_edges)]) / n[:, None]
+        q = p - c[e]
+        sxx, syy = np.bincount(e, q[:, 0] ** 2, n_edges), np.bincount(e, q[:, 1] ** 2, n_edges)
+        theta = 0.5 * np.arctan2(2.0 * np.bincount(e, q[:, 0] * q[:, 1], n_edges), sxx - syy)  # principal axis
+        d = np.column_stack([np.cos(theta), np.sin(theta)])
+        if it == 0:
+            res = np.abs(q[:, 1] * d[e, 0] - q[:, 0] * d[e, 1])
+            lim = np.maximum(3.0 * _group_median(res, e, n_edges) * 1.4826, 0.05)
+            keep[np.flatnonzero(keep)[res > lim[e]]] = False
+    return c, d, ok & (np.bincount(edge[keep], minlength=n_edges) >= 4)
 
 
 def refine_corners_edges(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
     """Corners (4, 2) refined as intersections of lines fitted to the four outer border edges (pixels)."""
     corners_px = np.asarray(corners_px, np.float64)
     centre = corners_px.mean(axis=0)
-    side = float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
+    a, b = corners_px, corners_px[[1, 2, 3, 0]]  # edge k runs from corner k to corner k + 1
+    lengths = np.linalg.norm(b - a, axis=1)
+    side = float(np.mean(lengths))
     bit_px = side / 6.0  # 4x4 data bits plus the one-bit border: 6 bits across; larger grids only shrink r
-    lines = []
-    for k in range(4):
-        a, b = corners_px[k], corners_px[(k + 1) % 4]
-        d = (b - a) / max(np.linalg.norm(b - a), 1e-9)
-        inward = np.array([-d[1], d[0]])
-        if inward @ (centre - 0.5 * (a + b)) < 0:
-            inward = -inward
-        line = _fit_line(_edge_points(gray, a, b, inward, bit_px))
-        if line is None:
-            return corners_px  # too few edge samples (tiny or clipped marker): keep the detector's corners
-        lines.append(line)
-    out = np.empty((4, 2))
-    for k in range(4):
-        (c1, d1), (c2, d2) = lines[(k - 1) % 4], lines[k]  # corner k joins edge k-1 (into it) and edge k
-        A = np.column_stack([d1, -d2])
-        if abs(np.linalg.det(A)) < 1e-6:
-            return corners_px
-        u = np.linalg.solve(A, c2 - c1)
-        out[k] = c1 + u[0] * d1
+    d = (b - a) / np.maximum(lengths, 1e-9)[:, None]
+    inward = np.column_stack([-d[:, 1], d[:, 0]])
+    inward[np.sum(inward * (centre - 0.5 * (a + b)), axis=1) < 0] *= -1.0
+    c, d, ok = _fit_lines(*_edge_points(gray, a, b, inward, bit_px), 4)
+    if not ok.all():
+        return corners_px  # too few edge samples (tiny or clipped marker): keep the detector's corners
+    # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
+    c1, d1, c2, d2 = c[[3, 0, 1, 2]], d[[3, 0, 1, 2]], c, d
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    if np.min(np.abs(cross)) < 1e-6:
+        return corners_px
+    g = c2 - c1
+    out = c1 + ((g[:, 0] * d2[:, 1] - g[:, 1] * d2[:, 0]) / cross)[:, None] * d1
     if np.max(np.linalg.norm(out - corners_px, axis=1)) > max(2.0, 0.2 * side):
         return corners_px  # refinement ran off (occluded edge); the raw corners are safer
     return out

@@ -1,5 +1,5 @@
 """The fast paths of perception give the answers of the plain ones: the table snap's own solver against scipy's
-least_squares."""
+least_squares, the batched edge-line fits against per-edge SVD fits."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from calibration.camera import CameraModel
+from perception.markers import _fit_lines, _group_median
 from perception.parts import PartPose, snap_to_table
 
 
@@ -61,3 +62,40 @@ def test_table_snap_matches_scipy_soft_l1_on_a_distorted_camera_with_outliers(se
     assert abs(tp.x_m - ref.x[0]) < 5e-6 and abs(tp.y_m - ref.x[1]) < 5e-6
     assert abs((tp.yaw_rad - ref.x[2] + np.pi) % (2 * np.pi) - np.pi) < 5e-5
     assert tp.reproj_px == pytest.approx(float(np.sqrt(np.mean(ref.fun ** 2))), abs=1e-3)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 30), min_size=1, max_size=5))
+def test_median_per_group_equals_numpys_median(seed, sizes):
+    rng = np.random.default_rng(seed)
+    group = np.repeat(np.arange(len(sizes)), sizes)
+    values = rng.normal(size=len(group))
+    got = _group_median(values, group, len(sizes))
+    for g, n in enumerate(sizes):
+        assert got[g] == (np.median(values[group == g]) if n else 0.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_edge_lines_equal_a_per_edge_svd_fit_with_one_outlier_pass(seed):
+    """Four noisy edges with outliers: each batched line is the SVD total-least-squares line of its inliers."""
+    rng = np.random.default_rng(seed)
+    pts, edge = [], []
+    for e in range(4):
+        n = int(rng.integers(6, 80))
+        ang, c = rng.uniform(0, np.pi), rng.uniform(0, 100, 2)
+        p = c + np.outer(rng.uniform(-20, 20, n), [np.cos(ang), np.sin(ang)])
+        p += rng.normal(0, 0.05, (n, 2))
+        p[: int(rng.integers(0, 4))] += rng.uniform(-3, 3, 2)
+        pts.append(p)
+        edge += [e] * n
+    c, d, ok = _fit_lines(np.concatenate(pts), np.array(edge), 4)
+    assert ok.all()
+    for e, p in enumerate(pts):
+        for _ in range(2):  # the reference: fit, drop points beyond 3 robust sigmas (at least 0.05 px), refit
+            mean = p.mean(axis=0)
+            u = np.linalg.svd(p - mean)[2][0]
+            res = np.abs((p - mean) @ np.array([-u[1], u[0]]))
+            p = p[res <= max(3.0 * np.median(res) * 1.4826, 0.05)]
+        assert np.allclose(c[e], mean, atol=1e-9)
+        assert abs(abs(float(d[e] @ u)) - 1.0) < 1e-9
