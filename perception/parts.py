@@ -82,6 +82,9 @@ def pose_from_xyz_rpy(xyz_m, rpy_rad) -> np.ndarray:
     return X
 
 
+_ZERO3 = np.zeros(3)
+
+
 def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     X = np.eye(4)
     X[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
@@ -116,6 +119,9 @@ class PartPoseEstimator:
         self.camera = camera
         self.config = config
         self._owner = {m.id: lay.part for lay in layouts for m in lay.markers}
+        # per marker id: corners in M and in P, and X_MP (fixed by the layout, so computed once)
+        self._geometry = {m.id: (marker_corners_M(m.size_m), m.corners_P(), np.linalg.inv(m.X_PM))
+                          for lay in layouts for m in lay.markers}
 
     def wanted_ids(self) -> list[set[int]]:
         """The marker ids of each part, one set per part (the detector's second-pass trigger)."""
@@ -134,10 +140,11 @@ class PartPoseEstimator:
         return out
 
     def _reproj(self, X_CP: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
-        """Per-point reprojection distance (pixels) of obj (N, 3, frame P) under X_CP."""
-        r, t = _rvec_tvec(X_CP)
-        p, _ = cv2.projectPoints(obj, r, t, self.camera.K, self.camera.dist)
-        return np.linalg.norm(p.reshape(-1, 2) - img, axis=1)
+        """Per-point reprojection distance (pixels) of obj (N, 3, frame P) under X_CP (4, 4), or under each of a
+        stack of poses (C, 4, 4) at once: (N,) or (C, N)."""
+        p_C = obj @ np.swapaxes(X_CP[..., :3, :3], -1, -2) + X_CP[..., None, :3, 3]
+        p, _ = cv2.projectPoints(p_C.reshape(-1, 3), _ZERO3, _ZERO3, self.camera.K, self.camera.dist)
+        return np.linalg.norm(p.reshape(p_C.shape[:-1] + (2,)) - img, axis=-1)
 
     def _refine(self, X0: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
         r, t = _rvec_tvec(X0)
@@ -165,20 +172,21 @@ class PartPoseEstimator:
         # candidates: both IPPE solutions of every marker, mapped to the part frame
         cands = []
         for d in usable:
-            s = specs[d.marker_id]
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(marker_corners_M(s.size_m), d.corners_px, self.camera.K,
-                                                     self.camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            corners_M, _, X_MP = self._geometry[d.marker_id]
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(corners_M, d.corners_px, self.camera.K, self.camera.dist,
+                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
             for k in range(n):
-                cands.append(_pose(rvecs[k], tvecs[k]) @ np.linalg.inv(s.X_PM))
-        obj_all = np.concatenate([specs[d.marker_id].corners_P() for d in usable])
+                cands.append(_pose(rvecs[k], tvecs[k]) @ X_MP)
+        obj_all = np.concatenate([self._geometry[d.marker_id][1] for d in usable])
         img_all = np.concatenate([d.corners_px for d in usable])
 
         def marker_rms(X: np.ndarray) -> np.ndarray:
-            return np.sqrt(np.mean(self._reproj(X, obj_all, img_all).reshape(-1, 4) ** 2, axis=1))
+            e = self._reproj(X, obj_all, img_all)
+            return np.sqrt(np.mean(e.reshape(e.shape[:-1] + (-1, 4)) ** 2, axis=-1))
 
         # consensus: the candidate most markers agree with (loose, single-marker poses are noisy), then a joint
         # fit on those markers and a tight re-check of every marker against the joint pose
-        scores = [marker_rms(X) for X in cands]
+        scores = marker_rms(np.array(cands))
         best = max(range(len(cands)), key=lambda i: (int(np.sum(scores[i] < cfg.consensus_px)), -np.mean(scores[i])))
         inl = scores[best] < cfg.consensus_px
         for _ in range(2):
@@ -231,7 +239,8 @@ class PartPoseEstimator:
 
     def _solutions(self, cands: list[np.ndarray], obj: np.ndarray, img: np.ndarray):
         """Distinct LM-refined solutions [(X_CP, per-point error)], best first (distinct: > 5 deg apart)."""
-        scored = sorted(cands, key=lambda X: float(np.mean(self._reproj(X, obj, img) ** 2)))
+        mse = np.mean(self._reproj(np.array(cands), obj, img) ** 2, axis=1)
+        scored = [cands[i] for i in sorted(range(len(cands)), key=lambda i: float(mse[i]))]
         sols: list[tuple[np.ndarray, np.ndarray]] = []
         for X0 in scored:
             if X0[2, 3] <= 0 or any(rotation_angle(X0[:3, :3], S[:3, :3]) < np.radians(5.0) for S, _ in sols):
