@@ -74,11 +74,9 @@ def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
 
     Bits are sampled on an 8 px grid per cell with a quarter-cell margin (OpenCV: 4 px, 0.13), which reads the bits
     of 15-25 px markers under blur more often; a looser polygon fit keeps the rounded corners of blurred squares.
-    Two adaptive-threshold windows, 5 and 27 px (OpenCV: 3, 13 and 23), find as many markers in a third less time.
     """
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = refinement
-    params.adaptiveThreshWinSizeMin, params.adaptiveThreshWinSizeMax, params.adaptiveThreshWinSizeStep = 5, 27, 22
     params.perspectiveRemovePixelPerCell = 8
     params.perspectiveRemoveIgnoredMarginPerCell = 0.25
     params.polygonalApproxAccuracyRate = 0.05
