@@ -109,6 +109,9 @@ class MarkerDetector:
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
         self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
+        levels = np.arange(256, dtype=np.float32)  # gray level -> the edge refinement's float (linear) level
+        gamma = np.float32(config.image_gamma)
+        self._levels = levels if config.image_gamma == 1.0 else 255.0 * (levels / 255.0) ** gamma
 
     def _raw(self, gray: np.ndarray) -> list[Detection]:
         corners, ids, _ = self._detector.detectMarkers(gray)
@@ -137,19 +140,29 @@ class MarkerDetector:
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
-            out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
+            refined = self._refine_edges(gray, [d.corners_px for d in out])
+            out = [Detection(d.marker_id, c) for d, c in zip(out, refined)]
         return out
 
-    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-        """Edge-refined corners, computed on a float crop around the marker (linearised when image_gamma != 1)."""
-        m = 10  # beyond the profiles' reach (<= 4 px) plus the raw corners' error
-        x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - m, 0)
-        x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + m + 1
-        g = gray[y0:y1, x0:x1].astype(np.float32)
-        if self.config.image_gamma != 1.0:
-            g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
-        offset = np.array([x0, y0], np.float64)
-        return refine_corners_edges(g, corners_px - offset) + offset
+    def _refine_edges(self, gray: np.ndarray, corners_px: list[np.ndarray]) -> np.ndarray:
+        """Edge-refined corners (M, 4, 2) of M markers, computed in one pass on float crops around the markers
+        (linearised when image_gamma != 1) laid side by side."""
+        m, pad = 10, 8  # m: beyond the profiles' reach (<= 4 px) plus the raw corners' error
+        crops, origins = [], []
+        for c in corners_px:
+            x0, y0 = np.maximum(np.floor(c.min(axis=0)).astype(int) - m, 0)
+            x1, y1 = np.ceil(c.max(axis=0)).astype(int) + m + 1
+            # a replicated border where the image clips the crop: samples there read what they read on the image
+            crops.append(cv2.copyMakeBorder(gray[y0:y1, x0:x1], pad, pad, pad, pad, cv2.BORDER_REPLICATE))
+            origins.append((x0, y0))
+        atlas = np.zeros((max(c.shape[0] for c in crops), sum(c.shape[1] for c in crops)), np.uint8)
+        shift = np.empty((len(crops), 2))
+        x = 0
+        for k, (crop, (x0, y0)) in enumerate(zip(crops, origins)):
+            atlas[:crop.shape[0], x:x + crop.shape[1]] = crop
+            shift[k] = (x + pad - x0, pad - y0)
+            x += crop.shape[1]
+        return refine_corners_edges(self._levels[atlas], np.asarray(corners_px) + shift[:, None]) - shift[:, None]
 
 
 def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray,
@@ -216,26 +229,35 @@ def _fit_lines(points: np.ndarray, edge: np.ndarray, n_edges: int) -> tuple[np.n
 
 
 def refine_corners_edges(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-    """Corners (4, 2) refined as intersections of lines fitted to the four outer border edges (pixels)."""
+    """Corners (4, 2), or (M, 4, 2) of M markers at once, refined as intersections of lines fitted to the four
+    outer border edges (pixels)."""
     corners_px = np.asarray(corners_px, np.float64)
-    centre = corners_px.mean(axis=0)
-    a, b = corners_px, corners_px[[1, 2, 3, 0]]  # edge k runs from corner k to corner k + 1
-    lengths = np.linalg.norm(b - a, axis=1)
-    side = float(np.mean(lengths))
+    C = corners_px.reshape(-1, 4, 2)
+    a, b = C, C[:, [1, 2, 3, 0]]  # edge k runs from corner k to corner k + 1
+    lengths = np.linalg.norm(b - a, axis=2)
+    side = lengths.mean(axis=1)
     bit_px = side / 6.0  # 4x4 data bits plus the one-bit border: 6 bits across; larger grids only shrink r
-    d = (b - a) / np.maximum(lengths, 1e-9)[:, None]
-    inward = np.column_stack([-d[:, 1], d[:, 0]])
-    inward[np.sum(inward * (centre - 0.5 * (a + b)), axis=1) < 0] *= -1.0
-    c, d, ok = _fit_lines(*_edge_points(gray, a, b, inward, bit_px), 4)
-    if not ok.all():
-        return corners_px  # too few edge samples (tiny or clipped marker): keep the detector's corners
-    # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
-    c1, d1, c2, d2 = c[[3, 0, 1, 2]], d[[3, 0, 1, 2]], c, d
-    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-    if np.min(np.abs(cross)) < 1e-6:
-        return corners_px
-    g = c2 - c1
-    out = c1 + ((g[:, 0] * d2[:, 1] - g[:, 1] * d2[:, 0]) / cross)[:, None] * d1
-    if np.max(np.linalg.norm(out - corners_px, axis=1)) > max(2.0, 0.2 * side):
-        return corners_px  # refinement ran off (occluded edge); the raw corners are safer
-    return out
+    d = (b - a) / np.maximum(lengths, 1e-9)[..., None]
+    inward = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    inward[np.sum(inward * (C.mean(axis=1)[:, None] - 0.5 * (a + b)), axis=2) < 0] *= -1.0
+    out = C.copy()
+    reach = np.clip(0.75 * bit_px, 1.0, 4.0)
+    for r in np.unique(reach):  # markers with the same profile reach are sampled together
+        idx = np.flatnonzero(reach == r)
+        n = len(idx)
+        c, dd, ok = _fit_lines(*_edge_points(gray, a[idx].reshape(-1, 2), b[idx].reshape(-1, 2),
+                                             inward[idx].reshape(-1, 2), float(bit_px[idx[0]])), 4 * n)
+        c, dd = c.reshape(n, 4, 2), dd.reshape(n, 4, 2)
+        # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
+        c1, d1 = c[:, [3, 0, 1, 2]], dd[:, [3, 0, 1, 2]]
+        cross = d1[..., 0] * dd[..., 1] - d1[..., 1] * dd[..., 0]
+        parallel = np.abs(cross) < 1e-6
+        g = c - c1
+        u = (g[..., 0] * dd[..., 1] - g[..., 1] * dd[..., 0]) / np.where(parallel, 1.0, cross)
+        refined = c1 + u[..., None] * d1
+        # keep the detector's corners where an edge had too few samples (tiny or clipped marker), two edges are
+        # parallel, or the refinement ran off (occluded edge): the raw corners are safer there
+        good = ok.reshape(n, 4).all(axis=1) & ~parallel.any(axis=1)
+        good &= np.linalg.norm(refined - C[idx], axis=2).max(axis=1) <= np.maximum(2.0, 0.2 * side[idx])
+        out[idx[good]] = refined[good]
+    return out.reshape(corners_px.shape)

@@ -96,6 +96,10 @@ def _rvec_tvec(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cv2.Rodrigues(X[:3, :3])[0].reshape(3), X[:3, 3].copy()
 
 
+def _rms(e: np.ndarray) -> float:
+    return math.sqrt(float(e @ e) / len(e))
+
+
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle (rad) of the rotation between two rotation matrices."""
     c = (float(np.sum(R_a * R_b)) - 1.0) / 2.0  # trace(R_a^T R_b) without the product
@@ -182,12 +186,14 @@ class PartPoseEstimator:
 
         def marker_rms(X: np.ndarray) -> np.ndarray:
             e = self._reproj(X, obj_all, img_all)
-            return np.sqrt(np.mean(e.reshape(e.shape[:-1] + (-1, 4)) ** 2, axis=-1))
+            e = e.reshape(e.shape[:-1] + (-1, 4))  # per marker: its four corners
+            return np.sqrt(np.einsum("...k,...k->...", e, e) / 4.0)
 
         # consensus: the candidate most markers agree with (loose, single-marker poses are noisy), then a joint
         # fit on those markers and a tight re-check of every marker against the joint pose
         scores = marker_rms(np.array(cands))
-        best = max(range(len(cands)), key=lambda i: (int(np.sum(scores[i] < cfg.consensus_px)), -np.mean(scores[i])))
+        agree, mean_rms = np.sum(scores < cfg.consensus_px, axis=1), np.mean(scores, axis=1)
+        best = max(range(len(cands)), key=lambda i: (int(agree[i]), -float(mean_rms[i])))
         inl = scores[best] < cfg.consensus_px
         for _ in range(2):
             pts = np.repeat(inl, 4)
@@ -202,7 +208,7 @@ class PartPoseEstimator:
         # a marker damaged by glare, an occluder or blocking can spoil a joint fit the others agree on: drop the
         # worst one while the fit is over the limit and others remain
         X, err = sols[0]
-        while float(np.sqrt(np.mean(err ** 2))) > cfg.max_reproj_px and inl.sum() > 1:
+        while _rms(err) > cfg.max_reproj_px and inl.sum() > 1:
             worst = int(np.flatnonzero(inl)[np.argmax(per_all[inl])])
             trial = inl.copy()
             trial[worst] = False
@@ -219,7 +225,7 @@ class PartPoseEstimator:
         pts = np.repeat(inl, 4)
         obj, img = obj_all[pts], img_all[pts]
         per = {d.marker_id: float(per_all[i]) for i, d in zip(np.flatnonzero(inl), usable)}
-        rms = float(np.sqrt(np.mean(err ** 2)))
+        rms = _rms(err)
         ids = [d.marker_id for d in usable]
         if rms > cfg.max_reproj_px:
             return PartPose(lay.part, False, f"pose of part {lay.part!r} does not fit its markers {ids}: "
@@ -227,7 +233,7 @@ class PartPoseEstimator:
         pose = PartPose(lay.part, True, "", X, ids, per, rejected, obj_P=obj, img_px=img)
         if len(sols) > 1:
             pose.alternative_X_CP = sols[1][0]
-            rms2 = float(np.sqrt(np.mean(sols[1][1] ** 2)))
+            rms2 = _rms(sols[1][1])
             if rms2 < max(cfg.ambiguity_ratio * rms, cfg.ambiguity_floor_px):
                 tilt = np.degrees(rotation_angle(X[:3, :3], sols[1][0][:3, :3]))
                 pose.found, pose.ambiguous = False, True
@@ -239,7 +245,8 @@ class PartPoseEstimator:
 
     def _solutions(self, cands: list[np.ndarray], obj: np.ndarray, img: np.ndarray):
         """Distinct LM-refined solutions [(X_CP, per-point error)], best first (distinct: > 5 deg apart)."""
-        mse = np.mean(self._reproj(np.array(cands), obj, img) ** 2, axis=1)
+        e = self._reproj(np.array(cands), obj, img)
+        mse = np.einsum("ij,ij->i", e, e) / e.shape[1]
         scored = [cands[i] for i in sorted(range(len(cands)), key=lambda i: float(mse[i]))]
         sols: list[tuple[np.ndarray, np.ndarray]] = []
         for X0 in scored:
@@ -251,7 +258,7 @@ class PartPoseEstimator:
             sols.append((X, self._reproj(X, obj, img)))
             if len(sols) == 2:
                 break
-        sols.sort(key=lambda s: float(np.mean(s[1] ** 2)))
+        sols.sort(key=lambda s: _rms(s[1]))
         return sols
 
     def _spread(self, X: np.ndarray, obj: np.ndarray, sigma_px: float) -> tuple[float, float]:

@@ -1,5 +1,5 @@
 """The fast paths of perception give the answers of the plain ones: the table snap's own solver against scipy's
-least_squares, the batched edge-line fits against per-edge SVD fits."""
+least_squares, the batched edge-line fits against per-edge SVD fits, markers refined together against alone."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from calibration.camera import CameraModel
-from perception.markers import _fit_lines, _group_median
+from perception.markers import DetectorConfig, MarkerDetector, _fit_lines, _group_median, refine_corners_edges
 from perception.parts import PartPose, snap_to_table
+from tests.perception.imagegen import ImageGenerator
 
 
 def _look_down(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -99,3 +100,26 @@ def test_edge_lines_equal_a_per_edge_svd_fit_with_one_outlier_pass(seed):
             p = p[res <= max(3.0 * np.median(res) * 1.4826, 0.05)]
         assert np.allclose(c[e], mean, atol=1e-9)
         assert abs(abs(float(d[e] @ u)) - 1.0) < 1e-9
+
+
+@pytest.mark.parametrize("gamma", [1.0, 2.2])
+def test_markers_refined_together_get_the_corners_each_gets_alone(gamma):
+    """All markers of a generated frame refined in one pass equal each marker refined on its own float crop."""
+    gen = ImageGenerator()
+    scene = gen.random_scene(np.random.default_rng(5))
+    lin = gen.render_linear(scene)
+    det = MarkerDetector(DetectorConfig(image_gamma=gamma))
+    n = 0
+    for k, condition in enumerate(("clean", "motion_blur_6px", "gamma_2.2")):
+        img = cv2.imdecode(np.frombuffer(gen.jpeg(lin, condition, np.random.default_rng(k), scene), np.uint8), 0)
+        raw = [d.corners_px for d in det._raw(img)]
+        together = det._refine_edges(img, raw)
+        for c, got in zip(raw, together):
+            x0, y0 = np.maximum(np.floor(c.min(axis=0)).astype(int) - 10, 0)
+            x1, y1 = np.ceil(c.max(axis=0)).astype(int) + 11
+            crop = img[y0:y1, x0:x1].astype(np.float32)
+            crop = 255.0 * (crop / 255.0) ** np.float32(gamma)
+            alone = refine_corners_edges(crop, c - (x0, y0)) + (x0, y0)
+            assert np.abs(got - alone).max() < 1e-3
+            n += 1
+    assert n >= 6
