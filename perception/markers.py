@@ -166,32 +166,38 @@ class MarkerDetector:
 
 
 def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray,
-                 bit_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel points (N, 2) on the border edges a[k]->b[k] (arrays (E, 2)) and the edge k of each (N,), sorted
-    by edge: the mid-level crossings of profiles along the normal, all edges sampled in one remap."""
+                 bit_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel points (N, 2) on the border edges a[k]->b[k] (arrays (E, 2), bit size (E,) px) and the edge k of
+    each (N,), sorted by edge: the mid-level crossings of profiles along the normal, all edges in one remap."""
     n_samples = np.clip(np.linalg.norm(b - a, axis=1), 6, 80).astype(int)
     edge_of = np.repeat(np.arange(len(a)), n_samples)
     j = np.arange(len(edge_of)) - np.repeat(np.cumsum(n_samples) - n_samples, n_samples)
     t = 0.12 + 0.76 * j / (n_samples[edge_of] - 1)  # stay away from the corners, where two edges blur together
-    r = min(max(0.75 * bit_px, 1.0), 4.0)  # within the border bit inside and the quiet zone outside
-    s = np.arange(-r, r + 1e-9, 0.25)
+    # profile reach: within the border bit inside and the quiet zone outside; samples every 0.25 px from -r to r
+    r = np.clip(0.75 * np.asarray(bit_px, np.float64), 1.0, 4.0)[edge_of]
+    n_s = np.ceil((r + 1e-9 + r) / 0.25).astype(int)
+    s = -r[:, None] + 0.25 * np.arange(n_s.max())[None, :]
+    inside = np.arange(s.shape[1])[None, :] < n_s[:, None]
     base = a[edge_of] + t[:, None] * (b - a)[edge_of]
     normal = inward[edge_of]
-    pts = base[:, None, :] - s[None, :, None] * normal[:, None, :]  # s > 0: outside the marker
+    pts = base[:, None, :] - s[:, :, None] * normal[:, None, :]  # s > 0: outside the marker
     prof = cv2.remap(gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)
-    k = max(1, len(s) // 5)
-    dark, bright = prof[:, :k].mean(axis=1), prof[:, -k:].mean(axis=1)
+    rows = np.arange(len(prof))
+    k = np.maximum(1, n_s // 5)  # samples averaged for the dark (inner) and bright (outer) levels
+    first_k = np.arange(k.max())[None, :] < k[:, None]
+    dark = np.where(first_k, prof[:, :k.max()], 0.0).sum(axis=1, dtype=np.float32) / k
+    last = np.minimum((n_s - k)[:, None] + np.arange(k.max())[None, :], n_s[:, None] - 1)
+    bright = np.where(first_k, prof[rows[:, None], last], 0.0).sum(axis=1, dtype=np.float32) / k
     good = bright - dark > 20.0  # a real border/quiet-zone step; otherwise the profile says nothing
     mid = 0.5 * (dark + bright)
-    above = prof >= mid[:, None]
+    above = (prof >= mid[:, None]) & inside
     first = np.argmax(above, axis=1)  # first sample at or above the mid level, walking outward
-    rows = np.arange(len(prof))
     good &= (first > 0) & above[rows, first]
-    i = np.clip(first, 1, len(s) - 1)
+    i = np.clip(first, 1, n_s - 1)
     p0, p1 = prof[rows, i - 1], prof[rows, i]
     frac = np.where(p1 > p0, (mid - p0) / np.maximum(p1 - p0, 1e-6), 0.5)
-    s_edge = s[i - 1] + frac * (s[1] - s[0])
+    s_edge = s[rows, i - 1] + frac * (s[:, 1] - s[:, 0])
     edge = base - s_edge[:, None] * normal
     return edge[good], edge_of[good]
 
@@ -240,24 +246,20 @@ def refine_corners_edges(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray
     d = (b - a) / np.maximum(lengths, 1e-9)[..., None]
     inward = np.stack([-d[..., 1], d[..., 0]], axis=-1)
     inward[np.sum(inward * (C.mean(axis=1)[:, None] - 0.5 * (a + b)), axis=2) < 0] *= -1.0
-    out = C.copy()
-    reach = np.clip(0.75 * bit_px, 1.0, 4.0)
-    for r in np.unique(reach):  # markers with the same profile reach are sampled together
-        idx = np.flatnonzero(reach == r)
-        n = len(idx)
-        c, dd, ok = _fit_lines(*_edge_points(gray, a[idx].reshape(-1, 2), b[idx].reshape(-1, 2),
-                                             inward[idx].reshape(-1, 2), float(bit_px[idx[0]])), 4 * n)
-        c, dd = c.reshape(n, 4, 2), dd.reshape(n, 4, 2)
-        # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
-        c1, d1 = c[:, [3, 0, 1, 2]], dd[:, [3, 0, 1, 2]]
-        cross = d1[..., 0] * dd[..., 1] - d1[..., 1] * dd[..., 0]
-        parallel = np.abs(cross) < 1e-6
-        g = c - c1
-        u = (g[..., 0] * dd[..., 1] - g[..., 1] * dd[..., 0]) / np.where(parallel, 1.0, cross)
-        refined = c1 + u[..., None] * d1
-        # keep the detector's corners where an edge had too few samples (tiny or clipped marker), two edges are
-        # parallel, or the refinement ran off (occluded edge): the raw corners are safer there
-        good = ok.reshape(n, 4).all(axis=1) & ~parallel.any(axis=1)
-        good &= np.linalg.norm(refined - C[idx], axis=2).max(axis=1) <= np.maximum(2.0, 0.2 * side[idx])
-        out[idx[good]] = refined[good]
+    n = len(C)
+    c, dd, ok = _fit_lines(*_edge_points(gray, a.reshape(-1, 2), b.reshape(-1, 2), inward.reshape(-1, 2),
+                                         np.repeat(bit_px, 4)), 4 * n)
+    c, dd = c.reshape(n, 4, 2), dd.reshape(n, 4, 2)
+    # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
+    c1, d1 = c[:, [3, 0, 1, 2]], dd[:, [3, 0, 1, 2]]
+    cross = d1[..., 0] * dd[..., 1] - d1[..., 1] * dd[..., 0]
+    parallel = np.abs(cross) < 1e-6
+    g = c - c1
+    u = (g[..., 0] * dd[..., 1] - g[..., 1] * dd[..., 0]) / np.where(parallel, 1.0, cross)
+    refined = c1 + u[..., None] * d1
+    # keep the detector's corners where an edge had too few samples (tiny or clipped marker), two edges are
+    # parallel, or the refinement ran off (occluded edge): the raw corners are safer there
+    good = ok.reshape(n, 4).all(axis=1) & ~parallel.any(axis=1)
+    good &= np.linalg.norm(refined - C, axis=2).max(axis=1) <= np.maximum(2.0, 0.2 * side)
+    out = np.where(good[:, None, None], refined, C)
     return out.reshape(corners_px.shape)
