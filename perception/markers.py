@@ -180,9 +180,10 @@ def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndar
     inside = np.arange(s.shape[1])[None, :] < n_s[:, None]
     base = a[edge_of] + t[:, None] * (b - a)[edge_of]
     normal = inward[edge_of]
-    pts = base[:, None, :] - s[:, :, None] * normal[:, None, :]  # s > 0: outside the marker
-    prof = cv2.remap(gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
+    # sample (x, y) = base - s * normal; s > 0: outside the marker
+    map_x = (base[:, :1] - s * normal[:, :1]).astype(np.float32)
+    map_y = (base[:, 1:] - s * normal[:, 1:]).astype(np.float32)
+    prof = cv2.remap(gray, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     rows = np.arange(len(prof))
     k = np.maximum(1, n_s // 5)  # samples averaged for the dark (inner) and bright (outer) levels
     first_k = np.arange(k.max())[None, :] < k[:, None]
