@@ -53,7 +53,8 @@ def err(X, X_true):
     return np.linalg.norm(X[:3, 3] - X_true[:3, 3]) * 1000, np.degrees(np.arccos(np.clip(c, -1, 1)))
 
 
-def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES):
+def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES, cpu_times=None):
+    """Time per frame (wall, s) and pose errors over generated scenes; CPU seconds per frame go to cpu_times."""
     cam = CameraModel.ideal(w, h, f)
     target = np.array([0.45, 0.0, mtd.TABLE_Z])
     X_WC = look_at(target + dist_m * np.array([-0.5547, 0.0, 0.8321]), target)
@@ -74,10 +75,12 @@ def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES):
         per = {n: [] for n in truth}
         for i in range(n_frames):
             img = sim.render(scene).image
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             poses = est.estimate(det.detect(img, est.wanted_ids()))
             snapped = {n: snap_to_table(p, cam, X_WC, X_WT, placements[n]) for n, p in poses.items()}
             times.append(time.perf_counter() - t0)
+            if cpu_times is not None:
+                cpu_times.append(time.process_time() - c0)
             for n, tp in snapped.items():
                 if tp.found:
                     per[n].append(tp.X_WP)
@@ -115,7 +118,8 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
     runs = ([(c, DetectorConfig()) for c in CONDITIONS]
             + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
-    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": []}, {}
+    rows, by_size = [], {}
+    times = {k: [] for k in ("decode", "detect", "estimate", "opencv", "cpu detect", "cpu estimate", "cpu opencv")}
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
@@ -129,17 +133,19 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                 buf = gen.jpeg(lin, cond, np.random.default_rng(10_000 * k + i), sc, occluded)
                 t1 = time.perf_counter()
                 img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR)
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 dets = det.detect(img, wanted)
-                t3 = time.perf_counter()
+                t3, c3 = time.perf_counter(), time.process_time()
                 poses = est.estimate(dets)
                 snapped = {n: snap_to_table(p, cam, s.X_WC, X_WT, vision.placements[n]) for n, p in poses.items()}
-                t4 = time.perf_counter()
+                t4, c4 = time.perf_counter(), time.process_time()
                 if config.image_gamma == 1.0:
                     times["decode"].append(t2 - t1), times["detect"].append(t3 - t2), times["estimate"].append(t4 - t3)
-                    t5 = time.perf_counter()
+                    times["cpu detect"].append(c3 - c2), times["cpu estimate"].append(c4 - c3)
+                    t5, c5 = time.perf_counter(), time.process_time()
                     plain.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
                     times["opencv"].append(time.perf_counter() - t5)
+                    times["cpu opencv"].append(time.process_time() - c5)
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -180,6 +186,12 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"{np.percentile(total, 95):.1f}; OpenCV's plain detectMarkers (default parameters, no refinement) on the "
           f"same frames, interleaved: {np.median(ms['opencv']):.1f} ms median, so detect + estimate = "
           f"{np.median(total) / np.median(ms['opencv']):.1f}x that")
+    cpu = ms["cpu detect"] + ms["cpu estimate"]
+    print(f"CPU time per frame (ms, median / p95): detect {np.median(ms['cpu detect']):.1f} / "
+          f"{np.percentile(ms['cpu detect'], 95):.1f}, estimate {np.median(ms['cpu estimate']):.1f} / "
+          f"{np.percentile(ms['cpu estimate'], 95):.1f}; detect + estimate {np.median(cpu):.1f} / "
+          f"{np.percentile(cpu, 95):.1f}; plain detectMarkers {np.median(ms['cpu opencv']):.1f}, so "
+          f"{np.median(cpu) / np.median(ms['cpu opencv']):.1f}x that")
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]

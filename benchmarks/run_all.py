@@ -129,8 +129,11 @@ def perception_rows() -> None:
     import bench_perception
     import make_test_data as mtd
 
-    times, _, _, _ = bench_perception.run(1280, 720, 1000.0, 0.6, mtd.load_demo(), np.random.default_rng(0))
-    row("perception, 1280x720 frame, demo scenes (median)", 1e3 * float(np.median(times)), 10.0, "ms")
+    cpu: list[float] = []
+    times, _, _, _ = bench_perception.run(1280, 720, 1000.0, 0.6, mtd.load_demo(), np.random.default_rng(0),
+                                          cpu_times=cpu)
+    row("perception, 1280x720 frame, demo scenes (median)", 1e3 * float(np.median(times)), 10.0, "ms",
+        note=f"CPU {1e3 * float(np.median(cpu)):.3g} ms")
 
 
 def timing_rows() -> None:

@@ -152,6 +152,7 @@ def test_bench_perception(env):
     assert rows(out, rf"teach \(tests/data/teach\.mcap, 1280x720\): X_AB error {NUM} mm / {NUM} deg"), out
     assert rows(out, r"robustness: 1 scenes x 1 frames per condition"), out
     assert rows(out, r"\| condition \| part \| found \|"), out
+    assert rows(out, rf"CPU time per frame \(ms, median / p95\): detect {NUM} / {NUM}, estimate"), out
 
 
 def test_bench_replan(env):
