@@ -144,12 +144,15 @@ class MarkerDetector:
             out = [Detection(d.marker_id, c) for d, c in zip(out, refined)]
         return out
 
-    def _refine_edges(self, gray: np.ndarray, corners_px: list[np.ndarray]) -> np.ndarray:
-        """Edge-refined corners (M, 4, 2) of M markers, computed in one pass on float crops around the markers
-        (linearised when image_gamma != 1) laid side by side."""
+    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray | list[np.ndarray]) -> np.ndarray:
+        """Edge-refined corners of one marker (4, 2) or of M markers ((M, 4, 2) or a list of (4, 2)), computed in
+        one pass on float crops around the markers (linearised when image_gamma != 1) laid side by side."""
+        C = np.asarray(corners_px, np.float64)
+        if C.ndim == 2:
+            return self._refine_edges(gray, C[None])[0]
         m, pad = 10, 8  # m: beyond the profiles' reach (<= 4 px) plus the raw corners' error
         crops, origins = [], []
-        for c in corners_px:
+        for c in C:
             x0, y0 = np.maximum(np.floor(c.min(axis=0)).astype(int) - m, 0)
             x1, y1 = np.ceil(c.max(axis=0)).astype(int) + m + 1
             # a replicated border where the image clips the crop: samples there read what they read on the image
@@ -162,7 +165,7 @@ class MarkerDetector:
             atlas[:crop.shape[0], x:x + crop.shape[1]] = crop
             shift[k] = (x + pad - x0, pad - y0)
             x += crop.shape[1]
-        return refine_corners_edges(self._levels[atlas], np.asarray(corners_px) + shift[:, None]) - shift[:, None]
+        return refine_corners_edges(self._levels[atlas], C + shift[:, None]) - shift[:, None]
 
 
 def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray,

@@ -121,5 +121,6 @@ def test_markers_refined_together_get_the_corners_each_gets_alone(gamma):
             crop = 255.0 * (crop / 255.0) ** np.float32(gamma)
             alone = refine_corners_edges(crop, c - (x0, y0)) + (x0, y0)
             assert np.abs(got - alone).max() < 1e-3
+            assert np.abs(det._refine_edges(img, c) - got).max() < 1e-3  # one marker through the same entry
             n += 1
     assert n >= 6
