@@ -9,6 +9,8 @@ fingers swapped); `grasp_of` and `is_turned` decode it.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import logging
 from typing import Callable
 
@@ -21,7 +23,7 @@ from planner.grasps import GraspSet
 from planner.ik import HALF_TURN_Z, IKOptions, solve_ik
 from planner.motion import MotionOptions, MotionResult, plan_joint_motion
 from planner.plan import MotionSegment, PartPlan, SegmentKind
-from planner.plan_timing import first_collision, time_motion
+from planner.plan_timing import first_collision, robot_limits, time_motion
 from planner.problem import PlannerOptions
 from planner.regrasp import SINK, SOURCE, ArmView, EdgeKind, LayerKind, RegraspGraph, RemoveEdge, RemoveNode
 from planner.robot import Arm, RobotModel
@@ -66,11 +68,19 @@ class PathRealizer:
 
     def __init__(self, robot: RobotModel, ws: CollisionWorkspace, options: PlannerOptions,
                  motion_options: Callable[[], MotionOptions], record: Callable[[MotionResult], MotionResult],
-                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None):
+                 roadmap_of: Callable[[Arm], object] | None = None, kinematics: dict | None = None,
+                 scene_answers: dict | None = None):
         self.robot, self.ws, self.o = robot, ws, options
         self.motion_options, self.record = motion_options, record
         self.roadmap_of = roadmap_of          # an arm's planner.roadmap.Roadmap (or None)
         self.kinematics = kinematics          # IK answers kept between calls (line tracking, polished grasps)
+        self.scene_answers = scene_answers    # timed-sample checks and motions found by scene, this world only
+        self._openings: dict[Arm, float] = {}    # every arm's jaw opening as `scene` set it
+        self._max_gap_rad = None
+        if options.timing is not None:
+            # checking every sample at the control rate guarantees this joint gap at the velocity cap
+            limits = robot_limits(robot, options.timing)
+            self._max_gap_rad = float(np.max(limits.velocity)) / options.timing.control_rate_hz
 
     # -- one motion --------------------------------------------------------------------------------------------
     def scene(self, others: dict[str, np.ndarray], part: str, arm: Arm, jaws: dict[Arm, float], opening: float,
@@ -88,24 +98,66 @@ class PathRealizer:
             self.ws.place_part(part, X_WP)
         for a in Arm:
             if a in self.robot.arm_indices:
-                self.ws.set_opening(a, opening if a == arm else jaws[a])
+                self._openings[a] = float(opening if a == arm else jaws[a])
+                self.ws.set_opening(a, self._openings[a])
 
     def joint(self, arm: Arm, q_from, q_to, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A joint-space motion of the arm, else MotionFailed(fail_remove)."""
+        options = self.motion_options()
+        settings = {k: v for k, v in dataclasses.asdict(options).items() if k != "time_limit_s"}
+        key = self._scene_key("joint", arm, q_from, q_to, repr(sorted(settings.items())))
+        path = self._motions_found(key)
+        if path is not None:
+            return path
         # built (or loaded) only when the straight segment is blocked
         roadmap = (lambda: self.roadmap_of(arm)) if self.roadmap_of is not None else None
-        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, self.motion_options(), roadmap))
+        res = self.record(plan_joint_motion(self.ws, arm, q_from, q_to, options, roadmap))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
+        return self._motion_found(key, res.path)
 
     def linear(self, arm: Arm, q_from, displacement, fail_remove: RemoveEdge | RemoveNode, what: str) -> np.ndarray:
         """A straight TCP motion by `displacement` (m, W), else MotionFailed(fail_remove)."""
+        key = self._scene_key("linear", arm, q_from, displacement, repr(self.o.linear))
+        path = self._motions_found(key)
+        if path is not None:
+            return path
         res = self.record(plan_linear_motion(self.robot, self.ws, arm, q_from, np.asarray(displacement, float),
                                              self.o.linear, self.kinematics))
         if not res.ok:
             raise MotionFailed(fail_remove, f"{what}: {res.status.value} {res.reason}".strip())
-        return res.path
+        return self._motion_found(key, res.path)
+
+    # motions found are kept (per world, by scene) and reused: the same query in the same scene gives the same
+    # path (each query seeds its own planner); failures are not kept (a time-limited search may do better later)
+    def _motions_found(self, key: str | None) -> np.ndarray | None:
+        path = None if key is None or self.scene_answers is None else self.scene_answers.get(key)
+        return None if path is None else path.copy()
+
+    def _motion_found(self, key: str | None, path: np.ndarray) -> np.ndarray:
+        if key is not None and self.scene_answers is not None:
+            self.scene_answers[key] = np.array(path, dtype=float)
+        return path
+
+    def _scene_key(self, *items) -> str | None:
+        """Digest of `items` (strings, arms, arrays) and the scene as set up: where each part is (resting or held,
+        and by which hand), every jaw opening, task contacts and the clearance; None without a memo."""
+        if self.scene_answers is None:
+            return None
+        h = hashlib.sha1()
+        for item in items:
+            if isinstance(item, Arm):
+                item = item.value
+            h.update(item.encode() if isinstance(item, str) else
+                     np.ascontiguousarray(item, dtype=np.float64).tobytes())
+            h.update(b"|")
+        for name, state in sorted(self.ws.part_state.items()):
+            h.update(repr((name, None if state is None else (None if state[0] is None else state[0].value))).encode())
+            if state is not None:
+                h.update(np.ascontiguousarray(state[1], dtype=np.float64).tobytes())
+        h.update(repr((sorted((a.value, v) for a, v in self._openings.items()), self.ws.touching,
+                       self.ws.clearance_m)).encode())
+        return h.hexdigest()
 
     def add(self, segments: list[MotionSegment], seg: MotionSegment, fail_remove: RemoveEdge | RemoveNode,
             what: str) -> None:
@@ -120,12 +172,20 @@ class PathRealizer:
             except TimingError as exc:
                 raise MotionFailed(fail_remove, f"{what}: cannot be timed: {exc}") from None
             self.ws.set_touching(seg.kind.touching)
-            clearance = self.ws.clearance_m
-            self.ws.set_clearance(0.0)
-            try:
-                hit = first_collision(self.ws, seg, traj, self.robot)
-            finally:
-                self.ws.set_clearance(clearance)
+            key = self._scene_key("timed check", seg.arm, traj.q, seg.path[0], repr(self._max_gap_rad))
+            if key is not None and key in self.scene_answers:
+                hit = self.scene_answers[key]
+            else:
+                clearance = self.ws.clearance_m
+                if clearance:
+                    self.ws.set_clearance(0.0)
+                try:
+                    hit = first_collision(self.ws, seg, traj, self.robot, self._max_gap_rad)
+                finally:
+                    if clearance:
+                        self.ws.set_clearance(clearance)
+                if key is not None:
+                    self.scene_answers[key] = hit
             if hit is not None:
                 raise MotionFailed(fail_remove, f"{what}: the timed trajectory collides at t = {hit[0]:.2f} s "
                                                 f"({hit[1]})")
