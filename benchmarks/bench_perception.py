@@ -119,13 +119,16 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     runs = ([(c, DetectorConfig()) for c in CONDITIONS]
             + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
     rows, by_size = [], {}
-    times = {k: [] for k in ("decode", "detect", "estimate", "opencv", "cpu detect", "cpu estimate", "cpu opencv")}
+    times = {k: [] for k in ("decode", "detect", "estimate", "opencv", "edge", "cpu detect", "cpu estimate",
+                             "cpu opencv", "cpu edge")}
+    edge = MarkerDetector(DetectorConfig(corner_refinement="edge"))  # the previous default refinement, interleaved
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
         cond = name.split(" ")[0]
         det = MarkerDetector(config)
         stats = {p: {"found": 0, "n": 0, "all_hidden": 0, "t": [], "r": [], "why": []} for p in ("block", "peg")}
+        wrong_ids = 0   # detected ids of markers not facing the camera (false detections)
         for k, (sc, lin) in enumerate(zip(scenes, lins)):
             for i in range(n_frames):
                 occluded = ("block", "peg")[(k + i) % 2]
@@ -136,6 +139,7 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                 t2, c2 = time.perf_counter(), time.process_time()
                 dets = det.detect(img, wanted)
                 t3, c3 = time.perf_counter(), time.process_time()
+                wrong_ids += len({d.marker_id for d in dets} - set(sc.marker_corners_px))
                 poses = est.estimate(dets)
                 snapped = {n: snap_to_table(p, cam, s.X_WC, X_WT, vision.placements[n]) for n, p in poses.items()}
                 t4, c4 = time.perf_counter(), time.process_time()
@@ -146,6 +150,10 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                     plain.detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
                     times["opencv"].append(time.perf_counter() - t5)
                     times["cpu opencv"].append(time.process_time() - c5)
+                    t6, c6 = time.perf_counter(), time.process_time()
+                    edge.detect(img, wanted)
+                    times["edge"].append(time.perf_counter() - t6)
+                    times["cpu edge"].append(time.process_time() - c6)
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -172,9 +180,10 @@ def robustness(n_scenes: int, n_frames: int) -> None:
             hidden = f" ({st['all_hidden']} all markers hidden)" if st["all_hidden"] else ""
             rows.append(f"| {name} | {n} | {st['found']}/{st['n']} = {100 * st['found'] / st['n']:.0f} %{hidden} | "
                         f"{np.median(t):.2f} / {np.percentile(t, 95):.2f} / {t.max():.2f} | "
-                        f"{np.median(r):.2f} / {np.percentile(r, 95):.2f} / {r.max():.2f} |")
-    print("| condition | part | found | position median / p95 / max (mm) | rotation median / p95 / max (deg) |")
-    print("|---|---|---|---|---|")
+                        f"{np.median(r):.2f} / {np.percentile(r, 95):.2f} / {r.max():.2f} | {wrong_ids} |")
+    print("| condition | part | found | position median / p95 / max (mm) | rotation median / p95 / max (deg) | "
+          "wrong ids (all frames) |")
+    print("|---|---|---|---|---|---|")
     print("\n".join(rows))
     ms = {k: 1000 * np.array(v) for k, v in times.items()}
     total = ms["detect"] + ms["estimate"]
@@ -192,6 +201,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
           f"{np.percentile(ms['cpu estimate'], 95):.1f}; detect + estimate {np.median(cpu):.1f} / "
           f"{np.percentile(cpu, 95):.1f}; plain detectMarkers {np.median(ms['cpu opencv']):.1f}, so "
           f"{np.median(cpu) / np.median(ms['cpu opencv']):.1f}x that")
+    print(f"detect with the default refinement against `edge` corners on the same frames, interleaved: "
+          f"{np.median(ms['detect']):.1f} vs {np.median(ms['edge']):.1f} ms wall, "
+          f"{np.median(ms['cpu detect']):.1f} vs {np.median(ms['cpu edge']):.1f} ms CPU (median)")
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 
 from perception.errors import PerceptionError
+from perception.glare import SATURATED, GlareDecoder
+from perception.marker_fit import MarkerTextures, fit_marker
 
 
 def marker_corners_M(size_m: float) -> np.ndarray:
@@ -26,7 +28,7 @@ def marker_corners_M(size_m: float) -> np.ndarray:
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco) if name.startswith("DICT_")}
 REFINEMENTS = {"none": cv2.aruco.CORNER_REFINE_NONE, "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
                "contour": cv2.aruco.CORNER_REFINE_CONTOUR, "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
-               "edge": cv2.aruco.CORNER_REFINE_NONE}
+               "edge": cv2.aruco.CORNER_REFINE_NONE, "model": cv2.aruco.CORNER_REFINE_NONE}
 _APRILTAG_SHIFT_PX = 0.5
 # Smallest marker side (px, facing the camera at the working distance) found in >= 95 % of frames under 6 px motion
 # blur on the generated images; 26-32 px markers were found in 69 % there (92-100 % under the other conditions
@@ -54,7 +56,11 @@ class Detection:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge).
+    """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge|model).
+
+    `model` starts from the edge corners and fits the marker's blurred, tone-mapped bit pattern to the image
+    (perception/marker_fit.py); it keeps the edge corners where that fit fails. `quiet_zone_frac`: the white margin
+    around each marker as a fraction of its side (the model needs it).
 
     `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
     contrast-normalised (CLAHE) image, keeping only ids the earlier passes missed.
@@ -64,9 +70,10 @@ class DetectorConfig:
     """
 
     dictionary: str = "DICT_4X4_50"
-    corner_refinement: str = "edge"
+    corner_refinement: str = "model"
     second_pass: bool = True
     image_gamma: float = 1.0
+    quiet_zone_frac: float = 1.0 / 6.0
 
 
 def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
@@ -106,8 +113,13 @@ class MarkerDetector:
         if config.corner_refinement not in REFINEMENTS:
             raise PerceptionError(f"unknown corner refinement {config.corner_refinement!r}; valid: "
                                   f"{', '.join(REFINEMENTS)}")
+        if not (np.isfinite(config.quiet_zone_frac) and config.quiet_zone_frac > 0):
+            raise PerceptionError(f"quiet_zone_frac {config.quiet_zone_frac!r} must be > 0 (the white margin around a "
+                                  f"marker as a fraction of its side, e.g. 0.1667 for one bit of a 4x4 marker)")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
+        self._glare = GlareDecoder(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
+        self._textures = MarkerTextures(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
         levels = np.arange(256, dtype=np.float32)  # gray level -> the edge refinement's float (linear) level
         gamma = np.float32(config.image_gamma)
@@ -135,6 +147,10 @@ class MarkerDetector:
                 if all(group & seen for group in wanted if group):
                     break
                 out += [d for d in self._raw(prepare(gray)) if d.marker_id not in seen]
+            seen = {d.marker_id for d in out}
+            missing = set().union(*(group for group in wanted if group and not group & seen))
+            if missing:
+                out += self._glare_pass(gray, missing)
         if not out:
             return []
         if self.config.corner_refinement == "apriltag":
@@ -142,7 +158,32 @@ class MarkerDetector:
         elif self.config.corner_refinement == "edge":
             refined = self._refine_edges(gray, [d.corners_px for d in out])
             out = [Detection(d.marker_id, c) for d, c in zip(out, refined)]
+        elif self.config.corner_refinement == "model":
+            out = [self._refine_model(gray, d) for d in out]
         return out
+
+    def _glare_pass(self, gray: np.ndarray, allowed: set[int]) -> list[Detection]:
+        """Markers of the `allowed` ids under glare: the detector's rejected squares decoded with the glare-hit
+        cells unknown (perception/glare.py); only on images with saturated pixels."""
+        if not (gray >= SATURATED).any():
+            return []
+        out: list[Detection] = []
+        for c in self._detector.detectMarkers(gray)[2]:
+            found = self._glare.decode(gray, np.asarray(c, np.float64).reshape(4, 2),
+                                       allowed - {d.marker_id for d in out})
+            if found is not None:
+                out.append(Detection(*found))
+        return out
+
+    def _refine_model(self, gray: np.ndarray, d: Detection) -> Detection:
+        """The marker model fitted from the edge corners on a crop (marker, quiet zone, blur reach)."""
+        start = self._refine_edges(gray, d.corners_px)
+        m = int(np.ceil((self._textures.quiet_cells + 0.4) * d.side_px / self._textures.n_cells)) + 3
+        x0, y0 = np.maximum(np.floor(start.min(axis=0)).astype(int) - m, 0)
+        x1, y1 = np.ceil(start.max(axis=0)).astype(int) + m + 1
+        offset = np.array([x0, y0], np.float64)
+        fit = fit_marker(gray[y0:y1, x0:x1], start - offset, d.marker_id, self._textures, self.config.image_gamma)
+        return Detection(d.marker_id, fit.corners_px + offset if fit.ok else start)
 
     def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray | list[np.ndarray]) -> np.ndarray:
         """Edge-refined corners of one marker (4, 2) or of M markers ((M, 4, 2) or a list of (4, 2)), computed in

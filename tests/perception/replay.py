@@ -28,7 +28,7 @@ class Demo:
     def __init__(self) -> None:
         (self.camera, self.X_WC, self.layouts, self.dictionary, self.quiet,
          self.meshes) = make_test_data.load_demo()
-        self.detector = MarkerDetector(DetectorConfig("DICT_4X4_50", "edge"))
+        self.detector = MarkerDetector(DetectorConfig("DICT_4X4_50", "model", quiet_zone_frac=self.quiet))
         self.estimator = PartPoseEstimator(list(self.layouts.values()), self.camera)
         self.X_WT = np.eye(4)
         self.X_WT[2, 3] = make_test_data.TABLE_Z
@@ -50,3 +50,23 @@ def pose_error(X: np.ndarray, X_true: np.ndarray) -> tuple[float, float]:
     dR = X[:3, :3].T @ X_true[:3, :3]
     ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
     return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])), float(ang)
+
+
+def fcl_overlap_test(mesh_a: trimesh.Trimesh, mesh_b: trimesh.Trimesh):
+    """overlaps(X_AB) with python-fcl, the independent checker (the cell passes the planner's coal test)."""
+    import fcl
+
+    def bvh(mesh):
+        m = fcl.BVHModel()
+        m.beginModel(len(mesh.vertices), len(mesh.faces))
+        m.addSubModel(mesh.vertices, mesh.faces)
+        m.endModel()
+        return m
+
+    a, b = fcl.CollisionObject(bvh(mesh_a), fcl.Transform()), bvh(mesh_b)
+
+    def overlaps(X_AB: np.ndarray) -> bool:
+        other = fcl.CollisionObject(b, fcl.Transform(X_AB[:3, :3], X_AB[:3, 3]))
+        return fcl.collide(a, other, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+
+    return overlaps
