@@ -121,6 +121,9 @@ class MarkerDetector:
         self._glare = GlareDecoder(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._textures = MarkerTextures(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
         self._detector = cv2.aruco.ArucoDetector(self.dictionary, _parameters(REFINEMENTS[config.corner_refinement]))
+        levels = np.arange(256, dtype=np.float32)  # gray level -> the edge refinement's float (linear) level
+        gamma = np.float32(config.image_gamma)
+        self._levels = levels if config.image_gamma == 1.0 else 255.0 * (levels / 255.0) ** gamma
 
     def _raw(self, gray: np.ndarray) -> list[Detection]:
         corners, ids, _ = self._detector.detectMarkers(gray)
@@ -153,7 +156,8 @@ class MarkerDetector:
         if self.config.corner_refinement == "apriltag":
             out = [Detection(d.marker_id, d.corners_px - _APRILTAG_SHIFT_PX) for d in out]
         elif self.config.corner_refinement == "edge":
-            out = [Detection(d.marker_id, self._refine_edges(gray, d.corners_px)) for d in out]
+            refined = self._refine_edges(gray, [d.corners_px for d in out])
+            out = [Detection(d.marker_id, c) for d, c in zip(out, refined)]
         elif self.config.corner_refinement == "model":
             out = [self._refine_model(gray, d) for d in out]
         return out
@@ -181,86 +185,126 @@ class MarkerDetector:
         fit = fit_marker(gray[y0:y1, x0:x1], start - offset, d.marker_id, self._textures, self.config.image_gamma)
         return Detection(d.marker_id, fit.corners_px + offset if fit.ok else start)
 
-    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-        """Edge-refined corners, computed on a float crop around the marker (linearised when image_gamma != 1)."""
-        m = 10  # beyond the profiles' reach (<= 4 px) plus the raw corners' error
-        x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - m, 0)
-        x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + m + 1
-        g = gray[y0:y1, x0:x1].astype(np.float32)
-        if self.config.image_gamma != 1.0:
-            g = 255.0 * (g / 255.0) ** np.float32(self.config.image_gamma)
-        offset = np.array([x0, y0], np.float64)
-        return refine_corners_edges(g, corners_px - offset) + offset
+    def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray | list[np.ndarray]) -> np.ndarray:
+        """Edge-refined corners of one marker (4, 2) or of M markers ((M, 4, 2) or a list of (4, 2)), computed in
+        one pass on float crops around the markers (linearised when image_gamma != 1) laid side by side."""
+        C = np.asarray(corners_px, np.float64)
+        if C.ndim == 2:
+            return self._refine_edges(gray, C[None])[0]
+        m, pad = 10, 8  # m: beyond the profiles' reach (<= 4 px) plus the raw corners' error
+        crops, origins = [], []
+        for c in C:
+            x0, y0 = np.maximum(np.floor(c.min(axis=0)).astype(int) - m, 0)
+            x1, y1 = np.ceil(c.max(axis=0)).astype(int) + m + 1
+            # a replicated border where the image clips the crop: samples there read what they read on the image
+            crops.append(cv2.copyMakeBorder(gray[y0:y1, x0:x1], pad, pad, pad, pad, cv2.BORDER_REPLICATE))
+            origins.append((x0, y0))
+        atlas = np.zeros((max(c.shape[0] for c in crops), sum(c.shape[1] for c in crops)), np.uint8)
+        shift = np.empty((len(crops), 2))
+        x = 0
+        for k, (crop, (x0, y0)) in enumerate(zip(crops, origins)):
+            atlas[:crop.shape[0], x:x + crop.shape[1]] = crop
+            shift[k] = (x + pad - x0, pad - y0)
+            x += crop.shape[1]
+        return refine_corners_edges(self._levels[atlas], C + shift[:, None]) - shift[:, None]
 
 
-def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray, bit_px: float) -> np.ndarray:
-    """Sub-pixel points (N, 2) on the border edge a->b: the mid-level crossing of profiles along the normal."""
-    length = float(np.linalg.norm(b - a))
-    n_samples = int(np.clip(length, 6, 80))
-    t = np.linspace(0.12, 0.88, n_samples)  # stay away from the corners, where two edges blur together
-    r = float(np.clip(0.75 * bit_px, 1.0, 4.0))  # within the border bit inside and the quiet zone outside
-    s = np.arange(-r, r + 1e-9, 0.25)
-    base = a[None, :] + t[:, None] * (b - a)[None, :]
-    pts = base[:, None, :] - s[None, :, None] * inward[None, None, :]  # s > 0: outside the marker
-    prof = cv2.remap(gray, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-    k = max(1, len(s) // 5)
-    dark, bright = prof[:, :k].mean(axis=1), prof[:, -k:].mean(axis=1)
+def _edge_points(gray: np.ndarray, a: np.ndarray, b: np.ndarray, inward: np.ndarray,
+                 bit_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel points (N, 2) on the border edges a[k]->b[k] (arrays (E, 2), bit size (E,) px) and the edge k of
+    each (N,), sorted by edge: the mid-level crossings of profiles along the normal, all edges in one remap."""
+    n_samples = np.clip(np.linalg.norm(b - a, axis=1), 6, 80).astype(int)
+    edge_of = np.repeat(np.arange(len(a)), n_samples)
+    j = np.arange(len(edge_of)) - np.repeat(np.cumsum(n_samples) - n_samples, n_samples)
+    t = 0.12 + 0.76 * j / (n_samples[edge_of] - 1)  # stay away from the corners, where two edges blur together
+    # profile reach: within the border bit inside and the quiet zone outside; samples every 0.25 px from -r to r
+    r = np.clip(0.75 * np.asarray(bit_px, np.float64), 1.0, 4.0)[edge_of]
+    n_s = np.ceil((r + 1e-9 + r) / 0.25).astype(int)
+    s = -r[:, None] + 0.25 * np.arange(n_s.max())[None, :]
+    inside = np.arange(s.shape[1])[None, :] < n_s[:, None]
+    base = a[edge_of] + t[:, None] * (b - a)[edge_of]
+    normal = inward[edge_of]
+    # sample (x, y) = base - s * normal; s > 0: outside the marker
+    map_x = (base[:, :1] - s * normal[:, :1]).astype(np.float32)
+    map_y = (base[:, 1:] - s * normal[:, 1:]).astype(np.float32)
+    prof = cv2.remap(gray, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    rows = np.arange(len(prof))
+    k = np.maximum(1, n_s // 5)  # samples averaged for the dark (inner) and bright (outer) levels
+    first_k = np.arange(k.max())[None, :] < k[:, None]
+    dark = np.where(first_k, prof[:, :k.max()], 0.0).sum(axis=1, dtype=np.float32) / k
+    last = np.minimum((n_s - k)[:, None] + np.arange(k.max())[None, :], n_s[:, None] - 1)
+    bright = np.where(first_k, prof[rows[:, None], last], 0.0).sum(axis=1, dtype=np.float32) / k
     good = bright - dark > 20.0  # a real border/quiet-zone step; otherwise the profile says nothing
     mid = 0.5 * (dark + bright)
-    above = prof >= mid[:, None]
+    above = (prof >= mid[:, None]) & inside
     first = np.argmax(above, axis=1)  # first sample at or above the mid level, walking outward
-    rows = np.arange(len(prof))
     good &= (first > 0) & above[rows, first]
-    i = np.clip(first, 1, len(s) - 1)
+    i = np.clip(first, 1, n_s - 1)
     p0, p1 = prof[rows, i - 1], prof[rows, i]
     frac = np.where(p1 > p0, (mid - p0) / np.maximum(p1 - p0, 1e-6), 0.5)
-    s_edge = s[i - 1] + frac * (s[1] - s[0])
-    edge = base - s_edge[:, None] * inward[None, :]
-    return edge[good]
+    s_edge = s[rows, i - 1] + frac * (s[:, 1] - s[:, 0])
+    edge = base - s_edge[:, None] * normal
+    return edge[good], edge_of[good]
 
 
-def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Total-least-squares line (point, unit direction) through points, with one pass of outlier rejection."""
-    for _ in range(2):
-        if len(points) < 4:
-            return None
-        c = points.mean(axis=0)
-        _, _, vt = np.linalg.svd(points - c)
-        d = vt[0]
-        res = np.abs((points - c) @ np.array([-d[1], d[0]]))
-        keep = res <= max(3.0 * np.median(res) * 1.4826, 0.05)
-        if keep.all():
-            break
-        points = points[keep]
-    return c, d
+def _group_median(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """Median of `values` per group label 0..n_groups-1 (0 for an empty group)."""
+    if len(values) == 0:
+        return np.zeros(n_groups)
+    v = values[np.lexsort((values, group))]
+    n = np.bincount(group, minlength=n_groups)
+    start = np.cumsum(n) - n
+    lo = np.minimum(start + np.maximum(n - 1, 0) // 2, len(v) - 1)
+    hi = np.minimum(start + n // 2, len(v) - 1)
+    return np.where(n > 0, 0.5 * (v[lo] + v[hi]), 0.0)
+
+
+def _fit_lines(points: np.ndarray, edge: np.ndarray, n_edges: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares lines through the points (N, 2) of each edge label (N,): points (E, 2) and unit
+    directions (E, 2), refitted once without outliers; `ok` (E,) is False for an edge with fewer than 4 points."""
+    keep = np.ones(len(points), bool)
+    ok = np.bincount(edge, minlength=n_edges) >= 4
+    for it in range(2):
+        e, p = edge[keep], points[keep]
+        n = np.maximum(np.bincount(e, minlength=n_edges), 1)
+        c = np.column_stack([np.bincount(e, p[:, 0], n_edges), np.bincount(e, p[:, 1], n_edges)]) / n[:, None]
+        q = p - c[e]
+        sxx, syy = np.bincount(e, q[:, 0] ** 2, n_edges), np.bincount(e, q[:, 1] ** 2, n_edges)
+        theta = 0.5 * np.arctan2(2.0 * np.bincount(e, q[:, 0] * q[:, 1], n_edges), sxx - syy)  # principal axis
+        d = np.column_stack([np.cos(theta), np.sin(theta)])
+        if it == 0:
+            res = np.abs(q[:, 1] * d[e, 0] - q[:, 0] * d[e, 1])
+            lim = np.maximum(3.0 * _group_median(res, e, n_edges) * 1.4826, 0.05)
+            keep[np.flatnonzero(keep)[res > lim[e]]] = False
+    return c, d, ok & (np.bincount(edge[keep], minlength=n_edges) >= 4)
 
 
 def refine_corners_edges(gray: np.ndarray, corners_px: np.ndarray) -> np.ndarray:
-    """Corners (4, 2) refined as intersections of lines fitted to the four outer border edges (pixels)."""
+    """Corners (4, 2), or (M, 4, 2) of M markers at once, refined as intersections of lines fitted to the four
+    outer border edges (pixels)."""
     corners_px = np.asarray(corners_px, np.float64)
-    centre = corners_px.mean(axis=0)
-    side = float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
+    C = corners_px.reshape(-1, 4, 2)
+    a, b = C, C[:, [1, 2, 3, 0]]  # edge k runs from corner k to corner k + 1
+    lengths = np.linalg.norm(b - a, axis=2)
+    side = lengths.mean(axis=1)
     bit_px = side / 6.0  # 4x4 data bits plus the one-bit border: 6 bits across; larger grids only shrink r
-    lines = []
-    for k in range(4):
-        a, b = corners_px[k], corners_px[(k + 1) % 4]
-        d = (b - a) / max(np.linalg.norm(b - a), 1e-9)
-        inward = np.array([-d[1], d[0]])
-        if inward @ (centre - 0.5 * (a + b)) < 0:
-            inward = -inward
-        line = _fit_line(_edge_points(gray, a, b, inward, bit_px))
-        if line is None:
-            return corners_px  # too few edge samples (tiny or clipped marker): keep the detector's corners
-        lines.append(line)
-    out = np.empty((4, 2))
-    for k in range(4):
-        (c1, d1), (c2, d2) = lines[(k - 1) % 4], lines[k]  # corner k joins edge k-1 (into it) and edge k
-        A = np.column_stack([d1, -d2])
-        if abs(np.linalg.det(A)) < 1e-6:
-            return corners_px
-        u = np.linalg.solve(A, c2 - c1)
-        out[k] = c1 + u[0] * d1
-    if np.max(np.linalg.norm(out - corners_px, axis=1)) > max(2.0, 0.2 * side):
-        return corners_px  # refinement ran off (occluded edge); the raw corners are safer
-    return out
+    d = (b - a) / np.maximum(lengths, 1e-9)[..., None]
+    inward = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    inward[np.sum(inward * (C.mean(axis=1)[:, None] - 0.5 * (a + b)), axis=2) < 0] *= -1.0
+    n = len(C)
+    c, dd, ok = _fit_lines(*_edge_points(gray, a.reshape(-1, 2), b.reshape(-1, 2), inward.reshape(-1, 2),
+                                         np.repeat(bit_px, 4)), 4 * n)
+    c, dd = c.reshape(n, 4, 2), dd.reshape(n, 4, 2)
+    # corner k joins edge k-1 (into it) and edge k: c1 + u d1 = c2 + v d2
+    c1, d1 = c[:, [3, 0, 1, 2]], dd[:, [3, 0, 1, 2]]
+    cross = d1[..., 0] * dd[..., 1] - d1[..., 1] * dd[..., 0]
+    parallel = np.abs(cross) < 1e-6
+    g = c - c1
+    u = (g[..., 0] * dd[..., 1] - g[..., 1] * dd[..., 0]) / np.where(parallel, 1.0, cross)
+    refined = c1 + u[..., None] * d1
+    # keep the detector's corners where an edge had too few samples (tiny or clipped marker), two edges are
+    # parallel, or the refinement ran off (occluded edge): the raw corners are safer there
+    good = ok.reshape(n, 4).all(axis=1) & ~parallel.any(axis=1)
+    good &= np.linalg.norm(refined - C, axis=2).max(axis=1) <= np.maximum(2.0, 0.2 * side)
+    out = np.where(good[:, None, None], refined, C)
+    return out.reshape(corners_px.shape)

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from calibration.camera import CameraModel
@@ -83,6 +82,9 @@ def pose_from_xyz_rpy(xyz_m, rpy_rad) -> np.ndarray:
     return X
 
 
+_ZERO3 = np.zeros(3)
+
+
 def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     X = np.eye(4)
     X[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
@@ -92,6 +94,10 @@ def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 def _rvec_tvec(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cv2.Rodrigues(X[:3, :3])[0].reshape(3), X[:3, 3].copy()
+
+
+def _rms(e: np.ndarray) -> float:
+    return math.sqrt(float(e @ e) / len(e))
 
 
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
@@ -117,6 +123,9 @@ class PartPoseEstimator:
         self.camera = camera
         self.config = config
         self._owner = {m.id: lay.part for lay in layouts for m in lay.markers}
+        # per marker id: corners in M and in P, and X_MP (fixed by the layout, so computed once)
+        self._geometry = {m.id: (marker_corners_M(m.size_m), m.corners_P(), np.linalg.inv(m.X_PM))
+                          for lay in layouts for m in lay.markers}
 
     def wanted_ids(self) -> list[set[int]]:
         """The marker ids of each part, one set per part (the detector's second-pass trigger)."""
@@ -135,10 +144,11 @@ class PartPoseEstimator:
         return out
 
     def _reproj(self, X_CP: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
-        """Per-point reprojection distance (pixels) of obj (N, 3, frame P) under X_CP."""
-        r, t = _rvec_tvec(X_CP)
-        p, _ = cv2.projectPoints(obj, r, t, self.camera.K, self.camera.dist)
-        return np.linalg.norm(p.reshape(-1, 2) - img, axis=1)
+        """Per-point reprojection distance (pixels) of obj (N, 3, frame P) under X_CP (4, 4), or under each of a
+        stack of poses (C, 4, 4) at once: (N,) or (C, N)."""
+        p_C = obj @ np.swapaxes(X_CP[..., :3, :3], -1, -2) + X_CP[..., None, :3, 3]
+        p, _ = cv2.projectPoints(p_C.reshape(-1, 3), _ZERO3, _ZERO3, self.camera.K, self.camera.dist)
+        return np.linalg.norm(p.reshape(p_C.shape[:-1] + (2,)) - img, axis=-1)
 
     def _refine(self, X0: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray:
         r, t = _rvec_tvec(X0)
@@ -166,21 +176,24 @@ class PartPoseEstimator:
         # candidates: both IPPE solutions of every marker, mapped to the part frame
         cands = []
         for d in usable:
-            s = specs[d.marker_id]
-            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(marker_corners_M(s.size_m), d.corners_px, self.camera.K,
-                                                     self.camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            corners_M, _, X_MP = self._geometry[d.marker_id]
+            n, rvecs, tvecs, _ = cv2.solvePnPGeneric(corners_M, d.corners_px, self.camera.K, self.camera.dist,
+                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE)
             for k in range(n):
-                cands.append(_pose(rvecs[k], tvecs[k]) @ np.linalg.inv(s.X_PM))
-        obj_all = np.concatenate([specs[d.marker_id].corners_P() for d in usable])
+                cands.append(_pose(rvecs[k], tvecs[k]) @ X_MP)
+        obj_all = np.concatenate([self._geometry[d.marker_id][1] for d in usable])
         img_all = np.concatenate([d.corners_px for d in usable])
 
         def marker_rms(X: np.ndarray) -> np.ndarray:
-            return np.sqrt(np.mean(self._reproj(X, obj_all, img_all).reshape(-1, 4) ** 2, axis=1))
+            e = self._reproj(X, obj_all, img_all)
+            e = e.reshape(e.shape[:-1] + (-1, 4))  # per marker: its four corners
+            return np.sqrt(np.einsum("...k,...k->...", e, e) / 4.0)
 
         # consensus: the candidate most markers agree with (loose, single-marker poses are noisy), then a joint
         # fit on those markers and a tight re-check of every marker against the joint pose
-        scores = [marker_rms(X) for X in cands]
-        best = max(range(len(cands)), key=lambda i: (int(np.sum(scores[i] < cfg.consensus_px)), -np.mean(scores[i])))
+        scores = marker_rms(np.array(cands))
+        agree, mean_rms = np.sum(scores < cfg.consensus_px, axis=1), np.mean(scores, axis=1)
+        best = max(range(len(cands)), key=lambda i: (int(agree[i]), -float(mean_rms[i])))
         inl = scores[best] < cfg.consensus_px
         for _ in range(2):
             pts = np.repeat(inl, 4)
@@ -195,7 +208,7 @@ class PartPoseEstimator:
         # a marker damaged by glare, an occluder or blocking can spoil a joint fit the others agree on: drop the
         # worst one while the fit is over the limit and others remain
         X, err = sols[0]
-        while float(np.sqrt(np.mean(err ** 2))) > cfg.max_reproj_px and inl.sum() > 1:
+        while _rms(err) > cfg.max_reproj_px and inl.sum() > 1:
             worst = int(np.flatnonzero(inl)[np.argmax(per_all[inl])])
             trial = inl.copy()
             trial[worst] = False
@@ -212,7 +225,7 @@ class PartPoseEstimator:
         pts = np.repeat(inl, 4)
         obj, img = obj_all[pts], img_all[pts]
         per = {d.marker_id: float(per_all[i]) for i, d in zip(np.flatnonzero(inl), usable)}
-        rms = float(np.sqrt(np.mean(err ** 2)))
+        rms = _rms(err)
         ids = [d.marker_id for d in usable]
         if rms > cfg.max_reproj_px:
             return PartPose(lay.part, False, f"pose of part {lay.part!r} does not fit its markers {ids}: "
@@ -220,7 +233,7 @@ class PartPoseEstimator:
         pose = PartPose(lay.part, True, "", X, ids, per, rejected, obj_P=obj, img_px=img)
         if len(sols) > 1:
             pose.alternative_X_CP = sols[1][0]
-            rms2 = float(np.sqrt(np.mean(sols[1][1] ** 2)))
+            rms2 = _rms(sols[1][1])
             if rms2 < max(cfg.ambiguity_ratio * rms, cfg.ambiguity_floor_px):
                 tilt = np.degrees(rotation_angle(X[:3, :3], sols[1][0][:3, :3]))
                 pose.found, pose.ambiguous = False, True
@@ -232,7 +245,9 @@ class PartPoseEstimator:
 
     def _solutions(self, cands: list[np.ndarray], obj: np.ndarray, img: np.ndarray):
         """Distinct LM-refined solutions [(X_CP, per-point error)], best first (distinct: > 5 deg apart)."""
-        scored = sorted(cands, key=lambda X: float(np.mean(self._reproj(X, obj, img) ** 2)))
+        e = self._reproj(np.array(cands), obj, img)
+        mse = np.einsum("ij,ij->i", e, e) / e.shape[1]
+        scored = [cands[i] for i in sorted(range(len(cands)), key=lambda i: float(mse[i]))]
         sols: list[tuple[np.ndarray, np.ndarray]] = []
         for X0 in scored:
             if X0[2, 3] <= 0 or any(rotation_angle(X0[:3, :3], S[:3, :3]) < np.radians(5.0) for S, _ in sols):
@@ -243,7 +258,7 @@ class PartPoseEstimator:
             sols.append((X, self._reproj(X, obj, img)))
             if len(sols) == 2:
                 break
-        sols.sort(key=lambda s: float(np.mean(s[1] ** 2)))
+        sols.sort(key=lambda s: _rms(s[1]))
         return sols
 
     def _spread(self, X: np.ndarray, obj: np.ndarray, sigma_px: float) -> tuple[float, float]:
@@ -329,6 +344,38 @@ def _nearest_placement(X_TP: np.ndarray, placements: np.ndarray) -> tuple[int, f
     return k, float(yaw[k]), float(tilt[k])
 
 
+def _soft_l1_gauss_newton(fun_jac, q0: np.ndarray, f_scale: float, step_tol: np.ndarray,
+                          max_iter: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Minimise sum of soft-L1(r_i) (scale f_scale) by reweighted Gauss-Newton with step halving, until every
+    |step| is below step_tol; returns (q, residuals)."""
+
+    def cost(r: np.ndarray) -> float:
+        return float(np.sum(np.sqrt(1.0 + (r / f_scale) ** 2) - 1.0))
+
+    q = np.asarray(q0, np.float64)
+    r, J = fun_jac(q)
+    c = cost(r)
+    for _ in range(max_iter):
+        w = 1.0 / np.sqrt(1.0 + (r / f_scale) ** 2)  # the loss's derivative: weights of the reweighted problem
+        Jw = J * w[:, None]
+        try:
+            step = -np.linalg.solve(Jw.T @ J, Jw.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        for _ in range(20):
+            r_new, J_new = fun_jac(q + step)
+            c_new = cost(r_new)
+            if c_new <= c:
+                break
+            step = 0.5 * step
+        else:
+            break
+        q, r, J, c = q + step, r_new, J_new, c_new
+        if np.all(np.abs(step) < step_tol):
+            break
+    return q, r
+
+
 def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: np.ndarray,
                   placements_X_TP: np.ndarray, max_tilt_rad: float = np.radians(12.0),
                   max_height_m: float = 0.04, max_reproj_px: float = 1.5,
@@ -356,11 +403,19 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         X[:3, :3], X[:3, 3] = _rz(q[2]), (q[0], q[1], 0.0)
         return X @ placements[k]
 
-    def residual(q: np.ndarray, k: int) -> np.ndarray:
-        X_CP = X_CT @ X_TP_of(q, k)
-        r, t = _rvec_tvec(X_CP)
-        p, _ = cv2.projectPoints(pose.obj_P, r, t, camera.K, camera.dist)
-        return (p.reshape(-1, 2) - pose.img_px).ravel()
+    R_CT, t_CT = X_CT[:3, :3], X_CT[:3, 3]
+    zero = np.zeros(3)
+
+    def project(q: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel residuals (2N,) and their Jacobian (2N, 3) in q = (x, y, yaw); v0: corners in placement k's T."""
+        v = v0 @ _rz(q[2]).T
+        p_C = (v + (q[0], q[1], 0.0)) @ R_CT.T + t_CT
+        p, J = cv2.projectPoints(p_C, zero, zero, camera.K, camera.dist)
+        A = J[:, 3:6].reshape(-1, 2, 3)  # d pixel / d p_C: the Jacobian in tvec at rvec = tvec = 0
+        dp_C = np.empty((len(v), 3, 3))  # d p_C / d (x, y, yaw), per point
+        dp_C[:, :, :2] = R_CT[:, :2]
+        dp_C[:, :, 2] = (v[:, :2] @ np.array([[0.0, 1.0], [-1.0, 0.0]])) @ R_CT[:, :2].T  # R_CT (-v_y, v_x, 0)
+        return (p.reshape(-1, 2) - pose.img_px).ravel(), (A @ dp_C).reshape(-1, 3)
 
     hyps = [pose.X_CP] + ([pose.alternative_X_CP] if pose.alternative_X_CP is not None else [])
     results, misses = [], []
@@ -376,10 +431,10 @@ def snap_to_table(pose: PartPose, camera: CameraModel, X_WC: np.ndarray, X_WT: n
         p = c_T + (p - c_T) * (placements[k][2, 3] - c_T[2]) / (p[2] - c_T[2]) if abs(p[2] - c_T[2]) > 1e-6 else p
         q0 = np.array([p[0] - o[0], p[1] - o[1], yaw])
         # soft-L1 beyond 0.5 px: a few corners damaged by glare or blur do not pull the pose
-        sol = least_squares(residual, q0, args=(k,), x_scale=np.array([0.01, 0.01, 0.1]), method="trf",
-                            loss="soft_l1", f_scale=0.5)
-        rms = float(np.sqrt(np.mean(sol.fun ** 2)))
-        results.append((rms, sol.x, k, tilt, height))
+        v0 = pose.obj_P @ placements[k][:3, :3].T + placements[k][:3, 3]
+        q, res = _soft_l1_gauss_newton(lambda q: project(q, v0), q0, 0.5, np.array([1e-6, 1e-6, 1e-5]))
+        rms = float(np.sqrt(np.mean(res ** 2)))
+        results.append((rms, q, k, tilt, height))
     first = f"{pose.reason}; " if not pose.found and pose.reason else ""
     if not results:
         tilt, height, k = min(misses)
