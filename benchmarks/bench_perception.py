@@ -91,7 +91,7 @@ def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES):
     return times, s, fu, missed
 
 
-def robustness(n_scenes: int, n_frames: int) -> None:
+def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None) -> None:
     """The robustness tables (markdown) over generated conditions; see the module docstring."""
     import cv2
 
@@ -113,11 +113,13 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     lins = [gen.render_linear(sc) for sc in scenes]
     print(f"\nrobustness: {n_scenes} scenes x {n_frames} frames per condition, 1280x720 JPEG (q92 unless the condition "
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
-    runs = ([(c, DetectorConfig()) for c in CONDITIONS]
-            + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
-    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": [], "edge": []}, {}
-    cpu = {"detect": [], "edge": []}
+    sharp = {} if sharp_edge_px is None else {"sharp_edge_px": sharp_edge_px}
+    runs = ([(c, DetectorConfig(**sharp)) for c in CONDITIONS]
+            + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2, **sharp))])
+    rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": [], "edge": [], "always": []}, {}
+    cpu = {"detect": [], "edge": [], "always": []}
     edge = MarkerDetector(DetectorConfig(corner_refinement="edge"))  # the previous default refinement, interleaved
+    always = MarkerDetector(DetectorConfig(sharp_edge_px=0.0))  # the model fit on every marker, interleaved
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
@@ -148,6 +150,9 @@ def robustness(n_scenes: int, n_frames: int) -> None:
                     edge.detect(img, wanted)
                     times["edge"].append(time.perf_counter() - t6)
                     cpu["edge"].append(time.process_time() - c6), cpu["detect"].append(c3 - c2)
+                    t7, c7 = time.perf_counter(), time.process_time()
+                    always.detect(img, wanted)
+                    times["always"].append(time.perf_counter() - t7), cpu["always"].append(time.process_time() - c7)
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -192,6 +197,10 @@ def robustness(n_scenes: int, n_frames: int) -> None:
     print(f"detect with the default refinement against `edge` corners on the same frames, interleaved: "
           f"{np.median(ms['detect']):.1f} vs {np.median(ms['edge']):.1f} ms wall, "
           f"{1000 * np.median(cpu['detect']):.1f} vs {1000 * np.median(cpu['edge']):.1f} ms CPU (median)")
+    print(f"detect with the default (model fit where edge corners are not trusted) against the model fit on every "
+          f"marker (sharp_edge_px 0), interleaved: {np.median(ms['detect']):.1f} vs {np.median(ms['always']):.1f} ms "
+          f"wall, {1000 * np.median(cpu['detect']):.1f} vs {1000 * np.median(cpu['always']):.1f} ms CPU (median); "
+          f"means {1000 * np.mean(cpu['detect']):.1f} vs {1000 * np.mean(cpu['always']):.1f} ms CPU")
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
@@ -207,9 +216,11 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=30)
     ap.add_argument("--frames", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="1 scene x 2 frames per camera row")
+    ap.add_argument("--sharp-edge-px", type=float, default=None,
+                    help="robustness table with this DetectorConfig.sharp_edge_px (0: model fit on every marker)")
     args = ap.parse_args()
     if args.robustness_only:
-        robustness(args.scenes, args.frames)
+        robustness(args.scenes, args.frames, args.sharp_edge_px)
         return
     demo = mtd.load_demo()
     rng = np.random.default_rng(0)

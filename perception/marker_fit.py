@@ -253,3 +253,33 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
     converged = converged or np.max(np.abs(delta[:8])) < _STEP_OK_PX
     ok = converged and contrast > 15.0 and moved <= max(3.0, 0.2 * side) and rel < 0.25
     return MarkerFit(corners if ok else c0, params["S"], params["g"], rel, ok)
+
+
+def edge_width_px(gray: np.ndarray, corners_px: np.ndarray, bit_px: float) -> float:
+    """Blur width (px) of a marker's outer border: per edge the median over profiles across it of the step height over
+    its steepest slope (about 1 px when sharp, the blur length when blurred), the widest of the four edges.
+
+    Profiles reach 0.9 bit either side (border bit inside, quiet zone outside), so the width saturates near 1.8 bits;
+    an edge with too few real steps counts as blurred (inf)."""
+    c = np.asarray(corners_px, np.float64).reshape(4, 2)
+    centre = c.mean(axis=0)
+    r = max(0.9 * bit_px, 1.0)
+    s = np.arange(-r, r + 1e-9, 0.25)
+    t = np.linspace(0.15, 0.85, 16)
+    widest = 0.0
+    for k in range(4):
+        a, b = c[k], c[(k + 1) % 4]
+        d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
+        inward = np.array([-d[1], d[0]])
+        if inward @ (centre - 0.5 * (a + b)) < 0:
+            inward = -inward
+        pts = (a + t[:, None] * (b - a))[:, None, :] - s[None, :, None] * inward
+        prof = cv2.remap(np.asarray(gray, np.float32), pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32),
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        step = prof[:, -2:].mean(axis=1) - prof[:, :2].mean(axis=1)
+        slope = np.max(prof[:, 2:] - prof[:, :-2], axis=1) / 0.5   # over 0.5 px: less noise than one sample
+        good = (step > 20.0) & (slope > 0)
+        if good.sum() < 4:
+            return float("inf")
+        widest = max(widest, float(np.median(step[good] / slope[good])))
+    return widest
