@@ -25,6 +25,8 @@ _MAX_ITER = 8
 _MAX_PIXELS = 2500   # pixels fitted per marker
 _STEP_DONE_PX = 0.02   # a corner step below this ends the fit
 _STEP_OK_PX = 0.05     # a fit out of iterations is kept when its last corner step was below this
+_EDGE_GOOD_FRAC = 0.9    # edge_width_px: share of profiles across an edge that must show a real step
+_EDGE_STEP_SPREAD = 0.7  # edge_width_px: the 10th percentile step height must reach this share of the 90th
 
 
 @dataclass(frozen=True)
@@ -259,11 +261,12 @@ def edge_width_px(gray: np.ndarray, corners_px: np.ndarray, bit_px: float) -> fl
     """Blur width (px) of a marker's outer border: per edge the median over profiles across it of the step height over
     its steepest slope (about 1 px when sharp, the blur length when blurred), the widest of the four edges.
 
-    Profiles reach 0.9 bit either side (border bit inside, quiet zone outside), so the width saturates near 1.8 bits;
-    an edge with too few real steps counts as blurred (inf)."""
+    Profiles reach 0.6 bit either side (inside the border bit and the quiet zone under perspective), so the width
+    saturates near 1.2 bits.
+    An edge whose profiles are not all one clean step (some missing, or step heights uneven along it) gives inf."""
     c = np.asarray(corners_px, np.float64).reshape(4, 2)
     centre = c.mean(axis=0)
-    r = max(0.9 * bit_px, 1.0)
+    r = max(0.6 * bit_px, 1.0)
     s = np.arange(-r, r + 1e-9, 0.25)
     t = np.linspace(0.15, 0.85, 16)
     widest = 0.0
@@ -279,7 +282,8 @@ def edge_width_px(gray: np.ndarray, corners_px: np.ndarray, bit_px: float) -> fl
         step = prof[:, -2:].mean(axis=1) - prof[:, :2].mean(axis=1)
         slope = np.max(prof[:, 2:] - prof[:, :-2], axis=1) / 0.5   # over 0.5 px: less noise than one sample
         good = (step > 20.0) & (slope > 0)
-        if good.sum() < 4:
-            return float("inf")
+        lo, hi = np.percentile(step, [10, 90])
+        if good.mean() < _EDGE_GOOD_FRAC or lo < _EDGE_STEP_SPREAD * hi:
+            return float("inf")   # steps missing or uneven along the edge: occluded, glared or clipped
         widest = max(widest, float(np.median(step[good] / slope[good])))
     return widest
