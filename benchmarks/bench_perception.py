@@ -118,6 +118,7 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
             + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2, **sharp))])
     rows, times, by_size = [], {"decode": [], "detect": [], "estimate": [], "opencv": [], "edge": [], "always": []}, {}
     cpu = {"detect": [], "edge": [], "always": []}
+    cpu_by_cond: dict[str, list[tuple[float, float]]] = {}   # (default, model fit on every marker) CPU s per frame
     edge = MarkerDetector(DetectorConfig(corner_refinement="edge"))  # the previous default refinement, interleaved
     always = MarkerDetector(DetectorConfig(sharp_edge_px=0.0))  # the model fit on every marker, interleaved
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
@@ -153,6 +154,7 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
                     t7, c7 = time.perf_counter(), time.process_time()
                     always.detect(img, wanted)
                     times["always"].append(time.perf_counter() - t7), cpu["always"].append(time.process_time() - c7)
+                    cpu_by_cond.setdefault(cond, []).append((c3 - c2, cpu["always"][-1]))
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -201,6 +203,9 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
           f"marker (sharp_edge_px 0), interleaved: {np.median(ms['detect']):.1f} vs {np.median(ms['always']):.1f} ms "
           f"wall, {1000 * np.median(cpu['detect']):.1f} vs {1000 * np.median(cpu['always']):.1f} ms CPU (median); "
           f"means {1000 * np.mean(cpu['detect']):.1f} vs {1000 * np.mean(cpu['always']):.1f} ms CPU")
+    print("  per condition, median CPU ms default / every marker: " + ", ".join(
+        f"{c} {1000 * np.median([a for a, _ in v]):.1f} / {1000 * np.median([b for _, b in v]):.1f}"
+        for c, v in cpu_by_cond.items()))
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]

@@ -78,8 +78,8 @@ class DetectorConfig:
     image_gamma: float = 1.0
     quiet_zone_frac: float = 1.0 / 6.0
     # `model`: border blur width (px, marker_fit.edge_width_px) up to which edge corners are kept without a fit, once
-    # one fit per image confirmed a linear tone curve; sharp borders measure 1.2-2.4 px, 6 px motion blur and 2 px
-    # defocus 3-6 px on the generated images. 0 fits every marker.
+    # one fit per image confirmed a linear tone curve; sharp borders measure 1.6-2.2 px, 6 px motion blur and 2 px
+    # defocus 3.5-6.7 px on the generated images. 0 fits every marker.
     sharp_edge_px: float = 2.5
 
 
