@@ -6,19 +6,29 @@ gripper, a part still settling) and pauses while everything is at rest, so an id
 physics does not depend on how long the cell thinks between commands. A trajectory ends (`done`) once its last
 sample's time has passed and the joints have settled on its last sample. The physics has no noise: commands
 given at rest give the same motion every time.
+
+The state feed never waits for the physics: the loop leaves a snapshot (joints, grippers, part poses, sim time)
+after every chunk of steps and after any step that ended a motion or changed a gripper (the snapshot comes out
+before the end notice, so a client told `done` already has the state it ended in), and `state()`, `part_poses()`
+and `sim_time_s` read the latest one without the physics lock, so the bridge publishes at its own rate however
+long a step takes (a costly model, a starved CPU). The world does not move between steps, so the snapshot is the
+world now (at most one chunk of sim time old). Commands and stops take the physics lock, which the loop holds for
+a chunk of steps (20 ms of sim time): they wait for one chunk at most.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import threading
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.backends.base import Backend, BackendState, gripper_command, initial_positions
+from drivers.backends.base import Backend, BackendState, SafeStop, gripper_command, initial_positions
 from drivers.backends.faults import FaultSwitches
 from drivers.backends.sim.model import SimModel, build_model
 from drivers.backends.sim.world import SimWorld
@@ -26,10 +36,10 @@ from drivers.base import GripperCommand, Hand, JointTrajectory
 from drivers.errors import DriverError
 from drivers.limits import RobotLimits
 from drivers.messages import FaultMsg
-from drivers.motion import StopProfile, plan_stop, sample
+from drivers.motion import sample
 
 log = logging.getLogger(__name__)
-CHUNK_STEPS = 10              # physics steps per lock hold (20 ms of sim time at 2 ms)
+CHUNK_STEPS = 10              # physics steps per lock hold and pacing decision (20 ms of sim time at 2 ms)
 SETTLE_RAD = 0.002            # a trajectory is done when every joint is this close to its last sample ...
 SETTLE_RAD_S = 0.01           # ... and slower than this
 MAX_SETTLE_S = 1.0            # ... or this long after its last sample (then it ends done anyway; the executor checks)
@@ -39,6 +49,18 @@ IDLE_POLL_S = 0.002          # as fast as possible, at rest: how often to look f
 FD_STEP_S = 1e-3                      # sim s: the finite difference that gives the commanded path's speed
 YIELD_S = 0.0003              # wall pause after each chunk when running as fast as possible
 PART_REST_M_S = 0.005         # parts slower than this count as settled (for the as-fast-as-possible pacing)
+
+
+class _Snapshot(NamedTuple):
+    """The world after a step: joints (rad, rad/s, reference rad/s^2), gripper states, part poses X_WP (P, 4, 4) in
+    part_bodies order, sim time. Replaced whole, never changed."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    grippers: dict[str, str]
+    X_WP: np.ndarray
+    sim_time_s: float
 
 
 @dataclass
@@ -70,15 +92,17 @@ class SimBackend(FaultSwitches, Backend):
         self._traj: JointTrajectory | None = None
         self._t = 0.0
         self._settle_t = 0.0
-        self._stop: StopProfile | None = None
-        self._stop_t = 0.0
-        self._stop_end = ("stopped", "")
+        self._halt = SafeStop(limits)
         self._grippers = {arm: _Gripper() for arm in world.hands}
         self._openings = {arm: world.gripper.max_opening_m for arm in world.hands}
         self._init_faults()
         self._traj_count = 0
         self._contacts: set[tuple[str, str]] = set()
         self._contact_events: list[dict] = []
+        self._events_lock = threading.Lock()      # the contact events alone: taking them never waits for a step
+        self._snap: _Snapshot | None = None       # the latest world, written by the physics (see the docstring)
+        self._ends_due: list[tuple[str, str]] = []   # motions ended in this step: notified after its snapshot
+        self._snap_due = False                    # a gripper changed in this step: snapshot after it
         self.wall_busy_s = 0.0        # wall time spent stepping while busy, and the sim time it covered
         self.sim_busy_s = 0.0
 
@@ -93,6 +117,7 @@ class SimBackend(FaultSwitches, Backend):
         self._reset()
         for _ in range(int(round(SETTLE_AT_OPEN_S / self.sm.model.opt.timestep))):    # parts settle on the table
             self._step(self.sm.model.opt.timestep)
+        self._publish_step()
         log.info("sim model built in %.2f s: %d bodies, %d geoms", time.perf_counter() - t, self.sm.model.nbody,
                  self.sm.model.ngeom)
         self._start_loop(self._loop, "sim-physics")
@@ -103,26 +128,38 @@ class SimBackend(FaultSwitches, Backend):
     def _reset(self) -> None:
         m, d, sm = self.sm.model, self.data, self.sm
         mujoco.mj_resetData(m, d)
+        self._part_body_ids = np.array(list(sm.part_bodies.values()), dtype=int)
         d.qpos[sm.qpos_adr] = self._q0
         for arm in self.world.hands:
             d.qpos[sm.finger_joints[arm]] = self.world.gripper.max_opening_m / 2
         self._set_ctrl()
         mujoco.mj_forward(m, d)
+        self._snapshot()
 
     # ---- state and commands ----------------------------------------------------------------------------------
     def state(self) -> BackendState:
-        with self._lock:
-            d, sm = self.data, self.sm
-            if d is None:
-                return BackendState(self._q0.copy(), np.zeros(len(self._q0)), np.zeros(len(self._q0)),
-                                    {a: "open" for a in self._grippers}, time.time_ns())
-            return BackendState(d.qpos[sm.qpos_adr].copy(), d.qvel[sm.dof_adr].copy(), self._ref[2].copy(),
-                                {a: g.state for a, g in self._grippers.items()}, time.time_ns())
+        """The latest snapshot, stamped now (the world has not moved since); never waits for a physics step."""
+        snap = self._snap
+        if snap is None:
+            return BackendState(self._q0.copy(), np.zeros(len(self._q0)), np.zeros(len(self._q0)),
+                                {a: "open" for a in self._grippers}, time.time_ns())
+        return BackendState(snap.q.copy(), snap.v.copy(), snap.a.copy(), dict(snap.grippers), time.time_ns())
+
+    def _snapshot(self) -> None:
+        """Leave the world as it is now for the state feed (called by whoever steps, under the physics lock)."""
+        d, sm = self.data, self.sm
+        bodies = self._part_body_ids
+        X = np.zeros((len(bodies), 4, 4))
+        X[:, :3, :3] = d.xmat[bodies].reshape(-1, 3, 3)
+        X[:, :3, 3] = d.xpos[bodies]
+        X[:, 3, 3] = 1.0
+        self._snap = _Snapshot(d.qpos[sm.qpos_adr], d.qvel[sm.dof_adr], self._ref[2].copy(),
+                               {a: g.state for a, g in self._grippers.items()}, X, float(d.time))
 
 
     def start(self, traj: JointTrajectory) -> None:
         with self._lock:
-            if self._traj is not None or self._stop is not None:
+            if self._traj is not None or self._halt.active:
                 raise DriverError("sim: a trajectory is already running; stop it first")
             if traj.joint_names != self.names:
                 raise DriverError(f"sim: trajectory joints {traj.joint_names} must be all joints {self.names} in order")
@@ -131,23 +168,18 @@ class SimBackend(FaultSwitches, Backend):
             self._traj_count += 1
 
     def progress_s(self) -> float:
-        with self._lock:
-            return self._t
+        return self._t            # a float written by the physics: read without waiting for its step
 
     def stop(self, reason: str) -> float:
         with self._lock:
-            if self._stop is not None:
-                return max(self._stop.duration_s - self._stop_t, 0.0)
-            if self._traj is None:
-                return 0.0
-            q, _, a = self._ref
-            lim = self.limits
-            # from how the reference really moves (the commanded path's rate of change), not the velocity the
-            # trajectory claims; inside the position limits where it can (the mock's rule)
-            v = (q - sample(self._traj, self._t - FD_STEP_S)[0]) / FD_STEP_S if self._t > 0 else np.zeros_like(q)
-            self._stop = plan_stop(q, v, a, lim.velocity, lim.acceleration, lim.jerk, lim.lower, lim.upper)
-            self._stop_t, self._stop_end, self._traj = 0.0, ("stopped", reason), None
-            return self._stop.duration_s
+            took = self._halt.begin(self._traj is not None, self._ref, self._path_velocity, "stopped", reason)
+            self._traj = None
+            return took
+
+    def _path_velocity(self) -> np.ndarray:
+        """The commanded path's rate of change now (not the velocity the trajectory claims)."""
+        q = self._ref[0]
+        return (q - sample(self._traj, self._t - FD_STEP_S)[0]) / FD_STEP_S if self._t > 0 else np.zeros_like(q)
 
     def gripper(self, hand: Hand, command: GripperCommand, timeout_s: float, opening_m: float | None = None) -> str:
         hand, command = gripper_command(hand, command)
@@ -174,11 +206,11 @@ class SimBackend(FaultSwitches, Backend):
 
     # ---- fault switches (test-only) --------------------------------------------------------------------------
     def check_faults(self, msg: FaultMsg) -> None:
-        """The sim has drop_state, reject_next, delay_s, friction, nudge, topple."""
+        """The sim has drop_state, reject_next, delay_s, friction, nudge, topple, slow_step_s."""
         unsupported = [k for k in ("die_at_fraction", "joint_fault") if getattr(msg, k) is not None]
         if unsupported:
             raise DriverError(f"sim: fault switches {unsupported} exist only on the mock; the sim has drop_state, "
-                              "reject_next, delay_s, friction, nudge, topple")
+                              "reject_next, delay_s, friction, nudge, topple, slow_step_s")
         names = [p.name for p in self.world.parts]
         if msg.nudge is not None and msg.nudge.part not in names:
             raise DriverError(f"nudge part {msg.nudge.part!r} is unknown; valid: {names}")
@@ -231,24 +263,18 @@ class SimBackend(FaultSwitches, Backend):
     # ---- what only a simulation can tell ---------------------------------------------------------------------
     @property
     def sim_time_s(self) -> float:
-        """Simulated time since open (s)."""
-        with self._lock:
-            return 0.0 if self.data is None else float(self.data.time)
+        """Simulated time since open (s), as of the last step."""
+        snap = self._snap
+        return 0.0 if snap is None else snap.sim_time_s
 
     def part_poses(self) -> dict[str, np.ndarray]:
-        """True X_WP of every part (4x4, W)."""
-        with self._lock:
-            out = {}
-            for name, b in self.sm.part_bodies.items():
-                X = np.eye(4)
-                X[:3, :3] = self.data.xmat[b].reshape(3, 3)
-                X[:3, 3] = self.data.xpos[b]
-                out[name] = X
-            return out
+        """True X_WP of every part (4x4, W), as of the last step."""
+        snap = self._snap
+        return {} if snap is None else {n: snap.X_WP[i].copy() for i, n in enumerate(self.sm.part_bodies)}
 
     def take_contact_events(self) -> list[dict]:
         """Contacts that began or ended since the last call: {kind: begin|end, a, b, t_s}."""
-        with self._lock:
+        with self._events_lock:
             out, self._contact_events = self._contact_events, []
             return out
 
@@ -280,15 +306,16 @@ class SimBackend(FaultSwitches, Backend):
             a, b = sorted((self._body_label(m.geom_bodyid[c.geom1]), self._body_label(m.geom_bodyid[c.geom2])))
             if a != b and (a in self.sm.part_bodies or b in self.sm.part_bodies):
                 now.add((a, b))
-        for kind, pairs in (("begin", now - self._contacts), ("end", self._contacts - now)):
-            for a, b in sorted(pairs):
-                self._contact_events.append({"kind": kind, "a": a, "b": b, "t_s": float(d.time)})
+        with self._events_lock:
+            for kind, pairs in (("begin", now - self._contacts), ("end", self._contacts - now)):
+                for a, b in sorted(pairs):
+                    self._contact_events.append({"kind": kind, "a": a, "b": b, "t_s": float(d.time)})
+            del self._contact_events[:-1000]      # nobody listening: keep memory bounded
         self._contacts = now
-        del self._contact_events[:-1000]      # nobody listening: keep memory bounded
 
     # ---- the loop --------------------------------------------------------------------------------------------
     def _busy(self) -> bool:
-        if self._traj is not None or self._stop is not None:
+        if self._traj is not None or self._halt.active:
             return True
         if any(g.state != g.target for g in self._grippers.values()):
             return True
@@ -300,24 +327,18 @@ class SimBackend(FaultSwitches, Backend):
         wall0, sim0 = time.perf_counter(), 0.0
         while self._running.is_set():
             t = time.perf_counter()
-            with self._lock:
-                busy = self._busy()
-                paused = not busy and self.time_factor == 0
-                if not paused:
-                    for _ in range(CHUNK_STEPS):
-                        self._step(dt)
-                    self._update_contacts()
-            if paused:             # as fast as possible and nothing moves: the world waits for the next command
+            stepped, busy = self._chunk(dt)
+            if not stepped:        # as fast as possible and nothing moves: the world waits for the next command
                 wall0, sim0 = time.perf_counter(), 0.0
                 time.sleep(IDLE_POLL_S)
                 continue
             elapsed = time.perf_counter() - t
             if busy:
                 self.wall_busy_s += elapsed
-                self.sim_busy_s += CHUNK_STEPS * dt
+                self.sim_busy_s += stepped * dt
             factor = self.time_factor
             if factor > 0:
-                sim0 += CHUNK_STEPS * dt
+                sim0 += stepped * dt
                 delay = wall0 + sim0 / factor - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
@@ -326,6 +347,36 @@ class SimBackend(FaultSwitches, Backend):
             else:
                 wall0, sim0 = time.perf_counter(), 0.0
                 time.sleep(YIELD_S)             # sleep(0) keeps the GIL from zenoh's callbacks: really yield
+
+    def _chunk(self, dt: float) -> tuple[int, bool]:
+        """CHUNK_STEPS steps under the physics lock, so commands come in between chunks only (as fast as
+        possible, the world pauses at a chunk boundary, the same one for the same commands), or none when
+        everything is at rest and time runs as fast as possible. Returns (steps made, whether something moved)."""
+        with self._lock:
+            busy = self._busy()
+            if not busy and self.time_factor == 0:
+                return 0, False
+            for _ in range(CHUNK_STEPS):
+                self._step(dt)
+                slow = self._faults.slow_step_s
+                if slow:              # fault: a step this slow (a costly model, a starved CPU)
+                    time.sleep(slow)
+                if self._ends_due or self._snap_due:
+                    self._publish_step()
+            self._update_contacts()
+            self._publish_step()
+        return CHUNK_STEPS, busy
+
+    def _publish_step(self) -> None:
+        """Snapshot the world, then let the end notices of the steps since out (under the physics lock)."""
+        self._snapshot()
+        self._snap_due = False
+        ends, self._ends_due = self._ends_due, []
+        for kind, message in ends:
+            super()._notify_end(kind, message)
+
+    def _notify_end(self, kind: str, message: str = "") -> None:
+        self._ends_due.append((kind, message))      # out with the snapshot of the step that ended it
 
     def _set_ctrl(self) -> None:
         d, sm = self.data, self.sm
@@ -338,13 +389,10 @@ class SimBackend(FaultSwitches, Backend):
     def _step(self, dt: float) -> None:
         if self._traj is not None:
             self._advance(dt)
-        elif self._stop is not None:
-            self._stop_t += dt
-            self._ref = list(self._stop.at(self._stop_t))
-            if self._stop_t >= self._stop.duration_s:
-                kind, msg = self._stop_end
-                self._stop = None
-                self._notify_end(kind, msg)
+        elif self._halt.active:
+            self._ref, end = self._halt.advance(dt)
+            if end is not None:
+                self._notify_end(*end)
         self._set_ctrl()
         mujoco.mj_step(self.sm.model, self.data)
         self._update_grippers()
@@ -381,3 +429,4 @@ class SimBackend(FaultSwitches, Backend):
                 done = (slow and elapsed > 0.05) or elapsed > 3 * self.world.gripper.close_time_s
             if done:
                 g.state = g.target
+                self._snap_due = True
