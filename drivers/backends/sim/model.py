@@ -2,7 +2,10 @@
 
 Contact groups (MuJoCo contype/conaffinity bits): parts touch everything; fingers and palms touch parts and the
 table; the arm links touch parts only (the planner keeps them clear of the table and of each other, and their
-boxes are coarse). Robot joints are position-servoed (PD on the commanded q and qd, gravity compensated); the
+boxes are coarse). A part touches the table through its convex hull, which is exact against a plane, and
+everything else through its convex pieces (a part with a bore on the table makes 4 contacts, not 4 per piece).
+
+Robot joints are position-servoed (PD on the commanded q and qd, gravity compensated); the
 URDF's effort limit bounds each joint's total actuator torque and its velocity limit bounds the commanded qd
 (MuJoCo's URDF import drops velocity limits). Fingers are force-limited position servos along the closing axis y_G.
 """
@@ -22,7 +25,7 @@ from drivers.backends.sim.decompose import convex_pieces
 from drivers.backends.sim.world import SimWorld
 from drivers.errors import DriverError
 
-PART, TABLE, HAND, ARM = 1, 2, 4, 8
+PART, TABLE, HAND, ARM, HULL = 1, 2, 4, 8, 16
 ARMATURE = 0.05              # kg m^2 reflected rotor inertia per joint (stabilises the stiff servo)
 FINGER_MASS_KG = 0.05
 FINGER_KP = 2000.0           # N/m; saturates at the grip force
@@ -148,7 +151,7 @@ def _add_table(spec: mujoco.MjSpec, world: SimWorld, mu: float) -> None:
     hx, hy = (t.x_range_m[1] - t.x_range_m[0]) / 2, (t.y_range_m[1] - t.y_range_m[0]) / 2
     g = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, t.thickness_m / 2],
                                 pos=[cx, cy, t.height_m - t.thickness_m / 2])
-    g.contype, g.conaffinity, g.friction = TABLE, PART | HAND, [mu, 0.005, 0.0001]
+    g.contype, g.conaffinity, g.friction = TABLE, HULL | HAND, [mu, 0.005, 0.0001]
 
 
 def _add_hand(spec: mujoco.MjSpec, world: SimWorld, arm: str, link: str, mu: float) -> None:
@@ -200,10 +203,16 @@ def _add_part(spec: mujoco.MjSpec, part, mu: float) -> None:
     body.ipos = list(part.com_m)
     inertia = np.asarray(part.inertia_kg_m2)
     body.fullinertia = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
-    for k, (v, f) in enumerate(convex_pieces(mesh)):
-        name = f"{part.name}_hull{k}"
+    pieces = convex_pieces(mesh)
+    if len(pieces) == 1:         # convex: the one piece is the hull too
+        groups = [(f"{part.name}_hull0", pieces[0], PART | HULL, PART | HAND | ARM | TABLE)]
+    else:
+        hull = mesh.convex_hull
+        groups = [(f"{part.name}_hull{k}", vf, PART, PART | HAND | ARM) for k, vf in enumerate(pieces)]
+        groups.append((f"{part.name}_table_hull", (hull.vertices, hull.faces), HULL, TABLE))
+    for name, (v, f), contype, conaffinity in groups:
         spec.add_mesh(name=name, uservert=np.asarray(v, float).ravel().tolist(),
                       userface=np.asarray(f, int).ravel().tolist())
         g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, mass=0.0)
-        g.contype, g.conaffinity, g.condim = PART, PART | TABLE | HAND | ARM, 4
+        g.contype, g.conaffinity, g.condim = contype, conaffinity, 4
         g.friction = [mu, PAD_TORSION, 0.0001]
