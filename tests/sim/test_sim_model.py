@@ -130,13 +130,16 @@ def test_tilted_faces_are_not_boxes():
 
 @pytest.mark.slow
 def test_coacd_keeps_a_round_bore_open_and_is_cached(tmp_path):
-    """CoACD pieces of a bored block: nothing fills the bore; together they hold the solid; cached by content."""
+    """CoACD pieces of a bored block turned off the axes (no exact boxes or prisms): nothing fills the bore;
+    together they hold the solid; cached by content."""
+    tilt = trimesh.transformations.rotation_matrix(np.radians(20), [1, 0, 0])
     mesh = _round_hole_block()
+    mesh.apply_transform(tilt)
     pieces = convex_pieces(mesh, cache=tmp_path)
     # the bore (r 13 mm from z 10 mm up), less 1 mm at its wall
     r, a = np.meshgrid(np.linspace(0, 0.012, 5), np.linspace(0, 2 * np.pi, 12, endpoint=False))
     bore = np.array([[ri * np.cos(ai), ri * np.sin(ai), z] for ri, ai in zip(r.ravel(), a.ravel())
-                     for z in np.linspace(0.0115, 0.0395, 5)])
+                     for z in np.linspace(0.0115, 0.0395, 5)]) @ tilt[:3, :3].T
     _pocket_open_and_solid_covered(mesh, pieces, bore)
     again = convex_pieces(mesh, cache=tmp_path)
     assert all(np.array_equal(x[0], y[0]) for x, y in zip(pieces, again))

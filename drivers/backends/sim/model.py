@@ -28,8 +28,12 @@ from drivers.errors import DriverError
 PART, TABLE, HAND, ARM, HULL = 1, 2, 4, 8, 16
 ARMATURE = 0.05              # kg m^2 reflected rotor inertia per joint (stabilises the stiff servo)
 FINGER_MASS_KG = 0.05
-FINGER_KP = 2000.0           # N/m; saturates at the grip force
+FINGER_KP = 5000.0           # N/m: closing aims 1 cm past shut, > 40 N however thin the part (the force limit
+FINGER_KV = 200.0            # N s/m    then sets the squeeze)
 PAD_SOLREF = [0.004, 1.0]    # stiff pad contact (time constant 2 x the 2 ms step): a grasp barely yields
+# MuJoCo's contact stiffness scales with the contact's effective mass: with its default impedance (0.95) a 40 N
+# squeeze pushes the pads 5 mm into a 4 g pin. Impedance near 1 keeps a pad within ~0.2 mm of any part's surface.
+PAD_SOLIMP = [0.99, 0.999, 0.001, 0.5, 2.0]
 NOSLIP_ITERATIONS = 0        # post-solve that removes the soft contacts' slow creep in a static grasp
 PAD_TORSION = 0.01           # torsional friction (m) of a pad patch: holds a part against turning in the grasp
 
@@ -180,9 +184,10 @@ def _add_hand(spec: mujoco.MjSpec, world: SimWorld, arm: str, link: str, mu: flo
                        mass=FINGER_MASS_KG)
         g.contype, g.conaffinity, g.condim = HAND, PART | TABLE, 4
         g.friction = [mu, PAD_TORSION, 0.0001]
-        g.solref = PAD_SOLREF
+        g.solref, g.solimp = PAD_SOLREF, PAD_SOLIMP
+        g.priority = 1           # a pad-part contact takes the pad's parameters, not their mean with the part's
         a = spec.add_actuator(name=f"{arm}_finger_{i}", target=f"{arm}_finger_{i}", trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.set_to_position(kp=FINGER_KP, kv=FINGER_KP * 0.1)
+        a.set_to_position(kp=FINGER_KP, kv=FINGER_KV)
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         a.forcerange = [-gr.grip_force_n, gr.grip_force_n]
     # the jaws are geared together (a parallel gripper): a grasp centres the part between the pads
