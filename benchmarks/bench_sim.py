@@ -202,7 +202,9 @@ def generation_rows(names: list[str] | None, demo: bool, catalogue: bool) -> lis
                 warm = time.perf_counter() - t
             finally:
                 os.environ["XDG_CACHE_HOME"] = old or ""
-            pieces = {p.name: sum(1 for g in range(sm.model.ngeom) if sm.model.geom_bodyid[g] == b)
+            names = [sm.model.geom(g).name for g in range(sm.model.ngeom)]     # the table hull is no piece
+            pieces = {p.name: sum(1 for g in range(sm.model.ngeom) if sm.model.geom_bodyid[g] == b
+                                  and not names[g].endswith("_table_hull"))
                       for p, b in zip(world.parts, sm.part_bodies.values())}
             rows.append((name, f"{cold:.2f}", f"{warm:.2f}", ", ".join(f"{n} {k}" for n, k in pieces.items())))
     return rows
