@@ -156,6 +156,18 @@ def storyboard_rows() -> None:
     row(f"storyboard ({name.strip()})", value, 3.0, "s")
 
 
+def sim_rows() -> None:
+    """Cold sim model generation (demo and catalogue cells) and the catalogue executed in physics (minutes)."""
+    import bench_sim
+
+    gen = bench_sim.generation_rows(None, True, True)
+    worst = max(gen, key=lambda r: float(r[1]))
+    row("sim model generation, cold, slowest cell", float(worst[1]), 10.0, "s", note=worst[0])
+    _, solved, assembled, _ = bench_sim.catalogue_rows(None)
+    row("solved catalogue plans assembled in physics (2 mm / 2°)", 100.0 * assembled / max(solved, 1), 95.0, "%",
+        below=False, fmt="{:.0f}", note=f"{assembled} of {solved}")
+
+
 def peer_rows(queries: int, ik_targets: int) -> None:
     import bench_peers
 
@@ -174,14 +186,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats and peer queries (a few minutes less)")
     ap.add_argument("--skip", default="", help="comma-separated groups to skip: startup,planner,replan,"
-                                               "foundation,perception,timing,storyboard,peers")
+                                               "foundation,perception,timing,storyboard,sim,peers")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     load0 = os.getloadavg()[0]
     groups = {"startup": lambda: startup(1 if args.quick else 3), "planner": planner_rows,
               "replan": lambda: replan_rows(6 if args.quick else 12), "foundation": foundation_rows,
               "perception": perception_rows, "timing": timing_rows, "storyboard": storyboard_rows,
-              "peers": lambda: peer_rows(10 if args.quick else 30, 200 if args.quick else 1000)}
+              "sim": sim_rows, "peers": lambda: peer_rows(10 if args.quick else 30, 200 if args.quick else 1000)}
     for name, fn in groups.items():
         if name in skip:
             continue
