@@ -232,11 +232,19 @@ def _merge_convex(verts: np.ndarray, tris: np.ndarray) -> list[list[int]]:
 
 
 def _prism(poly: np.ndarray, h0: float, h1: float, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """The convex polygon (K,2) in (u, v) extruded from h0 to h1 along `axis`: vertices (2K,3) and faces."""
+    """The convex counter-clockwise polygon (K,2) in (u, v) extruded from h0 to h1 along `axis`: vertices (2K,3)
+    and outward-facing triangles."""
+    prev, nxt = np.roll(poly, 1, axis=0), np.roll(poly, -1, axis=0)
+    turn = (poly[:, 0] - prev[:, 0]) * (nxt[:, 1] - poly[:, 1]) - (poly[:, 1] - prev[:, 1]) * (nxt[:, 0] - poly[:, 0])
+    poly = poly[np.abs(turn) > 1e-12 * np.ptp(poly, axis=0).max() ** 2]      # drop collinear vertices
     k = len(poly)
     u, v = (axis + 1) % 3, (axis + 2) % 3
     verts = np.zeros((2 * k, 3))
     verts[:, u], verts[:, v] = np.tile(poly[:, 0], 2), np.tile(poly[:, 1], 2)
     verts[:k, axis], verts[k:, axis] = h0, h1
-    hull = trimesh.Trimesh(verts).convex_hull
-    return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
+    i = np.arange(1, k - 1)
+    bottom = np.column_stack([np.zeros_like(i), i + 1, i])
+    top = np.column_stack([np.full_like(i, k), k + i, k + i + 1])
+    j, j1 = np.arange(k), (np.arange(k) + 1) % k
+    sides = np.concatenate([np.column_stack([j, j1, k + j1]), np.column_stack([j, k + j1, k + j])])
+    return verts, np.concatenate([bottom, top, sides]).astype(np.int64)
