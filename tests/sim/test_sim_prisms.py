@@ -147,3 +147,29 @@ def test_pin_drops_into_the_blind_hole_and_rests_on_its_floor(tmp_path):
     assert tilt < 2.0
     dof = sm.part_dof["pin"]
     assert np.linalg.norm(d.qvel[dof:dof + 3]) < 1e-3          # at rest
+
+
+def test_bored_block_meets_the_table_through_its_hull(tmp_path):
+    """A block with a through bore resting on the table makes 4 table contacts (its hull's face), not 4 per prism
+    around the bore (200 before); a part's pieces never touch the table."""
+    world = sim_world(Cell.load(ASSETS / "demo_cell.yaml"))
+    bored = trimesh.boolean.difference([_box(0.06, 0.06, 0.04), _cyl(0.011, -0.001, 0.041)], engine="manifold")
+    path = tmp_path / "bored.stl"
+    bored.export(path)
+    X = np.eye(4)
+    X[:3, 3] = [0.42, -0.27, world.table.height_m + 0.0005]
+    part = SimPart(name="bored", mesh=path, mass_kg=1200 * bored.volume, com_m=tuple(bored.center_mass),
+                   inertia_kg_m2=tuple(map(tuple, bored.moment_inertia * 1200)), X_WP=X.tolist())
+    sm = build_model(world.model_copy(update={"parts": (part,)}), CONTROLLER_ORDER)
+    m, d = sm.model, mujoco.MjData(sm.model)
+    d.qpos[sm.qpos_adr] = d.ctrl[sm.act_pos] = rest_in_controller_order(Cell.load(ASSETS / "demo_cell.yaml"))
+    mujoco.mj_forward(m, d)
+    for _ in range(int(0.3 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+    on_table = [c for c in d.contact[:d.ncon] if table in (c.geom1, c.geom2)]
+    assert 1 <= len(on_table) <= 4
+    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, c.geom1 + c.geom2 - table) for c in on_table}
+    assert names == {"bored_table_hull"}
+    assert abs(d.xpos[sm.part_bodies["bored"]][2] - world.table.height_m) < 2e-4      # resting on the table
+    assert sum(1 for g in range(m.ngeom) if m.geom_bodyid[g] == sm.part_bodies["bored"]) == 64 + 1
