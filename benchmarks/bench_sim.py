@@ -223,7 +223,7 @@ def main() -> int:
     ap.add_argument("--demo-only", action="store_true")
     ap.add_argument("--catalogue-only", action="store_true")
     ap.add_argument("--generation-catalogue", action="store_true",
-                    help="also time every catalogue cell's cold model generation (minutes of CoACD)")
+                    help="also time every catalogue cell's cold model generation")
     ap.add_argument("catalogue", nargs="*", metavar="CASE",
                     help="catalogue cases to run (default: every solvable one)")
     args = ap.parse_args()
