@@ -119,10 +119,13 @@ def foundation_rows() -> None:
     q[:, idx] = rng.uniform(robot.lower[idx], robot.upper[idx], (1000, 6))
     X = np.stack([robot.fk_tcp(Arm.RIGHT, qi) for qi in q])
     ik.solve(X[:10], q_base=cell.q_rest)
-    t = time.perf_counter()
-    ik.solve(X, q_base=cell.q_rest)
-    row("batched IK, 1000 random targets, right arm", 1000 / (time.perf_counter() - t), 20000, "targets/s",
-        below=False, fmt="{:,.0f}")
+    times = []
+    for _ in range(3):     # the median of three: the first large batch also pays for fresh memory
+        t = time.perf_counter()
+        ik.solve(X, q_base=cell.q_rest)
+        times.append(time.perf_counter() - t)
+    row("batched IK, 1000 random targets, right arm (median of 3)", 1000 / statistics.median(times), 20000,
+        "targets/s", below=False, fmt="{:,.0f}")
 
 
 def perception_rows() -> None:
@@ -157,6 +160,23 @@ def storyboard_rows() -> None:
 
 
 def sim_rows() -> None:
+    """`cell demo --backend sim` (teach, closed-loop run in MuJoCo): the physics' real-time factor while the robot
+    moves, the X_AB error measured in the physics, and the demo's wall time."""
+    from cell.demo import write_demo_cell
+    from cell.demo_sim import SIM_LEASE_MS, sim_demo
+
+    with tempfile.TemporaryDirectory(prefix="run-all-sim-") as tmp:
+        out = Path(tmp)
+        t = time.perf_counter()
+        s = sim_demo(out, quiet=True, cell_path=write_demo_cell(out, lease_ms=SIM_LEASE_MS))
+        wall = time.perf_counter() - t
+    row("sim demo: physics real-time factor while moving", s["sim_real_time_factor"], 5.0, "x", below=False,
+        note=f"{s['status']}, {wall:.0f} s demo wall")
+    row("sim demo: X_AB error in the physics", s["physics_relative_pose_error_mm"], 2.0, "mm",
+        note=f"{s['physics_relative_pose_error_deg']} deg")
+
+
+def sim_catalogue_rows() -> None:
     """Cold sim model generation (demo and catalogue cells) and the catalogue executed in physics (minutes)."""
     import bench_sim
 
@@ -186,14 +206,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats and peer queries (a few minutes less)")
     ap.add_argument("--skip", default="", help="comma-separated groups to skip: startup,planner,replan,"
-                                               "foundation,perception,timing,storyboard,sim,peers")
+                                               "foundation,perception,timing,storyboard,sim,sim_catalogue,peers")
     args = ap.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     load0 = os.getloadavg()[0]
     groups = {"startup": lambda: startup(1 if args.quick else 3), "planner": planner_rows,
               "replan": lambda: replan_rows(6 if args.quick else 12), "foundation": foundation_rows,
-              "perception": perception_rows, "timing": timing_rows, "storyboard": storyboard_rows,
-              "sim": sim_rows, "peers": lambda: peer_rows(10 if args.quick else 30, 200 if args.quick else 1000)}
+              "perception": perception_rows, "timing": timing_rows, "storyboard": storyboard_rows, "sim": sim_rows,
+              "sim_catalogue": sim_catalogue_rows,
+              "peers": lambda: peer_rows(10 if args.quick else 30, 200 if args.quick else 1000)}
     for name, fn in groups.items():
         if name in skip:
             continue

@@ -48,7 +48,7 @@ from planner.problem import AssemblyProblem, PlannerOptions
 from planner.realize import MotionFailed, PathRealizer, grasp_of, hold_of
 from planner.regrasp import Layer, LayerKind, RegraspGraph
 from planner.robot import Arm
-from planner.session import PlannerSession, digest, grasps_digest, part_digest, world_key
+from planner.session import AccessibleRows, PlannerSession, digest, grasps_digest, part_digest, world_key
 
 __all__ = ["AssemblyProblem", "PlannerOptions", "PlannerSession", "plan_assembly"]
 
@@ -80,16 +80,16 @@ class _Planner:
         self.ws = problem.world.workspace()
         self.timings = {"assembly_level": 0.0, "start_layers": 0.0, "intermediate_layers": 0.0}
         self._grasp_keys = {name: grasps_digest(g) for name, g in problem.grasps.items()}
+        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
         self.realizer = PathRealizer(self.robot, self.ws, options, self._motion_options, self._timed,
                                      self._roadmap if options.roadmap is not None else None,
-                                     self.session.kinematics)
+                                     self.session.kinematics, self.session.scene_answers(self.world_key))
         self._reach_context: str | None = None
         self._one_arm_tries: dict[tuple, dict[Arm, tuple[dict, list]]] = {}   # per (base, candidate, part)
         self._one_arm_results: dict[tuple, tuple | None] = {}   # one-arm answers (+ path cost), reused by pass 2
         self._handover_results: dict[tuple, tuple | None] = {}   # two-arm answers by the same key
         self._handover_pass = False
         self._handovers = HandoverSearch(self)
-        self.world_key = world_key(problem.world)     # content key of the world in every session cache key
         self._access: GraspAccessibility | None = None
 
     @property
@@ -116,6 +116,29 @@ class _Planner:
         else:
             self.stats["accessible_cache_hits"] += 1
         return hit
+
+    def _accessible_subset(self, part: str, X_WP: np.ndarray, grasps: GraspSet, others: dict[str, np.ndarray],
+                           grasps_key: str, only_ids: np.ndarray | None = None) -> AccessibleGrasps:
+        """`_accessible` for a grasp subset (an intermediate layer's tier), testing only the grasps no earlier
+        subset at this pose among these other parts tested (`AccessibleRows`); its `removed` counts stay empty."""
+        key = PlannerSession.accessible_key(self.world_key, part, X_WP, self.p.q_start, grasps_key, None,
+                                            self.o.approach_distance_m, others)
+        rows = self.session.accessible_rows.get(key)
+        if rows is None:
+            rows = AccessibleRows(len(grasps), self.robot.nq, tuple(self.access.settings.arms))
+            self.session.accessible_rows[key] = rows
+        offered = np.ones(len(grasps), bool) if only_ids is None else np.isin(grasps.ids, only_ids)
+        todo = offered & ~rows.decided
+        if todo.any():
+            self.stats["accessible_cache_misses"] += 1
+            reach = self._reach_table(part, X_WP, grasps, grasps_key)
+            rows.record(todo, self.access.accessible(part, X_WP, grasps, others, reach=reach,
+                                                     only_ids=grasps.ids[todo]), grasps)
+            if reach.dirty and self.p.reach_cache is not None:
+                self.p.reach_cache.store(self._reach_disk_key(part, X_WP, grasps), reach)
+        else:
+            self.stats["accessible_cache_hits"] += 1
+        return rows.answer(part, X_WP, offered, grasps)
 
     def _reach_table(self, part: str, X_WP: np.ndarray, grasps: GraspSet, grasps_key: str):
         """The part's reach table at X_WP for `grasps`: from the session, else the disk cache, else a new one."""
@@ -437,7 +460,7 @@ class _Planner:
             # each arm keeps the opening it last had (it let go of the base with it) while the other part moves
             jaws = {**jaws, **{s.arm: s.opening_m for s in base_segments}}
         second = self._plan_part(c, c.other, p.initial_poses[c.other], self._goal_layers(c, base=False),
-                                 {**fixed, c.base: X_WA_final}, q, insertion=True, jaws=jaws)
+                                 {**fixed, c.base: _planned(X_WA_final, c.X_WA)}, q, insertion=True, jaws=jaws)
         if second is None:
             return False
         other_segments, parts[c.other], X_WB_final = second
@@ -592,7 +615,7 @@ class _Planner:
         layers = []
         for ip in poses:
             self._check_time()
-            acc = self._accessible(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
+            acc = self._accessible_subset(part, ip.X_WP, grasps, others, grasps_key, only_ids=useful)
             layer = self._layer(intermediate_name(ip.id), LayerKind.INTERMEDIATE, part, ip.X_WP, acc, arm,
                                 placement_id=ip.placement_id, yaw_rad=ip.yaw_rad)
             if len(layer.hold_ids):
@@ -605,6 +628,14 @@ class _Planner:
         """`PathRealizer.realize` for the part's grasps; `jaws` defaults to every arm's jaws fully open."""
         jaws = jaws if jaws is not None else {a: self.robot.gripper.max_opening_m for a in Arm}
         return self.realizer.realize(part, self.p.grasps[part], arm, graph, path, others, q0, insertion, jaws)
+
+
+def _planned(X_reached: np.ndarray, X_planned: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """The planned pose where the reached one (FK of the polished release, within ~1e-8 m) matches it to `tol`
+    (m, and rad-sized rotation entries): the second part is then planned against the same base pose whichever
+    grasp placed the base, so its session caches serve re-plans in which only the base's start moved."""
+    X_reached, X_planned = np.asarray(X_reached, float), np.asarray(X_planned, float)
+    return X_planned if np.abs(X_reached - X_planned).max() <= tol else X_reached
 
 
 def _turns(grasps, rows: list[int]) -> np.ndarray:
