@@ -81,6 +81,7 @@ class ZenohRobotDriver(RobotDriver):
         self._handles: dict[str, _Handle] = {}
         self._state: RobotState | None = None
         self._state_rx = 0.0
+        self._state_fresh = threading.Event()  # set by each joint state received
         self._bridge_alive = threading.Event()
         self.on_connection_lost = None         # optional callable(message) run on zenoh's thread
 
@@ -134,6 +135,7 @@ class ZenohRobotDriver(RobotDriver):
         try:
             self._state = m.state_from_msg(m.decode(m.JointStateMsg, sample.payload.to_bytes()))
             self._state_rx = time.monotonic()
+            self._state_fresh.set()
         except DriverError as exc:
             log.warning("ignoring bad joint state: %s", exc)
 
@@ -181,6 +183,12 @@ class ZenohRobotDriver(RobotDriver):
         if self._state is None:
             raise DriverError("no joint state received yet from the bridge")
         age = time.monotonic() - self._state_rx
+        if age > self.state_max_age_s:
+            # a caller that held Python's lock (planning, perception) kept the state callback from running: give the
+            # feed one more limit to deliver a sample before declaring it lost
+            self._state_fresh.clear()
+            self._state_fresh.wait(self.state_max_age_s)
+            age = time.monotonic() - self._state_rx
         if age > self.state_max_age_s:
             raise DriverError(f"joint state is {age:.2f} s old (limit {self.state_max_age_s} s): state feedback lost")
         return self._state

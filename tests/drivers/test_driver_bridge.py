@@ -187,6 +187,25 @@ def test_gripper_takes_its_time_and_shows_in_the_state(shared_bridge, h):
             drv.gripper("middle", "close")
 
 
+def test_a_caller_that_held_pythons_lock_still_gets_a_fresh_state_not_feedback_lost(shared_bridge, h):
+    """Planning or perception in C code can hold Python's lock longer than the state age limit; the feed is fine,
+    only its callback could not run. state() gives the callback a chance before it declares the feed lost."""
+    import sys
+    with shared_bridge.client() as drv:
+        assert h.wait_until(lambda: drv.last_state is not None, 2.0)
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(5.0)           # this thread keeps the lock while it computes, as a C call would
+        try:
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 0.8:
+                pass
+            state = drv.state()
+        finally:
+            sys.setswitchinterval(interval)
+        assert time.monotonic() - drv._state_rx < drv.state_max_age_s
+        assert state is drv.last_state
+
+
 @pytest.mark.slow
 def test_fault_switches_reject_drop_feedback_and_joint_fault(shared_bridge, h):
     with shared_bridge.client() as drv:
