@@ -94,7 +94,7 @@ def run(w, h, f, dist_m, demo, rng, n_scenes=N_SCENES, n_frames=N_FRAMES, cpu_ti
     return times, s, fu, missed
 
 
-def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None) -> None:
+def robustness(n_scenes: int, n_frames: int) -> None:
     """The robustness tables (markdown) over generated conditions; see the module docstring."""
     import cv2
 
@@ -116,15 +116,12 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
     lins = [gen.render_linear(sc) for sc in scenes]
     print(f"\nrobustness: {n_scenes} scenes x {n_frames} frames per condition, 1280x720 JPEG (q92 unless the condition "
           f"sets it), truth camera; rendered in {time.perf_counter() - t0:.0f} s; load {os.getloadavg()[0]:.1f}")
-    sharp = {} if sharp_edge_px is None else {"sharp_edge_px": sharp_edge_px}
-    runs = ([(c, DetectorConfig(**sharp)) for c in CONDITIONS]
-            + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2, **sharp))])
+    runs = ([(c, DetectorConfig()) for c in CONDITIONS]
+            + [("gamma_2.2 (image_gamma 2.2)", DetectorConfig(image_gamma=2.2))])
     rows, by_size = [], {}
-    times = {k: [] for k in ("decode", "detect", "estimate", "opencv", "edge", "always", "cpu detect", "cpu estimate",
-                             "cpu opencv", "cpu edge", "cpu always")}
-    cpu_by_cond: dict[str, list[tuple[float, float]]] = {}   # (default, model fit on every marker) CPU s per frame
+    times = {k: [] for k in ("decode", "detect", "estimate", "opencv", "edge", "cpu detect", "cpu estimate",
+                             "cpu opencv", "cpu edge")}
     edge = MarkerDetector(DetectorConfig(corner_refinement="edge"))  # the previous default refinement, interleaved
-    always = MarkerDetector(DetectorConfig(sharp_edge_px=0.0))  # the model fit on every marker, interleaved
     plain = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))  # the peer, interleaved
     bins = [0, 16, 20, 26, 32, 1e9]
     for name, config in runs:
@@ -157,11 +154,6 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
                     edge.detect(img, wanted)
                     times["edge"].append(time.perf_counter() - t6)
                     times["cpu edge"].append(time.process_time() - c6)
-                    t7, c7 = time.perf_counter(), time.process_time()
-                    always.detect(img, wanted)
-                    times["always"].append(time.perf_counter() - t7)
-                    times["cpu always"].append(time.process_time() - c7)
-                    cpu_by_cond.setdefault(cond, []).append((c3 - c2, times["cpu always"][-1]))
                     seen = {d.marker_id for d in dets}
                     for m in sc.marker_corners_px:
                         if m in sc.occluded_ids:
@@ -212,13 +204,6 @@ def robustness(n_scenes: int, n_frames: int, sharp_edge_px: float | None = None)
     print(f"detect with the default refinement against `edge` corners on the same frames, interleaved: "
           f"{np.median(ms['detect']):.1f} vs {np.median(ms['edge']):.1f} ms wall, "
           f"{np.median(ms['cpu detect']):.1f} vs {np.median(ms['cpu edge']):.1f} ms CPU (median)")
-    print(f"detect with the default (model fit where edge corners are not trusted) against the model fit on every "
-          f"marker (sharp_edge_px 0), interleaved: {np.median(ms['detect']):.1f} vs {np.median(ms['always']):.1f} ms "
-          f"wall, {np.median(ms['cpu detect']):.1f} vs {np.median(ms['cpu always']):.1f} ms CPU (median); "
-          f"means {np.mean(ms['cpu detect']):.1f} vs {np.mean(ms['cpu always']):.1f} ms CPU")
-    print("  per condition, median CPU ms default / every marker: " + ", ".join(
-        f"{c} {1000 * np.median([a for a, _ in v]):.1f} / {1000 * np.median([b for _, b in v]):.1f}"
-        for c, v in cpu_by_cond.items()))
     print("\nmarker detection rate by projected size (px, square root of the imaged area), "
           "markers facing the camera and not occluded")
     labels = ["< 16", "16-20", "20-26", "26-32", ">= 32"]
@@ -234,11 +219,9 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=30)
     ap.add_argument("--frames", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="1 scene x 2 frames per camera row")
-    ap.add_argument("--sharp-edge-px", type=float, default=None,
-                    help="robustness table with this DetectorConfig.sharp_edge_px (0: model fit on every marker)")
     args = ap.parse_args()
     if args.robustness_only:
-        robustness(args.scenes, args.frames, args.sharp_edge_px)
+        robustness(args.scenes, args.frames)
         return
     demo = mtd.load_demo()
     rng = np.random.default_rng(0)

@@ -25,8 +25,6 @@ _MAX_ITER = 8
 _MAX_PIXELS = 2500   # pixels fitted per marker
 _STEP_DONE_PX = 0.02   # a corner step below this ends the fit
 _STEP_OK_PX = 0.05     # a fit out of iterations is kept when its last corner step was below this
-_EDGE_GOOD_FRAC = 0.9    # edge_width_px: share of profiles across an edge that must show a real step
-_EDGE_STEP_SPREAD = 0.7  # edge_width_px: the 10th percentile step height must reach this share of the 90th
 
 
 @dataclass(frozen=True)
@@ -255,35 +253,3 @@ def _fit(img: np.ndarray, saturated: np.ndarray, c0: np.ndarray, marker_id: int,
     converged = converged or np.max(np.abs(delta[:8])) < _STEP_OK_PX
     ok = converged and contrast > 15.0 and moved <= max(3.0, 0.2 * side) and rel < 0.25
     return MarkerFit(corners if ok else c0, params["S"], params["g"], rel, ok)
-
-
-def edge_width_px(gray: np.ndarray, corners_px: np.ndarray, bit_px: float) -> float:
-    """Blur width (px) of a marker's outer border: per edge the median over profiles across it of the step height over
-    its steepest slope (about 1 px when sharp, the blur length when blurred), the widest of the four edges.
-
-    Profiles reach 0.6 bit either side (inside the border bit and the quiet zone under perspective), so the width
-    saturates near 1.2 bits.
-    An edge whose profiles are not all one clean step (some missing, or step heights uneven along it) gives inf."""
-    c = np.asarray(corners_px, np.float64).reshape(4, 2)
-    centre = c.mean(axis=0)
-    r = max(0.6 * bit_px, 1.0)
-    s = np.arange(-r, r + 1e-9, 0.25)
-    t = np.linspace(0.15, 0.85, 16)
-    widest = 0.0
-    for k in range(4):
-        a, b = c[k], c[(k + 1) % 4]
-        d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
-        inward = np.array([-d[1], d[0]])
-        if inward @ (centre - 0.5 * (a + b)) < 0:
-            inward = -inward
-        pts = (a + t[:, None] * (b - a))[:, None, :] - s[None, :, None] * inward
-        prof = cv2.remap(np.asarray(gray, np.float32), pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32),
-                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        step = prof[:, -2:].mean(axis=1) - prof[:, :2].mean(axis=1)
-        slope = np.max(prof[:, 2:] - prof[:, :-2], axis=1) / 0.5   # over 0.5 px: less noise than one sample
-        good = (step > 20.0) & (slope > 0)
-        lo, hi = np.percentile(step, [10, 90])
-        if good.mean() < _EDGE_GOOD_FRAC or lo < _EDGE_STEP_SPREAD * hi:
-            return float("inf")   # steps missing or uneven along the edge: occluded, glared or clipped
-        widest = max(widest, float(np.median(step[good] / slope[good])))
-    return widest

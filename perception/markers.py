@@ -16,7 +16,7 @@ import numpy as np
 
 from perception.errors import PerceptionError
 from perception.glare import SATURATED, GlareDecoder
-from perception.marker_fit import MarkerFit, MarkerTextures, edge_width_px, fit_marker
+from perception.marker_fit import MarkerTextures, fit_marker
 
 
 def marker_corners_M(size_m: float) -> np.ndarray:
@@ -34,8 +34,6 @@ _APRILTAG_SHIFT_PX = 0.5
 # blur on the generated images; 26-32 px markers were found in 69 % there (92-100 % under the other conditions
 # except glare), 16-20 px ones in 3 % (benchmarks/bench_perception.py, docs/perception.md).
 MIN_MARKER_SIDE_PX = 32.0
-_LINEAR_GAMMA_TOL = 0.2   # fitted gamma within this of image_gamma: the edge refinement's 50 % crossing is unbiased
-_AGREE_PX = 0.3           # model and edge corners of the confirming marker agree within this
 
 
 def marker_side_px(size_m: float, f_px: float, distance_m: float) -> float:
@@ -60,9 +58,8 @@ class Detection:
 class DetectorConfig:
     """Marker dictionary name (e.g. DICT_4X4_50) and corner refinement (none|subpix|contour|apriltag|edge|model).
 
-    `model` starts from the edge corners and, on markers whose edge corners are not trusted (`sharp_edge_px`), fits
-    the marker's blurred, tone-mapped bit pattern to the image (perception/marker_fit.py); it keeps the edge corners
-    where that fit fails. `quiet_zone_frac`: the white margin
+    `model` starts from the edge corners and fits the marker's blurred, tone-mapped bit pattern to the image
+    (perception/marker_fit.py); it keeps the edge corners where that fit fails. `quiet_zone_frac`: the white margin
     around each marker as a fraction of its side (the model needs it).
 
     `second_pass`: when a group of wanted ids (a part) has no detection, detect again on a sharpened and then on a
@@ -77,10 +74,6 @@ class DetectorConfig:
     second_pass: bool = True
     image_gamma: float = 1.0
     quiet_zone_frac: float = 1.0 / 6.0
-    # `model`: border blur width (px, marker_fit.edge_width_px) up to which edge corners are kept without a fit, once
-    # one fit per image confirmed a linear tone curve; sharp borders measure 1.6-2.2 px, 6 px motion blur and 2 px
-    # defocus 3.5-6.7 px on the generated images. 0 fits every marker.
-    sharp_edge_px: float = 2.5
 
 
 def _parameters(refinement: int) -> cv2.aruco.DetectorParameters:
@@ -123,9 +116,6 @@ class MarkerDetector:
         if not (np.isfinite(config.quiet_zone_frac) and config.quiet_zone_frac > 0):
             raise PerceptionError(f"quiet_zone_frac {config.quiet_zone_frac!r} must be > 0 (the white margin around a "
                                   f"marker as a fraction of its side, e.g. 0.1667 for one bit of a 4x4 marker)")
-        if not (np.isfinite(config.sharp_edge_px) and config.sharp_edge_px >= 0):
-            raise PerceptionError(f"sharp_edge_px {config.sharp_edge_px!r} must be >= 0 (border blur width in px up to "
-                                  f"which edge corners skip the model fit, e.g. 2.5; 0 fits every marker)")
         self.config = config
         self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[config.dictionary])
         self._glare = GlareDecoder(self.dictionary, config.quiet_zone_frac * (self.dictionary.markerSize + 2))
@@ -169,7 +159,7 @@ class MarkerDetector:
             refined = self._refine_edges(gray, [d.corners_px for d in out])
             out = [Detection(d.marker_id, c) for d, c in zip(out, refined)]
         elif self.config.corner_refinement == "model":
-            out = self._refine_model(gray, out)
+            out = [self._refine_model(gray, d) for d in out]
         return out
 
     def _glare_pass(self, gray: np.ndarray, allowed: set[int]) -> list[Detection]:
@@ -185,35 +175,15 @@ class MarkerDetector:
                 out.append(Detection(*found))
         return out
 
-    def _refine_model(self, gray: np.ndarray, dets: list[Detection]) -> list[Detection]:
-        """Edge corners where they are trusted, else the marker model fitted from them (config.sharp_edge_px).
-
-        Edge corners are trusted on markers whose border is sharp, once the sharpest marker's model fit has shown
-        a linear tone curve and agreed with its edge corners; every other marker gets the model fit."""
-        starts = [self._refine_edges(gray, d.corners_px) for d in dets]
-        widths = [edge_width_px(gray, c, d.side_px / self._textures.n_cells) for c, d in zip(starts, dets)]
-        out: list[Detection | None] = [None] * len(dets)
-        trusted = False
-        for i in np.argsort(widths, kind="stable"):
-            d, start, sharp = dets[i], starts[i], widths[i] <= self.config.sharp_edge_px
-            if trusted and sharp:
-                out[i] = Detection(d.marker_id, start)
-                continue
-            fit = self._fit_model(gray, d.marker_id, start)
-            out[i] = Detection(d.marker_id, fit.corners_px if fit.ok else start)
-            trusted = trusted or (sharp and fit.ok and abs(fit.gamma - self.config.image_gamma) <= _LINEAR_GAMMA_TOL
-                                  and float(np.max(np.linalg.norm(fit.corners_px - start, axis=1))) <= _AGREE_PX)
-        return out
-
-    def _fit_model(self, gray: np.ndarray, marker_id: int, start: np.ndarray) -> MarkerFit:
-        """The marker model fitted from the edge corners `start` on a crop (marker, quiet zone, blur reach)."""
-        side = float(np.mean(np.linalg.norm(start - np.roll(start, -1, axis=0), axis=1)))
-        m = int(np.ceil((self._textures.quiet_cells + 0.4) * side / self._textures.n_cells)) + 3
+    def _refine_model(self, gray: np.ndarray, d: Detection) -> Detection:
+        """The marker model fitted from the edge corners on a crop (marker, quiet zone, blur reach)."""
+        start = self._refine_edges(gray, d.corners_px)
+        m = int(np.ceil((self._textures.quiet_cells + 0.4) * d.side_px / self._textures.n_cells)) + 3
         x0, y0 = np.maximum(np.floor(start.min(axis=0)).astype(int) - m, 0)
         x1, y1 = np.ceil(start.max(axis=0)).astype(int) + m + 1
         offset = np.array([x0, y0], np.float64)
-        fit = fit_marker(gray[y0:y1, x0:x1], start - offset, marker_id, self._textures, self.config.image_gamma)
-        return MarkerFit(fit.corners_px + offset, fit.psf_cov_px2, fit.gamma, fit.rel_rms, fit.ok)
+        fit = fit_marker(gray[y0:y1, x0:x1], start - offset, d.marker_id, self._textures, self.config.image_gamma)
+        return Detection(d.marker_id, fit.corners_px + offset if fit.ok else start)
 
     def _refine_edges(self, gray: np.ndarray, corners_px: np.ndarray | list[np.ndarray]) -> np.ndarray:
         """Edge-refined corners of one marker (4, 2) or of M markers ((M, 4, 2) or a list of (4, 2)), computed in
