@@ -75,3 +75,16 @@ def test_catalogue_case_assembles_in_physics(tmp_path, case):
     dt, dr = pose_error(cell.relative_pose(), np.linalg.inv(poses[a]) @ poses[b])
     assert dt < 0.002 and dr < 2.0, (case, 1000 * dt, dr)
     assert sim_s > 10.0                      # the whole plan ran in physics
+
+
+@pytest.mark.slow
+def test_the_same_plan_gives_the_same_physics_bit_for_bit(tmp_path):
+    """Determinism: the sim runs as fast as possible and pauses at rest, so the same commands end in the same part
+    poses and sim time however long the executor took between them."""
+    c = write_catalogue(tmp_path, ["square_peg"])[0]
+    cell = Cell.load(c.cell)
+    first, again = _execute(cell), _execute(cell)
+    assert first[1] == again[1] and first[1] > 10.0
+    assert first[0].keys() == again[0].keys()
+    differ = {n: float(np.abs(first[0][n] - again[0][n]).max()) for n in first[0]}
+    assert not any(differ.values()), differ

@@ -4,8 +4,9 @@ Sim time advances in steps of the model's timestep (<= 2 ms). With time_factor >
 faster than wall time; time_factor 0 runs as fast as the CPU allows while something moves (a trajectory, a
 gripper, a part still settling) and pauses while everything is at rest, so an idle bridge costs no CPU and the
 physics does not depend on how long the cell thinks between commands. A trajectory ends (`done`) once its last
-sample's time has passed and the joints have settled on its last sample. The physics has no noise: commands
-given at rest give the same motion every time.
+sample's time has passed and the joints have settled on its last sample; as fast as possible, a motion or a gripper
+action also waits for the parts to come to rest, so the world pauses before the next command. The physics has no
+noise: commands given at rest give the same motion every time.
 
 The state feed never waits for the physics: the loop leaves a snapshot (joints, grippers, part poses, sim time)
 after every chunk of steps and after any step that ended a motion or changed a gripper (the snapshot comes out
@@ -319,8 +320,16 @@ class SimBackend(FaultSwitches, Backend):
             return True
         if any(g.state != g.target for g in self._grippers.values()):
             return True
+        return not self._parts_at_rest()
+
+    def _parts_at_rest(self) -> bool:
         v = np.array([np.linalg.norm(self.data.qvel[dof:dof + 3]) for dof in self.sm.part_dof.values()])
-        return bool(np.any(v > PART_REST_M_S))
+        return not bool(np.any(v > PART_REST_M_S))
+
+    def _at_rest_for_the_next_command(self) -> bool:
+        """As fast as possible, a motion ends only once the parts are at rest too: the world then pauses, and the next
+        command lands on the same step however long the executor takes (the physics is deterministic)."""
+        return self.time_factor > 0 or self._parts_at_rest()
 
     def _loop(self) -> None:
         dt = self.sm.model.opt.timestep
@@ -356,16 +365,21 @@ class SimBackend(FaultSwitches, Backend):
             busy = self._busy()
             if not busy and self.time_factor == 0:
                 return 0, False
-            for _ in range(CHUNK_STEPS):
+            steps = 0
+            while steps < CHUNK_STEPS:
                 self._step(dt)
+                steps += 1
                 slow = self._faults.slow_step_s
                 if slow:              # fault: a step this slow (a costly model, a starved CPU)
                     time.sleep(slow)
                 if self._ends_due or self._snap_due:
+                    ended = bool(self._ends_due)
                     self._publish_step()
+                    if ended and self.time_factor == 0:
+                        break         # as fast as possible, the world pauses on the step a motion ended
             self._update_contacts()
             self._publish_step()
-        return CHUNK_STEPS, busy
+        return steps, busy
 
     def _publish_step(self) -> None:
         """Snapshot the world, then let the end notices of the steps since out (under the physics lock)."""
@@ -408,10 +422,12 @@ class SimBackend(FaultSwitches, Backend):
         d, sm = self.data, self.sm
         err = np.abs(d.qpos[sm.qpos_adr] - self._ref[0])
         speed = np.abs(d.qvel[sm.dof_adr])
-        settled = bool(np.all(err < SETTLE_RAD) and np.all(speed < SETTLE_RAD_S))
+        joints = bool(np.all(err < SETTLE_RAD) and np.all(speed < SETTLE_RAD_S))
+        settled = joints and self._at_rest_for_the_next_command()
         if settled or self._settle_t >= MAX_SETTLE_S:
             self._traj = None
-            how = "settled" if settled else f"not settled after {MAX_SETTLE_S} s (max error {err.max():.4f} rad)"
+            how = ("settled" if settled else f"joints settled, a part still moving after {MAX_SETTLE_S} s" if joints
+                   else f"not settled after {MAX_SETTLE_S} s (max error {err.max():.4f} rad)")
             self._notify_end("done", f"reached the last sample after {traj.duration_s:.3f} s, {how}")
 
     def _update_grippers(self) -> None:
@@ -422,11 +438,12 @@ class SimBackend(FaultSwitches, Backend):
             adr = sm.finger_joints[arm]
             slow = bool(np.all(np.abs(d.qvel[sm.finger_dofs[arm]]) < FINGER_REST_M_S))
             elapsed = d.time - g.since_s
+            late = elapsed > 3 * self.world.gripper.close_time_s
             if g.target == "open":
                 at = bool(np.all(np.abs(d.qpos[adr] - self._openings[arm] / 2) < 5e-4))
-                done = (at and slow) or elapsed > 3 * self.world.gripper.close_time_s
+                done = (at and slow and self._at_rest_for_the_next_command()) or late
             else:
-                done = (slow and elapsed > 0.05) or elapsed > 3 * self.world.gripper.close_time_s
+                done = (slow and elapsed > 0.05 and self._at_rest_for_the_next_command()) or late
             if done:
                 g.state = g.target
                 self._snap_due = True
