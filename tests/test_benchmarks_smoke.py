@@ -121,8 +121,9 @@ def test_bench_service_without_replies_fails_in_one_line_and_exits(env):
     proc = subprocess.run([sys.executable, "benchmarks/bench_service.py", "--quick", "--ask-timeout", "0.0001"],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert proc.stderr.strip().splitlines()[-1] == ("bench_service: error: no reply on cell/demo/control/status "
-                                                   "within 0.0001 s (error replies: ['Timeout'])"), proc.stderr
+    # the first query whose reply misses 0.1 ms: usually the status, sometimes a later one (a fast local reply)
+    assert re.fullmatch(r"bench_service: error: no reply on cell/demo/control/\w+ within 0\.0001 s "
+                        r"\(error replies: \['Timeout'\]\)", proc.stderr.strip().splitlines()[-1]), proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
 
 
@@ -213,8 +214,8 @@ def test_bench_planner(env):
 
 def test_run_all_cheap_groups(env):
     """run_all's table with the groups that do not re-run another benchmark's long measurement."""
-    out = run_script("benchmarks/run_all.py", "--quick", "--skip", "startup,planner,replan,perception,sim,peers",
-                     env=env)
+    out = run_script("benchmarks/run_all.py", "--quick", "--skip",
+                     "startup,planner,replan,perception,sim,sim_catalogue,peers", env=env)
     assert rows(out, rf"load: {NUM} at the start, {NUM} at the end \(1-min average\), \d+ cores$"), out
     assert rows(out, r"\| figure +\| measured \| target \| status \|$"), out
     table = rows(out, r"\| (?!figure)(?!-)")
